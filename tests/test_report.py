@@ -179,3 +179,66 @@ def test_make_figures_subset_and_bad_name(run):
 ])
 def test_fmt(value, spec, expected):
     assert fmt(value, spec) == expected
+
+
+# A sweep over a model parameter: the studies (Table II, the cost table, Figs. 4-11) use the
+# first point of the sweep, which is not the config's ``model`` when the mass is swept.
+MASS_AXIS = {
+    "name": "mass-axis",
+    "ocp": {"intervals": 30},
+    "sweep": {"gamma": [0, 300], "qdot0": [0.9, -0.9], "model": {"m": [16.5, 18.0]}},
+    "fits": [{"name": "table2", "qdot0": [0.9, -0.9]}, {"name": "+0.9", "qdot0": [0.9]}],
+    "certificates": {"fit": "table2"},
+    "closed_loop": {"fit": "table2", "qdot0": 0.9, "horizon": 5.0, "recovery": False},
+    "figures": ["fig4", "fig8", "fig10"],
+    "executor": {"kind": "serial"},
+}
+
+
+def _solved(tmp_path: Path, config: dict) -> RunStore:
+    from experiments.pipeline import analyse
+    from experiments.sweep import run_sweep
+
+    cfg = parse_config(config)
+    store = RunStore.create(tmp_path / "run", cfg)
+    assert run_sweep(cfg, store, progress=False)["failed"] == 0
+    analyse(store)
+    return store
+
+
+def _section(text: str, heading: str) -> str:
+    return text.split(heading, 1)[1].split("\n## ", 1)[0]
+
+
+@pytest.mark.slow
+def test_swept_model_parameter_reaches_the_report(tmp_path):
+    store = _solved(tmp_path, MASS_AXIS)
+    notes: list[str] = []
+    text = build_report(store, log=notes.append).read_text()
+    table2 = _section(text, "## Table II")
+    assert "not fitted" not in table2 and "failed" not in table2, table2
+    # the γ = 0 row of Table II is the LQR (6) of the study model, m = 16.5
+    from ocp import PendulumModel
+
+    lqr = PendulumModel(m=16.5).lqr()
+    row0 = next(line for line in table2.splitlines() if line.startswith("| 0 |"))
+    assert f"{lqr.K:.4f}" in row0, row0
+    costs = _section(text, "## Optimal J2")
+    assert "not computed" not in costs, costs
+    for name in MASS_AXIS["figures"]:
+        assert (store.root / "figures" / f"{name}.png").is_file(), (name, notes)
+    assert "not drawn" not in text
+    assert "m = 16.5" in text  # the report names the model point of its studies
+
+
+@pytest.mark.slow
+def test_closed_loop_wording_follows_the_saturation_it_ran_with(tmp_path):
+    config = {"name": "box", "ocp": {"intervals": 30, "box": True},
+              "sweep": {"gamma": [0, 300], "qdot0": [0.9, -0.5]},
+              "fits": [{"name": "pm", "qdot0": [0.9, -0.5]}],
+              "closed_loop": {"fit": "pm", "qdot0": 0.9, "horizon": 5.0, "recovery": False},
+              "executor": {"kind": "serial"}}
+    store = _solved(tmp_path, config)
+    text = _section(build_report(store, log=lambda s: None).read_text(), "## Closed loop")
+    assert "no saturation" not in text
+    assert "torque saturated to [−m g d2, m g d1]" in text
