@@ -30,12 +30,20 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.colors import BoundaryNorm, ListedColormap, Normalize
 from matplotlib.figure import Figure
 
+from experiments.config import FitGroup
+from experiments.records import (
+    ClosedLoopRecord,
+    FitRecord,
+    StudySelection,
+    read_closed_loop,
+    read_fits,
+)
 from experiments.store import RunStore
-from experiments.sweep import case_id
 
 __all__ = [
     "FIGURE_FUNCTIONS",
     "FigureDataError",
+    "FigureOutcome",
     "fig3",
     "fig4",
     "fig5",
@@ -71,29 +79,8 @@ class FigureDataError(LookupError):
 # ---------------------------------------------------------------------------------------------
 # Data access (stored data only)
 # ---------------------------------------------------------------------------------------------
-def _base_model(store: RunStore) -> dict[str, float]:
-    # the same key the pipeline uses for the base-model cases (experiments.pipeline)
-    return dict(sorted(store.config.model.items()))
-
-
-def _delta(store: RunStore) -> float:
-    return store.config.sweep.delta[0]
-
-
-def _gammas(store: RunStore) -> list[float]:
-    return sorted(set(store.config.sweep.gamma))
-
-
-def _impact(store: RunStore) -> float:
-    """The impact q̇0 of Figs. 4–7, 10 and 11 (0.9 in the paper) [rad/s]."""
-    cfg = store.config
-    swept = cfg.sweep.qdot0
-    if cfg.closed_loop is not None and cfg.closed_loop.qdot0 in swept:
-        return cfg.closed_loop.qdot0
-    if 0.9 in swept:
-        return 0.9
-    positive = [v for v in swept if v > 0]
-    return max(positive) if positive else swept[0]
+def _study(store: RunStore) -> StudySelection:
+    return StudySelection.of(store.config)
 
 
 @dataclass(frozen=True)
@@ -107,8 +94,9 @@ def _optimal_cases(store: RunStore, qdot0: float) -> tuple[list[_Case], list[str
     """The optimal cases at ``qdot0`` for every swept γ, and a note per γ without one."""
     cases, missing = [], []
     done = store.completed()
-    for g in _gammas(store):
-        cid = case_id(g, qdot0, _delta(store), _base_model(store))
+    study = _study(store)
+    for g in study.gammas:
+        cid = study.case_id(g, qdot0)
         if cid not in done:
             missing.append(f"γ={g:g} (not computed)")
             continue
@@ -120,34 +108,20 @@ def _optimal_cases(store: RunStore, qdot0: float) -> tuple[list[_Case], list[str
     return cases, missing
 
 
-def _closed_loop(store: RunStore) -> tuple[dict[str, np.ndarray], list[dict]]:
-    got = store.read_arrays("closed_loop.npz")
+def _closed_loop(store: RunStore) -> tuple[dict[str, np.ndarray], list[ClosedLoopRecord]]:
+    got = read_closed_loop(store)
     if store.config.closed_loop is None or got is None:
         raise FigureDataError("no closed-loop simulations (closed_loop.npz; the config has no "
                               "closed_loop section or the analysis did not run)")
-    arrays, meta = got
-    return arrays, list(meta or [])
+    return got
 
 
-def _fits(store: RunStore) -> list[dict]:
-    fits = store.read_json("fits.json")
+def _fits(store: RunStore) -> list[FitRecord]:
+    fits = read_fits(store)
     if not fits:
         raise FigureDataError("no fits (fits.json is missing or empty)")
-    base, delta = _base_model(store), _delta(store)
-    return [f for f in fits if f.get("delta") == delta and (f.get("model") or {}) == base]
-
-
-def table2_group(store: RunStore) -> str | None:
-    """Name of the fit group of Table II (the one certified and simulated), if any."""
-    cfg = store.config
-    for part in (cfg.certificates, cfg.closed_loop):
-        if part is not None:
-            return part.fit
-    names = [f.name for f in cfg.fits]
-    if "table2" in names:
-        return "table2"
-    multi = [f.name for f in cfg.fits if len(f.qdot0) > 1]
-    return multi[0] if multi else None
+    study = _study(store)
+    return [f for f in fits if study.selects(f)]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -302,7 +276,7 @@ def fig3(store: RunStore, *, log: Log | None = None) -> Figure:
     if store.config.lqr_figure is None or got is None:
         raise FigureDataError("no LQR data (lqr.npz; the config has no lqr_figure section)")
     arrays, meta = got
-    model = store.config.base_model()
+    model = store.config.base_model()  # the model of lqr.npz
     lqr = model.lqr(store.config.lqr_figure.delta)
     t = arrays["t"]
     values = [float(v) for v in (meta or {}).get("qdot0", store.config.lqr_figure.qdot0)]
@@ -332,7 +306,7 @@ def fig3(store: RunStore, *, log: Log | None = None) -> Figure:
 # Figs. 4–7: the optimum of J2 at q̇0 = 0.9 for every γ
 # ---------------------------------------------------------------------------------------------
 def _optimal_data(store: RunStore) -> tuple[float, list[_Case], list[str]]:
-    v = _impact(store)
+    v = _study(store).impact
     cases, missing = _optimal_cases(store, v)
     if not cases:
         raise FigureDataError(f"no optimal case at q̇0 = {v:g} ({'; '.join(missing)})")
@@ -364,7 +338,7 @@ def _optimal_figure(store: RunStore, log: Log | None, *, number: int, quantity: 
                     ylabel: str, series: Callable[[_Case], np.ndarray]
                     ) -> tuple[Figure, Axes, list[_Case]]:
     v, cases, missing = _optimal_data(store)
-    colors = gamma_colors(_gammas(store))
+    colors = gamma_colors(list(_study(store).gammas))
     fig = _new_figure()
     ax = fig.add_subplot()
     curves = []
@@ -378,8 +352,8 @@ def _optimal_figure(store: RunStore, log: Log | None, *, number: int, quantity: 
     ax.set_xlabel("time [s]")
     ax.set_ylabel(ylabel)
     ax.set_title(f"Fig. {number} — optimal {quantity} of J2 (eq. 8), q̇0 = {v:g} rad/s, "
-                 f"δ = {_delta(store):g}", fontsize=9)
-    _gamma_colorbar(fig, ax, _gammas(store))
+                 f"δ = {_study(store).delta:g}", fontsize=9)
+    _gamma_colorbar(fig, ax, list(_study(store).gammas))
     _missing_note(ax, missing, log, f"fig{number}")
     return fig, ax, cases
 
@@ -408,8 +382,8 @@ def fig4(store: RunStore, *, log: Log | None = None) -> Figure:
         If no γ has an optimal case at that impact.
     """
     v, cases, missing = _optimal_data(store)
-    model = store.config.base_model()
-    gammas = _gammas(store)
+    model = _study(store).plant()
+    gammas = list(_study(store).gammas)
     colors = gamma_colors(gammas)
     fig, ax, zoom = _time_panels()
     for c in cases:
@@ -432,7 +406,7 @@ def fig4(store: RunStore, *, log: Log | None = None) -> Figure:
                 "x_cop leaves the foot for γ = " + ", ".join(f"{c.gamma:g}" for c in over),
                 transform=ax.transAxes, ha="right", va="top", fontsize=7.5, color="tab:red")
     fig.suptitle(f"Fig. 4 — optimal torque u* of J2 (eq. 8), q̇0 = {v:g} rad/s, "
-                 f"δ = {_delta(store):g}", fontsize=10)
+                 f"δ = {_study(store).delta:g}", fontsize=10)
     _gamma_colorbar(fig, [ax, zoom], gammas)
     _missing_note(ax, missing, log, "fig4")
     return fig
@@ -480,9 +454,16 @@ def fig7(store: RunStore, *, log: Log | None = None) -> Figure:
 # ---------------------------------------------------------------------------------------------
 # Figs. 8, 9: fitted gains versus γ
 # ---------------------------------------------------------------------------------------------
-def _mirror_gap(fits: list[dict], singles: Sequence[Any], names: Sequence[str]) -> float | None:
+def _gain(f: FitRecord, name: str) -> float:
+    """The gain ``name`` (``"K1"`` … ``"D2"``) of a successful fit."""
+    assert f.gains is not None
+    return getattr(f.gains, name)
+
+
+def _mirror_gap(fits: list[FitRecord], singles: Sequence[FitGroup], names: Sequence[str]
+                ) -> float | None:
     """Largest relative difference between the fits on +q̇0 and on −q̇0 (None if no pair)."""
-    by = {(f["group"], f["gamma"]): f for f in fits if f.get("status") == "ok"}
+    by = {(f.group, f.gamma): f for f in fits if f.ok}
     value = {g.qdot0[0]: g.name for g in singles}
     gaps = []
     for v, name in value.items():
@@ -490,70 +471,84 @@ def _mirror_gap(fits: list[dict], singles: Sequence[Any], names: Sequence[str]) 
             for (grp, gamma), f in by.items():
                 other = by.get((value[-v], gamma))
                 if grp == name and other is not None:
-                    gaps += [abs(f[k] - other[k]) / max(abs(f[k]), 1e-12) for k in names]
+                    gaps += [abs(_gain(f, k) - _gain(other, k)) / max(abs(_gain(f, k)), 1e-12)
+                             for k in names]
     return max(gaps) if gaps else None
+
+
+def _table2_line(ax: Axes, fits: list[FitRecord], group: FitGroup, name: str) -> Any | None:
+    """Our Table II fit as a wide grey band under the single-impact lines (both stay visible)."""
+    recs = sorted((f for f in fits if f.group == group.name and f.ok), key=lambda f: f.gamma)
+    if not recs:
+        return None
+    lab = f"our Table II fit ({group.name}: q̇0 = {', '.join(_num(v, '+g') for v in group.qdot0)})"
+    (h,) = ax.plot([f.gamma for f in recs], [_gain(f, name) for f in recs], color="0.55",
+                   linewidth=5.0, alpha=0.55, label=lab, zorder=1, solid_capstyle="round")
+    return h
+
+
+def _single_lines(ax: Axes, fits: list[FitRecord], singles: Sequence[FitGroup], name: str
+                  ) -> tuple[list[Any], list[str]]:
+    """One line per single-impact fit group; the handles and the γ whose fit failed."""
+    all_v = [g.qdot0[0] for g in singles]
+    handles, missing = [], []
+    for grp in sorted(singles, key=lambda g: (abs(g.qdot0[0]), -g.qdot0[0])):
+        recs = sorted((f for f in fits if f.group == grp.name), key=lambda f: f.gamma)
+        ok = [f for f in recs if f.ok]
+        missing += [f"{grp.name} γ={f.gamma:g}" for f in recs if not f.ok]
+        if not ok:
+            continue
+        style = _qdot0_style(grp.qdot0[0], all_v)
+        if grp.qdot0[0] > 0:  # hollow and larger, so that a coinciding −q̇0 shows inside
+            style.update(markersize=6.5, markerfacecolor="white")
+        (h,) = ax.plot([f.gamma for f in ok], [_gain(f, name) for f in ok],
+                       label=f"fit on q̇0 = {_num(grp.qdot0[0], '+g')} rad/s", **style,
+                       linewidth=1.0, zorder=2)
+        handles.append(h)
+    return handles, missing
+
+
+def _paper_markers(ax: Axes, name: str) -> Any:
+    from fitting import PAPER_TABLE_II
+
+    pg = sorted(PAPER_TABLE_II)
+    (h,) = ax.plot(pg, [getattr(PAPER_TABLE_II[g], name) for g in pg], linestyle="none",
+                   marker="D", markersize=8, markerfacecolor="none", markeredgecolor="crimson",
+                   markeredgewidth=1.6, label="paper, Table II (±0.9)", zorder=4)
+    return h
+
+
+def _mgl_line(ax: Axes, mgl: float) -> None:
+    ax.axhline(mgl, color="0.4", linestyle=":", linewidth=1.0)
+    ax.annotate(f"m g l = {mgl:.4g} N·m/rad: each mode needs K > m g l (13)",
+                xy=(0, mgl), xycoords=("axes fraction", "data"), xytext=(3, 3),
+                textcoords="offset points", fontsize=7.5, color="0.3")
 
 
 def _gain_figure(store: RunStore, log: Log | None, *, number: int, names: tuple[str, str],
                  ylabel: str, quantity: str) -> Figure:
-    from fitting import PAPER_TABLE_II
-
     fits = _fits(store)
+    study = _study(store)
     singles = [g for g in store.config.fits if len(g.qdot0) == 1]
-    t2 = table2_group(store)
+    t2 = next((g for g in store.config.fits if g.name == study.fit_group), None)
     if not singles and t2 is None:
         raise FigureDataError("the config has no single-impact fit group and no Table II group")
-    all_v = [g.qdot0[0] for g in singles]
     fig = _new_figure((9.6, 4.4))
     axes = fig.subplots(1, 2, sharey=True)
     missing: list[str] = []
     drawn = 0
     handles: dict[str, Any] = {}
-
-    def keep(h: Any) -> None:
-        handles.setdefault(h.get_label(), h)
-
     for ax, name in zip(axes, names, strict=True):
         phase = "1 (q̇0·q̇ > 0)" if name.endswith("1") else "2 (q̇0·q̇ ≤ 0)"
-        if t2 is not None:
-            recs = sorted((f for f in fits if f["group"] == t2 and f.get("status") == "ok"
-                           and f.get(name) is not None), key=lambda f: f["gamma"])
-            if recs:
-                vs = next((g.qdot0 for g in store.config.fits if g.name == t2), [])
-                lab = (f"our Table II fit ({t2}: q̇0 = "
-                       + ", ".join(_num(v, "+g") for v in vs) + ")")
-                # a wide grey band under the single-impact lines, so both stay visible
-                (h,) = ax.plot([f["gamma"] for f in recs], [f[name] for f in recs],
-                               color="0.55", linewidth=5.0, alpha=0.55, label=lab, zorder=1,
-                               solid_capstyle="round")
-                keep(h)
-                drawn += 1
-        for grp in sorted(singles, key=lambda g: (abs(g.qdot0[0]), -g.qdot0[0])):
-            recs = sorted((f for f in fits if f["group"] == grp.name), key=lambda f: f["gamma"])
-            ok = [f for f in recs if f.get("status") == "ok" and f.get(name) is not None]
-            if name == names[0]:
-                missing += [f"{grp.name} γ={f['gamma']:g}" for f in recs if f not in ok]
-            if not ok:
-                continue
-            style = _qdot0_style(grp.qdot0[0], all_v)
-            if grp.qdot0[0] > 0:  # hollow and larger, so that a coinciding −q̇0 shows inside
-                style.update(markersize=6.5, markerfacecolor="white")
-            (h,) = ax.plot([f["gamma"] for f in ok], [f[name] for f in ok],
-                           label=f"fit on q̇0 = {_num(grp.qdot0[0], '+g')} rad/s", **style,
-                           linewidth=1.0, zorder=2)
-            keep(h)
-            drawn += 1
-        pg = sorted(PAPER_TABLE_II)
-        (h,) = ax.plot(pg, [getattr(PAPER_TABLE_II[g], name) for g in pg], linestyle="none",
-                       marker="D", markersize=8, markerfacecolor="none", markeredgecolor="crimson",
-                       markeredgewidth=1.6, label="paper, Table II (±0.9)", zorder=4)
-        keep(h)
+        band = _table2_line(ax, fits, t2, name) if t2 is not None else None
+        lines, failed = _single_lines(ax, fits, singles, name)
+        missing += failed
+        drawn += len(lines) + (band is not None)
+        for h in [band, *lines, _paper_markers(ax, name)]:
+            if h is not None:
+                handles.setdefault(h.get_label(), h)
         if number == 9:
-            mgl = store.config.base_model().mgl
-            ax.axhline(mgl, color="0.4", linestyle=":", linewidth=1.0)
-            ax.annotate(f"m g l = {mgl:.4g} N·m/rad: each mode needs K > m g l (13)",
-                        xy=(0, mgl), xycoords=("axes fraction", "data"), xytext=(3, 3),
-                        textcoords="offset points", fontsize=7.5, color="0.3")
+            _mgl_line(ax, study.plant().mgl)
         ax.set_title(f"{name}, phase {phase}", fontsize=9)
         ax.set_xlabel("γ")
         ax.grid(True, linewidth=0.4, alpha=0.5)
@@ -561,13 +556,12 @@ def _gain_figure(store: RunStore, log: Log | None, *, number: int, names: tuple[
         raise FigureDataError(f"no successful fit for Fig. {number}")
     axes[0].set_ylabel(ylabel)
     if number == 9:
-        lo = store.config.base_model().mgl
-        axes[0].set_ylim(bottom=min(axes[0].get_ylim()[0], 0.9 * lo))
+        axes[0].set_ylim(bottom=min(axes[0].get_ylim()[0], 0.9 * study.plant().mgl))
     gap = _mirror_gap(fits, singles, names)
     sym = ("\nthe +q̇0 and −q̇0 fits coincide (mirror symmetry without box constraints)"
            if gap is not None and gap < 1e-6 else "")
     fig.suptitle(f"Fig. {number} — {quantity} of (14) fitted to u* versus γ "
-                 f"(δ = {_delta(store):g}){sym}", fontsize=10)
+                 f"(δ = {study.delta:g}){sym}", fontsize=10)
     fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center",
                ncols=3, fontsize=8)
     _missing_note(axes[1], sorted(set(missing)), log, f"fig{number}")
@@ -643,12 +637,14 @@ def fig10(store: RunStore, *, log: Log | None = None) -> Figure:
     FigureDataError
         If no γ has both an optimal case and a closed-loop simulation.
     """
-    arrays, meta = _closed_loop(store)
-    v = _impact(store)
+    arrays, records = _closed_loop(store)
+    study = _study(store)
+    v = study.impact
     cases, _ = _optimal_cases(store, v)
     by_gamma = {c.gamma: c for c in cases}
-    gmax = _gammas(store)[-1]
-    usable = [g for g in _gammas(store) if g in by_gamma and _sim(arrays, g) is not None]
+    sims = {r.gamma: r for r in records if _sim(arrays, r.gamma) is not None}
+    gmax = study.gammas[-1]
+    usable = [g for g in study.gammas if g in by_gamma and g in sims]
     if not usable:
         raise FigureDataError(f"no γ with both an optimal case at q̇0 = {v:g} and a closed-loop "
                               "simulation")
@@ -659,40 +655,33 @@ def fig10(store: RunStore, *, log: Log | None = None) -> Figure:
         if log is not None:
             log(f"fig10: γ = {gmax:g} has no optimal case or no simulation; showing γ = "
                 f"{gamma:g}")
-    case = by_gamma[gamma]
+    case, m = by_gamma[gamma], sims[gamma]
     t_cl, _, u_cl = _sim(arrays, gamma)
-    m = next((r for r in meta if r.get("gamma") == gamma), {})
-    model = store.config.base_model()
-    color = gamma_colors(_gammas(store))[gamma]
+    model = study.plant()
+    color = gamma_colors(study.gammas)[gamma]
     fig, ax, zoom = _time_panels((9.6, 4.9))
     td, xd, ud = case.arrays["t_dense"], case.arrays["x_dense"], case.arrays["u_dense"]
-    gains = m.get("gains")
-    u_fit = None
-    if gains is not None:
-        k1, d1, k2, d2 = gains
-        phase1 = v * xd[:, 1] > 0
-        u_fit = np.where(phase1, k1 * xd[:, 0] + d1 * xd[:, 1], k2 * xd[:, 0] + d2 * xd[:, 1])
-        gtxt = (f"K1 = {k1:.4g}, D1 = {d1:.4g}, K2 = {k2:.4g}, D2 = {d2:.4g} "
-                f"(fit group {store.config.closed_loop.fit})")
-    else:
-        gtxt = "gains not stored"
+    k1, d1, k2, d2 = m.gains.as_list()
+    u_fit = np.where(v * xd[:, 1] > 0, k1 * xd[:, 0] + d1 * xd[:, 1],
+                     k2 * xd[:, 0] + d2 * xd[:, 1])
+    gtxt = (f"K1 = {k1:.4g}, D1 = {d1:.4g}, K2 = {k2:.4g}, D2 = {d2:.4g} "
+            f"(fit group {store.config.closed_loop.fit})")
     for a in (ax, zoom):
         a.plot(td, ud, color=color, linewidth=2.6, label=f"optimal u* (12), γ = {gamma:g}")
         a.plot(t_cl, u_cl, color="black", linewidth=1.2, linestyle="--",
                label="regulator (14) in closed loop")
-        if u_fit is not None:
-            a.plot(td, u_fit, color="tab:orange", linewidth=1.1, linestyle=":",
-                   label="(14) along the optimal x*(t) (the fit)")
-        for ts in m.get("t_switch") or []:
+        a.plot(td, u_fit, color="tab:orange", linewidth=1.1, linestyle=":",
+               label="(14) along the optimal x*(t) (the fit)")
+        for ts in m.t_switch:
             a.axvline(ts, color="0.5", linewidth=0.8, linestyle="-.")
         _foot_limits(a, model.u_min, model.u_max, unit="N·m", label=a is ax)
         a.set_xlabel("time [s]")
-    if m.get("t_switch"):
+    if m.t_switch:
         ax.plot([], [], color="0.5", linewidth=0.8, linestyle="-.",
                 label="switch of (14) in closed loop (q̇ = 0)")
     t_end = _window([(td, ud), (t_cl, u_cl)])
     _finish(ax, t_end=t_end)
-    _finish(zoom, t_end=_zoom_end([case.row.get("t_switch"), *(m.get("t_switch") or [])],
+    _finish(zoom, t_end=_zoom_end([case.row.get("t_switch"), *m.t_switch],
                                   t_end))
     _xcop_axis(zoom, model.mg)
     zoom.set_title("impact phase (zoom)", fontsize=9)
@@ -726,9 +715,10 @@ def fig11(store: RunStore, *, log: Log | None = None) -> Figure:
     FigureDataError
         If there is no closed-loop simulation.
     """
-    arrays, meta = _closed_loop(store)
-    v = _impact(store)
-    gammas = _gammas(store)
+    arrays, records = _closed_loop(store)
+    study = _study(store)
+    v = study.impact
+    gammas = list(study.gammas)
     colors = gamma_colors(gammas)
     cases, _ = _optimal_cases(store, v)
     by_gamma = {c.gamma: c for c in cases}
@@ -759,11 +749,12 @@ def fig11(store: RunStore, *, log: Log | None = None) -> Figure:
     ax.set_ylabel("q [rad]")
     ax.set_title(f"Fig. 11 — q under the regulator (14), q̇0 = {v:g} rad/s, gains of fit group "
                  f"{store.config.closed_loop.fit}", fontsize=9)
-    tipped = [r for r in meta if r.get("tipped")]
+    # only an unsaturated loop can tip: a saturated torque keeps x_cop in the foot (eq. 11)
+    tipped = [r for r in records if r.tipped]
     if tipped:
-        d1 = store.config.base_model().d1
-        lines = [f"γ = {r['gamma']:g}: max x_cop = {r.get('max_x_cop', math.nan):.3g} m > d1 = "
-                 f"{d1:g} m" for r in tipped]
+        d1 = study.plant().d1
+        lines = [f"γ = {r.gamma:g}: max x_cop = {r.max_x_cop:.3g} m > d1 = {d1:g} m"
+                 for r in tipped]
         ax.text(0.98, 0.80, "x_cop leaves the foot (the robot would tip;\nsimulated without "
                 "saturation):\n" + "\n".join(lines), transform=ax.transAxes, ha="right",
                 va="top", fontsize=7.5, color="tab:red")
@@ -779,8 +770,31 @@ FIGURE_FUNCTIONS: dict[str, Callable[..., Figure]] = {
 }
 
 
+@dataclass(frozen=True)
+class FigureOutcome:
+    """What :func:`make_figures` did with one figure.
+
+    Attributes
+    ----------
+    name : str
+        ``"fig3"`` … ``"fig11"``.
+    paths : tuple of Path
+        The PNG and the PDF written (empty if skipped).
+    skipped : str or None
+        Why the figure was not drawn (``None`` if it was).
+    """
+
+    name: str
+    paths: tuple[Path, ...] = ()
+    skipped: str | None = None
+
+    @property
+    def written(self) -> bool:
+        return self.skipped is None
+
+
 def make_figures(store: RunStore, names: Iterable[str] | None = None, *,
-                 log: Log | None = None) -> dict[str, list[Path]]:
+                 log: Log | None = None) -> dict[str, FigureOutcome]:
     """Write ``figures/<name>.png`` and ``.pdf`` for every requested figure.
 
     Parameters
@@ -795,7 +809,7 @@ def make_figures(store: RunStore, names: Iterable[str] | None = None, *,
     Returns
     -------
     dict
-        Name -> ``[png, pdf]`` paths, for the figures written (skipped ones are absent).
+        Name -> :class:`FigureOutcome`, for every requested figure, in the requested order.
 
     Raises
     ------
@@ -808,12 +822,13 @@ def make_figures(store: RunStore, names: Iterable[str] | None = None, *,
     if unknown:
         raise ValueError(f"unknown figure name(s) {unknown}; allowed: {list(FIGURE_FUNCTIONS)}")
     out_dir = store.root / "figures"
-    written: dict[str, list[Path]] = {}
+    outcomes: dict[str, FigureOutcome] = {}
     for name in names:
         try:
             fig = FIGURE_FUNCTIONS[name](store, log=log)
         except FigureDataError as exc:
             log(f"{name}: skipped: {exc}")
+            outcomes[name] = FigureOutcome(name, skipped=str(exc))
             continue
         out_dir.mkdir(parents=True, exist_ok=True)
         paths = []
@@ -823,5 +838,5 @@ def make_figures(store: RunStore, names: Iterable[str] | None = None, *,
             paths.append(path)
         # a pyplot-free Figure holds no global reference: clearing it releases its artists
         fig.clear()
-        written[name] = paths
-    return written
+        outcomes[name] = FigureOutcome(name, tuple(paths))
+    return outcomes

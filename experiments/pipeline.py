@@ -8,16 +8,31 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from experiments.config import ExperimentConfig
+from experiments.config import ExperimentConfig, FitGroup
+from experiments.records import (
+    CertificateSet,
+    CertificatesRecord,
+    ClosedLoopRecord,
+    FitRecord,
+    Gains,
+    ModelPoint,
+    StudySelection,
+    model_points,
+    write_certificates,
+    write_closed_loop,
+    write_fits,
+)
 from experiments.store import RunStore
 from experiments.sweep import case_id, run_sweep
-from ocp.model import PendulumModel
+
+if TYPE_CHECKING:
+    from stability import SweepReport
 
 __all__ = [
     "RunSummary", "analyse", "certify_config", "fit_groups", "fitted_gains", "run_experiment",
@@ -78,138 +93,127 @@ def stored_result(store: RunStore, cid: str):
     )
 
 
-def fit_groups(store: RunStore) -> list[dict]:
-    """Fit (14) for every fit group, γ, δ and model of the sweep."""
-    from fitting import fit_regulator, fit_trajectory
-
+def fit_groups(store: RunStore) -> list[FitRecord]:
+    """Fit (14) for every fit group, model point, δ and γ of the sweep, from the stored cases."""
     cfg = store.config
     done = store.completed()
-    out = []
-    model_axes = _model_points(cfg)
-    for group in cfg.fits:
-        for model in model_axes:
-            for delta in cfg.sweep.delta:
-                for gamma in sorted(set(cfg.sweep.gamma)):
-                    ids = [case_id(gamma, v, delta, model) for v in group.qdot0]
-                    rec: dict[str, Any] = {"group": group.name, "gamma": gamma, "delta": delta,
-                                           "model": model, "qdot0": list(group.qdot0),
-                                           "method": group.method}
-                    missing = [i for i in ids if i not in done]
-                    results = [stored_result(store, i) for i in ids if i in done]
-                    bad = [r for r in results if not r.ok]
-                    if missing or bad:
-                        why = [f"{i}: not computed" for i in missing] + [
-                            f"qdot0={r.problem.qdot0:g}: {r.status.value} "
-                            f"({r.message.splitlines()[0][:160] if r.message else ''})"
-                            for r in bad]
-                        rec.update(status="failed", message="no optimal trajectory: "
-                                   + "; ".join(why))
-                        out.append(rec)
-                        continue
-                    try:
-                        fit = (fit_regulator if group.method == "time" else fit_trajectory)(
-                            results)
-                    except ValueError as exc:
-                        rec.update(status="failed", message=str(exc))
-                        out.append(rec)
-                        continue
-                    rec.update(fit.summary())
-                    rec.update(status="ok" if fit.success else "failed", message=fit.message)
-                    out.append(rec)
-    return out
+    gammas = sorted(set(cfg.sweep.gamma))
+    return [_fit_stored(store, done, group, model, delta, gamma)
+            for group in cfg.fits for model in model_points(cfg)
+            for delta in cfg.sweep.delta for gamma in gammas]
 
 
-def _model_points(cfg: ExperimentConfig) -> list[dict]:
-    import itertools
-
-    names = list(cfg.sweep.model)
-    points = [dict(zip(names, v, strict=True))
-              for v in itertools.product(*(cfg.sweep.model[n] for n in names))] or [{}]
-    out = []
-    for p in points:
-        m = dict(cfg.model)
-        m.update(p)
-        out.append(dict(sorted(m.items())))
-    return out
-
-
-def _study_point(cfg: ExperimentConfig) -> dict:
-    """The model of the certificates and closed-loop studies: the first point of the sweep."""
-    return _model_points(cfg)[0]
+def _fit_stored(store: RunStore, done: set[str], group: FitGroup, model: ModelPoint,
+                delta: float, gamma: float) -> FitRecord:
+    ids = [case_id(gamma, v, delta, dict(model)) for v in group.qdot0]
+    missing = [i for i in ids if i not in done]
+    results = [stored_result(store, i) for i in ids if i in done]
+    bad = [r for r in results if not r.ok]
+    if missing or bad:
+        why = [f"{i}: not computed" for i in missing] + [
+            f"qdot0={r.problem.qdot0:g}: {r.status.value} "
+            f"({r.message.splitlines()[0][:160] if r.message else ''})" for r in bad]
+        return FitRecord.failed(group.name, gamma, delta, model, group.qdot0, group.method,
+                                "no optimal trajectory: " + "; ".join(why))
+    return _fit(group, model, results)
 
 
-def _gains_by_gamma(fits: list[dict], group: str, cfg: ExperimentConfig) -> dict[float, list]:
-    """Fitted gains per γ of one group, for the first model point and the first δ."""
-    base = _study_point(cfg)
-    delta = cfg.sweep.delta[0]
-    return {f["gamma"]: [f["K1"], f["D1"], f["K2"], f["D2"]] for f in fits
-            if f["group"] == group and f["status"] == "ok" and f["delta"] == delta
-            and f["model"] == base}
+def _fit(group: FitGroup, model: ModelPoint, results: list) -> FitRecord:
+    """The fit of (14) to the optimal trajectories of one group at one γ."""
+    from fitting import fit_regulator, fit_trajectory
+
+    p = results[0].problem
+    try:
+        fit = (fit_regulator if group.method == "time" else fit_trajectory)(results)
+    except ValueError as exc:
+        return FitRecord.failed(group.name, p.gamma, p.delta, model, group.qdot0,
+                                group.method, str(exc))
+    return FitRecord.from_fit(group.name, model, fit)
 
 
-def certify_config(cfg: ExperimentConfig, gains: dict[float, list]) -> dict:
-    """Certificates of the fitted gains and of the paper's gains, with the expectations."""
+def _gains_by_gamma(fits: Iterable[FitRecord], group: str, study: StudySelection
+                    ) -> dict[float, Gains]:
+    """Fitted gains per γ of one group, at the model point and δ of the studies."""
+    return {f.gamma: f.gains for f in fits
+            if f.group == group and f.ok and study.selects(f) and f.gains is not None}
+
+
+def certify_config(cfg: ExperimentConfig, gains: Mapping[float, Gains]
+                   ) -> tuple[CertificatesRecord, dict[str, SweepReport]]:
+    """Certificates of the fitted gains and of the paper's gains, with the expectations.
+
+    Parameters
+    ----------
+    cfg : ExperimentConfig
+        A config with a ``certificates`` section.
+    gains : mapping of float to Gains
+        The fitted gains per γ (of the model point of :class:`StudySelection`).
+
+    Returns
+    -------
+    record : CertificatesRecord
+        What ``certificates.json`` holds.
+    reports : dict
+        ``"fitted"`` and ``"paper"`` (when certified): the :class:`stability.SweepReport`.
+
+    Raises
+    ------
+    ValueError
+        If the config has no ``certificates`` section.
+    """
     from stability import certify_gain_sets
 
     c = cfg.certificates
     if c is None:
-        return {}
+        raise ValueError("certify_config: the config has no 'certificates' section")
     if not gains:
-        return {"fit_group": c.fit, "fitted": None, "paper": None, "reports": {},
-                "passed": False, "message": f"no successful fit in group {c.fit!r}: nothing "
-                "to certify (see fits.json)"}
-    model = PendulumModel().with_params(**_study_point(cfg))
-    fitted = certify_gain_sets(
-        gains, rate_bound=c.rate_bound, model=model,
-        expectations=[e.model_dump(exclude_none=True) for e in c.expectations])
-    out = {"fit_group": c.fit, "fitted": fitted.summary(), "paper": None,
-           "reports": {"fitted": fitted}}
-    passed = fitted.passed
+        return CertificatesRecord(
+            fit_group=c.fit, fitted=None, paper=None, passed=False,
+            message=f"no successful fit in group {c.fit!r}: nothing to certify (see fits.json)"
+        ), {}
+    model = StudySelection.of(cfg).plant()
+    reports = {"fitted": certify_gain_sets(
+        {g: v.as_list() for g, v in gains.items()}, rate_bound=c.rate_bound, model=model,
+        expectations=[e.model_dump(exclude_none=True) for e in c.expectations])}
     if c.paper_gains:
-        paper = certify_gain_sets(
+        reports["paper"] = certify_gain_sets(
             {float(k.split()[-1]): v for k, v in c.paper_gains.items()},
             rate_bound=c.rate_bound, model=model,
             expectations=[e.model_dump(exclude_none=True) for e in c.paper_expectations])
-        out["paper"] = paper.summary()
-        out["reports"]["paper"] = paper
-        passed = passed and paper.passed
-    out["passed"] = bool(passed)
-    return out
+    sets = {k: CertificateSet.from_sweep(r) for k, r in reports.items()}
+    record = CertificatesRecord(fit_group=c.fit, fitted=sets["fitted"], paper=sets.get("paper"),
+                                passed=all(r.passed for r in reports.values()))
+    return record, reports
 
 
-def fitted_gains(cfg: ExperimentConfig, group: str) -> tuple[dict[float, list], list[dict]]:
-    """Solve the cases of one fit group in this process and fit (14): ``{gamma: gains}``.
+def fitted_gains(cfg: ExperimentConfig, group: str) -> list[FitRecord]:
+    """Solve the cases of one fit group in this process and fit (14), one record per γ.
 
     Used by ``ankle certify CONFIG``, which certifies every gain set of a config without a run
-    directory (the base model and the first δ of the sweep, as in the run's certificates).
+    directory, at the model point and δ of :class:`StudySelection` (as the run's certificates).
     """
     from experiments.sweep import solver_for
-    from fitting import fit_regulator, fit_trajectory
 
     g = next(f for f in cfg.fits if f.name == group)
-    solver = solver_for(_study_point(cfg), cfg.ocp.model_dump())
-    gammas = sorted(set(cfg.sweep.gamma))
-    delta = cfg.sweep.delta[0]
-    per_v = {v: solver.sweep(gammas, [v], delta) for v in g.qdot0}
-    gains, records = {}, []
+    study = StudySelection.of(cfg)
+    solver = solver_for(study.overrides, cfg.ocp.model_dump())
+    gammas = list(study.gammas)
+    per_v = {v: solver.sweep(gammas, [v], study.delta) for v in g.qdot0}
+    records = []
     for i, gamma in enumerate(gammas):
         results = [per_v[v][i] for v in g.qdot0]
         bad = [r for r in results if not r.ok]
         if bad:
-            records.append({"gamma": gamma, "status": "failed", "message": "; ".join(
-                f"qdot0={r.problem.qdot0:g}: {r.status.value}: {r.message}" for r in bad)})
+            records.append(FitRecord.failed(
+                g.name, gamma, study.delta, study.model, g.qdot0, g.method, "; ".join(
+                    f"qdot0={r.problem.qdot0:g}: {r.status.value}: {r.message}" for r in bad)))
             continue
-        try:
-            fit = (fit_regulator if g.method == "time" else fit_trajectory)(results)
-        except ValueError as exc:
-            records.append({"gamma": gamma, "status": "failed", "message": str(exc)})
-            continue
-        gains[gamma] = [fit.K1, fit.D1, fit.K2, fit.D2]
-        records.append({"gamma": gamma, "status": "ok", **fit.summary()})
-    return gains, records
+        records.append(_fit(g, study.model, results))
+    return records
 
 
-def _closed_loop(store: RunStore, fits: list[dict]) -> tuple[dict, list[dict]]:
+def _closed_loop(store: RunStore, fits: list[FitRecord]
+                 ) -> tuple[dict[str, np.ndarray], list[ClosedLoopRecord]]:
     """Figs. 10 and 11: the plant under the fitted regulator, one simulation per γ."""
     from fitting import SwitchedGains, simulate
 
@@ -217,44 +221,43 @@ def _closed_loop(store: RunStore, fits: list[dict]) -> tuple[dict, list[dict]]:
     cl = cfg.closed_loop
     if cl is None:
         return {}, []
-    point = _study_point(cfg)
-    model = PendulumModel().with_params(**point)
-    gains = _gains_by_gamma(fits, cl.fit, cfg)
+    study = StudySelection.of(cfg)
+    model = study.plant()
+    done = store.completed()
     arrays: dict[str, np.ndarray] = {}
-    rows = []
-    delta = cfg.sweep.delta[0]
-    for gamma, g in sorted(gains.items()):
-        sg = SwitchedGains(*g)
+    records = []
+    for gamma, g in sorted(_gains_by_gamma(fits, cl.fit, study).items()):
         ref = None
-        cid = case_id(gamma, cl.qdot0, delta, point)
+        cid = study.case_id(gamma, cl.qdot0)
         # the optimum is a reference (a lower bound of the cost) only for the same plant
-        if cid in store.completed() and cl.nonlinear == cfg.ocp.nonlinear:
+        if cid in done and cl.nonlinear == cfg.ocp.nonlinear:
             ref = stored_result(store, cid)
             ref = ref if ref.ok else None
-        sim = simulate(model, sg, qdot0=cl.qdot0, nonlinear=cl.nonlinear, horizon=cl.horizon,
-                       saturate=cfg.ocp.box, gamma=gamma, delta=delta, reference=ref)
-        key = f"g{gamma:g}"
-        arrays[f"{key}_t"] = sim.t
-        arrays[f"{key}_x"] = sim.x
-        arrays[f"{key}_u"] = sim.u
-        m = sim.summary()
-        m.update(gamma=gamma, gains=g, qdot0=cl.qdot0)
-        rows.append(m)
-    return arrays, rows
+        # saturated like the optimum it is compared with (eq. 11 when ocp.box)
+        sim = simulate(model, SwitchedGains(*g.as_list()), qdot0=cl.qdot0,
+                       nonlinear=cl.nonlinear, horizon=cl.horizon, saturate=cfg.ocp.box,
+                       gamma=gamma, delta=study.delta, reference=ref)
+        rec = ClosedLoopRecord.from_simulation(sim, gamma=gamma, saturated=cfg.ocp.box,
+                                               nonlinear=cl.nonlinear)
+        arrays[f"{rec.key}_t"] = sim.t
+        arrays[f"{rec.key}_x"] = sim.x
+        arrays[f"{rec.key}_u"] = sim.u
+        records.append(rec)
+    return arrays, records
 
 
-def _recovery(cfg: ExperimentConfig, fits: list[dict]) -> dict | None:
+def _recovery(cfg: ExperimentConfig, fits: list[FitRecord]) -> dict | None:
     from fitting import SwitchedGains, recoverable_impact_table
 
     cl = cfg.closed_loop
     if cl is None or not cl.recovery:
         return None
-    gains = _gains_by_gamma(fits, cl.fit, cfg)
-    model = PendulumModel().with_params(**_study_point(cfg))
-    controllers = {"LQR": SwitchedGains.from_lqr(model, cfg.sweep.delta[0])}
-    for gamma, g in sorted(gains.items()):
+    study = StudySelection.of(cfg)
+    model = study.plant()
+    controllers = {"LQR": SwitchedGains.from_lqr(model, study.delta)}
+    for gamma, g in sorted(_gains_by_gamma(fits, cl.fit, study).items()):
         if gamma > 0:
-            controllers[f"(14), gamma={gamma:g}"] = SwitchedGains(*g)
+            controllers[f"(14), gamma={gamma:g}"] = SwitchedGains(*g.as_list())
     table = recoverable_impact_table(model, controllers, tol=cl.recovery_tol,
                                      nonlinear=cl.nonlinear)
     return table.as_dict()
@@ -280,43 +283,51 @@ def _lqr_figure(cfg: ExperimentConfig) -> dict[str, np.ndarray]:
     return out
 
 
-def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> dict:
-    """Fits, certificates, closed loop, recovery and Fig. 3 data, written into the store."""
-    cfg = store.config
-    rows = store.rows()
-    t0 = time.perf_counter()
-    fits = fit_groups(store)
-    store.write_json("fits.json", fits)
-    log(f"fits: {sum(f['status'] == 'ok' for f in fits)}/{len(fits)} ok "
-        f"({time.perf_counter() - t0:.1f} s)")
-    # the gains of the (first) fit group each case belongs to, in results.csv
-    by_case = {}
+def _annotate_rows(store: RunStore, fits: list[FitRecord]) -> None:
+    """``results.csv``, each case with the gains of the (first) fit group it belongs to."""
+    by_case: dict[str, FitRecord] = {}
     for f in fits:
-        if f["status"] != "ok":
-            continue
-        for v in f["qdot0"]:
-            cid = case_id(f["gamma"], v, f["delta"], f["model"])
-            by_case.setdefault(cid, f)
+        if f.ok:
+            for v in f.qdot0:
+                by_case.setdefault(case_id(f.gamma, v, f.delta, dict(f.model)), f)
+    rows = store.rows()
     for r in rows:
         f = by_case.get(r["case_id"])
-        if f is not None:
-            r.update(fit_group=f["group"], K1=f["K1"], D1=f["D1"], K2=f["K2"], D2=f["D2"])
-    extra = [f"model.{k}" for k in cfg.sweep.model]
-    store.write_table(rows, extra)
+        if f is not None and f.gains is not None:
+            r.update(fit_group=f.group, **dict(zip(("K1", "D1", "K2", "D2"), f.gains.as_list(),
+                                                   strict=True)))
+    store.write_table(rows, [f"model.{k}" for k in store.config.sweep.model])
 
+
+def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> dict:
+    """Fits, certificates, closed loop, recovery and Fig. 3 data, written into the store.
+
+    Returns
+    -------
+    dict
+        ``expectations_passed``: whether the certificate expectations hold (``None`` if the
+        config requests no certificates or states no expectations).
+    """
+    cfg = store.config
+    t0 = time.perf_counter()
+    fits = fit_groups(store)
+    write_fits(store, fits)
+    log(f"fits: {sum(f.ok for f in fits)}/{len(fits)} ok ({time.perf_counter() - t0:.1f} s)")
+    _annotate_rows(store, fits)
     result: dict[str, Any] = {"expectations_passed": None}
     if cfg.certificates is not None:
         t0 = time.perf_counter()
-        certs = certify_config(cfg, _gains_by_gamma(fits, cfg.certificates.fit, cfg))
-        certs.pop("reports")
-        store.write_json("certificates.json", certs)
-        result["expectations_passed"] = certs.get("passed")
-        log(f"certificates: expectations {'passed' if certs.get('passed') else 'FAILED'} "
-            f"({time.perf_counter() - t0:.1f} s)")
+        study = StudySelection.of(cfg)
+        certs, _ = certify_config(cfg, _gains_by_gamma(fits, cfg.certificates.fit, study))
+        write_certificates(store, certs)
+        result["expectations_passed"] = passed = certs.expectations_passed
+        verdict = ("no expectations to check" if passed is None else
+                   f"expectations {'passed' if passed else 'FAILED'}")
+        log(f"certificates: {verdict} ({time.perf_counter() - t0:.1f} s)")
     if cfg.closed_loop is not None:
         t0 = time.perf_counter()
         arrays, sims = _closed_loop(store, fits)
-        store.write_arrays("closed_loop.npz", arrays, meta=sims)
+        write_closed_loop(store, arrays, sims)
         rec = _recovery(cfg, fits)
         if rec is not None:
             store.write_json("recovery.json", rec)

@@ -14,11 +14,24 @@ import math
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from experiments.figures import FIGURE_FUNCTIONS, make_figures, table2_group
+from experiments.config import ExperimentConfig, FitGroup
+from experiments.figures import FigureOutcome, make_figures
+from experiments.records import (
+    CertificateSet,
+    FitRecord,
+    GainSetRecord,
+    StudySelection,
+    read_certificates,
+    read_closed_loop,
+    read_fits,
+)
 from experiments.store import RunStore
-from experiments.sweep import case_id, plan
+from experiments.sweep import plan
+
+if TYPE_CHECKING:
+    from ocp.model import PendulumModel
 
 __all__ = ["TABLE_II_TOLERANCE", "build_report", "fmt"]
 
@@ -50,8 +63,7 @@ _D2_NOTE = (
     "T = 4 s instead (what a finite-horizon bvp5c run of (10) does) gives D2 = 5.70 (−2.8 %) "
     "with the other gains still within tolerance, so the paper's value is consistent with a "
     "short finite-horizon BVP: D2 is the weakest-determined gain (phase 2 is dominated by K2·q) "
-    "and the slow return at γ = 700 is what a 4 s horizon cuts short (see the comment at "
-    "`_D2_700` in tests/test_fitting.py)."
+    "and the slow return at γ = 700 is what a 4 s horizon cuts short."
 )
 
 
@@ -157,15 +169,33 @@ def _gkey(g: Any) -> str:
 # ---------------------------------------------------------------------------------------------
 # Sections
 # ---------------------------------------------------------------------------------------------
-def _header(store: RunStore) -> list[str]:
+def _requested(cfg: ExperimentConfig, study: StudySelection) -> str:
+    """What the config asks the report for: ``"Figs. 3–11 and Table II"``, ``"Fig. 4"``…"""
+    numbers = sorted(int(n[3:]) for n in cfg.figures)
+    parts = []
+    if numbers:
+        run = numbers == list(range(numbers[0], numbers[-1] + 1)) and len(numbers) > 2
+        text = f"{numbers[0]}–{numbers[-1]}" if run else ", ".join(map(str, numbers))
+        parts.append(("Figs. " if len(numbers) > 1 else "Fig. ") + text)
+    if study.fit_group is not None:
+        parts.append("Table II")
+    return " and ".join(parts) if parts else "no figure and no Table II requested"
+
+
+def _header(store: RunStore, study: StudySelection) -> list[str]:
     cfg = store.config
     out = [f"# Reproduction report: {cfg.name}", ""]
     out += ["Mosadeghzad et al., *Power Efficient Balancing Control for Humanoids based on "
-            "Approximate Optimal Ankle Compliance Regulation* — Figs. 3–11 and Table II.", ""]
+            "Approximate Optimal Ankle Compliance Regulation* — "
+            f"{_requested(cfg, study)}.", ""]
     if cfg.description.strip():
         out += [f"> {' '.join(cfg.description.split())}", ""]
     out += [f"Run directory: `{store.root}`. Generated from the stored results only "
             "(`ankle report` solves nothing).", ""]
+    if study.model:
+        out += [f"Model parameters are swept: Table II, the cost table, the certificates, the "
+                f"closed loop and the figures are at the first model point, {study.describe()}.",
+                ""]
     return out
 
 
@@ -199,11 +229,49 @@ def _provenance(store: RunStore) -> list[str]:
             f", {'nonlinear' if o.nonlinear else 'linearised'} plant. Sweep: γ = "
             + ", ".join(f"{g:g}" for g in sorted(set(cfg.sweep.gamma))) + "; q̇0 = "
             + _signed(cfg.sweep.qdot0) + " rad/s; δ = "
-            + ", ".join(f"{d:g}" for d in cfg.sweep.delta) + ".", ""]
+            + ", ".join(f"{d:g}" for d in cfg.sweep.delta)
+            + "".join(f"; {k} = " + ", ".join(f"{v:g}" for v in vals)
+                      for k, vals in cfg.sweep.model.items()) + ".", ""]
     return out
 
 
-def _cases(store: RunStore, rows: list[dict], fits: list[dict] | None) -> list[str]:
+def _first_line(message: Any) -> str:
+    text = str(message or "").strip()
+    return text.splitlines()[0] if text else _DASH
+
+
+def _failed_cases(failed: list[dict]) -> list[str]:
+    out = ["### What failed and why", ""]
+    out += [_table(("case", "γ", "q̇0 [rad/s]", "δ", "status", "message"),
+                   [(f"`{r['case_id']}`", fmt(r.get("gamma"), "g"), fmt(r.get("qdot0"), "+g"),
+                     fmt(r.get("delta"), "g"), r.get("status"),
+                     _short(_first_line(r.get("message")), 240)) for r in failed],
+                   ("l", "r", "r", "r", "l", "l")), ""]
+    for r in failed:
+        message = str(r.get("message") or "").strip()
+        if "\n" in message or len(message) > 240:
+            out += [f"<details><summary>full message of <code>{r['case_id']}</code></summary>",
+                    "", "```text", message, "```", "", "</details>", ""]
+    return out
+
+
+def _model_cell(f: FitRecord) -> str:
+    return ", ".join(f"{k} = {v:g}" for k, v in f.model) or "Table I"
+
+
+def _failed_fits(store: RunStore, fits: list[FitRecord]) -> list[str]:
+    bad = [f for f in fits if not f.ok]
+    if not bad:
+        return []
+    swept = bool(store.config.sweep.model)
+    heads = ("group", "γ", "δ", *(("model",) if swept else ()), "message")
+    rows = [(f.group, fmt(f.gamma, "g"), fmt(f.delta, "g"),
+             *((_model_cell(f),) if swept else ()), _short(f.message, 240)) for f in bad]
+    return ["### Fits that failed", "",
+            _table(heads, rows, ("l", "r", "r", *(("l",) if swept else ()), "l")), ""]
+
+
+def _cases(store: RunStore, rows: list[dict], fits: list[FitRecord] | None) -> list[str]:
     expected = [cid for ch in plan(store.config) for cid in ch.case_ids]
     have = {r["case_id"] for r in rows}
     missing = [c for c in expected if c not in have]
@@ -218,123 +286,128 @@ def _cases(store: RunStore, rows: list[dict], fits: list[dict] | None) -> list[s
         out += [f"{len(extra)} committed case(s) are not in the config's plan: "
                 + ", ".join(f"`{c}`" for c in extra), ""]
     if failed:
-        out += ["### What failed and why", ""]
-        out += [_table(("case", "γ", "q̇0 [rad/s]", "δ", "status", "message"),
-                       [(f"`{r['case_id']}`", fmt(r.get("gamma"), "g"),
-                         fmt(r.get("qdot0"), "+g"), fmt(r.get("delta"), "g"), r.get("status"),
-                         _short((r.get("message") or "").strip().splitlines()[0]
-                               if (r.get("message") or "").strip() else _DASH, 240))
-                        for r in failed],
-                       ("l", "r", "r", "r", "l", "l")), ""]
-        long = [r for r in failed if "\n" in (r.get("message") or "").strip()
-                or len(r.get("message") or "") > 240]
-        for r in long:
-            out += [f"<details><summary>full message of <code>{r['case_id']}</code></summary>",
-                    "", "```text", (r.get("message") or "").rstrip(), "```", "", "</details>",
-                    ""]
-    else:
+        out += _failed_cases(failed)
+    elif rows:
         out += ["Every committed case is optimal (all quality gates passed).", ""]
+    else:
+        out += ["No case is committed yet.", ""]
     if missing:
         shown = ", ".join(f"`{c}`" for c in missing[:30])
         more = f" and {len(missing) - 30} more" if len(missing) > 30 else ""
         out += [f"Not computed (interrupted run? `ankle run --resume` computes them): "
                 f"{shown}{more}.", ""]
-    if fits:
-        bad = [f for f in fits if f.get("status") != "ok"]
-        if bad:
-            out += ["### Fits that failed", ""]
-            out += [_table(("group", "γ", "δ", "message"),
-                           [(f["group"], fmt(f.get("gamma"), "g"), fmt(f.get("delta"), "g"),
-                             _short(f.get("message"), 240)) for f in bad],
-                           ("l", "r", "r", "l")), ""]
+    return out + _failed_fits(store, fits or [])
+
+
+def _fit_group(store: RunStore, name: str | None) -> FitGroup | None:
+    return next((g for g in store.config.fits if g.name == name), None)
+
+
+def _table_ii_row(gamma: float, f: FitRecord | None
+                  ) -> tuple[list[str], list[tuple[float, str, float]]]:
+    """One row of Table II and the (γ, gain, deviation) of every entry compared."""
+    from fitting import PAPER_TABLE_II
+
+    paper = PAPER_TABLE_II.get(int(gamma)) if float(gamma).is_integer() else None
+    row = [f"{gamma:g}"]
+    compared = []
+    for k in _GAINS:
+        ours = getattr(f.gains, k) if f is not None and f.ok and f.gains else None
+        row.append(fmt(ours, ".4f") if ours is not None else
+                   ("failed" if f is not None else "not fitted"))
+        if paper is None:
+            row += ["withheld", _DASH]
+            continue
+        p = getattr(paper, k)
+        row.append(fmt(p, ".4f"))
+        if ours is None:
+            row.append(_DASH)
+            continue
+        dev = ours / p - 1.0
+        compared.append((gamma, k, dev))
+        row.append(f"{_pct(dev)} {_yes(abs(dev) <= TABLE_II_TOLERANCE[k])}")
+    return row, compared
+
+
+def _table_ii_verdict(study: StudySelection, compared: list[tuple[float, str, float]]
+                      ) -> list[str]:
+    from fitting import PAPER_TABLE_II
+
+    outside = [(g, k, d) for g, k, d in compared if abs(d) > TABLE_II_TOLERANCE[k]]
+    n_pub = 4 * sum(1 for g in study.gammas if float(g).is_integer() and int(g) in PAPER_TABLE_II)
+    verdict = f"**{len(compared) - len(outside)}/{n_pub} published entries within tolerance**"
+    if len(compared) < n_pub:
+        verdict += f" ({n_pub - len(compared)} could not be compared: fit missing or failed)"
+    if outside:
+        verdict += "; outside: " + ", ".join(f"γ = {g:g} {k} ({_pct(d)})" for g, k, d in outside)
+    out = [verdict + ".", ""]
+    d2 = [d for g, k, d in outside if k == "D2" and g == 700.0 and d > 0]
+    if d2:
+        out += [_D2_NOTE.format(dev=_pct(d2[0], "+.1f"), paper=PAPER_TABLE_II[700].D2), ""]
     return out
 
 
-def _fits_of(store: RunStore, fits: list[dict] | None, group: str | None) -> dict[float, dict]:
-    if not fits or group is None:
-        return {}
-    base = dict(sorted(store.config.model.items()))
-    delta = store.config.sweep.delta[0]
-    return {f["gamma"]: f for f in fits if f["group"] == group and f.get("delta") == delta
-            and (f.get("model") or {}) == base}
-
-
-def _table_ii(store: RunStore, fits: list[dict] | None) -> list[str]:
-    from fitting import PAPER_TABLE_II
-
-    group = table2_group(store)
+def _table_ii(store: RunStore, fits: list[FitRecord] | None, study: StudySelection
+              ) -> list[str]:
     out = ["## Table II — the regulator (14) fitted to u* at q̇0 = ±0.9", ""]
     if fits is None:
         return [*out, "*fits.json is missing: the analysis did not run.*", ""]
+    group = _fit_group(store, study.fit_group)
     if group is None:
         return [*out, "*The config has no fit group for Table II.*", ""]
-    vs = next((g.qdot0 for g in store.config.fits if g.name == group), [])
-    by = _fits_of(store, fits, group)
-    tol = TABLE_II_TOLERANCE
-    out += [f"Our fit: group `{group}` (q̇0 = " + _signed(vs)
-            + f" rad/s), δ = {store.config.sweep.delta[0]:g}. Deviation = ours / paper − 1; "
-            "tolerances: " + ", ".join(f"{k} {100 * t:g} %" for k, t in tol.items())
+    by = {f.gamma: f for f in fits if f.group == group.name and study.selects(f)}
+    where = ", ".join(f"{k} = {v:g}" for k, v in study.model)
+    out += [f"Our fit: group `{group.name}` (q̇0 = " + _signed(group.qdot0)
+            + f" rad/s), {where + ', ' if where else ''}δ = {study.delta:g}. Deviation = ours / "
+            "paper − 1; tolerances: "
+            + ", ".join(f"{k} {100 * t:g} %" for k, t in TABLE_II_TOLERANCE.items())
             + " (✓ within, ✗ outside). Rows the paper withholds (200, 300, 500, 600) are a "
             "held-out check: our values are shown, to be compared when the paper's become "
             "available.", ""]
-    if sorted(abs(v) for v in vs) != [0.9, 0.9]:
-        out += [f"*The paper's Table II is a fit on ±0.9; group `{group}` uses other impacts, "
-                "so the deviations compare different fits.*", ""]
+    if sorted(abs(v) for v in group.qdot0) != [0.9, 0.9]:
+        out += [f"*The paper's Table II is a fit on ±0.9; group `{group.name}` uses other "
+                "impacts, so the deviations compare different fits.*", ""]
     headers = ["γ"]
     for k in _GAINS:
         headers += [k, f"{k} paper", f"Δ{k}"]
-    rows, checked, outside = [], 0, []
-    for g in sorted(set(store.config.sweep.gamma)):
-        f = by.get(g)
-        paper = PAPER_TABLE_II.get(int(g)) if float(g).is_integer() else None
-        row: list[Any] = [f"{g:g}"]
-        for k in _GAINS:
-            ours = f.get(k) if f is not None and f.get("status") == "ok" else None
-            row.append(fmt(ours, ".4f") if ours is not None else
-                       ("failed" if f is not None else "not fitted"))
-            if paper is None:
-                row += ["withheld", _DASH]
-                continue
-            p = getattr(paper, k)
-            row.append(fmt(p, ".4f"))
-            if ours is None:
-                row.append(_DASH)
-                continue
-            dev = ours / p - 1.0
-            ok = abs(dev) <= tol[k]
-            checked += 1
-            if not ok:
-                outside.append((g, k, dev))
-            row.append(f"{_pct(dev)} {_yes(ok)}")
+    rows, compared = [], []
+    for g in study.gammas:
+        row, c = _table_ii_row(g, by.get(g))
         rows.append(row)
-    out += [_table(headers, rows), ""]
-    n_pub = sum(1 for g in store.config.sweep.gamma
-                if float(g).is_integer() and int(g) in PAPER_TABLE_II) * 4
-    within = checked - len(outside)
-    verdict = f"**{within}/{n_pub} published entries within tolerance**"
-    if checked < n_pub:
-        verdict += f" ({n_pub - checked} could not be compared: fit missing or failed)"
-    if outside:
-        verdict += "; outside: " + ", ".join(f"γ = {g:g} {k} ({_pct(d)})" for g, k, d in outside)
-    out += [verdict + ".", ""]
-    d2 = [(g, d) for g, k, d in outside if k == "D2" and g == 700.0 and d > 0]
-    if d2:
-        out += [_D2_NOTE.format(dev=_pct(d2[0][1], "+.1f"), paper=PAPER_TABLE_II[700].D2), ""]
-    return out
+        compared += c
+    return [*out, _table(headers, rows), "", *_table_ii_verdict(study, compared)]
 
 
-def _costs(store: RunStore, rows: list[dict], arrays_of: Callable[[str], dict]) -> list[str]:
-    group = table2_group(store)
-    vs = next((g.qdot0 for g in store.config.fits if g.name == group), None) if group else None
-    vs = list(vs) if vs else [v for v in store.config.sweep.qdot0 if abs(v) == 0.9]
+def _cost_row(gamma: float, v: float, r: dict | None, arrays: dict, model: PendulumModel,
+              p0: float | None) -> list[str]:
+    if r is None:
+        return [f"{gamma:g}", fmt(v, "+g"), "not computed"] + [_DASH] * 8
+    ok = r.get("status") == "optimal"
+
+    def num(key: str, spec: str) -> str:
+        return fmt(r.get(key) if ok else None, spec)
+
+    xr = _DASH
+    if "u_dense" in arrays:
+        lo, hi = (float(f(arrays["u_dense"])) / model.mg for f in (min, max))
+        xr = f"[{fmt(lo, '.3f')}, {fmt(hi, '.3f')}] {_yes(-model.d2 <= lo and hi <= model.d1)}"
+    pp = r.get("peak_power") if ok else None
+    return [f"{gamma:g}", fmt(v, "+g"), r.get("status"), num("cost", ".4e"),
+            num("cost_cop", ".3e"), num("cost_power", ".3e"), num("peak_torque", ".3f"), xr,
+            fmt(pp, ".3f"), _pct(pp / p0 - 1.0, "+.1f") if (pp and p0) else _DASH,
+            num("t_switch", ".4f")]
+
+
+def _costs(store: RunStore, rows: list[dict], arrays_of: Callable[[str], dict],
+           study: StudySelection) -> list[str]:
+    group = _fit_group(store, study.fit_group)
+    vs = list(group.qdot0) if group else [v for v in store.config.sweep.qdot0 if abs(v) == 0.9]
     if not vs:
         vs = list(store.config.sweep.qdot0[:2])
-    model = store.config.base_model()
-    base = dict(sorted(store.config.model.items()))
-    delta = store.config.sweep.delta[0]
+    model = study.plant()
     by = {r["case_id"]: r for r in rows}
     out = ["## Optimal J2 (eq. 8): cost, peak torque and peak power", ""]
-    out += [f"q̇0 = {_signed(vs)} rad/s, δ = {delta:g}. J2 = ∫x_cop² + "
+    out += [f"q̇0 = {_signed(vs)} rad/s, δ = {study.delta:g}. J2 = ∫x_cop² + "
             "δ x_com² + γ (q̇τ)²/(mg)² dt, split into its terms [m²·s]; x_cop range from the "
             f"stored trajectory, foot [−d2, d1] = [{fmt(-model.d2, 'g')}, {model.d1:g}] m; "
             "peak power change relative to γ = 0 at the same impact (the paper: about −50 %).",
@@ -342,118 +415,91 @@ def _costs(store: RunStore, rows: list[dict], arrays_of: Callable[[str], dict]) 
     table = []
     for v in vs:
         p0 = None
-        for g in sorted(set(store.config.sweep.gamma)):
-            cid = case_id(g, v, delta, base)
+        for g in study.gammas:
+            cid = study.case_id(g, v)
             r = by.get(cid)
-            if r is None:
-                table.append([f"{g:g}", fmt(v, "+g"), "not computed"] + [_DASH] * 8)
-                continue
-            ok = r.get("status") == "optimal"
-            pp = r.get("peak_power") if ok else None
-            if g == min(store.config.sweep.gamma) and pp:
-                p0 = pp
-            a = arrays_of(cid) if ok else {}
-            if "u_dense" in a:
-                lo, hi = float(a["u_dense"].min()) / model.mg, float(a["u_dense"].max()) / model.mg
-                inside = -model.d2 <= lo and hi <= model.d1
-                xr = f"[{fmt(lo, '.3f')}, {fmt(hi, '.3f')}] {_yes(inside)}"
-            else:
-                xr = _DASH
-            table.append([
-                f"{g:g}", fmt(v, "+g"), r.get("status"),
-                fmt(r.get("cost") if ok else None, ".4e"),
-                fmt(r.get("cost_cop") if ok else None, ".3e"),
-                fmt(r.get("cost_power") if ok else None, ".3e"),
-                fmt(r.get("peak_torque") if ok else None, ".3f"),
-                xr,
-                fmt(pp, ".3f"),
-                _pct(pp / p0 - 1.0, "+.1f") if (pp and p0) else _DASH,
-                fmt(r.get("t_switch") if ok else None, ".4f"),
-            ])
+            ok = r is not None and r.get("status") == "optimal"
+            if g == study.gammas[0] and ok and r.get("peak_power"):
+                p0 = r["peak_power"]
+            table.append(_cost_row(g, v, r, arrays_of(cid) if ok else {}, model, p0))
     out += [_table(("γ", "q̇0", "status", "J2", "∫x_cop²", "power term", "peak torque [N·m]",
                     "x_cop range [m] in foot", "peak power [W]", "vs γ=0", "t_switch [s]"),
                    table, ("r", "r", "l", "r", "r", "r", "r", "r", "r", "r", "r")), ""]
     return out
 
 
-def _cert_rows(sets: dict[str, dict]) -> list[list[str]]:
+def _cert_rows(sets: Sequence[GainSetRecord]) -> list[list[str]]:
     rows = []
-    for g in sorted(sets, key=lambda k: _number(k) if _number(k) is not None else math.inf):
-        s = sets[g]
-        q = s.get("quadratic") or {}
-        p = s.get("parameter_dependent") or {}
-        w = s.get("piecewise_quadratic") or {}
-        sd = s.get("state_dependent_exact") or {}
-        a = s.get("arbitrary_switching_exact") or {}
+    for s in sets:
+        q, p, sd, a = (s.quadratic, s.parameter_dependent, s.state_dependent_exact,
+                       s.arbitrary_switching_exact)
         rows.append([
-            _gkey(g),
-            f"{_yes(q.get('certified'))} (tmin {fmt(q.get('tmin'), '.4g')})",
-            _yes(s.get("cqlf_exact"), "✓ exists", "✗ does not exist"),
-            f"{_yes(p.get('certified'))}; covers switching "
-            f"{_yes(p.get('covers_switching'), 'yes', 'no')} (ν = {fmt(p.get('rate_bound'), 'g')})",
-            _yes(w.get("certified")),
-            f"{sd.get('verdict', _DASH)} (growth {fmt(sd.get('growth'), '.3g')})",
-            f"{a.get('verdict', _DASH)} (growth {fmt(a.get('growth'), '.4g')})",
+            _gkey(s.label),
+            f"{_yes(q.certified)} (tmin {fmt(q.tmin, '.4g')})",
+            _yes(s.cqlf_exact, "✓ exists", "✗ does not exist"),
+            f"{_yes(p.certified)}; covers switching "
+            f"{_yes(p.covers_switching, 'yes', 'no')} (ν = {fmt(p.rate_bound, 'g')})",
+            _yes(s.piecewise_quadratic.certified),
+            f"{sd.verdict or _DASH} (growth {fmt(sd.growth, '.3g')})",
+            f"{a.verdict or _DASH} (growth {fmt(a.growth, '.4g')})",
         ])
     return rows
 
 
+def _cert_notes(part: CertificateSet) -> list[str]:
+    """The expectations, the findings and the undecided checks of one family of gain sets."""
+    out = []
+    if part.expectations:
+        out += ["Expectations:", ""]
+        for e in part.expectations:
+            out.append(f"- {_yes(e.passed)} {e.message or e.expectation}")
+            out += [f"    - {_short(f)}" for f in e.failures]
+        out.append("")
+    findings: dict[str, list[str]] = {}
+    for s in part.gain_sets:
+        for f in s.findings:
+            findings.setdefault(f, []).append(_gkey(s.label))
+    if findings:
+        out += ["Findings the certificates record:", ""]
+        out += [f"- {_short(f)} — γ = {', '.join(gs)}" for f, gs in findings.items()]
+        out.append("")
+    odd = [f"- γ = {_gkey(s.label)}, {name}: {c.status} — {_short(c.reason, 300)}"
+           for s in part.gain_sets for name, c in s.checks().items() if not c.decided]
+    if odd:
+        out += ["Checks that were not decided either way:", "", *odd, ""]
+    return out
+
+
 def _certificates(store: RunStore) -> list[str]:
     out = ["## Stability of the switched loop (15)", ""]
-    certs = store.read_json("certificates.json")
-    if store.config.certificates is None:
-        return [*out, "*The config requests no certificates.*", ""]
-    if not certs:
-        return [*out, "*certificates.json is missing: the analysis did not run.*", ""]
     c = store.config.certificates
-    out += [f"Gain sets: fit group `{certs.get('fit_group', c.fit)}` and the paper's Table II "
-            f"rows; rate bound ν = {c.rate_bound:g} 1/s for the parameter-dependent LMI. "
+    if c is None:
+        return [*out, "*The config requests no certificates.*", ""]
+    certs = read_certificates(store)
+    if certs is None:
+        return [*out, "*certificates.json is missing: the analysis did not run.*", ""]
+    out += [f"Gain sets: fit group `{certs.fit_group}`"
+            + (" and the paper's Table II rows" if certs.paper else "")
+            + f"; rate bound ν = {c.rate_bound:g} 1/s for the parameter-dependent LMI. "
             "Columns: quadratic stability (common P, LMI; `quadstab`), the exact CQLF test "
             "(Shorten–Narendra), the parameter-dependent (polyquadratic, `pdlstab`) LMI and "
             "whether it covers arbitrary switching, the piecewise-quadratic certificate of the "
             "state-dependent law (14), and the exact planar verdicts for the state-dependent "
             "law and for arbitrary switching (worst-case growth per rotation; < 1 is stable).",
             ""]
-    passed = certs.get("passed")
-    out += [f"**Expectations: {'passed' if passed else 'FAILED'}.**", ""]
+    if certs.message:
+        out += [f"*{_short(certs.message)}.*", ""]
+    if certs.expectations_passed is not None:
+        out += [f"**Expectations: {'passed' if certs.expectations_passed else 'FAILED'}.**", ""]
     heads = ("γ", "quadratic", "CQLF exact", "parameter-dependent", "piecewise quadratic",
              "state-dependent exact", "arbitrary switching exact")
-    for label, key in (("Fitted gains", "fitted"), ("Paper's gains (Table II)", "paper")):
-        part = certs.get(key)
-        if not part:
+    for label, part in (("Fitted gains", certs.fitted), ("Paper's gains (Table II)", certs.paper)):
+        if part is None:
             continue
-        sets = part.get("gain_sets") or {}
         out += [f"### {label}", ""]
-        if sets:
-            out += [_table(heads, _cert_rows(sets), ["r"] + ["l"] * 6), ""]
-        exps = part.get("expectations") or []
-        if exps:
-            out += ["Expectations:", ""]
-            for e in exps:
-                ok = e.get("passed")
-                out.append(f"- {_yes(ok)} {e.get('message', e.get('expectation', ''))}")
-                for f in e.get("failures") or []:
-                    out.append(f"    - {_short(f)}")
-            out.append("")
-        findings: dict[str, list[str]] = {}
-        for g, s in sets.items():
-            for f in s.get("findings") or []:
-                findings.setdefault(f, []).append(_gkey(g))
-        if findings:
-            out += ["Findings the certificates record:", ""]
-            for f, gs in findings.items():
-                out.append(f"- {_short(f)} — γ = {', '.join(gs)}")
-            out.append("")
-        odd = []
-        for g, s in sets.items():
-            for name in ("quadratic", "parameter_dependent", "piecewise_quadratic",
-                         "state_dependent_exact", "arbitrary_switching_exact"):
-                st = (s.get(name) or {}).get("status")
-                if st not in (None, "certified", "not certified"):
-                    odd.append(f"- γ = {_gkey(g)}, {name}: {st} — "
-                               f"{_short((s.get(name) or {}).get('reason'), 300)}")
-        if odd:
-            out += ["Checks that were not decided either way:", "", *odd, ""]
+        if part.gain_sets:
+            out += [_table(heads, _cert_rows(part.gain_sets), ["r"] + ["l"] * 6), ""]
+        out += _cert_notes(part)
     return out
 
 
@@ -462,35 +508,34 @@ def _closed_loop(store: RunStore) -> list[str]:
     cl = store.config.closed_loop
     if cl is None:
         return [*out, "*The config requests no closed-loop study.*", ""]
-    got = store.read_arrays("closed_loop.npz")
+    got = read_closed_loop(store)
     if got is None:
         return [*out, "*closed_loop.npz is missing: the analysis did not run.*", ""]
-    meta = got[1] or []
+    records = sorted(got[1], key=lambda r: r.gamma)
+    saturated = {r.saturated for r in records}
+    torque = ("torque saturated to [−m g d2, m g d1] (eq. 11), like the optimum"
+              if saturated == {True} else "no saturation" if saturated == {False} else
+              "saturated in some runs only")
     out += [f"Gains of fit group `{cl.fit}`, q̇0 = {cl.qdot0:g} rad/s, horizon {cl.horizon:g} s, "
-            f"{'nonlinear' if cl.nonlinear else 'linearised'} plant, no saturation. Cost = J2 "
+            f"{'nonlinear' if cl.nonlinear else 'linearised'} plant, {torque}. Cost = J2 "
             "accumulated in closed loop; gap = cost − J2* of the optimum at the same γ "
             "(≥ 0: the optimum is a lower bound). Tipped: x_cop left [−d2, d1]. Settling: "
             "|q|, |q̇| within 2 % of their peaks.", ""]
+    if not records:
+        return [*out, "*No simulation was stored (no successful fit?).*", ""]
     rows = []
-    for m in sorted(meta, key=lambda r: r.get("gamma", 0.0)):
-        cost, gap = _number(m.get("cost")), _number(m.get("gap"))
-        rel = gap / (cost - gap) if cost is not None and gap is not None and cost != gap else None
-        settle = m.get("settling_time")
+    for m in records:
+        rel = m.gap / (m.cost - m.gap) if m.cost != m.gap else None
         rows.append([
-            fmt(m.get("gamma"), "g"),
-            ", ".join(fmt(x, ".4g") for x in (m.get("gains") or [])) or _DASH,
-            fmt(m.get("peak_torque"), ".3f"), fmt(m.get("peak_power"), ".3f"),
-            "not settled" if _number(settle) == math.inf else fmt(settle, ".3f"),
-            fmt(m.get("max_x_cop"), ".4f"), fmt(m.get("max_x_com"), ".4f"),
-            _yes(m.get("tipped"), "yes ✗", "no"), fmt(cost, ".4e"), fmt(gap, ".3e"),
-            _pct(rel, "+.2f"), _short(m.get("status"), 40),
+            fmt(m.gamma, "g"), ", ".join(fmt(x, ".4g") for x in m.gains.as_list()),
+            fmt(m.peak_torque, ".3f"), fmt(m.peak_power, ".3f"),
+            "not settled" if m.settling_time == math.inf else fmt(m.settling_time, ".3f"),
+            fmt(m.max_x_cop, ".4f"), fmt(m.max_x_com, ".4f"), _yes(m.tipped, "yes ✗", "no"),
+            fmt(m.cost, ".4e"), fmt(m.gap, ".3e"), _pct(rel, "+.2f"), _short(m.status, 40),
         ])
-    if rows:
-        out += [_table(("γ", "K1, D1, K2, D2", "peak torque [N·m]", "peak power [W]",
-                        "settling [s]", "max x_cop [m]", "max x_com [m]", "tipped", "cost",
-                        "gap", "gap / J2*", "status"), rows), ""]
-    else:
-        out += ["*No simulation was stored (no successful fit?).*", ""]
+    out += [_table(("γ", "K1, D1, K2, D2", "peak torque [N·m]", "peak power [W]",
+                    "settling [s]", "max x_cop [m]", "max x_com [m]", "tipped", "cost",
+                    "gap", "gap / J2*", "status"), rows), ""]
     return out
 
 
@@ -517,34 +562,32 @@ def _recovery(store: RunStore) -> list[str]:
     return out
 
 
-def _all_fits(fits: list[dict] | None) -> list[str]:
+def _all_fits(store: RunStore, fits: list[FitRecord] | None) -> list[str]:
     if not fits:
         return []
-    out = ["## Appendix: every fit of (14)", ""]
-    out += [_table(("group", "γ", "δ", "q̇0", "K1", "D1", "K2", "D2", "rms residual [N·m]",
-                    "status"),
-                   [(f["group"], fmt(f.get("gamma"), "g"), fmt(f.get("delta"), "g"),
-                     _signed(f.get("qdot0") or []),
-                     *(fmt(f.get(k), ".4f") for k in _GAINS), fmt(f.get("rms_residual"), ".2e"),
-                     f.get("status")) for f in fits],
-                   ("l", "r", "r", "l", "r", "r", "r", "r", "r", "l")), ""]
-    return out
+    swept = bool(store.config.sweep.model)
+    heads = ("group", "γ", "δ", *(("model",) if swept else ()), "q̇0", *_GAINS,
+             "rms residual [N·m]", "status")
+    rows = [(f.group, fmt(f.gamma, "g"), fmt(f.delta, "g"),
+             *((_model_cell(f),) if swept else ()), _signed(f.qdot0),
+             *(fmt(getattr(f.gains, k) if f.gains else None, ".4f") for k in _GAINS),
+             fmt(f.rms_residual, ".2e"), f.status) for f in fits]
+    align = ("l", "r", "r", *(("l",) if swept else ()), "l", "r", "r", "r", "r", "r", "l")
+    return ["## Appendix: every fit of (14)", "", _table(heads, rows, align), ""]
 
 
-def _figures(store: RunStore, written: dict[str, list[Path]], skipped: dict[str, str]
-             ) -> list[str]:
-    names = list(store.config.figures)
+def _figures(store: RunStore, outcomes: dict[str, FigureOutcome]) -> list[str]:
     out = ["## Figures", ""]
-    if not names:
+    if not outcomes:
         return [*out, "*The config requests no figures.*", ""]
-    for name in names:
+    for name, o in outcomes.items():
         number = name[3:]
-        if name in written:
-            png, pdf = (p.relative_to(store.root).as_posix() for p in written[name])
+        if o.written:
+            png, pdf = (p.relative_to(store.root).as_posix() for p in o.paths)
             out += [f"![Fig. {number}]({png})", "",
                     f"*Fig. {number}.* {_CAPTIONS.get(name, '')} ([PDF]({pdf}))", ""]
         else:
-            out += [f"*Fig. {number} not drawn: {skipped.get(name, 'no data')}.*", ""]
+            out += [f"*Fig. {number} not drawn: {o.skipped}.*", ""]
     return out
 
 
@@ -571,21 +614,15 @@ def build_report(store: RunStore, *, log: Callable[[str], None] = print) -> Path
     -----
     Table II is compared entry by entry with :data:`fitting.PAPER_TABLE_II` at the tolerances
     :data:`TABLE_II_TOLERANCE`; the paper's withheld rows are shown as "withheld" next to our
-    values. NaN and missing values are shown as "—".
+    values. NaN and missing values are shown as "—". Every study is at the model point and δ of
+    :class:`experiments.records.StudySelection`.
     """
-    skipped: dict[str, str] = {}
-
-    def fig_log(msg: str) -> None:
-        name, _, rest = msg.partition(": ")
-        if rest.startswith("skipped: ") and name in FIGURE_FUNCTIONS:
-            skipped[name] = rest.removeprefix("skipped: ")
-        log(msg)
-
-    written = make_figures(store, log=fig_log)
-    log(f"figures: {len(written)} of {len(store.config.figures)} written to "
+    study = StudySelection.of(store.config)
+    outcomes = make_figures(store, log=log)
+    log(f"figures: {sum(o.written for o in outcomes.values())} of {len(outcomes)} written to "
         f"{store.root / 'figures'}")
     rows = store.rows()
-    fits = store.read_json("fits.json")
+    fits = read_fits(store)
 
     def arrays_of(cid: str) -> dict:
         try:
@@ -594,16 +631,16 @@ def build_report(store: RunStore, *, log: Callable[[str], None] = print) -> Path
             return {}
 
     lines: list[str] = []
-    lines += _header(store)
+    lines += _header(store, study)
     lines += _provenance(store)
     lines += _cases(store, rows, fits)
-    lines += _table_ii(store, fits)
-    lines += _costs(store, rows, arrays_of)
+    lines += _table_ii(store, fits, study)
+    lines += _costs(store, rows, arrays_of, study)
     lines += _certificates(store)
     lines += _closed_loop(store)
     lines += _recovery(store)
-    lines += _figures(store, written, skipped)
-    lines += _all_fits(fits)
+    lines += _figures(store, outcomes)
+    lines += _all_fits(store, fits)
     path = store.write_text("report.md", "\n".join(lines).rstrip() + "\n")
     log(f"report: {path}")
     return path

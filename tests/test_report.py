@@ -156,8 +156,12 @@ def test_missing_parts_are_skipped_not_raised(run, no_solver):
     with pytest.raises(FigureDataError, match="closed-loop"):
         fig10(run)
     notes: list[str] = []
-    written = make_figures(run, log=notes.append)
-    assert set(written) == set(run.config.figures) - {"fig10", "fig11"}
+    outcomes = make_figures(run, log=notes.append)
+    assert list(outcomes) == list(run.config.figures)
+    skipped = {n for n, o in outcomes.items() if not o.written}
+    assert skipped == {"fig10", "fig11"}
+    assert all("closed-loop" in outcomes[n].skipped and not outcomes[n].paths for n in skipped)
+    assert not (run.root / "figures" / "fig10.png").exists()
     assert sum("skipped" in n for n in notes) == 2
     text = build_report(run, log=lambda s: None).read_text()
     assert "*Fig. 10 not drawn:" in text
@@ -166,9 +170,11 @@ def test_missing_parts_are_skipped_not_raised(run, no_solver):
 
 
 def test_make_figures_subset_and_bad_name(run):
-    written = make_figures(run, ["fig3", "fig8"], log=lambda s: None)
-    assert set(written) == {"fig3", "fig8"}
-    assert [p.suffix for p in written["fig3"]] == [".png", ".pdf"]
+    outcomes = make_figures(run, ["fig3", "fig8"], log=lambda s: None)
+    assert list(outcomes) == ["fig3", "fig8"]
+    assert all(o.written and o.skipped is None for o in outcomes.values())
+    assert [p.suffix for p in outcomes["fig3"].paths] == [".png", ".pdf"]
+    assert all(_is_png(o.paths[0]) and _is_pdf(o.paths[1]) for o in outcomes.values())
     with pytest.raises(ValueError, match=r"unknown figure name.*fig99"):
         make_figures(run, ["fig99"])
 
