@@ -1,4 +1,4 @@
-"""``ankle certify``: the JSON contract, the CONFIG mode with expectations, and bad input."""
+"""``ankle certify``: the JSON contract, an experiment config with expectations, and bad input."""
 
 from __future__ import annotations
 
@@ -11,27 +11,41 @@ import pytest
 
 from experiments import cli
 
-TABLE_II_YAML = textwrap.dedent(
+#: the printed rows of Table II, as an experiment config lists them
+PAPER_GAINS = textwrap.dedent(
     """\
-    gain_sets:
-      0:   [110.0682, 25.096, 110.0682, 25.096]
-      100: [115.088, 10.36, 76.86, 18.67]
-      400: [110.51, 9.94, 61.25, 9.222]
-      700: [108.76, 9.902, 58.118, 5.865]
+      paper_gains:
+        "paper 0":   [110.0682, 25.096, 110.0682, 25.096]
+        "paper 100": [115.088, 10.36, 76.86, 18.67]
+        "paper 400": [110.51, 9.94, 61.25, 9.222]
+        "paper 700": [108.76, 9.902, 58.118, 5.865]
     """
 )
-PAPER_EXPECTATIONS_YAML = textwrap.dedent(
+#: the paper's stability claims and what the exact tests add, on its printed gains
+PAPER_EXPECTATIONS = textwrap.dedent(
     """\
-    expectations:
-      - {certificate: quadratic, certified: true, where: "gamma <= 600"}
-      - {certificate: quadratic, certified: false, where: "gamma >= 700"}
-      - {certificate: cqlf_exact, certified: true, where: "gamma <= 600"}
-      - {certificate: parameter_dependent, certified: true}
-      - {certificate: piecewise_quadratic, certified: true}
-      - {certificate: state_dependent_exact, verdict: stable}
-      - {certificate: arbitrary_switching_exact, verdict: stable}
+      paper_expectations:
+        - {certificate: quadratic, certified: true, where: "gamma <= 600"}
+        - {certificate: quadratic, certified: false, where: "gamma >= 700"}
+        - {certificate: cqlf_exact, certified: true, where: "gamma <= 600"}
+        - {certificate: parameter_dependent, certified: true}
+        - {certificate: piecewise_quadratic, certified: true}
+        - {certificate: state_dependent_exact, verdict: stable}
+        - {certificate: arbitrary_switching_exact, verdict: stable}
     """
 )
+
+
+def _experiment(certificates: str, top: str = "") -> str:
+    """A small experiment config (two γ, ±0.9, a coarse mesh) with a certificates section."""
+    return textwrap.dedent(
+        """\
+        name: certify-small
+        ocp: {intervals: 30}
+        sweep: {gamma: [0, 700], qdot0: [0.9, -0.9]}
+        fits: [{name: table2, qdot0: [0.9, -0.9]}]
+        executor: {kind: serial}
+        """) + top + "certificates:\n" + textwrap.indent("fit: table2\n" + certificates, "  ")
 
 
 @pytest.fixture(autouse=True)
@@ -101,32 +115,38 @@ def test_not_stabilizing_gains_are_an_answer(capsys):
     assert "K1" in data["quadratic"]["reason"] and data["quadratic"]["tmin"] == "nan"
 
 
+@pytest.mark.slow
 def test_config_with_the_paper_expectations_passes(tmp_path, capsys):
     cfg = tmp_path / "paper.yaml"
-    cfg.write_text(TABLE_II_YAML + PAPER_EXPECTATIONS_YAML)
+    cfg.write_text(_experiment(PAPER_GAINS + PAPER_EXPECTATIONS))
     code, out, _ = _run(capsys, str(cfg))
     assert code == 0 and "all expectations hold" in out
+    assert "== paper's gains" in out and "== fitted gains (fit group 'table2')" in out
     code, out, _ = _run(capsys, str(cfg), "--json")
     data = _strict(out)
     assert code == 0 and data["passed"] is True
-    assert set(data["gain_sets"]) == {"0", "100", "400", "700"}
-    assert [e["passed"] for e in data["expectations"]] == [True] * 7
+    assert set(data["paper"]["gain_sets"]) == {"0.0", "100.0", "400.0", "700.0"}
+    assert [e["passed"] for e in data["paper"]["expectations"]] == [True] * 7
+    assert set(data["fitted"]["gain_sets"]) == {"0.0", "700.0"}
+    assert data["fit_group"] == "table2" and data["fit_failures"] == []
 
 
+@pytest.mark.slow
 def test_config_with_a_false_expectation_exits_1(tmp_path, capsys):
     cfg = tmp_path / "wrong.yaml"
-    cfg.write_text(TABLE_II_YAML + "expectations:\n"
-                   "  - {certificate: quadratic, certified: true, where: \"gamma <= 700\"}\n")
+    cfg.write_text(_experiment(PAPER_GAINS + "paper_expectations:\n  - {certificate: "
+                               "quadratic, certified: true, where: \"gamma <= 700\"}\n"))
     code, out, _ = _run(capsys, str(cfg))
     assert code == 1
-    assert "FAILED" in out and "700: got False" in out
+    assert "FAILED" in out and "700.0: got False" in out
 
 
+@pytest.mark.slow
 def test_config_rate_bound_and_override(tmp_path, capsys):
     cfg = tmp_path / "rate.yaml"
-    cfg.write_text(TABLE_II_YAML + "rate_bound: 3.0\nexpectations:\n"
-                   "  - {certificate: parameter_dependent, certified: false,\n"
-                   "     where: \"gamma == 700\"}\n")
+    cfg.write_text(_experiment("rate_bound: 3.0\n" + PAPER_GAINS + "paper_expectations:\n"
+                               "  - {certificate: parameter_dependent, certified: false,\n"
+                               "     where: \"gamma == 700\"}\n"))
     code, _, _ = _run(capsys, str(cfg))
     assert code == 0  # at nu = 3 1/s the gamma = 700 certificate fails (tmin = +1.46)
     code, _, _ = _run(capsys, str(cfg), "--rate", "0")
@@ -136,6 +156,7 @@ def test_config_rate_bound_and_override(tmp_path, capsys):
 PAPER = Path(__file__).resolve().parents[1] / "experiments" / "paper.yaml"
 
 
+@pytest.mark.slow
 def test_paper_experiment_config_passes(capsys):
     """What CI runs: every gain set of the paper config, fitted and printed, certified."""
     code, out, _ = _run(capsys, str(PAPER), "--json")
@@ -173,17 +194,20 @@ def test_experiment_config_failing_expectation(tmp_path, capsys):
         (["--gains", "110", "1", "60", "1", "--rate", "-1"], None, "--rate must be >= 0"),
         (["--gains", "110", "1", "60", "1", "--rate", "nan"], None, "--rate must be >= 0"),
         ([], None, "exactly one"),
-        (["CFG", "--gains", "110", "1", "60", "1"], TABLE_II_YAML, "exactly one"),
-        (["CFG"], "gain_sets: {}\n", "non-empty mapping"),
-        (["CFG"], "gain_sets:\n  0: [1, 2, 3]\n", r"must be a list \[K1, D1, K2, D2\]"),
-        (["CFG"], TABLE_II_YAML + "colour: blue\n", r"unknown key\(s\) \['colour'\]"),
-        (["CFG"], TABLE_II_YAML + "expectations:\n  - {certificate: nope, certified: true}\n",
-         "unknown certificate"),
-        (["CFG"], TABLE_II_YAML + "expectations:\n  - {certificate: quadratic, "
-                                  "certified: true, where: \"gamma ~ 1\"}\n", "cannot read"),
-        (["CFG"], TABLE_II_YAML + "model: {m: -1}\n", "m must be > 0"),
-        (["CFG"], "gain_sets: [\n", "not valid YAML"),
-        (["CFG"], "certificates: {fit: table2}\n", "paper_gains must list"),
+        (["CFG", "--gains", "110", "1", "60", "1"], _experiment(PAPER_GAINS), "exactly one"),
+        (["CFG"], _experiment("").replace("certificates:\n  fit: table2\n", ""),
+         "no 'certificates' section"),
+        (["CFG"], _experiment("").replace("fit: table2", "fit: nope"),
+         "unknown fit group 'nope'"),
+        (["CFG"], _experiment("colour: blue\n"), r"certificates\.colour: unknown key"),
+        (["CFG"], _experiment("rate_bound: -1\n"), r"certificates\.rate_bound"),
+        (["CFG"], _experiment("paper_gains: {\"paper 0\": [1, 2, 3]}\n"),
+         r"certificates\.paper_gains"),
+        (["CFG"], _experiment("", top="model: {m: -1}\n"), "m must be > 0"),
+        (["CFG"], "gain_sets: [\n", "not valid YAML|line"),
+        # a bare list of gain sets is not an experiment config
+        (["CFG"], "gain_sets:\n  0: [110.0682, 25.096, 110.0682, 25.096]\n",
+         "gain_sets: unknown key"),
         (["MISSING"], None, "cannot read config"),
     ],
 )

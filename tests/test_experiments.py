@@ -165,6 +165,7 @@ def _ankle(*args: str, **kw) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
 
 
+@pytest.mark.slow
 def test_resume_after_sigkill_gives_identical_results(tmp_path):
     cfg = _write(tmp_path, "c.yaml", SMALL.replace("gamma: [0, 300, 700]",
                                                    "gamma: [0, 100, 200, 300, 400, 500, 600, 700]"))
@@ -192,6 +193,7 @@ def test_resume_after_sigkill_gives_identical_results(tmp_path):
     assert _rows(killed) == _rows(ref)
 
 
+@pytest.mark.slow
 def test_dask_executor_matches_process_pool(tmp_path):
     distributed = pytest.importorskip("distributed")
     cfg = load_config(_write(tmp_path, "c.yaml", SMALL.replace("{kind: serial}",
@@ -229,6 +231,7 @@ def paper_run(tmp_path_factory):
     return p.returncode, stdout, stderr, out
 
 
+@pytest.mark.slow
 def test_paper_config_end_to_end(paper_run):
     code, stdout, stderr, out = paper_run
     assert "run directory" in stdout, stderr
@@ -255,11 +258,16 @@ def test_paper_config_end_to_end(paper_run):
     assert certs["passed"] is True and code == 0, stdout
     table = {f["gamma"]: f for f in RunStore.open(out).read_json("fits.json")
              if f["group"] == "table2"}
-    # Table II, gamma = 400 (the issue's tolerances: K1 1 %, D1 2 %, K2 3 %, D2 10 %)
-    assert table[400.0]["K1"] == pytest.approx(110.51, rel=0.01)
-    assert table[400.0]["D2"] == pytest.approx(9.222, rel=0.10)
+    # Table II, gamma = 400, at the report's acceptance tolerances against the paper
+    from experiments.report import TABLE_II_TOLERANCE
+    from fitting import PAPER_TABLE_II
+
+    paper = PAPER_TABLE_II[400]
+    assert table[400.0]["K1"] == pytest.approx(paper.K1, rel=TABLE_II_TOLERANCE["K1"])
+    assert table[400.0]["D2"] == pytest.approx(paper.D2, rel=TABLE_II_TOLERANCE["D2"])
 
 
+@pytest.mark.slow
 def test_report_rebuilds_from_a_stored_run(paper_run, tmp_path, monkeypatch):
     import shutil
 
@@ -284,6 +292,7 @@ def test_report_rebuilds_from_a_stored_run(paper_run, tmp_path, monkeypatch):
     assert (copy / "figures" / "fig4.png").is_file()
 
 
+@pytest.mark.slow
 def test_model_parameter_axis(tmp_path):
     """A sweep over a model parameter: one chain per value, the value in results.csv, and a
     heavier body needs more torque for the same impact (K, D of (6) scale with m)."""
@@ -339,6 +348,7 @@ def test_closed_loop_impact_must_be_nonzero():
                       "closed_loop": {"fit": "f", "qdot0": 0.0}})
 
 
+@pytest.mark.slow
 def test_box_config_with_closed_loop_and_model_axis(tmp_path):
     """Torque limits and a model axis together: the closed loop saturates like the optimum
     (its reference), and the studies use the first model point of the sweep."""

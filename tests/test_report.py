@@ -93,6 +93,7 @@ def _is_pdf(p: Path) -> bool:
     return p.read_bytes()[:5] == b"%PDF-"
 
 
+@pytest.mark.slow
 def test_report_of_a_complete_run(run, no_solver):
     import matplotlib.pyplot as plt
 
@@ -131,6 +132,7 @@ def test_report_of_a_complete_run(run, no_solver):
     assert not re.search(r"\|\s*(nan|none|null|inf)\s*\|", text, re.IGNORECASE)
 
 
+@pytest.mark.slow
 def test_failed_case_is_reported_with_its_message(run, no_solver):
     # the γ = 700, +0.9 case fails after the analysis: the figures that need it lose a curve or
     # fall back, the report says what failed and why
@@ -150,6 +152,7 @@ def test_failed_case_is_reported_with_its_message(run, no_solver):
         assert (run.root / "figures" / f"{name}.png").is_file(), name
 
 
+@pytest.mark.slow
 def test_missing_parts_are_skipped_not_raised(run, no_solver):
     (run.root / "closed_loop.npz").unlink()
     (run.root / "certificates.json").unlink()
@@ -169,6 +172,7 @@ def test_missing_parts_are_skipped_not_raised(run, no_solver):
     assert "closed_loop.npz is missing" in text
 
 
+@pytest.mark.slow
 def test_make_figures_subset_and_bad_name(run):
     outcomes = make_figures(run, ["fig3", "fig8"], log=lambda s: None)
     assert list(outcomes) == ["fig3", "fig8"]
