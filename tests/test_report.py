@@ -130,6 +130,8 @@ def test_report_of_a_complete_run(run, no_solver):
     assert "![Fig. 11](figures/fig11.png)" in text
     # missing numbers are "—" (stored reasons are quoted verbatim and may say "nan")
     assert not re.search(r"\|\s*(nan|none|null|inf)\s*\|", text, re.IGNORECASE)
+    assert "Figs. 3–11 and Table II." in text  # what the config asked for
+    assert "tests/" not in text  # an installed package ships no test files to point to
 
 
 @pytest.mark.slow
@@ -239,6 +241,11 @@ def test_swept_model_parameter_reaches_the_report(tmp_path):
         assert (store.root / "figures" / f"{name}.png").is_file(), (name, notes)
     assert "not drawn" not in text
     assert "m = 16.5" in text  # the report names the model point of its studies
+    # certificates without expectations: nothing to pass or fail
+    assert "Expectations" not in _section(text, "## Stability")
+    from experiments.records import read_certificates
+
+    assert read_certificates(store).expectations_passed is None
 
 
 @pytest.mark.slow
@@ -252,3 +259,26 @@ def test_closed_loop_wording_follows_the_saturation_it_ran_with(tmp_path):
     text = _section(build_report(store, log=lambda s: None).read_text(), "## Closed loop")
     assert "no saturation" not in text
     assert "torque saturated to [−m g d2, m g d1]" in text
+
+
+@pytest.mark.parametrize(("figures", "fits", "header"), [
+    (["fig4", "fig8", "fig9"], [{"name": "pm", "qdot0": [0.9, -0.9]}],
+     "Figs. 4, 8, 9 and Table II."),
+    (["fig10"], [{"name": "one", "qdot0": [0.9]}], "Fig. 10."),
+    ([], [], "no figure and no Table II requested."),
+])
+def test_report_of_a_run_with_no_case_yet(tmp_path, no_solver, figures, fits, header):
+    """An interrupted run: nothing committed, no analysis; the report says so and what the
+    config asked for."""
+    cfg = parse_config({"name": "empty", "sweep": {"gamma": [0, 700], "qdot0": [0.9, -0.9]},
+                        "fits": fits, "figures": figures})
+    store = RunStore.create(tmp_path / "run", cfg)
+    text = build_report(store, log=lambda s: None).read_text()
+    assert header in text.splitlines()[2]
+    assert "No case is committed yet." in text
+    assert "Every committed case is optimal" not in text
+    assert "4 cases planned, 0 committed (none); 4 not computed." in text
+    assert "Not computed (interrupted run?" in text
+    if fits:
+        assert "fits.json is missing" in text
+    assert text.count(" not drawn: ") == len(figures)
