@@ -223,24 +223,26 @@ def _section(text: str, heading: str) -> str:
 
 
 @pytest.mark.slow
-def test_swept_model_parameter_reaches_the_report(tmp_path):
-    store = _solved(tmp_path, MASS_AXIS)
+@pytest.mark.parametrize("masses", [[16.5, 18.0], [18.0, 16.5]])
+def test_swept_model_parameter_reaches_the_report(tmp_path, masses):
+    config = {**MASS_AXIS, "sweep": {**MASS_AXIS["sweep"], "model": {"m": masses}}}
+    store = _solved(tmp_path, config)
     notes: list[str] = []
     text = build_report(store, log=notes.append).read_text()
     table2 = _section(text, "## Table II")
     assert "not fitted" not in table2 and "failed" not in table2, table2
-    # the γ = 0 row of Table II is the LQR (6) of the study model, m = 16.5
+    # the γ = 0 row of Table II is the LQR (6) of the first model point of the sweep
     from ocp import PendulumModel
 
-    lqr = PendulumModel(m=16.5).lqr()
+    lqr = PendulumModel(m=masses[0]).lqr()
     row0 = next(line for line in table2.splitlines() if line.startswith("| 0 |"))
     assert f"{lqr.K:.4f}" in row0, row0
+    assert f"m = {masses[0]:g}" in text  # the report names the model point of its studies
     costs = _section(text, "## Optimal J2")
     assert "not computed" not in costs, costs
     for name in MASS_AXIS["figures"]:
         assert (store.root / "figures" / f"{name}.png").is_file(), (name, notes)
     assert "not drawn" not in text
-    assert "m = 16.5" in text  # the report names the model point of its studies
     # certificates without expectations: nothing to pass or fail
     assert "Expectations" not in _section(text, "## Stability")
     from experiments.records import read_certificates
