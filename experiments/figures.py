@@ -338,7 +338,8 @@ def _optimal_figure(store: RunStore, log: Log | None, *, number: int, quantity: 
                     ylabel: str, series: Callable[[_Case], np.ndarray]
                     ) -> tuple[Figure, Axes, list[_Case]]:
     v, cases, missing = _optimal_data(store)
-    colors = gamma_colors(list(_study(store).gammas))
+    study = _study(store)
+    colors = gamma_colors(study.gammas)
     fig = _new_figure()
     ax = fig.add_subplot()
     curves = []
@@ -352,8 +353,8 @@ def _optimal_figure(store: RunStore, log: Log | None, *, number: int, quantity: 
     ax.set_xlabel("time [s]")
     ax.set_ylabel(ylabel)
     ax.set_title(f"Fig. {number} — optimal {quantity} of J2 (eq. 8), q̇0 = {v:g} rad/s, "
-                 f"δ = {_study(store).delta:g}", fontsize=9)
-    _gamma_colorbar(fig, ax, list(_study(store).gammas))
+                 f"{study.describe()}", fontsize=9)
+    _gamma_colorbar(fig, ax, study.gammas)
     _missing_note(ax, missing, log, f"fig{number}")
     return fig, ax, cases
 
@@ -382,8 +383,9 @@ def fig4(store: RunStore, *, log: Log | None = None) -> Figure:
         If no γ has an optimal case at that impact.
     """
     v, cases, missing = _optimal_data(store)
-    model = _study(store).plant()
-    gammas = list(_study(store).gammas)
+    study = _study(store)
+    model = study.plant()
+    gammas = study.gammas
     colors = gamma_colors(gammas)
     fig, ax, zoom = _time_panels()
     for c in cases:
@@ -406,7 +408,7 @@ def fig4(store: RunStore, *, log: Log | None = None) -> Figure:
                 "x_cop leaves the foot for γ = " + ", ".join(f"{c.gamma:g}" for c in over),
                 transform=ax.transAxes, ha="right", va="top", fontsize=7.5, color="tab:red")
     fig.suptitle(f"Fig. 4 — optimal torque u* of J2 (eq. 8), q̇0 = {v:g} rad/s, "
-                 f"δ = {_study(store).delta:g}", fontsize=10)
+                 f"{study.describe()}", fontsize=10)
     _gamma_colorbar(fig, [ax, zoom], gammas)
     _missing_note(ax, missing, log, "fig4")
     return fig
@@ -561,7 +563,7 @@ def _gain_figure(store: RunStore, log: Log | None, *, number: int, names: tuple[
     sym = ("\nthe +q̇0 and −q̇0 fits coincide (mirror symmetry without box constraints)"
            if gap is not None and gap < 1e-6 else "")
     fig.suptitle(f"Fig. {number} — {quantity} of (14) fitted to u* versus γ "
-                 f"(δ = {study.delta:g}){sym}", fontsize=10)
+                 f"({study.describe()}){sym}", fontsize=10)
     fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center",
                ncols=3, fontsize=8)
     _missing_note(axes[1], sorted(set(missing)), log, f"fig{number}")

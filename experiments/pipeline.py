@@ -212,7 +212,7 @@ def fitted_gains(cfg: ExperimentConfig, group: str) -> list[FitRecord]:
     return records
 
 
-def _closed_loop(store: RunStore, fits: list[FitRecord]
+def _closed_loop(store: RunStore, fits: list[FitRecord], study: StudySelection
                  ) -> tuple[dict[str, np.ndarray], list[ClosedLoopRecord]]:
     """Figs. 10 and 11: the plant under the fitted regulator, one simulation per γ."""
     from fitting import SwitchedGains, simulate
@@ -221,7 +221,6 @@ def _closed_loop(store: RunStore, fits: list[FitRecord]
     cl = cfg.closed_loop
     if cl is None:
         return {}, []
-    study = StudySelection.of(cfg)
     model = study.plant()
     done = store.completed()
     arrays: dict[str, np.ndarray] = {}
@@ -246,13 +245,13 @@ def _closed_loop(store: RunStore, fits: list[FitRecord]
     return arrays, records
 
 
-def _recovery(cfg: ExperimentConfig, fits: list[FitRecord]) -> dict | None:
+def _recovery(cfg: ExperimentConfig, fits: list[FitRecord], study: StudySelection
+              ) -> dict | None:
     from fitting import SwitchedGains, recoverable_impact_table
 
     cl = cfg.closed_loop
     if cl is None or not cl.recovery:
         return None
-    study = StudySelection.of(cfg)
     model = study.plant()
     controllers = {"LQR": SwitchedGains.from_lqr(model, study.delta)}
     for gamma, g in sorted(_gains_by_gamma(fits, cl.fit, study).items()):
@@ -309,6 +308,7 @@ def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> 
         config requests no certificates or states no expectations).
     """
     cfg = store.config
+    study = StudySelection.of(cfg)
     t0 = time.perf_counter()
     fits = fit_groups(store)
     write_fits(store, fits)
@@ -317,7 +317,6 @@ def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> 
     result: dict[str, Any] = {"expectations_passed": None}
     if cfg.certificates is not None:
         t0 = time.perf_counter()
-        study = StudySelection.of(cfg)
         certs, _ = certify_config(cfg, _gains_by_gamma(fits, cfg.certificates.fit, study))
         write_certificates(store, certs)
         result["expectations_passed"] = passed = certs.expectations_passed
@@ -326,9 +325,9 @@ def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> 
         log(f"certificates: {verdict} ({time.perf_counter() - t0:.1f} s)")
     if cfg.closed_loop is not None:
         t0 = time.perf_counter()
-        arrays, sims = _closed_loop(store, fits)
+        arrays, sims = _closed_loop(store, fits, study)
         write_closed_loop(store, arrays, sims)
-        rec = _recovery(cfg, fits)
+        rec = _recovery(cfg, fits, study)
         if rec is not None:
             store.write_json("recovery.json", rec)
         log(f"closed loop and recoverable impact ({time.perf_counter() - t0:.1f} s)")

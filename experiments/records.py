@@ -179,9 +179,8 @@ class StudySelection:
         return record.model == self.model and record.delta == self.delta
 
     def describe(self) -> str:
-        """``"m = 16.5, δ = 0"``: the model point (Table I if empty) and δ, for the report."""
-        model = ", ".join(f"{k} = {v:g}" for k, v in self.model) or "Table I"
-        return f"{model}, δ = {self.delta:g}"
+        """``"m = 16.5, δ = 0"``: the model overrides (none for Table I) and δ, for captions."""
+        return ", ".join([*(f"{k} = {v:g}" for k, v in self.model), f"δ = {self.delta:g}"])
 
 
 # ---------------------------------------------------------------------------------------------

@@ -356,10 +356,8 @@ def _table_ii(store: RunStore, fits: list[FitRecord] | None, study: StudySelecti
     if group is None:
         return [*out, "*The config has no fit group for Table II.*", ""]
     by = {f.gamma: f for f in fits if f.group == group.name and study.selects(f)}
-    where = ", ".join(f"{k} = {v:g}" for k, v in study.model)
     out += [f"Our fit: group `{group.name}` (q̇0 = " + _signed(group.qdot0)
-            + f" rad/s), {where + ', ' if where else ''}δ = {study.delta:g}. Deviation = ours / "
-            "paper − 1; tolerances: "
+            + f" rad/s), {study.describe()}. Deviation = ours / paper − 1; tolerances: "
             + ", ".join(f"{k} {100 * t:g} %" for k, t in TABLE_II_TOLERANCE.items())
             + " (✓ within, ✗ outside). Rows the paper withholds (200, 300, 500, 600) are a "
             "held-out check: our values are shown, to be compared when the paper's become "
@@ -407,7 +405,7 @@ def _costs(store: RunStore, rows: list[dict], arrays_of: Callable[[str], dict],
     model = study.plant()
     by = {r["case_id"]: r for r in rows}
     out = ["## Optimal J2 (eq. 8): cost, peak torque and peak power", ""]
-    out += [f"q̇0 = {_signed(vs)} rad/s, δ = {study.delta:g}. J2 = ∫x_cop² + "
+    out += [f"q̇0 = {_signed(vs)} rad/s, {study.describe()}. J2 = ∫x_cop² + "
             "δ x_com² + γ (q̇τ)²/(mg)² dt, split into its terms [m²·s]; x_cop range from the "
             f"stored trajectory, foot [−d2, d1] = [{fmt(-model.d2, 'g')}, {model.d1:g}] m; "
             "peak power change relative to γ = 0 at the same impact (the paper: about −50 %).",

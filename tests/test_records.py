@@ -163,7 +163,7 @@ def test_study_selection_is_the_first_point_of_the_sweep():
     # its cases are the sweep's cases at that point
     ids = {i for chain in plan(cfg) for i in chain.case_ids}
     assert {study.case_id(g, v) for g in study.gammas for v in (0.9, -0.9)} <= ids
-    assert StudySelection.of(parse_config(BASE)).describe() == "Table I, δ = 0"
+    assert StudySelection.of(parse_config(BASE)).describe() == "δ = 0"
 
 
 @pytest.mark.parametrize(("extra", "group", "impact"), [
