@@ -93,6 +93,7 @@ def _is_pdf(p: Path) -> bool:
     return p.read_bytes()[:5] == b"%PDF-"
 
 
+@pytest.mark.slow
 def test_report_of_a_complete_run(run, no_solver):
     import matplotlib.pyplot as plt
 
@@ -129,8 +130,11 @@ def test_report_of_a_complete_run(run, no_solver):
     assert "![Fig. 11](figures/fig11.png)" in text
     # missing numbers are "—" (stored reasons are quoted verbatim and may say "nan")
     assert not re.search(r"\|\s*(nan|none|null|inf)\s*\|", text, re.IGNORECASE)
+    assert "Figs. 3–11 and Table II." in text  # what the config asked for
+    assert "tests/" not in text  # an installed package ships no test files to point to
 
 
+@pytest.mark.slow
 def test_failed_case_is_reported_with_its_message(run, no_solver):
     # the γ = 700, +0.9 case fails after the analysis: the figures that need it lose a curve or
     # fall back, the report says what failed and why
@@ -150,14 +154,19 @@ def test_failed_case_is_reported_with_its_message(run, no_solver):
         assert (run.root / "figures" / f"{name}.png").is_file(), name
 
 
+@pytest.mark.slow
 def test_missing_parts_are_skipped_not_raised(run, no_solver):
     (run.root / "closed_loop.npz").unlink()
     (run.root / "certificates.json").unlink()
     with pytest.raises(FigureDataError, match="closed-loop"):
         fig10(run)
     notes: list[str] = []
-    written = make_figures(run, log=notes.append)
-    assert set(written) == set(run.config.figures) - {"fig10", "fig11"}
+    outcomes = make_figures(run, log=notes.append)
+    assert list(outcomes) == list(run.config.figures)
+    skipped = {n for n, o in outcomes.items() if not o.written}
+    assert skipped == {"fig10", "fig11"}
+    assert all("closed-loop" in outcomes[n].skipped and not outcomes[n].paths for n in skipped)
+    assert not (run.root / "figures" / "fig10.png").exists()
     assert sum("skipped" in n for n in notes) == 2
     text = build_report(run, log=lambda s: None).read_text()
     assert "*Fig. 10 not drawn:" in text
@@ -165,10 +174,13 @@ def test_missing_parts_are_skipped_not_raised(run, no_solver):
     assert "closed_loop.npz is missing" in text
 
 
+@pytest.mark.slow
 def test_make_figures_subset_and_bad_name(run):
-    written = make_figures(run, ["fig3", "fig8"], log=lambda s: None)
-    assert set(written) == {"fig3", "fig8"}
-    assert [p.suffix for p in written["fig3"]] == [".png", ".pdf"]
+    outcomes = make_figures(run, ["fig3", "fig8"], log=lambda s: None)
+    assert list(outcomes) == ["fig3", "fig8"]
+    assert all(o.written and o.skipped is None for o in outcomes.values())
+    assert [p.suffix for p in outcomes["fig3"].paths] == [".png", ".pdf"]
+    assert all(_is_png(o.paths[0]) and _is_pdf(o.paths[1]) for o in outcomes.values())
     with pytest.raises(ValueError, match=r"unknown figure name.*fig99"):
         make_figures(run, ["fig99"])
 
@@ -179,3 +191,96 @@ def test_make_figures_subset_and_bad_name(run):
 ])
 def test_fmt(value, spec, expected):
     assert fmt(value, spec) == expected
+
+
+# A sweep over a model parameter: the studies (Table II, the cost table, Figs. 4-11) use the
+# first point of the sweep, which is not the config's ``model`` when the mass is swept.
+MASS_AXIS = {
+    "name": "mass-axis",
+    "ocp": {"intervals": 30},
+    "sweep": {"gamma": [0, 300], "qdot0": [0.9, -0.9], "model": {"m": [16.5, 18.0]}},
+    "fits": [{"name": "table2", "qdot0": [0.9, -0.9]}, {"name": "+0.9", "qdot0": [0.9]}],
+    "certificates": {"fit": "table2"},
+    "closed_loop": {"fit": "table2", "qdot0": 0.9, "horizon": 5.0, "recovery": False},
+    "figures": ["fig4", "fig8", "fig10"],
+    "executor": {"kind": "serial"},
+}
+
+
+def _solved(tmp_path: Path, config: dict) -> RunStore:
+    from experiments.pipeline import analyse
+    from experiments.sweep import run_sweep
+
+    cfg = parse_config(config)
+    store = RunStore.create(tmp_path / "run", cfg)
+    assert run_sweep(cfg, store, progress=False)["failed"] == 0
+    analyse(store)
+    return store
+
+
+def _section(text: str, heading: str) -> str:
+    return text.split(heading, 1)[1].split("\n## ", 1)[0]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("masses", [[16.5, 18.0], [18.0, 16.5]])
+def test_swept_model_parameter_reaches_the_report(tmp_path, masses):
+    config = {**MASS_AXIS, "sweep": {**MASS_AXIS["sweep"], "model": {"m": masses}}}
+    store = _solved(tmp_path, config)
+    notes: list[str] = []
+    text = build_report(store, log=notes.append).read_text()
+    table2 = _section(text, "## Table II")
+    assert "not fitted" not in table2 and "failed" not in table2, table2
+    # the γ = 0 row of Table II is the LQR (6) of the first model point of the sweep
+    from ocp import PendulumModel
+
+    lqr = PendulumModel(m=masses[0]).lqr()
+    row0 = next(line for line in table2.splitlines() if line.startswith("| 0 |"))
+    assert f"{lqr.K:.4f}" in row0, row0
+    assert f"m = {masses[0]:g}" in text  # the report names the model point of its studies
+    costs = _section(text, "## Optimal J2")
+    assert "not computed" not in costs, costs
+    for name in MASS_AXIS["figures"]:
+        assert (store.root / "figures" / f"{name}.png").is_file(), (name, notes)
+    assert "not drawn" not in text
+    # certificates without expectations: nothing to pass or fail
+    assert "Expectations" not in _section(text, "## Stability")
+    from experiments.records import read_certificates
+
+    assert read_certificates(store).expectations_passed is None
+
+
+@pytest.mark.slow
+def test_closed_loop_wording_follows_the_saturation_it_ran_with(tmp_path):
+    config = {"name": "box", "ocp": {"intervals": 30, "box": True},
+              "sweep": {"gamma": [0, 300], "qdot0": [0.9, -0.5]},
+              "fits": [{"name": "pm", "qdot0": [0.9, -0.5]}],
+              "closed_loop": {"fit": "pm", "qdot0": 0.9, "horizon": 5.0, "recovery": False},
+              "executor": {"kind": "serial"}}
+    store = _solved(tmp_path, config)
+    text = _section(build_report(store, log=lambda s: None).read_text(), "## Closed loop")
+    assert "no saturation" not in text
+    assert "torque saturated to [−m g d2, m g d1]" in text
+
+
+@pytest.mark.parametrize(("figures", "fits", "header"), [
+    (["fig4", "fig8", "fig9"], [{"name": "pm", "qdot0": [0.9, -0.9]}],
+     "Figs. 4, 8, 9 and Table II."),
+    (["fig10"], [{"name": "one", "qdot0": [0.9]}], "Fig. 10."),
+    ([], [], "no figure and no Table II requested."),
+])
+def test_report_of_a_run_with_no_case_yet(tmp_path, no_solver, figures, fits, header):
+    """An interrupted run: nothing committed, no analysis; the report says so and what the
+    config asked for."""
+    cfg = parse_config({"name": "empty", "sweep": {"gamma": [0, 700], "qdot0": [0.9, -0.9]},
+                        "fits": fits, "figures": figures})
+    store = RunStore.create(tmp_path / "run", cfg)
+    text = build_report(store, log=lambda s: None).read_text()
+    assert header in text.splitlines()[2]
+    assert "No case is committed yet." in text
+    assert "Every committed case is optimal" not in text
+    assert "4 cases planned, 0 committed (none); 4 not computed." in text
+    assert "Not computed (interrupted run?" in text
+    if fits:
+        assert "fits.json is missing" in text
+    assert text.count(" not drawn: ") == len(figures)
