@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.linalg import expm
+from scipy.linalg import expm, solve_continuous_lyapunov
 
 from fitting import (
     PAPER_TABLE_II,
@@ -64,6 +64,58 @@ def test_switched_loop_matches_the_closed_form():
     np.testing.assert_allclose(run.x, exact.x, atol=1e-9)  # integrator tolerance
     keep = not_at_boundaries(run.t)
     assert np.array_equal(run.phase[keep], exact.phase[keep])
+
+
+# A stable loop whose state decays by ~10x per half cycle: after ~8 s it is at the size of the
+# integrator's atol, where the sign of qdot is rounding noise.
+FAST_DECAY = SwitchedGains(K1=267.764, D1=25.668, K2=293.822, D2=7.5)
+
+
+def lyapunov_cost(model, gains, qdot0, t_switch, delta=0.0):
+    """J2 with gamma = 0 of the switched linear loop, phase by phase in closed form.
+
+    On a phase with Hurwitz ``A_i`` and running cost ``xᵀ Q_i x``, ``∫ xᵀ Q_i x dt`` from ``x_a``
+    to ``x_b`` is ``x_aᵀ P_i x_a - x_bᵀ P_i x_b`` with ``A_iᵀ P_i + P_i A_i = -Q_i``; the states at
+    the switches come from :func:`switched_linear_response` (no integrator).
+    """
+    A = dict(zip((1, 2), gains.closed_loop_matrices(model), strict=True))
+    P = {}
+    for i in (1, 2):
+        F = np.array([gains.phase_gains(i)]) / model.mg  # x_cop = F x
+        Q = F.T @ F + delta * model.l**2 * np.diag([1.0, 0.0])
+        P[i] = solve_continuous_lyapunov(A[i].T, -Q)
+    xs = switched_linear_response(model, gains, np.asarray(t_switch), qdot0=qdot0).x
+    states = [np.array([0.0, qdot0]), *xs]
+    cost, mode = 0.0, 1
+    for a, b in zip(states[:-1], states[1:], strict=True):
+        cost += a @ P[mode] @ a - b @ P[mode] @ b
+        mode = 3 - mode
+    return cost + states[-1] @ P[mode] @ states[-1]  # the last phase runs to infinity
+
+
+@pytest.mark.parametrize("qdot0", [0.7, -0.7, 0.7067551608191455, 0.7085353966561797])
+def test_fast_decaying_loop_settles_with_the_closed_form_switches_and_cost(qdot0):
+    run = simulate(MODEL, FAST_DECAY, qdot0=qdot0)
+    assert run.status is SimStatus.COMPLETED and run.metrics.settled, run.message
+    assert "settled" in run.message
+    exact = switched_linear_response(MODEL, FAST_DECAY, np.array([60.0]), qdot0=qdot0)
+    q_sw = np.abs(switched_linear_response(MODEL, FAST_DECAY, exact.t_switch, qdot0=qdot0).x[:, 0])
+    n = run.t_switch.size
+    # no switch is counted twice or invented below the resolution: the run's switches are the
+    # first n of the closed form, each within 1e-3 s (the root is flat where |q| ~ 1e-10; the
+    # switches are 0.35 s apart, so a spurious one cannot match)
+    assert 0 < n <= exact.t_switch.size
+    np.testing.assert_allclose(run.t_switch, exact.t_switch[:n], rtol=0, atol=1e-3)
+    # where |q| at the switch is >= 1e-4 rad the event is located to the integrator's tolerance
+    big = q_sw[:n] >= 1e-4
+    np.testing.assert_allclose(run.t_switch[big], exact.t_switch[:n][big], rtol=0, atol=1e-8)
+    # and no switch is missed while the state is well above the integrator's atol (1e4 atol)
+    assert n >= np.count_nonzero(q_sw >= 1e4 * 1e-12)
+    # cost: integrated at rtol 1e-10 against the phase-wise Lyapunov closed form; the part after
+    # settling (|x| <= 1e-10) is below 1e-18 and is covered by the tail term
+    expected = lyapunov_cost(MODEL, FAST_DECAY, qdot0, exact.t_switch)
+    assert math.isfinite(run.metrics.cost)
+    assert run.metrics.cost == pytest.approx(expected, rel=1e-8)
 
 
 def test_event_switching_gives_the_expected_phases():
