@@ -12,6 +12,7 @@ import bisect
 import enum
 import math
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -33,8 +34,13 @@ __all__ = [
 #: relative tolerance on x_cop at the foot edges (a saturated torque sits *on* the edge)
 _COP_TOL = 1e-9
 #: a run without noise or force ahead ends when |q| + |qdot|/omega drops below this fraction of
-#: the impact's size (the rest is integration noise)
+#: the impact's size ...
 _FLOOR = 1e-12
+#: ... or below this multiple of the integrator's atol, whichever is larger: there the local
+#: error is >= 1 % of the state and the sign of qdot (the phase of (14)) is rounding noise
+_ATOL_FLOOR = 100.0
+#: a refused switch within this multiple of the floor is at the origin: settling, not sliding
+_ORIGIN = 10.0
 
 
 class SimStatus(enum.Enum):
@@ -48,6 +54,10 @@ class SimStatus(enum.Enum):
     FELL = "fell"
     #: more than ``max_switches`` switches (chattering guard)
     MAX_SWITCHES = "max_switches"
+    #: stopped at a switch away from the origin where the vector fields of both phases point
+    #: onto the switching surface (a sliding mode: infinitely fast switching, which an
+    #: event-based integration cannot continue)
+    SLIDING = "sliding"
     #: the integrator failed
     FAILED = "failed"
 
@@ -282,6 +292,66 @@ def _settling_time(t: np.ndarray, q: np.ndarray, qd: np.ndarray, band: float = 0
     return float(t[i] + (dt * e0 / (e0 - e1) if dt > 0 and e0 != e1 else 0.0))
 
 
+def _impact_sign(qdot0: float, pulse: Pulse | None) -> float:
+    """``s`` of (14): the sign of ``qdot0``, else of the pulse force."""
+    if qdot0 != 0.0:
+        return math.copysign(1.0, qdot0)
+    if pulse is not None and pulse.force != 0.0:
+        return math.copysign(1.0, pulse.force)
+    raise ValueError(
+        "no impact: give qdot0 != 0 or a Pulse with force != 0 (the sign of the impact "
+        "defines the phases of (14))"
+    )
+
+
+@dataclass(frozen=True)
+class _Segment:
+    """A time interval on which the right-hand side is smooth, and what holds on it."""
+
+    t0: float
+    t_end: float
+    force: float
+    n_val: float
+    #: the delayed measurement still shows the robot at rest (no switch event yet)
+    pre_impact: bool
+    meas: Callable
+    #: no noise and no force from here on: the state can only decay
+    quiet: bool
+    #: the capture interval decides falling (linear plant, saturated torque, no force)
+    capture: bool
+
+
+@dataclass
+class _Run:
+    """Mutable state of one simulation."""
+
+    t: float
+    z: np.ndarray
+    hist: _History
+    sgn: float
+    pulse: Pulse | None
+    noise_seq: np.ndarray | None
+    floor: float
+    eps: float
+    mode: int | None = None
+    toggled: int | None = None
+    step: float = 0.0
+    t_sw: list[float] = field(default_factory=list)
+    chunks: list[tuple[np.ndarray, ...]] = field(default_factory=list)
+    status: SimStatus = SimStatus.COMPLETED
+    message: str = "reached the horizon"
+    done: bool = False
+
+    def stop(self, status: SimStatus, message: str) -> None:
+        self.status, self.message, self.done = status, message, True
+
+    def count_switch(self, t: float, max_switches: int) -> None:
+        self.t_sw.append(t)
+        if len(self.t_sw) > max_switches:
+            self.stop(SimStatus.MAX_SWITCHES,
+                      f"more than max_switches = {max_switches} switches by t = {t:.4g} s")
+
+
 @dataclass(frozen=True)
 class ClosedLoop:
     """The plant under the switched law (14), configured once and run for many impacts.
@@ -318,6 +388,10 @@ class ClosedLoop:
         Chattering guard.
     check_stability : bool
         Refuse gains whose phases are not Hurwitz for the linear plant.
+    capture_exit : bool
+        For the linear plant with saturation, stop as ``FELL`` as soon as ``q + qdot/omega``
+        leaves the capture interval (from there no admissible torque brings it back). With
+        False the run goes on until ``|q| >= q_fall``, which checks that shortcut.
 
     Raises
     ------
@@ -350,6 +424,7 @@ class ClosedLoop:
     atol: float = 1e-12
     max_switches: int = 10_000
     check_stability: bool = True
+    capture_exit: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, PendulumModel):
@@ -413,149 +488,192 @@ class ClosedLoop:
         phase 1 while ``s y > 0``, phase 2 while ``s y <= 0``, with ``s`` the sign of ``qdot0``
         (of the pulse force if ``qdot0 = 0``). With noise, the switching surface moves at every
         noise sample, which is how the fast switching near ``qdot = 0`` shows up.
+
+        Without noise and once no force is to come, the run ends as *settled* when
+        ``|q| + |qdot|/omega`` falls below ``max(1e-12 * impact, 100 * atol)``: below a small
+        multiple of the integrator's absolute tolerance the sign of ``qdot``, and so the phase,
+        is rounding noise. A switch at which the new phase's vector field points back onto the
+        surface ``y = 0`` is settling if the state is at that floor, and otherwise a sliding
+        mode (status ``SLIDING``); no segment of zero length is integrated.
         """
         qdot0 = check_finite("qdot0", qdot0)
         q0 = check_finite("q0", q0)
         if pulse is not None and not isinstance(pulse, Pulse):
             raise ValueError(f"pulse must be a Pulse or None, got {type(pulse).__name__}")
-        if qdot0 != 0.0:
-            sgn = math.copysign(1.0, qdot0)
-        elif pulse is not None and pulse.force != 0.0:
-            sgn = math.copysign(1.0, pulse.force)
-        else:
-            raise ValueError(
-                "no impact: give qdot0 != 0 or a Pulse with force != 0 (the sign of the impact "
-                "defines the phases of (14))"
-            )
+        sgn = _impact_sign(qdot0, pulse)
         ref_cost = self._check_reference(reference, qdot0, q0, pulse)
+        run = _Run(
+            t=0.0, z=np.array([q0, qdot0, 0.0]), hist=_History(q0), sgn=sgn, pulse=pulse,
+            noise_seq=self._noise_sequence(seed), floor=self._floor(qdot0, q0, pulse),
+            eps=1e-12 * max(1.0, self.horizon),
+        )
+        while run.t < self.horizon - run.eps and not run.done:
+            self._step(run)
+        return self._result(run, qdot0, q0, pulse, seed, ref_cost)
+
+    # -- the pieces of a run -----------------------------------------------------------------
+    def _noise_sequence(self, seed) -> np.ndarray | None:
+        if self.noise == 0:
+            return None
+        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+        return rng.normal(0.0, self.noise, math.ceil(self.horizon * self.noise_rate) + 2)
+
+    def _floor(self, qdot0: float, q0: float, pulse: Pulse | None) -> float:
+        """Size of ``|q| + |qdot|/omega`` below which a quiet run is settled."""
         m = self.model
-        if self.noise > 0:
-            rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-            n_samples = math.ceil(self.horizon * self.noise_rate) + 2
-            noise_seq = rng.normal(0.0, self.noise, n_samples)
+        scale = max(abs(q0), abs(qdot0) / m.omega,
+                    0.0 if pulse is None else abs(m.impulse_to_qdot0(pulse.impulse)) / m.omega)
+        return max(_FLOOR * scale, _ATOL_FLOOR * self.atol)
+
+    def _plan(self, run: _Run) -> _Segment:
+        """The next segment ``[t, t_end]``, on which the right-hand side is smooth."""
+        t, eps, pulse = run.t, run.eps, run.pulse
+        t_end, force, n_val = self.horizon, 0.0, 0.0
+        if pulse is not None:
+            if pulse.start <= t + eps < pulse.end:
+                force = pulse.force
+            for edge in (pulse.start, pulse.end):
+                if edge > t + eps:
+                    t_end = min(t_end, edge)
+        if run.noise_seq is not None:
+            k = math.floor(t * self.noise_rate + 1e-9)
+            n_val = float(run.noise_seq[k])
+            t_end = min(t_end, (k + 1) / self.noise_rate)
+        if self.delay > 0:
+            t_end = min(t_end, t + self.delay)  # method of steps: x(t - delay) is known
+        return _Segment(
+            t0=t, t_end=t_end, force=force, n_val=n_val,
+            pre_impact=self.delay > 0 and t_end - self.delay <= eps,
+            meas=self._measurement(run.hist, n_val),
+            quiet=run.noise_seq is None and (pulse is None or t >= pulse.end - eps),
+            capture=self.capture_exit and not self.nonlinear and self.saturate and force == 0.0,
+        )
+
+    def _step(self, run: _Run) -> None:
+        """Integrate one segment and act on how it ended."""
+        seg = self._plan(run)
+        if abs(run.z[0]) >= self.q_fall or (seg.capture and not self._in_capture(run.z)):
+            run.stop(SimStatus.FELL, f"fell at t = {run.t:.4g} s")
+            return
+        if seg.quiet and self._size(run.z) <= run.floor:
+            self._settle(run, run.mode if run.mode is not None else 1)
+            return
+        mode = self._choose_mode(run, seg)
+        if run.done:
+            return
+        events = self._events(run, seg, mode)
+        sol = solve_ivp(self._rhs(mode, seg.meas, seg.force), (seg.t0, seg.t_end), run.z,
+                        method="DOP853", rtol=self.rtol, atol=self.atol, dense_output=True,
+                        events=events,
+                        first_step=min(seg.t_end - seg.t0, run.step) if run.step else None)
+        if sol.status == -1:
+            run.stop(SimStatus.FAILED, f"integrator failed at t = {run.t:.4g}: {sol.message}")
+            return
+        kinds = [events[i].kind for i, te in enumerate(sol.t_events) if te.size]
+        if kinds == ["switch"] and float(sol.t[-1]) - seg.t0 <= run.eps:
+            self._refuse_switch(run, seg, mode, "the other phase would last no time")
+            return
+        self._record(run, seg, mode, sol)
+        if sol.status == 1:
+            self._classify_stop(run, seg, mode, kinds)
+
+    def _choose_mode(self, run: _Run, seg: _Segment) -> int:
+        """Phase in force on the segment; a change at a segment boundary is a switch."""
+        if run.toggled is not None:
+            mode, run.toggled = run.toggled, None
         else:
-            noise_seq = None
-        hist = _History(q0)
-        t, z = 0.0, np.array([q0, qdot0, 0.0])
-        toggled: int | None = None
-        prev_mode: int | None = None
-        t_sw: list[float] = []
-        chunks: list[tuple[np.ndarray, ...]] = []
-        status, message = SimStatus.COMPLETED, "reached the horizon"
+            mode = self._mode_at(seg.t0, run.z, seg.meas, run.sgn, seg.force)
+            if run.mode is not None and mode != run.mode:
+                # a new noise sample (or the delayed measurement) flipped the sign of the
+                # measured velocity
+                run.count_switch(seg.t0, self.max_switches)
+        run.mode = mode
+        return mode
+
+    def _events(self, run: _Run, seg: _Segment, mode: int) -> list:
+        events = [self._fall_event()]
+        if not seg.pre_impact:
+            events.append(self._switch_event(mode, seg.meas, run.sgn))
+        if seg.capture:
+            events.extend(self._capture_events())
+        if seg.quiet:
+            events.append(self._floor_event(run.floor))
+        return events
+
+    def _record(self, run: _Run, seg: _Segment, mode: int, sol) -> None:
+        """Output samples of the segment, and advance the run to its end."""
+        t, t1 = seg.t0, float(sol.t[-1])
+        run.hist.add(t, t1, sol.sol)
         dt_out = 1.0 / self.output_rate
-        omega = m.omega
-        eps = 1e-12 * max(1.0, self.horizon)
-        # Below this size of the state the run is over (no noise, no force to come): what is
-        # left is integration noise, whose sign changes would be counted as switches.
-        scale = max(abs(q0), abs(qdot0) / omega,
-                    0.0 if pulse is None else abs(m.impulse_to_qdot0(pulse.impulse)) / omega)
-        floor = _FLOOR * scale
-        step = 0.0
+        grid = np.arange(math.floor(t / dt_out) + 1, math.ceil(t1 / dt_out)) * dt_out
+        tt = np.concatenate([[t], grid[(grid > t) & (grid < t1)], [t1]])
+        zz = sol.sol(tt)
+        zz[:, 0], zz[:, -1] = run.z, sol.y[:, -1]
+        qm, qdm = self._measure_many(run.hist, tt, zz, seg.n_val)
+        u = self._law(mode, qm, qdm)
+        run.chunks.append((tt, zz[:2].T, u, np.full(tt.size, mode, dtype=np.int8), qdm))
+        run.z = sol.y[:, -1].copy()
+        run.t = t1
+        if sol.t.size > 1:
+            run.step = float(sol.t[-1] - sol.t[-2])
 
-        while t < self.horizon - eps:
-            # -- the segment [t, t_end] on which the right-hand side is smooth ----------------
-            t_end = self.horizon
-            force = 0.0
-            if pulse is not None:
-                if pulse.start <= t + eps < pulse.end:
-                    force = pulse.force
-                for edge in (pulse.start, pulse.end):
-                    if edge > t + eps:
-                        t_end = min(t_end, edge)
-            n_val = 0.0
-            if noise_seq is not None:
-                k = math.floor(t * self.noise_rate + 1e-9)
-                n_val = float(noise_seq[k])
-                t_end = min(t_end, (k + 1) / self.noise_rate)
-            if self.delay > 0:
-                t_end = min(t_end, t + self.delay)  # method of steps: x(t - delay) is known
-            pre_impact = self.delay > 0 and t_end - self.delay <= eps
+    def _classify_stop(self, run: _Run, seg: _Segment, mode: int, kinds: list[str]) -> None:
+        """Act on the terminal event(s) that ended the segment."""
+        if kinds == ["floor"]:
+            self._settle(run, mode)
+        elif kinds == ["switch"]:
+            new = 3 - mode
+            if self.delay == 0 and not self._enters(new, run, seg):
+                self._refuse_switch(run, seg, mode, f"phase {new} pushes it back")
+                return
+            run.toggled = new
+            run.count_switch(run.t, self.max_switches)
+        else:
+            run.stop(SimStatus.FELL, f"fell at t = {run.t:.4g} s ({', '.join(kinds)})")
 
-            meas = self._measurement(hist, n_val)
-            # -- early exits: fallen, or outside the capture interval ---------------------------
-            capture = (not self.nonlinear) and self.saturate and force == 0.0
-            if abs(z[0]) >= self.q_fall or (capture and not self._in_capture(z, omega)):
-                status, message = SimStatus.FELL, f"fell at t = {t:.4g} s"
-                break
-            # -- phase in force ----------------------------------------------------------------
-            if toggled is not None:
-                mode, toggled = toggled, None
-            else:
-                mode = self._mode_at(t, z, meas, sgn, force)
-                if prev_mode is not None and mode != prev_mode:
-                    # a switch at a segment boundary: a new noise sample (or the delayed
-                    # measurement) flipped the sign of the measured velocity
-                    t_sw.append(t)
-                    if len(t_sw) > self.max_switches:
-                        status = SimStatus.MAX_SWITCHES
-                        message = (f"more than max_switches = {self.max_switches} switches "
-                                   f"by t = {t:.4g} s")
-                        break
-            prev_mode = mode
-            rhs = self._rhs(mode, meas, force)
-            events = [self._fall_event()]
-            if not pre_impact:
-                events.append(self._switch_event(mode, meas, sgn))
-            if capture:
-                events.extend(self._capture_events(omega))
-            quiet = noise_seq is None and (pulse is None or t >= pulse.end - eps)
-            if quiet:
-                events.append(self._floor_event(floor, omega))
-            sol = solve_ivp(rhs, (t, t_end), z, method="DOP853", rtol=self.rtol,
-                            atol=self.atol, dense_output=True, events=events,
-                            first_step=min(t_end - t, step) if step else None)
-            if sol.status == -1:
-                status = SimStatus.FAILED
-                message = f"integrator failed at t = {t:.4g}: {sol.message}"
-                break
-            t1 = float(sol.t[-1])
-            hist.add(t, t1, sol.sol)
-            grid = np.arange(math.floor(t / dt_out) + 1, math.ceil(t1 / dt_out)) * dt_out
-            tt = np.concatenate([[t], grid[(grid > t) & (grid < t1)], [t1]])
-            zz = sol.sol(tt)
-            zz[:, 0], zz[:, -1] = z, sol.y[:, -1]
-            qm, qdm = self._measure_many(hist, tt, zz, n_val)
-            u = self._law(mode, qm, qdm)
-            chunks.append((tt, zz[:2].T, u, np.full(tt.size, mode, dtype=np.int8), qdm))
-            z = sol.y[:, -1].copy()
-            t = t1
-            if sol.t.size > 1:
-                step = float(sol.t[-1] - sol.t[-2])
-            if sol.status == 1:
-                hit = [i for i, te in enumerate(sol.t_events) if te.size]
-                kinds = [events[i].kind for i in hit]
-                if kinds == ["floor"]:
-                    message = (f"settled: the state fell below {_FLOOR:g} of the impact at "
-                               f"t = {t:.4g} s and was not integrated further")
-                    tt = np.array([self.horizon])
-                    u = self._law(mode, np.array([z[0]]), np.array([z[1]]))
-                    chunks.append((tt, z[None, :2], u, np.full(1, mode, dtype=np.int8),
-                                   np.array([z[1]])))
-                    break
-                if "switch" in kinds and len(kinds) == 1:
-                    t_sw.append(t)
-                    toggled = 3 - mode
-                    if len(t_sw) > self.max_switches:
-                        status = SimStatus.MAX_SWITCHES
-                        message = (f"more than max_switches = {self.max_switches} switches "
-                                   f"by t = {t:.4g} s")
-                        break
-                else:
-                    status, message = SimStatus.FELL, f"fell at t = {t:.4g} s ({', '.join(kinds)})"
-                    break
+    def _enters(self, mode: int, run: _Run, seg: _Segment) -> bool:
+        """Does the vector field of ``mode`` carry the measurement into that phase's region?"""
+        qm, qdm = seg.meas(run.t, run.z)
+        dy = run.sgn * self._accel(run.z[0], float(self._law(mode, qm, qdm)), seg.force)
+        return dy > 0 if mode == 1 else dy < 0
 
-        T_arr = np.concatenate([c[0] for c in chunks]) if chunks else np.array([0.0])
-        X = np.concatenate([c[1] for c in chunks]) if chunks else np.array([[q0, qdot0]])
-        U = np.concatenate([c[2] for c in chunks]) if chunks else np.zeros(1)
-        PH = np.concatenate([c[3] for c in chunks]) if chunks else np.ones(1, np.int8)
-        QDM = np.concatenate([c[4] for c in chunks]) if chunks else np.zeros(1)
-        metrics = self._metrics(T_arr, X, U, z, status, len(t_sw), ref_cost)
+    def _refuse_switch(self, run: _Run, seg: _Segment, mode: int, why: str) -> None:
+        """A switch that cannot be integrated: settling at the origin, else a sliding mode."""
+        if seg.quiet and self._size(run.z) <= _ORIGIN * run.floor:
+            self._settle(run, mode)
+            return
+        run.stop(SimStatus.SLIDING,
+                 f"sliding mode at t = {run.t:.4g} s, away from the origin: phase {mode} drove "
+                 f"the measured velocity onto zero and {why}")
+
+    def _settle(self, run: _Run, mode: int) -> None:
+        """End a quiet run whose state is below the floor; the rest is the cost tail."""
+        run.stop(SimStatus.COMPLETED,
+                 f"settled: |q| + |qdot|/omega fell below {run.floor:.3g} at t = {run.t:.4g} s "
+                 "and was not integrated further")
+        # hold the state to the horizon (from t = 0 if the impact was below the floor)
+        tt = np.array([self.horizon] if run.chunks else [run.t, self.horizon])
+        z = np.repeat(run.z[None, :2], tt.size, axis=0)
+        u = self._law(mode, z[:, 0], z[:, 1])
+        run.chunks.append((tt, z, u, np.full(tt.size, mode, dtype=np.int8), z[:, 1].copy()))
+
+    def _size(self, z) -> float:
+        return abs(z[0]) + abs(z[1]) / self.model.omega
+
+    def _result(self, run: _Run, qdot0, q0, pulse, seed, ref_cost) -> ClosedLoopResult:
+        ch = run.chunks
+        if ch:
+            T, X, U, PH, QDM = (np.concatenate([c[k] for c in ch]) for k in range(5))
+        else:
+            T, X, U = np.array([0.0]), np.array([[q0, qdot0]]), np.zeros(1)
+            PH, QDM = np.ones(1, np.int8), np.zeros(1)
+        metrics = self._metrics(T, X, U, run.z, run.status, len(run.t_sw), ref_cost)
         return ClosedLoopResult(
-            t=T_arr, x=X, u=U, phase=PH, qdot_measured=QDM, t_switch=np.asarray(t_sw),
-            metrics=metrics, status=status, message=message, gains=self.gains, qdot0=qdot0,
-            q0=q0, pulse=pulse,
+            t=T, x=X, u=U, phase=PH, qdot_measured=QDM, t_switch=np.asarray(run.t_sw),
+            metrics=metrics, status=run.status, message=run.message, gains=self.gains,
+            qdot0=qdot0, q0=q0, pulse=pulse,
             seed=(seed if isinstance(seed, int) else None) if self.noise > 0 else None,
-            _history=hist,
+            _history=run.hist,
         )
 
     # -- pieces ------------------------------------------------------------------------------
@@ -664,7 +782,9 @@ class ClosedLoop:
         fall.kind = f"|q| reached q_fall = {q_fall:g} rad"
         return fall
 
-    def _floor_event(self, floor, omega):
+    def _floor_event(self, floor):
+        omega = self.model.omega
+
         def settled(t, z):
             return abs(z[0]) + abs(z[1]) / omega - floor
 
@@ -673,13 +793,14 @@ class ClosedLoop:
         settled.kind = "floor"
         return settled
 
-    def _in_capture(self, z, omega) -> bool:
+    def _in_capture(self, z) -> bool:
         m = self.model
-        xi = z[0] + z[1] / omega
+        xi = z[0] + z[1] / m.omega
         return -m.d2 / m.l * (1 + _COP_TOL) <= xi <= m.d1 / m.l * (1 + _COP_TOL)
 
-    def _capture_events(self, omega):
+    def _capture_events(self):
         m = self.model
+        omega = m.omega
         hi, lo = m.d1 / m.l * (1 + _COP_TOL), -m.d2 / m.l * (1 + _COP_TOL)
 
         def above(t, z):
@@ -701,7 +822,7 @@ class ClosedLoop:
         cop_left = bool(np.any(x_cop > m.d1 * (1 + _COP_TOL)) or
                         np.any(x_cop < -m.d2 * (1 + _COP_TOL)))
         ts = _settling_time(t, x[:, 0], x[:, 1])
-        truncated = status in (SimStatus.FAILED, SimStatus.MAX_SWITCHES)
+        truncated = status in (SimStatus.FAILED, SimStatus.MAX_SWITCHES, SimStatus.SLIDING)
         if fell:
             cost = tail = math.inf
         elif truncated:

@@ -118,6 +118,34 @@ def test_fast_decaying_loop_settles_with_the_closed_form_switches_and_cost(qdot0
     assert run.metrics.cost == pytest.approx(expected, rel=1e-8)
 
 
+def test_a_long_push_against_a_stiffer_phase_one_is_a_sliding_mode():
+    # Under a constant force F the velocity stops at q where, on qdot = 0, phase 1 pulls back
+    # ((K1 - mgl) q > l F) and phase 2 pushes on ((K2 - mgl) q < l F): both vector fields point
+    # onto the switching surface, infinitely fast switching that events cannot follow.
+    force = 20.0
+    run = simulate(MODEL, G700, pulse=Pulse(force=force, duration=3.0), horizon=6.0)
+    assert run.status is SimStatus.SLIDING and "sliding" in run.message
+    q, qd = run.x[-1]
+    lf = MODEL.l * force
+    assert lf / (G700.K1 - MODEL.mgl) < q < lf / (G700.K2 - MODEL.mgl)
+    assert abs(qd) < 1e-9  # stopped on the surface (event tolerance)
+    assert run.metrics.n_switches == 0  # the refused switch is not counted
+    assert math.isnan(run.metrics.cost) and not run.metrics.recovered
+
+
+@pytest.mark.parametrize("qdot0", [1e-12, 1e-11])
+def test_an_impact_below_the_integrator_resolution_settles_at_once(qdot0):
+    run = simulate(MODEL, FAST_DECAY, qdot0=qdot0)
+    # |x| < 100 atol from the start: nothing is integrated, no switch is counted, and the cost
+    # is the tail x0ᵀ P x0 (a lower bound, J2 >= J1 = x0ᵀ P x0 with gamma = 0 < the true cost)
+    assert run.status is SimStatus.COMPLETED and "settled" in run.message
+    assert run.metrics.n_switches == 0
+    x0 = np.array([0.0, qdot0])
+    assert run.metrics.cost == run.metrics.cost_tail == pytest.approx(x0 @ LQR.P @ x0, rel=1e-12)
+    exact = switched_linear_response(MODEL, FAST_DECAY, np.array([60.0]), qdot0=qdot0)
+    assert run.metrics.cost <= lyapunov_cost(MODEL, FAST_DECAY, qdot0, exact.t_switch)
+
+
 def test_event_switching_gives_the_expected_phases():
     run = simulate(MODEL, G700, qdot0=-0.9, horizon=10.0)
     keep = not_at_boundaries(run.t)
