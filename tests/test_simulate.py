@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -87,7 +88,7 @@ def lyapunov_cost(model, gains, qdot0, t_switch, delta=0.0):
     xs = switched_linear_response(model, gains, np.asarray(t_switch), qdot0=qdot0).x
     states = [np.array([0.0, qdot0]), *xs]
     cost, mode = 0.0, 1
-    for a, b in zip(states[:-1], states[1:], strict=True):
+    for a, b in itertools.pairwise(states):
         cost += a @ P[mode] @ a - b @ P[mode] @ b
         mode = 3 - mode
     return cost + states[-1] @ P[mode] @ states[-1]  # the last phase runs to infinity
