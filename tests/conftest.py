@@ -1,5 +1,5 @@
 """Shared fixtures: one parametric solver per configuration for the whole session (building is
-the expensive part), headless matplotlib, seeded randomness."""
+the expensive part), headless matplotlib, seeded randomness, reproducible hypothesis examples."""
 
 from __future__ import annotations
 
@@ -8,9 +8,17 @@ import os
 import matplotlib
 import numpy as np
 import pytest
+from hypothesis import settings
 
 matplotlib.use("Agg")
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+# Property tests draw the same examples on every run and machine (derandomize) and keep no
+# example database, so a pass or a failure is reproducible; HYPOTHESIS_PROFILE=explore draws
+# fresh random examples for a search away from the fixed set.
+settings.register_profile("reproducible", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False, database=None, max_examples=200)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "reproducible"))
 
 
 @pytest.fixture(autouse=True)

@@ -16,7 +16,7 @@ import math
 import numpy as np
 import pytest
 import scipy.integrate
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from ocp.model import PendulumModel
@@ -407,7 +407,7 @@ def test_worst_case_law_beats_perturbed_laws(reports, counterexample):
             assert simulate_worst_case(r.loop, sectors, a.direction) <= best + 1e-9
 
 
-@settings(derandomize=True, database=None, max_examples=25, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(
     cuts=st.lists(st.floats(0.0, math.pi), min_size=1, max_size=6),
     first=st.sampled_from([1, 2]),
@@ -649,7 +649,7 @@ def hurwitz(draw):
     return np.array([[a, b], [c, t - a]])
 
 
-@settings(derandomize=True, database=None, max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(A1=hurwitz(), A2=hurwitz())
 def test_shorten_narendra_agrees_with_the_lmi(A1, A2):
     loop = SwitchedLoop(A1, A2)
@@ -657,31 +657,28 @@ def test_shorten_narendra_agrees_with_the_lmi(A1, A2):
     # Within 1e-3 of the S–N boundary the CQLF needs cond(P) -> inf and the LMI's kappa bound
     # and 1e-8 solver tolerance legitimately decide either way; outside, they must agree.
     # (1500 numpy-random pairs without this band agreed too.)
-    if abs(sn.margin) < 1e-3:
-        return
+    assume(abs(sn.margin) >= 1e-3)
     q = QuadraticStabilityLMI().solve(loop)
     assert q.certified == sn.exists, (q.reason, sn.reason)
     if q.certified:
         assert q.margin > MARGIN_TOL  # accepted only with the verified margin
 
 
-@settings(derandomize=True, database=None, max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(A1=hurwitz(), A2=hurwitz(), T=st.tuples(*[st.floats(-2.0, 2.0)] * 4),
        s=st.floats(0.1, 10.0))
 def test_shorten_narendra_invariances(A1, A2, T, s):
     T = np.array(T).reshape(2, 2)
-    if abs(np.linalg.det(T)) < 0.1:  # keep the similarity well conditioned
-        return
+    assume(abs(np.linalg.det(T)) >= 0.1)  # keep the similarity well conditioned
     base = shorten_narendra(SwitchedLoop(A1, A2))
-    if abs(base.margin) < 1e-6:  # roundoff of the transformed products (~1e-12 .. 1e-9)
-        return
+    assume(abs(base.margin) >= 1e-6)  # roundoff of the transformed products (~1e-12 .. 1e-9)
     Ti = np.linalg.inv(T)
     for other in (SwitchedLoop(A2, A1), SwitchedLoop(s * A1, A2),
                   SwitchedLoop(Ti @ A1 @ T, Ti @ A2 @ T)):
         assert shorten_narendra(other).exists == base.exists  # exact verdicts
 
 
-@settings(derandomize=True, database=None, max_examples=30, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(A1=hurwitz(), A2=hurwitz())
 def test_exact_arbitrary_switching_is_consistent(A1, A2):
     loop = SwitchedLoop(A1, A2)
