@@ -151,7 +151,8 @@ class FitGroup(_Strict):
 
     name: str = Field(min_length=1)
     qdot0: Axis
-    method: Literal["time", "trajectory"] = "time"
+    #: "torque": least squares in time on the optimal torque; "trajectory": closed-loop matching
+    method: Literal["torque", "trajectory"] = "torque"
 
 
 class ExpectationConfig(_Strict):

@@ -107,7 +107,7 @@ def fit_groups(store: RunStore) -> list[dict]:
                         out.append(rec)
                         continue
                     try:
-                        fit = (fit_regulator if group.method == "time" else fit_trajectory)(
+                        fit = (fit_regulator if group.method == "torque" else fit_trajectory)(
                             results)
                     except ValueError as exc:
                         rec.update(status="failed", message=str(exc))
@@ -200,7 +200,7 @@ def fitted_gains(cfg: ExperimentConfig, group: str) -> tuple[dict[float, list], 
                 f"qdot0={r.problem.qdot0:g}: {r.status.value}: {r.message}" for r in bad)})
             continue
         try:
-            fit = (fit_regulator if g.method == "time" else fit_trajectory)(results)
+            fit = (fit_regulator if g.method == "torque" else fit_trajectory)(results)
         except ValueError as exc:
             records.append({"gamma": gamma, "status": "failed", "message": str(exc)})
             continue
