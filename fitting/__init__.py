@@ -7,8 +7,9 @@ Public API
 ----------
 SwitchedGains
     ``K1, D1, K2, D2`` of (14); ``SwitchedGains.from_lqr(model)`` is the LQR.
-fit_regulator, fit_trajectory, RegulatorFit, PhaseFit
-    Least squares in time on the torque; closed-loop trajectory matching.
+fit_regulator, fit_trajectory, RegulatorFit, PhaseFit, FitStatus
+    Least squares in time on the torque; closed-loop trajectory matching; whether the law is
+    usable (ok, not stabilizing, diverged).
 ClosedLoop, simulate, Pulse, ClosedLoopResult, SimulationMetrics, SimStatus
     Event-based closed-loop simulation with saturation, noise, delay and force pulses.
 largest_recoverable_impact, recoverable_impact_table, RecoveryTable, RecoveryRow
@@ -19,7 +20,7 @@ PAPER_TABLE_II
     The published rows of Table II.
 """
 
-from fitting._fit import PhaseFit, RegulatorFit, fit_regulator, fit_trajectory
+from fitting._fit import FitStatus, PhaseFit, RegulatorFit, fit_regulator, fit_trajectory
 from fitting._gains import LinearResponse, SwitchedGains, switched_linear_response
 from fitting._paper import PAPER_TABLE_II
 from fitting._recovery import (
@@ -41,6 +42,7 @@ __all__ = [
     "PAPER_TABLE_II",
     "ClosedLoop",
     "ClosedLoopResult",
+    "FitStatus",
     "LinearResponse",
     "PhaseFit",
     "Pulse",

@@ -13,6 +13,7 @@ horizon once the state has decayed (the tail contributes ``O(|x(T)|²)``).
 
 from __future__ import annotations
 
+import enum
 import itertools
 import math
 from collections.abc import Sequence
@@ -25,9 +26,24 @@ from fitting._gains import SwitchedGains, switched_linear_response
 from ocp.model import PendulumModel, check_finite
 from ocp.result import OCPResult
 
-__all__ = ["PhaseFit", "RegulatorFit", "fit_regulator", "fit_trajectory"]
+__all__ = ["FitStatus", "PhaseFit", "RegulatorFit", "fit_regulator", "fit_trajectory"]
 
 QUADRATURES = ("collocation", "dense")
+#: a closed-loop state mismatch above this (relative to the peaks of the optimal states) means
+#: the law's response has left the optimal trajectory by more than the trajectory's own size
+_DIVERGED_RMS = 1.0
+
+
+class FitStatus(enum.Enum):
+    """Whether the fitted law (14) is usable."""
+
+    #: both phases stabilise the plant and the closed loop follows the optimal trajectory
+    OK = "ok"
+    #: a phase is not Hurwitz (condition (13) fails): the law does not stabilise the plant
+    NOT_STABILIZING = "not_stabilizing"
+    #: the closed-loop response of the law leaves the optimal trajectory (state mismatch > 1 or
+    #: not finite), or the trajectory-matching optimiser did not converge
+    DIVERGED = "diverged"
 
 
 @dataclass(frozen=True)
@@ -94,6 +110,11 @@ class RegulatorFit:
         False only if the trajectory-matching optimiser did not converge.
     message : str
         What the optimiser said (or ``"linear least squares"``).
+    status : FitStatus
+        ``OK``, ``NOT_STABILIZING`` or ``DIVERGED``; a least-squares fit always *exists*, this
+        says whether the law it gives can be used.
+    reason : str
+        Why the status is not ``OK`` (empty if it is).
     """
 
     gains: SwitchedGains
@@ -109,6 +130,13 @@ class RegulatorFit:
     trajectory_rms: float
     success: bool = True
     message: str = "linear least squares"
+    status: FitStatus = FitStatus.OK
+    reason: str = ""
+
+    @property
+    def ok(self) -> bool:
+        """The status is ``OK``."""
+        return self.status is FitStatus.OK
 
     @property
     def K1(self) -> float:
@@ -143,6 +171,7 @@ class RegulatorFit:
             "gamma": self.gamma, "delta": self.delta,
             "qdot0": list(self.qdot0), "t_switch": list(self.t_switch),
             "success": self.success, "message": self.message,
+            "status": self.status.value, "reason": self.reason,
             "phase1": phase(self.phase1), "phase2": phase(self.phase2),
         }
 
@@ -360,16 +389,32 @@ def _finish(results, s, gains, method, quadrature, per_result, scale, success, m
     p1 = _phase_fit(s, 1, gains.K1, gains.D1)
     p2 = _phase_fit(s, 2, gains.K2, gains.D2)
     total_w = sum(float(w.sum()) for _, w, _ in per_result)
-    mis = _trajectory_residuals(results, gains, per_result, scale)
-    traj_rms = math.sqrt(float(mis @ mis) / total_w)
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging law overflows: reported
+        mis = _trajectory_residuals(results, gains, per_result, scale)
+        traj_rms = math.sqrt(float(mis @ mis) / total_w)
+    status, reason = _fit_status(results[0].problem.model, gains, traj_rms, success, message)
     return RegulatorFit(
         gains=gains, phase1=p1, phase2=p2, method=method, quadrature=quadrature,
         gamma=results[0].problem.gamma, delta=results[0].problem.delta,
         qdot0=tuple(r.problem.qdot0 for r in results),
         t_switch=tuple(float(r.t_switch) for r in results),
         rms_residual=math.sqrt((p1.ise + p2.ise) / (p1.duration + p2.duration)),
-        trajectory_rms=traj_rms, success=success, message=message,
+        trajectory_rms=traj_rms, success=success, message=message, status=status,
+        reason=reason,
     )
+
+
+def _fit_status(model: PendulumModel, gains: SwitchedGains, traj_rms: float, success: bool,
+                message: str) -> tuple[FitStatus, str]:
+    mismatch = f"closed-loop state mismatch {traj_rms:.3g} (relative to the optimal states)"
+    bad = gains.unstable_modes(model)
+    if bad:
+        return FitStatus.NOT_STABILIZING, "; ".join(bad) + "; " + mismatch
+    if not success:
+        return FitStatus.DIVERGED, f"the trajectory-matching optimiser did not converge: {message}"
+    if not traj_rms <= _DIVERGED_RMS:  # also NaN
+        return FitStatus.DIVERGED, f"{mismatch} > {_DIVERGED_RMS:g}"
+    return FitStatus.OK, ""
 
 
 def _scale(per_result) -> np.ndarray:

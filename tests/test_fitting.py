@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
 
-from fitting import PAPER_TABLE_II, SwitchedGains, fit_regulator, fit_trajectory
-from fitting._fit import _phase_weights
+from fitting import PAPER_TABLE_II, FitStatus, SwitchedGains, fit_regulator, fit_trajectory
+from fitting._fit import _fit_status, _phase_weights
 from fitting.testing import collocation_rule, lqr_result, synthetic_result
 from ocp.model import PendulumModel
 from ocp.result import J2Problem, SolveStatus, empty_result
@@ -261,3 +262,91 @@ def test_fit_rejects_mixed_problems(solver, box_solver):
     b = box_solver.solve(100.0, -0.5)
     with pytest.raises(ValueError, match="box = True"):
         fit_regulator([a, b])
+
+
+# -- whether the fitted law is usable ----------------------------------------------------------
+#: phase-2 torque of a law that does not stabilise: K2 < mgl and D2 < 0 (what J2 gives at very
+#: large gamma, where the optimum returns almost without torque)
+UNSTABLE_PHASE2 = (50.0, -5.0)
+
+
+def unstable_phase2_data(qdot0: float = 0.9):
+    """G700's state with a phase-2 torque ``50 q - 5 qdot``: the fit must return exactly that."""
+    K2, D2 = UNSTABLE_PHASE2
+
+    def torque(q, qd):
+        return np.where(np.sign(qdot0) * qd > 0, G700.K1 * q + G700.D1 * qd, K2 * q + D2 * qd)
+
+    return synthetic_result(MODEL, G700, qdot0, horizon=10.0, torque=torque)
+
+
+def test_a_fit_that_does_not_stabilise_is_flagged():
+    fit = fit_regulator(unstable_phase2_data())
+    # exact linear data in each phase: the least squares returns the phase-2 gains (rounding)
+    np.testing.assert_allclose((fit.K2, fit.D2), UNSTABLE_PHASE2, rtol=1e-7)
+    assert fit.status is FitStatus.NOT_STABILIZING and not fit.ok
+    assert "phase 2" in fit.reason and "K2 > mgl" in fit.reason
+    assert "phase 1" not in fit.reason  # G700's phase 1 is Hurwitz
+    assert fit.summary()["status"] == "not_stabilizing"
+
+
+def test_good_fits_are_ok():
+    for fit in (fit_regulator(lqr_result(MODEL, 0.9)),
+                fit_regulator(synthetic_result(MODEL, G700, 0.9, horizon=10.0))):
+        assert fit.status is FitStatus.OK and fit.ok and fit.reason == ""
+        assert fit.summary()["status"] == "ok"
+
+
+@pytest.mark.parametrize(
+    ("rms", "success", "expect"),
+    [(0.5, True, "ok"), (2.0, True, "diverged"), (math.nan, True, "diverged"),
+     (math.inf, True, "diverged"), (0.01, False, "diverged")],
+)
+def test_fit_status_of_a_stabilising_law(rms, success, expect):
+    # G700 is stabilising: the status is decided by the closed-loop mismatch and the optimiser
+    status, reason = _fit_status(MODEL, G700, rms, success, "max iterations")
+    assert status.value == expect
+    assert (reason == "") == (expect == "ok")
+    if not success:
+        assert "did not converge: max iterations" in reason
+
+
+class _SolverOf:
+    """Stands in for the direct solver: returns given results, one per qdot0."""
+
+    def __init__(self, make):
+        self.make = make
+
+    def solve(self, gamma, qdot0, delta=0.0):
+        return self.make(qdot0)
+
+
+@pytest.mark.parametrize("json_out", [False, True])
+def test_ankle_fit_warns_and_exits_1_on_a_law_that_does_not_stabilise(
+        capsys, monkeypatch, json_out):
+    import experiments.commands.fit as fit_cmd
+    from experiments.cli import main
+
+    monkeypatch.setattr(fit_cmd, "make_solver", lambda model: _SolverOf(unstable_phase2_data))
+    code = main(["fit", "--gamma", "0", "--qdot0", "0.9", *(["--json"] if json_out else [])])
+    out, err = capsys.readouterr()
+    assert code == 1
+    assert "warning: the fitted law is not_stabilizing" in err and "K2 > mgl" in err
+    if json_out:
+        assert json.loads(out)["status"] == "not_stabilizing"
+    monkeypatch.setattr(fit_cmd, "make_solver",
+                        lambda model: _SolverOf(lambda v: lqr_result(MODEL, v)))
+    assert main(["fit", "--gamma", "0", "--qdot0", "0.9"]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_ankle_fit_at_huge_gamma_is_not_stabilizing(capsys):
+    from experiments.cli import main
+
+    # gamma = 1e5: the optimum returns with almost no torque; its phase-2 fit has K2 < mgl
+    code = main(["fit", "--gamma", "1e5", "--qdot0", "0.9", "--json"])
+    out, err = capsys.readouterr()
+    data = json.loads(out)
+    assert code == 1 and data["status"] == "not_stabilizing", err
+    assert data["K2"] < MODEL.mgl or data["D2"] < 0

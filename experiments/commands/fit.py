@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     fit = fitter(results, quadrature=args.quadrature)
     if args.json:
         print(json.dumps(_finite(fit.summary())))
-        return 0
+        return _check_fit(fit)
     print(f"fit of (14) to u* of J2: gamma = {fit.gamma:g}, delta = {fit.delta:g}, "
           f"qdot0 = {', '.join(f'{v:g}' for v in fit.qdot0)} ({fit.method}, {fit.quadrature})")
     print(f"{'phase':<6} {'K [Nm/rad]':>11} {'D [Nms/rad]':>12} {'rms [Nm]':>9} {'R2':>8} "
@@ -81,7 +81,16 @@ def run(args: argparse.Namespace) -> int:
               f"{p.t_span[0]:7.3f}..{p.t_span[1]:<7.3f}")
     print(f"torque rms residual {fit.rms_residual:.4g} N·m; closed-loop state mismatch "
           f"{fit.trajectory_rms:.3g} (relative)")
-    return 0
+    return _check_fit(fit)
+
+
+def _check_fit(fit) -> int:
+    """Exit code of a fit: a law that does not stabilise or track is not a result."""
+    if fit.ok:
+        return 0
+    print(f"ankle fit: warning: the fitted law is {fit.status.value}: {fit.reason}",
+          file=sys.stderr)
+    return EXIT_SOLVER
 
 
 def _finite(obj):
