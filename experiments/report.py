@@ -19,12 +19,10 @@ from typing import Any
 from experiments.figures import FIGURE_FUNCTIONS, make_figures, table2_group
 from experiments.store import RunStore
 from experiments.sweep import case_id, plan
+from fitting import TABLE_II_TOLERANCE
 
 __all__ = ["TABLE_II_TOLERANCE", "build_report", "fmt"]
 
-#: relative tolerance of each Table II entry against the paper (the reproduction's acceptance
-#: criterion, as in tests/test_fitting.py): D2 is the weakest-determined gain
-TABLE_II_TOLERANCE = {"K1": 0.01, "D1": 0.02, "K2": 0.03, "D2": 0.10}
 _GAINS = ("K1", "D1", "K2", "D2")
 _DASH = "—"
 

@@ -16,13 +16,13 @@ largest_recoverable_impact, recoverable_impact_table, RecoveryTable, RecoveryRow
     Bisection on the impact.
 switched_linear_response
     Exact (closed-form) response of the linear switched loop (15).
-PAPER_TABLE_II
-    The published rows of Table II.
+PAPER_TABLE_II, TABLE_II_TOLERANCE
+    The published rows of Table II and the tolerance of the reproduction against them.
 """
 
 from fitting._fit import FitStatus, PhaseFit, RegulatorFit, fit_regulator, fit_trajectory
 from fitting._gains import LinearResponse, SwitchedGains, switched_linear_response
-from fitting._paper import PAPER_TABLE_II
+from fitting._paper import PAPER_TABLE_II, TABLE_II_TOLERANCE
 from fitting._recovery import (
     RecoveryRow,
     RecoveryTable,
@@ -40,6 +40,7 @@ from fitting._simulate import (
 
 __all__ = [
     "PAPER_TABLE_II",
+    "TABLE_II_TOLERANCE",
     "ClosedLoop",
     "ClosedLoopResult",
     "FitStatus",

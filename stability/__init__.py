@@ -48,6 +48,7 @@ from stability.certificate import (
     SweepReport,
     certify,
     certify_gain_sets,
+    gamma_of_label,
 )
 
 __all__ = [
@@ -73,6 +74,7 @@ __all__ = [
     "arbitrary_switching_exact",
     "certify",
     "certify_gain_sets",
+    "gamma_of_label",
     "shorten_narendra",
     "simulate_state_dependent",
     "simulate_worst_case",

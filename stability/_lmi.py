@@ -8,7 +8,7 @@ accepted.
 
 Scaling. The solver sees ``A_i / s`` with ``s = max_i ||A_i||_2`` (a change of time scale, which
 leaves every certificate invariant) and Lyapunov matrices normalised to ``I/kappa <= P <= I``. The
-reported matrices are rescaled to the normalisation of the brief and of MATLAB's quadstab,
+reported matrices are rescaled to the normalisation of MATLAB's quadstab,
 ``I <= P <= kappa I``, and ``tmin`` is reported for the unscaled modes in that normalisation.
 """
 

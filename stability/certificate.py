@@ -1,7 +1,7 @@
 """All certificates of one gain set, sweeps over gain sets, and checked expectations.
 
-:class:`Certifier` builds the three LMIs once (DPP) and runs every certificate of issue 4 on a gain
-set; :func:`certify_gain_sets` does it for a sweep and checks expectations written in a small
+:class:`Certifier` builds the three LMIs once (DPP) and runs every certificate of the package on a
+gain set; :func:`certify_gain_sets` does it for a sweep and checks expectations written in a small
 language (:class:`Expectation`), which is what ``ankle certify CONFIG`` calls.
 """
 
@@ -46,6 +46,7 @@ __all__ = [
     "SweepReport",
     "certify",
     "certify_gain_sets",
+    "gamma_of_label",
 ]
 
 #: Names of the certificates in a :class:`CertificationReport` (and in the expectation language).
@@ -62,7 +63,7 @@ _VERDICT_NAMES = ("state_dependent_exact", "arbitrary_switching_exact")
 
 @dataclass(frozen=True, eq=False)
 class CertificationReport:
-    """Every certificate of issue 4 for one gain set.
+    """Every certificate of the package for one gain set.
 
     Attributes
     ----------
@@ -207,7 +208,7 @@ def _findings(r: dict[str, Certificate], rate_bound: float) -> tuple[str, ...]:
 
 
 class Certifier:
-    """Runs every certificate of issue 4; the LMIs are built once and re-solved (DPP).
+    """Runs every certificate of the package; the LMIs are built once and re-solved (DPP).
 
     Parameters
     ----------
@@ -303,7 +304,7 @@ def certify(
     K1: float, D1: float, K2: float, D2: float, *, rate_bound: float = 0.0,
     model: PendulumModel | None = None, **settings: Any,
 ) -> CertificationReport:
-    """One call: every certificate of issue 4 for the gains of eq. (14).
+    """One call: every certificate of the package for the gains of eq. (14).
 
     Parameters
     ----------
@@ -337,14 +338,24 @@ _CLAUSE = re.compile(r"^\s*gamma\s*(<=|>=|==|!=|<|>)\s*(\S+)\s*$")
 _EXPECTATION_KEYS = ("certificate", "certified", "verdict", "where")
 
 
-def _gamma_of(label: Hashable) -> float | None:
+def gamma_of_label(label: Hashable) -> float | None:
+    """The gamma a gain-set key stands for, or None if it names none.
+
+    A number is its own gamma; a string is a number (``"700"``) or ends with one after a space
+    (``"paper 700"``, the labels of an experiment config's ``paper_gains``).
+
+    Examples
+    --------
+    >>> gamma_of_label("paper 700"), gamma_of_label(400), gamma_of_label("LQR")
+    (700.0, 400.0, None)
+    """
     if isinstance(label, bool):
         return None
     if isinstance(label, int | float):
         return float(label)
-    if isinstance(label, str):
+    if isinstance(label, str) and label.split():
         try:
-            return float(label)
+            return float(label.split()[-1])
         except ValueError:
             return None
     return None
@@ -474,7 +485,7 @@ class Expectation:
         """Whether the gain set with key ``label`` is covered by ``where``."""
         if not self.clauses:
             return True
-        gamma = _gamma_of(label)
+        gamma = gamma_of_label(label)
         if gamma is None:
             raise ValueError(
                 f"expectation where={self.where!r} compares gamma, but gain set {label!r} has no "

@@ -8,7 +8,14 @@ import math
 import numpy as np
 import pytest
 
-from fitting import PAPER_TABLE_II, FitStatus, SwitchedGains, fit_regulator, fit_trajectory
+from fitting import (
+    PAPER_TABLE_II,
+    TABLE_II_TOLERANCE,
+    FitStatus,
+    SwitchedGains,
+    fit_regulator,
+    fit_trajectory,
+)
 from fitting._fit import _fit_status, _phase_weights
 from fitting.testing import collocation_rule, lqr_result, synthetic_result
 from ocp.model import PendulumModel
@@ -83,7 +90,7 @@ def test_horizon_independence():
     f5 = fit_regulator(synthetic_result(MODEL, G700, 0.9, torque=nonlinear_torque, horizon=5.0))
     f10 = fit_regulator(synthetic_result(MODEL, G700, 0.9, torque=nonlinear_torque,
                                          horizon=10.0, n_intervals=200))
-    # the 5..10 s tail carries |x|² ~ 1e-5 of the signal: well below the 1e-3 of the issue
+    # the 5..10 s tail carries |x|² ~ 1e-5 of the signal: well below the 1e-3 asked of the fit
     assert np.max(rel(f5.gains.as_tuple(), f10.gains.as_tuple())) < 1e-3
     # the integral of the squared residual is horizon independent, its RMS over time is not
     assert f5.phase2.ise == pytest.approx(f10.phase2.ise, rel=1e-3)
@@ -196,7 +203,6 @@ def test_other_bad_inputs():
 
 
 # -- against the direct solver (skipped until ocp.collocation is importable) --------------------
-TABLE_TOL = {"K1": 0.01, "D1": 0.02, "K2": 0.03, "D2": 0.10}  # the issue's tolerances
 
 #: gamma = 700, D2: the infinite-horizon optimum gives D2 = 6.79, 16 % above the paper's 5.865
 #: (the other three gains agree within 1 %). Not a quadrature or mesh effect: the same value
@@ -236,7 +242,7 @@ def direct():
 def test_table_ii(direct, gamma, gain):
     fit = fit_regulator([direct(float(gamma), 0.9), direct(float(gamma), -0.9)])
     paper = getattr(PAPER_TABLE_II[gamma], gain)
-    assert getattr(fit, gain) == pytest.approx(paper, rel=TABLE_TOL[gain])
+    assert getattr(fit, gain) == pytest.approx(paper, rel=TABLE_II_TOLERANCE[gain])
 
 
 def test_table_ii_gamma0_is_lqr(direct):
@@ -252,7 +258,7 @@ def test_solver_mesh_and_horizon_independence(direct):
                    c.Collocation(scheme="legendre", degree=4, intervals=50, grading=10.0)):
         res = c.DirectSolver(PendulumModel(), method).solve(gamma=400.0, qdot0=0.9)
         assert res.ok, res.message
-        # the issue's requirement: 1e-3 relative
+        # mesh and horizon independence asked of the fit: 1e-3 relative
         assert np.max(rel(fit_regulator(res).gains.as_tuple(), base)) < 1e-3
 
 

@@ -1,4 +1,4 @@
-"""Stability certificates of the switched compliance regulator (issue 4, paper section II-C).
+"""Stability certificates of the switched compliance regulator (paper section II-C).
 
 Anchors: the paper's quadstab/pdlstab claims on the Table II gains that the paper gives (γ = 0,
 100, 400, 700; the other rows are withheld and not invented here), Shorten–Narendra for 2x2
@@ -19,6 +19,7 @@ import scipy.integrate
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from fitting import PAPER_TABLE_II
 from ocp.model import PendulumModel
 from stability import (
     CERTIFICATE_NAMES,
@@ -34,6 +35,7 @@ from stability import (
     arbitrary_switching_exact,
     certify,
     certify_gain_sets,
+    gamma_of_label,
     shorten_narendra,
     simulate_worst_case,
     state_dependent_exact,
@@ -42,12 +44,7 @@ from stability import (
 )
 
 #: Table II of the paper, the rows it gives: gamma -> (K1, D1, K2, D2) [N·m/rad, N·m·s/rad].
-TABLE_II = {
-    0: (110.0682, 25.096, 110.0682, 25.096),
-    100: (115.088, 10.36, 76.86, 18.67),
-    400: (110.51, 9.94, 61.25, 9.222),
-    700: (108.76, 9.902, 58.118, 5.865),
-}
+TABLE_II = {gamma: g.as_tuple() for gamma, g in PAPER_TABLE_II.items()}
 #: Two gain sets of the paper's own form (K > mgl, D > 0): natural frequencies² (K - mgl)/I of
 #: about 16 and 1 1/s², damping ratios about 0.15. Every frozen convex combination is stable and
 #: pdlstab's certificate holds, yet switching between the two modes can diverge.
@@ -711,3 +708,12 @@ def test_nearly_identical_critically_damped_modes_are_stable():
     res = arbitrary_switching_exact(loop)
     assert res.verdict is Verdict.STABLE and res.certified and res.verified
     assert "Shorten" in res.reason
+
+
+@pytest.mark.parametrize(
+    ("label", "gamma"),
+    [("paper 700", 700.0), ("700", 700.0), (400, 400.0), (12.5, 12.5), ("(14), gamma 1e2", 100.0),
+     ("LQR", None), ("", None), (True, None), (("a", 1), None)],
+)
+def test_gamma_of_label(label, gamma):
+    assert gamma_of_label(label) == gamma
