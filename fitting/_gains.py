@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ocp.model import PendulumModel, check_delta, check_finite
+from stability._core import mode_matrices, unstable_mode_reasons
 
 __all__ = ["SwitchedGains", "switched_linear_response"]
 
@@ -73,11 +74,7 @@ class SwitchedGains:
 
     def closed_loop_matrices(self, model: PendulumModel) -> tuple[np.ndarray, np.ndarray]:
         """``A1 = A + B F1`` and ``A2 = A + B F2`` of the linear loop (15), ``F_i = (K_i, D_i)``."""
-        A, B = model.A, model.B
-        return (
-            A + B @ np.array([[self.K1, self.D1]]),
-            A + B @ np.array([[self.K2, self.D2]]),
-        )
+        return mode_matrices(model, *self.as_tuple())
 
     def unstable_modes(self, model: PendulumModel) -> list[str]:
         """Descriptions of the phases whose closed loop ``A_i`` is not Hurwitz (empty if none).
@@ -86,15 +83,7 @@ class SwitchedGains:
         the sign conditions (13). Each mode being Hurwitz does not make the *switched* loop stable
         for arbitrary switching; that is what the certificates in ``stability/`` decide.
         """
-        bad = []
-        for i in (1, 2):
-            K, D = self.phase_gains(i)
-            if not (K > model.mgl and D > 0):
-                bad.append(
-                    f"phase {i}: K{i} = {K:g} N·m/rad, D{i} = {D:g} N·m·s/rad "
-                    f"(need K{i} > mgl = {model.mgl:.4g} N·m/rad and D{i} > 0)"
-                )
-        return bad
+        return unstable_mode_reasons(model, *self.as_tuple())
 
     def is_stabilising(self, model: PendulumModel) -> bool:
         """True iff both ``A1`` and ``A2`` are Hurwitz (condition (13) for each phase)."""

@@ -17,39 +17,88 @@ expectations. Every certificate is a frozen dataclass (:class:`Certificate`) tha
 matrices, verified margin, assumptions, solver and versions, and serialises to JSON.
 """
 
-from stability._core import Certificate, Status, SwitchedLoop, Verdict, software_versions
-from stability._lmi import (
-    ParameterDependentCertificate,
-    ParameterDependentLMI,
-    PiecewiseQuadraticCertificate,
-    PiecewiseQuadraticLMI,
-    QuadraticCertificate,
-    QuadraticStabilityLMI,
-    verify_parameter_dependent,
-    verify_piecewise,
-    verify_quadratic,
-)
-from stability._planar import (
-    ArbitrarySwitchingAnalysis,
-    CQLFTest,
-    StateDependentAnalysis,
-    arbitrary_switching_exact,
-    shorten_narendra,
-    simulate_state_dependent,
-    simulate_worst_case,
-    state_dependent_exact,
-)
-from stability.certificate import (
-    CERTIFICATE_NAMES,
-    CertificationReport,
-    Certifier,
-    Expectation,
-    ExpectationOutcome,
-    SweepReport,
-    certify,
-    certify_gain_sets,
-    gamma_of_label,
-)
+import importlib
+from typing import TYPE_CHECKING
+
+# The LMIs need cvxpy, a heavy import; the submodules load on first use, so that the mode
+# matrices and sign conditions of ``stability._core`` are cheap to import (``fitting`` does).
+_SUBMODULE = {
+    **dict.fromkeys(
+        ("Certificate", "GainsLike", "Status", "SwitchedLoop", "Verdict", "software_versions"),
+        "_core"),
+    **dict.fromkeys(
+        ("ParameterDependentCertificate", "ParameterDependentLMI",
+         "PiecewiseQuadraticCertificate", "PiecewiseQuadraticLMI", "QuadraticCertificate",
+         "QuadraticStabilityLMI", "verify_parameter_dependent", "verify_piecewise",
+         "verify_quadratic"),
+        "_lmi"),
+    **dict.fromkeys(
+        ("ArbitrarySwitchingAnalysis", "CQLFTest", "StateDependentAnalysis",
+         "arbitrary_switching_exact", "shorten_narendra", "simulate_state_dependent",
+         "simulate_worst_case", "state_dependent_exact"),
+        "_planar"),
+    **dict.fromkeys(
+        ("CERTIFICATE_NAMES", "CertificationReport", "Certifier", "Expectation",
+         "ExpectationOutcome", "SweepReport", "certify", "certify_gain_sets", "gamma_of_label"),
+        "certificate"),
+}
+
+
+def __getattr__(name: str):
+    sub = _SUBMODULE.get(name)
+    if sub is None:
+        raise AttributeError(f"module 'stability' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"stability.{sub}"), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)
+
+
+if TYPE_CHECKING:  # the eager imports, for type checkers and IDEs
+    from stability._core import (
+        Certificate,
+        GainsLike,
+        Status,
+        SwitchedLoop,
+        Verdict,
+        software_versions,
+    )
+    from stability._lmi import (
+        ParameterDependentCertificate,
+        ParameterDependentLMI,
+        PiecewiseQuadraticCertificate,
+        PiecewiseQuadraticLMI,
+        QuadraticCertificate,
+        QuadraticStabilityLMI,
+        verify_parameter_dependent,
+        verify_piecewise,
+        verify_quadratic,
+    )
+    from stability._planar import (
+        ArbitrarySwitchingAnalysis,
+        CQLFTest,
+        StateDependentAnalysis,
+        arbitrary_switching_exact,
+        shorten_narendra,
+        simulate_state_dependent,
+        simulate_worst_case,
+        state_dependent_exact,
+    )
+    from stability.certificate import (
+        CERTIFICATE_NAMES,
+        CertificationReport,
+        Certifier,
+        Expectation,
+        ExpectationOutcome,
+        SweepReport,
+        certify,
+        certify_gain_sets,
+        gamma_of_label,
+    )
+
 
 __all__ = [
     "CERTIFICATE_NAMES",
@@ -60,6 +109,7 @@ __all__ = [
     "Certifier",
     "Expectation",
     "ExpectationOutcome",
+    "GainsLike",
     "ParameterDependentCertificate",
     "ParameterDependentLMI",
     "PiecewiseQuadraticCertificate",

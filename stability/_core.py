@@ -24,10 +24,15 @@ from ocp.model import PendulumModel, check_finite
 
 __all__ = [
     "Certificate",
+    "GainsLike",
     "Status",
     "SwitchedLoop",
     "Verdict",
+    "as_loop",
+    "is_hurwitz",
+    "mode_matrices",
     "software_versions",
+    "unstable_mode_reasons",
 ]
 
 
@@ -90,6 +95,50 @@ def as_mode(name: str, value: Any) -> np.ndarray:
 def is_hurwitz(A: np.ndarray) -> bool:
     """Exact Hurwitz test of a 2x2 matrix: ``trace < 0`` and ``det > 0``."""
     return bool(np.trace(A) < 0.0 and np.linalg.det(A) > 0.0)
+
+
+# The closed-loop modes of the plant and their stability are facts of the linearised plant (3)
+# under linear feedback; they are kept here, below both the fits and the certificates, and
+# imported by both (this module needs nothing but ``ocp.model``).
+@typing.runtime_checkable
+class GainsLike(typing.Protocol):
+    """Anything carrying the four gains of (14) as attributes, e.g. ``fitting.SwitchedGains``."""
+
+    K1: float
+    D1: float
+    K2: float
+    D2: float
+
+
+def mode_matrices(
+    model: PendulumModel, K1: float, D1: float, K2: float, D2: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``A_i = A + B [K_i, D_i]`` of the linearised plant (3) under (14), eq. (15).
+
+    With ``u = K q + D qdot``, ``A_i = [[0, 1], [(mgl - K_i)/I, -D_i/I]]``.
+    """
+    A, B = model.A, model.B
+    return A + B @ np.array([[K1, D1]]), A + B @ np.array([[K2, D2]])
+
+
+def unstable_mode_reasons(
+    model: PendulumModel, K1: float, D1: float, K2: float, D2: float
+) -> list[str]:
+    """Why each mode of (15) is not Hurwitz, in the paper's terms; empty if both are.
+
+    ``A_i`` is Hurwitz iff ``K_i > mgl`` (net restoring stiffness) and ``D_i > 0`` (damping),
+    the sign conditions (13) -- the trace and determinant test of :func:`is_hurwitz` written
+    for the companion form. Each mode being Hurwitz does not make the *switched* loop stable
+    under arbitrary switching; that is what the certificates decide.
+    """
+    bad = []
+    for i, K, D in ((1, K1, D1), (2, K2, D2)):
+        if not (K > model.mgl and D > 0):
+            bad.append(
+                f"phase {i}: K{i} = {K:g} N·m/rad, D{i} = {D:g} N·m·s/rad "
+                f"(need K{i} > mgl = {model.mgl:.4g} N·m/rad and D{i} > 0)"
+            )
+    return bad
 
 
 @dataclass(frozen=True, eq=False)
@@ -160,10 +209,23 @@ class SwitchedLoop:
         model = PendulumModel() if model is None else model
         if not isinstance(model, PendulumModel):
             raise ValueError(f"model must be a PendulumModel, got {type(model).__name__}")
-        A, B = model.A, model.B
-        A1 = A + B @ np.array([[gains[0], gains[1]]])
-        A2 = A + B @ np.array([[gains[2], gains[3]]])
+        A1, A2 = mode_matrices(model, *gains)
         return cls(A1, A2, gains=gains, model=model)
+
+    @classmethod
+    def of(cls, gains: GainsLike, *, model: PendulumModel | None = None) -> SwitchedLoop:
+        """:meth:`from_gains` of an object with ``K1, D1, K2, D2`` attributes.
+
+        Examples
+        --------
+        >>> from fitting import PAPER_TABLE_II
+        >>> SwitchedLoop.of(PAPER_TABLE_II[100]).gains
+        (115.088, 10.36, 76.86, 18.67)
+        """
+        if not isinstance(gains, GainsLike):
+            raise ValueError(
+                f"gains must have attributes K1, D1, K2, D2, got {type(gains).__name__}")
+        return cls.from_gains(gains.K1, gains.D1, gains.K2, gains.D2, model=model)
 
     @property
     def modes(self) -> tuple[np.ndarray, np.ndarray]:
@@ -178,16 +240,7 @@ class SwitchedLoop:
         """
         reasons = []
         if self.gains is not None and self.model is not None:
-            mgl = self.model.mgl
-            for i in (1, 2):
-                K, D = self.gains[2 * i - 2], self.gains[2 * i - 1]
-                if K <= mgl:
-                    reasons.append(
-                        f"mode {i}: K{i} = {K:g} N·m/rad <= mgl = {mgl:.4f} N·m/rad "
-                        "(no net restoring stiffness)"
-                    )
-                if D <= 0:
-                    reasons.append(f"mode {i}: D{i} = {D:g} N·m·s/rad <= 0 (no damping)")
+            reasons = unstable_mode_reasons(self.model, *self.gains)
         else:
             for i, A in ((1, self.A1), (2, self.A2)):
                 if not is_hurwitz(A):
@@ -212,6 +265,16 @@ class SwitchedLoop:
         model = None if data.get("model") is None else PendulumModel(**data["model"])
         gains = None if data.get("gains") is None else tuple(data["gains"])
         return cls(data["A1"], data["A2"], gains=gains, model=model)
+
+
+def as_loop(value: SwitchedLoop | GainsLike, name: str = "loop") -> SwitchedLoop:
+    """``value`` as a :class:`SwitchedLoop`: a loop as it is, gains of (14) on Table I."""
+    if isinstance(value, SwitchedLoop):
+        return value
+    if isinstance(value, GainsLike):
+        return SwitchedLoop.of(value)
+    raise ValueError(f"{name} must be a SwitchedLoop or gains with K1, D1, K2, D2 attributes "
+                     f"(such as fitting.SwitchedGains), got {type(value).__name__}")
 
 
 # -- results ----------------------------------------------------------------------------------

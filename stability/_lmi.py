@@ -22,7 +22,7 @@ from typing import Any, ClassVar
 import cvxpy as cp
 import numpy as np
 
-from stability._core import Certificate, Status, SwitchedLoop
+from stability._core import Certificate, GainsLike, Status, SwitchedLoop, as_loop
 
 __all__ = [
     "ParameterDependentCertificate",
@@ -333,6 +333,58 @@ class _LMIProblem:
                    margin=math.nan, matrices={}, verified=False, solver_status=raw,
                    tmin=math.nan, **base)
 
+    #: what checked the solver's matrices, in the reason of a failed verification
+    _check_name = "the numpy check"
+
+    def _certify(self, cls: type, loop: SwitchedLoop, base: dict[str, Any], **params: Any):
+        """The common skeleton of every LMI certificate.
+
+        Modes that are not Hurwitz are answered without solving; otherwise the LMI is solved
+        (``_prepare`` sets the parameters beyond the modes), its matrices are re-checked in
+        numpy (``_extract``), and the verdict is certified only if ``tmin < 0`` *and* the check
+        passes with ``margin_tol``. ``params`` go to the hooks.
+        """
+        early = self._not_stabilizing(cls, loop, base)
+        if early is not None:
+            return early
+        s = self._set_modes(loop)
+        self._prepare(s, **params)
+        raw = self._solve_problem()
+        if raw != cp.OPTIMAL:
+            return self._solver_failed(cls, raw, base)
+        matrices, margin, detail = self._extract(loop, **params)
+        tmin = float(self._tau.value) * s * self.kappa
+        verified = margin > self.margin_tol
+        if tmin >= 0.0:
+            status, verified = Status.NOT_CERTIFIED, False
+            reason = self._infeasible_reason(tmin, **params)
+        elif not verified:
+            status = Status.VERIFICATION_FAILED
+            reason = (
+                f"solver returned tmin = {tmin:.6g} < 0 but {self._check_name} gave margin "
+                f"{margin:.3g} <= {self.margin_tol:g} ({detail})"
+            )
+        else:
+            status = Status.CERTIFIED
+            reason = self._certified_reason(tmin, detail, **params)
+        return cls(
+            certified=status is Status.CERTIFIED, status=status, reason=reason, margin=margin,
+            matrices=matrices, verified=verified, solver_status=raw, tmin=tmin, **base,
+        )
+
+    def _prepare(self, scale: float, **params: Any) -> None:
+        """Set the problem's parameters other than the (scaled) modes."""
+
+    def _extract(self, loop: SwitchedLoop, **params: Any) -> tuple[dict, float, str]:
+        """The solver's matrices in the reported normalisation, their numpy margin and detail."""
+        raise NotImplementedError
+
+    def _infeasible_reason(self, tmin: float, **params: Any) -> str:
+        raise NotImplementedError
+
+    def _certified_reason(self, tmin: float, detail: str, **params: Any) -> str:
+        raise NotImplementedError
+
 
 class QuadraticStabilityLMI(_LMIProblem):
     """Quadratic-stability LMI (quadstab semantics), built once, solved for many loops.
@@ -376,13 +428,15 @@ class QuadraticStabilityLMI(_LMIProblem):
             cons += [S == A.T @ self._P + self._P @ A, S << self._tau * I2]
         return cp.Problem(cp.Minimize(self._tau), cons)
 
-    def solve(self, loop: SwitchedLoop) -> QuadraticCertificate:
+    _check_name = "the numpy check of P"
+
+    def solve(self, loop: SwitchedLoop | GainsLike) -> QuadraticCertificate:
         """Solve for one loop.
 
         Parameters
         ----------
-        loop : SwitchedLoop
-            The two modes.
+        loop : SwitchedLoop or SwitchedGains
+            The two modes, or the gains of (14) (any object with ``K1, D1, K2, D2``).
 
         Returns
         -------
@@ -390,44 +444,27 @@ class QuadraticStabilityLMI(_LMIProblem):
             ``status`` is one of ``certified``, ``not certified`` (``tmin >= 0``), ``verification
             failed``, ``solver failed`` or ``not stabilizing``.
         """
-        if not isinstance(loop, SwitchedLoop):
-            raise ValueError(f"loop must be a SwitchedLoop, got {type(loop).__name__}")
+        loop = as_loop(loop)
         base = dict(
             assumptions=_QUADRATIC_ASSUMPTIONS, covers_switching=True, kappa=self.kappa,
             margin_tol=self.margin_tol, **self._common(loop),
         )
-        early = self._not_stabilizing(QuadraticCertificate, loop, base)
-        if early is not None:
-            return early
-        s = self._set_modes(loop)
-        raw = self._solve_problem()
-        if raw != cp.OPTIMAL:
-            return self._solver_failed(QuadraticCertificate, raw, base)
+        return self._certify(QuadraticCertificate, loop, base)
+
+    def _extract(self, loop: SwitchedLoop) -> tuple[dict, float, str]:
         P = self.kappa * _sym(np.asarray(self._P.value))
-        tmin = float(self._tau.value) * s * self.kappa
         margin, detail = verify_quadratic(loop.A1, loop.A2, P)
-        verified = margin > self.margin_tol
-        if tmin >= 0.0:
-            status = Status.NOT_CERTIFIED
-            reason = (
-                f"tmin = {tmin:.6g} >= 0: no P with I <= P <= {self.kappa:g} I makes both "
-                "A_iᵀP + P A_i negative definite (not by itself a proof that no common quadratic "
-                "Lyapunov function exists)"
-            )
-            verified = False
-        elif not verified:
-            status = Status.VERIFICATION_FAILED
-            reason = (
-                f"solver returned tmin = {tmin:.6g} < 0 but the numpy check of P gave margin "
-                f"{margin:.3g} <= {self.margin_tol:g} ({detail})"
-            )
-        else:
-            status = Status.CERTIFIED
-            reason = f"common P found, tmin = {tmin:.6g} < 0; numpy check: {detail}"
-        return QuadraticCertificate(
-            certified=status is Status.CERTIFIED, status=status, reason=reason, margin=margin,
-            matrices={"P": P}, verified=verified, solver_status=raw, tmin=tmin, **base,
+        return {"P": P}, margin, detail
+
+    def _infeasible_reason(self, tmin: float) -> str:
+        return (
+            f"tmin = {tmin:.6g} >= 0: no P with I <= P <= {self.kappa:g} I makes both "
+            "A_iᵀP + P A_i negative definite (not by itself a proof that no common quadratic "
+            "Lyapunov function exists)"
         )
+
+    def _certified_reason(self, tmin: float, detail: str) -> str:
+        return f"common P found, tmin = {tmin:.6g} < 0; numpy check: {detail}"
 
 
 def _pdl_assumptions(rate_bound: float) -> tuple[str, ...]:
@@ -507,13 +544,15 @@ class ParameterDependentLMI(_LMIProblem):
                 cons += [S == A.T @ P + P @ A + sgn * self._nu * self._P1, S << self._tau * I2]
         return cp.Problem(cp.Minimize(self._tau), cons)
 
-    def solve(self, loop: SwitchedLoop, rate_bound: float = 0.0) -> ParameterDependentCertificate:
+    def solve(
+        self, loop: SwitchedLoop | GainsLike, rate_bound: float = 0.0
+    ) -> ParameterDependentCertificate:
         """Solve for one loop and rate bound.
 
         Parameters
         ----------
-        loop : SwitchedLoop
-            The two modes (vertices ``p = 0`` and ``p = 1``).
+        loop : SwitchedLoop or SwitchedGains
+            The two modes (vertices ``p = 0`` and ``p = 1``), or the gains of (14).
         rate_bound : float
             ``nu >= 0`` [1/s]; ``0`` (default) is pdlstab's frozen parameter, ``math.inf`` is
             quadratic stability.
@@ -527,55 +566,40 @@ class ParameterDependentLMI(_LMIProblem):
         ValueError
             If ``rate_bound`` is negative or NaN.
         """
-        if not isinstance(loop, SwitchedLoop):
-            raise ValueError(f"loop must be a SwitchedLoop, got {type(loop).__name__}")
+        loop = as_loop(loop)
         nu = check_rate_bound(rate_bound)
         base = dict(
             assumptions=_pdl_assumptions(nu), covers_switching=math.isinf(nu), kappa=self.kappa,
             margin_tol=self.margin_tol, rate_bound=nu, **self._common(loop),
         )
-        early = self._not_stabilizing(ParameterDependentCertificate, loop, base)
-        if early is not None:
-            return early
-        s = self._set_modes(loop)
-        self._nu.value = 0.0 if math.isinf(nu) else nu / s  # time scaling t' = s t
+        return self._certify(ParameterDependentCertificate, loop, base, nu=nu)
+
+    def _prepare(self, scale: float, nu: float) -> None:
+        self._nu.value = 0.0 if math.isinf(nu) else nu / scale  # time scaling t' = s t
         self._free.value = 0.0 if math.isinf(nu) else 1.0
-        raw = self._solve_problem()
-        if raw != cp.OPTIMAL:
-            return self._solver_failed(ParameterDependentCertificate, raw, base)
+
+    def _extract(self, loop: SwitchedLoop, nu: float) -> tuple[dict, float, str]:
         P0 = self.kappa * _sym(np.asarray(self._P0.value))
         P1 = self.kappa * _sym(np.asarray(self._P1.value))
         if math.isinf(nu):
             P1 = np.zeros((2, 2))  # the equality constraint, enforced exactly
-        tmin = float(self._tau.value) * s * self.kappa
         margin, detail = verify_parameter_dependent(loop.A1, loop.A2, P0, P1, nu)
-        verified = margin > self.margin_tol
-        if tmin >= 0.0:
-            status, verified = Status.NOT_CERTIFIED, False
-            reason = (
-                f"tmin = {tmin:.6g} >= 0: no P0 + p P1 with I <= P(v) <= {self.kappa:g} I "
-                f"satisfies the vertex and multi-convexity conditions for nu = {nu:g}"
-            )
-        elif not verified:
-            status = Status.VERIFICATION_FAILED
-            reason = (
-                f"solver returned tmin = {tmin:.6g} < 0 but the numpy check gave margin "
-                f"{margin:.3g} <= {self.margin_tol:g} ({detail})"
-            )
-        else:
-            status = Status.CERTIFIED
-            if math.isinf(nu):
-                what = "arbitrary switching"
-            elif nu == 0.0:
-                what = "a frozen parameter only (nu = 0), not switching"
-            else:
-                what = f"|dp/dt| <= {nu:g} 1/s only, not switching"
-            reason = f"P0 + p P1 found, tmin = {tmin:.6g} < 0 (covers {what}); {detail}"
-        return ParameterDependentCertificate(
-            certified=status is Status.CERTIFIED, status=status, reason=reason, margin=margin,
-            matrices={"P0": P0, "P1": P1}, verified=verified, solver_status=raw, tmin=tmin,
-            **base,
+        return {"P0": P0, "P1": P1}, margin, detail
+
+    def _infeasible_reason(self, tmin: float, nu: float) -> str:
+        return (
+            f"tmin = {tmin:.6g} >= 0: no P0 + p P1 with I <= P(v) <= {self.kappa:g} I "
+            f"satisfies the vertex and multi-convexity conditions for nu = {nu:g}"
         )
+
+    def _certified_reason(self, tmin: float, detail: str, nu: float) -> str:
+        if math.isinf(nu):
+            what = "arbitrary switching"
+        elif nu == 0.0:
+            what = "a frozen parameter only (nu = 0), not switching"
+        else:
+            what = f"|dp/dt| <= {nu:g} 1/s only, not switching"
+        return f"P0 + p P1 found, tmin = {tmin:.6g} < 0 (covers {what}); {detail}"
 
 
 _PWQ_ASSUMPTIONS = (
@@ -615,44 +639,27 @@ class PiecewiseQuadraticLMI(_LMIProblem):
             cons += [P >> I2 / self.kappa, P << I2, S == A.T @ P + P @ A, S << self._tau * I2]
         return cp.Problem(cp.Minimize(self._tau), cons)
 
-    def solve(self, loop: SwitchedLoop) -> PiecewiseQuadraticCertificate:
+    def solve(self, loop: SwitchedLoop | GainsLike) -> PiecewiseQuadraticCertificate:
         """Solve for one loop (see :meth:`QuadraticStabilityLMI.solve` for the statuses)."""
-        if not isinstance(loop, SwitchedLoop):
-            raise ValueError(f"loop must be a SwitchedLoop, got {type(loop).__name__}")
+        loop = as_loop(loop)
         base = dict(
             assumptions=_PWQ_ASSUMPTIONS, covers_switching=False, kappa=self.kappa,
             margin_tol=self.margin_tol, **self._common(loop),
         )
-        early = self._not_stabilizing(PiecewiseQuadraticCertificate, loop, base)
-        if early is not None:
-            return early
-        s = self._set_modes(loop)
-        raw = self._solve_problem()
-        if raw != cp.OPTIMAL:
-            return self._solver_failed(PiecewiseQuadraticCertificate, raw, base)
+        return self._certify(PiecewiseQuadraticCertificate, loop, base)
+
+    def _extract(self, loop: SwitchedLoop) -> tuple[dict, float, str]:
         P1, P2 = (self.kappa * _sym(np.asarray(P.value)) for P in self._Pi)
         # Continuity is an equality the solver meets to ~1e-9; project onto it exactly, then
         # check the strict inequalities with a margin that absorbs the projection.
         p00 = 0.5 * (P1[0, 0] + P2[0, 0])
         P1[0, 0] = P2[0, 0] = p00
-        tmin = float(self._tau.value) * s * self.kappa
         margin, detail = verify_piecewise(loop.A1, loop.A2, P1, P2)
-        verified = margin > self.margin_tol
-        if tmin >= 0.0:
-            status, verified = Status.NOT_CERTIFIED, False
-            reason = f"tmin = {tmin:.6g} >= 0: no continuous piecewise-quadratic V found"
-        elif not verified:
-            status = Status.VERIFICATION_FAILED
-            reason = (
-                f"solver returned tmin = {tmin:.6g} < 0 but the numpy check gave margin "
-                f"{margin:.3g} <= {self.margin_tol:g} ({detail})"
-            )
-        else:
-            status = Status.CERTIFIED
-            reason = (f"continuous piecewise-quadratic V found, tmin = {tmin:.6g} < 0 "
-                      f"(state-dependent law only); {detail}")
-        return PiecewiseQuadraticCertificate(
-            certified=status is Status.CERTIFIED, status=status, reason=reason, margin=margin,
-            matrices={"P1": P1, "P2": P2}, verified=verified, solver_status=raw, tmin=tmin,
-            **base,
-        )
+        return {"P1": P1, "P2": P2}, margin, detail
+
+    def _infeasible_reason(self, tmin: float) -> str:
+        return f"tmin = {tmin:.6g} >= 0: no continuous piecewise-quadratic V found"
+
+    def _certified_reason(self, tmin: float, detail: str) -> str:
+        return (f"continuous piecewise-quadratic V found, tmin = {tmin:.6g} < 0 "
+                f"(state-dependent law only); {detail}")

@@ -23,7 +23,7 @@ import scipy.integrate
 import scipy.linalg
 import scipy.optimize
 
-from stability._core import Certificate, Status, SwitchedLoop, Verdict
+from stability._core import Certificate, GainsLike, Status, SwitchedLoop, Verdict, as_loop
 
 __all__ = [
     "ArbitrarySwitchingAnalysis",
@@ -98,13 +98,13 @@ class CQLFTest(Certificate):
     margins: tuple[float, float]
 
 
-def shorten_narendra(loop: SwitchedLoop) -> CQLFTest:
+def shorten_narendra(loop: SwitchedLoop | GainsLike) -> CQLFTest:
     """Exact test for a common quadratic Lyapunov function (CQLF) of two 2x2 Hurwitz matrices.
 
     Parameters
     ----------
-    loop : SwitchedLoop
-        The modes A1, A2.
+    loop : SwitchedLoop or SwitchedGains
+        The modes A1, A2, or gains of (14) (any object with ``K1, D1, K2, D2``).
 
     Returns
     -------
@@ -125,8 +125,7 @@ def shorten_narendra(loop: SwitchedLoop) -> CQLFTest:
     >>> shorten_narendra(SwitchedLoop.from_gains(108.76, 9.902, 58.118, 5.865)).exists
     False
     """
-    if not isinstance(loop, SwitchedLoop):
-        raise ValueError(f"loop must be a SwitchedLoop, got {type(loop).__name__}")
+    loop = as_loop(loop)
     base = dict(
         assumptions=(
             "xdot = A_i x, A_i in {A1, A2}, both Hurwitz, arbitrary switching",
@@ -289,13 +288,16 @@ def simulate_state_dependent(
     return math.exp(logn), tuple(rests)
 
 
-def state_dependent_exact(loop: SwitchedLoop, *, simulate: bool = True) -> StateDependentAnalysis:
+def state_dependent_exact(
+    loop: SwitchedLoop | GainsLike, *, simulate: bool = True
+) -> StateDependentAnalysis:
     """Exact stability verdict for the state-dependent switching of eq. (14).
 
     Parameters
     ----------
-    loop : SwitchedLoop
-        Modes ``A_i = [[0, 1], [-a_i, -b_i]]`` (as built by :meth:`SwitchedLoop.from_gains`).
+    loop : SwitchedLoop or SwitchedGains
+        Modes ``A_i = [[0, 1], [-a_i, -b_i]]`` (as built by :meth:`SwitchedLoop.from_gains`),
+        or gains of (14).
     simulate : bool
         Confirm the closed form by :func:`simulate_state_dependent`.
 
@@ -327,8 +329,7 @@ def state_dependent_exact(loop: SwitchedLoop, *, simulate: bool = True) -> State
     >>> res.verdict.value, [f"{r:.3g}" for r in res.ratios]
     ('stable', ['0.255', '3.49e-09'])
     """
-    if not isinstance(loop, SwitchedLoop):
-        raise ValueError(f"loop must be a SwitchedLoop, got {type(loop).__name__}")
+    loop = as_loop(loop)
     ab = [_companion(loop.A1, "A1"), _companion(loop.A2, "A2")]
     base = dict(
         assumptions=(
@@ -557,14 +558,14 @@ def simulate_worst_case(
 
 
 def arbitrary_switching_exact(
-    loop: SwitchedLoop, *, simulate: bool = True
+    loop: SwitchedLoop | GainsLike, *, simulate: bool = True
 ) -> ArbitrarySwitchingAnalysis:
     """Exact stability verdict under arbitrary switching between two planar modes.
 
     Parameters
     ----------
-    loop : SwitchedLoop
-        Any two real 2x2 modes.
+    loop : SwitchedLoop or SwitchedGains
+        Any two real 2x2 modes, or gains of (14).
     simulate : bool
         Confirm the verdict by simulating the worst-case switching law (:func:`simulate_worst_case`
         with exact flows; for a non-Hurwitz convex combination, fast periodic switching).
@@ -606,8 +607,7 @@ def arbitrary_switching_exact(
     >>> res.verdict.value, res.direction, round(res.growth, 3)
     ('stable', 'clockwise', 0.485)
     """
-    if not isinstance(loop, SwitchedLoop):
-        raise ValueError(f"loop must be a SwitchedLoop, got {type(loop).__name__}")
+    loop = as_loop(loop)
     A1, A2 = loop.modes
     Q = _sym(A1.T @ _E @ A2)
     angles = tuple(_qf_roots(Q))

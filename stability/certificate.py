@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ocp.model import PendulumModel
-from stability._core import Certificate, Status, SwitchedLoop, Verdict, _encode
+from stability._core import Certificate, GainsLike, Status, SwitchedLoop, Verdict, _encode
 from stability._lmi import (
     DEFAULT_KAPPA,
     DEFAULT_MARGIN_TOL,
@@ -253,10 +253,16 @@ class Certifier:
             raise ValueError(f"model must be a PendulumModel, got {type(model).__name__}")
         self.model = PendulumModel() if model is None else model
 
-    def loop(self, gains: SwitchedLoop | Sequence[float]) -> SwitchedLoop:
-        """``gains`` as a :class:`SwitchedLoop` (4 numbers ``(K1, D1, K2, D2)``, or a loop)."""
+    def loop(self, gains: SwitchedLoop | GainsLike | Sequence[float]) -> SwitchedLoop:
+        """``gains`` as a :class:`SwitchedLoop`.
+
+        ``gains`` is a loop, an object with ``K1, D1, K2, D2`` attributes (such as
+        ``fitting.SwitchedGains``) or 4 numbers ``(K1, D1, K2, D2)``.
+        """
         if isinstance(gains, SwitchedLoop):
             return gains
+        if isinstance(gains, GainsLike):
+            return SwitchedLoop.of(gains, model=self.model)
         try:
             values = None if isinstance(gains, str | bytes) else tuple(gains)
         except TypeError:
@@ -266,14 +272,15 @@ class Certifier:
         return SwitchedLoop.from_gains(*values, model=self.model)
 
     def certify(
-        self, gains: SwitchedLoop | Sequence[float], rate_bound: float = 0.0
+        self, gains: SwitchedLoop | GainsLike | Sequence[float], rate_bound: float = 0.0
     ) -> CertificationReport:
         """All certificates for one gain set.
 
         Parameters
         ----------
-        gains : SwitchedLoop or (K1, D1, K2, D2)
-            The switched loop, or the gains of eq. (14) [N·m/rad, N·m·s/rad].
+        gains : SwitchedLoop, SwitchedGains or (K1, D1, K2, D2)
+            The switched loop, or the gains of eq. (14) [N·m/rad, N·m·s/rad] as an object with
+            ``K1, D1, K2, D2`` attributes or a sequence.
         rate_bound : float
             ``nu`` for the parameter-dependent certificate [1/s]; 0 = frozen parameter
             (pdlstab), ``math.inf`` = quadratic stability.
@@ -301,15 +308,17 @@ class Certifier:
 
 
 def certify(
-    K1: float, D1: float, K2: float, D2: float, *, rate_bound: float = 0.0,
-    model: PendulumModel | None = None, **settings: Any,
+    K1: float | GainsLike, D1: float | None = None, K2: float | None = None,
+    D2: float | None = None, *, rate_bound: float = 0.0, model: PendulumModel | None = None,
+    **settings: Any,
 ) -> CertificationReport:
     """One call: every certificate of the package for the gains of eq. (14).
 
     Parameters
     ----------
     K1, D1, K2, D2 : float
-        Gains of the two modes [N·m/rad, N·m·s/rad].
+        Gains of the two modes [N·m/rad, N·m·s/rad]; or ``K1`` alone is an object with the four
+        gains as attributes (``fitting.SwitchedGains``).
     rate_bound : float
         ``nu`` for the parameter-dependent certificate [1/s].
     model : PendulumModel, optional
@@ -327,7 +336,15 @@ def certify(
     >>> r.quadratic.certified, r.state_dependent_exact.verdict.value
     (True, 'stable')
     """
-    return Certifier(model=model, **settings).certify((K1, D1, K2, D2), rate_bound)
+    rest = (D1, K2, D2)
+    if isinstance(K1, GainsLike) and rest == (None, None, None):
+        gains: GainsLike | tuple = K1
+    elif any(v is None for v in rest) or isinstance(K1, GainsLike):
+        raise ValueError("certify takes K1, D1, K2, D2 as four numbers or one object with those "
+                         f"attributes, got K1={K1!r}, D1={D1!r}, K2={K2!r}, D2={D2!r}")
+    else:
+        gains = (K1, D1, K2, D2)
+    return Certifier(model=model, **settings).certify(gains, rate_bound)
 
 
 # -- expectations ------------------------------------------------------------------------------
@@ -582,7 +599,7 @@ def _check(
 
 
 def certify_gain_sets(
-    gain_sets: Mapping[Hashable, Sequence[float]],
+    gain_sets: Mapping[Hashable, GainsLike | Sequence[float]],
     *,
     rate_bound: float = 0.0,
     expectations: Sequence[Mapping[str, Any] | Expectation] = (),
@@ -596,7 +613,8 @@ def certify_gain_sets(
     Parameters
     ----------
     gain_sets : mapping
-        Key (gamma, or a label) -> ``(K1, D1, K2, D2)`` [N·m/rad, N·m·s/rad].
+        Key (gamma, or a label) -> ``(K1, D1, K2, D2)`` [N·m/rad, N·m·s/rad], as a sequence or
+        an object with those attributes (``fitting.SwitchedGains``).
     rate_bound : float
         ``nu`` for the parameter-dependent certificate [1/s].
     expectations : sequence of mapping or Expectation

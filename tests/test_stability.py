@@ -42,6 +42,7 @@ from stability import (
     verify_parameter_dependent,
     verify_quadratic,
 )
+from stability._core import is_hurwitz, mode_matrices, unstable_mode_reasons
 
 #: Table II of the paper, the rows it gives: gamma -> (K1, D1, K2, D2) [N·m/rad, N·m·s/rad].
 TABLE_II = {gamma: g.as_tuple() for gamma, g in PAPER_TABLE_II.items()}
@@ -717,3 +718,40 @@ def test_nearly_identical_critically_damped_modes_are_stable():
 )
 def test_gamma_of_label(label, gamma):
     assert gamma_of_label(label) == gamma
+
+
+# -- gains of fitting as inputs; one source for the modes -------------------------------------
+
+def test_switched_gains_are_accepted_everywhere_a_loop_is(certifier):
+    from fitting import SwitchedGains
+
+    g = SwitchedGains(*TABLE_II[100])
+    ref = SwitchedLoop.from_gains(*TABLE_II[100])
+    loop = certifier.loop(g)
+    # the same construction (mode_matrices) from either input: bit for bit
+    assert np.array_equal(loop.A1, ref.A1) and np.array_equal(loop.A2, ref.A2)
+    assert loop.gains == TABLE_II[100]
+    assert np.array_equal(g.closed_loop_matrices(PendulumModel())[1], ref.A2)
+    assert QuadraticStabilityLMI().solve(g).certified
+    assert shorten_narendra(g).exists == shorten_narendra(ref).exists
+    assert certify(g).quadratic.margin == pytest.approx(certify(*TABLE_II[100]).quadratic.margin,
+                                                        rel=1e-9)  # same LMI, same solver
+    sweep = certify_gain_sets({100: g, 700: SwitchedGains(*TABLE_II[700])},
+                              expectations=PAPER_EXPECTATIONS[:2], certifier=certifier)
+    assert sweep.passed
+    with pytest.raises(ValueError, match="loop must be a SwitchedLoop or gains with K1"):
+        shorten_narendra((1.0, 2.0, 3.0, 4.0))
+    with pytest.raises(ValueError, match="four numbers or one object"):
+        certify(g, 1.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(K=st.floats(0.0, 200.0), D=st.floats(-20.0, 40.0))
+def test_sign_conditions_agree_with_the_eigenvalues(K, D):
+    m = PendulumModel()
+    A1, _ = mode_matrices(m, K, D, 110.0, 10.0)
+    lam = np.linalg.eigvals(A1).real.max()
+    assume(abs(lam) > 1e-9)  # on the boundary the eigenvalue's sign is rounding
+    # K > mgl and D > 0 (13) iff A1 = [[0, 1], [(mgl - K)/I, -D/I]] has eigenvalues left of 0
+    assert (not unstable_mode_reasons(m, K, D, 110.0, 10.0)) == (lam < 0)
+    assert is_hurwitz(A1) == (lam < 0)
