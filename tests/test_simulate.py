@@ -205,13 +205,28 @@ def test_unsaturated_lqr_tips_beyond_its_cop_limit():
     assert not sat.metrics.tipped and sat.metrics.recovered
 
 
-def test_beyond_the_capture_bound_it_falls():
-    hi = MODEL.capture_bounds()[1]
-    run = simulate(MODEL, LQR_GAINS, qdot0=1.02 * hi, saturate=True)
-    assert run.status is SimStatus.FELL and run.metrics.tipped
-    assert math.isinf(run.metrics.cost)
+@pytest.mark.parametrize("direction", [1, -1])
+def test_the_capture_bound_by_simulation_without_the_shortcut(direction):
+    # The saturated LQR, integrated until |q| reaches q_fall (capture_exit=False): just inside
+    # omega d/l it still recovers, just outside it falls, whatever the torque (section II-A).
+    lo, hi = MODEL.capture_bounds()
+    bound = hi if direction == 1 else lo
+    loop = ClosedLoop(MODEL, LQR_GAINS, saturate=True, capture_exit=False)
+    inside, outside = loop.simulate(0.99 * bound), loop.simulate(1.01 * bound)
+    assert inside.metrics.recovered, inside.message
+    assert outside.status is SimStatus.FELL and "q_fall" in outside.message
+    assert outside.metrics.max_x_cop <= MODEL.d1 * (1 + 1e-12)  # saturated: on the foot
+    assert math.isinf(outside.metrics.cost) and outside.metrics.tipped
+    # the shortcut stops the same run at t = 0 with the same verdict
+    short = ClosedLoop(MODEL, LQR_GAINS, saturate=True).simulate(1.01 * bound)
+    assert short.status is SimStatus.FELL and short.t[-1] == 0.0
+    assert ClosedLoop(MODEL, LQR_GAINS, saturate=True).simulate(0.99 * bound).metrics.recovered
+
+
+def test_the_nonlinear_plant_falls_at_q_fall():
     nl = simulate(MODEL, LQR_GAINS, qdot0=3.0, saturate=True, nonlinear=True)
     assert nl.status is SimStatus.FELL and "q_fall" in nl.message
+    assert abs(nl.x[-1, 0]) == pytest.approx(0.5, abs=1e-9)  # located by the event
 
 
 def test_regulator_keeps_the_cop_inside_at_0_9():
@@ -304,9 +319,30 @@ def test_recovery_table():
     assert (open_loop.forward, open_loop.backward) == (hi, lo)
     # the regulator's lower damping takes larger impacts before x_cop leaves the foot
     assert reg.forward > 1.3 * lqr.forward and reg.backward < 1.3 * lqr.backward
-    for r in (lqr, reg):  # no controller beats the capture bound (linear plant)
-        assert r.forward_saturated <= hi and r.backward_saturated >= lo
+    # the unsaturated limits are where x_cop first leaves the foot: the largest of them is
+    # recovered, and 1 % more tips (linear loop: x_cop scales with the impact)
+    for r, g in ((lqr, LQR_GAINS), (reg, G700)):
+        for v in (r.forward, r.backward):
+            assert simulate(MODEL, g, qdot0=v).metrics.recovered
+            assert simulate(MODEL, g, qdot0=1.01 * v).metrics.tipped
     assert "capture" in table.format()
+
+
+@pytest.mark.parametrize("direction", [1, -1])
+def test_saturated_recovery_does_not_depend_on_the_capture_shortcut(direction):
+    lo, hi = MODEL.capture_bounds()
+    found = {}
+    for name, g in (("LQR", LQR_GAINS), ("700", G700)):
+        with_shortcut = largest_recoverable_impact(MODEL, g, direction=direction, saturate=True,
+                                                   tol=1e-3)
+        found[name] = largest_recoverable_impact(MODEL, g, direction=direction, saturate=True,
+                                                 tol=1e-3, capture_exit=False)
+        # the shortcut only stops runs that fall anyway: the same bisection verdicts
+        assert with_shortcut == found[name]
+    # the saturated LQR recovers the whole capture interval (bisection tolerance 1e-3) ...
+    assert found["LQR"] == pytest.approx(hi if direction == 1 else -lo, abs=1e-3)
+    # ... and it is a property of the controller: the regulator of gamma = 700 recovers less
+    assert found["700"] < found["LQR"] - 1e-3
 
 
 # -- bad input ---------------------------------------------------------------------------------
