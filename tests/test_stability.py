@@ -16,6 +16,7 @@ import math
 import numpy as np
 import pytest
 import scipy.integrate
+import scipy.linalg
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
@@ -82,6 +83,20 @@ def counterexample(certifier) -> CertificationReport:
 
 
 # -- helpers independent of the package -------------------------------------------------------
+
+def lyapunov_on_grid(A1, A2, P0, P1, nu, n=2001):
+    """Worst ``lambda_min(P(p))`` and ``lambda_max(A(p)ᵀP(p) + P(p)A(p) ± nu P1)`` over a dense
+    grid of the polytope parameter ``p`` in [0, 1]: the conditions themselves, pointwise, without
+    the vertex and multi-convexity bounds that :func:`verify_parameter_dependent` uses."""
+    min_p, max_l = math.inf, -math.inf
+    for p in np.linspace(0.0, 1.0, n):
+        A, P = A1 + p * (A2 - A1), P0 + p * P1
+        min_p = min(min_p, np.linalg.eigvalsh(0.5 * (P + P.T))[0])
+        for pd in (nu, -nu):
+            L = A.T @ P + P @ A + pd * P1
+            max_l = max(max_l, np.linalg.eigvalsh(0.5 * (L + L.T))[-1])
+    return min_p, max_l
+
 
 def _cross(x, v):
     return x[0] * v[1] - x[1] * v[0]
@@ -630,6 +645,43 @@ def test_bad_gain_sets_raise(certifier):
                                          "where": "gamma <= 600"}])
 
 
+@pytest.mark.parametrize(("gains", "rate_bound"),
+                         [(PDL_COUNTEREXAMPLE, 0.0), (TABLE_II[100], 0.0), (TABLE_II[100], 0.5)])
+def test_verify_parameter_dependent_is_sound_against_a_dense_grid(certifier, gains, rate_bound):
+    # Candidates around a solver's answer, from tiny to large perturbations: whenever the
+    # check accepts one (margin > 0), the conditions hold at every p of a dense grid. Both
+    # outcomes must occur, or the test would not test anything.
+    loop = certifier.loop(gains)
+    cert = ParameterDependentLMI().solve(loop, rate_bound)
+    assert cert.certified, cert.reason
+    P0, P1 = cert.matrices["P0"], cert.matrices["P1"]
+    rng = np.random.default_rng(2024)
+    accepted = rejected = 0
+    for scale in np.geomspace(1e-3, 1.0, 60):
+        E0, E1 = rng.normal(size=(2, 2, 2)) * scale * np.linalg.norm(P0, 2)
+        Q0, Q1 = P0 + 0.5 * (E0 + E0.T), P1 + 0.5 * (E1 + E1.T)
+        margin, _ = verify_parameter_dependent(loop.A1, loop.A2, Q0, Q1, rate_bound)
+        if margin > 0:
+            accepted += 1
+            min_p, max_l = lyapunov_on_grid(loop.A1, loop.A2, Q0, Q1, rate_bound, n=401)
+            assert min_p > 0 and max_l < 0, (scale, margin)
+        else:
+            rejected += 1
+    assert accepted >= 5 and rejected >= 5
+
+
+def test_verify_parameter_dependent_rejects_a_candidate_good_only_at_the_vertices():
+    # Both modes Hurwitz, their midpoint [[-1, 5], [5, -1]] is not (eigenvalue 4): no P(p) can
+    # exist. P(0), P(1) solve the vertex Lyapunov equations exactly, so only the interior fails.
+    A1, A2 = np.array([[-1.0, 10.0], [0.0, -1.0]]), np.array([[-1.0, 0.0], [10.0, -1.0]])
+    X1 = scipy.linalg.solve_continuous_lyapunov(A1.T, -np.eye(2))
+    X2 = scipy.linalg.solve_continuous_lyapunov(A2.T, -np.eye(2))
+    min_p, max_l = lyapunov_on_grid(A1, A2, X1, X2 - X1, 0.0)
+    assert min_p > 0 and max_l > 0  # the grid sees the interior violation
+    margin, detail = verify_parameter_dependent(A1, A2, X1, X2 - X1, 0.0)
+    assert margin <= 0, detail
+
+
 # -- property tests on random Hurwitz pairs ----------------------------------------------------
 
 @st.composite
@@ -694,10 +746,10 @@ def test_exact_arbitrary_switching_is_consistent(A1, A2):
     if p.certified:
         for s in np.linspace(0, 1, 21):
             assert np.linalg.eigvals(A1 + s * (A2 - A1)).real.max() < 0  # strict sign test
-    # verify_parameter_dependent on the returned matrices agrees with the recorded margin
+    # a certified P0 + p P1 satisfies the frozen-parameter conditions at every p of a dense grid
     if p.status is Status.CERTIFIED:
-        margin, _ = verify_parameter_dependent(A1, A2, p.matrices["P0"], p.matrices["P1"], 0.0)
-        assert margin == pytest.approx(p.margin, rel=1e-12)  # same computation, same inputs
+        min_p, max_l = lyapunov_on_grid(A1, A2, p.matrices["P0"], p.matrices["P1"], 0.0)
+        assert min_p > 0 and max_l < 0  # strict signs: the margin is > 1e-6 of the scale
 
 
 def test_nearly_identical_critically_damped_modes_are_stable():
