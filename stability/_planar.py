@@ -459,6 +459,69 @@ def _convex_hull_check(A1: np.ndarray, A2: np.ndarray) -> tuple[bool, float, flo
     return det(a_star) > 0.0, a_star, abscissa
 
 
+def _log_growth(N: np.ndarray, R: np.ndarray, a: float, b: float) -> float:
+    """``∫_a^b N(θ)/R(θ) dθ`` of two quadratic forms of the unit vector, ``R > 0`` on (a, b).
+
+    ``d ln r / dθ = N/R`` along a trajectory of one mode. Where ``R`` nearly vanishes (a mode
+    that barely rotates, e.g. critically damped modes) the integrand is a near-pole that
+    adaptive quadrature cannot resolve, so the integral is taken in closed form:
+    ``N = λ R + μ R' + ν`` (all three in the span of ``1, cos 2θ, sin 2θ``) gives
+    ``λ (b - a) + μ ln(R(b)/R(a)) + ν ∫ dθ/R``. Where ``R`` is nearly constant that
+    decomposition is ill-conditioned instead, and the smooth integrand goes to quadrature.
+    """
+    (aN, hN, kN), (aR, hR, kR) = _fourier(N), _fourier(R)
+    rho = math.hypot(hR, kR)
+    if rho < 1e-3 * abs(aR):  # R within 0.1 % of constant: smooth, quadrature is exact
+        val, _ = scipy.integrate.quad(lambda th: _qf(N, th) / _qf(R, th), a, b,
+                                      epsabs=1e-13, epsrel=1e-12, limit=400)
+        return float(val)
+    # cos 2θ and sin 2θ coefficients of λ R + μ R': [[hR, 2kR], [kR, -2hR]] (λ, μ) = (hN, kN)
+    lam = (hN * hR + kN * kR) / rho**2
+    mu = (hN * kR - kN * hR) / (2.0 * rho**2)
+    nu = aN - lam * aR
+    Ra, Rb = _qf(R, a), _qf(R, b)
+    with np.errstate(divide="ignore"):  # R = 0 at an end: the growth is unbounded
+        log_ratio = float(np.log(Rb) - np.log(Ra))
+    return lam * (b - a) + mu * log_ratio + nu * _inverse_form_integral(R, a, b)
+
+
+def _fourier(M: np.ndarray) -> tuple[float, float, float]:
+    """``(α, h, k)`` with ``xᵀMx = α + h cos 2θ + k sin 2θ`` for ``x = (cos θ, sin θ)``."""
+    return 0.5 * (M[0, 0] + M[1, 1]), 0.5 * (M[0, 0] - M[1, 1]), float(M[0, 1])
+
+
+def _inverse_form_integral(R: np.ndarray, a: float, b: float) -> float:
+    """``∫_a^b dθ / (xᵀRx)`` in closed form, ``xᵀRx > 0`` on (a, b), ``b - a < π``.
+
+    In coordinates turned to the middle of the sector, ``t = tan(θ - ψ)`` is continuous on it
+    and ``dθ / xᵀRx = dt / (p t² + q t + r)``, a rational integral by the sign of its
+    discriminant ``q² - 4 p r = -4 det R``.
+    """
+    psi = 0.5 * (a + b)
+    c, s = math.cos(psi), math.sin(psi)
+    T = np.array([[c, -s], [s, c]])
+    M = T.T @ R @ T
+    p, q, r = float(M[1, 1]), 2.0 * float(M[0, 1]), float(M[0, 0])
+    ta, tb = math.tan(a - psi), math.tan(b - psi)
+    disc = q * q - 4.0 * p * r
+    scale = max(abs(p), abs(q), abs(r))
+    if abs(p) <= 1e-15 * scale:  # linear in t
+        if abs(q) <= 1e-15 * scale:
+            return (tb - ta) / r
+        return math.log(abs((q * tb + r) / (q * ta + r))) / q
+    if disc < 0.0:
+        w = math.sqrt(-disc)
+        return 2.0 / w * (math.atan((2 * p * tb + q) / w) - math.atan((2 * p * ta + q) / w))
+    if disc > 0.0:
+        w = math.sqrt(disc)
+
+        def f(t: float) -> float:
+            return math.log(abs((2 * p * t + q - w) / (2 * p * t + q + w)))
+
+        return (f(tb) - f(ta)) / w
+    return -2.0 / (2 * p * tb + q) + 2.0 / (2 * p * ta + q)  # double root: p (t + q/2p)²
+
+
 def _sectors(A1: np.ndarray, A2: np.ndarray, direction: float):
     """Worst-case law for rotation in ``direction`` (-1 clockwise, +1 counterclockwise).
 
@@ -496,9 +559,7 @@ def _sectors(A1: np.ndarray, A2: np.ndarray, direction: float):
                  if _qf(R, mid) > 0.0]
         _, i = max(rates)
         N, R = Ns[i], Rs[i]
-        val, _ = scipy.integrate.quad(lambda th, N=N, R=R: _qf(N, th) / _qf(R, th), a, b,
-                                      epsabs=1e-13, epsrel=1e-12, limit=400)
-        total += val
+        total += _log_growth(N, R, a, b)
         if sectors and sectors[-1][2] == i + 1 and sectors[-1][1] == a:
             sectors[-1] = (sectors[-1][0], b, i + 1)
         else:

@@ -807,3 +807,59 @@ def test_sign_conditions_agree_with_the_eigenvalues(K, D):
     # K > mgl and D > 0 (13) iff A1 = [[0, 1], [(mgl - K)/I, -D/I]] has eigenvalues left of 0
     assert (not unstable_mode_reasons(m, K, D, 110.0, 10.0)) == (lam < 0)
     assert is_hurwitz(A1) == (lam < 0)
+
+
+# -- the log growth of a sector, in closed form --------------------------------------------------
+
+def test_sector_log_growth_agrees_with_quadrature_where_it_is_smooth():
+    from stability._planar import _log_growth, _qf
+
+    rng = np.random.default_rng(7)
+    checked = 0
+    while checked < 200:
+        N, R = (M + M.T for M in rng.normal(size=(2, 2, 2)))
+        if rng.random() < 0.3:
+            R = R + 3.0 * np.eye(2)  # some nearly constant R (the quadrature branch)
+        a = rng.uniform(0.0, math.pi)
+        b = a + rng.uniform(1e-3, math.pi / 4)
+        r = _qf(R, np.linspace(a, b, 2001))
+        if r.min() <= 0.05 * np.abs(r).max():
+            continue  # R > 0 on the sector, away from zero: quad is reliable there
+        ref, _ = scipy.integrate.quad(lambda t, N=N, R=R: _qf(N, t) / _qf(R, t), a, b,
+                                      epsabs=1e-14, epsrel=1e-13, limit=500)
+        # closed form vs adaptive quadrature: rounding of the decomposition (1e-11)
+        assert _log_growth(N, R, a, b) == pytest.approx(ref, rel=1e-11, abs=1e-11)
+        checked += 1
+
+
+def test_sector_log_growth_near_a_non_rotating_ray():
+    from stability._planar import _angular, _log_growth, _qf, _radial
+
+    # mode 1 of the gamma = 0 fit: critically damped, clockwise rotation nearly stops on one ray
+    loop = SwitchedLoop.from_gains(110.06820046237081, 25.096458938408983,
+                                   110.06820001689907, 25.096458998155597)
+    N, R = _radial(loop.A1), -_angular(loop.A1)
+    lam, vecs = np.linalg.eigh(R)
+    t0 = math.atan2(vecs[1, 0], vecs[0, 0]) % math.pi  # where xᵀRx is smallest: lambda_min
+    assert 0 < lam[0] < 1e-6 * lam[1]  # the near-pole
+    # reference: quadrature on pieces that shrink geometrically towards the near-pole
+    pts = sorted({0.0, math.pi, *(t0 + s * d for d in np.geomspace(1e-12, 1.0, 60)
+                                  for s in (-1.0, 1.0) if 0.0 < t0 + s * d < math.pi)})
+    # (near the pole xᵀRx = 1.2e-8 is evaluated from entries of size 20: rounding of 2e-7
+    # relative in the integrand, which is as far as quadrature can be asked to go)
+    ref = sum(scipy.integrate.quad(lambda t: _qf(N, t) / _qf(R, t), a, b, epsabs=0.0,
+                                   epsrel=1e-6, limit=200)[0] for a, b in itertools.pairwise(pts))
+    halves = _log_growth(N, R, 0.0, math.pi / 2) + _log_growth(N, R, math.pi / 2, math.pi)
+    # the near-pole makes the integral ~ -3e4; they agree to the integrand's rounding (1e-6)
+    assert halves == pytest.approx(ref, rel=1e-6)
+
+
+def test_the_gamma0_fit_is_analysed_without_integration_warnings():
+    import warnings
+
+    loop = SwitchedLoop.from_gains(110.06820046237081, 25.096458938408983,
+                                   110.06820001689907, 25.096458998155597)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # scipy's IntegrationWarning included
+        res = arbitrary_switching_exact(loop)
+    assert res.verdict is Verdict.STABLE
