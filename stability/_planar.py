@@ -690,94 +690,24 @@ def arbitrary_switching_exact(
             log_growth=math.nan, growth_cw=math.nan, growth_ccw=math.nan,
             convex_hull_hurwitz=False, sectors=(), simulated_log_growth=math.nan, **base,
         )
-    def complex_eigs(A: np.ndarray) -> bool:  # <=> the angular rate S is definite
-        return bool(np.trace(A) ** 2 - 4.0 * np.linalg.det(A) < 0.0)
-
-    rotates = []
-    for i, A in enumerate((A1, A2), start=1):
-        ev = np.linalg.eigvals(A)
-        if complex_eigs(A):
-            sense = "clockwise" if _angular(A)[0, 0] < 0 else "counterclockwise"
-            rotates.append(f"mode {i} has complex eigenvalues and turns {sense}")
-        else:
-            rotates.append(
-                f"mode {i} has real eigenvalues {np.round(ev.real, 6).tolist()} and does not "
-                "rotate (its eigenvector rays are invariant)"
-            )
+    rotates = _rotation_of_modes(A1, A2)
     hull_ok, a_star, absc = _convex_hull_check(A1, A2)
     if not hull_ok:
-        sim = math.nan
-        verified = True
-        if simulate:
-            # fast periodic switching with duty a_star: the period map's spectral radius
-            T = 1e-3 / max(np.linalg.norm(A1, 2), np.linalg.norm(A2, 2))
-            M = scipy.linalg.expm(A1 * a_star * T) @ scipy.linalg.expm(A2 * (1 - a_star) * T)
-            sim = math.log(max(abs(np.linalg.eigvals(M)))) / T  # growth rate [1/s]
-            verified = sim > 0.0 if absc > 0.0 else sim >= -1e-6
-        verdict = Verdict.UNSTABLE if absc > 0.0 else Verdict.NOT_DECIDED
-        reason = (f"the convex combination {a_star:.6g} A1 + {1 - a_star:.6g} A2 has spectral "
-                  f"abscissa {absc:.6g} >= 0; fast switching with that duty cycle realises it"
-                  + (f" (simulated growth rate {sim:.6g} 1/s)" if simulate else ""))
-        if not verified:
-            verdict = Verdict.NOT_DECIDED
-        return ArbitrarySwitchingAnalysis(
-            certified=False,
-            status=Status.NOT_CERTIFIED if verified else Status.VERIFICATION_FAILED,
-            reason=reason, margin=-absc, verified=verified, solver_status="exact",
-            verdict=verdict, case="; ".join(rotates) + "; the convex hull is not Hurwitz",
-            direction="none", growth=math.nan, log_growth=math.nan, growth_cw=math.nan,
-            growth_ccw=math.nan, convex_hull_hurwitz=False, sectors=(),
-            simulated_log_growth=sim, **base,
-        )
-    ok_cw, L_cw, sec_cw = _sectors(A1, A2, -1.0)
-    ok_ccw, L_ccw, sec_ccw = _sectors(A1, A2, +1.0)
-    g_cw = math.exp(L_cw) if ok_cw else 0.0
-    g_ccw = math.exp(L_ccw) if ok_ccw else 0.0
-    if not (ok_cw or ok_ccw):
-        direction, L, sectors = "none", -math.inf, ()
-        case = ("; ".join(rotates) + "; some ray can be crossed in neither sense, so no "
-                "trajectory turns around the origin, and back-and-forth motion contracts because "
-                "every convex combination is Hurwitz")
-    else:
-        if ok_cw and (not ok_ccw or L_cw >= L_ccw):
-            direction, L, sectors = "clockwise", L_cw, sec_cw
-        else:
-            direction, L, sectors = "counterclockwise", L_ccw, sec_ccw
-        other = {"clockwise": ok_ccw, "counterclockwise": ok_cw}[direction]
-        for i, A in enumerate((A1, A2), start=1):
-            if not complex_eigs(A):
-                used = any(m == i for _, _, m in sectors)
-                rotates.append(
-                    f"mode {i} enters the worst case only on sectors where it turns {direction}"
-                    if used else f"mode {i} is not used by the worst case"
-                )
-        case = "; ".join(rotates) + (
-            f"; the worst-case trajectory turns {direction}"
-            + (" (rotation the other way is also possible and grows less)" if other else
-               " (the other sense is blocked on some ray)")
-            + ", switching where A1 x and A2 x are collinear"
-        )
+        return _hull_not_hurwitz(A1, A2, a_star, absc, rotates, simulate, base)
+    w = _worst_case(A1, A2, rotates)
     sim = math.nan
     verified = True
-    if simulate and direction != "none":
-        sim = simulate_worst_case(loop, sectors, direction)
-        verified = math.isfinite(sim) and abs(sim - L) <= SIM_RTOL * (1.0 + abs(L))
+    if simulate and w.direction != "none":
+        sim = simulate_worst_case(loop, w.sectors, w.direction)
+        verified = math.isfinite(sim) and abs(sim - w.L) <= SIM_RTOL * (1.0 + abs(w.L))
     cqlf_confirms = False
-    if direction == "none":
+    if w.direction == "none":
         # No trajectory turns, so there is no periodic worst case to simulate. The verdict is
         # confirmed independently only if a common quadratic Lyapunov function exists.
-        cqlf_confirms = shorten_narendra(loop).exists
-        verified = cqlf_confirms
-    if direction == "none":
-        verdict = Verdict.STABLE if cqlf_confirms else Verdict.NOT_DECIDED
-    elif L < -LOG_GROWTH_TOL:
-        verdict = Verdict.STABLE
-    elif L > LOG_GROWTH_TOL:
-        verdict = Verdict.UNSTABLE
-    else:
-        verdict = Verdict.NOT_DECIDED
-    growth = 0.0 if direction == "none" else math.exp(L)
-    if (not verified and direction != "none" and math.isnan(sim) and L < -LOG_GROWTH_TOL
+        cqlf_confirms = verified = shorten_narendra(loop).exists
+    verdict = _growth_verdict(w.direction, w.L, cqlf_confirms)
+    growth = 0.0 if w.direction == "none" else math.exp(w.L)
+    if (not verified and w.direction != "none" and math.isnan(sim) and w.L < -LOG_GROWTH_TOL
             and shorten_narendra(loop).exists):
         # The simulation could not follow the worst case (a mode that barely rotates, e.g. two
         # nearly identical critically damped modes): a common quadratic Lyapunov function
@@ -787,39 +717,144 @@ def arbitrary_switching_exact(
         reason = (f"worst-case growth per rotation {growth:.6g} < 1; the simulation could not "
                   "follow the worst case (a mode barely rotates), confirmed by Shorten–Narendra: "
                   "a common quadratic Lyapunov function exists")
-    elif not verified and direction != "none":
+    elif not verified and w.direction != "none":
         status = Status.VERIFICATION_FAILED
-        reason = (f"quadrature gives log growth {L:.9g} per rotation but the simulated worst case "
-                  f"gives {sim:.9g}")
+        reason = (f"quadrature gives log growth {w.L:.9g} per rotation but the simulated worst "
+                  f"case gives {sim:.9g}")
         verdict = Verdict.NOT_DECIDED
-    elif verdict is Verdict.STABLE:
-        status = Status.CERTIFIED
-        if direction != "none":
-            reason = (f"worst-case growth per rotation {growth:.6g} < 1"
-                      + (f" (simulated: {math.exp(sim):.6g})" if math.isfinite(sim) else ""))
-        else:
-            reason = ("no trajectory can turn around the origin and the convex hull is Hurwitz; "
-                      "confirmed by Shorten–Narendra: a common quadratic Lyapunov function "
-                      "exists")
-    elif verdict is Verdict.UNSTABLE:
-        status = Status.NOT_CERTIFIED
-        reason = (f"the worst-case switching law grows |x| by {growth:.6g} per rotation "
-                  f"(simulated: {math.exp(sim):.6g}): arbitrary switching is unstable"
-                  if math.isfinite(sim) else
-                  f"the worst-case switching law grows |x| by {growth:.6g} per rotation")
-    elif direction == "none":
-        status = Status.NOT_CERTIFIED
-        reason = ("no trajectory can turn around the origin and the convex hull is Hurwitz, which "
-                  "implies stability by the argument of case 3 (Notes), but no common quadratic "
-                  "Lyapunov function exists to confirm it independently")
     else:
-        status = Status.NOT_CERTIFIED
-        reason = f"worst-case growth {growth:.12g} is within {LOG_GROWTH_TOL:g} of 1 (marginal)"
+        status, reason = _growth_status(verdict, w.direction, growth, sim)
     return ArbitrarySwitchingAnalysis(
         certified=status is Status.CERTIFIED, status=status, reason=reason,
-        margin=-L if direction != "none" else (math.inf if cqlf_confirms else math.nan),
+        margin=-w.L if w.direction != "none" else (math.inf if cqlf_confirms else math.nan),
         verified=verified,
-        solver_status="exact", verdict=verdict, case=case, direction=direction, growth=growth,
-        log_growth=L, growth_cw=g_cw, growth_ccw=g_ccw, convex_hull_hurwitz=True,
-        sectors=sectors, simulated_log_growth=sim, **base,
+        solver_status="exact", verdict=verdict, case=w.case, direction=w.direction,
+        growth=growth, log_growth=w.L, growth_cw=w.growth_cw, growth_ccw=w.growth_ccw,
+        convex_hull_hurwitz=True, sectors=w.sectors, simulated_log_growth=sim, **base,
     )
+
+
+def _complex_eigs(A: np.ndarray) -> bool:
+    """Complex eigenvalues, i.e. the angular rate ``xᵀ E A x`` is definite: the mode rotates."""
+    return bool(np.trace(A) ** 2 - 4.0 * np.linalg.det(A) < 0.0)
+
+
+def _rotation_of_modes(A1: np.ndarray, A2: np.ndarray) -> list[str]:
+    """How each mode turns, in words."""
+    rotates = []
+    for i, A in enumerate((A1, A2), start=1):
+        ev = np.linalg.eigvals(A)
+        if _complex_eigs(A):
+            sense = "clockwise" if _angular(A)[0, 0] < 0 else "counterclockwise"
+            rotates.append(f"mode {i} has complex eigenvalues and turns {sense}")
+        else:
+            rotates.append(
+                f"mode {i} has real eigenvalues {np.round(ev.real, 6).tolist()} and does not "
+                "rotate (its eigenvector rays are invariant)"
+            )
+    return rotates
+
+
+def _hull_not_hurwitz(A1, A2, a_star, absc, rotates, simulate, base) -> ArbitrarySwitchingAnalysis:
+    """Case 1 of :func:`arbitrary_switching_exact`: fast switching realises a bad ``A_α``."""
+    sim = math.nan
+    verified = True
+    if simulate:
+        # fast periodic switching with duty a_star: the period map's spectral radius
+        T = 1e-3 / max(np.linalg.norm(A1, 2), np.linalg.norm(A2, 2))
+        M = scipy.linalg.expm(A1 * a_star * T) @ scipy.linalg.expm(A2 * (1 - a_star) * T)
+        sim = math.log(max(abs(np.linalg.eigvals(M)))) / T  # growth rate [1/s]
+        verified = sim > 0.0 if absc > 0.0 else sim >= -1e-6
+    verdict = Verdict.UNSTABLE if absc > 0.0 and verified else Verdict.NOT_DECIDED
+    reason = (f"the convex combination {a_star:.6g} A1 + {1 - a_star:.6g} A2 has spectral "
+              f"abscissa {absc:.6g} >= 0; fast switching with that duty cycle realises it"
+              + (f" (simulated growth rate {sim:.6g} 1/s)" if simulate else ""))
+    return ArbitrarySwitchingAnalysis(
+        certified=False,
+        status=Status.NOT_CERTIFIED if verified else Status.VERIFICATION_FAILED,
+        reason=reason, margin=-absc, verified=verified, solver_status="exact",
+        verdict=verdict, case="; ".join(rotates) + "; the convex hull is not Hurwitz",
+        direction="none", growth=math.nan, log_growth=math.nan, growth_cw=math.nan,
+        growth_ccw=math.nan, convex_hull_hurwitz=False, sectors=(),
+        simulated_log_growth=sim, **base,
+    )
+
+
+@dataclass(frozen=True)
+class _WorstCase:
+    """The worst rotating trajectory of cases 2 and 3 of :func:`arbitrary_switching_exact`."""
+
+    direction: str
+    L: float
+    sectors: tuple
+    case: str
+    growth_cw: float
+    growth_ccw: float
+
+
+def _worst_case(A1: np.ndarray, A2: np.ndarray, rotates: list[str]) -> _WorstCase:
+    ok_cw, L_cw, sec_cw = _sectors(A1, A2, -1.0)
+    ok_ccw, L_ccw, sec_ccw = _sectors(A1, A2, +1.0)
+    g_cw = math.exp(L_cw) if ok_cw else 0.0
+    g_ccw = math.exp(L_ccw) if ok_ccw else 0.0
+    if not (ok_cw or ok_ccw):
+        case = ("; ".join(rotates) + "; some ray can be crossed in neither sense, so no "
+                "trajectory turns around the origin, and back-and-forth motion contracts because "
+                "every convex combination is Hurwitz")
+        return _WorstCase("none", -math.inf, (), case, g_cw, g_ccw)
+    if ok_cw and (not ok_ccw or L_cw >= L_ccw):
+        direction, L, sectors = "clockwise", L_cw, sec_cw
+    else:
+        direction, L, sectors = "counterclockwise", L_ccw, sec_ccw
+    other = {"clockwise": ok_ccw, "counterclockwise": ok_cw}[direction]
+    rotates = list(rotates)
+    for i, A in enumerate((A1, A2), start=1):
+        if not _complex_eigs(A):
+            used = any(m == i for _, _, m in sectors)
+            rotates.append(
+                f"mode {i} enters the worst case only on sectors where it turns {direction}"
+                if used else f"mode {i} is not used by the worst case"
+            )
+    case = "; ".join(rotates) + (
+        f"; the worst-case trajectory turns {direction}"
+        + (" (rotation the other way is also possible and grows less)" if other else
+           " (the other sense is blocked on some ray)")
+        + ", switching where A1 x and A2 x are collinear"
+    )
+    return _WorstCase(direction, L, sectors, case, g_cw, g_ccw)
+
+
+def _growth_verdict(direction: str, L: float, cqlf_confirms: bool) -> Verdict:
+    if direction == "none":
+        return Verdict.STABLE if cqlf_confirms else Verdict.NOT_DECIDED
+    if L < -LOG_GROWTH_TOL:
+        return Verdict.STABLE
+    if L > LOG_GROWTH_TOL:
+        return Verdict.UNSTABLE
+    return Verdict.NOT_DECIDED
+
+
+def _growth_status(verdict: Verdict, direction: str, growth: float,
+                   sim: float) -> tuple[Status, str]:
+    """Status and reason of a verified worst-case analysis."""
+    if verdict is Verdict.STABLE:
+        if direction != "none":
+            return Status.CERTIFIED, (
+                f"worst-case growth per rotation {growth:.6g} < 1"
+                + (f" (simulated: {math.exp(sim):.6g})" if math.isfinite(sim) else ""))
+        return Status.CERTIFIED, (
+            "no trajectory can turn around the origin and the convex hull is Hurwitz; "
+            "confirmed by Shorten–Narendra: a common quadratic Lyapunov function exists")
+    if verdict is Verdict.UNSTABLE:
+        return Status.NOT_CERTIFIED, (
+            f"the worst-case switching law grows |x| by {growth:.6g} per rotation "
+            f"(simulated: {math.exp(sim):.6g}): arbitrary switching is unstable"
+            if math.isfinite(sim) else
+            f"the worst-case switching law grows |x| by {growth:.6g} per rotation")
+    if direction == "none":
+        return Status.NOT_CERTIFIED, (
+            "no trajectory can turn around the origin and the convex hull is Hurwitz, which "
+            "implies stability by the argument of case 3 (Notes), but no common quadratic "
+            "Lyapunov function exists to confirm it independently")
+    return Status.NOT_CERTIFIED, (
+        f"worst-case growth {growth:.12g} is within {LOG_GROWTH_TOL:g} of 1 (marginal)")

@@ -420,6 +420,7 @@ def test_worst_case_law_beats_perturbed_laws(reports, counterexample):
             assert simulate_worst_case(r.loop, sectors, a.direction) <= best + 1e-9
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(
     cuts=st.lists(st.floats(0.0, math.pi), min_size=1, max_size=6),
@@ -699,6 +700,7 @@ def hurwitz(draw):
     return np.array([[a, b], [c, t - a]])
 
 
+@pytest.mark.slow
 @settings(max_examples=60, deadline=None)
 @given(A1=hurwitz(), A2=hurwitz())
 def test_shorten_narendra_agrees_with_the_lmi(A1, A2):
@@ -728,6 +730,7 @@ def test_shorten_narendra_invariances(A1, A2, T, s):
         assert shorten_narendra(other).exists == base.exists  # exact verdicts
 
 
+@pytest.mark.slow
 @settings(max_examples=30, deadline=None)
 @given(A1=hurwitz(), A2=hurwitz())
 def test_exact_arbitrary_switching_is_consistent(A1, A2):
