@@ -251,6 +251,7 @@ def test_table_ii_gamma0_is_lqr(direct):
     np.testing.assert_allclose(fit.gains.as_tuple(), (LQR.K, LQR.D, LQR.K, LQR.D), rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_solver_mesh_and_horizon_independence(direct):
     c = direct.collocation
     base = fit_regulator(direct(400.0, 0.9)).gains.as_tuple()
@@ -262,6 +263,7 @@ def test_solver_mesh_and_horizon_independence(direct):
         assert np.max(rel(fit_regulator(res).gains.as_tuple(), base)) < 1e-3
 
 
+@pytest.mark.slow
 def test_fit_rejects_mixed_problems(solver, box_solver):
     """Constrained and unconstrained optima are different problems: one fit cannot pool them."""
     a = solver.solve(100.0, 0.5)
