@@ -358,3 +358,15 @@ def test_ankle_fit_at_huge_gamma_is_not_stabilizing(capsys):
     data = json.loads(out)
     assert code == 1 and data["status"] == "not_stabilizing", err
     assert data["K2"] < MODEL.mgl or data["D2"] < 0
+
+
+def test_the_config_names_the_fit_methods_as_the_library_does():
+    from typing import get_args
+
+    from experiments.config import FitGroup
+
+    allowed = get_args(FitGroup.model_fields["method"].annotation)
+    res = lqr_result(MODEL, 0.9)
+    assert {fit_regulator(res).method, fit_trajectory(res).method} == set(allowed)
+    with pytest.raises(ValueError, match="'torque' or 'trajectory'"):
+        FitGroup(name="table2", qdot0=[0.9], method="time")
