@@ -618,18 +618,19 @@ class ClosedLoop:
             run.step = float(sol.t[-1] - sol.t[-2])
 
     def _classify_stop(self, run: _Run, seg: _Segment, mode: int, kinds: list[str]) -> None:
-        """Act on the terminal event(s) that ended the segment."""
-        if kinds == ["floor"]:
+        """Act on the terminal event(s) that ended the segment (a fall wins over the rest)."""
+        falls = [k for k in kinds if k not in ("floor", "switch")]
+        if falls:
+            run.stop(SimStatus.FELL, f"fell at t = {run.t:.4g} s ({', '.join(falls)})")
+        elif "floor" in kinds:
             self._settle(run, mode)
-        elif kinds == ["switch"]:
+        else:
             new = 3 - mode
             if self.delay == 0 and not self._enters(new, run, seg):
                 self._refuse_switch(run, seg, mode, f"phase {new} pushes it back")
                 return
             run.toggled = new
             run.count_switch(run.t, self.max_switches)
-        else:
-            run.stop(SimStatus.FELL, f"fell at t = {run.t:.4g} s ({', '.join(kinds)})")
 
     def _enters(self, mode: int, run: _Run, seg: _Segment) -> bool:
         """Does the vector field of ``mode`` carry the measurement into that phase's region?"""
