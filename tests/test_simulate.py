@@ -134,6 +134,17 @@ def test_a_long_push_against_a_stiffer_phase_one_is_a_sliding_mode():
     assert math.isnan(run.metrics.cost) and not run.metrics.recovered
 
 
+def test_a_phase_two_without_net_stiffness_slides_at_the_first_stop():
+    # K2 < mgl: on qdot = 0 at q > 0 phase 2 pushes forward (qddot = (mgl - K2) q / I > 0) and
+    # phase 1 pulls back: the first switch cannot be integrated, wherever it happens.
+    gains = SwitchedGains(G700.K1, G700.D1, 0.9 * MODEL.mgl, G700.D2)
+    run = simulate(MODEL, gains, qdot0=0.5, check_stability=False)
+    assert run.status is SimStatus.SLIDING and "phase 2 pushes it back" in run.message
+    t_stop = switched_linear_response(MODEL, gains, np.array([1.0]), qdot0=0.5).t_switch[0]
+    assert run.t[-1] == pytest.approx(t_stop, abs=1e-8)  # the event, to integrator tolerance
+    assert run.metrics.n_switches == 0 and math.isnan(run.metrics.cost)
+
+
 @pytest.mark.parametrize("qdot0", [1e-12, 1e-11])
 def test_an_impact_below_the_integrator_resolution_settles_at_once(qdot0):
     run = simulate(MODEL, FAST_DECAY, qdot0=qdot0)
