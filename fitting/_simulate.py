@@ -383,7 +383,9 @@ class ClosedLoop:
     output_rate : float
         Rate of the uniform output grid [Hz].
     rtol, atol : float
-        Integrator tolerances (DOP853).
+        Integrator tolerances (DOP853). Without noise or force the run is over ("settled") once
+        ``|q| + |qdot|/omega`` falls below ``100 atol`` (or ``1e-12`` of the impact, if larger):
+        below that the phase of (14) is rounding noise. The cost after it is ``cost_tail``.
     max_switches : int
         Chattering guard.
     check_stability : bool
