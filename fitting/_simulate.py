@@ -642,18 +642,20 @@ class ClosedLoop:
 
     def _refuse_switch(self, run: _Run, seg: _Segment, mode: int, why: str) -> None:
         """A switch that cannot be integrated: settling at the origin, else a sliding mode."""
-        if seg.quiet and self._size(run.z) <= _ORIGIN * run.floor:
-            self._settle(run, mode)
+        size = self._size(run.z)
+        if seg.quiet and size <= _ORIGIN * run.floor:
+            self._settle(run, mode, f"a switch at the origin (|q| + |qdot|/omega = {size:.3g}, "
+                                    f"within {_ORIGIN:g} x the floor {run.floor:.3g})")
             return
         run.stop(SimStatus.SLIDING,
                  f"sliding mode at t = {run.t:.4g} s, away from the origin: phase {mode} drove "
                  f"the measured velocity onto zero and {why}")
 
-    def _settle(self, run: _Run, mode: int) -> None:
+    def _settle(self, run: _Run, mode: int, why: str = "") -> None:
         """End a quiet run whose state is below the floor; the rest is the cost tail."""
+        why = why or f"|q| + |qdot|/omega fell below {run.floor:.3g}"
         run.stop(SimStatus.COMPLETED,
-                 f"settled: |q| + |qdot|/omega fell below {run.floor:.3g} at t = {run.t:.4g} s "
-                 "and was not integrated further")
+                 f"settled: {why} at t = {run.t:.4g} s and was not integrated further")
         # hold the state to the horizon (from t = 0 if the impact was below the floor)
         tt = np.array([self.horizon] if run.chunks else [run.t, self.horizon])
         z = np.repeat(run.z[None, :2], tt.size, axis=0)

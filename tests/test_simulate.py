@@ -143,6 +143,11 @@ def test_a_phase_two_without_net_stiffness_slides_at_the_first_stop():
     t_stop = switched_linear_response(MODEL, gains, np.array([1.0]), qdot0=0.5).t_switch[0]
     assert run.t[-1] == pytest.approx(t_stop, abs=1e-8)  # the event, to integrator tolerance
     assert run.metrics.n_switches == 0 and math.isnan(run.metrics.cost)
+    # the same refused switch within 10x the settling floor (100 atol = 1e-10) is at the
+    # origin: |q| ~ 4e-10 at the stop of an impact of 3e-9 rad/s
+    tiny = simulate(MODEL, gains, qdot0=3e-9, check_stability=False)
+    assert tiny.status is SimStatus.COMPLETED and "settled: a switch at the origin" in tiny.message
+    assert tiny.metrics.n_switches == 0 and math.isfinite(tiny.metrics.cost)
 
 
 @pytest.mark.parametrize("qdot0", [1e-12, 1e-11])
