@@ -124,7 +124,7 @@ def _fit(group: FitGroup, model: ModelPoint, results: list) -> FitRecord:
 
     p = results[0].problem
     try:
-        fit = (fit_regulator if group.method == "time" else fit_trajectory)(results)
+        fit = (fit_regulator if group.method == "torque" else fit_trajectory)(results)
     except ValueError as exc:
         return FitRecord.failed(group.name, p.gamma, p.delta, model, group.qdot0,
                                 group.method, str(exc))

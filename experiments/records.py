@@ -274,7 +274,7 @@ class FitRecord:
 
     @classmethod
     def from_fit(cls, group: str, model: ModelPoint, fit: RegulatorFit) -> FitRecord:
-        """The record of a computed fit (``status`` "ok" if the fit reports success)."""
+        """The record of a computed fit: "ok" only if the fit is usable (:attr:`RegulatorFit.ok`)."""
 
         def phase(p: Any) -> PhaseRecord:
             return PhaseRecord(K=p.K, D=p.D, rms_residual=p.rms_residual, ise=p.ise,
@@ -283,7 +283,8 @@ class FitRecord:
 
         return cls(group=group, gamma=float(fit.gamma), delta=float(fit.delta), model=model,
                    qdot0=tuple(float(v) for v in fit.qdot0), method=fit.method,
-                   status="ok" if fit.success else "failed", message=fit.message,
+                   status="ok" if fit.ok else "failed",
+                   message=fit.message if fit.ok else f"{fit.status.value}: {fit.reason}",
                    gains=Gains(fit.K1, fit.D1, fit.K2, fit.D2),
                    rms_residual=fit.rms_residual, trajectory_rms=fit.trajectory_rms,
                    quadrature=fit.quadrature, t_switch=tuple(float(t) for t in fit.t_switch),

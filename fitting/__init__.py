@@ -7,21 +7,22 @@ Public API
 ----------
 SwitchedGains
     ``K1, D1, K2, D2`` of (14); ``SwitchedGains.from_lqr(model)`` is the LQR.
-fit_regulator, fit_trajectory, RegulatorFit, PhaseFit
-    Least squares in time on the torque; closed-loop trajectory matching.
+fit_regulator, fit_trajectory, RegulatorFit, PhaseFit, FitStatus
+    Least squares in time on the torque; closed-loop trajectory matching; whether the law is
+    usable (ok, not stabilizing, diverged).
 ClosedLoop, simulate, Pulse, ClosedLoopResult, SimulationMetrics, SimStatus
     Event-based closed-loop simulation with saturation, noise, delay and force pulses.
 largest_recoverable_impact, recoverable_impact_table, RecoveryTable, RecoveryRow
     Bisection on the impact.
 switched_linear_response
     Exact (closed-form) response of the linear switched loop (15).
-PAPER_TABLE_II
-    The published rows of Table II.
+PAPER_TABLE_II, TABLE_II_TOLERANCE
+    The published rows of Table II and the tolerance of the reproduction against them.
 """
 
-from fitting._fit import PhaseFit, RegulatorFit, fit_regulator, fit_trajectory
+from fitting._fit import FitStatus, PhaseFit, RegulatorFit, fit_regulator, fit_trajectory
 from fitting._gains import LinearResponse, SwitchedGains, switched_linear_response
-from fitting._paper import PAPER_TABLE_II
+from fitting._paper import PAPER_TABLE_II, TABLE_II_TOLERANCE
 from fitting._recovery import (
     RecoveryRow,
     RecoveryTable,
@@ -39,8 +40,10 @@ from fitting._simulate import (
 
 __all__ = [
     "PAPER_TABLE_II",
+    "TABLE_II_TOLERANCE",
     "ClosedLoop",
     "ClosedLoopResult",
+    "FitStatus",
     "LinearResponse",
     "PhaseFit",
     "Pulse",

@@ -23,7 +23,7 @@ import scipy.integrate
 import scipy.linalg
 import scipy.optimize
 
-from stability._core import Certificate, Status, SwitchedLoop, Verdict
+from stability._core import Certificate, GainsLike, Status, SwitchedLoop, Verdict, as_loop
 
 __all__ = [
     "ArbitrarySwitchingAnalysis",
@@ -98,13 +98,13 @@ class CQLFTest(Certificate):
     margins: tuple[float, float]
 
 
-def shorten_narendra(loop: SwitchedLoop) -> CQLFTest:
+def shorten_narendra(loop: SwitchedLoop | GainsLike) -> CQLFTest:
     """Exact test for a common quadratic Lyapunov function (CQLF) of two 2x2 Hurwitz matrices.
 
     Parameters
     ----------
-    loop : SwitchedLoop
-        The modes A1, A2.
+    loop : SwitchedLoop or SwitchedGains
+        The modes A1, A2, or gains of (14) (any object with ``K1, D1, K2, D2``).
 
     Returns
     -------
@@ -125,8 +125,7 @@ def shorten_narendra(loop: SwitchedLoop) -> CQLFTest:
     >>> shorten_narendra(SwitchedLoop.from_gains(108.76, 9.902, 58.118, 5.865)).exists
     False
     """
-    if not isinstance(loop, SwitchedLoop):
-        raise ValueError(f"loop must be a SwitchedLoop, got {type(loop).__name__}")
+    loop = as_loop(loop)
     base = dict(
         assumptions=(
             "xdot = A_i x, A_i in {A1, A2}, both Hurwitz, arbitrary switching",
@@ -289,13 +288,16 @@ def simulate_state_dependent(
     return math.exp(logn), tuple(rests)
 
 
-def state_dependent_exact(loop: SwitchedLoop, *, simulate: bool = True) -> StateDependentAnalysis:
+def state_dependent_exact(
+    loop: SwitchedLoop | GainsLike, *, simulate: bool = True
+) -> StateDependentAnalysis:
     """Exact stability verdict for the state-dependent switching of eq. (14).
 
     Parameters
     ----------
-    loop : SwitchedLoop
-        Modes ``A_i = [[0, 1], [-a_i, -b_i]]`` (as built by :meth:`SwitchedLoop.from_gains`).
+    loop : SwitchedLoop or SwitchedGains
+        Modes ``A_i = [[0, 1], [-a_i, -b_i]]`` (as built by :meth:`SwitchedLoop.from_gains`),
+        or gains of (14).
     simulate : bool
         Confirm the closed form by :func:`simulate_state_dependent`.
 
@@ -327,8 +329,7 @@ def state_dependent_exact(loop: SwitchedLoop, *, simulate: bool = True) -> State
     >>> res.verdict.value, [f"{r:.3g}" for r in res.ratios]
     ('stable', ['0.255', '3.49e-09'])
     """
-    if not isinstance(loop, SwitchedLoop):
-        raise ValueError(f"loop must be a SwitchedLoop, got {type(loop).__name__}")
+    loop = as_loop(loop)
     ab = [_companion(loop.A1, "A1"), _companion(loop.A2, "A2")]
     base = dict(
         assumptions=(
@@ -458,6 +459,69 @@ def _convex_hull_check(A1: np.ndarray, A2: np.ndarray) -> tuple[bool, float, flo
     return det(a_star) > 0.0, a_star, abscissa
 
 
+def _log_growth(N: np.ndarray, R: np.ndarray, a: float, b: float) -> float:
+    """``∫_a^b N(θ)/R(θ) dθ`` of two quadratic forms of the unit vector, ``R > 0`` on (a, b).
+
+    ``d ln r / dθ = N/R`` along a trajectory of one mode. Where ``R`` nearly vanishes (a mode
+    that barely rotates, e.g. critically damped modes) the integrand is a near-pole that
+    adaptive quadrature cannot resolve, so the integral is taken in closed form:
+    ``N = λ R + μ R' + ν`` (all three in the span of ``1, cos 2θ, sin 2θ``) gives
+    ``λ (b - a) + μ ln(R(b)/R(a)) + ν ∫ dθ/R``. Where ``R`` is nearly constant that
+    decomposition is ill-conditioned instead, and the smooth integrand goes to quadrature.
+    """
+    (aN, hN, kN), (aR, hR, kR) = _fourier(N), _fourier(R)
+    rho = math.hypot(hR, kR)
+    if rho < 1e-3 * abs(aR):  # R within 0.1 % of constant: smooth, quadrature is exact
+        val, _ = scipy.integrate.quad(lambda th: _qf(N, th) / _qf(R, th), a, b,
+                                      epsabs=1e-13, epsrel=1e-12, limit=400)
+        return float(val)
+    # cos 2θ and sin 2θ coefficients of λ R + μ R': [[hR, 2kR], [kR, -2hR]] (λ, μ) = (hN, kN)
+    lam = (hN * hR + kN * kR) / rho**2
+    mu = (hN * kR - kN * hR) / (2.0 * rho**2)
+    nu = aN - lam * aR
+    Ra, Rb = _qf(R, a), _qf(R, b)
+    with np.errstate(divide="ignore"):  # R = 0 at an end: the growth is unbounded
+        log_ratio = float(np.log(Rb) - np.log(Ra))
+    return lam * (b - a) + mu * log_ratio + nu * _inverse_form_integral(R, a, b)
+
+
+def _fourier(M: np.ndarray) -> tuple[float, float, float]:
+    """``(α, h, k)`` with ``xᵀMx = α + h cos 2θ + k sin 2θ`` for ``x = (cos θ, sin θ)``."""
+    return 0.5 * (M[0, 0] + M[1, 1]), 0.5 * (M[0, 0] - M[1, 1]), float(M[0, 1])
+
+
+def _inverse_form_integral(R: np.ndarray, a: float, b: float) -> float:
+    """``∫_a^b dθ / (xᵀRx)`` in closed form, ``xᵀRx > 0`` on (a, b), ``b - a < π``.
+
+    In coordinates turned to the middle of the sector, ``t = tan(θ - ψ)`` is continuous on it
+    and ``dθ / xᵀRx = dt / (p t² + q t + r)``, a rational integral by the sign of its
+    discriminant ``q² - 4 p r = -4 det R``.
+    """
+    psi = 0.5 * (a + b)
+    c, s = math.cos(psi), math.sin(psi)
+    T = np.array([[c, -s], [s, c]])
+    M = T.T @ R @ T
+    p, q, r = float(M[1, 1]), 2.0 * float(M[0, 1]), float(M[0, 0])
+    ta, tb = math.tan(a - psi), math.tan(b - psi)
+    disc = q * q - 4.0 * p * r
+    scale = max(abs(p), abs(q), abs(r))
+    if abs(p) <= 1e-15 * scale:  # linear in t
+        if abs(q) <= 1e-15 * scale:
+            return (tb - ta) / r
+        return math.log(abs((q * tb + r) / (q * ta + r))) / q
+    if disc < 0.0:
+        w = math.sqrt(-disc)
+        return 2.0 / w * (math.atan((2 * p * tb + q) / w) - math.atan((2 * p * ta + q) / w))
+    if disc > 0.0:
+        w = math.sqrt(disc)
+
+        def f(t: float) -> float:
+            return math.log(abs((2 * p * t + q - w) / (2 * p * t + q + w)))
+
+        return (f(tb) - f(ta)) / w
+    return -2.0 / (2 * p * tb + q) + 2.0 / (2 * p * ta + q)  # double root: p (t + q/2p)²
+
+
 def _sectors(A1: np.ndarray, A2: np.ndarray, direction: float):
     """Worst-case law for rotation in ``direction`` (-1 clockwise, +1 counterclockwise).
 
@@ -495,9 +559,7 @@ def _sectors(A1: np.ndarray, A2: np.ndarray, direction: float):
                  if _qf(R, mid) > 0.0]
         _, i = max(rates)
         N, R = Ns[i], Rs[i]
-        val, _ = scipy.integrate.quad(lambda th, N=N, R=R: _qf(N, th) / _qf(R, th), a, b,
-                                      epsabs=1e-13, epsrel=1e-12, limit=400)
-        total += val
+        total += _log_growth(N, R, a, b)
         if sectors and sectors[-1][2] == i + 1 and sectors[-1][1] == a:
             sectors[-1] = (sectors[-1][0], b, i + 1)
         else:
@@ -557,14 +619,14 @@ def simulate_worst_case(
 
 
 def arbitrary_switching_exact(
-    loop: SwitchedLoop, *, simulate: bool = True
+    loop: SwitchedLoop | GainsLike, *, simulate: bool = True
 ) -> ArbitrarySwitchingAnalysis:
     """Exact stability verdict under arbitrary switching between two planar modes.
 
     Parameters
     ----------
-    loop : SwitchedLoop
-        Any two real 2x2 modes.
+    loop : SwitchedLoop or SwitchedGains
+        Any two real 2x2 modes, or gains of (14).
     simulate : bool
         Confirm the verdict by simulating the worst-case switching law (:func:`simulate_worst_case`
         with exact flows; for a non-Hurwitz convex combination, fast periodic switching).
@@ -606,8 +668,7 @@ def arbitrary_switching_exact(
     >>> res.verdict.value, res.direction, round(res.growth, 3)
     ('stable', 'clockwise', 0.485)
     """
-    if not isinstance(loop, SwitchedLoop):
-        raise ValueError(f"loop must be a SwitchedLoop, got {type(loop).__name__}")
+    loop = as_loop(loop)
     A1, A2 = loop.modes
     Q = _sym(A1.T @ _E @ A2)
     angles = tuple(_qf_roots(Q))
@@ -629,94 +690,24 @@ def arbitrary_switching_exact(
             log_growth=math.nan, growth_cw=math.nan, growth_ccw=math.nan,
             convex_hull_hurwitz=False, sectors=(), simulated_log_growth=math.nan, **base,
         )
-    def complex_eigs(A: np.ndarray) -> bool:  # <=> the angular rate S is definite
-        return bool(np.trace(A) ** 2 - 4.0 * np.linalg.det(A) < 0.0)
-
-    rotates = []
-    for i, A in enumerate((A1, A2), start=1):
-        ev = np.linalg.eigvals(A)
-        if complex_eigs(A):
-            sense = "clockwise" if _angular(A)[0, 0] < 0 else "counterclockwise"
-            rotates.append(f"mode {i} has complex eigenvalues and turns {sense}")
-        else:
-            rotates.append(
-                f"mode {i} has real eigenvalues {np.round(ev.real, 6).tolist()} and does not "
-                "rotate (its eigenvector rays are invariant)"
-            )
+    rotates = _rotation_of_modes(A1, A2)
     hull_ok, a_star, absc = _convex_hull_check(A1, A2)
     if not hull_ok:
-        sim = math.nan
-        verified = True
-        if simulate:
-            # fast periodic switching with duty a_star: the period map's spectral radius
-            T = 1e-3 / max(np.linalg.norm(A1, 2), np.linalg.norm(A2, 2))
-            M = scipy.linalg.expm(A1 * a_star * T) @ scipy.linalg.expm(A2 * (1 - a_star) * T)
-            sim = math.log(max(abs(np.linalg.eigvals(M)))) / T  # growth rate [1/s]
-            verified = sim > 0.0 if absc > 0.0 else sim >= -1e-6
-        verdict = Verdict.UNSTABLE if absc > 0.0 else Verdict.NOT_DECIDED
-        reason = (f"the convex combination {a_star:.6g} A1 + {1 - a_star:.6g} A2 has spectral "
-                  f"abscissa {absc:.6g} >= 0; fast switching with that duty cycle realises it"
-                  + (f" (simulated growth rate {sim:.6g} 1/s)" if simulate else ""))
-        if not verified:
-            verdict = Verdict.NOT_DECIDED
-        return ArbitrarySwitchingAnalysis(
-            certified=False,
-            status=Status.NOT_CERTIFIED if verified else Status.VERIFICATION_FAILED,
-            reason=reason, margin=-absc, verified=verified, solver_status="exact",
-            verdict=verdict, case="; ".join(rotates) + "; the convex hull is not Hurwitz",
-            direction="none", growth=math.nan, log_growth=math.nan, growth_cw=math.nan,
-            growth_ccw=math.nan, convex_hull_hurwitz=False, sectors=(),
-            simulated_log_growth=sim, **base,
-        )
-    ok_cw, L_cw, sec_cw = _sectors(A1, A2, -1.0)
-    ok_ccw, L_ccw, sec_ccw = _sectors(A1, A2, +1.0)
-    g_cw = math.exp(L_cw) if ok_cw else 0.0
-    g_ccw = math.exp(L_ccw) if ok_ccw else 0.0
-    if not (ok_cw or ok_ccw):
-        direction, L, sectors = "none", -math.inf, ()
-        case = ("; ".join(rotates) + "; some ray can be crossed in neither sense, so no "
-                "trajectory turns around the origin, and back-and-forth motion contracts because "
-                "every convex combination is Hurwitz")
-    else:
-        if ok_cw and (not ok_ccw or L_cw >= L_ccw):
-            direction, L, sectors = "clockwise", L_cw, sec_cw
-        else:
-            direction, L, sectors = "counterclockwise", L_ccw, sec_ccw
-        other = {"clockwise": ok_ccw, "counterclockwise": ok_cw}[direction]
-        for i, A in enumerate((A1, A2), start=1):
-            if not complex_eigs(A):
-                used = any(m == i for _, _, m in sectors)
-                rotates.append(
-                    f"mode {i} enters the worst case only on sectors where it turns {direction}"
-                    if used else f"mode {i} is not used by the worst case"
-                )
-        case = "; ".join(rotates) + (
-            f"; the worst-case trajectory turns {direction}"
-            + (" (rotation the other way is also possible and grows less)" if other else
-               " (the other sense is blocked on some ray)")
-            + ", switching where A1 x and A2 x are collinear"
-        )
+        return _hull_not_hurwitz(A1, A2, a_star, absc, rotates, simulate, base)
+    w = _worst_case(A1, A2, rotates)
     sim = math.nan
     verified = True
-    if simulate and direction != "none":
-        sim = simulate_worst_case(loop, sectors, direction)
-        verified = math.isfinite(sim) and abs(sim - L) <= SIM_RTOL * (1.0 + abs(L))
+    if simulate and w.direction != "none":
+        sim = simulate_worst_case(loop, w.sectors, w.direction)
+        verified = math.isfinite(sim) and abs(sim - w.L) <= SIM_RTOL * (1.0 + abs(w.L))
     cqlf_confirms = False
-    if direction == "none":
+    if w.direction == "none":
         # No trajectory turns, so there is no periodic worst case to simulate. The verdict is
         # confirmed independently only if a common quadratic Lyapunov function exists.
-        cqlf_confirms = shorten_narendra(loop).exists
-        verified = cqlf_confirms
-    if direction == "none":
-        verdict = Verdict.STABLE if cqlf_confirms else Verdict.NOT_DECIDED
-    elif L < -LOG_GROWTH_TOL:
-        verdict = Verdict.STABLE
-    elif L > LOG_GROWTH_TOL:
-        verdict = Verdict.UNSTABLE
-    else:
-        verdict = Verdict.NOT_DECIDED
-    growth = 0.0 if direction == "none" else math.exp(L)
-    if (not verified and direction != "none" and math.isnan(sim) and L < -LOG_GROWTH_TOL
+        cqlf_confirms = verified = shorten_narendra(loop).exists
+    verdict = _growth_verdict(w.direction, w.L, cqlf_confirms)
+    growth = 0.0 if w.direction == "none" else math.exp(w.L)
+    if (not verified and w.direction != "none" and math.isnan(sim) and w.L < -LOG_GROWTH_TOL
             and shorten_narendra(loop).exists):
         # The simulation could not follow the worst case (a mode that barely rotates, e.g. two
         # nearly identical critically damped modes): a common quadratic Lyapunov function
@@ -726,39 +717,144 @@ def arbitrary_switching_exact(
         reason = (f"worst-case growth per rotation {growth:.6g} < 1; the simulation could not "
                   "follow the worst case (a mode barely rotates), confirmed by Shorten–Narendra: "
                   "a common quadratic Lyapunov function exists")
-    elif not verified and direction != "none":
+    elif not verified and w.direction != "none":
         status = Status.VERIFICATION_FAILED
-        reason = (f"quadrature gives log growth {L:.9g} per rotation but the simulated worst case "
-                  f"gives {sim:.9g}")
+        reason = (f"quadrature gives log growth {w.L:.9g} per rotation but the simulated worst "
+                  f"case gives {sim:.9g}")
         verdict = Verdict.NOT_DECIDED
-    elif verdict is Verdict.STABLE:
-        status = Status.CERTIFIED
-        if direction != "none":
-            reason = (f"worst-case growth per rotation {growth:.6g} < 1"
-                      + (f" (simulated: {math.exp(sim):.6g})" if math.isfinite(sim) else ""))
-        else:
-            reason = ("no trajectory can turn around the origin and the convex hull is Hurwitz; "
-                      "confirmed by Shorten–Narendra: a common quadratic Lyapunov function "
-                      "exists")
-    elif verdict is Verdict.UNSTABLE:
-        status = Status.NOT_CERTIFIED
-        reason = (f"the worst-case switching law grows |x| by {growth:.6g} per rotation "
-                  f"(simulated: {math.exp(sim):.6g}): arbitrary switching is unstable"
-                  if math.isfinite(sim) else
-                  f"the worst-case switching law grows |x| by {growth:.6g} per rotation")
-    elif direction == "none":
-        status = Status.NOT_CERTIFIED
-        reason = ("no trajectory can turn around the origin and the convex hull is Hurwitz, which "
-                  "implies stability by the argument of case 3 (Notes), but no common quadratic "
-                  "Lyapunov function exists to confirm it independently")
     else:
-        status = Status.NOT_CERTIFIED
-        reason = f"worst-case growth {growth:.12g} is within {LOG_GROWTH_TOL:g} of 1 (marginal)"
+        status, reason = _growth_status(verdict, w.direction, growth, sim)
     return ArbitrarySwitchingAnalysis(
         certified=status is Status.CERTIFIED, status=status, reason=reason,
-        margin=-L if direction != "none" else (math.inf if cqlf_confirms else math.nan),
+        margin=-w.L if w.direction != "none" else (math.inf if cqlf_confirms else math.nan),
         verified=verified,
-        solver_status="exact", verdict=verdict, case=case, direction=direction, growth=growth,
-        log_growth=L, growth_cw=g_cw, growth_ccw=g_ccw, convex_hull_hurwitz=True,
-        sectors=sectors, simulated_log_growth=sim, **base,
+        solver_status="exact", verdict=verdict, case=w.case, direction=w.direction,
+        growth=growth, log_growth=w.L, growth_cw=w.growth_cw, growth_ccw=w.growth_ccw,
+        convex_hull_hurwitz=True, sectors=w.sectors, simulated_log_growth=sim, **base,
     )
+
+
+def _complex_eigs(A: np.ndarray) -> bool:
+    """Complex eigenvalues, i.e. the angular rate ``xᵀ E A x`` is definite: the mode rotates."""
+    return bool(np.trace(A) ** 2 - 4.0 * np.linalg.det(A) < 0.0)
+
+
+def _rotation_of_modes(A1: np.ndarray, A2: np.ndarray) -> list[str]:
+    """How each mode turns, in words."""
+    rotates = []
+    for i, A in enumerate((A1, A2), start=1):
+        ev = np.linalg.eigvals(A)
+        if _complex_eigs(A):
+            sense = "clockwise" if _angular(A)[0, 0] < 0 else "counterclockwise"
+            rotates.append(f"mode {i} has complex eigenvalues and turns {sense}")
+        else:
+            rotates.append(
+                f"mode {i} has real eigenvalues {np.round(ev.real, 6).tolist()} and does not "
+                "rotate (its eigenvector rays are invariant)"
+            )
+    return rotates
+
+
+def _hull_not_hurwitz(A1, A2, a_star, absc, rotates, simulate, base) -> ArbitrarySwitchingAnalysis:
+    """Case 1 of :func:`arbitrary_switching_exact`: fast switching realises a bad ``A_α``."""
+    sim = math.nan
+    verified = True
+    if simulate:
+        # fast periodic switching with duty a_star: the period map's spectral radius
+        T = 1e-3 / max(np.linalg.norm(A1, 2), np.linalg.norm(A2, 2))
+        M = scipy.linalg.expm(A1 * a_star * T) @ scipy.linalg.expm(A2 * (1 - a_star) * T)
+        sim = math.log(max(abs(np.linalg.eigvals(M)))) / T  # growth rate [1/s]
+        verified = sim > 0.0 if absc > 0.0 else sim >= -1e-6
+    verdict = Verdict.UNSTABLE if absc > 0.0 and verified else Verdict.NOT_DECIDED
+    reason = (f"the convex combination {a_star:.6g} A1 + {1 - a_star:.6g} A2 has spectral "
+              f"abscissa {absc:.6g} >= 0; fast switching with that duty cycle realises it"
+              + (f" (simulated growth rate {sim:.6g} 1/s)" if simulate else ""))
+    return ArbitrarySwitchingAnalysis(
+        certified=False,
+        status=Status.NOT_CERTIFIED if verified else Status.VERIFICATION_FAILED,
+        reason=reason, margin=-absc, verified=verified, solver_status="exact",
+        verdict=verdict, case="; ".join(rotates) + "; the convex hull is not Hurwitz",
+        direction="none", growth=math.nan, log_growth=math.nan, growth_cw=math.nan,
+        growth_ccw=math.nan, convex_hull_hurwitz=False, sectors=(),
+        simulated_log_growth=sim, **base,
+    )
+
+
+@dataclass(frozen=True)
+class _WorstCase:
+    """The worst rotating trajectory of cases 2 and 3 of :func:`arbitrary_switching_exact`."""
+
+    direction: str
+    L: float
+    sectors: tuple
+    case: str
+    growth_cw: float
+    growth_ccw: float
+
+
+def _worst_case(A1: np.ndarray, A2: np.ndarray, rotates: list[str]) -> _WorstCase:
+    ok_cw, L_cw, sec_cw = _sectors(A1, A2, -1.0)
+    ok_ccw, L_ccw, sec_ccw = _sectors(A1, A2, +1.0)
+    g_cw = math.exp(L_cw) if ok_cw else 0.0
+    g_ccw = math.exp(L_ccw) if ok_ccw else 0.0
+    if not (ok_cw or ok_ccw):
+        case = ("; ".join(rotates) + "; some ray can be crossed in neither sense, so no "
+                "trajectory turns around the origin, and back-and-forth motion contracts because "
+                "every convex combination is Hurwitz")
+        return _WorstCase("none", -math.inf, (), case, g_cw, g_ccw)
+    if ok_cw and (not ok_ccw or L_cw >= L_ccw):
+        direction, L, sectors = "clockwise", L_cw, sec_cw
+    else:
+        direction, L, sectors = "counterclockwise", L_ccw, sec_ccw
+    other = {"clockwise": ok_ccw, "counterclockwise": ok_cw}[direction]
+    rotates = list(rotates)
+    for i, A in enumerate((A1, A2), start=1):
+        if not _complex_eigs(A):
+            used = any(m == i for _, _, m in sectors)
+            rotates.append(
+                f"mode {i} enters the worst case only on sectors where it turns {direction}"
+                if used else f"mode {i} is not used by the worst case"
+            )
+    case = "; ".join(rotates) + (
+        f"; the worst-case trajectory turns {direction}"
+        + (" (rotation the other way is also possible and grows less)" if other else
+           " (the other sense is blocked on some ray)")
+        + ", switching where A1 x and A2 x are collinear"
+    )
+    return _WorstCase(direction, L, sectors, case, g_cw, g_ccw)
+
+
+def _growth_verdict(direction: str, L: float, cqlf_confirms: bool) -> Verdict:
+    if direction == "none":
+        return Verdict.STABLE if cqlf_confirms else Verdict.NOT_DECIDED
+    if L < -LOG_GROWTH_TOL:
+        return Verdict.STABLE
+    if L > LOG_GROWTH_TOL:
+        return Verdict.UNSTABLE
+    return Verdict.NOT_DECIDED
+
+
+def _growth_status(verdict: Verdict, direction: str, growth: float,
+                   sim: float) -> tuple[Status, str]:
+    """Status and reason of a verified worst-case analysis."""
+    if verdict is Verdict.STABLE:
+        if direction != "none":
+            return Status.CERTIFIED, (
+                f"worst-case growth per rotation {growth:.6g} < 1"
+                + (f" (simulated: {math.exp(sim):.6g})" if math.isfinite(sim) else ""))
+        return Status.CERTIFIED, (
+            "no trajectory can turn around the origin and the convex hull is Hurwitz; "
+            "confirmed by Shorten–Narendra: a common quadratic Lyapunov function exists")
+    if verdict is Verdict.UNSTABLE:
+        return Status.NOT_CERTIFIED, (
+            f"the worst-case switching law grows |x| by {growth:.6g} per rotation "
+            f"(simulated: {math.exp(sim):.6g}): arbitrary switching is unstable"
+            if math.isfinite(sim) else
+            f"the worst-case switching law grows |x| by {growth:.6g} per rotation")
+    if direction == "none":
+        return Status.NOT_CERTIFIED, (
+            "no trajectory can turn around the origin and the convex hull is Hurwitz, which "
+            "implies stability by the argument of case 3 (Notes), but no common quadratic "
+            "Lyapunov function exists to confirm it independently")
+    return Status.NOT_CERTIFIED, (
+        f"worst-case growth {growth:.12g} is within {LOG_GROWTH_TOL:g} of 1 (marginal)")

@@ -1,4 +1,4 @@
-"""Stability certificates of the switched compliance regulator (issue 4, paper section II-C).
+"""Stability certificates of the switched compliance regulator (paper section II-C).
 
 Anchors: the paper's quadstab/pdlstab claims on the Table II gains that the paper gives (γ = 0,
 100, 400, 700; the other rows are withheld and not invented here), Shorten–Narendra for 2x2
@@ -16,9 +16,11 @@ import math
 import numpy as np
 import pytest
 import scipy.integrate
-from hypothesis import given, settings
+import scipy.linalg
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+from fitting import PAPER_TABLE_II
 from ocp.model import PendulumModel
 from stability import (
     CERTIFICATE_NAMES,
@@ -34,20 +36,17 @@ from stability import (
     arbitrary_switching_exact,
     certify,
     certify_gain_sets,
+    gamma_of_label,
     shorten_narendra,
     simulate_worst_case,
     state_dependent_exact,
     verify_parameter_dependent,
     verify_quadratic,
 )
+from stability._core import is_hurwitz, mode_matrices, unstable_mode_reasons
 
 #: Table II of the paper, the rows it gives: gamma -> (K1, D1, K2, D2) [N·m/rad, N·m·s/rad].
-TABLE_II = {
-    0: (110.0682, 25.096, 110.0682, 25.096),
-    100: (115.088, 10.36, 76.86, 18.67),
-    400: (110.51, 9.94, 61.25, 9.222),
-    700: (108.76, 9.902, 58.118, 5.865),
-}
+TABLE_II = {gamma: g.as_tuple() for gamma, g in PAPER_TABLE_II.items()}
 #: Two gain sets of the paper's own form (K > mgl, D > 0): natural frequencies² (K - mgl)/I of
 #: about 16 and 1 1/s², damping ratios about 0.15. Every frozen convex combination is stable and
 #: pdlstab's certificate holds, yet switching between the two modes can diverge.
@@ -84,6 +83,20 @@ def counterexample(certifier) -> CertificationReport:
 
 
 # -- helpers independent of the package -------------------------------------------------------
+
+def lyapunov_on_grid(A1, A2, P0, P1, nu, n=2001):
+    """Worst ``lambda_min(P(p))`` and ``lambda_max(A(p)ᵀP(p) + P(p)A(p) ± nu P1)`` over a dense
+    grid of the polytope parameter ``p`` in [0, 1]: the conditions themselves, pointwise, without
+    the vertex and multi-convexity bounds that :func:`verify_parameter_dependent` uses."""
+    min_p, max_l = math.inf, -math.inf
+    for p in np.linspace(0.0, 1.0, n):
+        A, P = A1 + p * (A2 - A1), P0 + p * P1
+        min_p = min(min_p, np.linalg.eigvalsh(0.5 * (P + P.T))[0])
+        for pd in (nu, -nu):
+            L = A.T @ P + P @ A + pd * P1
+            max_l = max(max_l, np.linalg.eigvalsh(0.5 * (L + L.T))[-1])
+    return min_p, max_l
+
 
 def _cross(x, v):
     return x[0] * v[1] - x[1] * v[0]
@@ -407,7 +420,8 @@ def test_worst_case_law_beats_perturbed_laws(reports, counterexample):
             assert simulate_worst_case(r.loop, sectors, a.direction) <= best + 1e-9
 
 
-@settings(derandomize=True, database=None, max_examples=25, deadline=None)
+@pytest.mark.slow
+@settings(max_examples=25, deadline=None)
 @given(
     cuts=st.lists(st.floats(0.0, math.pi), min_size=1, max_size=6),
     first=st.sampled_from([1, 2]),
@@ -632,6 +646,43 @@ def test_bad_gain_sets_raise(certifier):
                                          "where": "gamma <= 600"}])
 
 
+@pytest.mark.parametrize(("gains", "rate_bound"),
+                         [(PDL_COUNTEREXAMPLE, 0.0), (TABLE_II[100], 0.0), (TABLE_II[100], 0.5)])
+def test_verify_parameter_dependent_is_sound_against_a_dense_grid(certifier, gains, rate_bound):
+    # Candidates around a solver's answer, from tiny to large perturbations: whenever the
+    # check accepts one (margin > 0), the conditions hold at every p of a dense grid. Both
+    # outcomes must occur, or the test would not test anything.
+    loop = certifier.loop(gains)
+    cert = ParameterDependentLMI().solve(loop, rate_bound)
+    assert cert.certified, cert.reason
+    P0, P1 = cert.matrices["P0"], cert.matrices["P1"]
+    rng = np.random.default_rng(2024)
+    accepted = rejected = 0
+    for scale in np.geomspace(1e-3, 1.0, 60):
+        E0, E1 = rng.normal(size=(2, 2, 2)) * scale * np.linalg.norm(P0, 2)
+        Q0, Q1 = P0 + 0.5 * (E0 + E0.T), P1 + 0.5 * (E1 + E1.T)
+        margin, _ = verify_parameter_dependent(loop.A1, loop.A2, Q0, Q1, rate_bound)
+        if margin > 0:
+            accepted += 1
+            min_p, max_l = lyapunov_on_grid(loop.A1, loop.A2, Q0, Q1, rate_bound, n=401)
+            assert min_p > 0 and max_l < 0, (scale, margin)
+        else:
+            rejected += 1
+    assert accepted >= 5 and rejected >= 5
+
+
+def test_verify_parameter_dependent_rejects_a_candidate_good_only_at_the_vertices():
+    # Both modes Hurwitz, their midpoint [[-1, 5], [5, -1]] is not (eigenvalue 4): no P(p) can
+    # exist. P(0), P(1) solve the vertex Lyapunov equations exactly, so only the interior fails.
+    A1, A2 = np.array([[-1.0, 10.0], [0.0, -1.0]]), np.array([[-1.0, 0.0], [10.0, -1.0]])
+    X1 = scipy.linalg.solve_continuous_lyapunov(A1.T, -np.eye(2))
+    X2 = scipy.linalg.solve_continuous_lyapunov(A2.T, -np.eye(2))
+    min_p, max_l = lyapunov_on_grid(A1, A2, X1, X2 - X1, 0.0)
+    assert min_p > 0 and max_l > 0  # the grid sees the interior violation
+    margin, detail = verify_parameter_dependent(A1, A2, X1, X2 - X1, 0.0)
+    assert margin <= 0, detail
+
+
 # -- property tests on random Hurwitz pairs ----------------------------------------------------
 
 @st.composite
@@ -649,7 +700,8 @@ def hurwitz(draw):
     return np.array([[a, b], [c, t - a]])
 
 
-@settings(derandomize=True, database=None, max_examples=60, deadline=None)
+@pytest.mark.slow
+@settings(max_examples=60, deadline=None)
 @given(A1=hurwitz(), A2=hurwitz())
 def test_shorten_narendra_agrees_with_the_lmi(A1, A2):
     loop = SwitchedLoop(A1, A2)
@@ -657,31 +709,29 @@ def test_shorten_narendra_agrees_with_the_lmi(A1, A2):
     # Within 1e-3 of the S–N boundary the CQLF needs cond(P) -> inf and the LMI's kappa bound
     # and 1e-8 solver tolerance legitimately decide either way; outside, they must agree.
     # (1500 numpy-random pairs without this band agreed too.)
-    if abs(sn.margin) < 1e-3:
-        return
+    assume(abs(sn.margin) >= 1e-3)
     q = QuadraticStabilityLMI().solve(loop)
     assert q.certified == sn.exists, (q.reason, sn.reason)
     if q.certified:
         assert q.margin > MARGIN_TOL  # accepted only with the verified margin
 
 
-@settings(derandomize=True, database=None, max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None)
 @given(A1=hurwitz(), A2=hurwitz(), T=st.tuples(*[st.floats(-2.0, 2.0)] * 4),
        s=st.floats(0.1, 10.0))
 def test_shorten_narendra_invariances(A1, A2, T, s):
     T = np.array(T).reshape(2, 2)
-    if abs(np.linalg.det(T)) < 0.1:  # keep the similarity well conditioned
-        return
+    assume(abs(np.linalg.det(T)) >= 0.1)  # keep the similarity well conditioned
     base = shorten_narendra(SwitchedLoop(A1, A2))
-    if abs(base.margin) < 1e-6:  # roundoff of the transformed products (~1e-12 .. 1e-9)
-        return
+    assume(abs(base.margin) >= 1e-6)  # roundoff of the transformed products (~1e-12 .. 1e-9)
     Ti = np.linalg.inv(T)
     for other in (SwitchedLoop(A2, A1), SwitchedLoop(s * A1, A2),
                   SwitchedLoop(Ti @ A1 @ T, Ti @ A2 @ T)):
         assert shorten_narendra(other).exists == base.exists  # exact verdicts
 
 
-@settings(derandomize=True, database=None, max_examples=30, deadline=None)
+@pytest.mark.slow
+@settings(max_examples=30, deadline=None)
 @given(A1=hurwitz(), A2=hurwitz())
 def test_exact_arbitrary_switching_is_consistent(A1, A2):
     loop = SwitchedLoop(A1, A2)
@@ -699,10 +749,10 @@ def test_exact_arbitrary_switching_is_consistent(A1, A2):
     if p.certified:
         for s in np.linspace(0, 1, 21):
             assert np.linalg.eigvals(A1 + s * (A2 - A1)).real.max() < 0  # strict sign test
-    # verify_parameter_dependent on the returned matrices agrees with the recorded margin
+    # a certified P0 + p P1 satisfies the frozen-parameter conditions at every p of a dense grid
     if p.status is Status.CERTIFIED:
-        margin, _ = verify_parameter_dependent(A1, A2, p.matrices["P0"], p.matrices["P1"], 0.0)
-        assert margin == pytest.approx(p.margin, rel=1e-12)  # same computation, same inputs
+        min_p, max_l = lyapunov_on_grid(A1, A2, p.matrices["P0"], p.matrices["P1"], 0.0)
+        assert min_p > 0 and max_l < 0  # strict signs: the margin is > 1e-6 of the scale
 
 
 def test_nearly_identical_critically_damped_modes_are_stable():
@@ -714,3 +764,105 @@ def test_nearly_identical_critically_damped_modes_are_stable():
     res = arbitrary_switching_exact(loop)
     assert res.verdict is Verdict.STABLE and res.certified and res.verified
     assert "Shorten" in res.reason
+
+
+@pytest.mark.parametrize(
+    ("label", "gamma"),
+    [("paper 700", 700.0), ("700", 700.0), (400, 400.0), (12.5, 12.5), ("(14), gamma 1e2", 100.0),
+     ("LQR", None), ("", None), (True, None), (("a", 1), None)],
+)
+def test_gamma_of_label(label, gamma):
+    assert gamma_of_label(label) == gamma
+
+
+# -- gains of fitting as inputs; one source for the modes -------------------------------------
+
+def test_switched_gains_are_accepted_everywhere_a_loop_is(certifier):
+    from fitting import SwitchedGains
+
+    g = SwitchedGains(*TABLE_II[100])
+    ref = SwitchedLoop.from_gains(*TABLE_II[100])
+    loop = certifier.loop(g)
+    # the same construction (mode_matrices) from either input: bit for bit
+    assert np.array_equal(loop.A1, ref.A1) and np.array_equal(loop.A2, ref.A2)
+    assert loop.gains == TABLE_II[100]
+    assert np.array_equal(g.closed_loop_matrices(PendulumModel())[1], ref.A2)
+    assert QuadraticStabilityLMI().solve(g).certified
+    assert shorten_narendra(g).exists == shorten_narendra(ref).exists
+    assert certify(g).quadratic.margin == pytest.approx(certify(*TABLE_II[100]).quadratic.margin,
+                                                        rel=1e-9)  # same LMI, same solver
+    sweep = certify_gain_sets({100: g, 700: SwitchedGains(*TABLE_II[700])},
+                              expectations=PAPER_EXPECTATIONS[:2], certifier=certifier)
+    assert sweep.passed
+    with pytest.raises(ValueError, match="loop must be a SwitchedLoop or gains with K1"):
+        shorten_narendra((1.0, 2.0, 3.0, 4.0))
+    with pytest.raises(ValueError, match="four numbers or one object"):
+        certify(g, 1.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(K=st.floats(0.0, 200.0), D=st.floats(-20.0, 40.0))
+def test_sign_conditions_agree_with_the_eigenvalues(K, D):
+    m = PendulumModel()
+    A1, _ = mode_matrices(m, K, D, 110.0, 10.0)
+    lam = np.linalg.eigvals(A1).real.max()
+    assume(abs(lam) > 1e-9)  # on the boundary the eigenvalue's sign is rounding
+    # K > mgl and D > 0 (13) iff A1 = [[0, 1], [(mgl - K)/I, -D/I]] has eigenvalues left of 0
+    assert (not unstable_mode_reasons(m, K, D, 110.0, 10.0)) == (lam < 0)
+    assert is_hurwitz(A1) == (lam < 0)
+
+
+# -- the log growth of a sector, in closed form --------------------------------------------------
+
+def test_sector_log_growth_agrees_with_quadrature_where_it_is_smooth():
+    from stability._planar import _log_growth, _qf
+
+    rng = np.random.default_rng(7)
+    checked = 0
+    while checked < 200:
+        N, R = (M + M.T for M in rng.normal(size=(2, 2, 2)))
+        if rng.random() < 0.3:
+            R = R + 3.0 * np.eye(2)  # some nearly constant R (the quadrature branch)
+        a = rng.uniform(0.0, math.pi)
+        b = a + rng.uniform(1e-3, math.pi / 4)
+        r = _qf(R, np.linspace(a, b, 2001))
+        if r.min() <= 0.05 * np.abs(r).max():
+            continue  # R > 0 on the sector, away from zero: quad is reliable there
+        ref, _ = scipy.integrate.quad(lambda t, N=N, R=R: _qf(N, t) / _qf(R, t), a, b,
+                                      epsabs=1e-14, epsrel=1e-13, limit=500)
+        # closed form vs adaptive quadrature: rounding of the decomposition (1e-11)
+        assert _log_growth(N, R, a, b) == pytest.approx(ref, rel=1e-11, abs=1e-11)
+        checked += 1
+
+
+def test_sector_log_growth_near_a_non_rotating_ray():
+    from stability._planar import _angular, _log_growth, _qf, _radial
+
+    # mode 1 of the gamma = 0 fit: critically damped, clockwise rotation nearly stops on one ray
+    loop = SwitchedLoop.from_gains(110.06820046237081, 25.096458938408983,
+                                   110.06820001689907, 25.096458998155597)
+    N, R = _radial(loop.A1), -_angular(loop.A1)
+    lam, vecs = np.linalg.eigh(R)
+    t0 = math.atan2(vecs[1, 0], vecs[0, 0]) % math.pi  # where xᵀRx is smallest: lambda_min
+    assert 0 < lam[0] < 1e-6 * lam[1]  # the near-pole
+    # reference: quadrature on pieces that shrink geometrically towards the near-pole
+    pts = sorted({0.0, math.pi, *(t0 + s * d for d in np.geomspace(1e-12, 1.0, 60)
+                                  for s in (-1.0, 1.0) if 0.0 < t0 + s * d < math.pi)})
+    # (near the pole xᵀRx = 1.2e-8 is evaluated from entries of size 20: rounding of 2e-7
+    # relative in the integrand, which is as far as quadrature can be asked to go)
+    ref = sum(scipy.integrate.quad(lambda t: _qf(N, t) / _qf(R, t), a, b, epsabs=0.0,
+                                   epsrel=1e-6, limit=200)[0] for a, b in itertools.pairwise(pts))
+    halves = _log_growth(N, R, 0.0, math.pi / 2) + _log_growth(N, R, math.pi / 2, math.pi)
+    # the near-pole makes the integral ~ -3e4; they agree to the integrand's rounding (1e-6)
+    assert halves == pytest.approx(ref, rel=1e-6)
+
+
+def test_the_gamma0_fit_is_analysed_without_integration_warnings():
+    import warnings
+
+    loop = SwitchedLoop.from_gains(110.06820046237081, 25.096458938408983,
+                                   110.06820001689907, 25.096458998155597)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # scipy's IntegrationWarning included
+        res = arbitrary_switching_exact(loop)
+    assert res.verdict is Verdict.STABLE
