@@ -274,7 +274,7 @@ class FitRecord:
 
     @classmethod
     def from_fit(cls, group: str, model: ModelPoint, fit: RegulatorFit) -> FitRecord:
-        """The record of a computed fit: "ok" only if the fit is usable (:attr:`RegulatorFit.ok`)."""
+        """The record of a computed fit: "ok" only if the fit is usable (``fit.ok``)."""
 
         def phase(p: Any) -> PhaseRecord:
             return PhaseRecord(K=p.K, D=p.D, rms_residual=p.rms_residual, ise=p.ise,
