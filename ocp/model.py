@@ -12,13 +12,14 @@ so a positive torque pushes the pendulum back. The centre of pressure is ``x_cop
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
 import scipy.linalg
 
-__all__ = ["LQRGains", "PendulumModel", "check_delta", "check_finite"]
+__all__ = ["LQRGains", "PendulumModel", "check_delta", "check_finite", "lqr_closed_form"]
 
 
 def check_finite(name: str, value: Any) -> float:
@@ -42,6 +43,31 @@ def check_delta(delta: Any) -> float:
     return d
 
 
+def lqr_closed_form(model: PendulumModel, delta: Any, sqrt: Callable[[Any], Any] = math.sqrt):
+    """K, D and the Riccati matrix entries of J1 in closed form (eq. 6).
+
+    The arithmetic is written once for floats and for symbolic expressions: ``delta`` may be a
+    CasADi symbol if ``sqrt`` is ``casadi.sqrt`` (the NLP's terminal cost is a function of δ).
+
+    Returns
+    -------
+    tuple
+        ``(K, D, P11, P12, P22)``.
+    """
+    m = model
+    s = 1.0 + sqrt(1.0 + delta)
+    K = m.mgl * s
+    D = m.mg * sqrt(2.0 * m.I * m.l * s / m.mg)
+    # u = -R^{-1} Bᵀ P x = (P12 x1 + P22 x2)/(I R): P follows from K, D with R = 1/(mg)².
+    R = 1.0 / m.mg**2
+    P12 = K * m.I * R
+    P22 = D * m.I * R
+    # The (1,1) and (2,2) entries of the ARE are what (6) solves; its (1,2) entry,
+    # P11 + P22 mgl/I - P12 P22/(I² R) = 0, gives the remaining element.
+    P11 = P12 * P22 / (m.I**2 * R) - P22 * m.mgl / m.I
+    return K, D, P11, P12, P22
+
+
 @dataclass(frozen=True)
 class LQRGains:
     """Optimal constant compliance of J1 (eq. 6).
@@ -58,6 +84,8 @@ class LQRGains:
         Solution of the algebraic Riccati equation; the optimal cost is ``x0ᵀ P x0``.
     max_qdot0 : float
         Largest initial velocity for which ``x_cop = D*qdot0/(m g)`` stays below ``d1`` [rad/s].
+    A_cl : numpy.ndarray
+        Closed-loop matrix ``A + B (K, D)`` of the linearisation (3) under ``u = K q + D qdot``.
     """
 
     K: float
@@ -65,11 +93,47 @@ class LQRGains:
     xi: float
     P: np.ndarray
     max_qdot0: float
+    A_cl: np.ndarray = field(repr=False)
 
     def cost(self, qdot0: float, q0: float = 0.0) -> float:
         """Optimal J1 from the state ``(q0, qdot0)``: ``x0ᵀ P x0``."""
         x0 = np.array([q0, qdot0])
         return float(x0 @ self.P @ x0)
+
+    def trajectory(self, t: Any, qdot0: float, q0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """The J1 closed loop ``x(t) = exp(A_cl t) x0`` and ``u = K q + D qdot`` (eq. 5).
+
+        Parameters
+        ----------
+        t : float or array_like
+            Times since ``x0`` [s].
+        qdot0, q0 : float
+            Initial state ``x0 = (q0, qdot0)`` [rad/s, rad].
+
+        Returns
+        -------
+        x : numpy.ndarray
+            Shape ``(len(t), 2)``.
+        u : numpy.ndarray
+            Torque [N·m], shape ``(len(t),)``.
+
+        Notes
+        -----
+        In closed form from the eigen-decomposition of ``A_cl``; for the critically damped loop
+        (δ = 0, ξ = 1) ``A_cl`` is defective and ``exp(A_cl t) = e^{λt} (I + (A_cl − λI) t)``.
+        """
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        x0 = np.array([float(q0), float(qdot0)])
+        evals, evecs = np.linalg.eig(self.A_cl)
+        if abs(evals[0] - evals[1]) < 1e-6 * abs(evals[0]):
+            lam = float(np.real(evals.mean()))
+            nil = (self.A_cl - lam * np.eye(2)) @ x0
+            xs = np.exp(lam * t)[:, None] * (x0[None, :] + t[:, None] * nil[None, :])
+        else:
+            c = np.linalg.solve(evecs, x0)
+            xs = np.real((evecs[None, :, :] * (c * np.exp(np.outer(t, evals)))[:, None, :])
+                         .sum(axis=2))
+        return xs, xs @ np.array([self.K, self.D])
 
 
 @dataclass(frozen=True)
@@ -250,19 +314,37 @@ class PendulumModel:
         delta = check_delta(delta)
         key = ("lqr", delta)
         if key not in self._cache:
-            s = 1.0 + math.sqrt(1.0 + delta)
-            K = self.mgl * s
-            D = self.mg * math.sqrt(2.0 * self.I * self.l * s / self.mg)
-            xi = math.sqrt(2.0 * s) / (2.0 * math.sqrt(math.sqrt(1.0 + delta)))
-            # u = -R^{-1} Bᵀ P x = (P12 x1 + P22 x2)/(I R): P follows from K, D with R = 1/(mg)².
-            R = 1.0 / self.mg**2
-            P12 = K * self.I * R
-            P22 = D * self.I * R
-            # The (1,1) and (2,2) entries of the ARE are what (6) solves; its (1,2) entry,
-            # P11 + P22 mgl/I - P12 P22/(I² R) = 0, gives the remaining element.
-            P11 = P12 * P22 / (self.I**2 * R) - P22 * self.mgl / self.I
+            K, D, P11, P12, P22 = lqr_closed_form(self, delta)
+            xi = math.sqrt(2.0 * (1.0 + math.sqrt(1.0 + delta))) / (
+                2.0 * math.sqrt(math.sqrt(1.0 + delta)))
             P = np.array([[P11, P12], [P12, P22]])
-            self._cache[key] = LQRGains(K=K, D=D, xi=xi, P=P, max_qdot0=self.u_max / D)
+            A_cl = self.A + self.B @ np.array([[K, D]])
+            self._cache[key] = LQRGains(K=K, D=D, xi=xi, P=P, max_qdot0=self.u_max / D,
+                                        A_cl=A_cl)
+        return self._cache[key]
+
+    def lqr_cost_split(self, delta: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """Split ``P = P_cop + P_com`` of the J1 cost-to-go between its two terms (eq. 4).
+
+        Along the J1 closed loop ``x' = A_cl x``, ``u = F x``, ``F = (K, D)``, the cost-to-go of
+        ``(u/mg)²`` is ``xᵀ P_cop x`` and that of ``δ (l q)²`` is ``xᵀ P_com x``, with
+        ``A_clᵀ P_cop + P_cop A_cl + FᵀF/(mg)² = 0`` and
+        ``A_clᵀ P_com + P_com A_cl + diag(δl², 0) = 0`` (each symmetrised).
+
+        Returns
+        -------
+        (numpy.ndarray, numpy.ndarray)
+            ``(P_cop, P_com)``, each of shape (2, 2).
+        """
+        delta = check_delta(delta)
+        key = ("lqr_cost_split", delta)
+        if key not in self._cache:
+            g = self.lqr(delta)
+            F = np.array([[g.K, g.D]])
+            P_cop = scipy.linalg.solve_continuous_lyapunov(g.A_cl.T, -(F.T @ F) / self.mg**2)
+            P_com = scipy.linalg.solve_continuous_lyapunov(
+                g.A_cl.T, -np.diag([delta * self.l**2, 0.0]))
+            self._cache[key] = (0.5 * (P_cop + P_cop.T), 0.5 * (P_com + P_com.T))
         return self._cache[key]
 
     def riccati(self, delta: float = 0.0) -> tuple[np.ndarray, np.ndarray]:

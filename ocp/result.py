@@ -1,24 +1,37 @@
-"""Problem description and result types of the optimal-control core."""
+"""Problem description and result types of the optimal-control core.
+
+A result is plain data: it pickles, and :meth:`OCPResult.to_payload` /
+:meth:`OCPResult.from_payload` (a JSON-safe dict plus a dict of numpy arrays, what the run store
+holds) or :meth:`OCPResult.to_dict` / :meth:`OCPResult.from_dict` (one JSON-safe dict) rebuild
+it exactly: every number, the gates, the stats, the interpolant and the warm start.
+"""
 
 from __future__ import annotations
 
 import enum
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from ocp._interpolants import interpolant_from_payload, interpolant_to_payload
+from ocp._json import from_jsonable, to_jsonable
 from ocp.model import PendulumModel, check_delta, check_finite
 
 __all__ = [
     "CostTerms",
+    "DirectWarmStart",
     "Gate",
+    "IndirectWarmStart",
     "J2Problem",
     "OCPResult",
     "SolveStats",
     "SolveStatus",
 ]
+
+#: version tag of :meth:`OCPResult.to_payload`
+PAYLOAD_FORMAT = "ocp-result/1"
 
 
 class SolveStatus(enum.Enum):
@@ -27,12 +40,20 @@ class SolveStatus(enum.Enum):
     OPTIMAL = "optimal"
     #: The solver converged but a quality gate failed (the message says which and by how much).
     INACCURATE = "inaccurate"
-    #: IPOPT did not converge (raw status in ``stats.solver_status``).
-    SOLVER_FAILED = "solver_failed"
+    #: The solver (IPOPT or solve_bvp) did not converge; its raw status is in
+    #: ``stats.solver_status`` and the message.
+    NOT_CONVERGED = "not_converged"
     #: The impact is outside the capture bound of the box constraints: no solution exists.
     UNRECOVERABLE = "unrecoverable"
-    #: The indirect (Pontryagin) cross-check did not converge.
-    NOT_CONVERGED = "not_converged"
+    #: The solve raised an exception (the message holds it); there are no numbers.
+    ERROR = "error"
+    #: Former name of ``NOT_CONVERGED`` (the same member).
+    SOLVER_FAILED = "not_converged"
+
+    @classmethod
+    def _missing_(cls, value: object) -> SolveStatus | None:
+        # stores written before the direct and indirect statuses were merged
+        return cls.NOT_CONVERGED if value == "solver_failed" else None
 
 
 @dataclass(frozen=True)
@@ -133,7 +154,33 @@ class Gate:
 
 @dataclass(frozen=True)
 class SolveStats:
-    """Book-keeping of a solve."""
+    """Book-keeping of a solve.
+
+    Attributes
+    ----------
+    iterations : int
+        Solver iterations, summed over every solve behind the result.
+    build_time_s, solve_time_s, check_time_s : float
+        Wall times of building the problem, solving it and running the quality gates [s].
+    solver_status : str
+        The solver's own status (IPOPT's ``return_status``, solve_bvp's status and message).
+    mesh : str
+        Description of the final mesh.
+    n_intervals, degree : int
+        Intervals of the final mesh and polynomial degree per interval.
+    scheme : str
+        The discretisation scheme.
+    horizon : float
+        The finite horizon T [s].
+    warm_started : bool
+        Whether the solve started from a neighbouring solution.
+    refinements : int
+        How many times the solve was repeated on a new mesh after the first one (direct: the
+        mesh moved onto saturation switches and the gate-driven refinements; indirect: always
+        0, solve_bvp refines its mesh inside one solve, see ``n_intervals``).
+    continuation_steps : int
+        Converged steps of a continuation in γ behind the result (indirect; 0 for direct).
+    """
 
     iterations: int = 0
     build_time_s: float = 0.0
@@ -147,6 +194,71 @@ class SolveStats:
     horizon: float = 0.0
     warm_started: bool = False
     refinements: int = 0
+    continuation_steps: int = 0
+
+
+@dataclass(frozen=True, eq=False)
+class DirectWarmStart:
+    """Primal and dual values of a direct solve, to warm-start the next one.
+
+    Attributes
+    ----------
+    signature : str
+        Identifies the transcription family (model, method, constraints); a solver takes the
+        values as they are only if it matches and the mesh is one of its own.
+    edges1, edges2 : numpy.ndarray
+        Normalised mesh edges of the two phases.
+    z, lam_g, lam_x : numpy.ndarray
+        NLP variables and the multipliers of the constraints and of the bounds.
+    scale : float
+        Cost scale of that solve (``1 / J1``).
+    defect : numpy.ndarray or None
+        Per-interval error indicator of the gates (None if they did not run).
+    """
+
+    signature: str
+    edges1: np.ndarray
+    edges2: np.ndarray
+    z: np.ndarray
+    lam_g: np.ndarray
+    lam_x: np.ndarray
+    scale: float
+    defect: np.ndarray | None = None
+    kind = "direct"
+
+    def to_payload(self) -> tuple[dict, dict[str, np.ndarray]]:
+        arrays = {k: getattr(self, k) for k in ("edges1", "edges2", "z", "lam_g", "lam_x")}
+        if self.defect is not None:
+            arrays["defect"] = self.defect
+        return {"kind": self.kind, "signature": self.signature, "scale": self.scale}, arrays
+
+    @classmethod
+    def from_payload(cls, meta: dict, arrays: dict[str, np.ndarray]) -> DirectWarmStart:
+        return cls(signature=meta["signature"], scale=float(meta["scale"]),
+                   defect=arrays.get("defect"),
+                   **{k: arrays[k] for k in ("edges1", "edges2", "z", "lam_g", "lam_x")})
+
+
+@dataclass(frozen=True, eq=False)
+class IndirectWarmStart:
+    """The final mesh ``t`` and all seven BVP variables ``y`` (shape ``(7, n)``, physical
+    units: ``q, qdot, λ1, λ2`` and the three running cost integrals) of an indirect solve."""
+
+    t: np.ndarray
+    y: np.ndarray
+    kind = "indirect"
+
+    def to_payload(self) -> tuple[dict, dict[str, np.ndarray]]:
+        return {"kind": self.kind}, {"t": self.t, "y": self.y}
+
+    @classmethod
+    def from_payload(cls, meta: dict, arrays: dict[str, np.ndarray]) -> IndirectWarmStart:
+        return cls(t=arrays["t"], y=arrays["y"])
+
+
+_WARM = {c.kind: c for c in (DirectWarmStart, IndirectWarmStart)}
+#: the array fields of OCPResult, in the order of the dataclass
+_ARRAYS = ("t", "x", "u", "costates", "x_cop", "quad_t", "quad_w", "quad_x", "quad_u")
 
 
 @dataclass(frozen=True, eq=False)
@@ -187,8 +299,8 @@ class OCPResult:
     interpolant: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]] | None = field(
         default=None, repr=False
     )
-    #: opaque solver data used to warm-start the next solve (primal and dual values)
-    warm: dict | None = field(default=None, repr=False)
+    #: solver data that warm-starts the next solve (primal and dual values)
+    warm: DirectWarmStart | IndirectWarmStart | None = field(default=None, repr=False)
 
     @property
     def ok(self) -> bool:
@@ -210,6 +322,115 @@ class OCPResult:
         if self.interpolant is None:
             raise ValueError(f"this result (status {self.status.value}) has no trajectory")
         return self.interpolant(np.atleast_1d(np.asarray(t, dtype=float)))
+
+    # -- serialisation ---------------------------------------------------------------------
+    def to_payload(self) -> tuple[dict, dict[str, np.ndarray]]:
+        """The result as ``(meta, arrays)``: a JSON-safe dict and a dict of numpy arrays.
+
+        ``meta`` holds the problem, status, message, scalars, gates, stats and the description
+        of the interpolant and the warm start (non-finite floats encoded by
+        :func:`ocp.to_jsonable`); ``arrays`` the trajectory arrays under their field names and
+        those of the interpolant and the warm start under ``interpolant.*`` and ``warm.*``.
+        :meth:`from_payload` rebuilds the result exactly.
+
+        Raises
+        ------
+        TypeError
+            If the interpolant is an arbitrary callable (not one of the solvers' own).
+        """
+        p = self.problem
+        interp_meta, interp_arrays = interpolant_to_payload(self.interpolant)
+        warm_meta, warm_arrays = (None, {}) if self.warm is None else self.warm.to_payload()
+        meta = {
+            "format": PAYLOAD_FORMAT,
+            "problem": {"gamma": p.gamma, "qdot0": p.qdot0, "delta": p.delta, "box": p.box,
+                        "nonlinear": p.nonlinear, "model": p.model.params()},
+            "status": self.status.value,
+            "message": self.message,
+            "method": self.method,
+            "cost": self.cost,
+            "cost_terms": {"cop": self.cost_terms.cop, "com": self.cost_terms.com,
+                           "power": self.cost_terms.power},
+            "peak_torque": self.peak_torque,
+            "peak_power": self.peak_power,
+            "t_switch": self.t_switch,
+            "gates": [{"name": g.name, "value": g.value, "tol": g.tol, "detail": g.detail}
+                      for g in self.gates],
+            "stats": asdict(self.stats),
+            "interpolant": interp_meta,
+            "warm": warm_meta,
+        }
+        arrays = {k: np.asarray(getattr(self, k)) for k in _ARRAYS}
+        arrays.update({f"interpolant.{k}": v for k, v in interp_arrays.items()})
+        arrays.update({f"warm.{k}": v for k, v in warm_arrays.items()})
+        return to_jsonable(meta), arrays
+
+    @classmethod
+    def from_payload(cls, meta: dict, arrays: dict[str, np.ndarray]) -> OCPResult:
+        """Inverse of :meth:`to_payload`.
+
+        Raises
+        ------
+        ValueError
+            If ``meta`` is not a payload of this format or an array is missing.
+        """
+        meta = from_jsonable(meta)
+        if not isinstance(meta, dict) or meta.get("format") != PAYLOAD_FORMAT:
+            got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
+            raise ValueError(f"meta must be an OCPResult payload of format {PAYLOAD_FORMAT!r}, "
+                             f"got {got!r}")
+        missing = [k for k in _ARRAYS if k not in arrays]
+        if missing:
+            raise ValueError(f"arrays of the payload lack {missing}")
+        pm = meta["problem"]
+        problem = J2Problem(gamma=pm["gamma"], qdot0=pm["qdot0"], delta=pm["delta"],
+                            box=pm["box"], nonlinear=pm["nonlinear"],
+                            model=PendulumModel(**pm["model"]))
+
+        def sub(prefix: str) -> dict[str, np.ndarray]:
+            n = len(prefix)
+            return {k[n:]: v for k, v in arrays.items() if k.startswith(prefix)}
+
+        warm = meta["warm"]
+        ct = meta["cost_terms"]
+        return cls(
+            problem=problem,
+            status=SolveStatus(meta["status"]),
+            message=meta["message"],
+            **{k: np.asarray(arrays[k]) for k in _ARRAYS},
+            cost=float(meta["cost"]),
+            cost_terms=CostTerms(float(ct["cop"]), float(ct["com"]), float(ct["power"])),
+            peak_torque=float(meta["peak_torque"]),
+            peak_power=float(meta["peak_power"]),
+            t_switch=float(meta["t_switch"]),
+            gates=tuple(Gate(g["name"], float(g["value"]), float(g["tol"]), g["detail"])
+                        for g in meta["gates"]),
+            stats=SolveStats(**meta["stats"]),
+            method=meta["method"],
+            interpolant=interpolant_from_payload(meta["interpolant"], sub("interpolant."),
+                                                 problem),
+            warm=None if warm is None else _WARM[warm["kind"]].from_payload(warm, sub("warm.")),
+        )
+
+    def to_dict(self) -> dict:
+        """The result as one JSON-safe dict: :meth:`to_payload` with every array under
+        ``"arrays"`` as ``{"dtype", "shape", "data"}`` (``data`` a flat list)."""
+        meta, arrays = self.to_payload()
+        meta["arrays"] = {
+            k: {"dtype": str(v.dtype), "shape": list(v.shape), "data": to_jsonable(v.ravel())}
+            for k, v in arrays.items()}
+        return meta
+
+    @classmethod
+    def from_dict(cls, d: dict) -> OCPResult:
+        """Inverse of :meth:`to_dict`."""
+        d = dict(d)
+        packed = d.pop("arrays", None)
+        if not isinstance(packed, dict):
+            raise ValueError("d must be an OCPResult.to_dict() dict, with an 'arrays' entry")
+        arrays = {k: np.asarray(from_jsonable(v["data"]), dtype=v["dtype"]).reshape(v["shape"])
+                  for k, v in packed.items()}
+        return cls.from_payload(d, arrays)
 
     def summary(self) -> dict:
         """JSON-friendly summary of the scalars."""

@@ -1,0 +1,323 @@
+"""The direct-collocation NLP of J2 for one mesh: built once, solved many times.
+
+Decision variables ``z = (X, V, ts)``: the states at every node (``X``, 2 per node, node-major),
+``x_cop`` at the collocation points (``V`` [m]) and the switching time ``ts``. Parameters
+``p = (γ, δ, s)``, ``s`` the cost scale (``1 / J1``), so that a sweep only sets numbers.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from ocp._interpolants import PiecewisePolynomial
+from ocp._mesh import CollocationTable, graded_mesh
+from ocp._settings import Collocation
+from ocp.model import PendulumModel, lqr_closed_form
+
+__all__ = ["Transcription", "initial_mesh", "piecewise_solution", "split_intervals"]
+
+_IPOPT_COMMON = {
+    "print_level": 0,
+    "sb": "yes",
+    "mu_strategy": "adaptive",
+    "nlp_scaling_method": "none",
+}
+
+
+def initial_mesh(method: Collocation) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised interval edges of the two phases (before / after the switch)."""
+    N = method.intervals
+    N1 = max(1, min(N - 1, round(method.switch_share * N)))
+    if method.phase_split:
+        return (graded_mesh(N1, method.grading, dense_at="end"),
+                graded_mesh(N - N1, method.grading, dense_at="start", ramp=0.5))
+    # a fixed uniform mesh, the two parts joined at T * switch_share
+    return graded_mesh(N1, 1.0, dense_at="end"), graded_mesh(N - N1, 1.0, dense_at="start")
+
+
+def split_intervals(edges: np.ndarray, which: np.ndarray) -> np.ndarray:
+    """Bisect the intervals flagged in ``which``."""
+    mids = 0.5 * (edges[:-1] + edges[1:])[which]
+    return np.sort(np.r_[edges, mids])
+
+
+def lqr_P_symbolic(m: PendulumModel, delta) -> ca.SX:
+    """Riccati matrix of J1 from the closed form (6), as a CasADi expression of delta."""
+    _, _, P11, P12, P22 = lqr_closed_form(m, delta, sqrt=ca.sqrt)
+    return ca.vertcat(ca.horzcat(P11, P12), ca.horzcat(P12, P22))
+
+
+def _triplets(shape: tuple[int, int], rows: list, cols: list, vals: list) -> ca.DM:
+    return ca.DM(ca.Sparsity.triplet(shape[0], shape[1], rows, cols), vals)
+
+
+class Transcription:
+    """The vectorised collocation NLP for one mesh.
+
+    Parameters
+    ----------
+    model, method : PendulumModel, Collocation
+        Plant and discretisation.
+    box, nonlinear : bool
+        Torque limits (11) as bounds on ``V``; ``sin q`` dynamics (1).
+    edges : tuple of numpy.ndarray, optional
+        Normalised interval edges of the two phases (default :func:`initial_mesh`).
+    eager : bool
+        Build the warm-start IPOPT solver now (the cold one is built on first use).
+    """
+
+    def __init__(self, model: PendulumModel, method: Collocation, *, box: bool, nonlinear: bool,
+                 edges: tuple[np.ndarray, np.ndarray] | None = None, eager: bool = True):
+        t0 = time.perf_counter()
+        self.model, self.method, self.box, self.nonlinear = model, method, box, nonlinear
+        self.tab = CollocationTable.make(method.scheme, method.degree)
+        self._layout(*(edges if edges is not None else initial_mesh(method)))
+        z, X, V, h = self._variables()
+        p = ca.SX.sym("p", 3)  # gamma, delta, cost scale
+        g = self._defects(X, V, h)
+        J = self._cost(X, V, h, gamma=p[0], delta=p[1])
+        self.lbg = np.zeros(g.shape[0])
+        self.ubg = np.zeros(g.shape[0])
+        self.nlp = {"x": z, "p": p, "f": p[2] * J, "g": g}
+        self._solvers: dict[bool, ca.Function] = {}
+        self.ng = g.shape[0]
+        if eager:  # every sweep needs the warm-start solver; the cold one is built on demand
+            self._solver(warm=True)
+        self.build_time = time.perf_counter() - t0
+
+    # -- builders ------------------------------------------------------------------------
+    def _layout(self, e1: np.ndarray, e2: np.ndarray) -> None:
+        """Intervals, nodes, and each node's phase and normalised position in it."""
+        tab, d = self.tab, self.tab.degree
+        N1 = e1.size - 1
+        N = N1 + e2.size - 1
+        self.N, self.N1, self.d = N, N1, d
+        self.edges1, self.edges2 = e1, e2
+        dtau = np.r_[np.diff(e1), np.diff(e2)]  # normalised widths
+        self.dtau = dtau
+        phase = np.r_[np.zeros(N1, int), np.ones(N - N1, int)]
+        self.phase = phase
+        radau = self.method.scheme == "radau"
+        stride = d if radau else d + 1
+        self.start_idx = np.arange(N) * stride
+        self.col_idx = self.start_idx[:, None] + 1 + np.arange(d)[None, :]
+        n_nodes = N * stride + 1
+        self.n_nodes = n_nodes
+        self.switch_node = int(self.start_idx[N1])
+        pos = np.empty(n_nodes)
+        node_phase = np.empty(n_nodes, int)
+        starts = np.r_[e1[:-1], e2[:-1]]
+        for k in range(N):
+            sl = self.start_idx[k] + np.arange(d + 1)
+            pos[sl[: d + 1]] = starts[k] + dtau[k] * tab.tau
+            node_phase[sl] = phase[k]
+        pos[-1], node_phase[-1] = 1.0, 1
+        if radau:
+            # the last Radau point of an interval is the next interval's start; the switch node
+            # belongs to the end of phase 1 (pos 1) and to the start of phase 2 (pos 0).
+            pos[self.start_idx[1:]] = starts[1:]
+        pos[self.switch_node], node_phase[self.switch_node] = 1.0, 0
+        self.node_pos, self.node_phase = pos, node_phase
+
+    def _variables(self):
+        """``z`` and its views ``X`` (2 x n_nodes), ``V`` (1 x N d); interval lengths ``h``."""
+        N, N1, n_nodes, d = self.N, self.N1, self.n_nodes, self.d
+        nX, nV = 2 * n_nodes, N * d
+        z = ca.SX.sym("z", nX + nV + 1)
+        X = ca.reshape(z[:nX], 2, n_nodes)
+        V = z[nX:nX + nV].T  # 1 x (N d): x_cop at the collocation points, in [m]
+        ts = z[-1]
+        self.nX, self.nV = nX, nV
+        method = self.method
+        T = method.horizon
+        if method.phase_split:
+            L1, L2 = ts, T - ts
+        else:
+            L1, L2 = T * method.switch_share, T * (1 - method.switch_share)
+        self.fixed_split = None if method.phase_split else T * method.switch_share
+        h1 = ca.DM(self.dtau[:N1]) * L1
+        h2 = ca.DM(self.dtau[N1:]) * L2
+        h = ca.vertcat(h1, h2).T  # 1 x N
+        return z, X, V, h
+
+    def _defects(self, X, V, h) -> ca.SX:
+        """Collocation equations (and, for Gauss-Legendre, interval continuity)."""
+        N, d, n_nodes, tab, m = self.N, self.d, self.n_nodes, self.tab, self.model
+        hcol = ca.repmat(h, d, 1)  # d x N -> column-major flatten gives k-major order
+        hcol = ca.reshape(hcol, 1, N * d)
+        # sparse differentiation matrix: (X @ M)[:, k*d + j] = sum_r C[r, j] X[:, start_k + r]
+        rows, cols, vals = [], [], []
+        for k in range(N):
+            for j in range(d):
+                for r in range(d + 1):
+                    rows.append(self.start_idx[k] + r)
+                    cols.append(k * d + j)
+                    vals.append(tab.C[r, j])
+        M = _triplets((n_nodes, N * d), rows, cols, vals)
+        Xc = X[:, self.col_idx.ravel()]
+        grav = ca.sin(Xc[0, :]) if self.nonlinear else Xc[0, :]
+        f = ca.vertcat(Xc[1, :], (m.mgl * grav - m.mg * V) / m.I)
+        g_col = ca.mtimes(X, M) - f * ca.repmat(hcol, 2, 1)
+        g_parts = [ca.reshape(g_col, -1, 1)]
+        if self.method.scheme != "radau":
+            rows, cols, vals = [], [], []
+            for k in range(N):
+                for r in range(d + 1):
+                    rows.append(self.start_idx[k] + r)
+                    cols.append(k)
+                    vals.append(tab.E[r])
+                nxt = self.start_idx[k + 1] if k + 1 < N else n_nodes - 1
+                rows.append(nxt)
+                cols.append(k)
+                vals.append(-1.0)
+            Ec = _triplets((n_nodes, N), rows, cols, vals)
+            g_parts.append(ca.reshape(ca.mtimes(X, Ec), -1, 1))
+        self.n_col_eq = 2 * N * d
+        return ca.vertcat(*g_parts)
+
+    def _cost(self, X, V, h, *, gamma, delta) -> ca.SX:
+        """(8) in x_cop units, ``v² + δ (l q)² + γ (qdot v)²``, plus the LQR cost-to-go."""
+        N, d, n_nodes, tab, m = self.N, self.d, self.n_nodes, self.tab, self.model
+        if self.method.cost_quadrature == "exact":
+            # Integrate the running cost exactly along the polynomial trajectory: (qdot v)² has
+            # degree 4d-2, so 2d Gauss points per interval. Evaluated at the collocation points
+            # only, the cost would not see a torque spike placed at a node where qdot = 0 and
+            # IPOPT finds such spurious minima with a lower discrete cost than the optimum.
+            gq, gw = np.polynomial.legendre.leggauss(2 * d)
+            gq, gw = 0.5 * (gq + 1.0), 0.5 * gw
+        else:
+            gq, gw = tab.tau[1:], tab.B
+        self.quad_tau, self.quad_wts = gq, gw
+        nq = gq.size
+        Sq = tab.state_basis(gq)  # (nq, d+1)
+        Cq = tab.control_basis(gq)  # (nq, d)
+        rows, cols, vals = [], [], []
+        rows_v, cols_v, vals_v = [], [], []
+        for k in range(N):
+            for i in range(nq):
+                for r in range(d + 1):
+                    rows.append(self.start_idx[k] + r)
+                    cols.append(k * nq + i)
+                    vals.append(Sq[i, r])
+                for j in range(d):
+                    rows_v.append(k * d + j)
+                    cols_v.append(k * nq + i)
+                    vals_v.append(Cq[i, j])
+        MXq = _triplets((n_nodes, N * nq), rows, cols, vals)
+        MVq = _triplets((N * d, N * nq), rows_v, cols_v, vals_v)
+        Xq = ca.mtimes(X, MXq)
+        Vq = ca.mtimes(V, MVq)
+        hq = ca.reshape(ca.repmat(h, nq, 1), 1, N * nq)
+        w = hq * ca.DM(np.tile(gw, N)).T
+        run = Vq**2 + delta * (m.l * Xq[0, :]) ** 2 + gamma * (Xq[1, :] * Vq) ** 2
+        xT = X[:, -1]
+        P = lqr_P_symbolic(m, delta)
+        # (The limits (11) are imposed at the collocation points only, as bounds on V: imposing
+        # them at the 2d Gauss points too makes the active set of a saturated interval
+        # degenerate — more active constraints than controls — and IPOPT converges poorly.)
+        return ca.sum2(w * run) + ca.mtimes([xT.T, P, xT])
+
+    # -- use -------------------------------------------------------------------------------
+    @property
+    def edges(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.edges1, self.edges2
+
+    @property
+    def mesh_key(self) -> bytes:
+        return mesh_key(self.edges)
+
+    def describe(self) -> str:
+        m = self.method
+        split = "split at qdot=0" if m.phase_split else "no phase split"
+        return (f"{m.scheme} d={self.d} N={self.N} ({self.N1}+{self.N - self.N1}) "
+                f"T={m.horizon:g}s ({split})")
+
+    def _solver(self, *, warm: bool) -> ca.Function:
+        if warm not in self._solvers:
+            opts = dict(_IPOPT_COMMON, tol=self.method.tol, max_iter=self.method.max_iter,
+                        acceptable_iter=0)
+            if warm:
+                opts.update(warm_start_init_point="yes", warm_start_bound_push=1e-9,
+                            warm_start_mult_bound_push=1e-9, mu_init=1e-7)
+            self._solvers[warm] = ca.nlpsol(
+                "j2", "ipopt", self.nlp, {"ipopt": opts, "print_time": False}
+            )
+        return self._solvers[warm]
+
+    def bounds(self, qdot0: float) -> tuple[np.ndarray, np.ndarray]:
+        nz = self.nX + self.nV + 1
+        lb = np.full(nz, -np.inf)
+        ub = np.full(nz, np.inf)
+        # x(0) = (0, qdot0)
+        lb[0] = ub[0] = 0.0
+        lb[1] = ub[1] = qdot0
+        if self.method.phase_split:
+            # phase 1 is where qdot0*qdot >= 0, ending at qdot(ts) = 0; without the sign bounds
+            # ts drifts to a later zero crossing.
+            vel = 2 * np.arange(1, self.switch_node) + 1
+            if qdot0 > 0:
+                lb[vel] = 0.0
+            else:
+                ub[vel] = 0.0
+            lb[2 * self.switch_node + 1] = ub[2 * self.switch_node + 1] = 0.0
+            T = self.method.horizon
+            lb[-1], ub[-1] = 1e-3 * T, 0.9 * T
+        else:
+            lb[-1] = ub[-1] = 0.0  # unused
+        if self.box:
+            m = self.model
+            lb[self.nX:self.nX + self.nV] = -m.d2
+            ub[self.nX:self.nX + self.nV] = m.d1
+        return lb, ub
+
+    def node_times(self, ts: float) -> np.ndarray:
+        T = self.method.horizon
+        split = ts if self.method.phase_split else self.fixed_split
+        return np.where(self.node_phase == 0, split * self.node_pos,
+                        split + (T - split) * self.node_pos)
+
+    def interval_edges(self, ts: float) -> np.ndarray:
+        T = self.method.horizon
+        split = ts if self.method.phase_split else self.fixed_split
+        return np.r_[split * self.edges1[:-1], split + (T - split) * self.edges2]
+
+    def pack(self, X: np.ndarray, V: np.ndarray, ts: float) -> np.ndarray:
+        return np.r_[X.ravel(), V, ts]  # X is (n_nodes, 2); CasADi reshapes column-major
+
+    def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        X = z[: self.nX].reshape(self.n_nodes, 2)
+        V = z[self.nX:self.nX + self.nV]
+        return X, V, float(z[-1])
+
+    def guess_from(self, traj, ts: float) -> np.ndarray:
+        """Primal guess from any callable ``t -> (x (n,2), u (n,))``."""
+        t_nodes = self.node_times(ts)
+        X, _ = traj(t_nodes)
+        tc = t_nodes[self.col_idx.ravel()]
+        _, u = traj(tc)
+        X = np.array(X, dtype=float)  # x(0) itself is imposed by the bounds
+        return self.pack(X, np.asarray(u) / self.model.mg, ts)
+
+
+def mesh_key(edges: tuple[np.ndarray, np.ndarray]) -> bytes:
+    """Cache key of a mesh."""
+    return np.asarray(edges[0]).tobytes() + b"|" + np.asarray(edges[1]).tobytes()
+
+
+def piecewise_solution(tr: Transcription, X: np.ndarray, u_col: np.ndarray, ts: float,
+                       lam_col: np.ndarray | None = None) -> PiecewisePolynomial:
+    """Lagrange interpolant of a collocation solution: states of degree d, controls (and
+    costates, given at the collocation points) of degree d-1."""
+    d = tr.d
+    Xint = X[tr.start_idx[:, None] + np.arange(d + 1)[None, :]]  # (N, d+1, 2)
+    ucoef = u_col.reshape(tr.N, d) @ tr.tab.control_coeffs  # (N, d) highest power first
+    xcoef = np.einsum("kri,rp->kpi", Xint, tr.tab.state_coeffs)  # (N, d+1, 2)
+    lamcoef = None
+    if lam_col is not None:
+        lamcoef = np.einsum("kji,jp->kpi", lam_col.reshape(tr.N, d, 2), tr.tab.control_coeffs)
+    m = tr.model
+    return PiecewisePolynomial(edges=tr.interval_edges(ts), xcoef=xcoef, ucoef=ucoef,
+                               lamcoef=lamcoef, u_limits=(m.u_min, m.u_max) if tr.box else None)
