@@ -2,35 +2,60 @@
 
 Public API
 ----------
-PendulumModel
-    Table I parameters, linear/nonlinear dynamics, x_cop, LQR closed form (eq. 6), capture bound.
-J2Problem, OCPResult, SolveStatus
-    Problem description and the frozen result of a solve.
-Collocation, DirectSolver, solve_j2
+PendulumModel, LQRGains
+    Table I parameters, linear/nonlinear dynamics, x_cop, LQR closed form (eq. 6) with its
+    closed-loop trajectory and cost split, capture bound.
+J2Problem, OCPResult, SolveStatus, SolveStats, Gate, CostTerms
+    Problem description and the frozen result of a solve (pickles; ``to_payload``/``to_dict``
+    and back).
+OCPSolver
+    The interface both solvers share: ``solve(problem, *, warm_start=None) -> OCPResult``.
+Collocation, GateTolerances, DirectSolver, solve_j2, DirectWarmStart
     J2 (eq. 8) by direct collocation in CasADi, solved by IPOPT, with quality gates.
-solve_indirect, cross_check
+PontryaginBVP, IndirectSolver, solve_indirect, cross_check, CrossCheck, IndirectWarmStart
     The Pontryagin boundary-value problem (10)-(12) with scipy's ``solve_bvp``.
+to_jsonable, from_jsonable
+    The project's JSON encoding of NaN and ±inf (the strings "nan", "inf", "-inf").
 """
 
+from ocp._json import from_jsonable, to_jsonable
+from ocp._settings import PontryaginBVP
 from ocp.collocation import Collocation, DirectSolver, GateTolerances, solve_j2
-from ocp.indirect import CrossCheck, cross_check, solve_indirect
+from ocp.indirect import CrossCheck, IndirectSolver, cross_check, solve_indirect
 from ocp.model import LQRGains, PendulumModel
-from ocp.result import CostTerms, Gate, J2Problem, OCPResult, SolveStats, SolveStatus
+from ocp.result import (
+    CostTerms,
+    DirectWarmStart,
+    Gate,
+    IndirectWarmStart,
+    J2Problem,
+    OCPResult,
+    OCPSolver,
+    SolveStats,
+    SolveStatus,
+)
 
 __all__ = [
     "Collocation",
     "CostTerms",
     "CrossCheck",
     "DirectSolver",
+    "DirectWarmStart",
     "Gate",
     "GateTolerances",
+    "IndirectSolver",
+    "IndirectWarmStart",
     "J2Problem",
     "LQRGains",
     "OCPResult",
+    "OCPSolver",
     "PendulumModel",
+    "PontryaginBVP",
     "SolveStats",
     "SolveStatus",
     "cross_check",
+    "from_jsonable",
     "solve_indirect",
     "solve_j2",
+    "to_jsonable",
 ]

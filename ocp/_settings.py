@@ -3,6 +3,7 @@ indirect Pontryagin BVP, and the thresholds of their quality gates."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -10,7 +11,7 @@ import numpy as np
 
 from ocp.model import check_finite
 
-__all__ = ["Collocation", "GateTolerances"]
+__all__ = ["Collocation", "GateTolerances", "PontryaginBVP"]
 
 
 @dataclass(frozen=True)
@@ -123,3 +124,81 @@ class Collocation:
         return (f"{self.scheme} d={self.degree} N={self.intervals} T={self.horizon:g}s "
                 f"grading={self.grading:g} ({split})")
 
+
+
+@dataclass(frozen=True)
+class PontryaginBVP:
+    """A configured indirect method: the Pontryagin boundary-value problem (10)–(12) solved by
+    scipy's ``solve_bvp`` (see :func:`ocp.solve_indirect`).
+
+    Parameters
+    ----------
+    horizon : float
+        Finite horizon ``T`` [s]; the tail is the J1 cost-to-go ``x(T)ᵀ P x(T)``.
+    tol : float
+        Relative residual tolerance of ``solve_bvp`` (and of its boundary conditions), in
+        ``(0, 1)``; the gate tolerances are multiples of it.
+    max_nodes : int
+        Largest mesh ``solve_bvp`` may build in the final stage (``>= 10``).
+    gauss_points : int
+        Gauss–Legendre points per mesh interval of the quadrature returned in ``quad_*``.
+    dense_points : int
+        Evaluation points per mesh interval of the dense grid (peaks, gates, comparisons).
+    residual_factor, hamiltonian_factor, cost_factor : float
+        Gate tolerances as multiples of ``tol``. The residual re-evaluated at Gauss points
+        differs from solve_bvp's Lobatto estimate by a small factor; H and the cost identity
+        are conserved quantities whose numerical drift is far below these (≈ 1e-11 and 3e-12
+        at tol = 1e-8).
+    horizon_tol : float
+        Largest admissible bound on the cost-to-go neglected by the terminal cost, relative
+        to J.
+    step_tol, step_max_nodes : float, int
+        Tolerance and node limit of stage 2 and of the continuation steps: a guess outside
+        the Newton basin then fails in a fraction of a second instead of refining up to
+        ``max_nodes``.
+    gamma_ref, start_step, max_step : float
+        The γ-continuation steps are uniform in ``w = log(1 + γ/gamma_ref)``: first and
+        largest step in ``w``.
+    min_gap : float
+        Smallest node spacing of a constructed mesh, relative to its length.
+    """
+
+    horizon: float = 5.0
+    tol: float = 1e-8
+    max_nodes: int = 100_000
+    gauss_points: int = 5
+    dense_points: int = 16
+    residual_factor: float = 10.0
+    hamiltonian_factor: float = 1e3
+    cost_factor: float = 1e2
+    horizon_tol: float = 1e-6
+    step_tol: float = 1e-6
+    step_max_nodes: int = 4_000
+    gamma_ref: float = 10.0
+    start_step: float = math.log(1.5)
+    max_step: float = math.log(2.0)
+    min_gap: float = 1e-5
+
+    def __post_init__(self) -> None:
+        T = check_finite("horizon", self.horizon)
+        if T <= 0:
+            raise ValueError(f"horizon must be > 0 [s], got {T}")
+        tol = check_finite("tol", self.tol)
+        if not 0.0 < tol < 1.0:
+            raise ValueError(f"tol must be in (0, 1), got {tol}")
+        for name, lo in (("max_nodes", 10), ("gauss_points", 1), ("dense_points", 2),
+                         ("step_max_nodes", 10)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer):
+                raise ValueError(f"{name} must be an integer, got {v!r}")
+            if v < lo:
+                raise ValueError(f"{name} must be >= {lo}, got {v}")
+            object.__setattr__(self, name, int(v))
+        for name in ("residual_factor", "hamiltonian_factor", "cost_factor", "horizon_tol",
+                     "step_tol", "gamma_ref", "start_step", "max_step", "min_gap"):
+            v = check_finite(name, getattr(self, name))
+            if v <= 0:
+                raise ValueError(f"{name} must be > 0, got {v}")
+            object.__setattr__(self, name, v)
+        object.__setattr__(self, "horizon", T)
+        object.__setattr__(self, "tol", tol)

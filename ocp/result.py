@@ -12,6 +12,7 @@ import enum
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -26,6 +27,7 @@ __all__ = [
     "IndirectWarmStart",
     "J2Problem",
     "OCPResult",
+    "OCPSolver",
     "SolveStats",
     "SolveStatus",
 ]
@@ -464,6 +466,16 @@ class OCPResult:
             "mesh": self.stats.mesh,
             "horizon": self.stats.horizon,
         }
+
+
+@runtime_checkable
+class OCPSolver(Protocol):
+    """What every J2 solver offers (:class:`ocp.DirectSolver`, :class:`ocp.IndirectSolver`):
+    a configured method that solves a problem, optionally from a neighbouring solution."""
+
+    def solve(self, problem: J2Problem, *, warm_start: OCPResult | None = None) -> OCPResult:
+        """Solve ``problem``; non-convergence is reported in the result's status."""
+        ...
 
 
 def empty_result(problem: J2Problem, status: SolveStatus, message: str, **stats) -> OCPResult:
