@@ -6,7 +6,6 @@ an uninterrupted one analyse the same numbers, and ``ankle report`` needs no sol
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -37,45 +36,22 @@ class RunSummary:
 
 
 def stored_result(store: RunStore, cid: str):
-    """Rebuild an :class:`ocp.OCPResult` from a committed case (no solver involved)."""
-    from ocp import CostTerms, J2Problem, OCPResult, PendulumModel, SolveStats, SolveStatus
+    """The :class:`ocp.OCPResult` of a committed case, exactly as it was solved (no solver
+    involved); a case whose solve raised has status ``ERROR`` and no trajectory."""
+    from ocp import J2Problem, OCPResult, PendulumModel, SolveStatus
+    from ocp.result import empty_result
 
     row, a = store.load_case(cid)
+    if "result" in row:
+        return OCPResult.from_payload(row["result"], a)
+    if a:
+        raise ValueError(f"case {cid} was stored without its result payload (an older run "
+                         f"store): delete cases/{cid}.npz and --resume to compute it again")
     cfg = store.config
     model = PendulumModel().with_params(**(row.get("model") or {}))
     problem = J2Problem(gamma=row["gamma"], qdot0=row["qdot0"], delta=row["delta"],
                         box=cfg.ocp.box, nonlinear=cfg.ocp.nonlinear, model=model)
-    status = SolveStatus(row["status"]) if row["status"] != "error" else \
-        SolveStatus.SOLVER_FAILED
-    if not a:
-        from ocp.result import empty_result
-
-        return empty_result(problem, status, row["message"])
-    td, xd, ud = a["t_dense"], a["x_dense"], a["u_dense"]
-
-    def interp(t):
-        t = np.atleast_1d(t)
-        x = np.column_stack([np.interp(t, td, xd[:, 0]), np.interp(t, td, xd[:, 1])])
-        return x, np.interp(t, td, ud)
-
-    nan = math.nan
-
-    def num(key):
-        v = row.get(key)
-        return nan if v is None else float(v)
-
-    return OCPResult(
-        problem=problem, status=status, message=row["message"], t=a["t"], x=a["x"],
-        u=a["u"], costates=a["costates"], x_cop=a["u"] / model.mg, cost=num("cost"),
-        cost_terms=CostTerms(num("cost_cop"), num("cost_com"), num("cost_power")),
-        peak_torque=num("peak_torque"), peak_power=num("peak_power"),
-        t_switch=num("t_switch"), quad_t=a["quad_t"], quad_w=a["quad_w"],
-        quad_x=a["quad_x"], quad_u=a["quad_u"], gates=(),
-        stats=SolveStats(iterations=int(row.get("iterations") or 0),
-                         solve_time_s=float(row.get("solve_time_s") or 0.0),
-                         mesh=row.get("mesh", "")),
-        method="direct (stored)", interpolant=interp,
-    )
+    return empty_result(problem, SolveStatus(row["status"]), row["message"])
 
 
 def fit_groups(store: RunStore) -> list[dict]:
@@ -262,21 +238,17 @@ def _recovery(cfg: ExperimentConfig, fits: list[dict]) -> dict | None:
 
 def _lqr_figure(cfg: ExperimentConfig) -> dict[str, np.ndarray]:
     """Fig. 3 data from the closed form (6): x_cop(t) = (K q + D qdot)/(m g)."""
-    import scipy.linalg
-
     lf = cfg.lqr_figure
     if lf is None:
         return {}
     model = cfg.base_model()
     g = model.lqr(lf.delta)
-    Acl = model.A + model.B @ np.array([[g.K, g.D]])
     t = np.linspace(0.0, 2.0, 801)
-    E = np.array([scipy.linalg.expm(Acl * ti) for ti in t])  # (n, 2, 2)
     out = {"t": t}
     for v in lf.qdot0:
-        x = E @ np.array([0.0, v])
+        x, u = g.trajectory(t, v)
         out[f"v{v:g}_x"] = x
-        out[f"v{v:g}_xcop"] = (x @ np.array([g.K, g.D])) / model.mg
+        out[f"v{v:g}_xcop"] = u / model.mg
     return out
 
 

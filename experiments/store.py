@@ -40,6 +40,7 @@ import numpy as np
 import yaml
 
 from experiments.config import ExperimentConfig, parse_config
+from ocp import from_jsonable, to_jsonable
 
 __all__ = ["COLUMNS", "RunExistsError", "RunStore", "provenance"]
 
@@ -74,21 +75,14 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
-
-
 def _dumps(obj: Any) -> str:
-    # NaN/inf are kept (Python's json reads them back); the report turns them into text
-    return json.dumps(obj, indent=2, sort_keys=True, default=_json_default)
+    # strict JSON: NaN/inf as the strings "nan", "inf", "-inf" (ocp.to_jsonable); _loads
+    # turns them back into floats
+    return json.dumps(to_jsonable(obj), indent=2, sort_keys=True, allow_nan=False)
+
+
+def _loads(text: str) -> Any:
+    return from_jsonable(json.loads(text))
 
 
 def provenance(config: ExperimentConfig) -> dict:
@@ -197,7 +191,7 @@ class RunStore:
 
     def read_json(self, name: str) -> Any:
         path = self.root / name
-        return json.loads(path.read_text()) if path.is_file() else None
+        return _loads(path.read_text()) if path.is_file() else None
 
     def write_arrays(self, name: str, arrays: dict[str, np.ndarray], meta: Any = None) -> Path:
         buf = io.BytesIO()
@@ -214,7 +208,7 @@ class RunStore:
             return None
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files if k != "meta"}
-            meta = json.loads(str(z["meta"])) if "meta" in z.files else None
+            meta = _loads(str(z["meta"])) if "meta" in z.files else None
         return arrays, meta
 
     # -- cases ---------------------------------------------------------------------------

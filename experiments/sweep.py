@@ -113,31 +113,28 @@ def solver_for(model: dict, ocp: dict):
     return _SOLVERS[key]
 
 
-def _finite(x: float) -> float | None:
-    return float(x) if x is not None and math.isfinite(x) else None
-
-
 def _case_payload(res, cid: str, model: dict) -> tuple[str, dict, dict[str, np.ndarray]]:
-    p = res.problem
+    """The row (table columns plus, under ``result``, the whole result's JSON part) and the
+    arrays (the result's, plus a dense sampling for the figures) of one case."""
+    meta, arrays = res.to_payload()
+    p, st = res.problem, res.stats
     row = {
         "case_id": cid, "gamma": p.gamma, "qdot0": p.qdot0, "delta": p.delta, "model": model,
-        "status": res.status.value, "message": res.message, "cost": _finite(res.cost),
-        "cost_cop": _finite(res.cost_terms.cop), "cost_com": _finite(res.cost_terms.com),
-        "cost_power": _finite(res.cost_terms.power), "peak_torque": _finite(res.peak_torque),
-        "peak_power": _finite(res.peak_power), "t_switch": _finite(res.t_switch),
-        "iterations": res.stats.iterations, "solve_time_s": res.stats.solve_time_s,
-        "check_time_s": res.stats.check_time_s, "refinements": res.stats.refinements,
-        "mesh": res.stats.mesh, "horizon": res.stats.horizon,
-        "gates": [{"name": g.name, "value": _finite(g.value), "tol": g.tol,
-                   "passed": g.passed} for g in res.gates],
+        "status": res.status.value, "message": res.message, "cost": res.cost,
+        "cost_cop": res.cost_terms.cop, "cost_com": res.cost_terms.com,
+        "cost_power": res.cost_terms.power, "peak_torque": res.peak_torque,
+        "peak_power": res.peak_power, "t_switch": res.t_switch,
+        "iterations": st.iterations, "solve_time_s": st.solve_time_s,
+        "check_time_s": st.check_time_s, "refinements": st.refinements,
+        "mesh": st.mesh, "horizon": st.horizon,
+        "gates": [{"name": g.name, "value": g.value, "tol": g.tol, "passed": g.passed}
+                  for g in res.gates],
+        "result": meta,
     }
-    arrays: dict[str, np.ndarray] = {}
     if res.t.size:
         td = np.linspace(0.0, res.horizon, DENSE_SAMPLES)
         xd, ud = res(td)
-        arrays = {"t": res.t, "x": res.x, "u": res.u, "costates": res.costates,
-                  "quad_t": res.quad_t, "quad_w": res.quad_w, "quad_x": res.quad_x,
-                  "quad_u": res.quad_u, "t_dense": td, "x_dense": xd, "u_dense": ud}
+        arrays.update(t_dense=td, x_dense=xd, u_dense=ud)
     return cid, row, arrays
 
 
