@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+import scipy.integrate
+import scipy.linalg
 
 from ocp import PendulumModel
 
@@ -89,3 +91,55 @@ def test_with_params(model):
         model.with_params(mass=20.0)
     with pytest.raises(ValueError, match="m must be > 0"):
         model.with_params(m=-1.0)
+
+
+@pytest.mark.parametrize(("delta", "q0", "qdot0"),
+                         [(0.0, 0.0, 0.9), (0.0, 0.05, -0.3), (0.5, 0.0, 0.9), (2.0, -0.1, 0.4)])
+def test_lqr_trajectory_is_the_matrix_exponential(model, delta, q0, qdot0):
+    """delta = 0 is the defective (critically damped) case, delta > 0 the diagonalisable one."""
+    g = model.lqr(delta)
+    t = np.linspace(0.0, 3.0, 61)
+    x, u = g.trajectory(t, qdot0, q0=q0)
+    A_cl = model.A + model.B @ np.array([[g.K, g.D]])
+    np.testing.assert_allclose(g.A_cl, A_cl, rtol=0, atol=0)
+    ref = np.array([scipy.linalg.expm(A_cl * ti) @ [q0, qdot0] for ti in t])
+    # two evaluations of exp(A t) x0 for a stable 2x2 system: round-off of a few eps of |x0|
+    np.testing.assert_allclose(x, ref, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(u, g.K * x[:, 0] + g.D * x[:, 1], rtol=0, atol=1e-12)
+
+
+def test_lqr_trajectory_solves_the_closed_loop(model):
+    """Against an ODE integration of (3) under u = K q + D qdot (eq. 5)."""
+    g = model.lqr(0.0)
+    t = np.linspace(0.0, 2.0, 21)
+    ivp = scipy.integrate.solve_ivp(
+        lambda _t, x: model.dynamics(x, g.K * x[0] + g.D * x[1]), (0.0, 2.0), [0.0, 0.9],
+        t_eval=t, rtol=1e-12, atol=1e-14)
+    # DOP45 at rtol 1e-12 on a signal of size 1: 1e-10 absolute
+    np.testing.assert_allclose(g.trajectory(t, 0.9)[0], ivp.y.T, rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("delta", [0.0, 0.5, 3.0])
+def test_lqr_cost_split(model, delta):
+    P_cop, P_com = model.lqr_cost_split(delta)
+    # the two Lyapunov solutions add up to the Riccati matrix: backward-stable solves, 1e-12
+    np.testing.assert_allclose(P_cop + P_com, model.lqr(delta).P, rtol=1e-12)
+    np.testing.assert_array_equal(P_cop, P_cop.T)
+    if delta == 0.0:
+        assert not np.any(P_com)  # no x_com term, nothing to attribute
+
+
+def test_symbolic_closed_form_is_the_numeric_one(model):
+    """The NLP's terminal cost uses the same closed form with CasADi arithmetic."""
+    import casadi as ca
+
+    from ocp.model import lqr_closed_form
+
+    d = ca.SX.sym("d")
+    f = ca.Function("P", [d], [ca.vertcat(*lqr_closed_form(model, d, sqrt=ca.sqrt))])
+    for delta in (0.0, 0.7):
+        g = model.lqr(delta)
+        got = np.asarray(f(delta)).ravel()
+        # the same formulas; CasADi folds and reorders constant operations, so a few ulp
+        np.testing.assert_allclose(got, [g.K, g.D, g.P[0, 0], g.P[0, 1], g.P[1, 1]],
+                                   rtol=1e-14)
