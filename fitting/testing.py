@@ -167,8 +167,9 @@ def synthetic_result(
 def lqr_result(model: PendulumModel, qdot0: float, *, delta: float = 0.0, **mesh) -> OCPResult:
     """The exact solution of J2 with ``gamma = 0`` (J1, eq. 4): the LQR closed loop of eq. (6).
 
-    ``u = K q + D qdot``, ``x(t) = expm((A + B F) t) x0``, cost ``x0ᵀ P x0`` (infinite horizon) and
-    costates ``λ = 2 P x`` (``H = L + λᵀ f``). ``mesh`` is passed to :func:`synthetic_result`.
+    ``u = K q + D qdot`` and ``x(t)`` from :meth:`ocp.LQRGains.trajectory`, cost ``x0ᵀ P x0``
+    (infinite horizon) and costates ``λ = 2 P x`` (``H = L + λᵀ f``). ``mesh`` is passed to
+    :func:`synthetic_result`, which gives the mesh, the quadrature and the switch.
 
     Examples
     --------
@@ -180,11 +181,22 @@ def lqr_result(model: PendulumModel, qdot0: float, *, delta: float = 0.0, **mesh
     g = model.lqr(delta)
     res = synthetic_result(model, SwitchedGains.from_lqr(model, delta), qdot0, gamma=0.0,
                            delta=delta, **mesh)
-    x0 = np.array([0.0, float(qdot0)])
+    qdot0 = float(qdot0)
+
+    def evaluate(tt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return g.trajectory(tt, qdot0)
+
+    x, u = evaluate(res.t)
+    qx, qu = evaluate(res.quad_t)
+    terms = CostTerms(cop=float(res.quad_w @ (qu / model.mg) ** 2),
+                      com=float(res.quad_w @ (delta * (model.l * qx[:, 0]) ** 2)), power=0.0)
     return replace(
         res,
-        costates=2.0 * res.x @ g.P,
-        cost=float(x0 @ g.P @ x0),
+        x=x, u=u, x_cop=u / model.mg, quad_x=qx, quad_u=qu, cost_terms=terms,
+        peak_torque=float(np.max(np.abs(u))), peak_power=float(np.max(np.abs(x[:, 1] * u))),
+        costates=2.0 * x @ g.P,
+        cost=g.cost(qdot0),
         message="analytic: LQR closed loop of J1 (eq. 6)",
         method="analytic",
+        interpolant=evaluate,
     )

@@ -9,18 +9,10 @@ import math
 
 import numpy as np
 import pytest
-import scipy.linalg
 
 from ocp import Collocation, DirectSolver, J2Problem, SolveStatus, solve_j2
 
 GAMMAS = list(range(0, 701, 100))
-
-
-def _lqr_trajectory(model, qdot0, t, delta=0.0):
-    g = model.lqr(delta)
-    Acl = model.A + model.B @ np.array([[g.K, g.D]])
-    x = np.array([scipy.linalg.expm(Acl * ti) @ np.array([0.0, qdot0]) for ti in t])
-    return x, x @ np.array([g.K, g.D])
 
 
 @pytest.mark.parametrize("qdot0", [0.9, -0.5])
@@ -32,7 +24,7 @@ def test_gamma_zero_is_the_lqr(solver, model, qdot0):
     assert res.cost == pytest.approx(g.cost(qdot0), rel=1e-8)
     t = np.linspace(0, 3, 301)
     x, u = res(t)
-    x_ref, u_ref = _lqr_trajectory(model, qdot0, t)
+    x_ref, u_ref = g.trajectory(t, qdot0)  # checked against expm in test_model
     # trajectory: collocation error is ~1e-7 of the peak on this mesh
     assert np.max(np.abs(x - x_ref)) <= 1e-6 * abs(qdot0)
     assert np.max(np.abs(u - u_ref)) <= 1e-5 * g.D * abs(qdot0)
@@ -112,7 +104,8 @@ def test_horizon_independence(paper_sweep, solver_T10, qdot0):
     for r10 in long:
         r5 = paper_sweep[(qdot0, r10.problem.gamma)]
         assert r10.ok, r10.message
-        # the issue's target: 1e-5 relative in J and u*
+        # 1e-5 relative in J and u*: the J1 cost-to-go closes the horizon to ~1e-14 of J
+        # (the indirect horizon gate), so what is left is the accuracy of the two meshes
         assert abs(r5.cost - r10.cost) <= 1e-5 * r10.cost
         du = np.max(np.abs(r5(t)[1] - r10(t)[1]))
         assert du <= 1e-5 * r10.peak_torque, (r10.problem.gamma, du / r10.peak_torque)
@@ -156,7 +149,7 @@ class TestBox:
     def test_agrees_with_the_indirect_solution(self, box_solver, gamma, qdot0):
         """With the limits active u* has kinks where it reaches or leaves them; the solver puts
         a mesh edge on each, so that the independent BVP (arcs split at the same switches)
-        agrees to the issue's tolerances: J 1e-6, u* 0.1 % of its peak."""
+        agrees to the cross-check's default tolerances: J 1e-6, u* 0.1 % of its peak."""
         from ocp import cross_check
 
         r = box_solver.solve(gamma, qdot0)

@@ -31,17 +31,10 @@ def sweep() -> dict[float, OCPResult]:
     return {g: solve_indirect(J2Problem(gamma=g, qdot0=QDOT0)) for g in GAMMAS}
 
 
-def _closed_loop(model: PendulumModel, delta: float, x0, t0: float, h: float, n: int):
-    """J1 closed loop x(t) = expm((A + BF)(t − t0)) x0 on t = t0 + h·k, k < n, with u = F x
-    (F = (K, D)), by repeated multiplication with one matrix exponential."""
-    g = model.lqr(delta)
-    F = np.array([g.K, g.D])
-    E = scipy.linalg.expm((model.A + model.B @ F[None, :]) * h)
-    x = np.empty((n, 2))
-    x[0] = x0
-    for k in range(1, n):
-        x[k] = E @ x[k - 1]
-    return x, x @ F
+def _closed_loop(model: PendulumModel, delta: float, x0, h: float, n: int):
+    """J1 closed loop from ``x0`` at the times ``h·k``, k < n, with u = K q + D qdot
+    (:meth:`LQRGains.trajectory`, checked against expm in test_model)."""
+    return model.lqr(delta).trajectory(h * np.arange(n), x0[1], q0=x0[0])
 
 
 # --------------------------------------------------------------------------------------------
@@ -54,7 +47,7 @@ def test_gamma_zero_is_the_lqr(model, qdot0, delta):
     assert res.method == "indirect"
     g = model.lqr(delta)
     # J1 = x0ᵀ P x0 exactly (the J1 terminal cost makes the finite horizon exact); the cost
-    # states are integrated to tol = 1e-8 relative residual; brief: 1e-8 (measured ~2e-12)
+    # states are integrated to tol = 1e-8 relative residual: 1e-8 (measured ~2e-12)
     assert res.cost == pytest.approx(g.cost(qdot0), rel=1e-8)
     t = np.linspace(0.0, res.horizon, 2001)
     x, u = res(t)
@@ -64,7 +57,7 @@ def test_gamma_zero_is_the_lqr(model, qdot0, delta):
     lam = res.costates
     np.testing.assert_allclose(lam, 2.0 * res.x @ g.P, rtol=0, atol=1e-7 * np.max(np.abs(lam)))
     # closed-loop reference by the matrix exponential: states to 1e-7 of the peak
-    x_ref, _ = _closed_loop(model, delta, np.array([0.0, qdot0]), 0.0, t[1], t.size)
+    x_ref, _ = _closed_loop(model, delta, np.array([0.0, qdot0]), t[1], t.size)
     assert np.max(np.abs(x - x_ref)) <= 1e-7 * abs(qdot0)
     if delta == 0.0:
         # ξ = 1: qdot = qdot0 (1 - ωt) e^{-ωt} vanishes at t = 1/ω; root-finding on the dense
@@ -192,7 +185,7 @@ def test_horizon_independence(sweep, gamma):
     long = solve_indirect(J2Problem(gamma=gamma, qdot0=QDOT0), horizon=10.0, seed=sweep[gamma])
     assert long.ok, long.message
     short = sweep[gamma]
-    # brief: T = 5 vs T = 10 to 1e-6; the horizon gate bounds the T = 5 truncation by
+    # T = 5 vs T = 10 to 1e-6; the horizon gate bounds the T = 5 truncation by
     # 8.5e-15 (γ = 700), so the difference is the solve accuracy (measured ~1e-12)
     assert long.cost == pytest.approx(short.cost, rel=1e-6)
     assert long.t_switch == pytest.approx(short.t_switch, abs=1e-6)  # same origin
@@ -302,9 +295,9 @@ class TestBox:
         _, u = res(t)
         after = t > tau
         k0 = int(np.argmax(after))
-        x1 = scipy.linalg.expm((model.A + model.B @ np.array([[g.K, g.D]])) * (t[k0] - tau)) @ xt
+        x1 = g.trajectory(t[k0] - tau, xt[1], q0=xt[0])[0][0]
         u_ref = np.full(t.size, model.u_max)
-        u_ref[after] = _closed_loop(model, 0.0, x1, t[k0], h, int(after.sum()))[1]
+        u_ref[after] = _closed_loop(model, 0.0, x1, h, int(after.sum()))[1]
         # the control, kink included, to 1e-8 of mg d1 (measured 1e-12)
         assert np.max(np.abs(u - u_ref)) <= 1e-8 * model.u_max
 

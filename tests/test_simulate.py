@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.linalg import expm
 
 from fitting import (
     PAPER_TABLE_II,
@@ -43,9 +42,7 @@ def not_at_boundaries(t):
 # -- anchors ---------------------------------------------------------------------------------
 def test_lqr_gains_reproduce_the_lqr_trajectory():
     run = simulate(MODEL, LQR_GAINS, qdot0=0.9, horizon=5.0)
-    F = np.array([[LQR.K, LQR.D]])
-    Acl = MODEL.A + MODEL.B @ F
-    exact = np.array([expm(Acl * t) @ [0.0, 0.9] for t in run.t[::50]])
+    exact, _ = LQR.trajectory(run.t[::50], 0.9)
     # DOP853 at rtol 1e-10 / atol 1e-12 on a signal of size 1: 1e-9 absolute
     np.testing.assert_allclose(run.x[::50], exact, atol=1e-9)
     np.testing.assert_allclose(run.u, LQR.K * run.x[:, 0] + LQR.D * run.x[:, 1], atol=1e-12)
