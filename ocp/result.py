@@ -435,7 +435,8 @@ class OCPResult:
         return cls.from_payload(d, arrays)
 
     def summary(self) -> dict:
-        """JSON-friendly summary of the scalars."""
+        """Summary of the scalars as plain Python values (non-finite ones as floats: pass it
+        through :func:`ocp.to_jsonable` for strict JSON)."""
         return {
             "status": self.status.value,
             "message": self.message,

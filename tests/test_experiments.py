@@ -42,6 +42,15 @@ SMALL = """
 """
 
 
+def _untimed(row: dict) -> dict:
+    """A stored row without the wall times, its own and those of the result it holds."""
+    out = {k: v for k, v in row.items() if k not in TIMING}
+    if "result" in out:
+        stats = {k: v for k, v in out["result"]["stats"].items() if not k.endswith("_time_s")}
+        out["result"] = {**out["result"], "stats": stats}
+    return out
+
+
 def _rows(path: Path) -> list[dict]:
     with open(path / "results.csv") as fh:
         return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(fh)]
@@ -204,9 +213,7 @@ def test_dask_executor_matches_process_pool(tmp_path):
             update={"kind": "dask", "address": cluster.scheduler_address})})
         dstore = RunStore.create(tmp_path / "dask", dcfg)
         run_sweep(dcfg, dstore, progress=False)
-    strip = [{k: v for k, v in r.items() if k not in TIMING} for r in pool.rows()]
-    dstrip = [{k: v for k, v in r.items() if k not in TIMING} for r in dstore.rows()]
-    assert strip == dstrip
+    assert [_untimed(r) for r in pool.rows()] == [_untimed(r) for r in dstore.rows()]
 
 
 REDUCED = """
