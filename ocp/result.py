@@ -49,12 +49,12 @@ class SolveStatus(enum.Enum):
     UNRECOVERABLE = "unrecoverable"
     #: The solve raised an exception (the message holds it); there are no numbers.
     ERROR = "error"
-    #: Former name of ``NOT_CONVERGED`` (the same member).
+    #: Alias of ``NOT_CONVERGED`` (the same member).
     SOLVER_FAILED = "not_converged"
 
     @classmethod
     def _missing_(cls, value: object) -> SolveStatus | None:
-        # stores written before the direct and indirect statuses were merged
+        # the alias's own name read as a value, e.g. from a store of an older version
         return cls.NOT_CONVERGED if value == "solver_failed" else None
 
 
@@ -206,8 +206,9 @@ class DirectWarmStart:
     Attributes
     ----------
     signature : str
-        Identifies the transcription family (model, method, constraints); a solver takes the
-        values as they are only if it matches and the mesh is one of its own.
+        Identifies the transcription family (model, method, constraints): a solver whose
+        signature matches restarts IPOPT from these values on the same mesh; any other solver
+        interpolates the result instead.
     edges1, edges2 : numpy.ndarray
         Normalised mesh edges of the two phases.
     z, lam_g, lam_x : numpy.ndarray
