@@ -62,6 +62,11 @@ def test_dynamics_linear_vs_nonlinear(model):
     nl = model.dynamics(x, 5.0, nonlinear=True)
     # sin q - q = O(q³) = 1.7e-13 at q = 1e-4: the two agree to far better than 1e-9
     np.testing.assert_allclose(lin, nl, rtol=1e-9)
+    # at q = 0.5 they differ by exactly the gravity term mgl (sin q - q) / I (eq. 1 vs 3)
+    big = np.array([0.5, 0.3])
+    diff = model.dynamics(big, 5.0, nonlinear=True) - model.dynamics(big, 5.0)
+    assert diff[0] == 0.0
+    assert diff[1] == pytest.approx(model.mgl * (math.sin(0.5) - 0.5) / model.I, rel=1e-12)
     # F_ext enters as l F / I (eq. 1)
     d = model.dynamics(x, 0.0, F_ext=1.0) - model.dynamics(x, 0.0)
     assert d[1] == pytest.approx(model.l / model.I, rel=1e-12)
@@ -74,7 +79,8 @@ def test_dynamics_linear_vs_nonlinear(model):
      ("g", float("inf")), ("K_p", -1.0), ("D_p", "abc")],
 )
 def test_invalid_parameters_name_the_field(field, value):
-    with pytest.raises(ValueError, match=field):
+    # anchored: "m" alone would match any message containing "must"
+    with pytest.raises(ValueError, match=rf"^{field} must"):
         PendulumModel(**{field: value})
 
 
