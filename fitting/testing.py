@@ -8,9 +8,10 @@ and ``D``, and any switched linear closed loop (15), whose fit must give back it
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -64,6 +65,22 @@ def collocation_rule(
     t = (0.5 * (b - a) * (x[None, :] + 1.0) + a).ravel()
     w = (0.5 * (b - a) * wx[None, :]).ravel()
     return t, w
+
+
+@dataclass(frozen=True)
+class _SwitchedLoop:
+    """``t -> (x, u)`` of the switched linear closed loop (picklable if ``torque`` is)."""
+
+    model: PendulumModel
+    gains: SwitchedGains
+    qdot0: float
+    torque: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+
+    def __call__(self, tt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r = switched_linear_response(self.model, self.gains, tt, qdot0=self.qdot0)
+        if self.torque is None:
+            return r.x, r.u
+        return r.x, np.asarray(self.torque(r.x[:, 0], r.x[:, 1]), dtype=float)
 
 
 def _mesh(t_switch: float, horizon: float, n_intervals: int, grading: float) -> np.ndarray:
@@ -131,10 +148,7 @@ def synthetic_result(
     breaks = _mesh(t_switch, horizon, int(n_intervals), float(grading))
     qt, qw = collocation_rule(breaks, degree, scheme)
 
-    def evaluate(tt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        r = switched_linear_response(model, gains, tt, qdot0=qdot0)
-        u = r.u if torque is None else np.asarray(torque(r.x[:, 0], r.x[:, 1]), dtype=float)
-        return r.x, u
+    evaluate = _SwitchedLoop(model, gains, qdot0, torque)
 
     t = np.unique(np.concatenate([breaks, qt]))
     x, u = evaluate(t)
@@ -182,9 +196,7 @@ def lqr_result(model: PendulumModel, qdot0: float, *, delta: float = 0.0, **mesh
     res = synthetic_result(model, SwitchedGains.from_lqr(model, delta), qdot0, gamma=0.0,
                            delta=delta, **mesh)
     qdot0 = float(qdot0)
-
-    def evaluate(tt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return g.trajectory(tt, qdot0)
+    evaluate = functools.partial(g.trajectory, qdot0=qdot0)  # picklable, like the solvers'
 
     x, u = evaluate(res.t)
     qx, qu = evaluate(res.quad_t)

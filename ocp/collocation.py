@@ -549,5 +549,5 @@ def solve_j2(problem: J2Problem, method: Collocation | None = None, *,
     if not isinstance(problem, J2Problem):
         raise ValueError(f"problem must be a J2Problem, got {type(problem).__name__}")
     solver = DirectSolver(problem.model, method, box=problem.box, nonlinear=problem.nonlinear)
-    return solver.solve(problem.gamma, problem.qdot0, problem.delta, warm_start=warm_start)
+    return solver.solve(problem, warm_start=warm_start)
 

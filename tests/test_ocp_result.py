@@ -310,3 +310,13 @@ def test_payload_arrays_are_a_buffer_the_store_can_hold(results):
     buf.seek(0)
     with np.load(buf, allow_pickle=False) as z:
         assert set(z.files) == set(arrays)
+
+
+def test_reference_results_pickle(model):
+    """The closed-form results of fitting.testing cross process boundaries like solved ones."""
+    from fitting import SwitchedGains
+    from fitting.testing import lqr_result, synthetic_result
+
+    for res in (lqr_result(model, 0.9), synthetic_result(model, SwitchedGains.from_lqr(model),
+                                                        -0.5)):
+        assert_identical(res, pickle.loads(pickle.dumps(res)))
