@@ -20,6 +20,19 @@ class Pontryagin:
 
     Physical variables ``y = (q, qdot, λ1, λ2, c_cop, c_com, c_pow)``, the ``c`` being the
     running integrals of the three terms of (8); solve_bvp works in ``z = y / scale``.
+
+    Attributes
+    ----------
+    problem : J2Problem
+        The problem; its ``gamma`` is the target of a continuation.
+    P : numpy.ndarray
+        J1 Riccati matrix: terminal cost ``x(T)ᵀ P x(T)``, so ``λ(T) = 2 P x(T)``.
+    scale : numpy.ndarray
+        ``(7,)`` magnitudes of the variables.
+    gamma : float
+        The γ of this BVP (a continuation step may solve at another γ than the problem's).
+    method : PontryaginBVP
+        Settings of the method (mesh gaps, grids, continuation steps, gate factors).
     """
 
     problem: J2Problem
