@@ -6,8 +6,9 @@ and ``Infinity``, which other readers reject), and ``null`` cannot tell NaN from
 strings are valid JSON, read well in a table or a report, and decode back to the same float, so
 a value survives ``from_jsonable(json.loads(json.dumps(to_jsonable(v))))`` unchanged.
 
-The price: a *string* whose whole value is ``"nan"``, ``"inf"`` or ``"-inf"`` decodes as a float.
-Free text (messages, names) never is exactly one of those words.
+The price: a *string* whose whole value is ``"nan"``, ``"inf"`` or ``"-inf"`` decodes as a float
+(free text, messages and names, is never exactly one of those words), and the sign bit of a NaN
+is not kept.
 """
 
 from __future__ import annotations

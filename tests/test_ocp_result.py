@@ -232,8 +232,10 @@ def test_every_float_round_trips(values):
     back = from_jsonable(json.loads(text))
     assert len(back) == len(values)
     for a, b in zip(values, back, strict=True):
-        # repr round-trips a finite double exactly, so exact equality (and the sign of zero)
-        assert _same_float(a, b) and math.copysign(1.0, a) == math.copysign(1.0, b)
+        # repr round-trips a finite double exactly, so exact equality and the sign of zero;
+        # NaN has one spelling, so its sign bit is not kept
+        assert _same_float(a, b)
+        assert math.isnan(a) or math.copysign(1.0, a) == math.copysign(1.0, b)
 
 
 def test_empty_result_payload_is_strict_json():
