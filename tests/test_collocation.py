@@ -96,6 +96,7 @@ def solver_T10(model):
     return DirectSolver(model, Collocation(horizon=10.0, intervals=83, switch_share=0.21))
 
 
+@pytest.mark.slow  # ~4 s each: a second solver and sweep on T = 10 s
 @pytest.mark.parametrize("qdot0", [0.9, -0.9])
 def test_horizon_independence(paper_sweep, solver_T10, qdot0):
     """J and u* agree between T = 5 s and T = 10 s (the LQR cost-to-go closes the horizon)."""
@@ -111,6 +112,7 @@ def test_horizon_independence(paper_sweep, solver_T10, qdot0):
         assert du <= 1e-5 * r10.peak_torque, (r10.problem.gamma, du / r10.peak_torque)
 
 
+@pytest.mark.slow  # ~4 s: builds and solves the Gauss-Legendre transcription
 def test_schemes_agree(model, paper_sweep):
     leg = DirectSolver(model, Collocation(scheme="legendre"))
     r = leg.solve(700.0, 0.9)
@@ -119,6 +121,7 @@ def test_schemes_agree(model, paper_sweep):
     assert r.cost == pytest.approx(paper_sweep[(0.9, 700)].cost, rel=1e-8)
 
 
+@pytest.mark.slow  # ~5 s: builds the nonlinear transcription
 def test_nonlinear_small_impact_matches_linear(model, solver):
     nl = DirectSolver(model, Collocation(), nonlinear=True)
     a = nl.solve(300.0, 0.05)
@@ -145,6 +148,7 @@ class TestBox:
         assert np.max(r.x_cop) <= model.d1 * (1 + 1e-6)  # IPOPT bound tolerance
         assert r.cost > model.lqr().cost(0.9)  # a constrained optimum costs more
 
+    @pytest.mark.slow  # ~4 s each: kink-aligned direct solve plus a multi-arc BVP
     @pytest.mark.parametrize("gamma, qdot0", [(0.0, 0.9), (300.0, -0.5)])
     def test_agrees_with_the_indirect_solution(self, box_solver, gamma, qdot0):
         """With the limits active u* has kinks where it reaches or leaves them; the solver puts
