@@ -21,6 +21,8 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Literal
 
+from ocp._json import from_jsonable, to_jsonable
+
 if TYPE_CHECKING:
     import numpy as np
 
@@ -46,26 +48,15 @@ _GAIN_NAMES = ("K1", "D1", "K2", "D2")
 # ---------------------------------------------------------------------------------------------
 # JSON encoding of numbers
 # ---------------------------------------------------------------------------------------------
-def _jsonable(obj: Any) -> Any:
-    """``obj`` with every non-finite float replaced by ``"nan"``, ``"inf"`` or ``"-inf"``."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else str(obj)
-    if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    return obj
-
-
 def json_text(obj: Any) -> str:
-    """``obj`` as strict JSON text (non-finite numbers as strings, see :func:`_jsonable`)."""
+    """``obj`` as strict JSON text (non-finite numbers as strings, see :func:`ocp.to_jsonable`)."""
     import json
 
-    return json.dumps(_jsonable(obj), allow_nan=False, indent=2, ensure_ascii=False)
+    return json.dumps(to_jsonable(obj), allow_nan=False, indent=2, ensure_ascii=False)
 
 
 def _float(x: Any) -> float:
-    """A stored number back as a float: the strings of :func:`_jsonable`, and ``None`` as NaN."""
+    """A stored number back as a float: the strings of :func:`ocp.to_jsonable`, ``None`` as NaN."""
     if x is None:
         return math.nan
     return float(x)
@@ -333,7 +324,7 @@ def _parsed(name: str, parse: Callable[[], Any]) -> Any:
 
 def write_fits(store: RunStore, fits: Iterable[FitRecord]) -> None:
     """``fits.json``."""
-    store.write_json("fits.json", [_jsonable(f.to_json()) for f in fits])
+    store.write_json("fits.json", [to_jsonable(f.to_json()) for f in fits])
 
 
 def read_fits(store: RunStore) -> list[FitRecord] | None:
@@ -395,7 +386,7 @@ class CheckRecord:
                    growth=_opt_float(d.get("growth")),
                    rate_bound=_opt_float(d.get("rate_bound")),
                    covers_switching=_opt_bool(d.get("covers_switching")),
-                   details={k: v for k, v in d.items() if k not in _CHECK_KEYS})
+                   details=from_jsonable({k: v for k, v in d.items() if k not in _CHECK_KEYS}))
 
 
 @dataclass(frozen=True)
@@ -534,7 +525,7 @@ class CertificatesRecord:
 
 def write_certificates(store: RunStore, record: CertificatesRecord) -> None:
     """``certificates.json``."""
-    store.write_json("certificates.json", _jsonable(record.to_json()))
+    store.write_json("certificates.json", to_jsonable(record.to_json()))
 
 
 def read_certificates(store: RunStore) -> CertificatesRecord | None:
@@ -622,7 +613,7 @@ def write_closed_loop(store: RunStore, arrays: dict[str, np.ndarray],
                       records: Iterable[ClosedLoopRecord]) -> None:
     """``closed_loop.npz``: the arrays of every simulation, the records as its metadata."""
     store.write_arrays("closed_loop.npz", arrays,
-                       meta=[_jsonable(r.to_json()) for r in records])
+                       meta=[to_jsonable(r.to_json()) for r in records])
 
 
 def read_closed_loop(store: RunStore

@@ -23,7 +23,6 @@ from experiments.records import (
     PhaseRecord,
     StudySelection,
     _float,
-    _jsonable,
     model_points,
     read_certificates,
     read_closed_loop,
@@ -34,6 +33,7 @@ from experiments.records import (
 )
 from experiments.store import RunStore
 from experiments.sweep import plan
+from ocp import to_jsonable
 
 BASE = {"name": "records", "sweep": {"gamma": [0, 700], "qdot0": [0.9, -0.9]},
         "fits": [{"name": "pm", "qdot0": [0.9, -0.9]}], "executor": {"kind": "serial"}}
@@ -66,7 +66,7 @@ def _strict(text: str):
 
 @given(st.floats(allow_nan=True, allow_infinity=True))
 def test_number_encoding_round_trips(x):
-    encoded = json.loads(json.dumps(_jsonable(x), allow_nan=False))
+    encoded = json.loads(json.dumps(to_jsonable(x), allow_nan=False))
     back = _float(encoded)
     assert (math.isnan(back) and math.isnan(x)) or back == x
 
@@ -102,7 +102,7 @@ def test_certificate_records_keep_everything_the_certifier_reports(tmp_path):
         expectations=[{"certificate": "quadratic", "certified": False}])
     fitted = CertificateSet.from_sweep(sweep)
     # lossless: the record writes back exactly the certifier's JSON summary
-    assert _jsonable(fitted.to_json()) == sweep.summary()
+    assert to_jsonable(fitted.to_json()) == sweep.summary()
     assert [g.label for g in fitted.gain_sets] == ["1.0", "700.0"]  # increasing γ
     bad = fitted.gain_sets[0]
     assert bad.quadratic.status == "not stabilizing" and math.isnan(bad.quadratic.tmin)
