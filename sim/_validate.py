@@ -1,0 +1,441 @@
+"""One impact on the MuJoCo robot under a controller, and what happened."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass, fields
+from typing import Any
+
+import numpy as np
+
+from fitting import SwitchedGains
+from ocp.model import check_finite
+from sim._controllers import Controller, make_controller
+from sim._errors import require_mujoco
+from sim._mjcf import _compiled, torque_loop_gains
+from sim._spec import RobotSpec
+
+__all__ = ["Series", "ValidationResult", "validate"]
+
+#: settling band: |q| and |qdot| within this fraction of their own peaks (as fitting.ClosedLoop)
+SETTLING_BAND = 0.02
+
+SERIES_NAMES = (
+    "t", "q", "qdot", "q_meas", "qdot_meas", "tau_cmd", "tau_motor", "tau_link",
+    "power_motor", "power_link", "cop", "foot_angle", "body_pitch", "phase",
+)
+
+
+class Series(Mapping):
+    """Read-only mapping of the recorded signals (numpy arrays, one sample per control period).
+
+    ``t`` [s] from the onset of the impact; ``q``, ``qdot`` the ankle angle [rad] and velocity
+    [rad/s] (link relative to foot); ``q_meas``, ``qdot_meas`` what the controller saw (delayed,
+    noisy); ``tau_cmd`` the controller's torque after saturation, ``tau_motor`` the motor torque
+    and ``tau_link`` the torque that reaches the link [N·m], all in the paper's sign;
+    ``power_motor`` (motor torque times the motor hinge velocity) and ``power_link``
+    (``tau_link * qdot``) [W]; ``cop`` the centre of pressure from the sole's contact forces,
+    forward of the ankle [m] (NaN while the foot is in the air); ``foot_angle`` the foot pitch
+    and ``body_pitch`` the body's pitch in the world [rad]; ``phase`` of (14).
+    """
+
+    __slots__ = ("_d",)
+
+    def __init__(self, data: Mapping[str, np.ndarray]) -> None:
+        d = {}
+        for k, v in data.items():
+            a = np.array(v)
+            a.flags.writeable = False
+            d[k] = a
+        self._d = d
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self._d[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._d)
+
+    def __len__(self) -> int:
+        return len(self._d)
+
+    def __getstate__(self) -> dict:
+        return self._d
+
+    def __setstate__(self, state: dict) -> None:
+        self._d = state
+
+    def __repr__(self) -> str:
+        n = len(self._d.get("t", ()))
+        return f"Series({', '.join(self._d)}; {n} samples)"
+
+
+@dataclass(frozen=True, eq=False)
+class ValidationResult:
+    """One impact on the MuJoCo robot.
+
+    Attributes
+    ----------
+    survived : bool
+        Neither fall criterion was met within ``duration`` and the simulation stayed finite.
+    reason : str
+        Why it fell (which criterion, when), ``"settled"``, ``"ran to end"`` (survived but not
+        settled), or why the simulation diverged.
+    controller : str
+        ``lqr``, ``regulator``, ``optimal`` or the class name of a custom controller.
+    impulse : float
+        Impulse of the pulse at the CoM height [N·s] (positive pushes forward).
+    equivalent_qdot0 : float
+        ``PendulumModel.impulse_to_qdot0(impulse)`` [rad/s].
+    elastic, saturate : bool
+        Series elastic ankle; torque clipped to ``[u_min, u_max]`` (11).
+    noise, delay, duration : float
+        Velocity noise std [rad/s], feedback delay [s], length of the run [s].
+    seed : int
+    peak_torque_motor, peak_torque_link : float
+        ``max |u|`` at the motor and at the link [N·m] (equal on the rigid ankle).
+    peak_power_motor, peak_power_link : float
+        ``max |torque * velocity|`` at the motor hinge and at the ankle [W].
+    max_cop, min_cop : float
+        Extremes of the contact CoP forward of the ankle [m] (the foot spans ``[-d2, d1]``).
+    settling_time : float
+        First time after which ``|q - q_rest|`` and ``|qdot|`` stay within 2 % of their own
+        peaks [s], ``q_rest`` the ankle angle at rest before the impact (the foot's weight
+        offsets it from 0 by ~1e-4 rad);
+        ``inf`` if not by the end (or if it fell).
+    switches : int
+        Phase switches of (14) (0 for controllers without phases).
+    foot_lift : float
+        Largest foot rotation ``max |foot pitch|`` [rad].
+    max_deviation : float
+        Largest ankle angle ``max |q|`` [rad].
+    fall_time : float
+        When a fall criterion was met [s] (NaN if it survived).
+    diverged : bool
+        The physics became non-finite or MuJoCo reported an instability (then ``survived`` is
+        False and the numbers are not to be trusted).
+    series : Series or None
+        The recorded signals (``record=True``), up to the end or the fall.
+    """
+
+    survived: bool
+    reason: str
+    controller: str
+    impulse: float
+    equivalent_qdot0: float
+    elastic: bool
+    saturate: bool
+    noise: float
+    delay: float
+    duration: float
+    seed: int
+    peak_torque_motor: float
+    peak_torque_link: float
+    peak_power_motor: float
+    peak_power_link: float
+    max_cop: float
+    min_cop: float
+    settling_time: float
+    switches: int
+    foot_lift: float
+    max_deviation: float
+    fall_time: float
+    diverged: bool
+    series: Series | None = None
+
+    @property
+    def peak_torque(self) -> float:
+        """The motor's peak torque [N·m] (what the actuator must deliver)."""
+        return self.peak_torque_motor
+
+    @property
+    def peak_power(self) -> float:
+        """The motor's peak power [W]."""
+        return self.peak_power_motor
+
+    def to_dict(self, series: bool = False) -> dict[str, Any]:
+        """JSON-safe dict: non-finite numbers become ``None``; ``series`` adds the signals."""
+
+        def num(v):
+            if isinstance(v, bool | int | str):
+                return v
+            v = float(v)
+            return v if math.isfinite(v) else None
+
+        out = {f.name: num(getattr(self, f.name)) for f in fields(self) if f.name != "series"}
+        out["peak_torque"] = num(self.peak_torque)
+        out["peak_power"] = num(self.peak_power)
+        if series and self.series is not None:
+            out["series"] = {k: [num(x) for x in v.tolist()] for k, v in self.series.items()}
+        return out
+
+
+def _settling_time(t: np.ndarray, q: np.ndarray, qd: np.ndarray, q_rest: float) -> float:
+    """First sample time after which ``|q - q_rest|`` and ``|qdot|`` stay in the 2 % band."""
+    if t.size == 0:
+        return math.inf
+    aq, aqd = np.abs(q - q_rest), np.abs(qd)
+    thr_q, thr_qd = SETTLING_BAND * aq.max(), SETTLING_BAND * aqd.max()
+    out = (aq > thr_q) | (aqd > thr_qd)
+    if not out.any():
+        return 0.0
+    last = int(np.flatnonzero(out)[-1])
+    if last == t.size - 1:
+        return math.inf
+    return float(t[last + 1])
+
+
+def _check_nonneg(name: str, v: Any) -> float:
+    x = check_finite(name, v)
+    if x < 0:
+        raise ValueError(f"{name} must be >= 0, got {x:g}")
+    return x
+
+
+def validate(
+    controller: Controller | str,
+    *,
+    impulse: float,
+    elastic: bool = True,
+    saturate: bool = False,
+    noise: float = 0.0,
+    delay: float = 0.0,
+    duration: float = 5.0,
+    spec: RobotSpec | None = None,
+    seed: int = 0,
+    record: bool = True,
+    gamma: float | None = None,
+    gains: SwitchedGains | tuple[float, float, float, float] | None = None,
+) -> ValidationResult:
+    """Push the MuJoCo robot at its CoM height and run a controller on its joint sensors.
+
+    Parameters
+    ----------
+    controller : Controller or {"lqr", "regulator", "optimal"}
+        An object with ``reset(direction)`` and ``torque(t, q, qdot)``, or a name for
+        :func:`sim.make_controller` (``gamma=``, ``gains=`` pass through; ``optimal`` solves J2
+        at the impact's ``equivalent_qdot0``, with the torque box if ``saturate``).
+    impulse : float
+        Impulse of the horizontal pulse on the body at the CoM [N·s], nonzero; positive pushes
+        forward. The pulse lasts ``spec.pulse_duration`` (10 ms) from ``t = 0``.
+    elastic : bool
+        Series elastic ankle (motor, spring ``K_p``/``D_p``, link); else one rigid hinge.
+    saturate : bool
+        Clip the commanded torque to ``[-m g d2, m g d1]`` (11).
+    noise : float
+        Std of Gaussian noise on the measured velocity, one draw per control period [rad/s].
+    delay : float
+        Feedback delay of the measured angle and velocity [s], rounded to control periods.
+    duration : float
+        Length of the run after the onset of the impact [s].
+    spec : RobotSpec, optional
+        Default ``RobotSpec.from_model()``.
+    seed : int
+        Seed of the noise.
+    record : bool
+        Keep the signals in ``series``.
+
+    Returns
+    -------
+    ValidationResult
+
+    Raises
+    ------
+    ValueError
+        On invalid arguments (naming the argument).
+    MissingExtra
+        If MuJoCo is not installed.
+
+    Notes
+    -----
+    Every control period: the sensors give the ankle angle ``q`` and velocity (rigid: the ankle
+    hinge; elastic: motor plus spring hinge, the link side); the ring buffer delays them, the
+    noise is added to the velocity, the controller returns ``u``, which is clipped if
+    ``saturate``. The rigid ankle applies ``u`` directly. The elastic ankle's motor runs the
+    deflection loop of :class:`sim.TorqueLoopGains` with the spring deflection as torque sensor,
+    so the link receives ``K_p delta + D_p delta'``. The torque is held for the period
+    (``spec.substeps`` MuJoCo steps). The CoP is computed with ``mj_contactForce`` on the sole's
+    contacts at the start of each period, after the contact solve that uses this period's torque.
+    """
+    mujoco = require_mujoco()
+    spec = RobotSpec.from_model() if spec is None else spec
+    if not isinstance(spec, RobotSpec):
+        raise ValueError(f"spec must be a RobotSpec or None, got {type(spec).__name__}")
+    model = spec.model
+    impulse = check_finite("impulse", impulse)
+    if impulse == 0.0:
+        raise ValueError("impulse must be nonzero: its sign defines the phases of (14)")
+    noise = _check_nonneg("noise", noise)
+    delay = _check_nonneg("delay", delay)
+    duration = check_finite("duration", duration)
+    if duration <= 0:
+        raise ValueError(f"duration must be > 0 s, got {duration:g}")
+    if isinstance(seed, bool) or int(seed) != seed:
+        raise ValueError(f"seed must be an integer, got {seed!r}")
+    qdot0_eq = model.impulse_to_qdot0(impulse)
+    if isinstance(controller, str):
+        kw: dict[str, Any] = {"model": model, "qdot0": qdot0_eq, "box": saturate}
+        if gamma is not None:
+            kw["gamma"] = gamma
+        if gains is not None:
+            kw["gains"] = gains
+        ctrl = make_controller(controller, **kw)
+    else:
+        if gamma is not None or gains is not None:
+            raise ValueError("gamma and gains apply only when the controller is given by name")
+        if not (callable(getattr(controller, "torque", None))
+                and callable(getattr(controller, "reset", None))):
+            raise ValueError("controller must be a name or have reset(direction) and "
+                             f"torque(t, q, qdot) methods, got {type(controller).__name__}")
+        ctrl = controller
+    name = getattr(ctrl, "name", type(ctrl).__name__)
+
+    comp = _compiled(spec, bool(elastic))
+    mm = comp.model
+    d = mujoco.MjData(mm)
+    d.qpos[:] = comp.qpos0
+    d.qvel[:] = comp.qvel0
+    d.qacc_warmstart[:] = comp.warm0
+    mujoco.mj_forward(mm, d)
+
+    dt = spec.control_dt
+    n = round(duration * spec.control_rate)
+    n_delay = round(delay * spec.control_rate)
+    n_pulse = spec.pulse_steps
+    force = impulse / spec.pulse_duration
+    nsub = spec.substeps
+    rng = np.random.default_rng(int(seed))
+    noise_seq = (rng.normal(0.0, noise, n) if noise > 0 else np.zeros(n)).tolist()
+    lo, hi = model.u_min, model.u_max
+    ia, isp = comp.i_ankle, comp.i_spring
+    if elastic:
+        loop = torque_loop_gains(spec)
+        kp, kd, K_p, D_p = loop.kp, loop.kd, spec.K_p, spec.D_p
+    foot_fall, body_fall = spec.foot_fall_angle, spec.body_fall_angle
+    link_id, sole_id = comp.link_id, comp.sole_id
+    qpos, qvel, ctrl_arr, xfrc = d.qpos, d.qvel, d.ctrl, d.xfrc_applied
+    contact_force = mujoco.mj_contactForce
+    step, step1, step2 = mujoco.mj_step, mujoco.mj_step1, mujoco.mj_step2
+    fbuf = np.zeros(6)
+
+    # ring buffer of the measured (q, qdot); before the impact the robot is at rest
+    q_rest = float(qpos[ia] + (qpos[isp] if elastic else 0.0))
+    ring_q = [q_rest] * (n_delay + 1)
+    ring_qd = [0.0] * (n_delay + 1)
+    nr = n_delay + 1
+
+    cols = {k: np.empty(n) for k in SERIES_NAMES}
+    T, Q, QD, QM, QDM = cols["t"], cols["q"], cols["qdot"], cols["q_meas"], cols["qdot_meas"]
+    TC, TM, TL = cols["tau_cmd"], cols["tau_motor"], cols["tau_link"]
+    PM, PL, COP, FA, BP, PH = (cols["power_motor"], cols["power_link"], cols["cop"],
+                               cols["foot_angle"], cols["body_pitch"], cols["phase"])
+
+    ctrl.reset(1.0 if impulse > 0 else -1.0)
+    fell_reason = ""
+    diverged = False
+    k_end = n
+    xfrc[link_id, 0] = force
+    for k in range(n):
+        t = k * dt
+        if k == n_pulse:
+            xfrc[link_id, 0] = 0.0
+        step1(mm, d)  # positions, velocities, contacts at t
+        if elastic:
+            q = qpos[ia] + qpos[isp]
+            qd = qvel[ia] + qvel[isp]
+        else:
+            q = qpos[ia]
+            qd = qvel[ia]
+        foot = qpos[2]
+        pitch = foot + q
+        if not (abs(foot) < foot_fall and abs(pitch) < body_fall):
+            if not (math.isfinite(foot) and math.isfinite(q)):
+                diverged = True
+                fell_reason = f"simulation diverged (non-finite state) at t = {t:.4g} s"
+            elif abs(foot) >= foot_fall:
+                fell_reason = (f"fell: the foot rotated {foot:+.3g} rad off the floor "
+                               f"(limit {foot_fall:g}) at t = {t:.4g} s")
+            else:
+                fell_reason = (f"fell: the body pitch reached {pitch:+.3g} rad "
+                               f"(limit {body_fall:g}) at t = {t:.4g} s")
+            k_end = k
+            break
+        j = k % nr
+        qm, qdm = ring_q[j], ring_qd[j]  # the sample of k - n_delay (rest before the impact)
+        ring_q[j], ring_qd[j] = q, qd
+        if n_delay == 0:
+            qm, qdm = q, qd
+        qdm = qdm + noise_seq[k]
+        u = ctrl.torque(t, qm, qdm)
+        if saturate:
+            u = lo if u < lo else (hi if u > hi else u)
+        if elastic:
+            dl, dld = qpos[isp], qvel[isp]
+            um = u + kp * (u / K_p - dl) - kd * dld
+            ctrl_arr[0] = -um
+            ul = K_p * dl + D_p * dld
+            pm = um * qvel[ia]
+        else:
+            ctrl_arr[0] = -u
+            um = ul = u
+            pm = u * qd
+        step2(mm, d)  # forces at t with this torque, then integrate
+        # CoP of the contact forces on the sole at t
+        fz = mz = 0.0
+        for i in range(d.ncon):
+            c = d.contact[i]
+            if c.geom1 == sole_id or c.geom2 == sole_id:
+                contact_force(mm, d, i, fbuf)
+                fn = fbuf[0]
+                fz += fn
+                mz += fn * c.pos[0]
+        T[k] = t
+        Q[k] = q
+        QD[k] = qd
+        QM[k] = qm
+        QDM[k] = qdm
+        TC[k] = u
+        TM[k] = um
+        TL[k] = ul
+        PM[k] = pm
+        PL[k] = ul * qd
+        COP[k] = (mz / fz - qpos_x0(d)) if fz > 0 else math.nan
+        FA[k] = foot
+        BP[k] = pitch
+        PH[k] = ctrl.phase
+        if nsub > 1:
+            step(mm, d, nsub - 1)
+    if not diverged and d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
+        diverged = True
+        fell_reason = "simulation diverged (MuJoCo reported a bad acceleration)"
+    S = {k: v[:k_end] for k, v in cols.items()}
+    fell = bool(fell_reason)
+    survived = not fell
+    ts = _settling_time(S["t"], S["q"], S["qdot"], q_rest) if survived else math.inf
+    if survived:
+        reason = "settled" if math.isfinite(ts) else "ran to end"
+    else:
+        reason = fell_reason
+    fall_time = k_end * dt if fell else math.nan
+
+    def amax(a: np.ndarray) -> float:
+        return float(np.max(np.abs(a))) if a.size else math.nan
+
+    cop = S["cop"][np.isfinite(S["cop"])]
+    return ValidationResult(
+        survived=survived, reason=reason, controller=name, impulse=impulse,
+        equivalent_qdot0=qdot0_eq, elastic=bool(elastic), saturate=bool(saturate), noise=noise,
+        delay=delay, duration=duration, seed=int(seed),
+        peak_torque_motor=amax(S["tau_motor"]), peak_torque_link=amax(S["tau_link"]),
+        peak_power_motor=amax(S["power_motor"]), peak_power_link=amax(S["power_link"]),
+        max_cop=float(cop.max()) if cop.size else math.nan,
+        min_cop=float(cop.min()) if cop.size else math.nan,
+        settling_time=ts, switches=int(ctrl.switches), foot_lift=amax(S["foot_angle"]),
+        max_deviation=amax(S["q"]), fall_time=fall_time, diverged=diverged,
+        series=Series(S) if record else None,
+    )
+
+
+def qpos_x0(d) -> float:
+    """World x of the ankle (the foot frame's origin; the foot starts at x = 0)."""
+    return d.qpos[0]
