@@ -188,10 +188,13 @@ def _compiled(spec: RobotSpec, elastic: bool) -> _Compiled:
 
 
 def _settle(spec: RobotSpec, comp: _Compiled) -> _Compiled:
-    """Let the robot sink into the contact under the LQR, then zero the velocities.
+    """Let the robot sink into the contact under the LQR on the body's pitch, zero velocities.
 
     The impact run starts from this state, so that what it records is the response to the
-    impact and not the landing on the floor.
+    impact and not the landing on the floor. Feeding back the pitch in the world (not the ankle
+    angle) brings the body upright over the ankle with zero torque; the foot rests slightly
+    tilted on the soft contact (its weight and the ankle are behind the sole's centre), and the
+    ankle angle there is the encoder's zero in :func:`sim.validate`.
     """
     mujoco = require_mujoco()
     mm = comp.model
@@ -201,8 +204,8 @@ def _settle(spec: RobotSpec, comp: _Compiled) -> _Compiled:
     loop = torque_loop_gains(spec) if comp.elastic else None
     n = round(spec.settle_time * spec.control_rate)
     for _ in range(n):
-        q = d.qpos[ia] + (d.qpos[isp] if isp >= 0 else 0.0)
-        qd = d.qvel[ia] + (d.qvel[isp] if isp >= 0 else 0.0)
+        q = d.qpos[2] + d.qpos[ia] + (d.qpos[isp] if isp >= 0 else 0.0)
+        qd = d.qvel[2] + d.qvel[ia] + (d.qvel[isp] if isp >= 0 else 0.0)
         tau = g.K * q + g.D * qd
         d.ctrl[0] = -_motor_torque(spec, loop, tau, d, isp) if loop else -tau
         for _ in range(spec.substeps):

@@ -178,11 +178,6 @@ class RobotSpec:
         return 1.0 / self.control_rate
 
     @property
-    def total_mass(self) -> float:
-        """Body, foot and rotor [kg]: what the floor carries."""
-        return self.model.m + self.foot_mass + _ROTOR_MASS
-
-    @property
     def pulse_steps(self) -> int:
         """Control periods the impact pulse lasts."""
         return round(self.pulse_duration * self.control_rate)

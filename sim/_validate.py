@@ -31,9 +31,11 @@ class Series(Mapping):
     """Read-only mapping of the recorded signals (numpy arrays, one sample per control period).
 
     ``t`` [s] from the onset of the impact; ``q``, ``qdot`` the ankle angle [rad] and velocity
-    [rad/s] (link relative to foot); ``q_meas``, ``qdot_meas`` what the controller saw (delayed,
-    noisy); ``tau_cmd`` the controller's torque after saturation, ``tau_motor`` the motor torque
-    and ``tau_link`` the torque that reaches the link [N·m], all in the paper's sign;
+    [rad/s] (link relative to foot; the encoder is zeroed at the standing rest pose, body
+    upright, which differs from the raw hinge angle by the foot's rest tilt of ~3e-4 rad);
+    ``q_meas``, ``qdot_meas`` what the controller saw (delayed, noisy); ``tau_cmd`` the
+    controller's torque after saturation, ``tau_motor`` the motor torque and ``tau_link`` the
+    torque that reaches the link [N·m], all in the paper's sign;
     ``power_motor`` (motor torque times the motor hinge velocity) and ``power_link``
     (``tau_link * qdot``) [W]; ``cop`` the centre of pressure from the sole's contact forces,
     forward of the ankle [m] (NaN while the foot is in the air); ``foot_angle`` the foot pitch
@@ -99,9 +101,7 @@ class ValidationResult:
     max_cop, min_cop : float
         Extremes of the contact CoP forward of the ankle [m] (the foot spans ``[-d2, d1]``).
     settling_time : float
-        First time after which ``|q - q_rest|`` and ``|qdot|`` stay within 2 % of their own
-        peaks [s], ``q_rest`` the ankle angle at rest before the impact (the foot's weight
-        offsets it from 0 by ~1e-4 rad);
+        First time after which ``|q|`` and ``|qdot|`` stay within 2 % of their own peaks [s];
         ``inf`` if not by the end (or if it fell).
     switches : int
         Phase switches of (14) (0 for controllers without phases).
@@ -170,11 +170,11 @@ class ValidationResult:
         return out
 
 
-def _settling_time(t: np.ndarray, q: np.ndarray, qd: np.ndarray, q_rest: float) -> float:
-    """First sample time after which ``|q - q_rest|`` and ``|qdot|`` stay in the 2 % band."""
+def _settling_time(t: np.ndarray, q: np.ndarray, qd: np.ndarray) -> float:
+    """First sample time after which ``|q|`` and ``|qdot|`` stay in the 2 % band."""
     if t.size == 0:
         return math.inf
-    aq, aqd = np.abs(q - q_rest), np.abs(qd)
+    aq, aqd = np.abs(q), np.abs(qd)
     thr_q, thr_qd = SETTLING_BAND * aq.max(), SETTLING_BAND * aqd.max()
     out = (aq > thr_q) | (aqd > thr_qd)
     if not out.any():
@@ -318,9 +318,10 @@ def validate(
     step, step1, step2 = mujoco.mj_step, mujoco.mj_step1, mujoco.mj_step2
     fbuf = np.zeros(6)
 
+    # the encoder's zero: the ankle angle at rest, body upright (see _settle)
+    q_zero = float(qpos[ia] + (qpos[isp] if elastic else 0.0))
     # ring buffer of the measured (q, qdot); before the impact the robot is at rest
-    q_rest = float(qpos[ia] + (qpos[isp] if elastic else 0.0))
-    ring_q = [q_rest] * (n_delay + 1)
+    ring_q = [0.0] * (n_delay + 1)
     ring_qd = [0.0] * (n_delay + 1)
     nr = n_delay + 1
 
@@ -341,13 +342,13 @@ def validate(
             xfrc[link_id, 0] = 0.0
         step1(mm, d)  # positions, velocities, contacts at t
         if elastic:
-            q = qpos[ia] + qpos[isp]
+            q = qpos[ia] + qpos[isp] - q_zero
             qd = qvel[ia] + qvel[isp]
         else:
-            q = qpos[ia]
+            q = qpos[ia] - q_zero
             qd = qvel[ia]
         foot = qpos[2]
-        pitch = foot + q
+        pitch = foot + q + q_zero
         if not (abs(foot) < foot_fall and abs(pitch) < body_fall):
             if not (math.isfinite(foot) and math.isfinite(q)):
                 diverged = True
@@ -411,7 +412,7 @@ def validate(
     S = {k: v[:k_end] for k, v in cols.items()}
     fell = bool(fell_reason)
     survived = not fell
-    ts = _settling_time(S["t"], S["q"], S["qdot"], q_rest) if survived else math.inf
+    ts = _settling_time(S["t"], S["q"], S["qdot"]) if survived else math.inf
     if survived:
         reason = "settled" if math.isfinite(ts) else "ran to end"
     else:
