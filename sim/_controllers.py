@@ -120,26 +120,33 @@ class OptimalReplay:
     """The optimal torque ``u*(t)`` of a J2 solution replayed open loop from the impact.
 
     ``u*`` is tabulated at construction on a uniform grid (0.1 ms, linear interpolation) so that
-    a call costs a few float operations; after the horizon ``u = u*(T)``. The measured state is
-    ignored: on the unstable pendulum any mismatch (finite pulse, foot, spring) grows like
-    ``exp(omega t)``, which is what the replay exposes.
+    a call costs a few float operations; ``u = u*(t - start)``, ``u*(T)`` after the horizon.
+    The measured state is ignored: on the unstable pendulum any mismatch (finite pulse, foot,
+    spring) grows like ``exp(omega t)``, which is what the replay exposes.
 
     Parameters
     ----------
     result : OCPResult
         An ``OPTIMAL`` solution.
+    start : float
+        Time of the run at which ``u*(0)`` is applied [s], >= 0; zero torque before it (the
+        robot at rest). For an impact pulse of length ``T_p`` the equivalent instantaneous
+        impact is at ``T_p / 2``.
     """
 
     name = "optimal"
     _STEP = 1e-4
 
-    def __init__(self, result: OCPResult) -> None:
+    def __init__(self, result: OCPResult, *, start: float = 0.0) -> None:
         if not isinstance(result, OCPResult):
             raise ValueError(f"result must be an OCPResult, got {type(result).__name__}")
         if not result.ok:
             raise ValueError(f"result has no optimal trajectory (status {result.status.value!r}: "
                              f"{result.message})")
         self.result = result
+        self.start = check_finite("start", start)
+        if self.start < 0:
+            raise ValueError(f"start must be >= 0 s, got {self.start:g}")
         T = result.horizon
         n = max(2, math.ceil(T / self._STEP) + 1)
         tt = np.linspace(0.0, T, n)
@@ -153,12 +160,12 @@ class OptimalReplay:
         self.phase, self.switches = 1, 0
 
     def torque(self, t: float, q: float, qdot: float) -> float:
-        s = t / self._h
+        s = (t - self.start) / self._h
         i = int(s)
         if i >= self._n - 1:
             return self._u[-1]
-        if i < 0:
-            return self._u[0]
+        if s < 0:
+            return 0.0  # at rest before the impact
         w = s - i
         return (1.0 - w) * self._u[i] + w * self._u[i + 1]
 
@@ -230,6 +237,7 @@ def make_controller(
     model: PendulumModel | None = None,
     qdot0: float | None = None,
     box: bool = False,
+    start: float = 0.0,
 ) -> Controller:
     """A controller by name.
 
@@ -247,6 +255,8 @@ def make_controller(
         Initial velocity of the J2 problem of ``optimal`` (required for it) [rad/s].
     box : bool
         ``optimal``: solve J2 with the torque limits (11).
+    start : float
+        ``optimal``: when ``u*(0)`` is applied (see :class:`OptimalReplay`) [s].
 
     Raises
     ------
@@ -271,4 +281,5 @@ def make_controller(
         return RegulatorController(gains)
     if qdot0 is None:
         raise ValueError("the 'optimal' controller needs qdot0 (the impact of its J2 problem)")
-    return OptimalReplay(optimal_result(_check_gamma(gamma), float(qdot0), model, box=bool(box)))
+    return OptimalReplay(optimal_result(_check_gamma(gamma), float(qdot0), model, box=bool(box)),
+                         start=start)

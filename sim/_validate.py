@@ -214,7 +214,8 @@ def validate(
     controller : Controller or {"lqr", "regulator", "optimal"}
         An object with ``reset(direction)`` and ``torque(t, q, qdot)``, or a name for
         :func:`sim.make_controller` (``gamma=``, ``gains=`` pass through; ``optimal`` solves J2
-        at the impact's ``equivalent_qdot0``, with the torque box if ``saturate``).
+        at the impact's ``equivalent_qdot0``, with the torque box if ``saturate``, and replays
+        it from the middle of the pulse, where the equivalent instantaneous impact is).
     impulse : float
         Impulse of the horizontal pulse on the body at the CoM [N·s], nonzero; positive pushes
         forward. The pulse lasts ``spec.pulse_duration`` (10 ms) from ``t = 0``.
@@ -274,7 +275,8 @@ def validate(
         raise ValueError(f"seed must be an integer, got {seed!r}")
     qdot0_eq = model.impulse_to_qdot0(impulse)
     if isinstance(controller, str):
-        kw: dict[str, Any] = {"model": model, "qdot0": qdot0_eq, "box": saturate}
+        kw: dict[str, Any] = {"model": model, "qdot0": qdot0_eq, "box": saturate,
+                              "start": 0.5 * spec.pulse_duration}
         if gamma is not None:
             kw["gamma"] = gamma
         if gains is not None:
@@ -361,10 +363,11 @@ def validate(
                                f"(limit {body_fall:g}) at t = {t:.4g} s")
             k_end = k
             break
-        j = k % nr
-        qm, qdm = ring_q[j], ring_qd[j]  # the sample of k - n_delay (rest before the impact)
-        ring_q[j], ring_qd[j] = q, qd
-        if n_delay == 0:
+        if n_delay:
+            ring_q[k % nr], ring_qd[k % nr] = q, qd
+            j = (k - n_delay) % nr  # the sample of k - n_delay; before the impact: at rest
+            qm, qdm = ring_q[j], ring_qd[j]
+        else:
             qm, qdm = q, qd
         qdm = qdm + noise_seq[k]
         u = ctrl.torque(t, qm, qdm)
