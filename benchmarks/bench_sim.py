@@ -27,8 +27,12 @@ DURATION = 5.0
 
 
 def _bare(spec: sim.RobotSpec, elastic: bool, n: int) -> float:
-    mm = sim.compile_model(spec, elastic)
+    from sim._mjcf import _compiled
+
+    comp = _compiled(spec, elastic)
+    mm = comp.model
     d = mujoco.MjData(mm)
+    d.qpos[:] = comp.qpos0  # standing on the floor, as validate starts
     t0 = time.perf_counter()
     mujoco.mj_step(mm, d, n)
     return time.perf_counter() - t0

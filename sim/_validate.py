@@ -185,6 +185,43 @@ def _settling_time(t: np.ndarray, q: np.ndarray, qd: np.ndarray) -> float:
     return float(t[last + 1])
 
 
+def _cop(qpos: np.ndarray, qfrc_c: np.ndarray, h0: float) -> float:
+    """CoP forward of the ankle [m] from the contacts' generalized forces on the foot's joints.
+
+    ``foot_x`` carries ``F_x``, ``foot_z`` ``F_z`` and ``foot_pitch`` the moment about the ankle
+    axis; with the contact points on the floor, ``h = h0 + foot_z`` below the ankle, the moment
+    is ``-x_cop F_z - h F_x``. NaN when nothing touches.
+    """
+    fz = qfrc_c[1]
+    if not fz > 0:
+        return math.nan
+    return -(qfrc_c[2] + (qpos[1] + h0) * qfrc_c[0]) / fz
+
+
+def contact_cop(spec: RobotSpec, model, data) -> float:
+    """CoP forward of the ankle [m] by summing ``mj_contactForce`` over the sole's contacts.
+
+    The reference for the fast CoP of :func:`validate` (which reads the same forces as
+    generalized forces); ``data`` must have been through ``mj_forward``.
+    """
+    mujoco = require_mujoco()
+    sole = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "sole")
+    buf = np.zeros(6)
+    fz = mz = 0.0
+    for i in range(data.ncon):
+        c = data.contact[i]
+        if sole not in (c.geom1, c.geom2):
+            continue
+        mujoco.mj_contactForce(model, data, i, buf)
+        # contact frame: the first axis is the normal; rotate the force into the world
+        f = c.frame.reshape(3, 3).T @ buf[:3]
+        fz += f[2]
+        mz += f[2] * c.pos[0]
+    if not fz > 0:
+        return math.nan
+    return mz / fz - data.qpos[0]
+
+
 def _check_nonneg(name: str, v: Any) -> float:
     x = check_finite(name, v)
     if x < 0:
@@ -255,8 +292,9 @@ def validate(
     ``saturate``. The rigid ankle applies ``u`` directly. The elastic ankle's motor runs the
     deflection loop of :class:`sim.TorqueLoopGains` with the spring deflection as torque sensor,
     so the link receives ``K_p delta + D_p delta'``. The torque is held for the period
-    (``spec.substeps`` MuJoCo steps). The CoP is computed with ``mj_contactForce`` on the sole's
-    contacts at the start of each period, after the contact solve that uses this period's torque.
+    (``spec.substeps`` MuJoCo RK4 steps, one by default). The CoP is computed from the contact
+    forces on the sole at the start of each period, from the contact solve that uses this
+    period's torque.
     """
     mujoco = require_mujoco()
     spec = RobotSpec.from_model() if spec is None else spec
@@ -314,11 +352,11 @@ def validate(
         loop = torque_loop_gains(spec)
         kp, kd, K_p, D_p = loop.kp, loop.kd, spec.K_p, spec.D_p
     foot_fall, body_fall = spec.foot_fall_angle, spec.body_fall_angle
-    link_id, sole_id = comp.link_id, comp.sole_id
+    link_id = comp.link_id
     qpos, qvel, ctrl_arr, xfrc = d.qpos, d.qvel, d.ctrl, d.xfrc_applied
-    contact_force = mujoco.mj_contactForce
-    step, step1, step2 = mujoco.mj_step, mujoco.mj_step1, mujoco.mj_step2
-    fbuf = np.zeros(6)
+    step, forward, rk4 = mujoco.mj_step, mujoco.mj_forward, mujoco.mj_RungeKutta
+    qfrc_c = d.qfrc_constraint
+    h0 = spec.ankle_height  # the foot body's height at foot_z = 0
 
     # the encoder's zero: the ankle angle at rest, body upright (see _settle)
     q_zero = float(qpos[ia] + (qpos[isp] if elastic else 0.0))
@@ -342,7 +380,6 @@ def validate(
         t = k * dt
         if k == n_pulse:
             xfrc[link_id, 0] = 0.0
-        step1(mm, d)  # positions, velocities, contacts at t
         if elastic:
             q = qpos[ia] + qpos[isp] - q_zero
             qd = qvel[ia] + qvel[isp]
@@ -383,16 +420,14 @@ def validate(
             ctrl_arr[0] = -u
             um = ul = u
             pm = u * qd
-        step2(mm, d)  # forces at t with this torque, then integrate
-        # CoP of the contact forces on the sole at t
-        fz = mz = 0.0
-        for i in range(d.ncon):
-            c = d.contact[i]
-            if c.geom1 == sole_id or c.geom2 == sole_id:
-                contact_force(mm, d, i, fbuf)
-                fn = fbuf[0]
-                fz += fn
-                mz += fn * c.pos[0]
+        # mj_step of the RK4 integrator, split: the contact forces at t with this torque (for
+        # the CoP), then the four-stage step
+        forward(mm, d)
+        # CoP: the contacts' wrench on the foot, read as the constraint forces on its planar
+        # joints (foot_x: sum f_x, foot_z: sum f_z, foot_pitch: moment about the ankle); the
+        # contact points are on the floor, h_a below the ankle. Equal to summing
+        # mj_contactForce over the sole's contacts (tested), at a fraction of the cost.
+        COP[k] = _cop(qpos, qfrc_c, h0)
         T[k] = t
         Q[k] = q
         QD[k] = qd
@@ -403,10 +438,10 @@ def validate(
         TL[k] = ul
         PM[k] = pm
         PL[k] = ul * qd
-        COP[k] = (mz / fz - qpos_x0(d)) if fz > 0 else math.nan
         FA[k] = foot
         BP[k] = pitch
         PH[k] = ctrl.phase
+        rk4(mm, d, 4)
         if nsub > 1:
             step(mm, d, nsub - 1)
     if not diverged and d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
@@ -439,7 +474,3 @@ def validate(
         series=Series(S) if record else None,
     )
 
-
-def qpos_x0(d) -> float:
-    """World x of the ankle (the foot frame's origin; the foot starts at x = 0)."""
-    return d.qpos[0]

@@ -179,3 +179,31 @@ def test_missing_mujoco_cli_exits_2_with_one_line(tmp_path):
     assert p.stdout == ""
     assert p.stderr.strip().splitlines() == [
         'ankle validate: error: MuJoCo is not installed: pip install -e ".[sim]"']
+
+
+@pytest.mark.parametrize("elastic", [False, True])
+def test_fast_cop_equals_the_mj_contactforce_sum(spec, elastic):
+    """The CoP validate records (constraint forces on the foot's joints) against the sum of
+    mj_contactForce over the contacts, over a push that rocks the foot onto its toe."""
+    from sim._mjcf import _compiled
+    from sim._validate import _cop, contact_cop
+
+    comp = _compiled(spec, elastic)
+    mm = comp.model
+    d = mujoco.MjData(mm)
+    d.qpos[:] = comp.qpos0
+    seen = []
+    for k in range(400):
+        d.ctrl[0] = -min(4.0 * k, 25.0)  # paper u ramps past m g d1 = 18.6 N·m: the toe
+        mujoco.mj_forward(mm, d)
+        fast = _cop(d.qpos, d.qfrc_constraint, spec.ankle_height)
+        ref = contact_cop(spec, mm, d)
+        if math.isnan(ref):
+            assert math.isnan(fast)
+        else:
+            # contacts sit at mid-penetration (~1e-4 m below the floor), not on it: that
+            # height times the friction ratio |F_x|/F_z (< 0.3 here) is the only difference
+            assert fast == pytest.approx(ref, abs=5e-5)
+            seen.append(ref)
+        mujoco.mj_step(mm, d)
+    assert max(seen) > 0.9 * spec.model.d1  # the push reached the toe
