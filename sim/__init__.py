@@ -32,7 +32,14 @@ from sim._controllers import (
     table_ii_gains,
 )
 from sim._errors import MISSING_MESSAGE, MissingExtra
-from sim._mjcf import TorqueLoopGains, build_mjcf, compile_model, torque_loop_gains
+from sim._mjcf import (
+    TorqueLoopGains,
+    build_mjcf,
+    check_elastic_timestep,
+    compile_model,
+    foot_pitch_inertia,
+    torque_loop_gains,
+)
 from sim._spec import RobotSpec
 from sim._validate import Series, ValidationResult, validate
 
@@ -49,7 +56,9 @@ __all__ = [
     "TorqueLoopGains",
     "ValidationResult",
     "build_mjcf",
+    "check_elastic_timestep",
     "compile_model",
+    "foot_pitch_inertia",
     "make_controller",
     "optimal_result",
     "table_ii_gains",

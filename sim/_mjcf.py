@@ -141,6 +141,35 @@ def torque_loop_gains(spec: RobotSpec) -> TorqueLoopGains:
                            lag=dt_ / kt - spec.D_p / spec.K_p + 0.5 * spec.control_dt)
 
 
+#: largest omega * timestep allowed for the fastest mode of the elastic ankle; RK4's stability
+#: limit is 2.8, and at 1.0 its per-step amplitude error is (omega h)^6 / 144 < 1 %
+_MAX_OMEGA_H = 1.0
+
+
+def foot_pitch_inertia(spec: RobotSpec) -> float:
+    """Pitch inertia of the foot about the ankle axis [kg·m²]: the sole box plus the armature."""
+    m = spec.model
+    L, t = m.d1 + m.d2, spec.sole_thickness
+    x, z = 0.5 * (m.d1 - m.d2), spec.ankle_height - 0.5 * t
+    return spec.foot_mass * ((L * L + t * t) / 12.0 + x * x + z * z) + spec.foot_armature
+
+
+def check_elastic_timestep(spec: RobotSpec) -> None:
+    """Raise ``ValueError`` naming ``timestep`` if it cannot resolve the elastic ankle.
+
+    The series spring couples the link to the light foot and to the rotor; the faster of
+    ``sqrt(K_p / I_foot)`` and ``sqrt(K_p / J)`` must satisfy ``omega * timestep <= 1``.
+    """
+    # the sole box alone (not its armature) sets the bound: conservative
+    box = foot_pitch_inertia(spec) - spec.foot_armature
+    omega = math.sqrt(spec.K_p / min(box, spec.rotor_inertia))
+    if omega * spec.timestep > _MAX_OMEGA_H:
+        raise ValueError(
+            f"timestep = {spec.timestep:g} s is too long for the elastic ankle with K_p = "
+            f"{spec.K_p:g} N·m/rad: its spring mode at {omega:.4g} rad/s needs timestep <= "
+            f"{_MAX_OMEGA_H / omega:.3g} s (a whole fraction of the control period)")
+
+
 @dataclass(frozen=True, eq=False)
 class _Compiled:
     """A compiled model, its joint addresses and the settled state before the impact."""
@@ -172,6 +201,7 @@ def _compiled(spec: RobotSpec, elastic: bool) -> _Compiled:
     mujoco = require_mujoco()
     if elastic:
         torque_loop_gains(spec)  # checks rotor_inertia > 0
+        check_elastic_timestep(spec)
     mm = mujoco.MjModel.from_xml_string(build_mjcf(spec, elastic))
     jid = mujoco.mj_name2id(mm, mujoco.mjtObj.mjOBJ_JOINT, "motor" if elastic else "ankle")
     i_ankle = int(mm.jnt_qposadr[jid])

@@ -55,11 +55,13 @@ class RobotSpec:
         ankle force times this height shifts the CoP by ``h * x''_com / g`` from ``u / (m g)``.
     foot_armature : float
         Extra pitch inertia of the foot about the ankle axis [kg·m²] (``armature`` of
-        ``foot_pitch``); 0.02. The 0.3 kg sole box alone has 6.5e-4 kg·m²; on the soft contact
-        that light a foot has a fast pitch mode which, fed back through the ankle encoders and
-        the elastic ankle's torque loop, goes unstable at a 0.5 ms step (measured: the robot
-        "falls" at t = 0 without it). The foot hardly rotates while it is flat, so this changes
-        the rigid-ankle response by < 1e-3 relative (measured), but it slows a tipping foot.
+        ``foot_pitch``), beyond the sole box's own 1.05e-3 kg·m²; 0.02. It regularises MuJoCo's
+        soft contact, whose compliance scales with the inverse inertia the contact sees: with
+        the sole box alone the elastic ankle's foot tilts 3.5x more than the rigid one under the
+        same load (rest tilt 1.33 vs 0.38 mrad; measured), an artefact of the contact model that
+        made the ankle angles of the two ankles differ by 3 % even with a 1e5 N·m/rad spring.
+        At 0.02 the two tilt alike (0.37 vs 0.34 mrad) and the stiff-spring limit meets the
+        rigid ankle to 0.1 %; the rigid response moves by < 1 %.
     friction : float
         Sliding friction coefficient of sole and floor; 1.0.
     rotor_inertia : float

@@ -77,9 +77,11 @@ def test_series_spring_is_the_only_path_to_the_link(spec, elastic):
     if elastic:
         jm = mm.jnt_dofadr[mujoco.mj_name2id(mm, mujoco.mjtObj.mjOBJ_JOINT, "motor")]
         js = mm.jnt_dofadr[mujoco.mj_name2id(mm, mujoco.mjtObj.mjOBJ_JOINT, "spring")]
-        # link angle q = motor + spring: its acceleration is zero at zero deflection
-        # (the remainder is the rotor body's 1e-6 kg·m² against I, and the floor contact)
-        assert abs(d.qacc[jm] + d.qacc[js]) < 1e-4 * abs(d.qacc[jm])
+        jf = mm.jnt_dofadr[mujoco.mj_name2id(mm, mujoco.mjtObj.mjOBJ_JOINT, "foot_pitch")]
+        # the link's pitch in the world (foot + motor + spring) does not accelerate at zero
+        # deflection: the motor turns the rotor (and rocks the foot), not the link. The
+        # remainder is the rotor body's 1e-6 kg·m² on the link's side of the spring.
+        assert abs(d.qacc[jf] + d.qacc[jm] + d.qacc[js]) < 1e-4 * abs(d.qacc[jm])
     else:
         ja = mm.jnt_dofadr[mujoco.mj_name2id(mm, mujoco.mjtObj.mjOBJ_JOINT, "ankle")]
         # a positive MuJoCo torque (paper u = -5 N·m) leans the body forward
@@ -144,6 +146,14 @@ def test_bad_spec_is_rejected_naming_the_field(kw, match):
         sim.RobotSpec.from_model(**kw)
 
 
+def test_elastic_timestep_must_resolve_the_spring():
+    stiff = sim.RobotSpec.from_model(K_p=1e5)
+    with pytest.raises(ValueError, match=r"timestep = 0\.001 s is too long for the elastic ankle"):
+        sim.validate("lqr", impulse=1.0, elastic=True, spec=stiff)
+    # the rigid ankle has no spring
+    assert sim.validate("lqr", impulse=1.0, elastic=False, spec=stiff, duration=0.1).survived
+
+
 def test_elastic_ankle_needs_a_rotor():
     with pytest.raises(ValueError, match="rotor_inertia must be > 0 for the elastic ankle"):
         sim.torque_loop_gains(sim.RobotSpec.from_model(rotor_inertia=0.0))
@@ -198,12 +208,15 @@ def test_fast_cop_equals_the_mj_contactforce_sum(spec, elastic):
         mujoco.mj_forward(mm, d)
         fast = _cop(d.qpos, d.qfrc_constraint, spec.ankle_height)
         ref = contact_cop(spec, mm, d)
+        if abs(d.qpos[2]) >= spec.foot_fall_angle:
+            break  # fallen: validate stops recording here
         if math.isnan(ref):
             assert math.isnan(fast)
         else:
-            # contacts sit at mid-penetration (~1e-4 m below the floor), not on it: that
-            # height times the friction ratio |F_x|/F_z (< 0.3 here) is the only difference
-            assert fast == pytest.approx(ref, abs=5e-5)
+            # contacts sit at mid-penetration, not on the floor: that depth (up to ~3e-4 m
+            # with the whole weight on the toe) times the friction ratio |F_x|/F_z (< 0.3)
+            # is the only difference
+            assert fast == pytest.approx(ref, abs=1e-4)
             seen.append(ref)
         mujoco.mj_step(mm, d)
     assert max(seen) > 0.9 * spec.model.d1  # the push reached the toe

@@ -134,13 +134,14 @@ def test_stiff_series_spring_approaches_the_rigid_ankle():
     """K_p -> 1e5: the elastic run converges to the rigid one.
 
     What is left is the difference of torque lags (the stiff loop's (D_p + kd)/K_p = 0.1 ms)
-    times max|qdot|; tolerance twice that first-order estimate.
+    times max|qdot|; tolerance twice that first-order estimate. The 1e5 spring against the
+    light foot rings at ~1e4 rad/s: it needs a 0.1 ms step (sim.check_elastic_timestep).
     """
     devs = {}
-    for K_p in (400.0, 1e5):
-        spec = SPEC.with_(K_p=K_p)
-        el = sim.validate("lqr", impulse=SMALL, elastic=True, spec=spec, duration=3.0)
-        ri = sim.validate("lqr", impulse=SMALL, elastic=False, spec=spec, duration=3.0)
+    for K_p, step in ((400.0, SPEC.timestep), (1e5, 1e-4)):
+        spec = SPEC.with_(K_p=K_p, timestep=step)
+        el = sim.validate("lqr", impulse=SMALL, elastic=True, spec=spec, duration=1.5)
+        ri = sim.validate("lqr", impulse=SMALL, elastic=False, spec=spec, duration=1.5)
         peak = np.abs(ri.series["q"]).max()
         devs[K_p] = np.abs(el.series["q"] - ri.series["q"]).max() / peak
         extra_lag = sim.torque_loop_gains(spec).lag - 0.5 * spec.control_dt
