@@ -112,8 +112,9 @@ class ValidationResult:
     fall_time : float
         When a fall criterion was met [s] (NaN if it survived).
     diverged : bool
-        The physics became non-finite or MuJoCo reported an instability (then ``survived`` is
-        False and the numbers are not to be trusted).
+        The physics became non-finite, MuJoCo reported an instability, or the controller
+        returned a non-finite torque (then ``survived`` is False and the numbers are not to be
+        trusted).
     series : Series or None
         The recorded signals (``record=True``), up to the end or the fall.
     """
@@ -355,6 +356,7 @@ def validate(
     link_id = comp.link_id
     qpos, qvel, ctrl_arr, xfrc = d.qpos, d.qvel, d.ctrl, d.xfrc_applied
     step, forward, rk4 = mujoco.mj_step, mujoco.mj_forward, mujoco.mj_RungeKutta
+    check_acc = mujoco.mj_checkAcc
     qfrc_c = d.qfrc_constraint
     h0 = spec.ankle_height  # the foot body's height at foot_z = 0
 
@@ -408,6 +410,11 @@ def validate(
             qm, qdm = q, qd
         qdm = qdm + noise_seq[k]
         u = ctrl.torque(t, qm, qdm)
+        if not math.isfinite(u):  # MuJoCo would silently apply 0 instead
+            diverged = True
+            fell_reason = f"the controller returned a non-finite torque {u!r} at t = {t:.4g} s"
+            k_end = k
+            break
         if saturate:
             u = lo if u < lo else (hi if u > hi else u)
         if elastic:
@@ -423,6 +430,7 @@ def validate(
         # mj_step of the RK4 integrator, split: the contact forces at t with this torque (for
         # the CoP), then the four-stage step
         forward(mm, d)
+        check_acc(mm, d)  # as mj_step does: on a huge acceleration, reset and warn
         # CoP: the contacts' wrench on the foot, read as the constraint forces on its planar
         # joints (foot_x: sum f_x, foot_z: sum f_z, foot_pitch: moment about the ankle); the
         # contact points are on the floor, h_a below the ankle. Equal to summing
@@ -444,9 +452,13 @@ def validate(
         rk4(mm, d, 4)
         if nsub > 1:
             step(mm, d, nsub - 1)
+    if not fell_reason and not np.all(np.isfinite(qpos)):
+        diverged = True  # in the last period
+        fell_reason = f"simulation diverged (non-finite state) at t = {duration:.4g} s"
     if not diverged and d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
+        # MuJoCo reset the state on a bad acceleration: the rest of the run is void
         diverged = True
-        fell_reason = "simulation diverged (MuJoCo reported a bad acceleration)"
+        fell_reason = "simulation diverged (MuJoCo reported a bad acceleration and reset)"
     S = {k: v[:k_end] for k, v in cols.items()}
     fell = bool(fell_reason)
     survived = not fell

@@ -353,3 +353,24 @@ def test_validate_rejects_bad_controllers():
         sim.validate(object(), impulse=1.0)
     with pytest.raises(ValueError, match="only when the controller is given by name"):
         sim.validate(sim.LQRController(), impulse=1.0, gamma=100.0)
+
+
+class _Broken:
+    """A controller that fails after 50 ms: its torque becomes NaN."""
+
+    name, phase, switches = "broken", 1, 0
+
+    def reset(self, direction):
+        pass
+
+    def torque(self, t, q, qdot):
+        return math.nan if t > 0.05 else 0.0
+
+
+@pytest.mark.parametrize("elastic", [False, True], ids=["rigid", "elastic"])
+def test_a_non_finite_torque_is_reported_not_survived(elastic):
+    """MuJoCo replaces a NaN control by 0 with a warning: the run must not look like a result."""
+    res = sim.validate(_Broken(), impulse=1.0, elastic=elastic, duration=0.5)
+    assert res.diverged and not res.survived
+    assert "non-finite torque" in res.reason
+    assert res.series["t"][-1] == pytest.approx(0.05)
