@@ -356,7 +356,7 @@ def validate(
     link_id = comp.link_id
     qpos, qvel, ctrl_arr, xfrc = d.qpos, d.qvel, d.ctrl, d.xfrc_applied
     step, forward, rk4 = mujoco.mj_step, mujoco.mj_forward, mujoco.mj_RungeKutta
-    check_acc = mujoco.mj_checkAcc
+    check_pos, check_vel, check_acc = mujoco.mj_checkPos, mujoco.mj_checkVel, mujoco.mj_checkAcc
     qfrc_c = d.qfrc_constraint
     h0 = spec.ankle_height  # the foot body's height at foot_z = 0
 
@@ -429,8 +429,12 @@ def validate(
             pm = u * qd
         # mj_step of the RK4 integrator, split: the contact forces at t with this torque (for
         # the CoP), then the four-stage step
+        # the checks of mj_step: on a NaN or huge position, velocity or acceleration MuJoCo
+        # resets the state and warns (the warning voids the run below)
+        check_pos(mm, d)
+        check_vel(mm, d)
         forward(mm, d)
-        check_acc(mm, d)  # as mj_step does: on a huge acceleration, reset and warn
+        check_acc(mm, d)
         # CoP: the contacts' wrench on the foot, read as the constraint forces on its planar
         # joints (foot_x: sum f_x, foot_z: sum f_z, foot_pitch: moment about the ankle); the
         # contact points are on the floor, h_a below the ankle. Equal to summing
@@ -455,10 +459,14 @@ def validate(
     if not fell_reason and not np.all(np.isfinite(qpos)):
         diverged = True  # in the last period
         fell_reason = f"simulation diverged (non-finite state) at t = {duration:.4g} s"
-    if not diverged and d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
-        # MuJoCo reset the state on a bad acceleration: the rest of the run is void
+    W = mujoco.mjtWarning
+    bad = [w for w in ("BADQPOS", "BADQVEL", "BADQACC")
+           if d.warning[getattr(W, f"mjWARN_{w}")].number > 0]
+    if not diverged and bad:
+        # MuJoCo reset the state: the rest of the run is void
         diverged = True
-        fell_reason = "simulation diverged (MuJoCo reported a bad acceleration and reset)"
+        fell_reason = (f"simulation diverged (MuJoCo found a NaN or huge value, "
+                       f"{', '.join(bad)}, and reset the state)")
     S = {k: v[:k_end] for k, v in cols.items()}
     fell = bool(fell_reason)
     survived = not fell

@@ -374,3 +374,24 @@ def test_a_non_finite_torque_is_reported_not_survived(elastic):
     assert res.diverged and not res.survived
     assert "non-finite torque" in res.reason
     assert res.series["t"][-1] == pytest.approx(0.05)
+
+
+class _Huge(_Broken):
+    """A controller whose torque jumps to 1e9 N·m after 50 ms (below MuJoCo's 1e10 guard on
+    controls, so it is applied: the light foot's velocity then passes the 1e10 guard)."""
+
+    def torque(self, t, q, qdot):
+        return 1e9 if t > 0.05 else 0.0
+
+
+def test_a_diverged_simulation_is_reported_not_survived(tmp_path, monkeypatch):
+    """MuJoCo resets the state on a NaN or huge (> 1e10) value and warns: the run is reported
+    void. Two steps per period, so that the second sees the first's blow-up; with one, the next
+    period's fall check sees the foot spun off first (not survived either)."""
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT in the cwd
+    res = sim.validate(_Huge(), impulse=1.0, elastic=False, duration=0.5,
+                       spec=SPEC.with_(timestep=SPEC.timestep / 2))
+    assert res.diverged and not res.survived
+    assert "diverged" in res.reason and "reset the state" in res.reason
+    one = sim.validate(_Huge(), impulse=1.0, elastic=False, duration=0.5)
+    assert not one.survived and one.fall_time < 0.06
