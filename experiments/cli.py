@@ -1,52 +1,189 @@
 """The ``ankle`` command line.
 
-Each sub-command lives in ``experiments/commands/<name>.py`` with ``register(subparsers)``; bad
-arguments and invalid values print one line ``ankle <cmd>: error: ...`` and exit with code 2.
+Each sub-command lives in ``experiments/commands/<name>.py`` with ``register(subparsers)`` and
+``run(args) -> int``. Only the module of the command being run is imported (``ankle --help``
+lists the commands from :data:`experiments.commands.SUMMARIES`), so that help and argument errors
+do not wait for CasADi, SciPy and cvxpy.
+
+Errors and exit codes are the same for every command (see :data:`EPILOG`): a bad argument or an
+invalid value prints one line ``ankle <cmd>: error: ...`` and exits with code 2; a ``ValueError``
+raised by a command is reported the same way. Ctrl-C prints one line and exits with code 130: a
+command that has something to say (what was saved, how to resume) either prints it and returns
+:data:`EXIT_INTERRUPTED`, or raises ``KeyboardInterrupt(message)``, which is printed as
+``ankle <cmd>: interrupted: message``. A closed pipe (``ankle ... | head``) ends quietly.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import re
+import subprocess
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
-from experiments.commands import COMMANDS
+from experiments.commands import COMMANDS, SUMMARIES
 
+EXIT_OK = 0
+#: an answer that is not an optimum (unrecoverable impact, solver failure, failed expectation)
+EXIT_NOT_OPTIMAL = 1
 EXIT_BAD_INPUT = 2
+#: 128 + SIGINT, what a shell reports for a process ended by Ctrl-C
+EXIT_INTERRUPTED = 130
+#: 128 + SIGPIPE, what a shell reports for a process ended by a closed pipe
+EXIT_BROKEN_PIPE = 141
+
+EPILOG = """\
+exit codes (every command):
+  0    done: every solve optimal, every expectation held (simulate: the run finished,
+       whether or not the robot tipped; certify: "not certified" is an answer too)
+  1    an answer that is not an optimum: an impact beyond the capture bound of the torque
+       limits ("unrecoverable", the same in 'solve' and 'run'), a solver failure, a failed
+       expectation
+  2    bad input: one line on stderr naming the argument, the value and what is allowed
+  130  interrupted (Ctrl-C)
+
+'ankle COMMAND --help' describes a command."""
+
+# argparse takes "-inf", "-1e-3" or "-nan" for option names (its own pattern knows only "-1"
+# and "-.5"); every option value may be a negative number, so accept them all as values and let
+# the commands reject them with the argument's name.
+_NEGATIVE_NUMBER = re.compile(
+    r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
 
 
 class _Parser(argparse.ArgumentParser):
     """An ArgumentParser whose errors are a single line (no usage dump) and exit code 2."""
 
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER
+
     def error(self, message: str):  # type: ignore[override]
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {' '.join(message.split())}\n")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="ankle", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+def project_version() -> str:
+    """``ankle-compliance X.Y.Z``, plus the git commit when the package runs from a git checkout.
+
+    The checkout is the directory that holds the ``experiments`` package being run (not the
+    working directory), and only if it is the top of its own git work tree, so that an installed
+    copy inside somebody else's repository does not report that repository's commit.
+    """
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        text = f"ankle-compliance {version('ankle-compliance')}"
+    except PackageNotFoundError:
+        text = "ankle-compliance (version unknown: not installed)"
+    root = Path(__file__).resolve().parent.parent
+    commit = _git_commit(root)
+    return f"{text} (git {commit}, {root})" if commit else text
+
+
+def _git_commit(root: Path) -> str | None:
+    if not (root / ".git").exists():
+        return None
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GIT_")}
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True,
+                              check=True, timeout=5, env=env).stdout.strip()
+
+    try:
+        if Path(git("rev-parse", "--show-toplevel")).resolve() != root:
+            return None
+        commit = git("rev-parse", "--short=12", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + (" with uncommitted changes" if dirty else "")
+
+
+class _Version(argparse.Action):
+    """``--version``, computed only when asked for (it may run git)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+                 help="print the version (and git commit) and exit"):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(project_version())
+        parser.exit()
+
+
+def build_parser(command: str | None = "*") -> argparse.ArgumentParser:
+    """The ``ankle`` parser.
+
+    Parameters
+    ----------
+    command : str or None
+        The sub-command whose full parser is built (its module is imported); the others are
+        listed by their one-line summary only. ``"*"`` (default) builds every sub-command,
+        ``None`` none.
+    """
+    parser = _Parser(prog="ankle", description=__doc__.splitlines()[0].rstrip("."),
+                     epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action=_Version)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
-        try:
-            module = importlib.import_module(f"experiments.commands.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name != f"experiments.commands.{name}":
-                raise
-            continue  # a command not written yet
-        module.register(sub)
+        if command in ("*", name) or name not in SUMMARIES:
+            importlib.import_module(f"experiments.commands.{name}").register(sub)
+        else:
+            sub.add_parser(name, help=SUMMARIES[name], add_help=False)
     return parser
+
+
+def _command_of(argv: Sequence[str]) -> str | None:
+    """The sub-command named in ``argv``: the first word that is not an option (``ankle`` itself
+    has no option that takes a value)."""
+    for word in argv:
+        if word == "--":
+            continue
+        if not word.startswith("-"):
+            return word if word in COMMANDS else None
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``ankle`` console script; returns the exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    command = _command_of(argv)
     try:
-        return int(args.func(args) or 0)
-    except ValueError as exc:
-        # Invalid values that argparse cannot see (gamma < 0, delta <= -1, ...).
-        print(f"ankle {args.command}: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        try:
+            parser = build_parser(command)
+            if not argv:
+                parser.print_usage(sys.stderr)
+                print("ankle: error: give a COMMAND ('ankle --help' lists them)",
+                      file=sys.stderr)
+                return EXIT_BAD_INPUT
+            args = parser.parse_args(argv)
+            code = int(args.func(args) or 0)
+            sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
+            return code
+        except ValueError as exc:
+            # Invalid values that argparse cannot see (gamma < 0, delta <= -1, ...).
+            print(f"ankle {command}: error: {' '.join(str(exc).split())}", file=sys.stderr)
+            return EXIT_BAD_INPUT
+        except KeyboardInterrupt as exc:
+            detail = " ".join(" ".join(map(str, exc.args)).split())
+            print(f"ankle{' ' + command if command else ''}: interrupted"
+                  + (f": {detail}" if detail else ""), file=sys.stderr)
+            return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        _silence_stdout()
+        return EXIT_BROKEN_PIPE
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so that the interpreter's final flush does not fail again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):  # stdout without a file descriptor (captured)
+        pass
 
 
 if __name__ == "__main__":  # pragma: no cover

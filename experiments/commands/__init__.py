@@ -1,3 +1,17 @@
-"""Sub-commands of ``ankle``: each module has ``register(subparsers)`` and ``run(args) -> int``."""
+"""Sub-commands of ``ankle``: each module has ``register(subparsers)`` and ``run(args) -> int``.
+
+``SUMMARIES`` holds the one-line help of each command, so that ``ankle --help`` can list them
+without importing the command modules (which pull in CasADi, SciPy and cvxpy). A command without
+an entry here is still listed, at the price of importing its module.
+"""
 
 COMMANDS = ("solve", "fit", "simulate", "certify", "run", "report")
+
+SUMMARIES = {
+    "solve": "solve J2 (eq. 8) for one impact",
+    "fit": "fit K1, D1, K2, D2 of (14) to the optimal control of J2",
+    "simulate": "simulate the closed loop of (14) and report torque, power, settling, tipping",
+    "certify": "stability certificates of the switched regulator (eq. 15)",
+    "run": "run an experiment config (sweep, fits, certificates, figures, report)",
+    "report": "rebuild the figures and report of a stored run",
+}
