@@ -35,13 +35,15 @@ EXIT_INTERRUPTED = 130
 #: 128 + SIGPIPE, what a shell reports for a process ended by a closed pipe
 EXIT_BROKEN_PIPE = 141
 
+DESCRIPTION = ("ankle-compliance: power-efficient ankle balance controllers (J2 solves, regulator "
+               "fits, closed-loop simulations, stability certificates)")
 EPILOG = """\
 exit codes (every command):
-  0    done: every solve optimal, every expectation held (simulate: the run finished,
-       whether or not the robot tipped; certify: "not certified" is an answer too)
+  0    done: every solve optimal, every expectation held (simulate: the run reached its
+       end, whether or not the robot tipped; certify: "not certified" is an answer too)
   1    an answer that is not an optimum: an impact beyond the capture bound of the torque
-       limits ("unrecoverable", the same in 'solve' and 'run'), a solver failure, a failed
-       expectation
+       limits ("unrecoverable" in 'solve' and 'run', "not capturable" in 'simulate'), a
+       solver or integrator failure, a failed expectation
   2    bad input: one line on stderr naming the argument, the value and what is allowed
   130  interrupted (Ctrl-C)
 
@@ -124,8 +126,8 @@ def build_parser(command: str | None = "*") -> argparse.ArgumentParser:
         listed by their one-line summary only. ``"*"`` (default) builds every sub-command,
         ``None`` none.
     """
-    parser = _Parser(prog="ankle", description=__doc__.splitlines()[0].rstrip("."),
-                     epilog=EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = _Parser(prog="ankle", description=DESCRIPTION, epilog=EPILOG,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action=_Version)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
