@@ -7,8 +7,9 @@ import json
 import math
 import sys
 
+from experiments.commands._args import check_delta, check_gamma, check_qdot0, real
 from fitting import fit_regulator, fit_trajectory
-from ocp.model import PendulumModel, check_delta, check_finite
+from ocp.model import PendulumModel
 
 EXIT_SOLVER = 1
 
@@ -21,10 +22,10 @@ def register(subparsers) -> None:
         "collocation solver and fit the switched compliance law (14) to the optimal torque by "
         "least squares in time (Table II fits --qdot0 0.9 --qdot0 -0.9).",
     )
-    p.add_argument("--gamma", type=float, required=True, help="power weight gamma >= 0")
-    p.add_argument("--qdot0", type=float, action="append", required=True,
+    p.add_argument("--gamma", type=real, required=True, help="power weight gamma >= 0")
+    p.add_argument("--qdot0", type=real, action="append", required=True,
                    help="initial velocity [rad/s], nonzero; repeat to fit several together")
-    p.add_argument("--delta", type=float, default=0.0, help="x_com weight delta > -1 (default 0)")
+    p.add_argument("--delta", type=real, default=0.0, help="x_com weight delta > -1 (default 0)")
     p.add_argument("--method", choices=("torque", "trajectory"), default="torque",
                    help="least squares on the torque (default) or closed-loop trajectory matching")
     p.add_argument("--quadrature", choices=("collocation", "dense"), default="collocation",
@@ -43,14 +44,10 @@ def make_solver(model: PendulumModel):
 
 
 def _validate(args: argparse.Namespace) -> None:
-    gamma = check_finite("gamma", args.gamma)
-    if gamma < 0:
-        raise ValueError(f"--gamma must be >= 0, got {gamma:g}")
+    check_gamma(args.gamma)
     check_delta(args.delta)
     for v in args.qdot0:
-        v = check_finite("qdot0", v)
-        if v == 0.0:
-            raise ValueError("--qdot0 must be nonzero: its sign defines the phases of (14)")
+        check_qdot0(v)
 
 
 def run(args: argparse.Namespace) -> int:
