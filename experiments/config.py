@@ -252,25 +252,30 @@ class ExperimentConfig(_Strict):
     @model_validator(mode="after")
     def _references(self) -> ExperimentConfig:
         names = [f.name for f in self.fits]
-        if len(set(names)) != len(names):
-            raise ValueError(f"fit group names must be unique, got {names}")
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                raise _Located(f"fit group names must be unique, {name!r} is given twice",
+                               ("fits", i, "name"))
         swept = set(self.sweep.qdot0)
-        for f in self.fits:
+        for i, f in enumerate(self.fits):
             missing = sorted(set(f.qdot0) - swept)
             if missing:
-                raise ValueError(f"fit group {f.name!r} uses qdot0 {missing} that the sweep "
-                                 f"does not contain ({sorted(swept)})")
-        for part in (self.certificates, self.closed_loop):
+                raise _Located(f"fit group {f.name!r} uses qdot0 {missing} that the sweep "
+                               f"does not contain ({sorted(swept)})", ("fits", i, "qdot0"))
+        for key in ("certificates", "closed_loop"):
+            part = getattr(self, key)
             if part is not None and part.fit not in names:
-                raise ValueError(f"unknown fit group {part.fit!r}; defined: {names}")
+                raise _Located(f"unknown fit group {part.fit!r}; defined: {names}",
+                               (key, "fit"))
         if self.ocp.box:
             lo, hi = self.base_model().capture_bounds()
-            for f in self.fits:
+            for i, f in enumerate(self.fits):
                 out = [q for q in f.qdot0 if not lo < q < hi]
                 if out:
-                    raise ValueError(
+                    raise _Located(
                         f"fit group {f.name!r}: qdot0 {out} is beyond the capture bound "
-                        f"({lo:.4f}, {hi:.4f}) of the box constraints: no optimum to fit")
+                        f"({lo:.4f}, {hi:.4f}) of the box constraints: no optimum to fit",
+                        ("fits", i, "qdot0"))
         return self
 
     # -- helpers -------------------------------------------------------------------------
@@ -287,16 +292,42 @@ class ExperimentConfig(_Strict):
 # YAML with line numbers
 # ---------------------------------------------------------------------------------------------
 class _LineLoader(yaml.SafeLoader):
-    """A SafeLoader that records the line of every mapping key and sequence item."""
+    """A SafeLoader that records the line of every mapping key and sequence item, and refuses
+    what would make a config ambiguous or expensive to read: a key given twice (YAML would
+    keep the last one silently), anchors and aliases (``&a``/``*a``, a few hundred bytes of them
+    expand to gigabytes), and keys that are not plain values."""
+
+    def __init__(self, stream: str, source: str) -> None:
+        super().__init__(stream)
+        self.source = source
+        self.lines: dict[int, tuple[int, dict]] = {}
+
+    def compose_node(self, parent, index):  # type: ignore[override]
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+            mark = event.start_mark
+            kind = "alias" if isinstance(event, yaml.AliasEvent) else "anchor"
+            raise ConfigError(f"{self.source}:{mark.line + 1}:{mark.column + 1}: YAML {kind} "
+                              f"{'*' if kind == 'alias' else '&'}{event.anchor} is not allowed "
+                              "in a config: write the value out (or use 'extends')")
+        return super().compose_node(parent, index)
 
 
 def _construct_mapping(loader: _LineLoader, node: yaml.MappingNode, deep: bool = False):
     mapping = {}
     lines = {}
     for key_node, value_node in node.value:
+        line = key_node.start_mark.line + 1
+        if not isinstance(key_node, yaml.ScalarNode):
+            kind = "list" if isinstance(key_node, yaml.SequenceNode) else "mapping"
+            raise ConfigError(f"{loader.source}: line {line}: a key must be a plain value "
+                              f"(a name or a number), got a {kind}")
         key = loader.construct_object(key_node, deep=True)
+        if key in mapping:
+            raise ConfigError(f"{loader.source}: line {line}: duplicate key {key!r} (first at "
+                              f"line {lines[key]}); give each key once")
         mapping[key] = loader.construct_object(value_node, deep=True)
-        lines[key] = key_node.start_mark.line + 1
+        lines[key] = line
     loader.lines[id(mapping)] = (node.start_mark.line + 1, lines)
     return mapping
 
@@ -312,15 +343,32 @@ _LineLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _con
 _LineLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_SEQUENCE_TAG, _construct_sequence)
 
 
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
 def _load_yaml(text: str, source: str) -> tuple[Any, dict]:
-    loader = _LineLoader(text)
-    loader.lines = {}
+    """Parse ``text``; a syntax error is one line ``source:line:column: message``."""
+    try:
+        loader = _LineLoader(text, source)  # the reader checks the characters here
+    except yaml.reader.ReaderError as exc:
+        line = text.count("\n", 0, exc.position) + 1
+        column = exc.position - (text.rfind("\n", 0, exc.position) + 1) + 1
+        char = exc.character if isinstance(exc.character, int) else ord(exc.character)
+        raise ConfigError(f"{source}:{line}:{column}: not valid YAML: character U+{char:04X} "
+                          f"is not allowed ({_one_line(exc.reason)})") from None
     try:
         data = loader.get_single_data()
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" line {mark.line + 1}:" if mark is not None else ""
-        raise ConfigError(f"{source}:{where} not valid YAML: {exc}") from None
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        where = f"{source}:{mark.line + 1}:{mark.column + 1}" if mark is not None else source
+        problem = _one_line(exc.problem or exc.context or "not valid YAML")
+        context = ""
+        if exc.context and exc.problem and exc.context_mark is not None:
+            context = f" ({_one_line(exc.context)} at line {exc.context_mark.line + 1})"
+        raise ConfigError(f"{where}: not valid YAML: {problem}{context}") from None
+    except yaml.YAMLError as exc:  # anything else of PyYAML's, still one line
+        raise ConfigError(f"{source}: not valid YAML: {_one_line(exc)}") from None
     finally:
         loader.dispose()
     return data, loader.lines
@@ -356,16 +404,28 @@ def _merge(base: Any, child: Any) -> Any:
     return child
 
 
+def _decode(raw: bytes, path: Path) -> str:
+    """UTF-8 text of a config (a BOM is allowed); otherwise name the file, byte and line."""
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise ConfigError(f"{path}: line {line}: not UTF-8 text: byte 0x{raw[exc.start]:02x} "
+                          f"at byte offset {exc.start} ({exc.reason})") from None
+
+
 def _read(path: Path, seen: tuple[Path, ...]) -> tuple[dict, list[tuple[Any, dict, str]]]:
     """Raw mapping of ``path`` with its ``extends`` chain resolved."""
     if path in seen:
         chain = " -> ".join(str(p) for p in (*seen, path))
         raise ConfigError(f"{path}: circular 'extends': {chain}")
     try:
-        text = path.read_text()
+        if path.is_dir():
+            raise ConfigError(f"cannot read config {path}: it is a directory")
+        raw = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f"cannot read config {path}: {exc.strerror}") from None
-    data, lines = _load_yaml(text, str(path))
+    data, lines = _load_yaml(_decode(raw, path), str(path))
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -375,18 +435,63 @@ def _read(path: Path, seen: tuple[Path, ...]) -> tuple[dict, list[tuple[Any, dic
     parent = data.get("extends")
     if parent is None:
         return data, sources
-    if not isinstance(parent, str):
-        line = lines[id(data)][1].get("extends")
+    line = lines[id(data)][1].get("extends")
+    if not isinstance(parent, str) or not parent.strip():
         raise ConfigError(f"{path}: line {line}: extends must be a file name, got {parent!r}")
-    base, base_sources = _read((path.parent / parent).resolve(), (*seen, path))
+    try:
+        base, base_sources = _read((path.parent / parent).resolve(), (*seen, path))
+    except ConfigError as exc:
+        if "cannot read config" not in str(exc):
+            raise
+        raise ConfigError(f"{path}: line {line}: extends {parent!r}: {exc}") from None
     child = {k: v for k, v in data.items() if k != "extends"}
     return _merge(base, child), [*sources, *base_sources]
 
 
+class _Located(ValueError):
+    """A ``ValueError`` of a whole-config check that knows which key it is about (``loc``), so
+    that the message gives that key's line instead of the whole config."""
+
+    def __init__(self, message: str, loc: tuple) -> None:
+        super().__init__(message)
+        self.loc = loc
+
+
+def _fields_at(loc: tuple) -> list[str]:
+    """Keys allowed in the mapping at ``loc`` of an :class:`ExperimentConfig` (``[]`` if the
+    place is not a schema model)."""
+    import typing
+
+    model: Any = ExperimentConfig
+    for part in loc:
+        if isinstance(part, int):
+            continue  # an item of a list: the item's type was taken with the list
+        field = model.model_fields.get(part) if isinstance(model, type) and \
+            issubclass(model, BaseModel) else None
+        if field is None:
+            return []
+        ann = field.annotation
+        while typing.get_origin(ann) is not None:
+            args = [a for a in typing.get_args(ann) if a is not type(None)]
+            if not args:
+                break
+            ann = args[-1] if typing.get_origin(ann) is dict else args[0]
+        model = ann
+    if isinstance(model, type) and issubclass(model, BaseModel):
+        return list(model.model_fields)
+    return []
+
+
 def _format_errors(exc: ValidationError, sources: list[tuple[Any, dict, str]]) -> str:
+    import difflib
+
     msgs = []
     for err in exc.errors():
         loc = tuple(p for p in err["loc"] if not (isinstance(p, str) and "[" in p))
+        cause = (err.get("ctx") or {}).get("error")
+        whole = not loc  # a check of the whole config: its input is the whole config
+        if isinstance(cause, _Located):
+            loc = cause.loc
         key = ".".join(str(p) for p in loc) or "(top level)"
         where = ""
         for data, lines, src in sources:  # the file that sets the key (child first)
@@ -396,11 +501,22 @@ def _format_errors(exc: ValidationError, sources: list[tuple[Any, dict, str]]) -
                 break
         value = err.get("input")
         text = err["msg"].removeprefix("Value error, ")
-        shown = "" if err["type"] == "missing" or repr(value) in text else f" (got {value!r})"
+        shown = "" if whole or err["type"] == "missing" or repr(value) in text \
+            else f" (got {_short(value)})"
         if err["type"] == "extra_forbidden":
-            text = "unknown key"
+            allowed = _fields_at(loc[:-1])
+            close = difflib.get_close_matches(str(loc[-1]), allowed, n=1, cutoff=0.6)
+            text = "unknown key" + (f"; did you mean {close[0]!r}?" if close else "") + \
+                (f" (allowed: {', '.join(allowed)})" if allowed else "")
+            shown = ""
         msgs.append(f"{where}{key}: {text}{shown}")
     return "; ".join(msgs)
+
+
+def _short(value: Any, limit: int = 80) -> str:
+    """``repr`` of a value, cut to ``limit`` characters (a message is one readable line)."""
+    text = _one_line(repr(value))
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def parse_config(data: dict, *, source: str = "<config>",
