@@ -19,6 +19,7 @@ import argparse
 import importlib
 import os
 import re
+import signal
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -151,8 +152,19 @@ def _command_of(argv: Sequence[str]) -> str | None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``ankle`` console script; returns the exit code."""
+    script = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     command = _command_of(argv)
+    try:
+        return _main(argv, command)
+    finally:
+        if script:
+            # The answer is out: a Ctrl-C during interpreter shutdown (worker pools, atexit)
+            # must not turn a finished command into a killed one.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _main(argv: list[str], command: str | None) -> int:
     try:
         try:
             parser = build_parser(command)
