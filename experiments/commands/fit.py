@@ -71,10 +71,10 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"fit of (14) to u* of J2: gamma = {fit.gamma:g}, delta = {fit.delta:g}, "
           f"qdot0 = {', '.join(f'{v:g}' for v in fit.qdot0)} ({fit.method}, {fit.quadrature})")
-    print(f"{'phase':<6} {'K [Nm/rad]':>11} {'D [Nms/rad]':>12} {'rms [Nm]':>9} {'R2':>8} "
+    print(f"{'phase':<6} {'K [N·m/rad]':>12} {'D [N·m·s/rad]':>14} {'rms [N·m]':>10} {'R2':>8} "
           f"{'span [s]':>16}")
     for p in (fit.phase1, fit.phase2):
-        print(f"{p.phase:<6} {p.K:11.4f} {p.D:12.4f} {p.rms_residual:9.4f} {p.r_squared:8.5f} "
+        print(f"{p.phase:<6} {p.K:12.4f} {p.D:14.4f} {p.rms_residual:10.4f} {p.r_squared:8.5f} "
               f"{p.t_span[0]:7.3f}..{p.t_span[1]:<7.3f}")
     print(f"torque rms residual {fit.rms_residual:.4g} N·m; closed-loop state mismatch "
           f"{fit.trajectory_rms:.3g} (relative)")
