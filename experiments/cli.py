@@ -150,6 +150,16 @@ def _command_of(argv: Sequence[str]) -> str | None:
     return None
 
 
+def _stray_option(argv: Sequence[str]) -> str | None:
+    """An option given before any command (``ankle --gamma 1``), else ``None``."""
+    for word in argv:
+        if not word.startswith("-"):
+            return None
+        if word.split("=", 1)[0] not in ("-h", "--help", "--version"):
+            return word
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``ankle`` console script; returns the exit code."""
     script = argv is None
@@ -173,6 +183,10 @@ def _main(argv: list[str], command: str | None) -> int:
                 print("ankle: error: give a COMMAND ('ankle --help' lists them)",
                       file=sys.stderr)
                 return EXIT_BAD_INPUT
+            stray = _stray_option(argv)
+            if stray:
+                parser.error(f"unknown option {stray}: options of a command go after it, "
+                             "e.g. 'ankle solve --gamma 300 --qdot0 0.9'")
             args = parser.parse_args(argv)
             code = int(args.func(args) or 0)
             sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit

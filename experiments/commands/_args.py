@@ -130,20 +130,22 @@ def output_path(option: str, text: str | None, suffixes: tuple[str, ...]) -> Pat
     allowed = ", ".join(suffixes)
     if not text.strip():
         raise ValueError(f"{option} must name a file ending in {allowed}, got {text!r}")
+    if text.endswith(("/", os.sep)):  # Path() would drop the slash and take it for a file
+        raise ValueError(f"{option} {text!r} names a directory, not a file")
     path = Path(text)
-    if path.suffix.lower() not in suffixes:
-        raise ValueError(f"{option} must end in {allowed}, got {text!r}")
     parent = path.parent
     try:
         if path.exists() and not path.is_file():
             raise ValueError(f"{option} {text!r} exists and is not a regular file")
+        if path.suffix.lower() not in suffixes:
+            raise ValueError(f"{option} must end in {allowed}, got {text!r}")
         if not parent.is_dir():
             raise ValueError(f"{option} {text!r}: directory {str(parent)!r} does not exist")
         name_max = os.pathconf(parent, "PC_NAME_MAX")
     except OSError as exc:  # a component too long, a loop of links, ...
         raise ValueError(f"{option} {text!r}: {exc.strerror}") from None
     if len(os.fsencode(path.name)) > name_max:
-        raise ValueError(f"{option} {text!r}: the file name is longer than {name_max} bytes")
+        raise ValueError(f"{option} {text!r}: file name too long (more than {name_max} bytes)")
     if not os.access(parent, os.W_OK | os.X_OK) or (path.exists()
                                                      and not os.access(path, os.W_OK)):
         raise ValueError(f"{option} {text!r}: not writable")

@@ -118,9 +118,6 @@ def _validate(args: argparse.Namespace) -> None:
         raise ValueError("--series adds the time series to the JSON output: give --json too")
     args.out = output_path("--out", args.out, SERIES_SUFFIXES)
     args.plot = output_path("--plot", args.plot, PLOT_SUFFIXES)
-    if args.out is not None and args.plot is not None and args.out.resolve() == \
-            args.plot.resolve():
-        raise ValueError(f"--out and --plot name the same file {str(args.out)!r}")
 
 
 def _gains(args: argparse.Namespace, model):
