@@ -22,6 +22,7 @@ import re
 import signal
 import subprocess
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -188,7 +189,8 @@ def _main(argv: list[str], command: str | None) -> int:
                 parser.error(f"unknown option {stray}: options of a command go after it, "
                              "e.g. 'ankle solve --gamma 300 --qdot0 0.9'")
             args = parser.parse_args(argv)
-            code = int(args.func(args) or 0)
+            with _Interrupts():
+                code = int(args.func(args) or 0)
             sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
             return code
         except ValueError as exc:
@@ -203,6 +205,63 @@ def _main(argv: list[str], command: str | None) -> int:
     except BrokenPipeError:
         _silence_stdout()
         return EXIT_BROKEN_PIPE
+
+
+class _Interrupts:
+    """Ctrl-C raises ``KeyboardInterrupt`` in Python code only, never inside a CasADi call.
+
+    IPOPT, run by CasADi, checks for signals between iterations, turns a ``KeyboardInterrupt``
+    into a warning on stderr and returns "NonIpopt_Exception_Thrown": a solve that looks failed
+    and a command that goes on. So a Ctrl-C that arrives while CasADi is running is held back,
+    and raised by a short timer as soon as Python code runs again (the current NLP finishes
+    first; its iterations are bounded by ``max_iter``).
+    """
+
+    PERIOD_S = 0.05
+
+    def __init__(self) -> None:
+        self.pending = False
+        self.active = False
+
+    def __enter__(self) -> _Interrupts:
+        self.active = threading.current_thread() is threading.main_thread() and \
+            hasattr(signal, "setitimer")
+        if self.active:
+            self._old_int = signal.signal(signal.SIGINT, self._on_sigint)
+            self._old_alarm = signal.signal(signal.SIGALRM, self._on_alarm)
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if self.active:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            signal.signal(signal.SIGALRM, self._old_alarm)
+            signal.signal(signal.SIGINT, self._old_int)
+        if self.pending and exc_type is None:
+            self.pending = False
+            raise KeyboardInterrupt
+        return False
+
+    @staticmethod
+    def _in_casadi(frame) -> bool:
+        """Whether the innermost Python frame is CasADi's wrapper calling into its C++ code."""
+        mod = sys.modules.get("casadi")
+        if frame is None or mod is None or not getattr(mod, "__file__", None):
+            return False
+        return frame.f_code.co_filename.startswith(os.path.dirname(mod.__file__))
+
+    def _on_sigint(self, signum, frame) -> None:
+        if self._in_casadi(frame):
+            self.pending = True
+            signal.setitimer(signal.ITIMER_REAL, self.PERIOD_S, self.PERIOD_S)
+            return
+        raise KeyboardInterrupt
+
+    def _on_alarm(self, signum, frame) -> None:
+        if not self.pending or self._in_casadi(frame):
+            return
+        self.pending = False
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        raise KeyboardInterrupt
 
 
 def _silence_stdout() -> None:

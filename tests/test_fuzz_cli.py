@@ -471,3 +471,32 @@ def test_json_output_is_strict(capsys):
     assert code == 1  # unrecoverable: an answer, not an optimum
     data = json.loads(out, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
     assert data["status"] == "unrecoverable" and data["cost"] is None
+
+
+def _frame_in(filename: str):
+    """A Python frame whose code claims to live in ``filename``."""
+    return eval(compile("sys._getframe()", filename, "eval"), {"sys": sys})
+
+
+def test_ctrl_c_inside_casadi_is_held_back():
+    """IPOPT would swallow a KeyboardInterrupt raised inside CasADi (a warning and a 'failed'
+    solve): it is raised when Python code runs again instead."""
+    import casadi
+
+    from experiments.cli import _Interrupts
+
+    inside = _frame_in(os.path.join(os.path.dirname(casadi.__file__), "casadi.py"))
+    outside = sys._getframe()
+    guard = _Interrupts()
+    with pytest.raises(KeyboardInterrupt), guard:
+        guard._on_sigint(signal.SIGINT, inside)  # held back
+        assert guard.pending
+        guard._on_alarm(signal.SIGALRM, inside)  # still inside: still held back
+        assert guard.pending
+        guard._on_alarm(signal.SIGALRM, outside)  # back in Python: raised here
+    assert not guard.pending
+    with pytest.raises(KeyboardInterrupt), guard:
+        guard._on_sigint(signal.SIGINT, outside)  # outside CasADi: at once
+    with pytest.raises(KeyboardInterrupt), guard:
+        guard._on_sigint(signal.SIGINT, inside)  # the command ends before the timer fires
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
