@@ -115,3 +115,59 @@ def test_fit_with_the_direct_solver(capsys):
     assert data["D1"] == pytest.approx(9.94, rel=0.02)
     assert data["K2"] == pytest.approx(61.25, rel=0.03)
     assert data["D2"] == pytest.approx(9.222, rel=0.10)
+
+
+# -- simulate: capture bound and time series ---------------------------------------------------
+@pytest.mark.parametrize("side", [0, 1])
+@pytest.mark.parametrize("factor", [0.99, 1.01])
+def test_simulate_capture_bound(capsys, side, factor):
+    """With the torque clipped to the foot (11), an impact inside the capture bound
+    (-omega d2/l, omega d1/l) is simulated; one just outside it is not capturable at t = 0:
+    exit 1 and a sentence, not a table of zeros."""
+    qdot0 = factor * MODEL.capture_bounds()[side]
+    code, out, _ = run_cli(capsys, "simulate", "--paper-gains", "700", "--qdot0", repr(qdot0),
+                           "--saturate", "--horizon", "3")
+    if factor < 1:
+        assert code == 0 and "peak torque" in out and "not capturable" not in out
+    else:
+        assert code == 1 and "initial state not capturable" in out
+        assert "peak torque" not in out and len(out.splitlines()) == 1
+    code, out, _ = run_cli(capsys, "simulate", "--paper-gains", "700", "--qdot0", repr(qdot0),
+                           "--saturate", "--horizon", "3", "--json")
+    data = json.loads(out)
+    assert data["capturable"] is (factor < 1)
+    if factor > 1:
+        assert data["peak_torque"] is None and data["status"] == "fell"
+
+
+def test_simulate_series_out(capsys, tmp_path):
+    """The written LQR run obeys its own law u = K q + D qdot (eq. 6; no noise, no delay, so
+    the measured velocity is the true one) and x_cop = u / mg (eq. 2)."""
+    import numpy as np
+
+    npz, csv_path = tmp_path / "s.npz", tmp_path / "s.csv"
+    code, out, err = run_cli(capsys, "simulate", "--lqr", "--qdot0", "0.5", "--horizon", "3",
+                             "--out", str(npz), "--json", "--series")
+    assert code == 0, err
+    s = np.load(npz)
+    np.testing.assert_array_equal(s["qdot_measured"], s["qdot"])
+    u = LQR.K * s["q"] + LQR.D * s["qdot"]
+    np.testing.assert_allclose(s["u"], u, rtol=1e-12, atol=1e-12)  # the same formula, rounding
+    np.testing.assert_array_equal(s["x_cop"], s["u"] / MODEL.mg)
+    series = json.loads(out)["series"]
+    assert len(series["t"]) == s["t"].size and series["units"]["power"] == "W"
+    code, _, _ = run_cli(capsys, "simulate", "--lqr", "--qdot0", "0.5", "--horizon", "3",
+                         "--out", str(csv_path), "--plot", str(tmp_path / "s.svg"))
+    assert code == 0
+    lines = csv_path.read_text(encoding="utf-8").splitlines()
+    header = next(i for i, line in enumerate(lines) if not line.startswith("#"))
+    assert lines[header].startswith("t [s],q [rad],qdot [rad/s],u [N·m]")
+    table = np.loadtxt(csv_path, delimiter=",", comments="#", skiprows=header + 1)
+    np.testing.assert_array_equal(table[:, 0], s["t"])
+    assert (tmp_path / "s.svg").read_text().lstrip().startswith("<?xml")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.csv", "s.npz", "s.svg"]
+
+
+def test_simulate_text_units(capsys):
+    code, out, _ = run_cli(capsys, "simulate", "--paper-gains", "700", "--qdot0", "0.9")
+    assert code == 0 and "N·m" in out and "Nm" not in out.replace("N·m", "")
