@@ -16,6 +16,8 @@ import sys
 from experiments.commands._args import (
     FORCE_MAX,
     GAIN_MAX,
+    QDOT0_MAX,
+    QDOT0_MIN,
     SEGMENTS_MAX,
     SIM_HORIZON_MAX,
     bounded,
@@ -58,7 +60,8 @@ def register(subparsers) -> None:
     src.add_argument("--paper-gains", type=integer, metavar="GAMMA",
                      help=f"a row of Table II: one of {list(PAPER_GAMMAS)}")
     p.add_argument("--qdot0", type=real, default=0.0,
-                   help="initial velocity [rad/s], 0 (with --pulse) or 1e-6 <= |qdot0| <= 10")
+                   help=f"initial velocity [rad/s], 0 (with --pulse) or {QDOT0_MIN:g} <= |qdot0| "
+                        f"<= {QDOT0_MAX:g}")
     p.add_argument("--pulse", type=real, nargs=2, metavar=("FORCE", "DURATION"),
                    help="rectangular force pulse at t = 0 [N] [s]")
     p.add_argument("--saturate", action="store_true", help="clip the torque to the foot (11)")

@@ -14,7 +14,10 @@ import sys
 from typing import Any
 
 from experiments.commands._args import (
+    GAMMA_MAX,
     INTERVALS_MAX,
+    QDOT0_MAX,
+    QDOT0_MIN,
     SOLVE_HORIZON,
     bounded,
     check_delta,
@@ -46,9 +49,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                     "failed quality gate); 2: bad input.",
     )
     lo_T, hi_T = SOLVE_HORIZON
-    p.add_argument("--gamma", type=real, required=True, help="power weight, 0 <= gamma <= 1e6")
+    p.add_argument("--gamma", type=real, required=True,
+                   help=f"power weight, 0 <= gamma <= {GAMMA_MAX:g}")
     p.add_argument("--qdot0", type=real, required=True,
-                   help="initial velocity [rad/s], 1e-6 <= |qdot0| <= 10")
+                   help=f"initial velocity [rad/s], {QDOT0_MIN:g} <= |qdot0| <= {QDOT0_MAX:g}")
     p.add_argument("--delta", type=real, default=0.0, help="x_com weight, > -1 (default 0)")
     p.add_argument("--box", action="store_true", help="torque limits -mg*d2 <= u <= mg*d1 (11)")
     p.add_argument("--nonlinear", action="store_true", help="sin(q) dynamics (1)")
@@ -63,7 +67,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also solve the indirect (Pontryagin) BVP and report the distance")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--series", action="store_true",
-                   help="with --json: include the time series t, q, qdot, u, x_cop, power")
+                   help="with --json: include the time series t, q, qdot, u, x_cop, power and "
+                        "the costates lambda_q, lambda_qdot")
     p.add_argument("--out", metavar="FILE",
                    help="write the trajectory to FILE (.npz or .csv, by its suffix)")
     p.add_argument("--plot", metavar="FILE", help="plot the trajectory to FILE (.png, .pdf, .svg)")
