@@ -369,6 +369,9 @@ def _load_yaml(text: str, source: str) -> tuple[Any, dict]:
         raise ConfigError(f"{where}: not valid YAML: {problem}{context}") from None
     except yaml.YAMLError as exc:  # anything else of PyYAML's, still one line
         raise ConfigError(f"{source}: not valid YAML: {_one_line(exc)}") from None
+    except RecursionError:  # PyYAML composes nested collections recursively
+        raise ConfigError(f"{source}: lists or mappings nested too deeply (a config needs a "
+                          "few levels)") from None
     finally:
         loader.dispose()
     return data, loader.lines

@@ -205,6 +205,7 @@ YAML_CASES = [
      ["line 9", "fits.1.name", "'f' is given twice"]),
     (GOOD + "extends: nothere.yaml\n", ["line 7", "extends 'nothere.yaml'", "No such file"]),
     ("[1, 2]\n", ["a config must be a mapping"]),
+    (GOOD + "x: " + "[" * 5000 + "]" * 5000 + "\n", ["nested too deeply"]),
 ]
 
 
