@@ -47,7 +47,8 @@ exit codes (every command):
        limits ("unrecoverable" in 'solve' and 'run', "not capturable" in 'simulate'), a
        solver or integrator failure, a failed expectation
   2    bad input: one line on stderr naming the argument, the value and what is allowed
-  130  interrupted (Ctrl-C)
+  130  interrupted (Ctrl-C; a solve in progress finishes first, a second Ctrl-C ends
+       at once)
 
 'ankle COMMAND --help' describes a command."""
 
@@ -214,7 +215,8 @@ class _Interrupts:
     into a warning on stderr and returns "NonIpopt_Exception_Thrown": a solve that looks failed
     and a command that goes on. So a Ctrl-C that arrives while CasADi is running is held back,
     and raised by a short timer as soon as Python code runs again (the current NLP finishes
-    first; its iterations are bounded by ``max_iter``).
+    first; its iterations are bounded by ``max_iter``). A second Ctrl-C in the meantime ends
+    the process at once (killed by SIGINT, which a shell reports as 130).
     """
 
     PERIOD_S = 0.05
@@ -252,6 +254,10 @@ class _Interrupts:
     def _on_sigint(self, signum, frame) -> None:
         if self._in_casadi(frame):
             self.pending = True
+            # A second Ctrl-C must work even where CasADi holds the interpreter without
+            # checking for signals (building an NLP can take minutes): the operating system's
+            # default action ends the process then (a shell reports 130).
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
             signal.setitimer(signal.ITIMER_REAL, self.PERIOD_S, self.PERIOD_S)
             return
         raise KeyboardInterrupt
@@ -261,6 +267,7 @@ class _Interrupts:
             return
         self.pending = False
         signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGINT, self._on_sigint)
         raise KeyboardInterrupt
 
 

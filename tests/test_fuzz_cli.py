@@ -363,14 +363,20 @@ def test_python_dash_m(tmp_path):
     assert p.returncode == EXIT_BAD_INPUT and p.stderr.startswith("usage: ankle"), p
 
 
-def _interrupt(argv: list[str], cwd: Path, after: float) -> subprocess.CompletedProcess:
+def _interrupt(argv: list[str], cwd: Path, after: float,
+               again: float | None = None) -> subprocess.CompletedProcess:
+    """Run ``argv``, send SIGINT after ``after`` s (and a second one ``again`` s later)."""
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=_env(), cwd=cwd)
     try:
         time.sleep(after)
         assert proc.poll() is None, "finished before it could be interrupted"
         proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=120)
+        if again is not None:
+            time.sleep(again)
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -380,11 +386,23 @@ def _interrupt(argv: list[str], cwd: Path, after: float) -> subprocess.Completed
 
 @pytest.mark.slow
 def test_ctrl_c_during_a_solve(tmp_path):
-    # a fine mesh keeps IPOPT and the quality gates busy for well over the few seconds waited
-    p = _interrupt(_ankle("solve", "--gamma", "300", "--qdot0", "0.9", "--intervals", "1500",
-                          "--out", "traj.npz"), tmp_path, after=4.0)
+    # the quality gates re-solve on a doubled mesh: several CasADi calls of a second or so each,
+    # well over the few seconds waited, and each ends soon enough for the interrupt to be raised
+    p = _interrupt(_ankle("solve", "--gamma", "300", "--qdot0", "0.9", "--intervals", "300",
+                          "--cross-check", "--out", "traj.npz"), tmp_path, after=3.0)
     assert p.returncode == EXIT_INTERRUPTED, p
     assert p.stderr == "ankle solve: interrupted\n", p.stderr
+    assert p.stdout == "" and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_second_ctrl_c_ends_a_long_solve_at_once(tmp_path):
+    p = _interrupt(_ankle("solve", "--gamma", "300", "--qdot0", "0.9", "--intervals", "2000",
+                          "--out", "traj.npz"), tmp_path, after=4.0, again=1.0)
+    # the first Ctrl-C, held back inside CasADi, gives the second the system's default action
+    # (a shell reports 130); if the first was raised at once, the usual line and 130
+    assert p.returncode in (-signal.SIGINT, EXIT_INTERRUPTED), p
+    assert p.stderr in ("", "ankle solve: interrupted\n"), p.stderr
     assert p.stdout == "" and list(tmp_path.iterdir()) == []
 
 
@@ -492,6 +510,8 @@ def test_ctrl_c_inside_casadi_is_held_back():
     with pytest.raises(KeyboardInterrupt), guard:
         guard._on_sigint(signal.SIGINT, inside)  # held back
         assert guard.pending
+        # a second Ctrl-C meanwhile takes the default action: the process ends
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_DFL
         guard._on_alarm(signal.SIGALRM, inside)  # still inside: still held back
         assert guard.pending
         guard._on_alarm(signal.SIGALRM, outside)  # back in Python: raised here
