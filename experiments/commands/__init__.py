@@ -14,5 +14,5 @@ SUMMARIES = {
     "certify": "stability certificates of the switched regulator (eq. 15)",
     "run": "run an experiment config (sweep, fits, certificates, figures, report)",
     "report": "rebuild the figures and report of a stored run",
-    "validate": "push the MuJoCo robot (real foot contact, rigid or elastic ankle) under a controller",
+    "validate": "push the MuJoCo robot (foot contact, rigid or elastic ankle) under a controller",
 }

@@ -14,8 +14,7 @@ EXIT_BAD_INPUT = 2
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "validate",
-        help="push the MuJoCo robot (foot contact, rigid or series elastic ankle) and report "
-        "whether the controller keeps it up",
+        help="push the MuJoCo robot (foot contact, rigid or elastic ankle) under a controller",
         description="Simulate one impact (a 10 ms horizontal pulse at the CoM height) on the "
         "MuJoCo model of the COMAN lower body standing on a foot with real contact, under the "
         "LQR, the switched regulator (14) or the optimal torque u*(t) replayed open loop, with "
