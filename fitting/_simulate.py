@@ -251,10 +251,11 @@ class ClosedLoopResult:
         return self._history.many(np.atleast_1d(np.asarray(t, dtype=float)))
 
     def summary(self) -> dict:
-        """JSON-friendly scalars; non-finite numbers become ``None``."""
+        """Plain scalars (a missing number is NaN, never settled is inf); for strict JSON pass
+        it through :func:`ocp.to_jsonable`."""
 
-        def num(v: float) -> float | None:
-            return float(v) if math.isfinite(v) else None
+        def num(v: float) -> float:
+            return float(v)
 
         m = self.metrics
         return {

@@ -137,7 +137,7 @@ def test_simulate_capture_bound(capsys, side, factor):
     data = json.loads(out)
     assert data["capturable"] is (factor < 1)
     if factor > 1:
-        assert data["peak_torque"] is None and data["status"] == "fell"
+        assert data["peak_torque"] == "nan" and data["status"] == "fell"
 
 
 def test_simulate_series_out(capsys, tmp_path):

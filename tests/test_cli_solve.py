@@ -37,7 +37,7 @@ def test_unrecoverable_is_an_answer(capsys):
     (where such a case counts as not optimal), not an error."""
     code, out, _ = _run(capsys, "solve", "--gamma", "0", "--qdot0", "-0.9", "--box", "--json")
     data = json.loads(out)
-    assert code == 1 and data["status"] == "unrecoverable" and data["cost"] is None
+    assert code == 1 and data["status"] == "unrecoverable" and data["cost"] == "nan"
     assert "capture bound" in data["message"]
 
 

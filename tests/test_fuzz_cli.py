@@ -484,12 +484,12 @@ def test_a_command_that_reports_its_own_interrupt(capsys, monkeypatch):
 
 
 def test_json_output_is_strict(capsys):
-    """No NaN or Infinity tokens: a failed solve's numbers are null."""
+    """No NaN or Infinity tokens: a failed solve's numbers are "nan" (ocp.to_jsonable)."""
     code, out, _ = _call(capsys, ["solve", "--gamma", "0", "--qdot0", "-0.9", "--box",
                                   "--json"])
     assert code == 1  # unrecoverable: an answer, not an optimum
     data = json.loads(out, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
-    assert data["status"] == "unrecoverable" and data["cost"] is None
+    assert data["status"] == "unrecoverable" and data["cost"] == "nan"
 
 
 def _frame_in(filename: str):

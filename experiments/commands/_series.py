@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -25,16 +24,11 @@ UNITS = {
 
 
 def jsonable(obj: Any) -> Any:
-    """``obj`` with non-finite floats replaced by ``None`` and arrays by lists (strict JSON)."""
-    if hasattr(obj, "tolist") and not isinstance(obj, float | int):
-        obj = obj.tolist()
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, Mapping):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [jsonable(v) for v in obj]
-    return obj
+    """``obj`` as strict JSON data in the project's one encoding (:func:`ocp.to_jsonable`):
+    arrays as lists, NaN and ±inf as the strings ``"nan"``, ``"inf"``, ``"-inf"``."""
+    from ocp._json import to_jsonable  # imported late: the parser path stays import-light
+
+    return to_jsonable(obj)
 
 
 def series_json(series: Mapping[str, Any]) -> dict[str, Any]:

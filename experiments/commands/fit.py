@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 
 from experiments.commands._args import check_delta, check_gamma, check_qdot0, real
+from experiments.commands._series import jsonable
 from fitting import fit_regulator, fit_trajectory
 from ocp.model import PendulumModel
 
@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
     fitter = fit_regulator if args.method == "torque" else fit_trajectory
     fit = fitter(results, quadrature=args.quadrature)
     if args.json:
-        print(json.dumps(_finite(fit.summary())))
+        print(json.dumps(jsonable(fit.summary()), allow_nan=False))
         return _check_fit(fit)
     print(f"fit of (14) to u* of J2: gamma = {fit.gamma:g}, delta = {fit.delta:g}, "
           f"qdot0 = {', '.join(f'{v:g}' for v in fit.qdot0)} ({fit.method}, {fit.quadrature})")
@@ -88,14 +88,3 @@ def _check_fit(fit) -> int:
     print(f"ankle fit: warning: the fitted law is {fit.status.value}: {fit.reason}",
           file=sys.stderr)
     return EXIT_SOLVER
-
-
-def _finite(obj):
-    """Replace non-finite floats by None so that the output is strict JSON."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    return obj

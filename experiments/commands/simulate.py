@@ -167,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
                           f"divergent component q + qdot/omega must stay in [-d2/l, d1/l])")
         for key in ("peak_torque", "peak_power", "settling_time", "max_x_com", "max_x_cop",
                     "min_x_cop", "cost", "cost_tail", "gap"):
-            out[key] = None
+            out[key] = "nan"  # no measurement, in the JSON spelling of NaN (ocp.to_jsonable)
     series = None if not_capturable else _series(res, model)
     meta = {k: out[k] for k in ("status", "message", "gains", "qdot0", "pulse", "seed",
                                 "peak_torque", "peak_power", "tipped")}

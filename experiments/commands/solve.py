@@ -109,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
                          horizon=args.horizon)
     solver = DirectSolver(model, method, box=args.box, nonlinear=args.nonlinear)
     res = solver.solve(args.gamma, args.qdot0, args.delta)
-    out = jsonable(res.summary())  # strict JSON: non-finite numbers (no answer) are null
+    out = jsonable(res.summary())  # strict JSON: no answer is "nan" (ocp.to_jsonable)
     if args.cross_check and res.ok:
         from ocp.indirect import cross_check
 

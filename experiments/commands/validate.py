@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from experiments.commands.fit import _finite
+from experiments.commands._series import jsonable
 
 EXIT_BAD_INPUT = 2
 
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     out = res.to_dict()
     if args.json:
-        print(json.dumps(_finite(out)))
+        print(json.dumps(jsonable(out), allow_nan=False))
         return 0
     ankle = "elastic" if res.elastic else "rigid"
     print(f"{res.controller} on the {ankle} ankle, impulse {res.impulse:g} N·s "
