@@ -14,6 +14,9 @@ ClosedLoop, simulate, Pulse, ClosedLoopResult, SimulationMetrics, SimStatus
     Event-based closed-loop simulation with saturation, noise, delay and force pulses.
 largest_recoverable_impact, recoverable_impact_table, RecoveryTable, RecoveryRow
     Bisection on the impact.
+Regulator, SwitchingRule, GainSchedule
+    The law (14) as a controller with its switching state (hysteresis, dwell, saturation, gain
+    schedule), loadable from ``ankle export``; the simulation switches by the same rule.
 switched_linear_response
     Exact (closed-form) response of the linear switched loop (15).
 PAPER_TABLE_II, TABLE_II_TOLERANCE
@@ -29,6 +32,8 @@ from fitting._recovery import (
     largest_recoverable_impact,
     recoverable_impact_table,
 )
+from fitting._regulator import CertificateVerdict, DesignPoint, Regulator, SwitchingRule
+from fitting._schedule import GainSchedule, MonotoneRun
 from fitting._simulate import (
     ClosedLoop,
     ClosedLoopResult,
@@ -41,18 +46,24 @@ from fitting._simulate import (
 __all__ = [
     "PAPER_TABLE_II",
     "TABLE_II_TOLERANCE",
+    "CertificateVerdict",
     "ClosedLoop",
     "ClosedLoopResult",
+    "DesignPoint",
     "FitStatus",
+    "GainSchedule",
     "LinearResponse",
+    "MonotoneRun",
     "PhaseFit",
     "Pulse",
     "RecoveryRow",
     "RecoveryTable",
+    "Regulator",
     "RegulatorFit",
     "SimStatus",
     "SimulationMetrics",
     "SwitchedGains",
+    "SwitchingRule",
     "fit_regulator",
     "fit_trajectory",
     "largest_recoverable_impact",

@@ -19,6 +19,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from fitting._gains import SwitchedGains
+from fitting._regulator import SwitchingRule
 from ocp.model import PendulumModel, check_delta, check_finite
 from ocp.result import OCPResult
 
@@ -228,6 +229,8 @@ class ClosedLoopResult:
     pulse : Pulse or None
     seed : int or None
         Seed of the velocity noise (None without noise).
+    rule : SwitchingRule
+        Hysteresis and dwell of the switching.
     """
 
     t: np.ndarray
@@ -245,6 +248,7 @@ class ClosedLoopResult:
     pulse: Pulse | None
     seed: int | None
     _history: _History = field(repr=False)
+    rule: SwitchingRule = field(default_factory=SwitchingRule)
 
     def state_at(self, t: np.ndarray | float) -> np.ndarray:
         """State ``(q, qdot)`` at any times within the run (dense output), shape ``(n, 2)``."""
@@ -271,6 +275,7 @@ class ClosedLoopResult:
             "cost": num(m.cost), "cost_tail": num(m.cost_tail), "gap": num(m.gap),
             "cop_left_support": m.cop_left_support, "fell": m.fell, "settled": m.settled,
             "tipped": m.tipped, "recovered": m.recovered, "n_switches": m.n_switches,
+            "hysteresis": self.rule.hysteresis, "dwell": self.rule.dwell,
             "t_switch": [float(v) for v in self.t_switch[:100]],
         }
 
@@ -319,6 +324,8 @@ class _Segment:
     quiet: bool
     #: the capture interval decides falling (linear plant, saturated torque, no force)
     capture: bool
+    #: within the dwell of the last switch: no switch on this segment
+    dwelling: bool = False
 
 
 @dataclass
@@ -344,6 +351,11 @@ class _Run:
 
     def stop(self, status: SimStatus, message: str) -> None:
         self.status, self.message, self.done = status, message, True
+
+    @property
+    def t_last(self) -> float:
+        """The last switch [s], ``-inf`` before the first."""
+        return self.t_sw[-1] if self.t_sw else -math.inf
 
     def count_switch(self, t: float, max_switches: int) -> None:
         self.t_sw.append(t)
@@ -394,6 +406,12 @@ class ClosedLoop:
         For the linear plant with saturation, stop as ``FELL`` as soon as ``q + qdot/omega``
         leaves the capture interval (from there no admissible torque brings it back). With
         False the run goes on until ``|q| >= q_fall``, which checks that shortcut.
+    hysteresis : float
+        Switch from phase 1 only when ``s y`` falls to ``-hysteresis`` and from phase 2 only
+        when it rises above ``+hysteresis`` [rad/s] (see :class:`SwitchingRule`).
+    dwell : float
+        No switch within ``dwell`` of the previous one [s]; a switch due during the dwell
+        happens when it ends, if the measurement still calls for it.
 
     Raises
     ------
@@ -427,8 +445,15 @@ class ClosedLoop:
     max_switches: int = 10_000
     check_stability: bool = True
     capture_exit: bool = True
+    hysteresis: float = 0.0
+    dwell: float = 0.0
+    #: the switching rule, shared with :class:`fitting.Regulator`
+    rule: SwitchingRule = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "rule", SwitchingRule(self.hysteresis, self.dwell))
+        object.__setattr__(self, "hysteresis", self.rule.hysteresis)
+        object.__setattr__(self, "dwell", self.rule.dwell)
         if not isinstance(self.model, PendulumModel):
             raise ValueError(f"model must be a PendulumModel, got {type(self.model).__name__}")
         if not isinstance(self.gains, SwitchedGains):
@@ -488,8 +513,10 @@ class ClosedLoop:
         -----
         The phase of (14) is decided on the *measured* velocity ``y = qdot(t - delay) + n(t)``:
         phase 1 while ``s y > 0``, phase 2 while ``s y <= 0``, with ``s`` the sign of ``qdot0``
-        (of the pulse force if ``qdot0 = 0``). With noise, the switching surface moves at every
-        noise sample, which is how the fast switching near ``qdot = 0`` shows up.
+        (of the pulse force if ``qdot0 = 0``); with a hysteresis or a dwell, by the rule of
+        :class:`SwitchingRule` (the one :class:`fitting.Regulator` runs). With noise, the
+        switching surface moves at every noise sample, which is how the fast switching near
+        ``qdot = 0`` shows up.
 
         Without noise and once no force is to come, the run ends as *settled* when
         ``|q| + |qdot|/omega`` falls below ``max(1e-12 * impact, 100 * atol)``: below a small
@@ -543,12 +570,16 @@ class ClosedLoop:
             t_end = min(t_end, (k + 1) / self.noise_rate)
         if self.delay > 0:
             t_end = min(t_end, t + self.delay)  # method of steps: x(t - delay) is known
+        dwelling = self.rule.dwelling(t, run.t_last)
+        if dwelling:
+            t_end = min(t_end, run.t_last + self.dwell)
         return _Segment(
             t0=t, t_end=t_end, force=force, n_val=n_val,
             pre_impact=self.delay > 0 and t_end - self.delay <= eps,
             meas=self._measurement(run.hist, n_val),
             quiet=run.noise_seq is None and (pulse is None or t >= pulse.end - eps),
             capture=self.capture_exit and not self.nonlinear and self.saturate and force == 0.0,
+            dwelling=dwelling,
         )
 
     def _step(self, run: _Run) -> None:
@@ -563,6 +594,8 @@ class ClosedLoop:
         mode = self._choose_mode(run, seg)
         if run.done:
             return
+        if not seg.dwelling and self.rule.dwelling(seg.t0, run.t_last):
+            seg = self._plan(run)  # the switch at the start of the segment begins a dwell
         events = self._events(run, seg, mode)
         sol = solve_ivp(self._rhs(mode, seg.meas, seg.force), (seg.t0, seg.t_end), run.z,
                         method="DOP853", rtol=self.rtol, atol=self.atol, dense_output=True,
@@ -583,18 +616,21 @@ class ClosedLoop:
         """Phase in force on the segment; a change at a segment boundary is a switch."""
         if run.toggled is not None:
             mode, run.toggled = run.toggled, None
-        else:
+        elif run.mode is None:
             mode = self._mode_at(seg.t0, run.z, seg.meas, run.sgn, seg.force)
-            if run.mode is not None and mode != run.mode:
-                # a new noise sample (or the delayed measurement) flipped the sign of the
-                # measured velocity
+        else:
+            # a new noise sample, the delayed measurement or the end of a dwell may call for
+            # a switch
+            y = run.sgn * seg.meas(seg.t0, run.z)[1]
+            mode = self.rule.decide(run.mode, y, seg.t0, run.t_last)
+            if mode != run.mode:
                 run.count_switch(seg.t0, self.max_switches)
         run.mode = mode
         return mode
 
     def _events(self, run: _Run, seg: _Segment, mode: int) -> list:
         events = [self._fall_event()]
-        if not seg.pre_impact:
+        if not (seg.pre_impact or seg.dwelling):
             events.append(self._switch_event(mode, seg.meas, run.sgn))
         if seg.capture:
             events.extend(self._capture_events())
@@ -628,7 +664,9 @@ class ClosedLoop:
             self._settle(run, mode)
         else:
             new = 3 - mode
-            if self.delay == 0 and not self._enters(new, run, seg):
+            # with a hysteresis band or a dwell the next switch cannot follow at once: no
+            # sliding mode to refuse
+            if self.delay == 0 and self.rule.is_sign and not self._enters(new, run, seg):
                 self._refuse_switch(run, seg, mode, f"phase {new} pushes it back")
                 return
             run.toggled = new
@@ -678,7 +716,7 @@ class ClosedLoop:
             metrics=metrics, status=run.status, message=run.message, gains=self.gains,
             qdot0=qdot0, q0=q0, pulse=pulse,
             seed=(seed if isinstance(seed, int) else None) if self.noise > 0 else None,
-            _history=run.hist,
+            _history=run.hist, rule=self.rule,
         )
 
     # -- pieces ------------------------------------------------------------------------------
@@ -767,11 +805,13 @@ class ClosedLoop:
         return 1 if sgn * self._accel(z[0], u1, force) > 0 else 2
 
     def _switch_event(self, mode, meas, sgn):
+        level = self.rule.level(mode)
+
         def switch(t, z):
-            return sgn * meas(t, z)[1]
+            return sgn * meas(t, z)[1] - level
 
         switch.terminal = True
-        # leave phase 1 when s*y falls through 0, leave phase 2 when it rises through 0
+        # leave phase 1 when s*y falls through -H, leave phase 2 when it rises through +H
         switch.direction = -1.0 if mode == 1 else 1.0
         switch.kind = "switch"
         return switch
