@@ -160,8 +160,9 @@ class CertificateVerdict:
     """The outcome of one stability certificate of the exported gains.
 
     ``certified`` is ``True``/``False`` for a decided certificate and ``None`` if it could not
-    be decided; ``status`` is the certificate's own word, ``margin`` its verified margin and
-    ``detail`` one line (e.g. the certified dwell time).
+    be decided; ``status`` is the certificate's own word, ``margin`` its verified margin,
+    ``value`` the number it certifies where it has one (the dwell time [s] of ``dwell_time``)
+    and ``detail`` one line.
     """
 
     name: str
@@ -169,16 +170,18 @@ class CertificateVerdict:
     status: str
     margin: float = math.nan
     detail: str = ""
+    value: float = math.nan
 
     def to_json(self) -> dict[str, Any]:
         return {"certified": self.certified, "status": self.status,
-                "margin": _num(self.margin), "detail": self.detail}
+                "margin": _num(self.margin), "value": _num(self.value), "detail": self.detail}
 
     @classmethod
     def from_json(cls, name: str, d: Mapping[str, Any]) -> CertificateVerdict:
         c = d.get("certified")
         return cls(name=name, certified=None if c is None else bool(c), status=str(d["status"]),
-                   margin=_unnum(d.get("margin")), detail=str(d.get("detail") or ""))
+                   margin=_unnum(d.get("margin")), detail=str(d.get("detail") or ""),
+                   value=_unnum(d.get("value")))
 
 
 def _num(v: float) -> float | str:

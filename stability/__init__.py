@@ -9,7 +9,9 @@ Certificates:
 3. :class:`ParameterDependentLMI` -- ``xᵀ(P0 + p P1)x`` with ``|dp/dt| <= nu`` (pdlstab semantics);
    for finite ``nu`` it does **not** cover switching.
 4. :class:`PiecewiseQuadraticLMI` -- piecewise-quadratic function for the state-dependent law (14).
-5. :func:`state_dependent_exact` (return map of the law 14) and :func:`arbitrary_switching_exact`
+5. :class:`DwellTimeLMI` -- multiple Lyapunov functions (Geromel–Colaneri): the smallest
+   certified dwell time between switches.
+6. :func:`state_dependent_exact` (return map of the law 14) and :func:`arbitrary_switching_exact`
    (worst-case switching of planar systems).
 
 :func:`certify` runs all of them on one gain set, :func:`certify_gain_sets` on a sweep, checking
@@ -38,6 +40,9 @@ _SUBMODULE = {
          "simulate_worst_case", "state_dependent_exact"),
         "_planar"),
     **dict.fromkeys(
+        ("DwellTimeCertificate", "DwellTimeLMI", "dwell_time_certificate", "verify_dwell"),
+        "_dwell"),
+    **dict.fromkeys(
         ("CERTIFICATE_NAMES", "CertificationReport", "Certifier", "Expectation",
          "ExpectationOutcome", "SweepReport", "certify", "certify_gain_sets", "gamma_of_label"),
         "certificate"),
@@ -65,6 +70,12 @@ if TYPE_CHECKING:  # the eager imports, for type checkers and IDEs
         SwitchedLoop,
         Verdict,
         software_versions,
+    )
+    from stability._dwell import (
+        DwellTimeCertificate,
+        DwellTimeLMI,
+        dwell_time_certificate,
+        verify_dwell,
     )
     from stability._lmi import (
         ParameterDependentCertificate,
@@ -107,6 +118,8 @@ __all__ = [
     "Certificate",
     "CertificationReport",
     "Certifier",
+    "DwellTimeCertificate",
+    "DwellTimeLMI",
     "Expectation",
     "ExpectationOutcome",
     "GainsLike",
@@ -124,12 +137,14 @@ __all__ = [
     "arbitrary_switching_exact",
     "certify",
     "certify_gain_sets",
+    "dwell_time_certificate",
     "gamma_of_label",
     "shorten_narendra",
     "simulate_state_dependent",
     "simulate_worst_case",
     "software_versions",
     "state_dependent_exact",
+    "verify_dwell",
     "verify_parameter_dependent",
     "verify_piecewise",
     "verify_quadratic",

@@ -37,6 +37,10 @@ def register(subparsers) -> None:
     p.add_argument("--horizon", type=float, default=20.0, help="length of the run [s]")
     p.add_argument("--gamma", type=float, default=0.0, help="gamma of the J2 cost reported")
     p.add_argument("--delta", type=float, default=0.0, help="delta of the J2 cost reported")
+    p.add_argument("--hysteresis", type=float, default=0.0, metavar="H",
+                   help="switch only when qdot crosses -H / +H [rad/s] (default 0: sign of qdot)")
+    p.add_argument("--dwell", type=float, default=0.0, metavar="T",
+                   help="minimum time between two switches [s] (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -60,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
         model, gains, qdot0=args.qdot0, pulse=pulse, seed=args.seed,
         saturate=args.saturate, nonlinear=args.nonlinear, noise=args.noise,
         noise_rate=args.noise_rate, delay=args.delay, horizon=args.horizon,
-        gamma=args.gamma, delta=args.delta,
+        gamma=args.gamma, delta=args.delta, hysteresis=args.hysteresis, dwell=args.dwell,
     )
     out = res.summary()
     if args.json:
@@ -75,6 +79,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"  settling time  {m.settling_time:10.4f} s    (2 % band of the peaks)")
     print(f"  max x_com      {m.max_x_com:10.4f} m")
     print(f"  J2 cost        {m.cost:10.6g}       (gamma = {args.gamma:g}, delta = {args.delta:g})")
-    print(f"  switches       {m.n_switches:10d}")
+    print(f"  switches       {m.n_switches:10d}       ({res.rule.describe()})")
     print(f"  tipped         {'yes' if m.tipped else 'no':>10}")
     return 0
