@@ -1,0 +1,213 @@
+"""The Regulator of (14), its switching rule, and the closed loop switching by the same rule."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fitting import (
+    PAPER_TABLE_II,
+    ClosedLoop,
+    GainSchedule,
+    Regulator,
+    SwitchedGains,
+    SwitchingRule,
+    simulate,
+    switched_linear_response,
+)
+from ocp.model import PendulumModel
+
+MODEL = PendulumModel()
+G700 = PAPER_TABLE_II[700]
+G100 = PAPER_TABLE_II[100]
+
+
+# -- the rule ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("y", [-1.0, -1e-12, 0.0, 1e-12, 1.0])
+@pytest.mark.parametrize("mode", [1, 2])
+def test_sign_rule_is_eq_14(mode, y):
+    # phase 1 while qdot0*qdot > 0, phase 2 while qdot0*qdot <= 0, whatever the phase before
+    assert SwitchingRule().decide(mode, y) == (1 if y > 0 else 2)
+
+
+@pytest.mark.parametrize(("mode", "y", "expected"), [
+    (1, 0.0, 1), (1, -0.049, 1), (1, -0.05, 2), (1, -0.2, 2),
+    (2, 0.0, 2), (2, 0.05, 2), (2, 0.051, 1), (2, -0.2, 2),
+])
+def test_hysteresis_band_keeps_the_phase(mode, y, expected):
+    assert SwitchingRule(hysteresis=0.05).decide(mode, y) == expected
+
+
+def test_dwell_bars_a_switch_until_it_has_elapsed():
+    rule = SwitchingRule(dwell=0.1)
+    assert rule.decide(1, -1.0, t=1.05, t_switch=1.0) == 1
+    assert rule.decide(1, -1.0, t=1.1, t_switch=1.0) == 2
+    assert rule.decide(1, -1.0, t=0.0) == 2  # no switch yet: t_switch = -inf
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"hysteresis": -0.1}, "hysteresis must be >= 0"), ({"dwell": -1.0}, "dwell must be >= 0"),
+    ({"hysteresis": math.nan}, "hysteresis must be finite"), ({"dwell": math.inf}, "dwell"),
+])
+def test_rule_bad_input(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SwitchingRule(**kwargs)
+
+
+# -- the regulator --------------------------------------------------------------------------------
+def test_regulator_torque_is_the_law_in_each_phase():
+    reg = Regulator(G700)
+    reg.reset(qdot0=-0.9)  # s = -1: phase 1 while qdot < 0
+    assert reg.mode == 1 and reg.impact_sign == -1.0
+    assert reg.torque(-0.02, -0.4) == pytest.approx(G700.K1 * -0.02 + G700.D1 * -0.4, rel=1e-15)
+    assert reg.torque(-0.05, 0.1) == pytest.approx(G700.K2 * -0.05 + G700.D2 * 0.1, rel=1e-15)
+    assert reg.mode == 2 and reg.n_switches == 1
+    reg.reset()
+    assert reg.n_switches == 0 and reg.mode == 2 and reg.impact_sign == 0.0
+
+
+def test_regulator_detects_the_impact_beyond_the_hysteresis():
+    reg = Regulator(G700, rule=SwitchingRule(hysteresis=0.05))
+    assert reg.step(0.0, 0.0, 0.04) == pytest.approx(G700.D2 * 0.04)  # at rest: phase 2
+    assert reg.impact_sign == 0.0
+    reg.step(0.001, 0.0, -0.06)
+    assert (reg.impact_sign, reg.mode, reg.n_switches) == (-1.0, 1, 0)
+
+
+def test_saturation_clips_to_the_foot():
+    reg = Regulator.from_model(G700, MODEL)
+    reg.reset(qdot0=1.0)
+    assert reg.torque(0.2, 3.0) == MODEL.u_max
+    assert reg.torque(-0.2, -3.0) == MODEL.u_min
+    assert Regulator(G700).torque(0.2, 3.0) > MODEL.u_max  # none by default
+
+
+def test_dwell_needs_a_clock():
+    reg = Regulator(G700, rule=SwitchingRule(dwell=0.01))
+    reg.reset(qdot0=0.9)
+    with pytest.raises(ValueError, match="dwell needs a clock"):
+        reg.torque(0.0, 0.1)
+    reg = Regulator(G700, rule=SwitchingRule(dwell=0.01), dt=0.001)
+    reg.reset(qdot0=0.9)
+    modes = [reg.mode]
+    for k in range(30):  # the measured velocity flips sign every sample
+        reg.torque(0.0, (-1.0) ** (k + 1) * 0.1)
+        modes.append(reg.mode)
+    changes = np.flatnonzero(np.diff(modes)) + 1
+    # switches are at least dwell = 10 samples apart (the dwell tolerance is 1e-9 relative)
+    assert changes.size >= 2 and np.all(np.diff(changes) >= 10)
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"gains": (1, 2, 3, 4)}, "gains must be a SwitchedGains"),
+    ({"u_min": 5.0, "u_max": 1.0}, "u_min must be < u_max"),
+    ({"dt": 0.0}, "dt must be > 0"),
+    ({"rule": 0.1}, "rule must be a SwitchingRule"),
+    ({"schedule": [1]}, "schedule must be a GainSchedule"),
+])
+def test_regulator_bad_input(kwargs, match):
+    args = {"gains": G700, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        Regulator(args.pop("gains"), **args)
+    with pytest.raises(ValueError, match="qdot0 must be nonzero"):
+        Regulator(G700).reset(qdot0=0.0)
+
+
+def test_regulator_follows_the_closed_form_switches():
+    # the exact switched response (15): replayed sample by sample, the regulator's phase is
+    # the response's phase at every sample but those within one sample after a switch
+    t = np.arange(0.0, 3.0, 1e-3)
+    resp = switched_linear_response(MODEL, G100, t, qdot0=0.9)
+    reg = Regulator(G100)
+    reg.reset(qdot0=0.9)
+    phases, torques = [], []
+    for tk, (q, qd) in zip(t, resp.x, strict=True):
+        torques.append(reg.step(float(tk), float(q), float(qd)))
+        phases.append(reg.mode)
+    assert reg.n_switches == resp.t_switch.size
+    np.testing.assert_array_equal(phases, resp.phase)
+    # same law, same state: equal to rounding of a 2-term sum
+    np.testing.assert_allclose(torques, resp.u, rtol=1e-12, atol=1e-12)
+
+
+# -- one rule in the simulation and in the regulator ----------------------------------------------
+@pytest.mark.parametrize(("H", "dwell"), [(0.0, 0.0), (0.02, 0.0), (0.0, 0.03), (0.01, 0.02)])
+def test_simulation_switches_like_the_regulator(H, dwell):
+    loop = ClosedLoop(MODEL, G700, noise=0.02, noise_rate=200.0, horizon=2.0, hysteresis=H,
+                      dwell=dwell, gamma=700.0)
+    run = loop.simulate(0.9, seed=3)
+    assert run.rule == SwitchingRule(H, dwell)
+    reg = Regulator(G700, rule=SwitchingRule(H, dwell))
+    reg.reset(qdot0=0.9)
+    phases = np.array([(reg.step(float(t), float(x[0]), float(y)), reg.mode)[1]
+                       for t, x, y in zip(run.t, run.x, run.qdot_measured, strict=True)])
+    # the simulation switches at the crossing itself (an event), the replay at the first output
+    # sample on the far side: they may differ only at the samples of the switching instants,
+    # which appear twice (before/after) and sit on the threshold to the integrator's tolerance
+    at_switch = np.isin(run.t, run.t_switch)
+    assert np.all(phases[~at_switch] == run.phase[~at_switch])
+    assert reg.n_switches == run.metrics.n_switches
+    if dwell > 0:
+        assert np.all(np.diff(run.t_switch) >= dwell * (1 - 1e-9))
+    # the torque the simulation applied is the regulator's law on the measured signals
+    K = np.where(run.phase == 1, G700.K1, G700.K2)
+    D = np.where(run.phase == 1, G700.D1, G700.D2)
+    np.testing.assert_allclose(run.u, K * run.x[:, 0] + D * run.qdot_measured, rtol=1e-12,
+                               atol=1e-12)
+
+
+def test_hysteresis_without_noise_keeps_the_single_switch_and_moves_it():
+    # without noise the loop switches once (Table II gains at 0.9); with H the switch is where
+    # qdot has fallen to -H instead of 0, a little later, and the cost barely changes
+    plain = simulate(MODEL, G700, qdot0=0.9, horizon=10.0, gamma=700.0)
+    hyst = simulate(MODEL, G700, qdot0=0.9, horizon=10.0, gamma=700.0, hysteresis=0.01)
+    assert plain.metrics.n_switches == hyst.metrics.n_switches == 1
+    t_sw = float(hyst.t_switch[0])
+    assert t_sw > float(plain.t_switch[0])
+    # at the switch the velocity is -H, to the event tolerance of the integrator
+    assert hyst.state_at(t_sw)[0, 1] == pytest.approx(-0.01, abs=1e-8)
+    assert hyst.metrics.cost == pytest.approx(plain.metrics.cost, rel=0.05)
+
+
+def test_hysteresis_reduces_switching_under_noise():
+    """The paper's closed loop (q̇0 = 0.9, Table II gains at γ = 700) with velocity noise."""
+    counts, costs = {}, {}
+    for H in (0.0, 0.01, 0.03):
+        run = simulate(MODEL, G700, qdot0=0.9, horizon=3.0, gamma=700.0, noise=0.01,
+                       noise_rate=200.0, seed=0, hysteresis=H)
+        counts[H], costs[H] = run.metrics.n_switches, run.metrics.cost
+        assert run.status.value == "completed"
+    assert counts[0.0] > counts[0.01] > counts[0.03] >= 1
+    # a band of 3 sigma leaves only the switch of the impact and a few from the noise's tails
+    assert counts[0.03] <= 5
+    # the cost changes by far less than the switching: the band only delays switches near rest
+    for H in (0.01, 0.03):
+        assert costs[H] == pytest.approx(costs[0.0], rel=0.02)
+
+
+def test_bad_switching_options():
+    with pytest.raises(ValueError, match="hysteresis must be >= 0"):
+        ClosedLoop(MODEL, G700, hysteresis=-1.0)
+    with pytest.raises(ValueError, match="dwell must be finite"):
+        ClosedLoop(MODEL, G700, dwell=math.nan)
+
+
+# -- schedule ------------------------------------------------------------------------------------
+def test_scheduled_regulator_picks_the_gains_of_the_impact():
+    sched = GainSchedule((0.5, 0.9), (G100, G700))
+    reg = Regulator(G100, schedule=sched)
+    reg.reset(qdot0=-0.9)
+    assert reg.active_gains == G700
+    reg.reset()
+    reg.step(0.0, 0.0, 0.5)  # impact detected at 0.5 rad/s
+    assert reg.active_gains == G100
+
+
+def test_torque_returns_a_python_float():
+    reg = Regulator.from_model(G700, MODEL, rule=SwitchingRule(0.01, 0.005), dt=1e-3)
+    reg.reset(qdot0=0.9)
+    u = reg.torque(0.01, 0.2)
+    assert type(u) is float
+    assert SwitchedGains(*reg.active_gains.as_tuple()) == G700
