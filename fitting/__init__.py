@@ -32,7 +32,13 @@ from fitting._recovery import (
     largest_recoverable_impact,
     recoverable_impact_table,
 )
-from fitting._regulator import CertificateVerdict, DesignPoint, Regulator, SwitchingRule
+from fitting._regulator import (
+    EXPORT_FORMAT,
+    CertificateVerdict,
+    DesignPoint,
+    Regulator,
+    SwitchingRule,
+)
 from fitting._schedule import GainSchedule, MonotoneRun
 from fitting._simulate import (
     ClosedLoop,
@@ -44,6 +50,7 @@ from fitting._simulate import (
 )
 
 __all__ = [
+    "EXPORT_FORMAT",
     "PAPER_TABLE_II",
     "TABLE_II_TOLERANCE",
     "CertificateVerdict",
