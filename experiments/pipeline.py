@@ -30,6 +30,7 @@ from experiments.records import (
 )
 from experiments.store import RunStore
 from experiments.sweep import case_id, run_sweep
+from experiments.switching import write_switching_study
 
 if TYPE_CHECKING:
     from stability import SweepReport
@@ -327,6 +328,7 @@ def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> 
         t0 = time.perf_counter()
         arrays, sims = _closed_loop(store, fits, study)
         write_closed_loop(store, arrays, sims)
+        write_switching_study(store)
         rec = _recovery(cfg, fits, study)
         if rec is not None:
             store.write_json("recovery.json", rec)

@@ -29,6 +29,7 @@ from experiments.records import (
 )
 from experiments.store import RunStore
 from experiments.sweep import plan
+from experiments.switching import switching_section
 
 if TYPE_CHECKING:
     from ocp.model import PendulumModel
@@ -635,6 +636,7 @@ def build_report(store: RunStore, *, log: Callable[[str], None] = print) -> Path
     lines += _certificates(store)
     lines += _closed_loop(store)
     lines += _recovery(store)
+    lines += switching_section(store)
     lines += _figures(store, outcomes)
     lines += _all_fits(store, fits)
     path = store.write_text("report.md", "\n".join(lines).rstrip() + "\n")

@@ -211,3 +211,37 @@ def test_torque_returns_a_python_float():
     u = reg.torque(0.01, 0.2)
     assert type(u) is float
     assert SwitchedGains(*reg.active_gains.as_tuple()) == G700
+
+
+# -- the report's switching study ---------------------------------------------------------------
+@pytest.mark.slow
+def test_switching_study_of_a_run_and_its_report_section(tmp_path):
+    from experiments.config import parse_config
+    from experiments.records import ClosedLoopRecord, write_closed_loop
+    from experiments.store import RunStore
+    from experiments.switching import read_switching, switching_section, write_switching_study
+
+    cfg = parse_config({
+        "name": "switching", "sweep": {"gamma": [700], "qdot0": [0.9, -0.9]},
+        "fits": [{"name": "table2", "qdot0": [0.9, -0.9]}],
+        "closed_loop": {"fit": "table2", "qdot0": 0.9, "horizon": 10.0, "recovery": False},
+        "executor": {"kind": "serial"}})
+    store = RunStore.create(tmp_path / "run", cfg)
+    assert switching_section(store)[2].startswith("*switching.json is missing")
+    sim = simulate(MODEL, G700, qdot0=0.9, horizon=10.0, gamma=700.0)
+    write_closed_loop(store, {}, [ClosedLoopRecord.from_simulation(
+        sim, gamma=700.0, saturated=False, nonlinear=False)])
+    study = write_switching_study(store)
+    assert read_switching(store) == study
+    by_rule = {(r.hysteresis, r.dwell): r for r in study.rows}
+    n = [by_rule[(b * study.noise, 0.0)].n_switches for b in (0.0, 1.0, 3.0)]
+    assert n[0] > n[1] > n[2] >= 1
+    # the certified dwell (no CQLF at γ = 700) bounds the switch count by horizon / dwell + 1
+    assert 0 < study.certified_dwell < study.horizon
+    for H in (0.0, 3 * study.noise):
+        dwelled = by_rule[(H, study.certified_dwell)]
+        assert dwelled.n_switches <= study.horizon / study.certified_dwell + 1
+    # band and dwell together switch no more than the band alone
+    assert by_rule[(3 * study.noise, study.certified_dwell)].n_switches <= n[2]
+    text = "\n".join(switching_section(store))
+    assert f"| 0 | 0 | {n[0]} |" in text and "Geromel–Colaneri" in text

@@ -1,0 +1,169 @@
+"""Switching under velocity noise: the closed loop of a run with hysteresis and dwell.
+
+:func:`write_switching_study` (called by the analysis) simulates the run's closed-loop study
+(the fitted gains at the largest γ, the closed-loop impact) with a noisy velocity measurement,
+under the paper's sign rule, two hysteresis bands and the certified dwell time, and writes
+``switching.json``; :func:`switching_section` turns it into the report's section without
+simulating anything.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from experiments.store import RunStore
+
+__all__ = ["SwitchingRow", "SwitchingStudy", "read_switching", "switching_section",
+           "switching_study", "write_switching_study"]
+
+#: standard deviation of the velocity-measurement noise [rad/s] (a differentiated encoder of
+#: the ankle, filtered: about 0.5 deg/s)
+NOISE = 0.01
+#: rate of the noise samples [Hz]
+NOISE_RATE = 200.0
+#: hysteresis bands studied, in multiples of NOISE
+BANDS = (0.0, 1.0, 3.0)
+#: simulated time [s] (at most the closed-loop horizon): the chattering is near rest and its
+#: count grows with the time spent there
+HORIZON = 5.0
+SEED = 0
+
+
+@dataclass(frozen=True)
+class SwitchingRow:
+    """One noisy closed-loop run under one switching rule."""
+
+    hysteresis: float
+    dwell: float
+    n_switches: int
+    cost: float
+    peak_torque: float
+    status: str
+
+    def to_json(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> SwitchingRow:
+        return cls(hysteresis=float(d["hysteresis"]), dwell=float(d["dwell"]),
+                   n_switches=int(d["n_switches"]), cost=float(d["cost"]),
+                   peak_torque=float(d["peak_torque"]), status=str(d["status"]))
+
+
+@dataclass(frozen=True)
+class SwitchingStudy:
+    """``switching.json``: the runs of :func:`switching_study` and what they share."""
+
+    gamma: float
+    gains: tuple[float, float, float, float]
+    qdot0: float
+    horizon: float
+    noise: float
+    noise_rate: float
+    seed: int
+    certified_dwell: float
+    rows: tuple[SwitchingRow, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        out = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "rows"}
+        out.update(gains=list(self.gains), rows=[r.to_json() for r in self.rows])
+        return out
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> SwitchingStudy:
+        return cls(gamma=float(d["gamma"]), gains=tuple(float(v) for v in d["gains"]),
+                   qdot0=float(d["qdot0"]), horizon=float(d["horizon"]),
+                   noise=float(d["noise"]), noise_rate=float(d["noise_rate"]),
+                   seed=int(d["seed"]), certified_dwell=float(d["certified_dwell"]),
+                   rows=tuple(SwitchingRow.from_json(r) for r in d["rows"]))
+
+
+def switching_study(store: RunStore) -> SwitchingStudy | None:
+    """Simulate the run's closed-loop study with noise under each rule (``None`` without one).
+
+    The gains are those of the stored closed-loop simulation at the largest γ (the least
+    damped phase 2, where noise switches most); the rules are the sign of q̇, hysteresis bands
+    of :data:`BANDS` × :data:`NOISE`, the dwell of the dwell-time certificate, and the widest
+    band with that dwell (the rule a robot can run with a stability certificate).
+    """
+    from experiments.records import StudySelection, read_closed_loop
+    from fitting import SwitchedGains, simulate
+    from stability import dwell_time_certificate
+
+    cl = store.config.closed_loop
+    got = read_closed_loop(store)
+    if cl is None or got is None or not got[1]:
+        return None
+    rec = max(got[1], key=lambda r: r.gamma)
+    model = StudySelection.of(store.config).plant()
+    gains = SwitchedGains(*rec.gains.as_list())
+    cert = dwell_time_certificate(gains, model=model)
+    horizon = min(HORIZON, cl.horizon)
+    rules = [(b * NOISE, 0.0) for b in BANDS]
+    if cert.certified:
+        rules += [(0.0, cert.dwell), (BANDS[-1] * NOISE, cert.dwell)]
+    rows = []
+    for H, dwell in rules:
+        sim = simulate(model, gains, qdot0=rec.qdot0, nonlinear=rec.nonlinear,
+                       saturate=rec.saturated, horizon=horizon, gamma=rec.gamma,
+                       delta=StudySelection.of(store.config).delta, noise=NOISE,
+                       noise_rate=NOISE_RATE, seed=SEED, hysteresis=H, dwell=dwell)
+        rows.append(SwitchingRow(hysteresis=H, dwell=dwell, n_switches=sim.metrics.n_switches,
+                                 cost=sim.metrics.cost, peak_torque=sim.metrics.peak_torque,
+                                 status=sim.status.value))
+    return SwitchingStudy(gamma=rec.gamma, gains=tuple(gains.as_tuple()), qdot0=rec.qdot0,
+                          horizon=horizon, noise=NOISE, noise_rate=NOISE_RATE, seed=SEED,
+                          certified_dwell=cert.dwell, rows=tuple(rows))
+
+
+def write_switching_study(store: RunStore) -> SwitchingStudy | None:
+    """:func:`switching_study`, written to ``switching.json`` (nothing if there is none)."""
+    from experiments.records import _jsonable
+
+    study = switching_study(store)
+    if study is not None:
+        store.write_json("switching.json", _jsonable(study.to_json()))
+    return study
+
+
+def read_switching(store: RunStore) -> SwitchingStudy | None:
+    """The record of ``switching.json``; ``None`` if the analysis did not write it."""
+    from experiments.records import _parsed
+
+    data = store.read_json("switching.json")
+    if not data:
+        return None
+    return _parsed("switching.json", lambda: SwitchingStudy.from_json(data))
+
+
+def switching_section(store: RunStore) -> list[str]:
+    """The report's section on switching under noise (markdown lines)."""
+    out = ["## Switching under velocity noise: hysteresis and dwell", ""]
+    if store.config.closed_loop is None:
+        return [*out, "*The config requests no closed-loop study.*", ""]
+    s = read_switching(store)
+    if s is None:
+        return [*out, "*switching.json is missing: the analysis did not run.*", ""]
+    base = next((r for r in s.rows if r.hysteresis == 0 and r.dwell == 0), None)
+    dwell = (f"{s.certified_dwell:.4g} s" if math.isfinite(s.certified_dwell)
+             else "none up to the search limit")
+    out += [f"The closed loop at γ = {s.gamma:g} (gains {', '.join(f'{g:.4g}' for g in s.gains)}"
+            f"), q̇0 = {s.qdot0:g} rad/s, for {s.horizon:g} s, with the measured velocity "
+            f"perturbed by zero-order-hold Gaussian noise of σ = {s.noise:g} rad/s at "
+            f"{s.noise_rate:g} Hz (seed {s.seed}). Hysteresis H: phase 1 ends when s q̇ ≤ −H, "
+            f"phase 2 when s q̇ > H. Dwell: no switch sooner than that after the previous one; "
+            f"the dwell-time certificate (Geromel–Colaneri) gives {dwell}. Cost: J2 in closed "
+            "loop; its change is relative to the sign rule.", ""]
+    rows = []
+    for r in s.rows:
+        rel = (r.cost / base.cost - 1.0) if base and base.cost and math.isfinite(r.cost) else None
+        rows.append(f"| {r.hysteresis:g} | {r.dwell:.4g} | {r.n_switches} | {r.cost:.6g} | "
+                    + (f"{100 * rel:+.3f} %" if rel is not None else "—")
+                    + f" | {r.peak_torque:.3f} | {r.status} |")
+    out += ["| H [rad/s] | dwell [s] | switches | cost | cost change | peak torque [N·m] | "
+            "status |", "|---:|---:|---:|---:|---:|---:|:---|", *rows, ""]
+    return out
