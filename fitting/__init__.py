@@ -39,7 +39,7 @@ from fitting._regulator import (
     Regulator,
     SwitchingRule,
 )
-from fitting._schedule import GainSchedule, MonotoneRun
+from fitting._schedule import GainSchedule, MonotoneRun, ScheduleFit, fit_schedule
 from fitting._simulate import (
     ClosedLoop,
     ClosedLoopResult,
@@ -67,11 +67,13 @@ __all__ = [
     "RecoveryTable",
     "Regulator",
     "RegulatorFit",
+    "ScheduleFit",
     "SimStatus",
     "SimulationMetrics",
     "SwitchedGains",
     "SwitchingRule",
     "fit_regulator",
+    "fit_schedule",
     "fit_trajectory",
     "largest_recoverable_impact",
     "recoverable_impact_table",

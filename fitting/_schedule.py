@@ -19,7 +19,7 @@ import numpy as np
 
 from fitting._gains import SwitchedGains
 
-__all__ = ["GainSchedule", "MonotoneRun"]
+__all__ = ["GainSchedule", "MonotoneRun", "ScheduleFit", "fit_schedule"]
 
 _GAIN_NAMES = ("K1", "D1", "K2", "D2")
 
@@ -151,6 +151,42 @@ class GainSchedule:
         }
 
     @classmethod
+    def from_fits(cls, fits: Sequence[Any], *, symmetric: bool = True) -> GainSchedule:
+        """The schedule of single-impact fits: objects with ``qdot0`` (one impact) and the gains
+        as ``K1, D1, K2, D2`` attributes, of their own (:class:`fitting.RegulatorFit`) or of a
+        ``gains`` attribute (:class:`experiments.records.FitRecord`).
+
+        With ``symmetric`` the knots are ``|qdot0|``; two fits at the same knot (``+v`` and
+        ``-v``) must agree to 1e-6 relative (mirror symmetry), and the first is kept.
+
+        Raises
+        ------
+        ValueError
+            If a fit is not of a single impact, fits disagree at a knot, or fewer than 2 knots.
+        """
+        by_knot: dict[float, SwitchedGains] = {}
+        for f in fits:
+            if len(f.qdot0) != 1:
+                raise ValueError(f"a schedule needs single-impact fits, got qdot0 {f.qdot0}")
+            g = getattr(f, "gains", f)
+            gains = SwitchedGains(g.K1, g.D1, g.K2, g.D2)
+            v = float(f.qdot0[0])
+            knot = abs(v) if symmetric else v
+            if knot in by_knot:
+                # mirror images fit the same gains (a tolerance of the fits' quadrature)
+                other = by_knot[knot].as_tuple()
+                if any(not math.isclose(a, b, rel_tol=1e-6) for a, b in
+                       zip(other, gains.as_tuple(), strict=True)):
+                    raise ValueError(f"fits at qdot0 = ±{knot:g} disagree ({other} vs "
+                                     f"{gains.as_tuple()}): not mirror images; use "
+                                     "symmetric=False")
+                continue
+            by_knot[knot] = gains
+        knots = sorted(by_knot)
+        return cls(qdot0=tuple(knots), gains=tuple(by_knot[k] for k in knots),
+                   symmetric=symmetric)
+
+    @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> GainSchedule:
         if d.get("interpolant", "pchip") != "pchip":
             raise ValueError(f"schedule interpolant must be 'pchip', got {d['interpolant']!r}")
@@ -158,3 +194,55 @@ class GainSchedule:
         gains = [SwitchedGains(*(float(c[k]) for c in cols)) for k in range(len(d["qdot0"]))]
         return cls(qdot0=tuple(float(v) for v in d["qdot0"]), gains=tuple(gains),
                    symmetric=d.get("variable", "abs(qdot0)") == "abs(qdot0)")
+
+
+@dataclass(frozen=True, eq=False)
+class ScheduleFit:
+    """Per-impact fits of (14) and the schedule through them.
+
+    ``schedule`` is ``None`` (with the reason in ``message``) unless every impact was solved to
+    optimality and fitted usably (``RegulatorFit.ok``).
+    """
+
+    schedule: GainSchedule | None
+    fits: tuple[Any, ...]
+    message: str
+
+    @property
+    def ok(self) -> bool:
+        return self.schedule is not None
+
+
+def fit_schedule(solver: Any, qdot0: Sequence[float], *, gamma: float, delta: float = 0.0,
+                 symmetric: bool = True) -> ScheduleFit:
+    """Fit (14) on single impacts at each ``qdot0`` and schedule the gains (PCHIP).
+
+    Parameters
+    ----------
+    solver : ocp.DirectSolver
+        Solves J2 at ``(gamma, qdot0, delta)``.
+    qdot0 : sequence of float
+        The impact grid [rad/s] (``> 0`` for a symmetric schedule), at least 2.
+    gamma, delta : float
+        Weights of J2.
+    symmetric : bool
+        Schedule in ``|qdot0|`` (plant without box constraints).
+
+    Returns
+    -------
+    ScheduleFit
+    """
+    from fitting._fit import fit_regulator
+
+    fits, prev = [], None
+    for v in sorted(qdot0):
+        res = solver.solve(gamma, v, delta, warm_start=prev)
+        if not res.ok:
+            return ScheduleFit(None, tuple(fits), f"J2 at qdot0 = {v:g}: {res.status.value}")
+        prev = res
+        fit = fit_regulator(res)
+        if not fit.ok:
+            return ScheduleFit(None, (*fits, fit), f"fit at qdot0 = {v:g}: {fit.status.value}")
+        fits.append(fit)
+    schedule = GainSchedule.from_fits(fits, symmetric=symmetric)
+    return ScheduleFit(schedule, tuple(fits), f"{len(fits)} impacts fitted")

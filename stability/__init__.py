@@ -40,7 +40,8 @@ _SUBMODULE = {
          "simulate_worst_case", "state_dependent_exact"),
         "_planar"),
     **dict.fromkeys(
-        ("DwellTimeCertificate", "DwellTimeLMI", "dwell_time_certificate", "verify_dwell"),
+        ("DwellTimeCertificate", "DwellTimeLMI", "FamilyCertificate", "certify_gain_family",
+         "dwell_time_certificate", "verify_common", "verify_dwell"),
         "_dwell"),
     **dict.fromkeys(
         ("CERTIFICATE_NAMES", "CertificationReport", "Certifier", "Expectation",
@@ -74,7 +75,10 @@ if TYPE_CHECKING:  # the eager imports, for type checkers and IDEs
     from stability._dwell import (
         DwellTimeCertificate,
         DwellTimeLMI,
+        FamilyCertificate,
+        certify_gain_family,
         dwell_time_certificate,
+        verify_common,
         verify_dwell,
     )
     from stability._lmi import (
@@ -122,6 +126,7 @@ __all__ = [
     "DwellTimeLMI",
     "Expectation",
     "ExpectationOutcome",
+    "FamilyCertificate",
     "GainsLike",
     "ParameterDependentCertificate",
     "ParameterDependentLMI",
@@ -136,6 +141,7 @@ __all__ = [
     "Verdict",
     "arbitrary_switching_exact",
     "certify",
+    "certify_gain_family",
     "certify_gain_sets",
     "dwell_time_certificate",
     "gamma_of_label",
@@ -144,6 +150,7 @@ __all__ = [
     "simulate_worst_case",
     "software_versions",
     "state_dependent_exact",
+    "verify_common",
     "verify_dwell",
     "verify_parameter_dependent",
     "verify_piecewise",

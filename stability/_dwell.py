@@ -29,9 +29,10 @@ import numpy as np
 import scipy.linalg
 
 from stability._core import Certificate, GainsLike, Status, SwitchedLoop, as_loop
-from stability._lmi import DEFAULT_KAPPA, DEFAULT_MARGIN_TOL
+from stability._lmi import DEFAULT_KAPPA, DEFAULT_MARGIN_TOL, QuadraticStabilityLMI
 
-__all__ = ["DwellTimeCertificate", "DwellTimeLMI", "dwell_time_certificate", "verify_dwell"]
+__all__ = ["DwellTimeCertificate", "DwellTimeLMI", "FamilyCertificate", "certify_gain_family",
+           "dwell_time_certificate", "verify_common", "verify_dwell"]
 
 #: smallest dwell tried [s]: one sample of a 1 kHz loop; below it the jump conditions differ
 #: from the Lyapunov ones by O(T) and drown in the verification margin
@@ -299,3 +300,132 @@ def dwell_time_certificate(gains: SwitchedLoop | GainsLike | Any, *, model: Any 
     if not isinstance(gains, SwitchedLoop):
         gains = SwitchedLoop.of(gains, model=model)
     return _DEFAULT.certify(gains, **kwargs)
+
+
+# -- families of gain sets (gain schedules) -------------------------------------------------------
+def _box_vertices(box: dict[str, tuple[float, float]], model: Any) -> list[np.ndarray]:
+    """The closed-loop matrices at the corners of a gain box: ``A_i`` is affine in ``(K_i,
+    D_i)``, so the 4 corners of each phase span every mode matrix of the box."""
+    from stability._core import mode_matrices
+
+    out = []
+    for K1 in box["K1"]:
+        for D1 in box["D1"]:
+            out.append(mode_matrices(model, K1, D1, K1, D1)[0])
+    for K2 in box["K2"]:
+        for D2 in box["D2"]:
+            out.append(mode_matrices(model, K2, D2, K2, D2)[1])
+    return out
+
+
+def verify_common(mats: list[np.ndarray], P: np.ndarray) -> tuple[float, str]:
+    """``min(lambda_min(P)/||P||, -lambda_max(AᵀP + PA)/(2||A|| ||P||))`` over ``mats``."""
+    P = _sym(np.asarray(P, float))
+    if not np.all(np.isfinite(P)):
+        return -math.inf, "P is not finite"
+    ev = np.linalg.eigvalsh(P)
+    nP = max(abs(ev[-1]), abs(ev[0]), np.finfo(float).tiny)
+    pos = float(ev[0] / nP)
+    neg = [float(-np.linalg.eigvalsh(_sym(A.T @ P + P @ A))[-1] / (2 * np.linalg.norm(A, 2) * nP))
+           for A in mats]
+    return min(pos, *neg), f"P > 0: {pos:.3g}, worst vertex AᵀP + PA < 0: {min(neg):.3g}"
+
+
+@dataclass(frozen=True)
+class FamilyCertificate:
+    """Certificates of a family of gain sets (a gain schedule) and of the box that holds them.
+
+    Attributes
+    ----------
+    gain_sets : tuple of (K1, D1, K2, D2)
+        The members certified one by one.
+    quadratic : tuple of bool
+        Per member: a common quadratic Lyapunov function of its two modes (arbitrary switching).
+    dwell : tuple of float
+        Per member: the certified dwell time [s] (``inf`` if none).
+    max_dwell : float
+        The largest member dwell [s]: a rule with at least this dwell is certified for every
+        member (each held fixed) -- ``inf`` if some member has none.
+    box : dict of str to (float, float)
+        ``[min, max]`` of each gain over the family.
+    box_certified : bool
+        One ``P`` makes every mode matrix of the box decrease ``xᵀPx`` (checked at its corners,
+        verified in numpy): stability under arbitrary switching among all gains in the box,
+        including a schedule that changes during the motion.
+    box_margin : float
+        The numpy margin of that check (NaN if the LMI did not return a ``P``).
+    box_reason : str
+    P_box : numpy.ndarray or None
+    """
+
+    gain_sets: tuple[tuple[float, float, float, float], ...]
+    quadratic: tuple[bool, ...]
+    dwell: tuple[float, ...]
+    max_dwell: float
+    box: dict[str, tuple[float, float]]
+    box_certified: bool
+    box_margin: float
+    box_reason: str
+    P_box: np.ndarray | None = None
+
+
+def certify_gain_family(gain_sets: Any, *, box: dict[str, tuple[float, float]] | None = None,
+                        model: Any = None, kappa: float = DEFAULT_KAPPA,
+                        margin_tol: float = DEFAULT_MARGIN_TOL) -> FamilyCertificate:
+    """Certify every gain set of a family and the bounding box of the family.
+
+    Parameters
+    ----------
+    gain_sets : sequence
+        Gain sets with ``K1, D1, K2, D2`` attributes (e.g. ``GainSchedule.sample()``).
+    box : dict, optional
+        ``{"K1": (lo, hi), ...}``; the bounding box of ``gain_sets`` by default (pass the
+        schedule's :meth:`~fitting.GainSchedule.bounding_box` to cover its whole range).
+    model : PendulumModel, optional
+        Plant (Table I by default).
+    """
+    from ocp.model import PendulumModel
+
+    model = PendulumModel() if model is None else model
+    sets = [tuple(float(getattr(g, n)) for n in ("K1", "D1", "K2", "D2")) for g in gain_sets]
+    if not sets:
+        raise ValueError("gain_sets must not be empty")
+    if box is None:
+        arr = np.array(sets)
+        box = {n: (float(arr[:, i].min()), float(arr[:, i].max()))
+               for i, n in enumerate(("K1", "D1", "K2", "D2"))}
+    quad_lmi = QuadraticStabilityLMI(kappa=kappa, margin_tol=margin_tol)
+    dwell_lmi = DwellTimeLMI(kappa=kappa, margin_tol=margin_tol)
+    quad, dwell = [], []
+    for g in sets:
+        loop = SwitchedLoop.from_gains(*g, model=model)
+        quad.append(bool(quad_lmi.solve(loop).certified))
+        dwell.append(dwell_lmi.certify(loop).dwell)
+    # one P for every corner matrix of the box
+    verts = _box_vertices(box, model)
+    if any(not (np.trace(A) < 0 and np.linalg.det(A) > 0) for A in verts):
+        ok, margin, reason, P = False, math.nan, "a corner of the box is not Hurwitz", None
+    else:
+        Pv = cp.Variable((2, 2), symmetric=True)
+        tau = cp.Variable()
+        cons = [Pv >> np.eye(2) / kappa, Pv << np.eye(2)]
+        cons += [(A.T @ Pv + Pv @ A) / np.linalg.norm(A, 2) << tau * np.eye(2) for A in verts]
+        prob = cp.Problem(cp.Minimize(tau), cons)
+        try:
+            prob.solve(solver="CLARABEL")
+            raw = str(prob.status)
+        except cp.error.SolverError as exc:
+            raw = f"solver error: {exc}"
+        if raw != cp.OPTIMAL:
+            ok, margin, reason, P = False, math.nan, f"cvxpy status {raw!r}", None
+        else:
+            P = kappa * _sym(np.asarray(Pv.value))
+            margin, detail = verify_common(verts, P)
+            ok = float(tau.value) < 0 and margin > margin_tol
+            reason = (f"one P for the {len(verts)} corner modes of the box: "
+                      f"{'certified' if ok else 'not certified'} (tmin = "
+                      f"{float(tau.value) * kappa:.4g}; numpy check: {detail})")
+    return FamilyCertificate(
+        gain_sets=tuple(sets), quadratic=tuple(quad), dwell=tuple(dwell),
+        max_dwell=max(dwell), box=dict(box), box_certified=bool(ok), box_margin=float(margin),
+        box_reason=reason, P_box=P)

@@ -119,6 +119,39 @@ def _rule_verdict(rule, verdicts: list):
                f"{t_cert:g} s (linear loop, no saturation; margin in s)")
 
 
+def _schedule(fits: list, *, symmetric: bool, gamma: float):
+    from fitting import GainSchedule
+
+    knots = sorted({abs(f.qdot0[0]) if symmetric else f.qdot0[0] for f in fits})
+    if len(knots) < 2:
+        raise ValueError(f"--schedule needs single-impact fits at >= 2 impacts at gamma "
+                         f"{gamma:g}, the run has {knots}")
+    return GainSchedule.from_fits(fits, symmetric=symmetric)
+
+
+def _family_verdicts(schedule, model) -> list:
+    """The scheduled family: every gain set on a grid of the range, and the box of all."""
+    from fitting import CertificateVerdict
+    from stability import certify_gain_family
+
+    fam = certify_gain_family(schedule.sample(11), box=schedule.bounding_box(), model=model)
+    lo, hi = schedule.range
+    n_quad = sum(fam.quadratic)
+    return [
+        CertificateVerdict(
+            name="schedule_members", certified=math.isfinite(fam.max_dwell),
+            status="certified" if math.isfinite(fam.max_dwell) else "not certified",
+            margin=math.nan, value=fam.max_dwell,
+            detail=f"{len(fam.gain_sets)} scheduled gain sets on [{lo:g}, {hi:g}] rad/s: "
+                   f"{n_quad} with a common quadratic Lyapunov function, each with a certified "
+                   f"dwell, the largest {fam.max_dwell:.4g} s (value)"),
+        CertificateVerdict(
+            name="schedule_box", certified=fam.box_certified,
+            status="certified" if fam.box_certified else "not certified",
+            margin=fam.box_margin, detail=fam.box_reason),
+    ]
+
+
 def _from_run(args: argparse.Namespace) -> dict[str, Any]:
     """Gains, model, design point, verdicts and schedule of a run directory."""
     from experiments.records import StudySelection, read_certificates, read_fits
@@ -160,12 +193,10 @@ def _from_run(args: argparse.Namespace) -> dict[str, Any]:
         verdicts = _computed_verdicts(gains, model)
     schedule = None
     if args.schedule:
-        from fitting import build_schedule_from_fits
-
-        schedule, family = build_schedule_from_fits(
+        schedule = _schedule(
             [f for f in fits if study.selects(f) and f.ok and len(f.qdot0) == 1
-             and f.gamma == gamma], symmetric=not store.config.ocp.box, model=model)
-        verdicts += family
+             and f.gamma == gamma], symmetric=not store.config.ocp.box, gamma=gamma)
+        verdicts += _family_verdicts(schedule, model)
     design = DesignPoint(gamma=gamma, delta=fit.delta, qdot0=fit.qdot0,
                          source=f"run {Path(args.run_dir).resolve()}, fit group {group!r}")
     return {"gains": gains, "model": model, "design": design, "certificates": verdicts,
