@@ -22,6 +22,7 @@ from ocp.model import PendulumModel
 MODEL = PendulumModel()
 G700 = PAPER_TABLE_II[700]
 G100 = PAPER_TABLE_II[100]
+G400 = PAPER_TABLE_II[400]
 
 
 # -- the rule ------------------------------------------------------------------------------------
@@ -245,3 +246,92 @@ def test_switching_study_of_a_run_and_its_report_section(tmp_path):
     assert by_rule[(3 * study.noise, study.certified_dwell)].n_switches <= n[2]
     text = "\n".join(switching_section(store))
     assert f"| 0 | 0 | {n[0]} |" in text and "Geromel–Colaneri" in text
+
+
+# -- gain schedules ------------------------------------------------------------------------------
+def _sched(values, knots=(0.3, 0.5, 0.7, 0.9)) -> GainSchedule:
+    return GainSchedule(knots, [SwitchedGains(*v) for v in values])
+
+
+@pytest.mark.parametrize("values", [
+    [(110, 12, 80, 20), (111, 11, 70, 15), (112, 10, 60, 8), (113, 9, 58, 6)],  # monotone
+    [(110, 12, 80, 20), (120, 9, 70, 25), (105, 10, 75, 8), (106, 10, 58, 9)],  # not monotone
+])
+def test_pchip_schedule_stays_between_the_knot_values(values):
+    s = _sched(values)
+    x = np.linspace(*s.range, 801)
+    g = np.array([s.gains_at(v).as_tuple() for v in x])
+    knots, vals = np.array(s.qdot0), np.array(values, dtype=float)
+    for k in range(knots.size - 1):
+        sel = (x >= knots[k]) & (x <= knots[k + 1])
+        lo = np.minimum(vals[k], vals[k + 1])
+        hi = np.maximum(vals[k], vals[k + 1])
+        # PCHIP does not overshoot: rounding of a cubic near its ends only
+        assert np.all(g[sel] >= lo - 1e-9) and np.all(g[sel] <= hi + 1e-9)
+    for run in s.monotone_runs():
+        i = ("K1", "D1", "K2", "D2").index(run.gain)
+        d = np.diff(g[(x >= run.lo) & (x <= run.hi), i])
+        if run.direction == "increasing":
+            assert np.all(d >= -1e-12)
+        elif run.direction == "decreasing":
+            assert np.all(d <= 1e-12)
+    np.testing.assert_allclose(g[[0, -1]], vals[[0, -1]], rtol=1e-15)  # interpolates the ends
+
+
+def test_monotone_runs_of_known_data():
+    s = _sched([(110, 12, 80, 20), (120, 9, 70, 20), (105, 10, 75, 20), (106, 10, 58, 20)])
+    runs = {(r.gain, r.lo, r.hi): r.direction for r in s.monotone_runs()}
+    assert runs[("K1", 0.3, 0.5)] == "increasing" and runs[("K1", 0.5, 0.7)] == "decreasing"
+    assert runs[("D2", 0.3, 0.9)] == "constant"
+    assert runs[("K2", 0.3, 0.5)] == "decreasing" and runs[("K2", 0.5, 0.7)] == "increasing"
+
+
+def test_schedule_symmetry_clamping_and_round_trip():
+    s = _sched([(110, 12, 80, 20), (111, 11, 70, 15), (112, 10, 60, 8), (113, 9, 58, 6)])
+    assert s.gains_at(-0.6) == s.gains_at(0.6)
+    assert s.gains_at(2.0) == s.gains[-1] and s.gains_at(0.01) == s.gains[0]
+    assert s.covers(-0.9) and not s.covers(0.95)
+    back = GainSchedule.from_json(s.to_json())
+    assert back.qdot0 == s.qdot0 and back.gains == s.gains and back.symmetric
+    box = s.bounding_box()
+    assert box["K2"] == (58.0, 80.0)
+
+
+def test_schedule_from_mirror_fits():
+    class Fit:
+        def __init__(self, v, g):
+            self.qdot0, self.gains = (v,), g
+
+    s = GainSchedule.from_fits([Fit(0.9, G700), Fit(-0.9, G700), Fit(0.5, G100)])
+    assert s.qdot0 == (0.5, 0.9) and s.gains == (G100, G700)
+    with pytest.raises(ValueError, match="disagree"):
+        GainSchedule.from_fits([Fit(0.9, G700), Fit(-0.9, G100), Fit(0.5, G100)])
+    signed = GainSchedule.from_fits([Fit(0.9, G700), Fit(-0.9, G100)], symmetric=False)
+    assert signed.gains_at(-0.9) == G100 and signed.gains_at(0.9) == G700
+
+
+@pytest.mark.parametrize(("knots", "n", "match"), [
+    ((0.5,), 1, "at least 2 knots"), ((0.5, 0.5), 2, "strictly increasing"),
+    ((0.9, 0.5), 2, "strictly increasing"), ((0.0, 0.5), 2, "must be > 0"),
+    ((0.5, math.nan), 2, "finite"), ((0.5, 0.9), 3, "one per knot"),
+])
+def test_schedule_bad_input(knots, n, match):
+    with pytest.raises(ValueError, match=match):
+        GainSchedule(knots, [G700] * n)
+
+
+@pytest.mark.slow
+def test_fit_schedule_reproduces_table_ii_at_its_impact(solver):
+    from fitting import TABLE_II_TOLERANCE, fit_regulator, fit_schedule
+
+    sf = fit_schedule(solver, [0.5, 0.7, 0.9], gamma=400.0)
+    assert sf.ok, sf.message
+    s = sf.schedule
+    # the knot at 0.9 is the single-impact fit there: Table II of the paper (fitted on ±0.9,
+    # mirror images without box constraints) within the published reproduction tolerance
+    for name, tol in TABLE_II_TOLERANCE.items():
+        assert getattr(s.gains_at(0.9), name) == pytest.approx(getattr(G400, name), rel=tol)
+    # a knot is exactly the per-impact fit
+    direct = fit_regulator(solver.solve(400.0, 0.5))
+    assert s.gains_at(0.5).as_tuple() == pytest.approx(
+        (direct.K1, direct.D1, direct.K2, direct.D2), rel=1e-6)  # IPOPT tolerance, warm start
