@@ -9,6 +9,7 @@ import pytest
 import scipy.linalg
 
 from fitting import PAPER_TABLE_II, SwitchedGains
+from ocp.model import PendulumModel
 from stability import (
     Certificate,
     DwellTimeCertificate,
@@ -142,3 +143,33 @@ def test_certificate_round_trips_through_json(cert_700):
 def test_bad_input(call, match, lmi):
     with pytest.raises(ValueError, match=match):
         call(lmi)
+
+
+# -- families (gain schedules) ------------------------------------------------------------------
+def test_a_family_with_a_cqlf_box_is_certified_everywhere_inside():
+    from fitting import GainSchedule
+    from stability import certify_gain_family, verify_common
+    from stability._core import mode_matrices
+
+    s = GainSchedule((0.5, 0.9), (PAPER_TABLE_II[100], PAPER_TABLE_II[400]))
+    fam = certify_gain_family(s.sample(5), box=s.bounding_box())
+    assert fam.box_certified and all(fam.quadratic) and fam.max_dwell == T_MIN
+    # independently of the corners the LMI saw: random gains in the box share P_box
+    rng = np.random.default_rng(11)
+    model = PendulumModel()
+    box = s.bounding_box()
+    for _ in range(50):
+        g = [rng.uniform(*box[n]) for n in ("K1", "D1", "K2", "D2")]
+        margin, _ = verify_common(list(mode_matrices(model, *g)), fam.P_box)
+        assert margin > 0
+
+
+def test_a_family_reaching_gamma_700_needs_its_largest_dwell():
+    from fitting import GainSchedule
+    from stability import certify_gain_family
+
+    s = GainSchedule((0.5, 0.9), (PAPER_TABLE_II[400], PAPER_TABLE_II[700]))
+    fam = certify_gain_family([PAPER_TABLE_II[400], PAPER_TABLE_II[700]], box=s.bounding_box())
+    # the member at 700 has no CQLF, so neither has the box that holds it
+    assert fam.quadratic == (True, False) and not fam.box_certified
+    assert fam.max_dwell == pytest.approx(DwellTimeLMI().certify(LOOP_700).dwell, rel=1e-12)

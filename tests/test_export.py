@@ -152,3 +152,22 @@ def test_load_refuses_what_is_not_a_regulator(tmp_path, text, match):
     p.write_text(text)
     with pytest.raises(ValueError, match=match):
         Regulator.load(p)
+
+
+@pytest.mark.slow
+def test_export_of_a_run_with_its_schedule(run_dir, tmp_path):
+    out = tmp_path / "reg.json"
+    assert main(["export", str(run_dir), "--gamma", "700", "--schedule", "--dwell", "0.2",
+                 "--out", str(out)]) == 0
+    reg = Regulator.load(out)
+    s = reg.schedule
+    assert s.qdot0 == (0.5, 0.9) and s.gains == (G400, G700) and s.symmetric
+    doc = json.loads(out.read_text())
+    assert doc["schedule"]["interpolant"] == "pchip" and doc["schedule"]["monotone"]
+    v = _load_verdicts(reg)
+    # the members run from a CQLF (γ = 400) to none (γ = 700): the box is not certified, and
+    # every member has a dwell, the largest at the γ = 700 end
+    assert v["schedule_box"].certified is False
+    assert v["schedule_members"].certified and v["schedule_members"].value < 0.2
+    reg.reset(qdot0=-0.5)
+    assert reg.active_gains == G400
