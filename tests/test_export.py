@@ -122,6 +122,31 @@ def test_export_of_a_run_directory_uses_its_fits(run_dir, tmp_path, capsys):
     assert v["switching_rule"].certified and reg.rule == SwitchingRule()
 
 
+@pytest.mark.slow
+def test_export_of_a_run_reads_its_stored_certificates(run_dir, tmp_path, monkeypatch):
+    import stability
+    from experiments.pipeline import certify_config
+    from experiments.records import write_certificates
+
+    store = RunStore.open(run_dir)
+    cfg = store.config.model_copy(update={"certificates": parse_config(
+        {**CONFIG, "certificates": {"fit": "table2"}}).certificates})
+    record, _ = certify_config(cfg, {700.0: Gains(*G700.as_tuple())})
+    write_certificates(store, record)
+
+    def boom(*args, **kwargs):
+        raise AssertionError("the stored certificates must be used")
+
+    monkeypatch.setattr(stability.Certifier, "certify", boom)
+    out = tmp_path / "reg.yaml"
+    assert main(["export", str(run_dir), "--gamma", "700", "--out", str(out)]) == 0
+    v = _load_verdicts(Regulator.load(out))
+    stored = record.fitted.gain_sets[0]
+    assert v["quadratic"].certified is stored.quadratic.certified is False
+    assert v["quadratic"].margin == stored.quadratic.margin
+    assert v["state_dependent_exact"].certified is True and "dwell_time" in v
+
+
 @pytest.mark.parametrize(("argv", "match"), [
     (["--gains", "1", "2", "3", "4"], "phase 1"),  # not stabilising: K1 < mgl
     ([], "give either a RUN_DIR or --gains"),
