@@ -158,9 +158,11 @@ def test_export_of_a_run_reads_its_stored_certificates(run_dir, tmp_path, monkey
     (["RUN", "--gamma", "300"], "--gamma must be one of the fitted"),
     (["RUN", "--qdot0", "0.9", "--gamma", "100"], "go with --gains"),
     (["NOWHERE"], "is not a run directory"),
+    (["--gains", "108.76", "9.902", "58.118", "5.865", "--out", "NOWHERE/x.yaml"],
+     "does not exist"),
 ])
 def test_export_bad_input_is_one_line_and_exit_2(argv, match, run_dir, tmp_path, capsys):
-    argv = [str(run_dir) if a == "RUN" else str(tmp_path / "x") if a == "NOWHERE" else a
+    argv = [str(run_dir) if a == "RUN" else a.replace("NOWHERE", str(tmp_path / "x"))
             for a in argv]
     assert main(["export", *argv]) == 2
     err = capsys.readouterr().err

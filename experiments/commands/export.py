@@ -243,14 +243,14 @@ def run(args: argparse.Namespace) -> int:
     fmt = args.format
     if fmt is None:
         fmt = "json" if args.out and Path(args.out).suffix.lower() == ".json" else "yaml"
+    out = None if args.out is None else Path(args.out)
+    if out is not None and not out.parent.is_dir():
+        raise ValueError(f"--out: directory {out.parent} does not exist")
     reg = build_regulator(args)
     text = reg.dumps(fmt)
-    if args.out is None:
+    if out is None:
         sys.stdout.write(text)
         return 0
-    out = Path(args.out)
-    if not out.parent.is_dir():
-        raise ValueError(f"--out: directory {out.parent} does not exist")
     out.write_text(text, encoding="utf-8")
     print(f"wrote {out} ({fmt}): gains {', '.join(f'{v:.6g}' for v in reg.gains.as_tuple())}, "
           f"switching {reg.rule.describe()}")
