@@ -18,6 +18,12 @@ has none for these gains); ``--schedule`` adds the gain schedule over the impact
 single-impact fit groups at that γ, PCHIP-interpolated, and certifies it. With ``--gains`` the
 plant is Table I and the certificates are computed here.
 
+The verdicts are those of ``ankle certify`` plus ``dwell_time`` (the Geromel–Colaneri bound,
+its ``value`` in s) and ``switching_rule``: whether the exported rule is covered (a common
+quadratic Lyapunov function, or a dwell at least the certified one); with a schedule,
+``schedule_members`` (the largest dwell over 11 scheduled sets) and ``schedule_box`` (one
+quadratic Lyapunov function for every gain set in the schedule's bounding box).
+
 Without ``--out`` the document is printed. Bad input prints one line and exits with code 2.
 """
 
