@@ -5,7 +5,7 @@ without importing the command modules (which pull in CasADi, SciPy and cvxpy). A
 an entry here is still listed, at the price of importing its module.
 """
 
-COMMANDS = ("solve", "fit", "simulate", "certify", "run", "report", "validate")
+COMMANDS = ("solve", "fit", "simulate", "certify", "run", "report", "validate", "export")
 
 SUMMARIES = {
     "solve": "solve J2 (eq. 8) for one impact",
@@ -15,4 +15,5 @@ SUMMARIES = {
     "run": "run an experiment config (sweep, fits, certificates, figures, report)",
     "report": "rebuild the figures and report of a stored run",
     "validate": "push the MuJoCo robot (foot contact, rigid or elastic ankle) under a controller",
+    "export": "write the regulator (14) with its rule, model and verdicts for a robot",
 }

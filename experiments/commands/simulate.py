@@ -75,6 +75,10 @@ def register(subparsers) -> None:
                    help=f"length of the run [s], at most {SIM_HORIZON_MAX:g}")
     p.add_argument("--gamma", type=real, default=0.0, help="gamma of the J2 cost reported")
     p.add_argument("--delta", type=real, default=0.0, help="delta of the J2 cost reported")
+    p.add_argument("--hysteresis", type=real, default=0.0, metavar="H",
+                   help="switch only when qdot crosses -H / +H [rad/s] (default 0: sign of qdot)")
+    p.add_argument("--dwell", type=real, default=0.0, metavar="T",
+                   help="minimum time between two switches [s] (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--series", action="store_true",
                    help="with --json: include the time series t, q, qdot, u, x_cop, power, "
@@ -115,6 +119,8 @@ def _validate(args: argparse.Namespace) -> None:
         raise ValueError(f"--delay must be 0 or >= horizon / {SEGMENTS_MAX} = "
                          f"{T / SEGMENTS_MAX:g} s (one integration step per delay), got "
                          f"{delay:g}")
+    bounded("--hysteresis", args.hysteresis, 0.0, 10.0, unit="rad/s")
+    bounded("--dwell", args.dwell, 0.0, T, unit="s", why="at most the horizon")
     check_gamma(args.gamma)
     check_delta(args.delta)
     if args.series and not args.json:
@@ -153,7 +159,7 @@ def run(args: argparse.Namespace) -> int:
         model, gains, qdot0=args.qdot0, pulse=pulse, seed=args.seed,
         saturate=args.saturate, nonlinear=args.nonlinear, noise=args.noise,
         noise_rate=args.noise_rate, delay=args.delay, horizon=args.horizon,
-        gamma=args.gamma, delta=args.delta,
+        gamma=args.gamma, delta=args.delta, hysteresis=args.hysteresis, dwell=args.dwell,
     )
     # The capture test runs before the first step: a fall at t = 0 means no admissible torque
     # can bring this initial state back, and the "metrics" of the single point mean nothing.
@@ -201,6 +207,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"  settling time  {m.settling_time:10.4f} s    (2 % band of the peaks)")
     print(f"  max x_com      {m.max_x_com:10.4f} m")
     print(f"  J2 cost        {m.cost:10.6g}       (gamma = {args.gamma:g}, delta = {args.delta:g})")
-    print(f"  switches       {m.n_switches:10d}")
+    print(f"  switches       {m.n_switches:10d}       ({res.rule.describe()})")
     print(f"  tipped         {'yes' if m.tipped else 'no':>10}")
     return code
