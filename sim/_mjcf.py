@@ -68,7 +68,7 @@ def build_mjcf(spec: RobotSpec, elastic: bool) -> str:
         actuator = '<motor name="ankle_motor" joint="ankle" gear="1"/>'
     return f"""<mujoco model="coman_ankle_{'elastic' if elastic else 'rigid'}">
   <compiler angle="radian" inertiafromgeom="auto"/>
-  <option timestep="{_f(spec.timestep)}" gravity="0 0 {_f(-m.g)}" integrator="RK4"
+  <option timestep="{_f(spec.timestep)}" gravity="0 0 {_f(-m.g)}" integrator="{spec.integrator}"
           cone="elliptic"/>
   <worldbody>
     <geom name="floor" type="plane" size="2 2 0.1" friction="{_f(mu)} 0.005 0.0001"/>

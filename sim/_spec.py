@@ -7,9 +7,12 @@ from typing import Any
 
 from ocp.model import PendulumModel, check_finite
 
-__all__ = ["RobotSpec"]
+__all__ = ["INTEGRATORS", "RobotSpec"]
 
-# name -> (lower bound, strict); every field but ``model`` is a finite float checked against it
+#: MuJoCo integrators :func:`sim.validate` can step (the ``integrator`` option of MJCF)
+INTEGRATORS = ("RK4", "implicitfast", "implicit", "Euler")
+
+# name -> (lower bound, strict) of every finite-float field (all but ``model``, ``integrator``)
 _BOUNDS: dict[str, tuple[float, bool]] = {
     "foot_mass": (0.0, True),
     "foot_width": (0.0, True),
@@ -92,6 +95,8 @@ class RobotSpec:
         :class:`fitting.ClosedLoop`).
     settle_time : float
         Time the robot stands under the LQR before the impact, to settle into the contact [s].
+    integrator : {"RK4", "implicitfast", "implicit", "Euler"}
+        MuJoCo's integrator; ``"RK4"``.
 
     Raises
     ------
@@ -117,10 +122,14 @@ class RobotSpec:
     foot_fall_angle: float = 0.25
     body_fall_angle: float = 0.5
     settle_time: float = 1.0
+    integrator: str = "RK4"
 
     def __post_init__(self) -> None:
         if not isinstance(self.model, PendulumModel):
             raise ValueError(f"model must be a PendulumModel, got {type(self.model).__name__}")
+        if self.integrator not in INTEGRATORS:
+            raise ValueError(f"integrator must be one of {list(INTEGRATORS)}, "
+                             f"got {self.integrator!r}")
         for name, (lo, strict) in _BOUNDS.items():
             v = check_finite(name, getattr(self, name))
             if v < lo or (strict and v == lo):

@@ -186,7 +186,7 @@ def _settling_time(t: np.ndarray, q: np.ndarray, qd: np.ndarray) -> float:
     return float(t[last + 1])
 
 
-def _cop(qpos: np.ndarray, qfrc_c: np.ndarray, h0: float) -> float:
+def _cop(foot_z: float, qfrc_c: np.ndarray, h0: float) -> float:
     """CoP forward of the ankle [m] from the contacts' generalized forces on the foot's joints.
 
     ``foot_x`` carries ``F_x``, ``foot_z`` ``F_z`` and ``foot_pitch`` the moment about the ankle
@@ -196,7 +196,7 @@ def _cop(qpos: np.ndarray, qfrc_c: np.ndarray, h0: float) -> float:
     fz = qfrc_c[1]
     if not fz > 0:
         return math.nan
-    return -(qfrc_c[2] + (qpos[1] + h0) * qfrc_c[0]) / fz
+    return -(qfrc_c[2] + (foot_z + h0) * qfrc_c[0]) / fz
 
 
 def contact_cop(spec: RobotSpec, model, data) -> float:
@@ -345,6 +345,7 @@ def validate(
     n_pulse = spec.pulse_steps
     force = impulse / spec.pulse_duration
     nsub = spec.substeps
+    split = spec.integrator == "RK4"
     rng = np.random.default_rng(int(seed))
     noise_seq = (rng.normal(0.0, noise, n) if noise > 0 else np.zeros(n)).tolist()
     lo, hi = model.u_min, model.u_max
@@ -427,19 +428,30 @@ def validate(
             ctrl_arr[0] = -u
             um = ul = u
             pm = u * qd
-        # mj_step of the RK4 integrator, split: the contact forces at t with this torque (for
-        # the CoP), then the four-stage step
-        # the checks of mj_step: on a NaN or huge position, velocity or acceleration MuJoCo
-        # resets the state and warns (the warning voids the run below)
-        check_pos(mm, d)
-        check_vel(mm, d)
-        forward(mm, d)
-        check_acc(mm, d)
-        # CoP: the contacts' wrench on the foot, read as the constraint forces on its planar
-        # joints (foot_x: sum f_x, foot_z: sum f_z, foot_pitch: moment about the ankle); the
-        # contact points are on the floor, h_a below the ankle. Equal to summing
-        # mj_contactForce over the sole's contacts (tested), at a fraction of the cost.
-        COP[k] = _cop(qpos, qfrc_c, h0)
+        if split:
+            # mj_step of the RK4 integrator, split: the contact forces at t with this torque
+            # (for the CoP), then the four-stage step, whose later stages overwrite them.
+            # The checks of mj_step: on a NaN or huge position, velocity or acceleration
+            # MuJoCo resets the state and warns (the warning voids the run below)
+            check_pos(mm, d)
+            check_vel(mm, d)
+            forward(mm, d)
+            check_acc(mm, d)
+            # CoP: the contacts' wrench on the foot, read as the constraint forces on its
+            # planar joints (foot_x: sum f_x, foot_z: sum f_z, foot_pitch: moment about the
+            # ankle); the contact points are on the floor, h_a below the ankle. Equal to
+            # summing mj_contactForce over the sole's contacts (tested), at a fraction of the
+            # cost.
+            COP[k] = _cop(qpos[1], qfrc_c, h0)
+            rk4(mm, d, 4)
+        else:
+            # one-stage integrators: mj_step's contact forces are those of its forward pass
+            # at t with this torque, and the step leaves them in place
+            hz = qpos[1]
+            step(mm, d)
+            COP[k] = _cop(hz, qfrc_c, h0)
+        if nsub > 1:
+            step(mm, d, nsub - 1)
         T[k] = t
         Q[k] = q
         QD[k] = qd
@@ -453,9 +465,6 @@ def validate(
         FA[k] = foot
         BP[k] = pitch
         PH[k] = ctrl.phase
-        rk4(mm, d, 4)
-        if nsub > 1:
-            step(mm, d, nsub - 1)
     if not fell_reason and not np.all(np.isfinite(qpos)):
         diverged = True  # in the last period
         fell_reason = f"simulation diverged (non-finite state) at t = {duration:.4g} s"

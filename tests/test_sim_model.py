@@ -206,7 +206,7 @@ def test_fast_cop_equals_the_mj_contactforce_sum(spec, elastic):
     for k in range(400):
         d.ctrl[0] = -min(4.0 * k, 25.0)  # paper u ramps past m g d1 = 18.6 N·m: the toe
         mujoco.mj_forward(mm, d)
-        fast = _cop(d.qpos, d.qfrc_constraint, spec.ankle_height)
+        fast = _cop(d.qpos[1], d.qfrc_constraint, spec.ankle_height)
         ref = contact_cop(spec, mm, d)
         if abs(d.qpos[2]) >= spec.foot_fall_angle:
             break  # fallen: validate stops recording here
