@@ -69,7 +69,9 @@ def build_mjcf(spec: RobotSpec, elastic: bool) -> str:
     return f"""<mujoco model="coman_ankle_{'elastic' if elastic else 'rigid'}">
   <compiler angle="radian" inertiafromgeom="auto"/>
   <option timestep="{_f(spec.timestep)}" gravity="0 0 {_f(-m.g)}" integrator="{spec.integrator}"
-          cone="elliptic"/>
+          cone="elliptic">
+    <flag island="disable"/>
+  </option>
   <worldbody>
     <geom name="floor" type="plane" size="2 2 0.1" friction="{_f(mu)} 0.005 0.0001"/>
     <body name="foot" pos="0 0 {_f(spec.ankle_height)}">

@@ -347,7 +347,8 @@ def validate(
     nsub = spec.substeps
     split = spec.integrator == "RK4"
     rng = np.random.default_rng(int(seed))
-    noise_seq = (rng.normal(0.0, noise, n) if noise > 0 else np.zeros(n)).tolist()
+    noisy = noise > 0
+    noise_seq = rng.normal(0.0, noise, n).tolist() if noisy else []
     lo, hi = model.u_min, model.u_max
     ia, isp = comp.i_ankle, comp.i_spring
     if elastic:
@@ -368,13 +369,12 @@ def validate(
     ring_qd = [0.0] * (n_delay + 1)
     nr = n_delay + 1
 
-    cols = {k: np.empty(n) for k in SERIES_NAMES}
-    T, Q, QD, QM, QDM = cols["t"], cols["q"], cols["qdot"], cols["q_meas"], cols["qdot_meas"]
-    TC, TM, TL = cols["tau_cmd"], cols["tau_motor"], cols["tau_link"]
-    PM, PL, COP, FA, BP, PH = (cols["power_motor"], cols["power_link"], cols["cop"],
-                               cols["foot_angle"], cols["body_pitch"], cols["phase"])
+    # per-period records in preallocated lists (cheaper to fill than numpy arrays item by
+    # item); t, power_link and body_pitch follow from them after the run
+    Q, QD, QM, QDM, TC, TM, TL, PM, COP, FA, PH = ([0.0] * n for _ in range(11))
 
     ctrl.reset(1.0 if impulse > 0 else -1.0)
+    torque = ctrl.torque
     fell_reason = ""
     diverged = False
     k_end = n
@@ -383,13 +383,16 @@ def validate(
         t = k * dt
         if k == n_pulse:
             xfrc[link_id, 0] = 0.0
+        # the state as Python floats: one copy each, and float arithmetic from here on
+        qp = qpos.tolist()
+        qv = qvel.tolist()
         if elastic:
-            q = qpos[ia] + qpos[isp] - q_zero
-            qd = qvel[ia] + qvel[isp]
+            q = qp[ia] + qp[isp] - q_zero
+            qd = qv[ia] + qv[isp]
         else:
-            q = qpos[ia] - q_zero
-            qd = qvel[ia]
-        foot = qpos[2]
+            q = qp[ia] - q_zero
+            qd = qv[ia]
+        foot = qp[2]
         pitch = foot + q + q_zero
         if not (abs(foot) < foot_fall and abs(pitch) < body_fall):
             if not (math.isfinite(foot) and math.isfinite(q)):
@@ -409,8 +412,9 @@ def validate(
             qm, qdm = ring_q[j], ring_qd[j]
         else:
             qm, qdm = q, qd
-        qdm = qdm + noise_seq[k]
-        u = ctrl.torque(t, qm, qdm)
+        if noisy:
+            qdm = qdm + noise_seq[k]
+        u = torque(t, qm, qdm)
         if not math.isfinite(u):  # MuJoCo would silently apply 0 instead
             diverged = True
             fell_reason = f"the controller returned a non-finite torque {u!r} at t = {t:.4g} s"
@@ -419,11 +423,11 @@ def validate(
         if saturate:
             u = lo if u < lo else (hi if u > hi else u)
         if elastic:
-            dl, dld = qpos[isp], qvel[isp]
+            dl, dld = qp[isp], qv[isp]
             um = u + kp * (u / K_p - dl) - kd * dld
             ctrl_arr[0] = -um
             ul = K_p * dl + D_p * dld
-            pm = um * qvel[ia]
+            pm = um * qv[ia]
         else:
             ctrl_arr[0] = -u
             um = ul = u
@@ -442,17 +446,15 @@ def validate(
             # ankle); the contact points are on the floor, h_a below the ankle. Equal to
             # summing mj_contactForce over the sole's contacts (tested), at a fraction of the
             # cost.
-            COP[k] = _cop(qpos[1], qfrc_c, h0)
+            COP[k] = _cop(qp[1], qfrc_c.tolist(), h0)
             rk4(mm, d, 4)
         else:
             # one-stage integrators: mj_step's contact forces are those of its forward pass
             # at t with this torque, and the step leaves them in place
-            hz = qpos[1]
             step(mm, d)
-            COP[k] = _cop(hz, qfrc_c, h0)
+            COP[k] = _cop(qp[1], qfrc_c.tolist(), h0)
         if nsub > 1:
             step(mm, d, nsub - 1)
-        T[k] = t
         Q[k] = q
         QD[k] = qd
         QM[k] = qm
@@ -461,9 +463,7 @@ def validate(
         TM[k] = um
         TL[k] = ul
         PM[k] = pm
-        PL[k] = ul * qd
         FA[k] = foot
-        BP[k] = pitch
         PH[k] = ctrl.phase
     if not fell_reason and not np.all(np.isfinite(qpos)):
         diverged = True  # in the last period
@@ -476,7 +476,14 @@ def validate(
         diverged = True
         fell_reason = (f"simulation diverged (MuJoCo found a NaN or huge value, "
                        f"{', '.join(bad)}, and reset the state)")
-    S = {k: v[:k_end] for k, v in cols.items()}
+    S = {k: np.array(v[:k_end], dtype=float) for k, v in (
+        ("q", Q), ("qdot", QD), ("q_meas", QM), ("qdot_meas", QDM), ("tau_cmd", TC),
+        ("tau_motor", TM), ("tau_link", TL), ("power_motor", PM), ("cop", COP),
+        ("foot_angle", FA), ("phase", PH))}
+    S["t"] = np.arange(k_end) * dt  # k * dt, as the controller saw it
+    S["power_link"] = S["tau_link"] * S["qdot"]
+    S["body_pitch"] = S["foot_angle"] + S["q"] + q_zero
+    S = {k: S[k] for k in SERIES_NAMES}
     fell = bool(fell_reason)
     survived = not fell
     ts = _settling_time(S["t"], S["q"], S["qdot"]) if survived else math.inf
