@@ -40,11 +40,12 @@ from sim._mjcf import (
     foot_pitch_inertia,
     torque_loop_gains,
 )
-from sim._spec import RobotSpec
+from sim._spec import INTEGRATORS, RobotSpec
 from sim._validate import Series, ValidationResult, validate
 
 __all__ = [
     "CONTROLLERS",
+    "INTEGRATORS",
     "MISSING_MESSAGE",
     "Controller",
     "LQRController",

@@ -293,9 +293,9 @@ def validate(
     ``saturate``. The rigid ankle applies ``u`` directly. The elastic ankle's motor runs the
     deflection loop of :class:`sim.TorqueLoopGains` with the spring deflection as torque sensor,
     so the link receives ``K_p delta + D_p delta'``. The torque is held for the period
-    (``spec.substeps`` MuJoCo RK4 steps, one by default). The CoP is computed from the contact
-    forces on the sole at the start of each period, from the contact solve that uses this
-    period's torque.
+    (``spec.substeps`` MuJoCo steps of ``spec.integrator``, one RK4 step by default). The CoP
+    is computed from the contact forces on the sole at the start of each period, from the
+    contact solve that uses this period's torque.
     """
     mujoco = require_mujoco()
     spec = RobotSpec.from_model() if spec is None else spec

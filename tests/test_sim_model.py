@@ -139,6 +139,7 @@ def test_from_model_takes_the_model_s_spring():
         ({"pulse_duration": 0.0105}, "pulse_duration"),
         ({"contact_timeconst": 0.0005}, "contact_timeconst must be >= 2 \\* timestep"),
         ({"wheels": 4}, "unknown RobotSpec field"),
+        ({"integrator": "rk4"}, "integrator must be one of \\['RK4', "),
     ],
 )
 def test_bad_spec_is_rejected_naming_the_field(kw, match):
@@ -220,3 +221,32 @@ def test_fast_cop_equals_the_mj_contactforce_sum(spec, elastic):
             seen.append(ref)
         mujoco.mj_step(mm, d)
     assert max(seen) > 0.9 * spec.model.d1  # the push reached the toe
+
+
+@pytest.mark.parametrize("integrator", sim.INTEGRATORS)
+def test_integrator_reaches_the_model(spec, integrator):
+    mm = sim.compile_model(spec.with_(integrator=integrator), True)
+    assert mm.opt.integrator == getattr(mujoco.mjtIntegrator, f"mjINT_{integrator.upper()}")
+
+
+@pytest.mark.parametrize("integrator", ["Euler", "implicitfast", "implicit"])
+def test_one_stage_step_keeps_the_contact_forces_of_its_forward_pass(spec, integrator):
+    """validate reads the CoP after mj_step for these integrators: the constraint forces left
+    in mjData must be those of the forward pass at the start of the step (bit for bit), not
+    of the state after it."""
+    from sim._mjcf import _compiled
+
+    comp = _compiled(spec.with_(integrator=integrator), True)
+    mm = comp.model
+    d = mujoco.MjData(mm)
+    d.qpos[:] = comp.qpos0
+    d.qvel[2] = 0.5  # the foot rocking: the contact forces change within the step
+    d.ctrl[0] = -15.0
+    mujoco.mj_forward(mm, d)
+    before = d.qfrc_constraint.copy()
+    q0 = d.qpos.copy()
+    mujoco.mj_step(mm, d)
+    np.testing.assert_array_equal(d.qfrc_constraint, before)
+    assert np.any(d.qpos != q0)
+    mujoco.mj_forward(mm, d)  # and at the new state they differ: the check can fail
+    assert np.any(d.qfrc_constraint != before)
