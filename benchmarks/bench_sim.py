@@ -1,7 +1,9 @@
 """Speed of one MuJoCo impact run (sim.validate), with the bare physics as baseline in-process.
 
-Run: ``python benchmarks/bench_sim.py [--repeat N]`` (from the repository root; needs the
-``sim`` extra).
+Run: ``python benchmarks/bench_sim.py [--repeat N] [--integrator NAME] [--timestep H]``
+(from the repository root; needs the ``sim`` extra). The defaults time the default
+``RobotSpec`` (RK4 at 1 ms, which ``tests/test_sim_convergence.py`` shows converged); the
+options time another MuJoCo configuration with the same harness.
 
 Prints, for the rigid and the elastic ankle under the LQR and the switched regulator (14):
 - the median CPU time (``time.process_time``) of ``sim.validate`` for a 5 s run at 1 kHz
@@ -48,18 +50,24 @@ def _bare(spec: sim.RobotSpec, elastic: bool, n: int) -> float:
     return time.process_time() - t0
 
 
-def _validate(name: str, elastic: bool) -> tuple[float, float, str]:
+def _validate(spec: sim.RobotSpec, name: str, elastic: bool) -> tuple[float, float, str]:
     kw = {"gains": PAPER_TABLE_II[700]} if name == "regulator" else {}
     c0, w0 = time.process_time(), time.perf_counter()
-    res = sim.validate(name, impulse=4.0, elastic=elastic, duration=DURATION, **kw)
+    res = sim.validate(name, impulse=4.0, elastic=elastic, duration=DURATION, spec=spec, **kw)
     return time.process_time() - c0, time.perf_counter() - w0, res.reason
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=7, help="repetitions of each timing")
+    ap.add_argument("--integrator", choices=sim.INTEGRATORS, default=None,
+                    help="MuJoCo integrator (default: RobotSpec's)")
+    ap.add_argument("--timestep", type=float, default=None,
+                    help="MuJoCo step [s] (default: RobotSpec's)")
     args = ap.parse_args()
-    spec = sim.RobotSpec.from_model()
+    over = {k: v for k, v in (("integrator", args.integrator), ("timestep", args.timestep))
+            if v is not None}
+    spec = sim.RobotSpec.from_model(**over)
     n_steps = round(DURATION * spec.control_rate) * spec.substeps
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"5 s impact (4 N·s), control {spec.control_rate:g} Hz, MuJoCo {spec.integrator} "
@@ -71,10 +79,10 @@ def main() -> None:
         sim.compile_model(spec, elastic)
         setup = time.process_time() - t0
         for name in ("lqr", "regulator"):
-            _validate(name, elastic)  # warm: the controller's gains, the model's caches
+            _validate(spec, name, elastic)  # warm: the controller's gains, the model's caches
             cpu, wall, bare, ratio = [], [], [], []
             for _ in range(args.repeat):  # alternate, so that both see the same load
-                c, w, reason = _validate(name, elastic)
+                c, w, reason = _validate(spec, name, elastic)
                 b = _bare(spec, elastic, n_steps)
                 cpu.append(c)
                 wall.append(w)
