@@ -278,8 +278,13 @@ class ExperimentConfig(_Strict):
         return PendulumModel().with_params(**self.model)
 
     def digest(self) -> str:
-        """Hash of the resolved config (identifies a run)."""
-        blob = json.dumps(self.model_dump(mode="json"), sort_keys=True).encode()
+        """Hash of the resolved config (identifies a run).
+
+        The executor is left out: where the cases run does not change their numbers, so a
+        run started on a Dask cluster can be resumed on a local process pool and back.
+        """
+        blob = json.dumps(self.model_dump(mode="json", exclude={"executor"}),
+                          sort_keys=True).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
 

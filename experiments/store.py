@@ -1,28 +1,7 @@
-"""The result store: one run directory that loses nothing.
-
-Layout of a run directory::
-
-    config.yaml         the resolved config (``extends`` applied, defaults filled in)
-    provenance.json     package and solver versions, git commit, config hash, times
-    cases/<id>.npz      one optimal-control case: arrays and, under ``meta``, its row (JSON)
-    results.csv         one row per case (rebuilt from cases/)
-    fits.json           fitted gains per fit group and gamma
-    certificates.json   stability certificates and expectation outcomes
-    closed_loop.npz     simulations under the fitted regulator (Figs. 10, 11) and metrics
-    recovery.json       largest recoverable impact per controller
-    figures/            PNG and PDF of every figure
-    report.md           the report
-
-Every case is committed atomically: its file is written under a temporary name, flushed to disk
-and renamed (``os.replace`` is atomic on POSIX), so a run killed at any moment, SIGKILL included,
-leaves only complete cases; ``--resume`` computes the missing ones. A case that failed is a
-committed answer too (its row holds the status and the message) and is not retried by
-``--resume``; delete its ``cases/<id>.npz`` to have it computed again.
-"""
-
 from __future__ import annotations
 
 import csv
+import hashlib
 import io
 import json
 import os
@@ -31,6 +10,7 @@ import subprocess
 import sys
 import tempfile
 import time
+import zipfile
 from collections.abc import Iterable
 from importlib import metadata
 from pathlib import Path
@@ -41,7 +21,8 @@ import yaml
 
 from experiments.config import ExperimentConfig, parse_config
 
-__all__ = ["COLUMNS", "RunExistsError", "RunStore", "provenance"]
+__all__ = ["COLUMNS", "DERIVED_FILES", "CorruptRunError", "RunExistsError", "RunLockedError",
+           "RunStore", "decode_case", "encode_case", "provenance"]
 
 #: columns of results.csv, in order (model parameters that are swept are appended)
 COLUMNS = (
@@ -50,6 +31,12 @@ COLUMNS = (
     "refinements", "fit_group", "K1", "D1", "K2", "D2",
 )
 
+#: files the analysis derives from the cases; ``derived.json`` records their checksums
+DERIVED_FILES = ("results.csv", "fits.json", "certificates.json", "closed_loop.npz",
+                 "recovery.json", "lqr.npz")
+MANIFEST = "manifest.jsonl"
+DERIVED = "derived.json"
+LOCK = ".lock"
 
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -59,8 +46,42 @@ class RunExistsError(ValueError):
     """The run directory exists already and ``resume`` was not asked for."""
 
 
+class RunLockedError(RunExistsError):
+    """Another process is writing the run directory (it holds the lock)."""
+
+
+class CorruptRunError(ValueError):
+    """A file of a run directory is not what was committed; the message names the file."""
+
+
+def _fsync_dir(path: Path) -> None:
+    # a rename is durable only once the directory entry is on disk
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # some filesystems do not support fsync on directories
+        pass
+    finally:
+        os.close(fd)
+
+
+def _mkdir(path: Path) -> None:
+    """``mkdir -p`` whose new entries are flushed to disk."""
+    missing = []
+    p = path
+    while not p.exists():
+        missing.append(p)
+        p = p.parent
+    path.mkdir(parents=True, exist_ok=True)
+    for p in reversed(missing):
+        _fsync_dir(p.parent)
+
+
 def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
+    _mkdir(path.parent)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as fh:
@@ -72,6 +93,11 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+    _fsync_dir(path.parent)
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
 
 
 def _json_default(o: Any) -> Any:
@@ -126,30 +152,104 @@ def provenance(config: ExperimentConfig) -> dict:
     }
 
 
+def encode_case(row: dict, arrays: dict[str, np.ndarray]) -> bytes:
+    """The bytes of a case file: the arrays and, under ``meta``, the row as JSON.
+
+    Built where the case is solved, so that only bytes cross the process boundary and the
+    checksum the driver records is that of exactly these bytes.
+    """
+    buf = io.BytesIO()
+    payload = dict(arrays)
+    payload["meta"] = np.array(_dumps(row))
+    np.savez_compressed(buf, **payload)
+    return buf.getvalue()
+
+
+def decode_case(data: bytes) -> tuple[dict, dict[str, np.ndarray]]:
+    """Inverse of :func:`encode_case`: ``(row, arrays)``.
+
+    Raises
+    ------
+    ValueError
+        If the bytes are not a case file (what is wrong is in the message).
+    """
+    if not data:
+        raise ValueError("is empty (zero length)")
+    if not zipfile.is_zipfile(io.BytesIO(data)):
+        raise ValueError("is not an npz archive (truncated or garbage)")
+    try:
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            if "meta" not in z.files:
+                raise ValueError("is an npz archive but not a case file (no meta)")
+            row = json.loads(str(z["meta"]))
+            arrays = {k: z[k] for k in z.files if k != "meta"}
+    except ValueError:
+        raise
+    except Exception as exc:  # zlib/zip/json errors of a damaged archive
+        raise ValueError(f"cannot be read ({type(exc).__name__}: {exc})") from None
+    if not isinstance(row, dict) or "case_id" not in row:
+        raise ValueError("is an npz archive but not a case file (its meta has no case_id)")
+    return row, arrays
+
+
 class RunStore:
     """A run directory (see the module docstring for its layout).
 
-    Use :meth:`create` to start or resume a run and :meth:`open` to read one.
+    Use :meth:`create` to start or resume a run (it takes the directory's lock; release it
+    with :meth:`close` or a ``with`` block) and :meth:`open` to read one.
     """
 
     def __init__(self, root: str | Path, config: ExperimentConfig):
         self.root = Path(root)
         self.config = config
         self.cases_dir = self.root / "cases"
+        self._lock = None
+        self._manifest: dict[str, dict] | None = None
+        self._manifest_problems: list[str] = []
+        # (inode, size, mtime) of a case file -> its sha256, so that repeated checks of an
+        # unchanged file do not hash it again
+        self._hashes: dict[str, tuple[tuple[int, int, int], str]] = {}
 
     # -- opening -------------------------------------------------------------------------
     @classmethod
     def create(cls, root: str | Path, config: ExperimentConfig, *,
                resume: bool = False) -> RunStore:
-        """Start a run in ``root``, or continue one with ``resume=True``.
+        """Start a run in ``root``, or continue one with ``resume=True``; takes the lock.
+
+        On resume, temporary files left by a killed run are removed and the manifest is
+        rewritten without the line a kill may have torn.
 
         Raises
         ------
+        RunLockedError
+            If another process holds the run directory's lock.
         RunExistsError
             If ``root`` holds a run and ``resume`` is false (nothing is overwritten silently),
             or if ``resume`` is asked for a run of a different config.
         """
+        from filelock import FileLock, Timeout
+
         root = Path(root)
+        if root.exists() and not root.is_dir():
+            raise RunExistsError(f"--out {root} exists and is not a directory")
+        _mkdir(root)
+        lock = FileLock(root / LOCK, timeout=0)
+        try:
+            lock.acquire()
+        except Timeout:
+            raise RunLockedError(
+                f"{root} is being written by another 'ankle run' (it holds {root / LOCK}); "
+                "wait for it to finish") from None
+        try:
+            store = cls._create_locked(root, config, resume)
+        except BaseException:
+            lock.release()
+            raise
+        store._lock = lock
+        return store
+
+    @classmethod
+    def _create_locked(cls, root: Path, config: ExperimentConfig, resume: bool) -> RunStore:
         cfg_file = root / "config.yaml"
         if cfg_file.exists():
             if not resume:
@@ -161,30 +261,71 @@ class RunStore:
                 raise RunExistsError(
                     f"cannot resume {root}: it holds a run of another config (hash "
                     f"{stored.config.digest()} != {config.digest()})")
-            stored.cases_dir.mkdir(parents=True, exist_ok=True)
+            stored.config = config  # same numbers; the execution settings may differ
+            stored.clean_temporary()
+            stored._compact_manifest()
             if not (root / "provenance.json").is_file():
                 stored.write_text("provenance.json", _dumps(provenance(config)))
+            _mkdir(stored.cases_dir)
             return stored
-        if root.exists() and any(root.iterdir()):
+        if any(p.name != LOCK for p in root.iterdir()):
             raise RunExistsError(f"{root} exists and is not an empty run directory")
         store = cls(root, config)
-        store.cases_dir.mkdir(parents=True, exist_ok=True)
-        # config.yaml marks a run directory: written first, so that a run killed right after
-        # it can still be resumed (provenance is rewritten on resume if it is missing)
+        # config.yaml marks a run directory: written before anything else, so that a run
+        # killed at any later moment can be resumed (provenance is rewritten if missing)
         store.write_text("config.yaml", yaml.safe_dump(config.model_dump(mode="json"),
                                                        sort_keys=False))
         store.write_text("provenance.json", _dumps(provenance(config)))
+        _mkdir(store.cases_dir)
+        store._manifest = {}
         return store
 
     @classmethod
     def open(cls, root: str | Path) -> RunStore:
-        """Open an existing run for reading (the stored, resolved config is used)."""
+        """Open an existing run for reading (the stored, resolved config is used).
+
+        Raises
+        ------
+        ValueError
+            If ``root`` is not a run directory; :class:`CorruptRunError` if its config.yaml
+            is not valid YAML.
+        """
         root = Path(root)
         cfg_file = root / "config.yaml"
         if not cfg_file.is_file():
             raise ValueError(f"{root} is not a run directory (no config.yaml)")
-        config = parse_config(yaml.safe_load(cfg_file.read_text()), source=str(cfg_file))
+        try:
+            data = yaml.safe_load(cfg_file.read_text())
+        except (yaml.YAMLError, UnicodeDecodeError) as exc:
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise CorruptRunError(f"{cfg_file}: not valid YAML ({first})") from None
+        if not isinstance(data, dict):
+            raise CorruptRunError(f"{cfg_file}: not a config (a mapping), got "
+                                  f"{type(data).__name__}")
+        config = parse_config(data, source=str(cfg_file))
         return cls(root, config)
+
+    def close(self) -> None:
+        """Release the run directory's lock (if this store holds it)."""
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+
+    def __enter__(self) -> RunStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def clean_temporary(self) -> list[Path]:
+        """Remove the temporary files of interrupted writes; returns what was removed."""
+        removed = []
+        for d in (self.root, self.cases_dir, self.root / "figures"):
+            if d.is_dir():
+                for p in d.glob(".*.tmp"):
+                    p.unlink(missing_ok=True)
+                    removed.append(p)
+        return removed
 
     # -- generic files -------------------------------------------------------------------
     def write_text(self, name: str, text: str) -> Path:
@@ -196,8 +337,23 @@ class RunStore:
         return self.write_text(name, _dumps(obj))
 
     def read_json(self, name: str) -> Any:
+        """A JSON file of the run, or None if it does not exist.
+
+        Raises
+        ------
+        CorruptRunError
+            Naming the file, if it is not valid JSON.
+        """
         path = self.root / name
-        return json.loads(path.read_text()) if path.is_file() else None
+        if not path.is_file():
+            return None
+        try:
+            return json.loads(path.read_bytes().decode())
+        except UnicodeDecodeError:
+            raise CorruptRunError(f"{path}: not valid JSON (not UTF-8 text)") from None
+        except json.JSONDecodeError as exc:
+            raise CorruptRunError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}, "
+                                  f"column {exc.colno})") from None
 
     def write_arrays(self, name: str, arrays: dict[str, np.ndarray], meta: Any = None) -> Path:
         buf = io.BytesIO()
@@ -209,42 +365,282 @@ class RunStore:
         return path
 
     def read_arrays(self, name: str) -> tuple[dict[str, np.ndarray], Any] | None:
+        """Arrays and meta of an npz file of the run, or None if it does not exist.
+
+        Raises
+        ------
+        CorruptRunError
+            Naming the file, if it cannot be read.
+        """
         path = self.root / name
         if not path.is_file():
             return None
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files if k != "meta"}
-            meta = json.loads(str(z["meta"])) if "meta" in z.files else None
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files if k != "meta"}
+                meta = json.loads(str(z["meta"])) if "meta" in z.files else None
+        except Exception as exc:  # a damaged archive raises zip, zlib, OS or JSON errors
+            raise CorruptRunError(f"{path}: cannot be read as an npz archive "
+                                  f"({type(exc).__name__}: {exc})") from None
         return arrays, meta
 
+    # -- the manifest --------------------------------------------------------------------
+    @property
+    def manifest_path(self) -> Path:
+        return self.root / MANIFEST
+
+    def _load_manifest(self) -> dict[str, dict]:
+        if self._manifest is None:
+            entries: dict[str, dict] = {}
+            problems = []
+            path = self.manifest_path
+            text = path.read_bytes().decode(errors="replace") if path.is_file() else ""
+            lines = text.split("\n")
+            for n, line in enumerate(lines, 1):
+                if not line.strip():
+                    continue
+                try:
+                    e = json.loads(line)
+                    ok = isinstance(e, dict) and isinstance(e.get("case_id"), str) and \
+                        isinstance(e.get("sha256"), str)
+                except json.JSONDecodeError:
+                    ok = False
+                if not ok:
+                    # the last line may be torn by a kill while it was appended
+                    torn = n == len(lines) and not text.endswith("\n")
+                    problems.append(f"{path}: line {n} is not a manifest entry"
+                                    + (" (torn by an interrupted commit)" if torn else ""))
+                    continue
+                entries[e["case_id"]] = e  # the last line of a case wins (it was recommitted)
+            self._manifest, self._manifest_problems = entries, problems
+        return self._manifest
+
+    def _compact_manifest(self) -> None:
+        """Rewrite the manifest with one valid line per case (drops a torn last line)."""
+        entries = self._load_manifest()
+        if not self._manifest_problems and self.manifest_path.is_file():
+            return
+        text = "".join(json.dumps(e, sort_keys=True) + "\n" for e in entries.values())
+        _atomic_write_bytes(self.manifest_path, text.encode())
+        self._manifest_problems = []
+
+    def _append_manifest(self, entry: dict) -> None:
+        line = (json.dumps(entry, sort_keys=True) + "\n").encode()
+        path = self.manifest_path
+        new = not path.exists()
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+        try:
+            os.write(fd, line)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+        if new:
+            _fsync_dir(self.root)
+        self._load_manifest()[entry["case_id"]] = entry
+
     # -- cases ---------------------------------------------------------------------------
+    def case_path(self, case_id: str) -> Path:
+        return self.cases_dir / f"{case_id}.npz"
+
     def commit_case(self, case_id: str, row: dict, arrays: dict[str, np.ndarray]) -> None:
-        """Write one case atomically (arrays and row together in one file)."""
-        self.write_arrays(f"cases/{case_id}.npz", arrays, meta=row)
+        """Write one case atomically (arrays and row together in one file) and record it."""
+        self.commit_encoded(case_id, encode_case(row, arrays))
+
+    def commit_encoded(self, case_id: str, data: bytes) -> None:
+        """Commit a case file built by :func:`encode_case` and record its checksum.
+
+        The file is durable before its manifest line is written, so a manifest line always
+        describes a complete file.
+        """
+        path = self.case_path(case_id)
+        _atomic_write_bytes(path, data)
+        digest = _sha256(data)
+        st = path.stat()
+        self._hashes[case_id] = ((st.st_ino, st.st_size, st.st_mtime_ns), digest)
+        self._append_manifest({"case_id": case_id, "sha256": digest, "size": len(data)})
+
+    def _file_sha(self, case_id: str, path: Path) -> tuple[str, bytes | None]:
+        st = path.stat()
+        key = (st.st_ino, st.st_size, st.st_mtime_ns)
+        cached = self._hashes.get(case_id)
+        if cached is not None and cached[0] == key:
+            return cached[1], None
+        data = path.read_bytes()
+        digest = _sha256(data)
+        self._hashes[case_id] = (key, digest)
+        return digest, data
+
+    def case_problem(self, case_id: str) -> str | None:
+        """What is wrong with a case file (one line naming it), or None if it verifies."""
+        path = self.case_path(case_id)
+        if not path.is_file():
+            return f"{path}: missing"
+        entry = self._load_manifest().get(case_id)
+        digest, data = self._file_sha(case_id, path)
+        if entry is not None and entry["sha256"] == digest:
+            return None
+        data = path.read_bytes() if data is None else data
+        try:
+            row, _ = decode_case(data)
+        except ValueError as exc:
+            return f"{path}: {exc}"
+        if row["case_id"] != case_id:
+            return (f"{path}: holds case {row['case_id']!r}, not {case_id!r} (another case's "
+                    "file was copied over it)")
+        if entry is None:
+            return (f"{path}: not recorded in {MANIFEST} (its commit was interrupted, or the "
+                    "file comes from elsewhere)")
+        return f"{path}: does not match the checksum recorded when it was committed"
+
+    def case_checksums(self) -> dict[str, str]:
+        """``{case_id: sha256}`` of the committed cases whose file verifies."""
+        out = {}
+        if not self.cases_dir.is_dir():
+            return out
+        manifest = self._load_manifest()
+        for p in sorted(self.cases_dir.glob("*.npz")):
+            cid = p.stem
+            entry = manifest.get(cid)
+            if entry is None:
+                continue
+            if self._file_sha(cid, p)[0] == entry["sha256"]:
+                out[cid] = entry["sha256"]
+        return out
 
     def completed(self) -> set[str]:
-        """Ids of the committed cases."""
+        """Ids of the committed cases whose file has the checksum recorded in the manifest."""
+        return set(self.case_checksums())
+
+    def corrupt(self) -> dict[str, str]:
+        """``{case_id: problem}`` of every case file that does not verify."""
         if not self.cases_dir.is_dir():
-            return set()
-        return {p.stem for p in self.cases_dir.glob("*.npz")}
+            return {}
+        good = self.completed()
+        return {p.stem: self.case_problem(p.stem) or "" for p in
+                sorted(self.cases_dir.glob("*.npz")) if p.stem not in good}
+
+    def count_committed(self) -> int:
+        """Committed cases by the manifest (no checksums computed: cheap, for messages)."""
+        manifest = self._load_manifest()
+        if not self.cases_dir.is_dir():
+            return 0
+        return sum(1 for p in self.cases_dir.glob("*.npz") if p.stem in manifest)
 
     def load_case(self, case_id: str) -> tuple[dict, dict[str, np.ndarray]]:
-        got = self.read_arrays(f"cases/{case_id}.npz")
-        if got is None:
+        """``(row, arrays)`` of a committed case.
+
+        Raises
+        ------
+        KeyError
+            If the case was not committed.
+        CorruptRunError
+            If its file does not verify (the message names the file and the problem).
+        """
+        path = self.case_path(case_id)
+        if not path.is_file():
             raise KeyError(case_id)
-        arrays, row = got
+        problem = self.case_problem(case_id)
+        if problem is not None:
+            raise CorruptRunError(problem)
+        try:
+            row, arrays = decode_case(path.read_bytes())
+        except ValueError as exc:
+            raise CorruptRunError(f"{path}: {exc}") from None
+        if row["case_id"] != case_id:  # a manifest edited to match the wrong file
+            raise CorruptRunError(f"{path}: holds case {row['case_id']!r}, not {case_id!r}")
         return row, arrays
 
     def rows(self) -> list[dict]:
-        """Rows of every committed case, sorted by (model, delta, qdot0, gamma)."""
-        rows = []
-        for cid in self.completed():
-            got = self.read_arrays(f"cases/{cid}.npz")
-            if got is not None:
-                rows.append(got[1])
+        """Rows of every verified case, sorted by (model, delta, qdot0, gamma)."""
+        rows = [self.load_case(cid)[0] for cid in self.completed()]
         rows.sort(key=lambda r: (json.dumps(r.get("model", {}), sort_keys=True), r["delta"],
                                  -r["qdot0"], r["gamma"]))
         return rows
+
+    # -- what the analysis was derived from ----------------------------------------------
+    def forget_derived(self) -> None:
+        """Drop the record of the analysis (before the analysis files are rewritten)."""
+        path = self.root / DERIVED
+        if path.exists():
+            path.unlink()
+            _fsync_dir(self.root)
+
+    def record_derived(self) -> Path:
+        """Record the checksums of the cases and of the analysis files derived from them."""
+        files = {}
+        for name in DERIVED_FILES:
+            p = self.root / name
+            if p.is_file():
+                files[name] = _sha256(p.read_bytes())
+        return self.write_json(DERIVED, {"cases": self.case_checksums(), "files": files})
+
+    def derived_problems(self) -> list[str]:
+        """Analysis files that are garbage, changed, or stale for the cases now stored."""
+        present = [n for n in DERIVED_FILES if (self.root / n).is_file()]
+        if not present:
+            return []
+        rec = self.read_json(DERIVED)
+        if not isinstance(rec, dict) or not isinstance(rec.get("files"), dict) or \
+                not isinstance(rec.get("cases"), dict):
+            names = ", ".join(str(self.root / n) for n in present)
+            why = "has no record" if rec is None else f"{self.root / DERIVED} is not a record"
+            return [f"{names}: {why} of the cases they were derived from (the analysis did "
+                    "not finish); resume the run to redo it"]
+        problems = []
+        for name in present:
+            p = self.root / name
+            if rec["files"].get(name) != _sha256(p.read_bytes()):
+                problems.append(f"{p}: changed since the analysis wrote it")
+        now, then = self.case_checksums(), rec["cases"]
+        gone = sorted(set(then) - set(now))
+        changed = sorted(c for c in set(then) & set(now) if then[c] != now[c])
+        added = sorted(set(now) - set(then))
+        if gone or changed or added:
+            what = [f"{label} {', '.join(ids[:3])}" + (f" and {len(ids) - 3} more"
+                                                       if len(ids) > 3 else "")
+                    for label, ids in (("gone:", gone), ("changed:", changed),
+                                       ("new:", added)) if ids]
+            names = ", ".join(str(self.root / n) for n in present
+                              if n in ("results.csv", "fits.json", "certificates.json"))
+            problems.append(f"{names or self.root / DERIVED}: stale, the cases they were "
+                            f"derived from changed ({'; '.join(what)}); resume the run to "
+                            "redo the analysis")
+        return problems
+
+    def problems(self) -> list[str]:
+        """Every problem :meth:`verify` would raise for, one line each."""
+        self._load_manifest()
+        out = list(self._manifest_problems)
+        out += [p for p in self.corrupt().values() if p]
+        for name in ("provenance.json", "fits.json", "certificates.json", "recovery.json",
+                     DERIVED):
+            try:
+                self.read_json(name)
+            except CorruptRunError as exc:
+                out.append(str(exc))
+        for name in ("closed_loop.npz", "lqr.npz"):
+            try:
+                self.read_arrays(name)
+            except CorruptRunError as exc:
+                out.append(str(exc))
+        if not any(p.startswith(str(self.root / DERIVED)) for p in out):
+            out += self.derived_problems()
+        return out
+
+    def verify(self) -> None:
+        """Check every case and analysis file of the run against what was committed.
+
+        Raises
+        ------
+        CorruptRunError
+            On the first problem found, one line naming the file (and how many more there
+            are), e.g. a truncated case, another case's file copied over one, garbage JSON,
+            or fits derived from cases that have changed since.
+        """
+        found = self.problems()
+        if found:
+            more = f" (and {len(found) - 1} more problems)" if len(found) > 1 else ""
+            raise CorruptRunError(found[0] + more)
 
     def write_table(self, rows: Iterable[dict], extra_columns: Iterable[str] = ()) -> Path:
         """``results.csv``: one row per case."""
