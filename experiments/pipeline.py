@@ -330,19 +330,31 @@ def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> 
 def run_experiment(config: ExperimentConfig, out: str, *, resume: bool = False,
                    workers: int | None = None, address: str | None = None,
                    progress: bool | None = None, figures: bool = True,
+                   retry_failed: bool = False, force: bool = False,
                    log: Callable[[str], None] = print) -> RunSummary:
-    """Run an experiment into ``out`` (see :mod:`experiments.store` for what it writes)."""
-    t0 = time.perf_counter()
-    store = RunStore.create(out, config, resume=resume)
-    counts = run_sweep(config, store, progress=progress, workers=workers, address=address)
-    log(f"cases: {counts['solved']} solved, {counts['skipped']} already in the store, "
-        f"{counts['failed']} not optimal ({time.perf_counter() - t0:.1f} s)")
-    result = analyse(store, log=log)
-    if figures:
-        from experiments.report import build_report
+    """Run an experiment into ``out`` (see :mod:`experiments.store` for what it writes).
 
-        build_report(store, log=log)
-    failed = tuple(r["case_id"] for r in store.rows() if r["status"] != "optimal")
+    The run directory is locked for the whole run; ``retry_failed`` and ``force`` are passed
+    to :func:`experiments.sweep.run_sweep`.
+    """
+    t0 = time.perf_counter()
+    with RunStore.create(out, config, resume=resume) as store:
+        for p in store.cleaned:
+            log(f"removed {p} (left by an interrupted write)")
+        counts = run_sweep(config, store, progress=progress, workers=workers, address=address,
+                           retry_failed=retry_failed, force=force, log=log)
+        log(f"cases: {counts['solved']} solved, {counts['skipped']} already in the store, "
+            f"{counts['failed']} not optimal ({time.perf_counter() - t0:.1f} s)")
+        # the record of what the analysis read goes first, and is written again only once
+        # every analysis file is: an interrupted analysis leaves files with no record
+        store.forget_derived()
+        result = analyse(store, log=log)
+        store.record_derived()
+        if figures:
+            from experiments.report import build_report
+
+            build_report(store, log=log)
+        failed = tuple(r["case_id"] for r in store.rows() if r["status"] != "optimal")
     return RunSummary(out=str(store.root), cases=counts, failed_cases=failed,
                       expectations_passed=result["expectations_passed"],
                       seconds=time.perf_counter() - t0)

@@ -204,6 +204,8 @@ class RunStore:
         self.config = config
         self.cases_dir = self.root / "cases"
         self._lock = None
+        #: temporary files of interrupted writes removed when the run was resumed
+        self.cleaned: list[Path] = []
         self._manifest: dict[str, dict] | None = None
         self._manifest_problems: list[str] = []
         # (inode, size, mtime) of a case file -> its sha256, so that repeated checks of an
@@ -262,7 +264,7 @@ class RunStore:
                     f"cannot resume {root}: it holds a run of another config (hash "
                     f"{stored.config.digest()} != {config.digest()})")
             stored.config = config  # same numbers; the execution settings may differ
-            stored.clean_temporary()
+            stored.cleaned = stored.clean_temporary()
             stored._compact_manifest()
             if not (root / "provenance.json").is_file():
                 stored.write_text("provenance.json", _dumps(provenance(config)))
@@ -639,7 +641,8 @@ class RunStore:
         """
         found = self.problems()
         if found:
-            more = f" (and {len(found) - 1} more problems)" if len(found) > 1 else ""
+            n = len(found) - 1
+            more = f" (and {n} more problem{'s' if n > 1 else ''})" if n else ""
             raise CorruptRunError(found[0] + more)
 
     def write_table(self, rows: Iterable[dict], extra_columns: Iterable[str] = ()) -> Path:

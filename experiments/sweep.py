@@ -4,7 +4,8 @@ The cases of a config are the product of its axes. Cases that differ only in γ 
 (same model, δ and q̇0), solved in increasing γ, each warm-started from the previous one: a chain
 is the unit of work sent to a worker. A chain is deterministic — the same chain gives the same
 numbers on any worker — so results do not depend on the executor, and a resumed run re-runs an
-incomplete chain from its start and commits only the cases that are missing.
+incomplete chain from its start and commits only the cases that are missing. A worker sends
+each case back as soon as it is solved (through a queue), and the driver commits it at once.
 
 CasADi's MUMPS is not thread-safe, hence processes (from a ``forkserver``) and not threads.
 """
@@ -14,23 +15,32 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import logging
 import math
 import os
+import queue
+import signal
 import sys
+import threading
 import time
 import traceback
+import uuid
 from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from multiprocessing import get_context
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from experiments.config import ExperimentConfig
-from experiments.store import RunStore
+from experiments.store import RunStore, encode_case
 
-__all__ = ["Chain", "ProgressBar", "case_id", "plan", "run_chain", "run_sweep"]
+__all__ = ["MAX_CASES", "Chain", "SweepInterrupted", "case_id", "check_address", "count_cases",
+           "estimate_seconds", "plan", "run_chain", "run_sweep"]
+
+logger = logging.getLogger(__name__)
 
 #: samples of the dense trajectory stored with each case (for figures)
 DENSE_SAMPLES = 2001
@@ -141,8 +151,10 @@ def _case_payload(res, cid: str, model: dict) -> tuple[str, dict, dict[str, np.n
     return cid, row, arrays
 
 
-def run_chain(spec: dict, skip: tuple[str, ...] = ()) -> list[tuple[str, dict, dict]]:
-    """Solve one chain (worker entry point). A failing case is recorded, not raised.
+def run_chain(spec: dict, skip: tuple[str, ...] = ()) -> Iterator[tuple[str, dict, dict]]:
+    """Solve one chain, yielding each case as soon as it is solved (worker entry point).
+
+    A failing case is recorded, not raised.
 
     Parameters
     ----------
@@ -150,10 +162,14 @@ def run_chain(spec: dict, skip: tuple[str, ...] = ()) -> list[tuple[str, dict, d
         :meth:`Chain.spec`.
     skip : tuple of str
         Case ids already committed: solved again for the warm start of the next γ (so the
-        chain's numbers are the same as in an uninterrupted run) but not returned.
+        chain's numbers are the same as in an uninterrupted run) but not yielded.
+
+    Yields
+    ------
+    tuple
+        ``(case_id, row, arrays)`` of every case not in ``skip``, in increasing γ.
     """
     model, ocp, delta, qdot0 = spec["model"], spec["ocp"], spec["delta"], spec["qdot0"]
-    out = []
     prev = None
     try:
         solver = solver_for(model, ocp)
@@ -161,8 +177,9 @@ def run_chain(spec: dict, skip: tuple[str, ...] = ()) -> list[tuple[str, dict, d
         msg = f"building the solver failed: {type(exc).__name__}: {exc}"
         for g in spec["gammas"]:
             cid = case_id(g, qdot0, delta, model)
-            out.append((cid, _error_row(cid, g, qdot0, delta, model, msg), {}))
-        return out
+            if cid not in skip:
+                yield cid, _error_row(cid, g, qdot0, delta, model, msg), {}
+        return
     for g in spec["gammas"]:
         cid = case_id(g, qdot0, delta, model)
         try:
@@ -170,13 +187,18 @@ def run_chain(spec: dict, skip: tuple[str, ...] = ()) -> list[tuple[str, dict, d
         except Exception as exc:
             if cid not in skip:
                 msg = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"
-                out.append((cid, _error_row(cid, g, qdot0, delta, model, msg), {}))
+                yield cid, _error_row(cid, g, qdot0, delta, model, msg), {}
             continue
         if res.ok:
             prev = res
         if cid not in skip:
-            out.append(_case_payload(res, cid, model))
-    return out
+            yield _case_payload(res, cid, model)
+
+
+def _encoded_chain(spec: dict, skip: tuple[str, ...]) -> Iterator[tuple[str, str, bytes]]:
+    """:func:`run_chain` with each case as ``(case_id, status, file bytes)``."""
+    for cid, row, arrays in run_chain(spec, skip):
+        yield cid, row["status"], encode_case(row, arrays)
 
 
 def _error_row(cid, gamma, qdot0, delta, model, message) -> dict:
@@ -187,34 +209,79 @@ def _error_row(cid, gamma, qdot0, delta, model, message) -> dict:
 # ---------------------------------------------------------------------------------------------
 # Driver side
 # ---------------------------------------------------------------------------------------------
-class ProgressBar:
-    """A one-line progress bar with ETA on a terminal; silent when not a TTY or in CI."""
+#: sweeps with more cases are refused unless forced (a range with a typo in its step is the
+#: usual cause; at about a second a case, 100,000 cases are a day of a 2-core machine)
+MAX_CASES = 100_000
+#: measured cost of one case per collocation interval and degree, in seconds on one core
+#: (30 intervals of degree 5: about 0.3 s a case), for the estimate printed before a sweep
+SECONDS_PER_INTERVAL_DEGREE = 0.002
+#: how long a Dask scheduler has to answer the connection, in seconds
+DASK_CONNECT_TIMEOUT = 10.0
+#: how long a Dask cluster may have no worker before the sweep gives up, in seconds
+DASK_NO_WORKER_GRACE = 10.0
+#: how often the driver wakes up to notice Ctrl-C, a dead worker and to redraw the progress
+_POLL = 0.2
 
-    def __init__(self, total: int, *, enabled: bool | None = None, stream=None):
-        self.total, self.done = total, 0
-        self.stream = stream or sys.stderr
-        if enabled is None:
-            enabled = bool(getattr(self.stream, "isatty", lambda: False)()) and \
-                not os.environ.get("CI")
-        self.enabled = enabled
-        self.t0 = time.perf_counter()
 
-    def update(self, n: int = 1) -> None:
-        self.done += n
-        if not self.enabled:
-            return
-        el = time.perf_counter() - self.t0
-        eta = el / self.done * (self.total - self.done) if self.done else math.nan
-        width = 30
-        fill = int(width * self.done / max(self.total, 1))
-        self.stream.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {self.done}/{self.total} "
-                          f"cases  {el:5.1f}s elapsed  ETA {eta:5.1f}s ")
-        self.stream.flush()
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a sweep: every case committed so far is saved."""
 
-    def close(self) -> None:
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
+    def __init__(self, saved: int, total: int):
+        super().__init__(f"{saved} of {total} cases saved")
+        self.saved, self.total = saved, total
+
+
+def count_cases(config: ExperimentConfig) -> int:
+    """Number of cases of a config, without building them."""
+    sw = config.sweep
+    n = len(set(sw.gamma)) * len(sw.qdot0) * len(sw.delta)
+    for axis in sw.model.values():
+        n *= len(axis)
+    return n
+
+
+def estimate_seconds(config: ExperimentConfig, cases: int, workers: int) -> float:
+    """A rough wall-clock estimate of ``cases`` cases on ``workers`` cores."""
+    per_case = SECONDS_PER_INTERVAL_DEGREE * config.ocp.intervals * config.ocp.degree
+    return cases * per_case / max(workers, 1)
+
+
+def _duration(s: float) -> str:
+    if s < 120:
+        return f"{s:.0f} s"
+    if s < 7200:
+        return f"{s / 60:.0f} min"
+    if s < 172800:
+        return f"{s / 3600:.1f} h"
+    return f"{s / 86400:.1f} days"
+
+
+class _DeferredInterrupt:
+    """Ctrl-C sets a flag that the driver checks between commits, so that it never lands in
+    the middle of one, and never inside a solve in this process (which would record a solver
+    failure that is no answer). A second Ctrl-C interrupts at once."""
+
+    def __init__(self) -> None:
+        self.flag = False
+        self._old: Any = None
+
+    def __enter__(self) -> _DeferredInterrupt:
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        if self.flag:
+            raise KeyboardInterrupt
+        self.flag = True
+
+    def check(self) -> None:
+        if self.flag:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
 
 
 def _mp_context():
@@ -226,70 +293,303 @@ def _mp_context():
     return ctx
 
 
-def _executor_iter(config: ExperimentConfig, jobs: list[tuple[dict, tuple[str, ...]]],
-                   workers: int | None = None, address: str | None = None
-                   ) -> Iterator[list[tuple[str, dict, dict]]]:
-    ex = config.executor
-    kind = ex.kind
-    if kind == "serial" or (kind == "process" and (workers or ex.workers) == 1):
-        for spec, skip in jobs:
-            yield run_chain(spec, skip)
-        return
-    if kind == "process":
-        n = min(workers or ex.workers, len(jobs)) or 1
-        with ProcessPoolExecutor(max_workers=n, mp_context=_mp_context()) as pool:
-            futs = [pool.submit(run_chain, spec, skip) for spec, skip in jobs]
-            for f in as_completed(futs):
-                yield f.result()
-        return
-    # Dask: the chains go to the cluster's workers; results come back here to be committed
+_QUEUE: Any = None
+
+
+def _worker_init(q: Any) -> None:
+    # Ctrl-C is the driver's to handle: a worker interrupted inside IPOPT would only print
+    # a traceback and a CasADi warning, and its case would be lost anyway
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    global _QUEUE
+    _QUEUE = q
+
+
+def _chain_to_queue(spec: dict, skip: tuple[str, ...]) -> int:
+    """Process-pool task: send each case to the driver as soon as it is solved."""
+    n = 0
+    for item in _encoded_chain(spec, skip):
+        _QUEUE.put(item)
+        n += 1
+    return n
+
+
+def _chain_to_dask_queue(spec: dict, skip: tuple[str, ...], name: str) -> int:
+    """Dask task: send each case to the driver through a named queue on the scheduler."""
+    from distributed import Queue
+
+    q = Queue(name)
+    n = 0
+    for cid, status, data in _encoded_chain(spec, skip):
+        q.put([cid, status, data])
+        n += 1
+    return n
+
+
+Job = tuple[dict, tuple[str, ...], int]  # chain spec, committed ids, number of cases to solve
+
+
+def _serial_iter(jobs: list[Job], poll: Callable[[], None]) -> Iterator[tuple[str, str, bytes]]:
+    for spec, skip, _ in jobs:
+        for item in _encoded_chain(spec, skip):
+            yield item
+            poll()
+
+
+def _process_iter(jobs: list[Job], n: int, poll: Callable[[], None]
+                  ) -> Iterator[tuple[str, str, bytes]]:
+    ctx = _mp_context()
+    q = ctx.Queue()
+    pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_worker_init,
+                               initargs=(q,))
+    expected = sum(j[2] for j in jobs)
+    received = 0
+    try:
+        futs = [pool.submit(_chain_to_queue, spec, skip) for spec, skip, _ in jobs]
+        while received < expected:
+            poll()
+            try:
+                item = q.get(timeout=_POLL)
+            except queue.Empty:
+                for f in futs:
+                    if f.done() and f.exception() is not None:
+                        exc = f.exception()
+                        raise RuntimeError(
+                            f"a worker process failed ({type(exc).__name__}: {exc}); the "
+                            "cases it had not sent are not saved") from exc
+                if all(f.done() for f in futs) and received >= sum(f.result() for f in futs):
+                    break
+                continue
+            received += 1
+            yield item
+    finally:
+        if received >= expected:
+            pool.shutdown(wait=True)
+        else:
+            # interrupted or failed: stop the workers now instead of waiting for their chains
+            procs = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for p in procs:
+                p.terminate()
+            for p in procs:
+                p.join(timeout=5)
+        q.cancel_join_thread()
+        q.close()
+
+
+_SCHEMES = ("tcp", "tls", "inproc", "ucx", "ws", "wss")
+
+
+def check_address(address: str, label: str = "--address") -> str:
+    """Check a Dask scheduler address before connecting; returns it.
+
+    Raises
+    ------
+    ValueError
+        Naming ``label``, if the address is empty, has an unknown scheme, no host, a port that
+        is not a number in 1..65535, or is ``tls://`` with no certificates configured.
+    """
+    if not isinstance(address, str) or not address.strip():
+        raise ValueError(f"{label} must not be empty: give the scheduler as tcp://HOST:PORT")
+    scheme, sep, rest = address.partition("://")
+    if not sep:
+        scheme, rest = "tcp", address
+    if scheme not in _SCHEMES:
+        raise ValueError(f"{label} {address!r}: unknown scheme {scheme!r}; allowed: "
+                         f"{', '.join(s + '://' for s in _SCHEMES)}")
+    if scheme == "inproc":
+        return address
+    host, colon, port = rest.rpartition(":")
+    if not colon:
+        host, port = rest, ""
+    if not host.strip("[]"):
+        raise ValueError(f"{label} {address!r}: no host (expected {scheme}://HOST:PORT)")
+    if port and not (port.isdigit() and 1 <= int(port) <= 65535):
+        raise ValueError(f"{label} {address!r}: the port {port!r} is not a number in "
+                         f"1..65535 (expected {scheme}://HOST:PORT)")
+    if scheme == "tls":
+        import dask
+
+        cert = dask.config.get("distributed.comm.tls.client.cert", None)
+        ca = dask.config.get("distributed.comm.tls.ca-file", None)
+        if not cert or not ca:
+            raise ValueError(
+                f"{label} {address!r}: a tls:// scheduler needs certificates, and none are "
+                "configured (set distributed.comm.tls.ca-file, client.cert and client.key "
+                "in the Dask config)")
+    return address
+
+
+def _dask_client(address: str, label: str):
     try:
         from distributed import Client
-        from distributed import as_completed as dask_completed
     except ImportError as exc:  # pragma: no cover - depends on the optional extra
         raise ValueError("executor kind 'dask' needs the optional extra: "
                          "pip install 'ankle-compliance[dask]'") from exc
-    with Client(address or ex.address, timeout=30) as client:
-        futs = [client.submit(run_chain, spec, skip, pure=False) for spec, skip in jobs]
-        for f in dask_completed(futs):
-            yield f.result()
+    try:
+        return Client(address, timeout=DASK_CONNECT_TIMEOUT)
+    except (OSError, TimeoutError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ValueError(f"{label} {address}: no Dask scheduler answered within "
+                         f"{DASK_CONNECT_TIMEOUT:g} s ({first})") from None
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{label} {address}: {exc}") from None
+
+
+def _dask_iter(jobs: list[Job], address: str, label: str, poll: Callable[[], None]
+               ) -> Iterator[tuple[str, str, bytes]]:
+    from distributed import Queue
+
+    check_address(address, label)
+    client = _dask_client(address, label)
+    logger.debug("connected to the Dask scheduler at %s", address)
+    expected = sum(j[2] for j in jobs)
+    received = 0
+    futs: list[Any] = []
+    try:
+        q = Queue(f"ankle-sweep-{uuid.uuid4().hex}", client=client)
+        futs = [client.submit(_chain_to_dask_queue, spec, skip, q.name, pure=False)
+                for spec, skip, _ in jobs]
+        no_worker_since: float | None = None
+        last_check = 0.0
+        while received < expected:
+            poll()
+            try:
+                cid, status, data = q.get(timeout=_POLL)
+            except TimeoutError:
+                err = next((f for f in futs if f.status == "error"), None)
+                if err is not None:
+                    exc = err.exception()
+                    raise RuntimeError(f"a Dask task failed ({type(exc).__name__}: {exc}); the "
+                                       "cases it had not sent are not saved") from None
+                now = time.monotonic()
+                if now - last_check > 1.0:
+                    last_check = now
+                    if client.scheduler_info().get("workers"):
+                        no_worker_since = None
+                    elif no_worker_since is None:
+                        no_worker_since = now
+                    elif now - no_worker_since > DASK_NO_WORKER_GRACE:
+                        raise RuntimeError(
+                            f"the Dask cluster at {address} has had no worker for "
+                            f"{DASK_NO_WORKER_GRACE:g} s (the last one died or left); "
+                            f"{expected - received} cases are not computed") from None
+                if all(f.status == "finished" for f in futs) and \
+                        received >= sum(f.result() for f in futs):
+                    break
+                continue
+            received += 1
+            yield cid, status, data
+    finally:
+        if received < expected:
+            client.cancel([f for f in futs if not f.done()])
+        client.close()
 
 
 def run_sweep(config: ExperimentConfig, store: RunStore, *,
-              on_case: Callable[[str, dict], None] | None = None,
+              on_case: Callable[[str, str], None] | None = None,
               progress: bool | None = None, workers: int | None = None,
-              address: str | None = None) -> dict[str, int]:
+              address: str | None = None, retry_failed: bool = False, force: bool = False,
+              log: Callable[[str], None] = lambda s: None) -> dict[str, int]:
     """Solve every case of ``config`` that ``store`` does not hold yet.
 
-    Each case is committed atomically as soon as its result reaches this process.
+    Each case is committed atomically as soon as it is solved, whichever the executor. A
+    committed case whose file does not verify is named through ``log`` and solved again.
+
+    Parameters
+    ----------
+    on_case : callable, optional
+        Called with ``(case_id, status)`` after each commit.
+    progress : bool, optional
+        Show a progress bar on stderr; by default when stderr is a terminal outside CI.
+    workers : int, optional
+        Override ``executor.workers``.
+    address : str, optional
+        Dask scheduler address (overrides ``executor.address``; errors name ``--address``).
+    retry_failed : bool
+        Also solve again the committed cases that are not optimal.
+    force : bool
+        Run a sweep of more than :data:`MAX_CASES` cases.
+    log : callable
+        Receives one line per notable event (the estimate, recomputed cases).
 
     Returns
     -------
     dict
         ``{"total", "skipped", "solved", "failed"}`` counts.
+
+    Raises
+    ------
+    SweepInterrupted
+        On Ctrl-C, after the cases solved so far are committed (a ``KeyboardInterrupt``).
+    ValueError
+        If the sweep is too large and not forced, or the Dask scheduler cannot be reached.
     """
+    ex = config.executor
+    n_workers = workers or ex.workers
+    kind = "dask" if address else ex.kind
+    if kind == "process" and n_workers == 1:
+        kind = "serial"
+    total = count_cases(config)
+    if total > MAX_CASES and not force:
+        raise ValueError(
+            f"the sweep has {total:,} cases, more than {MAX_CASES:,} (about "
+            f"{_duration(estimate_seconds(config, total, n_workers))} on {n_workers} "
+            "workers): check the sweep axes, or pass --force to run it anyway")
     chains = plan(config)
+    bad = store.corrupt()
+    for problem in bad.values():
+        log(f"recomputing: {problem}")
     done = store.completed()
-    jobs = []
-    total = sum(len(c.gammas) for c in chains)
+    if retry_failed:
+        failed_before = {cid for cid in done if store.load_case(cid)[0]["status"] != "optimal"}
+        if failed_before:
+            log(f"retrying {len(failed_before)} failed cases")
+        done -= failed_before
+    jobs: list[Job] = []
     todo = 0
     for c in chains:
         ids = c.case_ids
         missing = [i for i in ids if i not in done]
         if missing:
-            jobs.append((c.spec(), tuple(i for i in ids if i in done)))
+            jobs.append((c.spec(), tuple(i for i in ids if i in done), len(missing)))
             todo += len(missing)
-    bar = ProgressBar(todo, enabled=progress)
+    planned = {i for c in chains for i in c.case_ids}
+    if todo:
+        n = 1 if kind == "serial" else min(n_workers, len(jobs))
+        log(f"sweep: {todo} of {total} cases to solve, about "
+            f"{_duration(estimate_seconds(config, todo, n))} on {n} worker(s)")
+    enabled = progress if progress is not None else \
+        bool(getattr(sys.stderr, "isatty", lambda: False)()) and not os.environ.get("CI")
     solved = failed = 0
-    try:
-        for results in _executor_iter(config, jobs, workers, address):
-            for cid, row, arrays in results:
-                store.commit_case(cid, row, arrays)
+    with _DeferredInterrupt() as interrupt, \
+            tqdm(total=todo, unit="case", desc="cases", disable=not enabled or not todo,
+                 file=sys.stderr, dynamic_ncols=True, mininterval=0.5) as bar:
+
+        def poll() -> None:
+            interrupt.check()
+            bar.update(0)  # redraws the elapsed time while a case is being solved
+
+        try:
+            if not jobs:
+                items: Iterator[tuple[str, str, bytes]] = iter(())
+            elif kind == "serial":
+                items = _serial_iter(jobs, poll)
+            elif kind == "process":
+                items = _process_iter(jobs, min(n_workers, len(jobs)), poll)
+            else:
+                items = _dask_iter(jobs, address or ex.address or "",
+                                   "--address" if address else "executor.address", poll)
+            for cid, status, data in items:
+                store.commit_encoded(cid, data)
+                logger.debug("committed %s (%s)", cid, status)
                 solved += 1
-                failed += row["status"] != "optimal"
+                failed += status != "optimal"
                 if on_case is not None:
-                    on_case(cid, row)
+                    on_case(cid, status)
                 bar.update()
-    finally:
-        bar.close()
+                interrupt.check()
+        except KeyboardInterrupt:
+            bar.close()
+            saved = len(store.completed() & planned)
+            raise SweepInterrupted(saved, len(planned)) from None
     return {"total": total, "skipped": total - todo, "solved": solved, "failed": failed}

@@ -19,6 +19,8 @@ def run(args: argparse.Namespace) -> int:
     from experiments.report import build_report
 
     store = RunStore.open(args.run_dir)
+    # a case or an analysis file that is not what the run committed is refused, not drawn
+    store.verify()
     path = build_report(store, log=lambda m: None)
     print(f"report: {path}")
     return 0

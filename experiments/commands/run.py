@@ -3,37 +3,73 @@
 from __future__ import annotations
 
 import argparse
+import logging
+import shlex
 import sys
 import time
 from pathlib import Path
 
 from experiments.config import load_config
 from experiments.pipeline import run_experiment
-from experiments.store import RunExistsError
+from experiments.store import RunExistsError, RunStore
+from experiments.sweep import MAX_CASES, SweepInterrupted, check_address, count_cases
+
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports it
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "run", help="run an experiment config (sweep, fits, certificates, figures, report)",
-        description="Run an experiment config into a run directory (see experiments.store).")
+        description="Run an experiment config into a run directory (see experiments.store). "
+                    "Ctrl-C stops it within about a second and keeps every case solved so far.")
     p.add_argument("config", help="experiment config (YAML)")
     p.add_argument("--out", help="run directory (default runs/<config name>-<date>-<time>)")
     p.add_argument("--resume", action="store_true",
-                   help="continue an interrupted run: compute only the missing cases")
+                   help="continue an interrupted run: compute the missing cases and those whose "
+                        "file does not verify")
+    p.add_argument("--retry-failed", action="store_true",
+                   help="with --resume: also compute again the cases that are not optimal")
     p.add_argument("--workers", type=int, help="override executor.workers")
-    p.add_argument("--address", help="Dask scheduler address (implies executor kind dask)")
+    p.add_argument("--address",
+                   help="Dask scheduler address, e.g. tcp://HOST:8786 (implies executor kind "
+                        "dask; not part of the config hash, so a run can be resumed locally)")
+    p.add_argument("--force", action="store_true",
+                   help=f"run a sweep of more than {MAX_CASES:,} cases")
     p.add_argument("--no-figures", action="store_true", help="skip figures and report")
-    p.add_argument("--quiet", action="store_true", help="no progress bar or log lines")
+    verbosity = p.add_mutually_exclusive_group()
+    verbosity.add_argument("--quiet", action="store_true",
+                           help="no progress bar and no log lines (only errors)")
+    verbosity.add_argument("--verbose", action="store_true",
+                           help="debug logging (each committed case, executor events)")
     p.set_defaults(func=run)
+
+
+def _resume_command(args: argparse.Namespace, out: Path) -> str:
+    cmd = ["ankle", "run", args.config, "--out", str(out), "--resume"]
+    if args.retry_failed:
+        cmd.append("--retry-failed")
+    if args.workers is not None:
+        cmd += ["--workers", str(args.workers)]
+    if args.address:
+        cmd += ["--address", args.address]
+    for flag in ("force", "no_figures", "quiet", "verbose"):
+        if getattr(args, flag):
+            cmd.append("--" + flag.replace("_", "-"))
+    return shlex.join(cmd)
 
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
-    if args.address:
-        cfg = cfg.model_copy(update={"executor": cfg.executor.model_copy(
-            update={"kind": "dask", "address": args.address})})
+    if args.address is not None:
+        check_address(args.address, "--address")
+    if args.retry_failed and not args.resume:
+        raise ValueError("--retry-failed needs --resume (it recomputes the failed cases of an "
+                         "existing run)")
+    if args.verbose:
+        logging.basicConfig(level=logging.DEBUG, stream=sys.stderr,
+                            format="%(asctime)s %(name)s %(levelname)s: %(message)s")
     out = Path(args.out) if args.out else \
         Path("runs") / f"{cfg.name}-{time.strftime('%Y%m%d-%H%M%S')}"
 
@@ -43,10 +79,24 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         summary = run_experiment(cfg, str(out), resume=args.resume, workers=args.workers,
+                                 address=args.address or None,
                                  progress=None if not args.quiet else False,
-                                 figures=not args.no_figures, log=log)
+                                 figures=not args.no_figures, retry_failed=args.retry_failed,
+                                 force=args.force, log=log)
     except RunExistsError as exc:
         raise ValueError(str(exc)) from None
+    except KeyboardInterrupt as exc:
+        if isinstance(exc, SweepInterrupted):
+            saved, total = exc.saved, exc.total
+        else:  # before or after the sweep: count what the directory holds
+            total = count_cases(cfg)
+            try:
+                saved = RunStore.open(out).count_committed()
+            except ValueError:
+                saved = 0
+        print(f"ankle run: interrupted; {saved} of {total} cases are saved in {out}; "
+              f"resume with: {_resume_command(args, out)}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     print(f"run directory: {summary.out}")
     print(f"cases: {summary.cases['total']} ({summary.cases['solved']} computed now, "
           f"{summary.cases['skipped']} from before), {len(summary.failed_cases)} not optimal")
