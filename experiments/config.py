@@ -87,15 +87,27 @@ class OCPConfig(_Strict):
     scheme: Literal["radau", "legendre"] = "radau"
     degree: int = Field(5, ge=1, le=9)
     intervals: int = Field(50, ge=2, le=100_000)
-    horizon: float = Field(5.0, gt=0)
-    grading: float = Field(300.0, ge=1)
-    switch_share: float = Field(0.35, gt=0, lt=1)
-    tol: float = Field(1e-10, gt=0)
+    # non-finite values would pass the bounds and then fail every case of the sweep
+    horizon: float = Field(5.0, gt=0, allow_inf_nan=False)
+    grading: float = Field(300.0, ge=1, allow_inf_nan=False)
+    switch_share: float = Field(0.35, gt=0, lt=1, allow_inf_nan=False)
+    tol: float = Field(1e-10, gt=0, allow_inf_nan=False)
     max_iter: int = Field(500, ge=1, le=1_000_000)
     max_refinements: int = Field(4, ge=0, le=10)
     check_refinement: bool = True
     nonlinear: bool = False
     box: bool = False
+
+    @model_validator(mode="after")
+    def _method(self) -> OCPConfig:
+        # the checks of the method itself, here rather than in every case of the sweep,
+        # where each would fail with the same "building the solver failed"
+        from ocp import Collocation
+
+        keys = ("scheme", "degree", "intervals", "horizon", "grading", "switch_share", "tol",
+                "max_iter", "max_refinements", "check_refinement")
+        Collocation(**{k: getattr(self, k) for k in keys})
+        return self
 
 
 class SweepConfig(_Strict):
@@ -167,7 +179,7 @@ class CertificatesConfig(_Strict):
     """Certificates of the fitted gain sets of one fit group."""
 
     fit: str
-    rate_bound: float = Field(0.0, ge=0)
+    rate_bound: float = Field(0.0, ge=0, allow_inf_nan=False)
     #: checked on the gains fitted by the fit group ``fit`` (keyed by gamma)
     expectations: list[ExpectationConfig] = []
     #: also certify these explicit gain sets ("label gamma" -> [K1, D1, K2, D2]), e.g. the
@@ -193,7 +205,7 @@ class LQRFigureConfig(_Strict):
     """Fig. 3: the LQR (eq. 6) after impacts of several sizes."""
 
     qdot0: Axis = [0.2, 0.3, 0.4, 0.5, 0.6, 0.7]
-    delta: float = Field(0.0, gt=-1)
+    delta: float = Field(0.0, gt=-1, allow_inf_nan=False)
 
 
 class ClosedLoopConfig(_Strict):
@@ -201,7 +213,7 @@ class ClosedLoopConfig(_Strict):
 
     fit: str
     qdot0: float = 0.9
-    horizon: float = Field(10.0, gt=0)
+    horizon: float = Field(10.0, gt=0, allow_inf_nan=False)
 
     @field_validator("qdot0")
     @classmethod
@@ -211,7 +223,7 @@ class ClosedLoopConfig(_Strict):
         return v
     nonlinear: bool = False
     recovery: bool = True
-    recovery_tol: float = Field(1e-3, gt=0)
+    recovery_tol: float = Field(1e-3, gt=0, allow_inf_nan=False)
 
 
 class ExecutorConfig(_Strict):

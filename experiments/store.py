@@ -11,7 +11,7 @@ import sys
 import tempfile
 import time
 import zipfile
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -80,7 +80,8 @@ def _mkdir(path: Path) -> None:
         _fsync_dir(p.parent)
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
+def _atomic_write_bytes(path: Path, data: bytes,
+                        before_rename: Callable[[], None] | None = None) -> None:
     _mkdir(path.parent)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -89,6 +90,8 @@ def _atomic_write_bytes(path: Path, data: bytes) -> None:
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; a run directory is for sharing
+        if before_rename is not None:
+            before_rename()
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -451,15 +454,16 @@ class RunStore:
     def commit_encoded(self, case_id: str, data: bytes) -> None:
         """Commit a case file built by :func:`encode_case` and record its checksum.
 
-        The file is durable before its manifest line is written, so a manifest line always
-        describes a complete file.
+        The manifest line is durable before the file takes its name, so every case file in
+        place has its line; a kill in between leaves a line without its file, and the case
+        is computed again.
         """
         path = self.case_path(case_id)
-        _atomic_write_bytes(path, data)
         digest = _sha256(data)
+        entry = {"case_id": case_id, "sha256": digest, "size": len(data)}
+        _atomic_write_bytes(path, data, before_rename=lambda: self._append_manifest(entry))
         st = path.stat()
         self._hashes[case_id] = ((st.st_ino, st.st_size, st.st_mtime_ns), digest)
-        self._append_manifest({"case_id": case_id, "sha256": digest, "size": len(data)})
 
     def _file_sha(self, case_id: str, path: Path) -> tuple[str, bytes | None]:
         st = path.stat()

@@ -257,12 +257,17 @@ def _duration(s: float) -> str:
 
 
 class _DeferredInterrupt:
-    """Ctrl-C sets a flag that the driver checks between commits, so that it never lands in
-    the middle of one, and never inside a solve in this process (which would record a solver
-    failure that is no answer). A second Ctrl-C interrupts at once."""
+    """Ctrl-C raises ``KeyboardInterrupt`` at once, except while a case is being committed,
+    where it is held until the commit is complete. A second Ctrl-C interrupts at once.
+
+    In this process a solve may be interrupted: CasADi raises the ``KeyboardInterrupt`` (it
+    does not turn it into a solver failure), and :func:`run_chain` lets it through, so no case
+    is recorded for it.
+    """
 
     def __init__(self) -> None:
         self.flag = False
+        self.committing = False
         self._old: Any = None
 
     def __enter__(self) -> _DeferredInterrupt:
@@ -271,9 +276,10 @@ class _DeferredInterrupt:
         return self
 
     def _handler(self, signum: int, frame: Any) -> None:
-        if self.flag:
-            raise KeyboardInterrupt
-        self.flag = True
+        if self.committing and not self.flag:
+            self.flag = True
+            return
+        raise KeyboardInterrupt
 
     def check(self) -> None:
         if self.flag:
@@ -580,7 +586,9 @@ def run_sweep(config: ExperimentConfig, store: RunStore, *,
                 items = _dask_iter(jobs, address or ex.address or "",
                                    "--address" if address else "executor.address", poll)
             for cid, status, data in items:
+                interrupt.committing = True
                 store.commit_encoded(cid, data)
+                interrupt.committing = False
                 logger.debug("committed %s (%s)", cid, status)
                 solved += 1
                 failed += status != "optimal"
