@@ -1,0 +1,548 @@
+"""The run store and the sweep driver: corruption is detected and named, the run directory is
+locked, interrupted writes are cleaned up, failed cases can be retried, bad configs and Dask
+addresses are refused up front, and Ctrl-C keeps what was solved.
+
+One small real run (γ = 0, 700 at q̇0 = ±0.9, 30 intervals, serial) is solved once per module;
+every test works on its own copy.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import textwrap
+import threading
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments.cli import main
+from experiments.config import ConfigError, load_config, parse_config
+from experiments.pipeline import run_experiment
+from experiments.store import CorruptRunError, RunLockedError, RunStore, decode_case
+from experiments.sweep import (
+    DASK_CONNECT_TIMEOUT,
+    MAX_CASES,
+    check_address,
+    count_cases,
+    run_sweep,
+)
+
+SMALL = {
+    "name": "small",
+    "ocp": {"intervals": 30},
+    "sweep": {"gamma": [0, 700], "qdot0": [0.9, -0.9]},
+    "fits": [{"name": "pm", "qdot0": [0.9, -0.9]}],
+    "executor": {"kind": "serial"},
+}
+#: columns that depend on the machine's speed, not on the numbers
+TIMING = {"solve_time_s", "check_time_s"}
+IDS = ["g0_v+0p9_d0", "g700_v+0p9_d0", "g0_v-0p9_d0", "g700_v-0p9_d0"]
+
+
+def _quiet(msg: str) -> None:
+    pass
+
+
+def _csv(root: Path) -> list[dict]:
+    with open(root / "results.csv") as fh:
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(fh)]
+
+
+def _report(root: Path, capsys) -> tuple[int, str]:
+    """``ankle report ROOT`` in this process: exit code and stderr."""
+    capsys.readouterr()
+    code = main(["report", str(root)])
+    return code, capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory) -> Path:
+    """A complete run directory of the small config (no figures)."""
+    root = tmp_path_factory.mktemp("store") / "run"
+    summary = run_experiment(parse_config(SMALL), str(root), progress=False, figures=False,
+                             log=_quiet)
+    assert summary.cases["failed"] == 0
+    return root
+
+
+@pytest.fixture
+def run(solved: Path, tmp_path: Path) -> Path:
+    root = tmp_path / "run"
+    shutil.copytree(solved, root)
+    return root
+
+
+def _resume(root: Path, **kw) -> dict:
+    lines: list[str] = []
+    summary = run_experiment(parse_config(SMALL), str(root), resume=True, progress=False,
+                             figures=False, log=lines.append, **kw)
+    return {"counts": summary.cases, "log": lines}
+
+
+# ---------------------------------------------------------------------------------------------
+# what a commit records
+# ---------------------------------------------------------------------------------------------
+def test_manifest_records_the_checksum_of_every_case(solved):
+    store = RunStore.open(solved)
+    lines = [json.loads(x) for x in (solved / "manifest.jsonl").read_text().splitlines()]
+    assert sorted(e["case_id"] for e in lines) == sorted(IDS)
+    for e in lines:
+        data = (solved / "cases" / f"{e['case_id']}.npz").read_bytes()
+        assert e["sha256"] == hashlib.sha256(data).hexdigest()  # computed here, independently
+        assert e["size"] == len(data)
+        assert decode_case(data)[0]["case_id"] == e["case_id"]  # the id is inside the file too
+    assert store.completed() == set(IDS)
+    store.verify()
+    derived = json.loads((solved / "derived.json").read_text())
+    assert set(derived["cases"]) == set(IDS)
+    assert {"results.csv", "fits.json"} <= set(derived["files"])
+
+
+# ---------------------------------------------------------------------------------------------
+# corrupted case files
+# ---------------------------------------------------------------------------------------------
+def _truncate(p: Path, other: Path) -> None:
+    p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+
+
+def _empty(p: Path, other: Path) -> None:
+    p.write_bytes(b"")
+
+
+def _garbage(p: Path, other: Path) -> None:
+    p.write_bytes(np.random.default_rng(7).bytes(5000))
+
+
+def _zip_not_a_case(p: Path, other: Path) -> None:
+    np.savez(p, t=np.arange(3.0))  # a valid npz archive with no meta
+
+
+def _zip_of_text(p: Path, other: Path) -> None:
+    with zipfile.ZipFile(p, "w") as z:
+        z.writestr("readme.txt", "hello")
+
+
+def _copied_over(p: Path, other: Path) -> None:
+    shutil.copyfile(other, p)
+
+
+CORRUPTIONS = {
+    "truncated": (_truncate, "not an npz archive"),
+    "zero-length": (_empty, "empty"),
+    "garbage": (_garbage, "not an npz archive"),
+    "npz-not-a-case": (_zip_not_a_case, "not a case file"),
+    "zip-of-text": (_zip_of_text, "not a case file"),
+    "another-case-copied-over": (_copied_over, "holds case 'g0_v+0p9_d0'"),
+}
+
+
+@pytest.mark.parametrize("kind", list(CORRUPTIONS))
+def test_corrupt_case_is_named_refused_by_report_and_recomputed_on_resume(run, solved, kind,
+                                                                          capsys):
+    corrupt, words = CORRUPTIONS[kind]
+    victim = run / "cases" / "g700_v+0p9_d0.npz"
+    corrupt(victim, run / "cases" / "g0_v+0p9_d0.npz")
+    store = RunStore.open(run)
+    assert store.completed() == set(IDS) - {"g700_v+0p9_d0"}
+    problem = store.corrupt()["g700_v+0p9_d0"]
+    assert problem.startswith(str(victim)) and words in problem, problem
+    with pytest.raises(CorruptRunError, match="g700_v"):
+        store.load_case("g700_v+0p9_d0")  # a reader never gets the wrong numbers
+    code, err = _report(run, capsys)
+    assert code == 2 and str(victim) in err and words in err, err
+    assert len(err.strip().splitlines()) == 1, err
+    got = _resume(run)
+    assert got["counts"]["solved"] == 1 and got["counts"]["skipped"] == 3
+    assert any("recomputing" in x and str(victim) in x for x in got["log"]), got["log"]
+    assert _csv(run) == _csv(solved)
+    assert json.loads((run / "fits.json").read_text()) == \
+        json.loads((solved / "fits.json").read_text())
+    assert _report(run, capsys)[0] == 0
+
+
+def test_copied_over_case_does_not_reach_results_or_fits(run, solved):
+    # the γ = 700 file replaced by the γ = 0 one: without the check, results.csv held g0 twice
+    # and the γ = 700 fit took the γ = 0 trajectories
+    shutil.copyfile(run / "cases" / "g0_v-0p9_d0.npz", run / "cases" / "g700_v-0p9_d0.npz")
+    _resume(run)
+    ids = [r["case_id"] for r in _csv(run)]
+    assert sorted(ids) == sorted(IDS)
+    fits = {f["gamma"]: f for f in json.loads((run / "fits.json").read_text())}
+    ref = {f["gamma"]: f for f in json.loads((solved / "fits.json").read_text())}
+    assert fits[700.0]["K2"] == ref[700.0]["K2"]  # the same solves in the same order
+    assert fits[700.0]["K2"] != fits[0.0]["K2"]
+
+
+def test_torn_manifest_line_is_reported_and_its_case_recomputed(run, solved, capsys):
+    manifest = run / "manifest.jsonl"
+    text = manifest.read_text()
+    last = json.loads(text.splitlines()[-1])["case_id"]
+    manifest.write_text(text[: len(text) - 30])  # a kill while the last line was appended
+    code, err = _report(run, capsys)
+    assert code == 2 and str(manifest) in err and "torn" in err, err
+    got = _resume(run)
+    assert got["counts"]["solved"] == 1
+    assert RunStore.open(run).completed() == set(IDS)
+    assert last in {json.loads(x)["case_id"] for x in manifest.read_text().splitlines()}
+    assert _csv(run) == _csv(solved)
+
+
+# ---------------------------------------------------------------------------------------------
+# analysis files: garbage and staleness
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["fits.json", "provenance.json", "derived.json",
+                                  "results.csv"])
+def test_garbage_or_edited_analysis_file_is_named(run, name, capsys):
+    (run / name).write_text('{"K1": 110.5, oops')
+    code, err = _report(run, capsys)
+    assert code == 2 and str(run / name) in err, err
+    assert len(err.strip().splitlines()) == 1, err
+
+
+def test_garbage_config_yaml_is_named(run, capsys):
+    (run / "config.yaml").write_text("name: [unclosed\n")
+    code, err = _report(run, capsys)
+    assert code == 2 and str(run / "config.yaml") in err and "not valid YAML" in err, err
+
+
+def test_fits_of_cases_that_are_gone_or_changed_are_refused(run, capsys):
+    (run / "cases" / "g0_v-0p9_d0.npz").unlink()
+    code, err = _report(run, capsys)
+    assert code == 2 and "stale" in err and "gone: g0_v-0p9_d0" in err, err
+    assert str(run / "fits.json") in err
+    # a case committed again (verifies on its own) after the analysis: the fits are stale
+    _resume(run)
+    assert _report(run, capsys)[0] == 0
+    store = RunStore.open(run)
+    row, arrays = store.load_case("g700_v+0p9_d0")
+    store.commit_case("g700_v+0p9_d0", {**row, "cost": row["cost"] * 2}, arrays)
+    code, err = _report(run, capsys)
+    assert code == 2 and "changed: g700_v+0p9_d0" in err, err
+
+
+def test_an_analysis_without_its_record_is_refused(run, capsys):
+    (run / "derived.json").unlink()  # what a kill during the analysis leaves
+    code, err = _report(run, capsys)
+    assert code == 2 and "no record" in err and str(run / "fits.json") in err, err
+
+
+# ---------------------------------------------------------------------------------------------
+# lock, clean-up, order, durability
+# ---------------------------------------------------------------------------------------------
+def test_second_writer_is_refused_while_one_runs(run, capsys):
+    cfg = parse_config(SMALL)
+    with RunStore.create(run, cfg, resume=True):
+        with pytest.raises(RunLockedError, match="another 'ankle run'"):
+            RunStore.create(run, cfg, resume=True)
+        cfg_file = run.parent / "c.yaml"
+        cfg_file.write_text(json.dumps(SMALL))  # JSON is YAML
+        capsys.readouterr()
+        code = main(["run", str(cfg_file), "--out", str(run), "--resume", "--no-figures"])
+        err = capsys.readouterr().err
+        assert code == 2 and "being written by another" in err, err
+        assert len(err.strip().splitlines()) == 1, err
+    with RunStore.create(run, cfg, resume=True):  # released
+        pass
+
+
+def test_orphaned_temporary_files_are_removed_on_resume(run):
+    orphans = [run / ".fits.json.abc123.tmp", run / "cases" / ".g0_v+0p9_d0.npz.xyz.tmp"]
+    for p in orphans:
+        p.write_bytes(b"half a file")
+    got = _resume(run)
+    assert not any(p.exists() for p in orphans)
+    assert sum("interrupted write" in x for x in got["log"]) == 2, got["log"]
+
+
+def test_config_is_written_before_cases_dir_and_renames_are_flushed(tmp_path, monkeypatch):
+    import experiments.store as st
+
+    root = tmp_path / "run"
+    events: list[tuple[str, str]] = []
+    real_mkdir, real_fsync_dir, real_replace = st._mkdir, st._fsync_dir, os.replace
+
+    def mkdir(path):
+        if Path(path) == root / "cases":
+            # config.yaml marks a resumable run: it must exist before anything else does
+            assert (root / "config.yaml").is_file()
+        real_mkdir(path)
+
+    def fsync_dir(path):
+        events.append(("fsync_dir", str(path)))
+        real_fsync_dir(path)
+
+    def replace(src, dst):
+        events.append(("replace", str(Path(dst).parent)))
+        real_replace(src, dst)
+
+    monkeypatch.setattr(st, "_mkdir", mkdir)
+    monkeypatch.setattr(st, "_fsync_dir", fsync_dir)
+    monkeypatch.setattr(st.os, "replace", replace)
+    cfg = parse_config(SMALL)
+    with RunStore.create(root, cfg) as store:
+        assert (root / "cases").is_dir()
+        row = {"case_id": "g0_v+0p9_d0", "gamma": 0.0, "qdot0": 0.9, "delta": 0.0,
+               "status": "error", "message": "x"}
+        store.commit_case("g0_v+0p9_d0", row, {})
+    # every rename is followed by a flush of the directory it renamed in
+    for i, (what, where) in enumerate(events):
+        if what == "replace":
+            assert events[i + 1] == ("fsync_dir", where), events[i:i + 2]
+    assert ("replace", str(root / "cases")) in events
+
+
+def test_killed_before_cases_dir_is_resumable(tmp_path, monkeypatch):
+    import experiments.store as st
+
+    root = tmp_path / "run"
+    cfg = parse_config(SMALL)
+
+    def killed(config):
+        raise KeyboardInterrupt  # stands for a kill right after config.yaml
+
+    monkeypatch.setattr(st, "provenance", killed)
+    with pytest.raises(KeyboardInterrupt):
+        RunStore.create(root, cfg)
+    assert (root / "config.yaml").is_file() and not (root / "cases").exists()
+    monkeypatch.undo()
+    with RunStore.create(root, cfg, resume=True) as store:
+        assert (root / "provenance.json").is_file() and store.cases_dir.is_dir()
+
+
+# ---------------------------------------------------------------------------------------------
+# failed cases, config errors, execution settings
+# ---------------------------------------------------------------------------------------------
+def test_retry_failed_recomputes_only_the_failed_cases(run, solved):
+    store = RunStore.open(run)
+    row, _ = store.load_case("g700_v-0p9_d0")
+    store.commit_case("g700_v-0p9_d0", {**row, "status": "error", "message": "worker lost"}, {})
+    assert _resume(run)["counts"]["solved"] == 0  # a failed case is an answer
+    assert RunStore.open(run).load_case("g700_v-0p9_d0")[0]["status"] == "error"
+    got = _resume(run, retry_failed=True)
+    assert got["counts"]["solved"] == 1 and got["counts"]["skipped"] == 3
+    assert RunStore.open(run).load_case("g700_v-0p9_d0")[0]["status"] == "optimal"
+    assert _csv(run) == _csv(solved)
+
+
+def test_retry_failed_needs_resume(tmp_path, capsys):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(json.dumps(SMALL))
+    assert main(["run", str(cfg), "--out", str(tmp_path / "r"), "--retry-failed"]) == 2
+    assert "--retry-failed needs --resume" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("key, value", [
+    ("horizon", ".inf"), ("horizon", ".nan"), ("grading", ".inf"), ("tol", ".inf"),
+])
+def test_settings_that_fail_every_case_are_config_errors(tmp_path, key, value):
+    p = tmp_path / "c.yaml"
+    p.write_text(textwrap.dedent(f"""\
+        name: bad
+        ocp: {{{key}: {value}}}
+        sweep: {{gamma: [0], qdot0: [0.9]}}
+    """))
+    with pytest.raises(ConfigError, match=rf"line 2: ocp\.{key}: .*finite"):
+        load_config(p)
+
+
+@pytest.mark.parametrize("part", [
+    {"closed_loop": {"fit": "pm", "horizon": float("inf")}},
+    {"closed_loop": {"fit": "pm", "recovery_tol": float("nan")}},
+    {"certificates": {"fit": "pm", "rate_bound": float("inf")}},
+])
+def test_non_finite_study_settings_are_config_errors(part):
+    with pytest.raises(ConfigError, match="finite"):
+        parse_config({**SMALL, **part})
+
+
+def test_executor_is_not_part_of_the_config_hash(run):
+    cfg = parse_config(SMALL)
+    dask = cfg.model_copy(update={"executor": cfg.executor.model_copy(
+        update={"kind": "dask", "address": "tcp://10.0.0.1:8786", "workers": 7})})
+    assert dask.digest() == cfg.digest()
+    other = parse_config({**SMALL, "ocp": {"intervals": 31}})
+    assert other.digest() != cfg.digest()
+    with RunStore.create(run, dask, resume=True):  # resumed under other execution settings
+        pass
+
+
+# ---------------------------------------------------------------------------------------------
+# huge sweeps and Dask addresses
+# ---------------------------------------------------------------------------------------------
+def test_huge_sweep_is_refused_unless_forced(tmp_path, capsys, monkeypatch):
+    big = {**SMALL, "sweep": {"gamma": {"start": 0, "stop": 999, "step": 1},
+                              "qdot0": {"start": 0.5, "stop": 0.9, "step": 0.002}},
+           "fits": [{"name": "pm", "qdot0": [0.9]}]}
+    cfg = parse_config(big)
+    n = count_cases(cfg)
+    assert n == 1000 * 201 > MAX_CASES
+    with RunStore.create(tmp_path / "r", cfg) as store:
+        with pytest.raises(ValueError, match=r"201,000 cases, more than 100,000.*--force"):
+            run_sweep(cfg, store, progress=False)
+        assert not list(store.cases_dir.iterdir())  # nothing was started
+    p = tmp_path / "big.yaml"
+    p.write_text(json.dumps(big))
+    capsys.readouterr()
+    assert main(["run", str(p), "--out", str(tmp_path / "r2"), "--no-figures"]) == 2
+    err = capsys.readouterr().err
+    assert "more than 100,000" in err and len(err.strip().splitlines()) == 1, err
+
+
+@pytest.mark.parametrize("address, words", [
+    ("", "--address must not be empty"),
+    ("127.0.0.1:abc", "--address '127.0.0.1:abc': the port 'abc' is not a number"),
+    ("tcp://127.0.0.1:99999", "is not a number in 1..65535"),
+    ("tcp://:8786", "no host"),
+    ("foo://127.0.0.1:8786", "unknown scheme 'foo'"),
+    ("tls://127.0.0.1:8786", "needs certificates"),
+])
+def test_bad_dask_addresses_are_refused(address, words, tmp_path, capsys):
+    with pytest.raises(ValueError, match=words.replace("(", r"\(").replace(".", r"\.")):
+        check_address(address)
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(json.dumps(SMALL))
+    capsys.readouterr()
+    assert main(["run", str(cfg), "--out", str(tmp_path / "r"), "--address", address]) == 2
+    err = capsys.readouterr().err
+    assert "--address" in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "r").exists()  # refused before anything was written
+
+
+@pytest.mark.parametrize("address", ["tcp://127.0.0.1:8786", "127.0.0.1:8786",
+                                     "tcp://[::1]:8786", "inproc://a/b"])
+def test_good_dask_addresses_pass_the_check(address):
+    assert check_address(address) == address
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_unreachable_scheduler_is_one_line_after_the_timeout(tmp_path, capsys):
+    pytest.importorskip("distributed")
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(json.dumps(SMALL))
+    capsys.readouterr()
+    t0 = time.monotonic()
+    code = main(["run", str(cfg), "--out", str(tmp_path / "r"), "--address",
+                 f"tcp://127.0.0.1:{_free_port()}"])
+    elapsed = time.monotonic() - t0
+    err = capsys.readouterr().err
+    assert code == 2 and "--address" in err and "no Dask scheduler answered" in err, err
+    assert elapsed < 6 * DASK_CONNECT_TIMEOUT  # it gives up (a bound, not a speed claim)
+
+
+@pytest.mark.slow
+def test_silent_server_hits_the_connect_timeout(tmp_path):
+    pytest.importorskip("distributed")
+    from experiments.sweep import _dask_client
+
+    with socket.socket() as srv:  # accepts connections and never says a word
+        srv.bind(("127.0.0.1", 0))
+        srv.listen(8)
+        port = srv.getsockname()[1]
+        with pytest.raises(ValueError, match=rf"--address .*within {DASK_CONNECT_TIMEOUT:g} s"):
+            _dask_client(f"tcp://127.0.0.1:{port}", "--address")
+
+
+@pytest.mark.slow
+def test_dask_cluster_without_workers_is_reported(tmp_path, monkeypatch):
+    distributed = pytest.importorskip("distributed")
+    import experiments.sweep as sw
+
+    monkeypatch.setattr(sw, "DASK_NO_WORKER_GRACE", 2.0)  # the default 10 s is for real use
+    cfg = parse_config(SMALL)
+    with distributed.LocalCluster(n_workers=0, host="127.0.0.1", dashboard_address=None,
+                                  processes=False) as cluster, \
+            RunStore.create(tmp_path / "r", cfg) as store:
+        with pytest.raises(RuntimeError, match="no worker"):
+            run_sweep(cfg, store, progress=False, address=cluster.scheduler_address)
+
+
+# ---------------------------------------------------------------------------------------------
+# Ctrl-C
+# ---------------------------------------------------------------------------------------------
+EIGHT = {**SMALL, "sweep": {"gamma": [100.0 * i for i in range(8)], "qdot0": [0.9, -0.9]},
+         "fits": [{"name": "pm", "qdot0": [0.9, -0.9]}]}
+
+
+def _ankle(*args: str) -> subprocess.Popen:
+    env = dict(os.environ, CI="1")
+    return subprocess.Popen([sys.executable, "-m", "experiments.cli", *args], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["serial", "process"])
+def test_ctrl_c_saves_says_how_to_resume_and_resume_is_identical(tmp_path, kind):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(json.dumps({**EIGHT, "executor": {"kind": kind, "workers": 2}}))
+    ref = tmp_path / "ref"
+    p = _ankle("run", str(cfg), "--out", str(ref), "--no-figures", "--quiet")
+    assert p.wait(timeout=300) == 0, p.stderr.read()
+    # interrupt before any case, after a few, and late in the sweep
+    for n_cases in (0, 3, 12):
+        out = tmp_path / f"int{n_cases}"
+        p = _ankle("run", str(cfg), "--out", str(out), "--no-figures")
+        deadline = time.time() + 120
+        while time.time() < deadline:
+            manifest = out / "manifest.jsonl"
+            n = len(manifest.read_text().splitlines()) if manifest.is_file() else 0
+            if (n_cases == 0 and (out / "config.yaml").is_file()) or (n_cases and n >= n_cases):
+                break
+            time.sleep(0.01)
+        t0 = time.monotonic()
+        p.send_signal(signal.SIGINT)
+        stdout, stderr = p.communicate(timeout=60)
+        latency = time.monotonic() - t0
+        assert p.returncode == 130, stderr
+        assert "Traceback" not in stderr and "CasADi" not in stderr, stderr
+        last = stderr.strip().splitlines()[-1]
+        assert last.startswith("ankle run: interrupted;") and "cases are saved" in last, stderr
+        resume = last.split("resume with: ", 1)[1]
+        assert resume.endswith("--resume --no-figures") and str(out) in resume
+        assert latency < 10  # generous for a loaded 2-core machine; the target is ~1 s
+        saved = RunStore.open(out).count_committed()
+        assert f"{saved} of 16 cases are saved" in last
+        p = _ankle(*resume.split()[1:])
+        stdout, stderr = p.communicate(timeout=300)
+        assert p.returncode == 0, stderr
+        assert f"{16 - saved} computed now, {saved} from before" in stdout
+        assert _csv(out) == _csv(ref)
+
+
+def test_sigint_in_this_process_stops_a_serial_sweep_between_commits(tmp_path):
+    """An in-process sweep interrupted from another thread: the cases committed are complete
+    and verify, none is recorded for the interrupted solve, and the error says how many."""
+    from experiments.sweep import SweepInterrupted
+
+    cfg = parse_config(EIGHT)
+    seen: list[str] = []
+
+    def on_case(cid: str, status: str) -> None:
+        seen.append(status)
+        if len(seen) == 3:
+            threading.Timer(0.05, os.kill, (os.getpid(), signal.SIGINT)).start()
+
+    with RunStore.create(tmp_path / "r", cfg) as store:
+        with pytest.raises(SweepInterrupted) as exc:
+            run_sweep(cfg, store, progress=False, on_case=on_case)
+        assert exc.value.total == 16 and exc.value.saved == len(store.completed())
+        assert 3 <= exc.value.saved < 16
+        assert not store.corrupt()
+        assert all(r["status"] == "optimal" for r in store.rows())
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
