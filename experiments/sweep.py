@@ -431,8 +431,26 @@ def _dask_client(address: str, label: str):
     except ImportError as exc:  # pragma: no cover - depends on the optional extra
         raise ValueError("executor kind 'dask' needs the optional extra: "
                          "pip install 'ankle-compliance[dask]'") from exc
+    # the connect timeout of distributed covers the TCP connection but not the handshake after
+    # it, so a server that accepts and never answers would hang here: connect in a thread and
+    # stop waiting at the deadline
+    got: dict[str, Any] = {}
+
+    def connect() -> None:
+        try:
+            got["client"] = Client(address, timeout=DASK_CONNECT_TIMEOUT)
+        except BaseException as exc:  # handed to the caller below
+            got["error"] = exc
+
+    t = threading.Thread(target=connect, name="dask-connect", daemon=True)
+    t.start()
+    t.join(DASK_CONNECT_TIMEOUT + 2.0)  # distributed's own timeout, and a little to report it
     try:
-        return Client(address, timeout=DASK_CONNECT_TIMEOUT)
+        if t.is_alive():
+            raise TimeoutError("the server accepted the connection but never answered")
+        if "error" in got:
+            raise got["error"]
+        return got["client"]
     except (OSError, TimeoutError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise ValueError(f"{label} {address}: no Dask scheduler answered within "

@@ -467,7 +467,7 @@ def test_dask_cluster_without_workers_is_reported(tmp_path, monkeypatch):
     monkeypatch.setattr(sw, "DASK_NO_WORKER_GRACE", 2.0)  # the default 10 s is for real use
     cfg = parse_config(SMALL)
     with distributed.LocalCluster(n_workers=0, host="127.0.0.1", dashboard_address=None,
-                                  processes=False) as cluster, \
+                                  processes=True) as cluster, \
             RunStore.create(tmp_path / "r", cfg) as store:
         with pytest.raises(RuntimeError, match="no worker"):
             run_sweep(cfg, store, progress=False, address=cluster.scheduler_address)
