@@ -212,9 +212,12 @@ def _error_row(cid, gamma, qdot0, delta, model, message) -> dict:
 #: sweeps with more cases are refused unless forced (a range with a typo in its step is the
 #: usual cause; at about a second a case, 100,000 cases are a day of a 2-core machine)
 MAX_CASES = 100_000
-#: measured cost of one case per collocation interval and degree, in seconds on one core
-#: (30 intervals of degree 5: about 0.3 s a case), for the estimate printed before a sweep
-SECONDS_PER_INTERVAL_DEGREE = 0.002
+#: cost of one case per collocation interval and degree, in seconds on one core, and of
+#: starting the workers and building their solvers: measured on an idle 2-core machine (30
+#: intervals of degree 5: 16 cases in 3.5 s, 2 s of it the first), for the estimate printed
+#: before a sweep, which is a guide, not a promise
+SECONDS_PER_INTERVAL_DEGREE = 0.001
+STARTUP_SECONDS = 3.0
 #: how long a Dask scheduler has to answer the connection, in seconds
 DASK_CONNECT_TIMEOUT = 10.0
 #: how long a Dask cluster may have no worker before the sweep gives up, in seconds
@@ -243,7 +246,7 @@ def count_cases(config: ExperimentConfig) -> int:
 def estimate_seconds(config: ExperimentConfig, cases: int, workers: int) -> float:
     """A rough wall-clock estimate of ``cases`` cases on ``workers`` cores."""
     per_case = SECONDS_PER_INTERVAL_DEGREE * config.ocp.intervals * config.ocp.degree
-    return cases * per_case / max(workers, 1)
+    return STARTUP_SECONDS + cases * per_case / max(workers, 1)
 
 
 def _duration(s: float) -> str:
