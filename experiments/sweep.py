@@ -12,6 +12,7 @@ CasADi's MUMPS is not thread-safe, hence processes (from a ``forkserver``) and n
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import itertools
 import json
@@ -37,8 +38,8 @@ from tqdm import tqdm
 from experiments.config import ExperimentConfig
 from experiments.store import RunStore, encode_case
 
-__all__ = ["MAX_CASES", "Chain", "SweepInterrupted", "case_id", "check_address", "count_cases",
-           "estimate_seconds", "plan", "run_chain", "run_sweep"]
+__all__ = ["MAX_CASES", "Chain", "SweepError", "SweepInterrupted", "case_id", "check_address",
+           "count_cases", "estimate_seconds", "plan", "run_chain", "run_sweep"]
 
 logger = logging.getLogger(__name__)
 
@@ -151,6 +152,28 @@ def _case_payload(res, cid: str, model: dict) -> tuple[str, dict, dict[str, np.n
     return cid, row, arrays
 
 
+#: how IPOPT reports a stop requested by an interrupt (CasADi turns Ctrl-C into it)
+_USER_STOP = "User_Requested_Stop"
+#: true while this process is inside CasADi (building a solver or solving)
+_IN_NATIVE = False
+
+
+#: the Ctrl-C handler of a sweep running in this process, if any
+_ACTIVE_INTERRUPT: Any = None
+
+
+@contextlib.contextmanager
+def _native() -> Iterator[None]:
+    global _IN_NATIVE
+    outer, _IN_NATIVE = _IN_NATIVE, True
+    try:
+        yield
+    finally:
+        _IN_NATIVE = outer
+    if not outer and _ACTIVE_INTERRUPT is not None:
+        _ACTIVE_INTERRUPT.check()  # a Ctrl-C held during the call takes effect now
+
+
 def run_chain(spec: dict, skip: tuple[str, ...] = ()) -> Iterator[tuple[str, dict, dict]]:
     """Solve one chain, yielding each case as soon as it is solved (worker entry point).
 
@@ -172,7 +195,8 @@ def run_chain(spec: dict, skip: tuple[str, ...] = ()) -> Iterator[tuple[str, dic
     model, ocp, delta, qdot0 = spec["model"], spec["ocp"], spec["delta"], spec["qdot0"]
     prev = None
     try:
-        solver = solver_for(model, ocp)
+        with _native():
+            solver = solver_for(model, ocp)
     except Exception as exc:  # a bad model in a sweep axis: every case of the chain fails
         msg = f"building the solver failed: {type(exc).__name__}: {exc}"
         for g in spec["gammas"]:
@@ -183,12 +207,16 @@ def run_chain(spec: dict, skip: tuple[str, ...] = ()) -> Iterator[tuple[str, dic
     for g in spec["gammas"]:
         cid = case_id(g, qdot0, delta, model)
         try:
-            res = solver.solve(g, qdot0, delta, warm_start=prev)
+            with _native():
+                res = solver.solve(g, qdot0, delta, warm_start=prev)
         except Exception as exc:
             if cid not in skip:
                 msg = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"
                 yield cid, _error_row(cid, g, qdot0, delta, model, msg), {}
             continue
+        if _USER_STOP in (res.message or ""):
+            # IPOPT stopped by an interrupt that reached it: no answer, never a failed case
+            raise KeyboardInterrupt
         if res.ok:
             prev = res
         if cid not in skip:
@@ -226,6 +254,10 @@ DASK_NO_WORKER_GRACE = 10.0
 _POLL = 0.2
 
 
+class SweepError(RuntimeError):
+    """The executor lost its workers; the cases committed before are kept."""
+
+
 class SweepInterrupted(KeyboardInterrupt):
     """Ctrl-C during a sweep: every case committed so far is saved."""
 
@@ -260,12 +292,13 @@ def _duration(s: float) -> str:
 
 
 class _DeferredInterrupt:
-    """Ctrl-C raises ``KeyboardInterrupt`` at once, except while a case is being committed,
-    where it is held until the commit is complete. A second Ctrl-C interrupts at once.
+    """Ctrl-C raises ``KeyboardInterrupt`` at once, except while a case is being committed or
+    CasADi runs in this process (the serial executor), where it is held until the commit or
+    the solve is complete. A second Ctrl-C interrupts at once.
 
-    In this process a solve may be interrupted: CasADi raises the ``KeyboardInterrupt`` (it
-    does not turn it into a solver failure), and :func:`run_chain` lets it through, so no case
-    is recorded for it.
+    An interrupt raised inside CasADi does not always come out as ``KeyboardInterrupt``:
+    IPOPT may catch it and return ``User_Requested_Stop``, which would be recorded as a failed
+    case although it is no answer; held back, the solve completes and its case is committed.
     """
 
     def __init__(self) -> None:
@@ -274,12 +307,16 @@ class _DeferredInterrupt:
         self._old: Any = None
 
     def __enter__(self) -> _DeferredInterrupt:
-        if threading.current_thread() is threading.main_thread():
+        global _ACTIVE_INTERRUPT
+        # (a process that ignores Ctrl-C, e.g. a background job of a script, keeps ignoring it)
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
             self._old = signal.signal(signal.SIGINT, self._handler)
+            _ACTIVE_INTERRUPT = self
         return self
 
     def _handler(self, signum: int, frame: Any) -> None:
-        if self.committing and not self.flag:
+        if (self.committing or _IN_NATIVE) and not self.flag:
             self.flag = True
             return
         raise KeyboardInterrupt
@@ -289,8 +326,10 @@ class _DeferredInterrupt:
             raise KeyboardInterrupt
 
     def __exit__(self, *exc: object) -> None:
+        global _ACTIVE_INTERRUPT
         if self._old is not None:
             signal.signal(signal.SIGINT, self._old)
+            _ACTIVE_INTERRUPT = None
 
 
 def _mp_context():
@@ -362,7 +401,7 @@ def _process_iter(jobs: list[Job], n: int, poll: Callable[[], None]
                 for f in futs:
                     if f.done() and f.exception() is not None:
                         exc = f.exception()
-                        raise RuntimeError(
+                        raise SweepError(
                             f"a worker process failed ({type(exc).__name__}: {exc}); the "
                             "cases it had not sent are not saved") from exc
                 if all(f.done() for f in futs) and received >= sum(f.result() for f in futs):
@@ -486,7 +525,7 @@ def _dask_iter(jobs: list[Job], address: str, label: str, poll: Callable[[], Non
                 err = next((f for f in futs if f.status == "error"), None)
                 if err is not None:
                     exc = err.exception()
-                    raise RuntimeError(f"a Dask task failed ({type(exc).__name__}: {exc}); the "
+                    raise SweepError(f"a Dask task failed ({type(exc).__name__}: {exc}); the "
                                        "cases it had not sent are not saved") from None
                 now = time.monotonic()
                 if now - last_check > 1.0:
@@ -496,7 +535,7 @@ def _dask_iter(jobs: list[Job], address: str, label: str, poll: Callable[[], Non
                     elif no_worker_since is None:
                         no_worker_since = now
                     elif now - no_worker_since > DASK_NO_WORKER_GRACE:
-                        raise RuntimeError(
+                        raise SweepError(
                             f"the Dask cluster at {address} has had no worker for "
                             f"{DASK_NO_WORKER_GRACE:g} s (the last one died or left); "
                             f"{expected - received} cases are not computed") from None
@@ -510,6 +549,12 @@ def _dask_iter(jobs: list[Job], address: str, label: str, poll: Callable[[], Non
         if received < expected:
             client.cancel([f for f in futs if not f.done()])
         client.close()
+
+
+def _close(items: Iterator) -> None:
+    close = getattr(items, "close", None)
+    if close is not None:
+        close()
 
 
 def run_sweep(config: ExperimentConfig, store: RunStore, *,
@@ -596,16 +641,16 @@ def run_sweep(config: ExperimentConfig, store: RunStore, *,
             interrupt.check()
             bar.update(0)  # redraws the elapsed time while a case is being solved
 
+        # generators: nothing starts before the loop below
+        items: Iterator[tuple[str, str, bytes]] = iter(())
+        if jobs and kind == "serial":
+            items = _serial_iter(jobs, poll)
+        elif jobs and kind == "process":
+            items = _process_iter(jobs, min(n_workers, len(jobs)), poll)
+        elif jobs:
+            items = _dask_iter(jobs, address or ex.address or "",
+                               "--address" if address else "executor.address", poll)
         try:
-            if not jobs:
-                items: Iterator[tuple[str, str, bytes]] = iter(())
-            elif kind == "serial":
-                items = _serial_iter(jobs, poll)
-            elif kind == "process":
-                items = _process_iter(jobs, min(n_workers, len(jobs)), poll)
-            else:
-                items = _dask_iter(jobs, address or ex.address or "",
-                                   "--address" if address else "executor.address", poll)
             for cid, status, data in items:
                 interrupt.committing = True
                 store.commit_encoded(cid, data)
@@ -618,7 +663,10 @@ def run_sweep(config: ExperimentConfig, store: RunStore, *,
                 bar.update()
                 interrupt.check()
         except KeyboardInterrupt:
+            _close(items)  # stops the workers now, not when the generator is collected
             bar.close()
             saved = len(store.completed() & planned)
             raise SweepInterrupted(saved, len(planned)) from None
+        finally:
+            _close(items)
     return {"total": total, "skipped": total - todo, "solved": solved, "failed": failed}

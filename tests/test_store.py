@@ -33,6 +33,7 @@ from experiments.store import CorruptRunError, RunLockedError, RunStore, decode_
 from experiments.sweep import (
     DASK_CONNECT_TIMEOUT,
     MAX_CASES,
+    SweepError,
     check_address,
     count_cases,
     run_sweep,
@@ -469,7 +470,7 @@ def test_dask_cluster_without_workers_is_reported(tmp_path, monkeypatch):
     with distributed.LocalCluster(n_workers=0, host="127.0.0.1", dashboard_address=None,
                                   processes=True) as cluster, \
             RunStore.create(tmp_path / "r", cfg) as store:
-        with pytest.raises(RuntimeError, match="no worker"):
+        with pytest.raises(SweepError, match="no worker"):
             run_sweep(cfg, store, progress=False, address=cluster.scheduler_address)
 
 

@@ -12,7 +12,13 @@ from pathlib import Path
 from experiments.config import load_config
 from experiments.pipeline import run_experiment
 from experiments.store import RunExistsError, RunStore
-from experiments.sweep import MAX_CASES, SweepInterrupted, check_address, count_cases
+from experiments.sweep import (
+    MAX_CASES,
+    SweepError,
+    SweepInterrupted,
+    check_address,
+    count_cases,
+)
 
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports it
 
@@ -58,6 +64,15 @@ def _resume_command(args: argparse.Namespace, out: Path) -> str:
     return shlex.join(cmd)
 
 
+def _saved(cfg, out: Path) -> tuple[int, int]:
+    """Cases the run directory holds (by its manifest) and cases of the config."""
+    try:
+        saved = RunStore.open(out).count_committed()
+    except ValueError:  # not a run directory yet
+        saved = 0
+    return saved, count_cases(cfg)
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.workers is not None and args.workers < 1:
@@ -86,17 +101,16 @@ def run(args: argparse.Namespace) -> int:
     except RunExistsError as exc:
         raise ValueError(str(exc)) from None
     except KeyboardInterrupt as exc:
-        if isinstance(exc, SweepInterrupted):
-            saved, total = exc.saved, exc.total
-        else:  # before or after the sweep: count what the directory holds
-            total = count_cases(cfg)
-            try:
-                saved = RunStore.open(out).count_committed()
-            except ValueError:
-                saved = 0
+        saved, total = (exc.saved, exc.total) if isinstance(exc, SweepInterrupted) else \
+            _saved(cfg, out)
         print(f"ankle run: interrupted; {saved} of {total} cases are saved in {out}; "
               f"resume with: {_resume_command(args, out)}", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except SweepError as exc:
+        saved, total = _saved(cfg, out)
+        print(f"ankle run: error: {exc}; {saved} of {total} cases are saved in {out}; resume "
+              f"with: {_resume_command(args, out)}", file=sys.stderr)
+        return 1
     print(f"run directory: {summary.out}")
     print(f"cases: {summary.cases['total']} ({summary.cases['solved']} computed now, "
           f"{summary.cases['skipped']} from before), {len(summary.failed_cases)} not optimal")
