@@ -155,6 +155,11 @@ def provenance(config: ExperimentConfig) -> dict:
     }
 
 
+def _check_empty(root: Path) -> None:
+    if any(p.name != LOCK for p in root.iterdir()):
+        raise RunExistsError(f"{root} exists and is not an empty run directory")
+
+
 def encode_case(row: dict, arrays: dict[str, np.ndarray]) -> bytes:
     """The bytes of a case file: the arrays and, under ``meta``, the row as JSON.
 
@@ -237,6 +242,8 @@ class RunStore:
         root = Path(root)
         if root.exists() and not root.is_dir():
             raise RunExistsError(f"--out {root} exists and is not a directory")
+        if root.is_dir() and not (root / "config.yaml").exists():
+            _check_empty(root)  # before the lock file is put into somebody else's directory
         _mkdir(root)
         lock = FileLock(root / LOCK, timeout=0)
         try:
@@ -273,8 +280,7 @@ class RunStore:
                 stored.write_text("provenance.json", _dumps(provenance(config)))
             _mkdir(stored.cases_dir)
             return stored
-        if any(p.name != LOCK for p in root.iterdir()):
-            raise RunExistsError(f"{root} exists and is not an empty run directory")
+        _check_empty(root)
         store = cls(root, config)
         # config.yaml marks a run directory: written before anything else, so that a run
         # killed at any later moment can be resumed (provenance is rewritten if missing)

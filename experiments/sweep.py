@@ -608,9 +608,10 @@ def run_sweep(config: ExperimentConfig, store: RunStore, *,
             f"{_duration(estimate_seconds(config, total, n_workers))} on {n_workers} "
             "workers): check the sweep axes, or pass --force to run it anyway")
     chains = plan(config)
-    bad = store.corrupt()
-    for problem in bad.values():
-        log(f"recomputing: {problem}")
+    planned = {i for c in chains for i in c.case_ids}
+    for cid, problem in store.corrupt().items():
+        log(f"recomputing: {problem}" if cid in planned else
+            f"ignored (not a case of this config): {problem}")
     done = store.completed()
     if retry_failed:
         failed_before = {cid for cid in done if store.load_case(cid)[0]["status"] != "optimal"}
@@ -625,7 +626,6 @@ def run_sweep(config: ExperimentConfig, store: RunStore, *,
         if missing:
             jobs.append((c.spec(), tuple(i for i in ids if i in done), len(missing)))
             todo += len(missing)
-    planned = {i for c in chains for i in c.case_ids}
     if todo:
         n = 1 if kind == "serial" else min(n_workers, len(jobs))
         log(f"sweep: {todo} of {total} cases to solve, about "

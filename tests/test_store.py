@@ -257,6 +257,13 @@ def test_second_writer_is_refused_while_one_runs(run, capsys):
         pass
 
 
+def test_a_foreign_directory_is_left_untouched(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(ValueError, match="not an empty run directory"):
+        RunStore.create(tmp_path, parse_config(SMALL))
+    assert [p.name for p in tmp_path.iterdir()] == ["notes.txt"]  # no lock file, nothing
+
+
 def test_orphaned_temporary_files_are_removed_on_resume(run):
     orphans = [run / ".fits.json.abc123.tmp", run / "cases" / ".g0_v+0p9_d0.npz.xyz.tmp"]
     for p in orphans:
