@@ -501,7 +501,10 @@ def test_ctrl_c_saves_says_how_to_resume_and_resume_is_identical(tmp_path, kind)
     cfg.write_text(json.dumps({**EIGHT, "executor": {"kind": kind, "workers": 2}}))
     ref = tmp_path / "ref"
     p = _ankle("run", str(cfg), "--out", str(ref), "--no-figures", "--quiet")
-    assert p.wait(timeout=300) == 0, p.stderr.read()
+    stdout, stderr = p.communicate(timeout=300)
+    assert p.returncode == 0, stderr
+    assert stderr == ""  # --quiet: no progress, no log lines
+    assert "run directory" in stdout
     # interrupt before any case, after a few, and late in the sweep
     for n_cases in (0, 3, 12):
         out = tmp_path / f"int{n_cases}"
