@@ -334,7 +334,9 @@ def test_killed_before_cases_dir_is_resumable(tmp_path, monkeypatch):
 def test_retry_failed_recomputes_only_the_failed_cases(run, solved):
     store = RunStore.open(run)
     row, _ = store.load_case("g700_v-0p9_d0")
-    store.commit_case("g700_v-0p9_d0", {**row, "status": "error", "message": "worker lost"}, {})
+    # an error row as the sweep writes one: no result payload, no arrays
+    error = {k: v for k, v in row.items() if k != "result"}
+    store.commit_case("g700_v-0p9_d0", {**error, "status": "error", "message": "worker lost"}, {})
     assert _resume(run)["counts"]["solved"] == 0  # a failed case is an answer
     assert RunStore.open(run).load_case("g700_v-0p9_d0")[0]["status"] == "error"
     got = _resume(run, retry_failed=True)
