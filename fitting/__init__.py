@@ -16,10 +16,20 @@ largest_recoverable_impact, recoverable_impact_table, RecoveryTable, RecoveryRow
     Bisection on the impact.
 switched_linear_response
     Exact (closed-form) response of the linear switched loop (15).
+design_gains, DesignResult, DesignConstraints, DesignMethod, DesignStatus
+    Gains of (14) minimising the closed-loop J2 over a set of impacts, verified by simulation.
 PAPER_TABLE_II, TABLE_II_TOLERANCE
     The published rows of Table II and the tolerance of the reproduction against them.
 """
 
+from fitting._design import (
+    DesignConstraints,
+    DesignMethod,
+    DesignResult,
+    DesignStatus,
+    ImpactDesign,
+    design_gains,
+)
 from fitting._fit import FitStatus, PhaseFit, RegulatorFit, fit_regulator, fit_trajectory
 from fitting._gains import LinearResponse, SwitchedGains, switched_linear_response
 from fitting._paper import PAPER_TABLE_II, TABLE_II_TOLERANCE
@@ -43,7 +53,12 @@ __all__ = [
     "TABLE_II_TOLERANCE",
     "ClosedLoop",
     "ClosedLoopResult",
+    "DesignConstraints",
+    "DesignMethod",
+    "DesignResult",
+    "DesignStatus",
     "FitStatus",
+    "ImpactDesign",
     "LinearResponse",
     "PhaseFit",
     "Pulse",
@@ -53,6 +68,7 @@ __all__ = [
     "SimStatus",
     "SimulationMetrics",
     "SwitchedGains",
+    "design_gains",
     "fit_regulator",
     "fit_trajectory",
     "largest_recoverable_impact",
