@@ -13,9 +13,10 @@ Transcription
 -------------
 Each impact is two phases: phase 1 under ``(K1, D1)`` from the impact to the switching time
 ``t_s`` (a decision variable with ``qdot(t_s) = 0``, which is smooth in the gains), phase 2 under
-``(K2, D2)`` from ``t_s`` for a fixed ``tail`` seconds. Each phase is integrated by classical
-Runge-Kutta on a fixed grid (uniform on ``[0, t_s]``, graded from the switch in phase 2), the
-running cost as a third state, so the cost and its exact first and second derivatives come from
+``(K2, D2)`` from ``t_s`` until the slowest mode of ``A2`` has decayed
+(``DesignMethod.decay``). Each phase is integrated by classical Runge-Kutta on a fixed grid
+(uniform on ``[0, t_s]``, graded from the switch in phase 2), with the running cost as a third
+state, so the cost and its exact first and second derivatives come from
 CasADi's algorithmic differentiation. After the horizon the quadratic part of the phase-2 cost is
 ``x(T)ᵀ P2 x(T)`` with ``A2ᵀ P2 + P2 A2 + Q2 = 0`` (the quartic power term is negligible there).
 The sign of ``qdot`` is constrained on each phase's nodes (``s qdot >= 0`` in phase 1,
@@ -38,7 +39,6 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from scipy.optimize import brentq
 
 from fitting._gains import SwitchedGains
 from fitting._simulate import ClosedLoop, ClosedLoopResult
@@ -146,22 +146,30 @@ class DesignMethod:
     ----------
     steps1 : int
         Runge-Kutta steps of phase 1 (uniform on ``[0, t_s]``).
-    steps2 : int
-        Runge-Kutta steps of phase 2, graded geometrically from ``first_step`` at the switch.
-    tail : float
-        Length of phase 2 on the horizon [s]; after it the quadratic cost-to-go of ``A2``.
     first_step : float
-        First phase-2 step [s].
+        First phase-2 step [s]; the steps grow by 2 % per step up to ``max_step``.
+    max_step : float
+        Largest phase-2 step [s]. It also bounds the gains (``D_i <= 2 I / max_step``,
+        ``K_i <= mgl + I (2 / max_step)²``) so that ``h |lambda|`` stays inside the stability
+        region of the Runge-Kutta scheme.
+    tail : float
+        Shortest phase 2 on the horizon [s].
+    decay : float
+        Phase 2 lasts at least ``decay / sigma``, ``sigma`` the slowest decay rate of ``A2``
+        [-]: ``e^-12`` of the state is left, whose cost is the quadratic ``x(T)ᵀ P2 x(T)``.
     tol : float
         IPOPT tolerance (on the objective scaled so that the start costs 1).
     max_iter : int
         IPOPT iteration limit.
     verify_tol : float
         Largest accepted ``|J(simulation) - J(transcription)| / J(simulation)``. Without
-        saturation the Runge-Kutta error of the default grid is ~1e-8; saturation puts kinks
-        inside steps, where the scheme is first order.
+        saturation the Runge-Kutta error of the default grid is ~1e-8.
+    backoff : float
+        Relative tightening of the path constraints at the nodes, so that the trajectory
+        between nodes keeps them too.
     sim_horizon : float
-        Horizon of the verifying simulation [s].
+        Shortest horizon of the verifying simulation [s]; it runs at least ``40 / sigma``
+        (``sigma`` the slowest decay rate of both modes), where ``e^-40`` of the state is left.
     smoothing : float
         Width [N·m] of the softplus corners of the saturated torque in the transcription (0: the
         exact clip, whose kinks inside Runge-Kutta steps can stall IPOPT). The verifying
@@ -169,36 +177,66 @@ class DesignMethod:
     """
 
     steps1: int = 80
-    steps2: int = 300
-    tail: float = 8.0
     first_step: float = 0.003
+    max_step: float = 0.05
+    tail: float = 8.0
+    decay: float = 12.0
     tol: float = 1e-10
     max_iter: int = 300
     verify_tol: float = 1e-5
+    backoff: float = 1e-3
     sim_horizon: float = 20.0
     smoothing: float = 1e-3
 
     def __post_init__(self) -> None:
-        for name, lo in (("steps1", 4), ("steps2", 10), ("max_iter", 1)):
+        for name, lo in (("steps1", 4), ("max_iter", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
-        for name in ("tail", "first_step", "tol", "verify_tol", "sim_horizon"):
+        for name in ("first_step", "max_step", "tail", "decay", "tol", "verify_tol",
+                     "sim_horizon"):
             v = check_finite(name, getattr(self, name))
             if v <= 0:
                 raise ValueError(f"{name} must be > 0, got {v:g}")
-        if check_finite("smoothing", self.smoothing) < 0:
-            raise ValueError(f"smoothing must be >= 0 N·m, got {self.smoothing:g}")
-        if self.first_step * self.steps2 >= self.tail:
-            raise ValueError(f"first_step * steps2 = {self.first_step * self.steps2:g} s must be "
-                             f"< tail = {self.tail:g} s (the phase-2 grid grows from first_step)")
+        for name in ("backoff", "smoothing"):
+            v = check_finite(name, getattr(self, name))
+            if v < 0 or (name == "backoff" and v >= 0.5):
+                raise ValueError(f"{name} must be >= 0{' and < 0.5' if name == 'backoff' else ''}"
+                                 f", got {v:g}")
+        if not self.first_step <= self.max_step < self.tail:
+            raise ValueError(f"need first_step <= max_step < tail, got {self.first_step:g}, "
+                             f"{self.max_step:g}, {self.tail:g} s")
 
-    def phase2_steps(self) -> np.ndarray:
-        """The graded phase-2 step lengths [s], summing to ``tail``."""
-        n, h0, T = self.steps2, self.first_step, self.tail
-        rho = brentq(lambda r: h0 * (r**n - 1.0) / (r - 1.0) - T, 1.0 + 1e-12, 2.0)
-        h = h0 * rho ** np.arange(n)
-        return h * (T / h.sum())
+    def phase2_steps(self, length: float) -> np.ndarray:
+        """Phase-2 step lengths [s] summing to ``length``: 2 % growth, then ``max_step``."""
+        h, total, steps = self.first_step, 0.0, []
+        while total + h < length:
+            steps.append(h)
+            total += h
+            h = min(1.02 * h, self.max_step)
+        steps.append(length - total)
+        return np.asarray(steps)
+
+    def gain_bounds(self, model: PendulumModel) -> tuple[float, float]:
+        """``(K_max, D_max)`` that keep ``h |lambda| <= 2`` on the coarsest phase-2 step."""
+        r = 2.0 / self.max_step
+        return model.mgl + model.I * r * r, 2.0 * model.I / self.max_step
+
+
+def _decay_rate(model: PendulumModel, K: float, D: float) -> float:
+    """Slowest decay rate ``-max Re lambda`` of ``A = [[0, 1], [(mgl - K)/I, -D/I]]`` [1/s]."""
+    ev = np.linalg.eigvals(np.array([[0.0, 1.0], [(model.mgl - K) / model.I, -D / model.I]]))
+    return float(-np.max(ev.real))
+
+
+def _phase2_length(model: PendulumModel, gains: SwitchedGains, method: DesignMethod) -> float:
+    sigma = _decay_rate(model, gains.K2, gains.D2)
+    return max(method.tail, method.decay / sigma) if sigma > 0 else method.tail
+
+
+def _sim_horizon(model: PendulumModel, gains: SwitchedGains, method: DesignMethod) -> float:
+    sigma = min(_decay_rate(model, *gains.phase_gains(p)) for p in (1, 2))
+    return max(method.sim_horizon, 40.0 / sigma) if sigma > 0 else method.sim_horizon
 
 
 @dataclass(frozen=True)
@@ -378,12 +416,13 @@ class _Transcription:
 
     def __init__(self, model: PendulumModel, qdot0: np.ndarray, weights: np.ndarray, *,
                  gamma: float, delta: float, saturate: bool, nonlinear: bool,
-                 constraints: DesignConstraints, method: DesignMethod) -> None:
+                 constraints: DesignConstraints, method: DesignMethod,
+                 phase2_length: float) -> None:
         self.model = model
         n = qdot0.size
         step = _rk4_step(model, gamma=gamma, delta=delta, saturate=saturate,
                          nonlinear=nonlinear, smoothing=method.smoothing)
-        N1, h2 = method.steps1, method.phase2_steps()
+        N1, h2 = method.steps1, method.phase2_steps(phase2_length)
         N2 = h2.size
         roll1 = step.mapaccum("phase1", N1)
         roll2 = step.mapaccum("phase2", N2)
@@ -396,6 +435,7 @@ class _Transcription:
         obj = 0
         costs = []
         mg = model.mg
+        tight = 1.0 - method.backoff
 
         def torque(K, D, q, qd):
             return _clip(K * q + D * qd, model, saturate, method.smoothing)
@@ -433,16 +473,16 @@ class _Transcription:
                 if constraints.cop is not None:
                     lo, hi = constraints.cop
                     g.append(u / mg)
-                    lbg.append(np.full(m, lo))
-                    ubg.append(np.full(m, hi))
+                    lbg.append(np.full(m, lo * tight))
+                    ubg.append(np.full(m, hi * tight))
                 if constraints.max_torque is not None:
                     g.append(u / constraints.max_torque)
-                    lbg.append(np.full(m, -1.0))
-                    ubg.append(np.full(m, 1.0))
+                    lbg.append(np.full(m, -tight))
+                    ubg.append(np.full(m, tight))
                 if constraints.max_power is not None:
                     g.append(qd * u / constraints.max_power)
-                    lbg.append(np.full(m, -1.0))
-                    ubg.append(np.full(m, 1.0))
+                    lbg.append(np.full(m, -tight))
+                    ubg.append(np.full(m, tight))
         x = ca.vertcat(gk, ts)
         nlp = {"x": x, "p": scale, "f": obj / scale, "g": ca.vertcat(*g)}
         opts = {"ipopt": {"print_level": 0, "sb": "yes", "tol": method.tol,
@@ -459,7 +499,9 @@ class _Transcription:
         kmin = model.mgl * (1 + _HURWITZ_MARGIN)
         dmin = _HURWITZ_MARGIN * lqr.D
         self.lbx = np.r_[kmin, dmin, kmin, dmin, np.full(n, 1e-3)]
-        self.ubx = np.r_[np.full(4, np.inf), np.full(n, 0.5 * method.sim_horizon)]
+        kmax, dmax = method.gain_bounds(model)
+        self.ubx = np.r_[kmax, dmax, kmax, dmax, np.full(n, 60.0)]
+        self.phase2_length = phase2_length
 
     def solve(self, gains0: SwitchedGains, ts0: np.ndarray, scale: float):
         x0 = np.r_[gains0.as_tuple(), ts0]
@@ -605,33 +647,50 @@ def design_gains(
     if not isinstance(method, DesignMethod):
         raise ValueError(f"method must be a DesignMethod, got {type(method).__name__}")
     _check_capture(model, q, saturate, constraints)
-    sim = dict(gamma=gamma, delta=delta, saturate=saturate, nonlinear=nonlinear,
-               horizon=method.sim_horizon)
-    runs0 = _simulate_all(model, initial, q, **sim)
+    sim = dict(gamma=gamma, delta=delta, saturate=saturate, nonlinear=nonlinear)
+    runs0 = _simulate_all(model, initial, q, horizon=_sim_horizon(model, initial, method), **sim)
     J0 = _weighted(runs0, w)
     ok0 = math.isfinite(J0) and not any(constraints.violations(r, model, 1e-6) for r in runs0)
-    ts0 = np.array([r.t_switch[0] if r.t_switch.size else 0.3 for r in runs0])
-    tr = _Transcription(model, q, w, gamma=gamma, delta=delta, saturate=saturate,
-                        nonlinear=nonlinear, constraints=constraints, method=method)
+    ts = np.array([r.t_switch[0] if r.t_switch.size else 0.3 for r in runs0])
     scale = J0 if math.isfinite(J0) and J0 > 0 else float(w @ (q**2))
-    xs, solver_status, iters, dt, success = tr.solve(initial, ts0, scale)
-    new = SwitchedGains(*(float(v) for v in xs[:4]))
+    start, length, iters, dt = initial, _phase2_length(model, initial, method), 0, 0.0
+    # phase 2 must outlast the slowest mode of the *result*: rebuild with a longer phase 2 and
+    # restart from the solution if the optimiser slowed A2 down
+    for _ in range(3):
+        tr = _Transcription(model, q, w, gamma=gamma, delta=delta, saturate=saturate,
+                            nonlinear=nonlinear, constraints=constraints, method=method,
+                            phase2_length=length)
+        xs, solver_status, it, t_solve, success = tr.solve(start, ts, scale)
+        iters, dt = iters + it, dt + t_solve
+        new = SwitchedGains(*(float(v) for v in xs[:4]))
+        ts = xs[4:]
+        start = new
+        need = _phase2_length(model, new, method) if new.is_stabilising(model) else length
+        if need <= 1.01 * length:
+            break
+        length = need
     trans = np.asarray(tr.cost_fn(xs)).ravel()
     J_tr = float(w @ trans)
-    runs1 = (_simulate_all(model, new, q, **sim) if new.is_stabilising(model) else None)
+    runs1 = (_simulate_all(model, new, q, horizon=_sim_horizon(model, new, method), **sim)
+             if new.is_stabilising(model) else None)
     J1 = _weighted(runs1, w) if runs1 is not None else math.inf
     verr = abs(J1 - J_tr) / J1 if math.isfinite(J1) else math.inf
-    viol1 = (constraints.violations(r, model, 1e-4) for r in runs1) if runs1 else [["unstable"]]
-    viol1 = [v for vs in viol1 for v in vs]
-    # the regression fit is the floor: the optimiser's gains are returned only if their
-    # *simulated* cost is no worse and they satisfy the constraints
-    if success and not viol1 and J1 <= J0 and verr <= method.verify_tol:
+    viol1 = ([v for r in runs1 for v in constraints.violations(r, model, 1e-6)] if runs1
+             else ["a mode is not Hurwitz"])
+    at_bound = [name for name, v, hi in zip(("K1", "D1", "K2", "D2"), xs[:4], tr.ubx[:4],
+                                             strict=True) if v >= hi * (1 - 1e-6)]
+    note = (f"; {', '.join(at_bound)} at the upper bound of the transcription "
+            "(DesignMethod.max_step)" if at_bound else "")
+    # the start (the regression fit) is the floor: the optimiser's gains are returned only if
+    # their *simulated* cost is no worse, or the start violates the constraints
+    better = J1 <= J0 or not ok0
+    if success and not viol1 and better and verr <= method.verify_tol:
         status, gains, runs = DesignStatus.OPTIMAL, new, runs1
-        msg = f"IPOPT: {solver_status}; simulated cost {J1:.8g} vs start {J0:.8g}"
-    elif success and not viol1 and J1 <= J0:
+        msg = f"IPOPT: {solver_status}; simulated cost {J1:.8g} vs start {J0:.8g}{note}"
+    elif success and not viol1 and better:
         status, gains, runs = DesignStatus.INACCURATE, new, runs1
         msg = (f"the simulation differs from the transcription by {verr:.3g} "
-               f"> verify_tol = {method.verify_tol:g}")
+               f"> verify_tol = {method.verify_tol:g}{note}")
     elif ok0:
         status, gains, runs = DesignStatus.INITIAL_KEPT, initial, runs0
         if not success:
@@ -646,8 +705,9 @@ def design_gains(
         msg = f"the optimised gains are not better ({why}): the starting gains are returned"
     else:
         status, gains, runs = DesignStatus.FAILED, new, runs1 or runs0
-        msg = (f"no feasible gains: IPOPT {solver_status}; optimised: {'; '.join(viol1)}; "
-               "the starting gains violate the constraints or do not recover")
+        msg = (f"no feasible gains: IPOPT {solver_status}; the optimised gains: "
+               f"{'; '.join(viol1) or 'no violation'}; the starting gains violate the "
+               "constraints or do not recover")
     cost = _weighted(runs, w)
     impacts = tuple(
         ImpactDesign(
