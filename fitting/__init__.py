@@ -16,7 +16,7 @@ largest_recoverable_impact, recoverable_impact_table, RecoveryTable, RecoveryRow
     Bisection on the impact.
 switched_linear_response
     Exact (closed-form) response of the linear switched loop (15).
-design_gains, DesignResult, DesignConstraints, DesignMethod, DesignStatus
+design_gains, design_from_optima, DesignResult, DesignConstraints, DesignMethod, DesignStatus
     Gains of (14) minimising the closed-loop J2 over a set of impacts, verified by simulation.
 PAPER_TABLE_II, TABLE_II_TOLERANCE
     The published rows of Table II and the tolerance of the reproduction against them.
@@ -28,6 +28,7 @@ from fitting._design import (
     DesignResult,
     DesignStatus,
     ImpactDesign,
+    design_from_optima,
     design_gains,
 )
 from fitting._fit import FitStatus, PhaseFit, RegulatorFit, fit_regulator, fit_trajectory
@@ -68,6 +69,7 @@ __all__ = [
     "SimStatus",
     "SimulationMetrics",
     "SwitchedGains",
+    "design_from_optima",
     "design_gains",
     "fit_regulator",
     "fit_trajectory",

@@ -50,6 +50,7 @@ __all__ = [
     "DesignResult",
     "DesignStatus",
     "ImpactDesign",
+    "design_from_optima",
     "design_gains",
 ]
 
@@ -282,6 +283,8 @@ class DesignResult:
     gamma, delta : float
     saturate, nonlinear : bool
     constraints : DesignConstraints
+    optimal_cost : float
+        ``Σ w_j J2*_j`` of the optimal controls, the lower bound of ``cost`` (NaN if not given).
     certificates : object or None
         :class:`stability.CertificationReport` of ``gains`` (None if not requested).
     """
@@ -303,6 +306,7 @@ class DesignResult:
     saturate: bool
     nonlinear: bool
     constraints: DesignConstraints
+    optimal_cost: float = math.nan
     certificates: Any = field(default=None, repr=False)
 
     @property
@@ -321,6 +325,7 @@ class DesignResult:
         out = {
             "K1": g.K1, "D1": g.D1, "K2": g.K2, "D2": g.D2,
             "cost": self.cost, "regression_cost": self.initial_cost,
+            "optimal_cost": self.optimal_cost,
             "regression_gains": dict(zip(("K1", "D1", "K2", "D2"), self.initial.as_tuple(),
                                          strict=True)),
             "transcribed_cost": self.transcribed_cost, "verify_error": self.verify_error,
@@ -583,6 +588,7 @@ def design_gains(
     constraints: DesignConstraints | None = None,
     method: DesignMethod | None = None,
     certify: bool = True,
+    optimal_costs: Sequence[float] | None = None,
 ) -> DesignResult:
     """Gains of (14) that minimise the weighted closed-loop J2 over a set of impacts.
 
@@ -612,6 +618,8 @@ def design_gains(
         Transcription and solver settings.
     certify : bool
         Run :func:`stability.certify` on the result.
+    optimal_costs : sequence of float, optional
+        J2* of each impact (the optimal control), recorded as ``optimal_cost``.
 
     Returns
     -------
@@ -647,6 +655,15 @@ def design_gains(
     if not isinstance(method, DesignMethod):
         raise ValueError(f"method must be a DesignMethod, got {type(method).__name__}")
     _check_capture(model, q, saturate, constraints)
+    if optimal_costs is None:
+        J_opt = math.nan
+    else:
+        oc = np.atleast_1d(np.asarray([check_finite("optimal_costs", v)
+                                       for v in np.atleast_1d(optimal_costs)]))
+        if oc.size != q.size:
+            raise ValueError(f"optimal_costs must have one entry per impact ({q.size}), "
+                             f"got {oc.size}")
+        J_opt = float(w @ oc)
     sim = dict(gamma=gamma, delta=delta, saturate=saturate, nonlinear=nonlinear)
     runs0 = _simulate_all(model, initial, q, horizon=_sim_horizon(model, initial, method), **sim)
     J0 = _weighted(runs0, w)
@@ -728,5 +745,45 @@ def design_gains(
         verify_error=verr, impacts=impacts, status=status, message=msg,
         solver_status=str(solver_status), iterations=iters, solve_time_s=dt, gamma=gamma,
         delta=delta, saturate=bool(saturate), nonlinear=bool(nonlinear),
-        constraints=constraints, certificates=certs,
+        constraints=constraints, optimal_cost=J_opt, certificates=certs,
+    )
+
+
+def design_from_optima(
+    results: Sequence[Any],
+    *,
+    weights: Sequence[float] | None = None,
+    saturate: bool = False,
+    constraints: DesignConstraints | None = None,
+    method: DesignMethod | None = None,
+    certify: bool = True,
+    optimal_costs: Sequence[float] | None = None,
+) -> DesignResult:
+    """:func:`design_gains` started from the regression fit to optimal trajectories.
+
+    Parameters
+    ----------
+    results : sequence of OCPResult
+        Optimal J2 trajectories sharing gamma, delta, model and plant (the impacts of the
+        design); the regression :func:`fitting.fit_regulator` to them is the start.
+    weights, saturate, constraints, method, certify
+        As for :func:`design_gains`.
+    optimal_costs : sequence of float, optional
+        J2* per impact; default the costs of ``results`` (with ``saturate`` pass the costs of
+        the box-constrained optima, the lower bound of a saturated law).
+
+    Returns
+    -------
+    DesignResult
+    """
+    from fitting._fit import fit_regulator
+
+    fit = fit_regulator(list(results))
+    p = results[0].problem
+    return design_gains(
+        p.model, fit.gains, gamma=p.gamma, qdot0=[r.problem.qdot0 for r in results],
+        weights=weights, delta=p.delta, saturate=saturate, nonlinear=p.nonlinear,
+        constraints=constraints, method=method, certify=certify,
+        optimal_costs=(optimal_costs if optimal_costs is not None
+                       else [r.cost for r in results]),
     )
