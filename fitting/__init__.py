@@ -28,6 +28,7 @@ from fitting._design import (
     DesignResult,
     DesignStatus,
     ImpactDesign,
+    check_impacts,
     design_from_optima,
     design_gains,
 )
@@ -69,6 +70,7 @@ __all__ = [
     "SimStatus",
     "SimulationMetrics",
     "SwitchedGains",
+    "check_impacts",
     "design_from_optima",
     "design_gains",
     "fit_regulator",

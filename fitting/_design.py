@@ -50,6 +50,7 @@ __all__ = [
     "DesignResult",
     "DesignStatus",
     "ImpactDesign",
+    "check_impacts",
     "design_from_optima",
     "design_gains",
 ]
@@ -538,6 +539,32 @@ def _check_impacts(qdot0, weights) -> tuple[np.ndarray, np.ndarray]:
             raise ValueError(f"weights must have one entry per impact ({q.size}), got {w.size}")
         if np.any(w < 0) or not np.any(w > 0):
             raise ValueError(f"weights must be >= 0 and not all zero, got {w.tolist()}")
+    return q, w
+
+
+def check_impacts(
+    model: PendulumModel,
+    qdot0: float | Sequence[float],
+    *,
+    weights: Sequence[float] | None = None,
+    saturate: bool = False,
+    constraints: DesignConstraints | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Validate the impacts of a design before anything is solved.
+
+    Returns
+    -------
+    (qdot0, weights) : numpy.ndarray
+        As arrays (weights default to 1).
+
+    Raises
+    ------
+    ValueError
+        For a zero, non-finite or missing impact, weights that do not match, or an impact
+        beyond the capture bound of the saturated torque or of the x_cop bound.
+    """
+    q, w = _check_impacts(qdot0, weights)
+    _check_capture(model, q, saturate, constraints or DesignConstraints())
     return q, w
 
 

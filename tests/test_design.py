@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
 
 import numpy as np
@@ -232,3 +233,51 @@ def test_bad_constraints(kwargs, match):
 def test_bad_method(kwargs, match):
     with pytest.raises(ValueError, match=match):
         DesignMethod(**kwargs)
+
+
+# -- the CLI -------------------------------------------------------------------------------------
+def run_cli(capsys, *argv):
+    from experiments.cli import main
+
+    try:
+        code = main(list(argv))
+    except SystemExit as exc:  # argparse errors
+        code = exc.code
+    out = capsys.readouterr()
+    return code, out.out, out.err
+
+
+@pytest.mark.slow
+def test_cli_design_json(capsys, model):
+    code, out, err = run_cli(capsys, "design", "--gamma", "700", "--qdot0", "0.9", "--json")
+    assert code == 0, err
+    data = json.loads(out)
+    for key in ("K1", "D1", "K2", "D2", "cost", "regression_cost", "optimal_cost",
+                "certificates"):
+        assert key in data
+    assert data["optimal_cost"] <= data["cost"] <= data["regression_cost"]
+    # the printed gains are the library's: the same cost by an independent run
+    g = SwitchedGains(data["K1"], data["D1"], data["K2"], data["D2"])
+    run = simulate(model, g, qdot0=0.9, gamma=700, horizon=200.0)
+    assert run.metrics.cost == pytest.approx(data["cost"], rel=1e-8)  # DOP853 at rtol 1e-10
+
+
+@pytest.mark.parametrize(
+    ("argv", "match"),
+    [
+        (["--gamma", "-1", "--qdot0", "0.5"], "--gamma must be >= 0"),
+        (["--gamma", "700", "--qdot0", "0"], "qdot0 must be nonzero"),
+        (["--gamma", "700", "--qdot0", "0.5", "--weights", "1", "2"], "one entry per impact"),
+        (["--gamma", "700", "--qdot0", "-0.9", "--saturate"], "capture bound"),
+        (["--gamma", "700", "--qdot0", "-0.9", "--max-cop", "foot"], "capture bound"),
+        (["--gamma", "700", "--qdot0", "0.5", "--max-cop", "abc"], "--max-cop must be"),
+        (["--gamma", "700", "--qdot0", "0.5", "--max-cop", "-1"], "--max-cop must be > 0"),
+        (["--gamma", "700", "--qdot0", "0.5", "--max-power", "0"], "--max-power must be > 0"),
+        (["--gamma", "700", "--qdot0", "0.5", "--delta", "-3"], "delta must be > -1"),
+        (["--gamma", "x", "--qdot0", "0.5"], "invalid float"),
+    ],
+)
+def test_cli_design_bad_input(capsys, argv, match):
+    code, out, err = run_cli(capsys, "design", *argv)
+    assert code == 2
+    assert match in err and err.count("\n") == 1 and out == ""
