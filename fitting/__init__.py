@@ -18,10 +18,13 @@ switched_linear_response
     Exact (closed-form) response of the linear switched loop (15).
 design_gains, design_from_optima, DesignResult, DesignConstraints, DesignMethod, DesignStatus
     Gains of (14) minimising the closed-loop J2 over a set of impacts, verified by simulation.
+sensitivity_bands, SensitivityBands, GainBand, BandVariant
+    How each regression gain moves with the fit's choices, and what that costs in closed loop.
 PAPER_TABLE_II, TABLE_II_TOLERANCE
     The published rows of Table II and the tolerance of the reproduction against them.
 """
 
+from fitting._bands import BandVariant, GainBand, SensitivityBands, sensitivity_bands
 from fitting._design import (
     DesignConstraints,
     DesignMethod,
@@ -53,6 +56,7 @@ from fitting._simulate import (
 __all__ = [
     "PAPER_TABLE_II",
     "TABLE_II_TOLERANCE",
+    "BandVariant",
     "ClosedLoop",
     "ClosedLoopResult",
     "DesignConstraints",
@@ -60,6 +64,7 @@ __all__ = [
     "DesignResult",
     "DesignStatus",
     "FitStatus",
+    "GainBand",
     "ImpactDesign",
     "LinearResponse",
     "PhaseFit",
@@ -67,6 +72,7 @@ __all__ = [
     "RecoveryRow",
     "RecoveryTable",
     "RegulatorFit",
+    "SensitivityBands",
     "SimStatus",
     "SimulationMetrics",
     "SwitchedGains",
@@ -77,6 +83,7 @@ __all__ = [
     "fit_trajectory",
     "largest_recoverable_impact",
     "recoverable_impact_table",
+    "sensitivity_bands",
     "simulate",
     "switched_linear_response",
 ]

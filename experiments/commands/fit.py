@@ -29,6 +29,9 @@ def register(subparsers) -> None:
                    help="least squares on the torque (default) or closed-loop trajectory matching")
     p.add_argument("--quadrature", choices=("collocation", "dense"), default="collocation",
                    help="integrate with the collocation quadrature (default) or a dense rule")
+    p.add_argument("--band", action="store_true",
+                   help="add the sensitivity bands of the gains (nodal sampling, switch window, "
+                   "horizon, pooled impacts)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -69,8 +72,16 @@ def run(args: argparse.Namespace) -> int:
             return EXIT_SOLVER
     fitter = fit_regulator if args.method == "torque" else fit_trajectory
     fit = fitter(results, quadrature=args.quadrature)
+    bands = None
+    if getattr(args, "band", False):
+        from fitting import sensitivity_bands
+
+        bands = sensitivity_bands(results)
     if args.json:
-        print(json.dumps(_finite(fit.summary())))
+        out = fit.summary()
+        if bands is not None:
+            out["bands"] = bands.summary()["bands"]
+        print(json.dumps(_finite(out)))
         return _check_fit(fit)
     print(f"fit of (14) to u* of J2: gamma = {fit.gamma:g}, delta = {fit.delta:g}, "
           f"qdot0 = {', '.join(f'{v:g}' for v in fit.qdot0)} ({fit.method}, {fit.quadrature})")
@@ -81,6 +92,11 @@ def run(args: argparse.Namespace) -> int:
               f"{p.t_span[0]:7.3f}..{p.t_span[1]:<7.3f}")
     print(f"torque rms residual {fit.rms_residual:.4g} N·m; closed-loop state mismatch "
           f"{fit.trajectory_rms:.3g} (relative)")
+    if bands is not None:
+        for b in bands.bands.values():
+            print(f"band {b.name}: [{b.low:.4g}, {b.high:.4g}], closed-loop cost at the ends "
+                  f"{100 * b.cost_low:+.3f}% / {100 * b.cost_high:+.3f}%"
+                  f"{' (harmless)' if b.harmless else ''}")
     return _check_fit(fit)
 
 

@@ -1,0 +1,305 @@
+"""How far the regression gains of (14) can be trusted: their spread over the fit's choices.
+
+The regression of :func:`fitting.fit_regulator` integrates ``(u* - K q - D qdot)²`` over each
+phase. Choices that a reader of the paper cannot see move the gains: sampling ``u*`` at nodes
+instead of integrating, how much weight the few milliseconds around the switch get (where ``u*``
+peaks and phase 2's ``D2`` is decided), the horizon, which impacts are pooled, and the finite
+horizon of the optimal control itself. :func:`sensitivity_bands` refits under each choice, and
+for every gain reports the band ``[low, high]`` and what the band *costs*: the closed-loop J2
+of (14) with only that gain moved to either end. A wide band over a flat cost is harmless.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from fitting._fit import _as_results, _lstsq, _phase_weights, _Samples, _samples_of, fit_regulator
+from fitting._gains import SwitchedGains
+from fitting._simulate import ClosedLoop
+from ocp.model import check_finite
+from ocp.result import OCPResult
+
+__all__ = ["BandVariant", "GainBand", "SensitivityBands", "sensitivity_bands"]
+
+GAIN_NAMES = ("K1", "D1", "K2", "D2")
+#: a band is harmless if moving the gain to either end changes the closed-loop cost by less than
+#: this share of what the regression already loses against the optimum (its gap to J2*)
+FLAT_SHARE = 0.1
+#: ... or by less than this (relative), for a regression that is optimal (gamma = 0)
+_FLAT_FLOOR = 1e-6
+
+
+@dataclass(frozen=True)
+class BandVariant:
+    """One refit: which choice, the gains, and their closed-loop cost.
+
+    Attributes
+    ----------
+    family : str
+        ``"integral"`` (the baseline), ``"nodes"``, ``"switch_window"``, ``"horizon"``,
+        ``"impacts"`` or ``"finite_horizon"``.
+    label : str
+        The setting, e.g. ``"10 ms nodes, offset 3.2 ms"``.
+    gains : SwitchedGains
+    cost : float
+        ``Σ_j J2_j`` of (14) with these gains over the baseline's impacts (simulated).
+    relative_cost : float
+        ``cost / baseline cost - 1``.
+    """
+
+    family: str
+    label: str
+    gains: SwitchedGains
+    cost: float
+    relative_cost: float
+
+
+@dataclass(frozen=True)
+class GainBand:
+    """The spread of one gain over all variants and what it costs.
+
+    Attributes
+    ----------
+    name : str
+    value : float
+        Baseline (integral) value.
+    low, high : float
+        Extremes over the variants.
+    cost_low, cost_high : float
+        Relative change of the closed-loop cost with only this gain at ``low`` / ``high``.
+    harmless : bool
+        Both cost changes are below ``flat_share`` times the regression's gap to J2*.
+    """
+
+    name: str
+    value: float
+    low: float
+    high: float
+    cost_low: float
+    cost_high: float
+    harmless: bool
+
+    @property
+    def width(self) -> float:
+        """``(high - low) / |value|``."""
+        return (self.high - self.low) / abs(self.value)
+
+    def contains(self, v: float) -> bool:
+        return self.low <= v <= self.high
+
+
+@dataclass(frozen=True)
+class SensitivityBands:
+    """Result of :func:`sensitivity_bands`.
+
+    Attributes
+    ----------
+    baseline : SwitchedGains
+        The integral fit.
+    baseline_cost : float
+        Its closed-loop ``Σ J2`` over the impacts.
+    optimal_cost : float
+        ``Σ J2*`` of the optimal trajectories, the lower bound.
+    flat_cost : float
+        The relative cost change below which a band is harmless.
+    gamma : float
+    qdot0 : tuple of float
+    variants : tuple of BandVariant
+    bands : dict of str to GainBand
+    notes : tuple of str
+        What was used where a choice was not available.
+    """
+
+    baseline: SwitchedGains
+    baseline_cost: float
+    optimal_cost: float
+    flat_cost: float
+    gamma: float
+    qdot0: tuple[float, ...]
+    variants: tuple[BandVariant, ...]
+    bands: dict[str, GainBand]
+    notes: tuple[str, ...] = ()
+
+    def family(self, name: str) -> tuple[BandVariant, ...]:
+        return tuple(v for v in self.variants if v.family == name)
+
+    def summary(self) -> dict:
+        """JSON-friendly: ``bands: {K1: [low, high], ...}`` plus costs and variants."""
+        return {
+            "bands": {k: [b.low, b.high] for k, b in self.bands.items()},
+            "band_cost": {k: [b.cost_low, b.cost_high] for k, b in self.bands.items()},
+            "harmless": {k: b.harmless for k, b in self.bands.items()},
+            "baseline": dict(zip(GAIN_NAMES, self.baseline.as_tuple(), strict=True)),
+            "baseline_cost": self.baseline_cost,
+            "optimal_cost": self.optimal_cost,
+            "flat_cost": self.flat_cost,
+            "variants": [
+                {"family": v.family, "label": v.label,
+                 **dict(zip(GAIN_NAMES, v.gains.as_tuple(), strict=True)),
+                 "relative_cost": v.relative_cost}
+                for v in self.variants
+            ],
+            "notes": list(self.notes),
+        }
+
+
+# -- refits ----------------------------------------------------------------------------------------
+def _fit_samples(t, q, qd, u, w1, w2) -> SwitchedGains:
+    s = _Samples(t=t, q=q, qd=qd, u=u, w={1: w1, 2: w2})
+    return SwitchedGains(*_lstsq(s, 1), *_lstsq(s, 2))
+
+
+def _node_fit(results: Sequence[OCPResult], step: float, offset: float) -> SwitchedGains:
+    """Equal-weight least squares on ``u*`` sampled every ``step`` from ``offset``."""
+    parts = []
+    for r in results:
+        t = np.arange(offset, r.horizon, step)
+        x, u = r(t)
+        x, u = np.asarray(x, float).reshape(t.size, 2), np.asarray(u, float).ravel()
+        on1 = math.copysign(1.0, r.problem.qdot0) * x[:, 1] > 0
+        parts.append((t, x[:, 0], x[:, 1], u, on1.astype(float), (~on1).astype(float)))
+    return _fit_samples(*(np.concatenate([p[k] for p in parts]) for k in range(6)))
+
+
+def _window_fit(results, dense_step: float, window: float, horizon: float) -> SwitchedGains:
+    """Integral fit without ``|t - t_s| < window`` and without ``t > horizon``."""
+    parts = []
+    for i, r in enumerate(results):
+        t, w, x, u = _samples_of(r, i, "dense", dense_step)
+        sgn = math.copysign(1.0, r.problem.qdot0)
+        w1, w2 = _phase_weights(t, w, x[:, 1], sgn, r.t_switch, r.horizon)
+        keep = (np.abs(t - r.t_switch) >= window) & (t <= horizon)
+        parts.append((t, x[:, 0], x[:, 1], u, w1 * keep, w2 * keep))
+    return _fit_samples(*(np.concatenate([p[k] for p in parts]) for k in range(6)))
+
+
+def _closed_loop_cost(loop_kw: dict, gains: SwitchedGains, qdot0: Sequence[float]) -> float:
+    model = loop_kw["model"]
+    if not gains.is_stabilising(model):
+        return math.inf
+    loop = ClosedLoop(gains=gains, **loop_kw)
+    costs = [loop.simulate(v).metrics.cost for v in qdot0]
+    return float(sum(costs)) if all(math.isfinite(c) for c in costs) else math.inf
+
+
+def sensitivity_bands(
+    results: OCPResult | Sequence[OCPResult],
+    *,
+    node_step: float = 0.01,
+    n_offsets: int = 24,
+    seed: int = 0,
+    windows: Sequence[float] = (0.005,),
+    horizons: Sequence[float] = (3.0, 4.0),
+    pools: Sequence[Sequence[OCPResult]] = (),
+    finite_horizon: Sequence[OCPResult] | None = None,
+    flat_share: float = FLAT_SHARE,
+    dense_step: float = 0.001,
+) -> SensitivityBands:
+    """Bands of ``K1, D1, K2, D2`` of the regression fit over the choices of the fit.
+
+    Parameters
+    ----------
+    results : OCPResult or sequence of OCPResult
+        The optimal trajectories of the baseline fit (e.g. ``qdot0 = ±0.9`` at one gamma).
+    node_step : float
+        Spacing of the nodal samples [s] (the paper's 10 ms).
+    n_offsets : int
+        Number of random offsets of the node grid in ``[0, node_step)``, drawn from
+        ``numpy.random.default_rng(seed)``.
+    seed : int
+        Seed of the offsets.
+    windows : sequence of float
+        Half-widths [s] of windows around the switch removed from the integral.
+    horizons : sequence of float
+        Shorter integration horizons [s].
+    pools : sequence of sequences of OCPResult
+        Other sets of impacts (same gamma) to fit together; each subset of ``results`` with one
+        impact is added automatically when there are several.
+    finite_horizon : sequence of OCPResult, optional
+        Optimal trajectories of a finite-horizon problem (the same impacts) to fit as a variant.
+    flat_share : float
+        A band is harmless if its closed-loop cost change is below this share of the
+        regression's gap ``Σ J2(fit) / Σ J2* - 1``.
+    dense_step : float
+        Panel width of the dense Gauss rule of the integral variants [s]; 1 ms resolves the
+        torque peak at the switch.
+
+    Returns
+    -------
+    SensitivityBands
+
+    Raises
+    ------
+    ValueError
+        On invalid options or results (as :func:`fitting.fit_regulator`).
+    """
+    results = _as_results(results)
+    node_step = check_finite("node_step", node_step)
+    if node_step <= 0:
+        raise ValueError(f"node_step must be > 0 s, got {node_step:g}")
+    if isinstance(n_offsets, bool) or not isinstance(n_offsets, int) or n_offsets < 1:
+        raise ValueError(f"n_offsets must be a positive integer, got {n_offsets!r}")
+    for name, values in (("windows", windows), ("horizons", horizons)):
+        for v in values:
+            if not check_finite(name, v) > 0:
+                raise ValueError(f"{name} must be > 0 s, got {v!r}")
+    p = results[0].problem
+    qdot0 = tuple(r.problem.qdot0 for r in results)
+    loop_kw = dict(model=p.model, nonlinear=p.nonlinear, saturate=p.box, gamma=p.gamma,
+                   delta=p.delta, horizon=60.0, check_stability=False)
+    base = fit_regulator(results).gains
+    base_cost = _closed_loop_cost(loop_kw, base, qdot0)
+    opt = float(sum(r.cost for r in results))
+    flat_share = check_finite("flat_share", flat_share)
+    if flat_share <= 0:
+        raise ValueError(f"flat_share must be > 0, got {flat_share:g}")
+    flat_cost = max(flat_share * (base_cost / opt - 1.0), _FLAT_FLOOR)
+    found: list[tuple[str, str, SwitchedGains]] = [("integral", "integral (collocation)", base)]
+    rng = np.random.default_rng(seed)
+    for off in np.sort(rng.uniform(0.0, node_step, n_offsets)):
+        found.append(("nodes", f"{1e3 * node_step:g} ms nodes, offset {1e3 * off:.2f} ms",
+                      _node_fit(results, node_step, float(off))))
+    T = min(r.horizon for r in results)
+    for wdw in windows:
+        found.append(("switch_window", f"±{1e3 * wdw:g} ms around t_s removed",
+                      _window_fit(results, dense_step, float(wdw), T)))
+    for h in horizons:
+        if h < T:
+            found.append(("horizon", f"integral over [0, {h:g}] s",
+                          _window_fit(results, dense_step, 0.0, float(h))))
+    subsets = [[r] for r in results] if len(results) > 1 else []
+    for pool in [*subsets, *pools]:
+        pool = _as_results(pool)
+        label = "qdot0 = " + ", ".join(f"{r.problem.qdot0:g}" for r in pool)
+        found.append(("impacts", label, fit_regulator(pool).gains))
+    notes = []
+    if finite_horizon is not None:
+        fh = _as_results(finite_horizon)
+        found.append(("finite_horizon", f"optimum on T = {fh[0].horizon:g} s ({fh[0].method})",
+                      fit_regulator(fh).gains))
+        notes.append(f"finite_horizon: J2 solved on T = {fh[0].horizon:g} s with the J1 "
+                     "cost-to-go as terminal cost (no solver of the package imposes x(T) = 0)")
+    variants = []
+    for fam, label, g in found:
+        c = base_cost if fam == "integral" else _closed_loop_cost(loop_kw, g, qdot0)
+        variants.append(BandVariant(family=fam, label=label, gains=g, cost=c,
+                                    relative_cost=c / base_cost - 1.0))
+    bands = {}
+    for k, name in enumerate(GAIN_NAMES):
+        vals = np.array([v.gains.as_tuple()[k] for v in variants])
+        lo, hi = float(vals.min()), float(vals.max())
+        rel = []
+        for end in (lo, hi):
+            g = list(base.as_tuple())
+            g[k] = end
+            rel.append(_closed_loop_cost(loop_kw, SwitchedGains(*g), qdot0) / base_cost - 1.0)
+        bands[name] = GainBand(name=name, value=base.as_tuple()[k], low=lo, high=hi,
+                               cost_low=rel[0], cost_high=rel[1],
+                               harmless=bool(max(abs(rel[0]), abs(rel[1])) < flat_cost))
+    return SensitivityBands(baseline=base, baseline_cost=base_cost, optimal_cost=opt,
+                            flat_cost=flat_cost, gamma=p.gamma, qdot0=qdot0,
+                            variants=tuple(variants), bands=bands, notes=tuple(notes))
