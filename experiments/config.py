@@ -229,6 +229,12 @@ class ExecutorConfig(_Strict):
         return self
 
 
+class DesignConfig(_Strict):
+    """The closed-loop design study (``experiments/design_report.py``); off unless enabled."""
+
+    enabled: bool = False
+
+
 class ExperimentConfig(_Strict):
     """A validated experiment config."""
 
@@ -241,6 +247,7 @@ class ExperimentConfig(_Strict):
     certificates: CertificatesConfig | None = None
     lqr_figure: LQRFigureConfig | None = None
     closed_loop: ClosedLoopConfig | None = None
+    design: DesignConfig | None = None
     figures: list[Literal[FIGURES]] = []  # type: ignore[valid-type]
     executor: ExecutorConfig = ExecutorConfig()
 

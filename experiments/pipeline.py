@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from experiments.config import ExperimentConfig, FitGroup
+from experiments.design_report import analyse_design
 from experiments.records import (
     CertificateSet,
     CertificatesRecord,
@@ -331,6 +332,7 @@ def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> 
         if rec is not None:
             store.write_json("recovery.json", rec)
         log(f"closed loop and recoverable impact ({time.perf_counter() - t0:.1f} s)")
+    analyse_design(store, log=log)
     lqr = _lqr_figure(cfg)
     if lqr:
         store.write_arrays("lqr.npz", lqr, meta={"qdot0": cfg.lqr_figure.qdot0})

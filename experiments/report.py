@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from experiments.config import ExperimentConfig, FitGroup
+from experiments.design_report import design_section
 from experiments.figures import FigureOutcome, make_figures
 from experiments.records import (
     CertificateSet,
@@ -635,6 +636,7 @@ def build_report(store: RunStore, *, log: Callable[[str], None] = print) -> Path
     lines += _certificates(store)
     lines += _closed_loop(store)
     lines += _recovery(store)
+    lines += design_section(store)
     lines += _figures(store, outcomes)
     lines += _all_fits(store, fits)
     path = store.write_text("report.md", "\n".join(lines).rstrip() + "\n")

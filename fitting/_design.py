@@ -255,6 +255,7 @@ class ImpactDesign:
     peak_torque: float
     max_x_cop: float
     min_x_cop: float
+    initial_peak_power: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -338,7 +339,8 @@ class DesignResult:
                 {"qdot0": i.qdot0, "weight": i.weight, "cost": i.cost,
                  "regression_cost": i.initial_cost, "t_switch": i.t_switch,
                  "peak_power": i.peak_power, "peak_torque": i.peak_torque,
-                 "max_x_cop": i.max_x_cop, "min_x_cop": i.min_x_cop}
+                 "max_x_cop": i.max_x_cop, "min_x_cop": i.min_x_cop,
+                 "regression_peak_power": i.initial_peak_power}
                 for i in self.impacts
             ],
         }
@@ -759,7 +761,8 @@ def design_gains(
             initial_cost=float(r0.metrics.cost), transcribed_cost=float(tj),
             t_switch=float(r.t_switch[0]) if r.t_switch.size else math.nan,
             peak_power=float(r.metrics.peak_power), peak_torque=float(r.metrics.peak_torque),
-            max_x_cop=float(r.metrics.max_x_cop), min_x_cop=float(r.metrics.min_x_cop))
+            max_x_cop=float(r.metrics.max_x_cop), min_x_cop=float(r.metrics.min_x_cop),
+            initial_peak_power=float(r0.metrics.peak_power))
         for v, wj, r, r0, tj in zip(q, w, runs, runs0, trans, strict=True)
     )
     certs = None
