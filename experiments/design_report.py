@@ -183,7 +183,9 @@ def _band_lines(band: dict) -> list[str]:
     out = [f"### How far the regression gains can be trusted (γ = {g:g})", "",
            "Each gain refitted under the fit's hidden choices: 10 ms nodes at seeded random "
            "offsets instead of the integral, ±5 ms around the switch removed, shorter "
-           "integration horizons, one impact instead of the pool. Cost columns: closed-loop "
+           "integration horizons, one impact instead of the pool, and the optimum of a 4 s "
+           "horizon with x(T) = 0 (a finite-horizon BVP, as the paper likely solved). Cost "
+           "columns: closed-loop "
            "Σ J2 with only that gain moved to the band's end, relative to ours; harmless = "
            f"below {100 * band['flat_cost']:.3g} % (a tenth of the regression's gap to J2*).",
            ""]

@@ -18,13 +18,20 @@ switched_linear_response
     Exact (closed-form) response of the linear switched loop (15).
 design_gains, design_from_optima, DesignResult, DesignConstraints, DesignMethod, DesignStatus
     Gains of (14) minimising the closed-loop J2 over a set of impacts, verified by simulation.
-sensitivity_bands, SensitivityBands, GainBand, BandVariant
+sensitivity_bands, SensitivityBands, GainBand, BandVariant, finite_horizon_fit
     How each regression gain moves with the fit's choices, and what that costs in closed loop.
 PAPER_TABLE_II, TABLE_II_TOLERANCE
     The published rows of Table II and the tolerance of the reproduction against them.
 """
 
-from fitting._bands import BandVariant, GainBand, SensitivityBands, sensitivity_bands
+from fitting._bands import (
+    BandVariant,
+    FiniteHorizonFit,
+    GainBand,
+    SensitivityBands,
+    finite_horizon_fit,
+    sensitivity_bands,
+)
 from fitting._design import (
     DesignConstraints,
     DesignMethod,
@@ -63,6 +70,7 @@ __all__ = [
     "DesignMethod",
     "DesignResult",
     "DesignStatus",
+    "FiniteHorizonFit",
     "FitStatus",
     "GainBand",
     "ImpactDesign",
@@ -79,6 +87,7 @@ __all__ = [
     "check_impacts",
     "design_from_optima",
     "design_gains",
+    "finite_horizon_fit",
     "fit_regulator",
     "fit_trajectory",
     "largest_recoverable_impact",

@@ -16,14 +16,31 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.integrate import solve_bvp
+from scipy.optimize import brentq
 
-from fitting._fit import _as_results, _lstsq, _phase_weights, _Samples, _samples_of, fit_regulator
+from fitting._fit import (
+    _as_results,
+    _dense_rule,
+    _lstsq,
+    _phase_weights,
+    _Samples,
+    _samples_of,
+    fit_regulator,
+)
 from fitting._gains import SwitchedGains
 from fitting._simulate import ClosedLoop
 from ocp.model import check_finite
 from ocp.result import OCPResult
 
-__all__ = ["BandVariant", "GainBand", "SensitivityBands", "sensitivity_bands"]
+__all__ = [
+    "BandVariant",
+    "FiniteHorizonFit",
+    "GainBand",
+    "SensitivityBands",
+    "finite_horizon_fit",
+    "sensitivity_bands",
+]
 
 GAIN_NAMES = ("K1", "D1", "K2", "D2")
 #: a band is harmless if moving the gain to either end changes the closed-loop cost by less than
@@ -177,6 +194,120 @@ def _window_fit(results, dense_step: float, window: float, horizon: float) -> Sw
     return _fit_samples(*(np.concatenate([p[k] for p in parts]) for k in range(6)))
 
 
+@dataclass(frozen=True)
+class FiniteHorizonFit:
+    """(14) fitted to the optimum of J2 on ``[0, T]`` with ``x(T) = 0``.
+
+    Attributes
+    ----------
+    gains : SwitchedGains
+        Joint fit over the impacts (least squares in time, as :func:`fitting.fit_regulator`).
+    horizon : float
+        ``T`` [s].
+    success : bool
+        Every boundary-value solve converged.
+    message : str
+    max_residual : float
+        Largest relative residual of the solves (``solve_bvp``'s ``rms_residuals``).
+    """
+
+    gains: SwitchedGains
+    horizon: float
+    success: bool
+    message: str
+    max_residual: float
+
+
+def _hard_terminal_bvp(res: OCPResult, T: float, tol: float):
+    """Pontryagin's BVP (10)-(12) of J2 on ``[0, T]`` with ``x(0) = (0, qdot0)``, ``x(T) = 0``.
+
+    ``u* = λ2 (mg)² / (2 I (1 + γ qdot²))``; costates ``λ1' = -(2 δ l² q + λ2 mgl/I)``,
+    ``λ2' = -(2 γ qdot u²/(mg)² + λ1)`` (linear plant; the sin q plant is not supported here).
+    Started from the infinite-horizon optimum and its costates.
+    """
+    p = res.problem
+    m = p.model
+    mg2, inertia, mgl, ell2 = m.mg**2, m.I, m.mgl, m.l**2
+    gamma, delta, v0 = p.gamma, p.delta, p.qdot0
+
+    def u_of(y):
+        return y[3] * mg2 / (2.0 * inertia * (1.0 + gamma * y[1] ** 2))
+
+    def f(t, y):
+        u = u_of(y)
+        return np.vstack([y[1], (mgl * y[0] - u) / inertia,
+                          -(2.0 * delta * ell2 * y[0] + y[3] * mgl / inertia),
+                          -(2.0 * gamma * y[1] * u**2 / mg2 + y[2])])
+
+    def bc(ya, yb):
+        return np.array([ya[0], ya[1] - v0, yb[0], yb[1]])
+
+    keep = res.t <= T
+    t0 = np.r_[res.t[keep], T] if res.t[keep][-1] < T else res.t[keep]
+    t0 = np.unique(np.r_[np.linspace(0.0, T, 400), t0])
+    x, _ = res(t0)
+    x = np.asarray(x, float).reshape(t0.size, 2)
+    lam = np.column_stack([np.interp(t0, res.t, res.costates[:, k]) for k in (0, 1)])
+    y0 = np.vstack([x.T, lam.T])
+    sol = solve_bvp(f, bc, t0, y0, tol=tol, max_nodes=200_000)
+    return sol, u_of
+
+
+def finite_horizon_fit(results: OCPResult | Sequence[OCPResult], *, horizon: float = 4.0,
+                       tol: float = 1e-6, dense_step: float = 0.001) -> FiniteHorizonFit:
+    """Fit (14) to the optimum of J2 on a finite horizon with the hard end ``x(T) = 0``.
+
+    A finite-horizon BVP of (10) (e.g. MATLAB's ``bvp5c``) with ``x(T) = 0`` is the likely
+    source of a published fit; its optimum must bring the state to rest at ``T`` and so returns
+    faster than the infinite-horizon one, which shows in the phase-2 damping.
+
+    Parameters
+    ----------
+    results : OCPResult or sequence of OCPResult
+        Infinite-horizon optima (linear plant, no box) with costates: the initial guesses and
+        the impacts.
+    horizon : float
+        ``T`` [s].
+    tol : float
+        ``solve_bvp`` tolerance.
+    dense_step : float
+        Panel width of the Gauss rule of the fit [s].
+
+    Returns
+    -------
+    FiniteHorizonFit
+    """
+    results = _as_results(results)
+    T = check_finite("horizon", horizon)
+    if T <= 0:
+        raise ValueError(f"horizon must be > 0 s, got {T:g}")
+    for r in results:
+        if r.problem.nonlinear or r.problem.box:
+            raise ValueError("finite_horizon_fit supports the unconstrained linear J2 only")
+    parts, ok, msgs, worst = [], True, [], 0.0
+    for r in results:
+        sol, u_of = _hard_terminal_bvp(r, T, tol)
+        ok &= bool(sol.success)
+        msgs.append(f"qdot0 = {r.problem.qdot0:g}: {sol.message}")
+        worst = max(worst, float(np.max(sol.rms_residuals)))
+        s = math.copysign(1.0, r.problem.qdot0)
+        vel = lambda t, sol=sol: float(sol.sol(t)[1])  # noqa: E731 - one line for brentq
+        tt = np.linspace(0.0, T, 4001)
+        sign = s * sol.sol(tt)[1]
+        k = int(np.argmax(sign <= 0))
+        t_s = brentq(vel, tt[k - 1], tt[k], xtol=1e-14) if k > 0 else T
+        rules = [_dense_rule(a, b, dense_step) for a, b in ((0.0, t_s), (t_s, T)) if b > a]
+        t = np.concatenate([q[0] for q in rules])
+        w = np.concatenate([q[1] for q in rules])
+        y = sol.sol(t)
+        u = u_of(y)
+        on1 = t < t_s
+        parts.append((t, y[0], y[1], u, w * on1, w * ~on1))
+    gains = _fit_samples(*(np.concatenate([p[k] for p in parts]) for k in range(6)))
+    return FiniteHorizonFit(gains=gains, horizon=T, success=ok, message="; ".join(msgs),
+                            max_residual=worst)
+
+
 def _closed_loop_cost(loop_kw: dict, gains: SwitchedGains, qdot0: Sequence[float]) -> float:
     model = loop_kw["model"]
     if not gains.is_stabilising(model):
@@ -195,7 +326,7 @@ def sensitivity_bands(
     windows: Sequence[float] = (0.005,),
     horizons: Sequence[float] = (3.0, 4.0),
     pools: Sequence[Sequence[OCPResult]] = (),
-    finite_horizon: Sequence[OCPResult] | None = None,
+    finite_horizon: float | None = 4.0,
     flat_share: float = FLAT_SHARE,
     dense_step: float = 0.001,
 ) -> SensitivityBands:
@@ -219,8 +350,10 @@ def sensitivity_bands(
     pools : sequence of sequences of OCPResult
         Other sets of impacts (same gamma) to fit together; each subset of ``results`` with one
         impact is added automatically when there are several.
-    finite_horizon : sequence of OCPResult, optional
-        Optimal trajectories of a finite-horizon problem (the same impacts) to fit as a variant.
+    finite_horizon : float, optional
+        ``T`` [s] of the finite-horizon variant: (14) fitted to the optimum of J2 on ``[0, T]``
+        with ``x(T) = 0`` (:func:`finite_horizon_fit`); ``None`` to skip. Only for the linear
+        plant without the box (otherwise skipped, with a note).
     flat_share : float
         A band is harmless if its closed-loop cost change is below this share of the
         regression's gap ``Σ J2(fit) / Σ J2* - 1``.
@@ -277,12 +410,16 @@ def sensitivity_bands(
         label = "qdot0 = " + ", ".join(f"{r.problem.qdot0:g}" for r in pool)
         found.append(("impacts", label, fit_regulator(pool).gains))
     notes = []
-    if finite_horizon is not None:
-        fh = _as_results(finite_horizon)
-        found.append(("finite_horizon", f"optimum on T = {fh[0].horizon:g} s ({fh[0].method})",
-                      fit_regulator(fh).gains))
-        notes.append(f"finite_horizon: J2 solved on T = {fh[0].horizon:g} s with the J1 "
-                     "cost-to-go as terminal cost (no solver of the package imposes x(T) = 0)")
+    if finite_horizon is not None and (p.nonlinear or p.box):
+        notes.append("finite_horizon: skipped (the x(T) = 0 BVP is for the unconstrained "
+                     "linear J2 only)")
+    elif finite_horizon is not None:
+        fh = finite_horizon_fit(results, horizon=finite_horizon)
+        if fh.success:
+            found.append(("finite_horizon", f"optimum on T = {fh.horizon:g} s with x(T) = 0 "
+                          "(solve_bvp)", fh.gains))
+        else:
+            notes.append(f"finite_horizon: the x(T) = 0 BVP did not converge ({fh.message})")
     variants = []
     for fam, label, g in found:
         c = base_cost if fam == "integral" else _closed_loop_cost(loop_kw, g, qdot0)

@@ -101,3 +101,39 @@ def test_cli_fit_band_json(capsys):
     for lo, hi in data["bands"].values():
         assert lo <= hi
     assert data["bands"]["D2"][0] <= data["D2"] <= data["bands"]["D2"][1]
+
+
+def test_finite_horizon_fit_of_the_lqr(model):
+    """gamma = 0: the x(T) = 0 optimum on 4 s is the LQR to within its decay e^(-4 D / 2I)."""
+    from fitting import finite_horizon_fit
+
+    f = finite_horizon_fit([lqr_result(model, 0.9), lqr_result(model, -0.9)], horizon=4.0)
+    assert f.success, f.message
+    lqr = SwitchedGains.from_lqr(model)
+    # solve_bvp at tol 1e-6; the hard end costs ~e^-17 of the state: 1e-6 relative
+    np.testing.assert_allclose(f.gains.as_tuple(), lqr.as_tuple(), rtol=1e-6)
+
+
+@pytest.mark.slow
+def test_finite_horizon_explains_the_paper_d2(paper_sweep):
+    """At gamma = 700 a 4 s BVP with x(T) = 0 puts D2 within the Table II tolerance of the
+    paper's 5.865 (our infinite-horizon 6.79 is not); a long horizon gives ours back."""
+    from fitting import TABLE_II_TOLERANCE, finite_horizon_fit
+
+    res = [paper_sweep[(0.9, 700)], paper_sweep[(-0.9, 700)]]
+    ours = fit_regulator(res).gains
+    short = finite_horizon_fit(res, horizon=4.0)
+    assert short.success, short.message
+    assert short.gains.D2 == pytest.approx(PAPER_TABLE_II[700].D2, rel=TABLE_II_TOLERANCE["D2"])
+    assert ours.D2 != pytest.approx(PAPER_TABLE_II[700].D2, rel=TABLE_II_TOLERANCE["D2"])
+    long = finite_horizon_fit(res, horizon=10.0)
+    # the optimum's tail after 10 s is ~e^-10 of the state; the two fits use different
+    # quadratures of different solvers (collocation vs solve_bvp at 1e-6): 1e-4
+    np.testing.assert_allclose(long.gains.as_tuple(), ours.as_tuple(), rtol=1e-4)
+
+
+def test_finite_horizon_bad_input(model):
+    from fitting import finite_horizon_fit
+
+    with pytest.raises(ValueError, match="horizon must be > 0"):
+        finite_horizon_fit([lqr_result(model, 0.9)], horizon=0.0)
