@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -281,3 +282,62 @@ def test_cli_design_bad_input(capsys, argv, match):
     code, out, err = run_cli(capsys, "design", *argv)
     assert code == 2
     assert match in err and err.count("\n") == 1 and out == ""
+
+
+# -- the run's design study ----------------------------------------------------------------------
+def _config(enabled: bool | None):
+    from experiments.config import parse_config
+
+    data = {"name": "d", "sweep": {"gamma": [0, 700], "qdot0": [0.9, -0.9]},
+            "fits": [{"name": "table2", "qdot0": [0.9, -0.9]}],
+            "executor": {"kind": "serial", "workers": 1}}
+    if enabled is not None:
+        data["design"] = {"enabled": enabled}
+    return parse_config(data)
+
+
+def test_design_config_switch():
+    from experiments.config import ConfigError, load_config
+
+    assert _config(None).design is None
+    assert _config(True).design.enabled
+    with pytest.raises((ConfigError, ValueError), match="bogus"):
+        from experiments.config import parse_config
+
+        parse_config({"name": "d", "sweep": {"gamma": [0], "qdot0": [0.9]},
+                      "design": {"enabled": True, "bogus": 1}})
+    # the paper run does not pay for the study; the small config does
+    root = Path(__file__).resolve().parents[1] / "experiments"
+    assert load_config(root / "paper.yaml").design is None
+    assert load_config(root / "design.yaml").design.enabled
+
+
+@pytest.mark.slow
+def test_run_writes_the_design_section(tmp_path):
+    from experiments.pipeline import run_experiment
+
+    run_experiment(_config(True), str(tmp_path / "run"), progress=False, log=lambda s: None)
+    data = json.loads((tmp_path / "run" / "design.json").read_text())
+    rows = {r["gamma"]: r for r in data["rows"]}
+    assert set(rows) == {0.0, 700.0}
+    for r in rows.values():
+        assert r["optimal_cost"] <= r["cost"] <= r["regression_cost"]
+    band = data["bands"]
+    assert band["gamma"] == 700.0
+    lo, hi = band["bands"]["D2"]
+    assert lo <= PAPER_TABLE_II[700].D2 <= hi and lo <= band["baseline"]["D2"] <= hi
+    report = (tmp_path / "run" / "report.md").read_text()
+    assert "## Closed-loop-optimal gains against the regression fit" in report
+    assert "the paper's 5.865 inside it" in report
+    assert (tmp_path / "run" / "figures" / "design_bands.png").is_file()
+
+
+@pytest.mark.slow
+def test_run_without_the_switch_has_no_design_section(tmp_path):
+    from experiments.pipeline import run_experiment
+
+    cfg = _config(None).model_copy(update={"sweep": _config(None).sweep.model_copy(
+        update={"gamma": [0.0]})})
+    run_experiment(cfg, str(tmp_path / "run"), progress=False, log=lambda s: None)
+    assert not (tmp_path / "run" / "design.json").exists()
+    assert "Closed-loop-optimal" not in (tmp_path / "run" / "report.md").read_text()
