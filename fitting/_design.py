@@ -243,7 +243,25 @@ def _sim_horizon(model: PendulumModel, gains: SwitchedGains, method: DesignMetho
 
 @dataclass(frozen=True)
 class ImpactDesign:
-    """One impact of a design: its weight and both gain sets' simulated runs."""
+    """One impact of a design, from the verifying simulations.
+
+    Attributes
+    ----------
+    qdot0, weight : float
+        The impact [rad/s] and the weight of its J2.
+    cost, initial_cost : float
+        Simulated J2 of the returned and of the starting gains.
+    transcribed_cost : float
+        J2 of the optimiser's gains in the transcription.
+    t_switch : float
+        First switching time of the returned gains [s].
+    peak_power, peak_torque : float
+        ``max |qdot u|`` [W] and ``max |u|`` [N·m] of the returned gains.
+    max_x_cop, min_x_cop : float
+        Extremes of ``x_cop`` [m] of the returned gains.
+    initial_peak_power : float
+        ``max |qdot u|`` of the starting gains [W].
+    """
 
     qdot0: float
     weight: float
