@@ -90,6 +90,12 @@ def _yes(v: Any) -> str:
     return {True: "✓", False: "✗"}.get(v, str(v) if v is not None else "—")
 
 
+def _recovery_cell(row: dict) -> str:
+    return (_num(row["forward"], ".3f") + " / " + _num(row["backward"], ".3f") + " (sat. "
+            + _num(row["forward_saturated"], ".3f") + " / "
+            + _num(row["backward_saturated"], ".3f") + ")")
+
+
 def _figure(store: RunStore, band: dict) -> bool:
     import matplotlib
 
@@ -133,9 +139,9 @@ def design_section(store: RunStore) -> list[str]:
             "fitted to u* by least squares in time (Table II). *Design*: the gains minimising "
             "Σ J2 of the law itself in closed loop, started from the regression and returned only "
             "if no worse on that objective; every cost is an independent simulation. Gap = "
-            "closed-loop Σ J2 / Σ J2* − 1. Recovery: largest forward/backward impact [rad/s] "
-            "without saturation. Certificates: quadratic (CQLF) / parameter-dependent / exact "
-            "state-dependent.", ""]
+            "closed-loop Σ J2 / Σ J2* − 1. Recovery: largest forward / backward impact [rad/s] "
+            "(with the torque saturated to the foot in brackets). Certificates: quadratic "
+            "(CQLF) / parameter-dependent / exact state-dependent.", ""]
     head = ["γ", "regression gains", "gap", "design gains", "gap", "P_peak reg/des [W]",
             "recovery reg", "recovery des", "certs reg", "certs des", "status"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -157,9 +163,8 @@ def design_section(store: RunStore) -> list[str]:
             ", ".join(_num(r[k], ".4g") for k in ("K1", "D1", "K2", "D2")),
             _num(100 * (r["cost"] / opt - 1), "+.3f") + " %",
             _num(max(peaks0), ".3g") + " / " + _num(max(peaks), ".3g"),
-            _num(rec["regression"]["forward"], ".3f") + " / "
-            + _num(rec["regression"]["backward"], ".3f"),
-            _num(rec["design"]["forward"], ".3f") + " / " + _num(rec["design"]["backward"], ".3f"),
+            _recovery_cell(rec["regression"]),
+            _recovery_cell(rec["design"]),
             " ".join(_yes(rc.get(k)) for k in ("quadratic", "parameter_dependent")) + " "
             + str(rc.get("state_dependent_exact")),
             " ".join(_yes(dc.get(k)) for k in ("quadratic", "parameter_dependent")) + " "
