@@ -19,10 +19,32 @@ Regulator, SwitchingRule, GainSchedule
     schedule), loadable from ``ankle export``; the simulation switches by the same rule.
 switched_linear_response
     Exact (closed-form) response of the linear switched loop (15).
+design_gains, design_from_optima, DesignResult, DesignConstraints, DesignMethod, DesignStatus
+    Gains of (14) minimising the closed-loop J2 over a set of impacts, verified by simulation.
+sensitivity_bands, SensitivityBands, GainBand, BandVariant, finite_horizon_fit
+    How each regression gain moves with the fit's choices, and what that costs in closed loop.
 PAPER_TABLE_II, TABLE_II_TOLERANCE
     The published rows of Table II and the tolerance of the reproduction against them.
 """
 
+from fitting._bands import (
+    BandVariant,
+    FiniteHorizonFit,
+    GainBand,
+    SensitivityBands,
+    finite_horizon_fit,
+    sensitivity_bands,
+)
+from fitting._design import (
+    DesignConstraints,
+    DesignMethod,
+    DesignResult,
+    DesignStatus,
+    ImpactDesign,
+    check_impacts,
+    design_from_optima,
+    design_gains,
+)
 from fitting._fit import FitStatus, PhaseFit, RegulatorFit, fit_regulator, fit_trajectory
 from fitting._gains import LinearResponse, SwitchedGains, switched_linear_response
 from fitting._paper import PAPER_TABLE_II, TABLE_II_TOLERANCE
@@ -53,12 +75,20 @@ __all__ = [
     "EXPORT_FORMAT",
     "PAPER_TABLE_II",
     "TABLE_II_TOLERANCE",
+    "BandVariant",
     "CertificateVerdict",
     "ClosedLoop",
     "ClosedLoopResult",
+    "DesignConstraints",
+    "DesignMethod",
     "DesignPoint",
+    "DesignResult",
+    "DesignStatus",
+    "FiniteHorizonFit",
     "FitStatus",
+    "GainBand",
     "GainSchedule",
+    "ImpactDesign",
     "LinearResponse",
     "MonotoneRun",
     "PhaseFit",
@@ -68,15 +98,21 @@ __all__ = [
     "Regulator",
     "RegulatorFit",
     "ScheduleFit",
+    "SensitivityBands",
     "SimStatus",
     "SimulationMetrics",
     "SwitchedGains",
     "SwitchingRule",
+    "check_impacts",
+    "design_from_optima",
+    "design_gains",
+    "finite_horizon_fit",
     "fit_regulator",
     "fit_schedule",
     "fit_trajectory",
     "largest_recoverable_impact",
     "recoverable_impact_table",
+    "sensitivity_bands",
     "simulate",
     "switched_linear_response",
 ]
