@@ -122,11 +122,9 @@ def switching_study(store: RunStore) -> SwitchingStudy | None:
 
 def write_switching_study(store: RunStore) -> SwitchingStudy | None:
     """:func:`switching_study`, written to ``switching.json`` (nothing if there is none)."""
-    from experiments.records import _jsonable
-
     study = switching_study(store)
     if study is not None:
-        store.write_json("switching.json", _jsonable(study.to_json()))
+        store.write_json("switching.json", study.to_json())  # the store encodes NaN/inf
     return study
 
 
