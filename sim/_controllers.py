@@ -8,7 +8,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from fitting import SwitchedGains, fit_regulator
+from fitting import Regulator, SwitchedGains, SwitchingRule, fit_regulator
 from ocp.model import PendulumModel, check_finite
 from ocp.result import OCPResult
 
@@ -73,47 +73,86 @@ class LQRController:
 
 
 class RegulatorController:
-    """The switched compliance law (14) on the measured velocity.
+    """The switched compliance law (14) on the measured velocity: a :class:`fitting.Regulator`.
 
-    Phase 1 (``K1, D1``) while ``s * qdot_measured > 0``, phase 2 (``K2, D2``) while it is
-    ``< 0``, with ``s`` the direction of the impact given to :meth:`reset`. The run starts in
-    phase 1 (the impact sets the body moving away) and a measurement of exactly zero keeps the
-    phase, so that the samples at rest before the impact reaches the sensors (a delay) are not
-    counted as switches; any sign change of the measurement, noise included, is one.
+    The switching state, the rule (hysteresis, dwell) and the saturation are those of the
+    wrapped :class:`fitting.Regulator`, the object a robot runs and the closed-loop simulation
+    of :mod:`fitting` uses. :meth:`reset` gives it the direction of the impact, so the run starts
+    in phase 1 (the impact sets the body moving away). A measured velocity of exactly zero
+    carries no sign and keeps the phase: the samples at rest before the impact reaches the
+    sensors (a delay) are not counted as switches. With the paper's sign rule (the default) any
+    other sign change of the measurement, noise included, is one switch.
 
     Parameters
     ----------
-    gains : SwitchedGains
-        ``K1, D1, K2, D2``.
+    gains : SwitchedGains or Regulator
+        ``K1, D1, K2, D2``, or a configured regulator (its rule and saturation are used; it is
+        reset at every impact).
+    hysteresis : float
+        Half-width of the band around ``qdot = 0`` in which the phase is kept [rad/s], >= 0
+        (only with ``gains``; see :class:`fitting.SwitchingRule`).
+    dwell : float
+        Minimum time between two switches [s], >= 0 (only with ``gains``).
     """
 
     name = "regulator"
 
-    def __init__(self, gains: SwitchedGains) -> None:
-        if not isinstance(gains, SwitchedGains):
-            raise ValueError(f"gains must be a SwitchedGains, got {type(gains).__name__}")
-        self.gains = gains
-        self._k = (0.0, gains.K1, gains.K2)
-        self._d = (0.0, gains.D1, gains.D2)
+    def __init__(self, gains: SwitchedGains | Regulator, *, hysteresis: float = 0.0,
+                 dwell: float = 0.0) -> None:
+        if isinstance(gains, Regulator):
+            if hysteresis != 0.0 or dwell != 0.0:
+                raise ValueError("hysteresis and dwell apply with gains; a Regulator brings its "
+                                 f"own rule ({gains.rule.describe()})")
+            if gains.schedule is not None:
+                # reset(direction) knows the sign of the impact, not the qdot0 a schedule needs
+                raise ValueError("a Regulator with a gain schedule cannot be driven by "
+                                 "reset(direction): give its gains at the impact instead")
+            reg = gains
+        elif isinstance(gains, SwitchedGains):
+            reg = Regulator(gains, rule=SwitchingRule(hysteresis=hysteresis, dwell=dwell))
+        else:
+            raise ValueError("gains must be a SwitchedGains or a Regulator, got "
+                             f"{type(gains).__name__}")
+        self.regulator = reg
+        self.gains = reg.gains
         self.direction = 1.0
-        self.phase, self.switches = 1, 0
+        self._lo = -math.inf if reg.u_min is None else reg.u_min
+        self._hi = math.inf if reg.u_max is None else reg.u_max
+        self._step = reg.step
+        reg.reset(qdot0=self.direction)
+
+    @property
+    def rule(self) -> SwitchingRule:
+        """Hysteresis and dwell of the switch."""
+        return self.regulator.rule
+
+    @property
+    def phase(self) -> int:
+        """Phase of (14) in force, 1 or 2."""
+        return self.regulator.mode
+
+    @property
+    def switches(self) -> int:
+        """Switches since the last :meth:`reset`."""
+        return self.regulator.n_switches
 
     def reset(self, direction: float) -> None:
         self.direction = 1.0 if direction >= 0 else -1.0
-        self.phase, self.switches = 1, 0
+        self.regulator.reset(qdot0=self.direction)
 
     def torque(self, t: float, q: float, qdot: float) -> float:
-        y = self.direction * qdot
-        ph = 1 if y > 0.0 else (2 if y < 0.0 else self.phase)
-        if ph != self.phase:
-            self.phase = ph
-            self.switches += 1
-        return self._k[ph] * q + self._d[ph] * qdot
+        if qdot == 0.0:
+            # no sign to decide on: the torque of the phase in force, no decision
+            K = self.gains.K1 if self.regulator.mode == 1 else self.gains.K2
+            u = K * q
+            return self._hi if u > self._hi else (self._lo if u < self._lo else u)
+        return self._step(t, q, qdot)
 
     def __repr__(self) -> str:
-        return "RegulatorController({})".format(
-            ", ".join(f"{n}={v:.6g}" for n, v in zip(("K1", "D1", "K2", "D2"),
-                                                       self.gains.as_tuple(), strict=True)))
+        g = ", ".join(f"{n}={v:.6g}" for n, v in zip(("K1", "D1", "K2", "D2"),
+                                                      self.gains.as_tuple(), strict=True))
+        rule = "" if self.rule.is_sign else f", {self.rule.describe()}"
+        return f"RegulatorController({g}{rule})"
 
 
 class OptimalReplay:
@@ -238,6 +277,8 @@ def make_controller(
     qdot0: float | None = None,
     box: bool = False,
     start: float = 0.0,
+    hysteresis: float = 0.0,
+    dwell: float = 0.0,
 ) -> Controller:
     """A controller by name.
 
@@ -257,6 +298,9 @@ def make_controller(
         ``optimal``: solve J2 with the torque limits (11).
     start : float
         ``optimal``: when ``u*(0)`` is applied (see :class:`OptimalReplay`) [s].
+    hysteresis, dwell : float
+        ``regulator``: the switching rule, [rad/s] and [s], >= 0 (see
+        :class:`fitting.SwitchingRule`; 0 and 0 is the sign of ``qdot``).
 
     Raises
     ------
@@ -268,17 +312,20 @@ def make_controller(
     model = model or PendulumModel()
     if gains is not None and name != "regulator":
         raise ValueError(f"gains apply to the 'regulator' controller only, not {name!r}")
+    if (hysteresis != 0.0 or dwell != 0.0) and name != "regulator":
+        raise ValueError(f"hysteresis and dwell apply to the 'regulator' controller only, not "
+                         f"{name!r}")
     if name == "lqr":
         return LQRController(model)
     if name == "regulator":
         if gains is None:
-            return RegulatorController(table_ii_gains(_check_gamma(gamma), model))
-        if not isinstance(gains, SwitchedGains):
+            gains = table_ii_gains(_check_gamma(gamma), model)
+        elif not isinstance(gains, SwitchedGains):
             try:
                 gains = SwitchedGains(*gains)
             except TypeError:
                 raise ValueError(f"gains must be (K1, D1, K2, D2), got {gains!r}") from None
-        return RegulatorController(gains)
+        return RegulatorController(gains, hysteresis=hysteresis, dwell=dwell)
     if qdot0 is None:
         raise ValueError("the 'optimal' controller needs qdot0 (the impact of its J2 problem)")
     return OptimalReplay(optimal_result(_check_gamma(gamma), float(qdot0), model, box=bool(box)),

@@ -244,6 +244,8 @@ def validate(
     record: bool = True,
     gamma: float | None = None,
     gains: SwitchedGains | tuple[float, float, float, float] | None = None,
+    hysteresis: float | None = None,
+    dwell: float | None = None,
 ) -> ValidationResult:
     """Push the MuJoCo robot at its CoM height and run a controller on its joint sensors.
 
@@ -251,9 +253,10 @@ def validate(
     ----------
     controller : Controller or {"lqr", "regulator", "optimal"}
         An object with ``reset(direction)`` and ``torque(t, q, qdot)``, or a name for
-        :func:`sim.make_controller` (``gamma=``, ``gains=`` pass through; ``optimal`` solves J2
-        at the impact's ``equivalent_qdot0``, with the torque box if ``saturate``, and replays
-        it from the middle of the pulse, where the equivalent instantaneous impact is).
+        :func:`sim.make_controller` (``gamma=``, ``gains=``, ``hysteresis=``, ``dwell=`` pass
+        through; ``optimal`` solves J2 at the impact's ``equivalent_qdot0``, with the torque
+        box if ``saturate``, and replays it from the middle of the pulse, where the equivalent
+        instantaneous impact is).
     impulse : float
         Impulse of the horizontal pulse on the body at the CoM [N·s], nonzero; positive pushes
         forward. The pulse lasts ``spec.pulse_duration`` (10 ms) from ``t = 0``.
@@ -273,6 +276,10 @@ def validate(
         Seed of the noise.
     record : bool
         Keep the signals in ``series``.
+    gamma, gains, hysteresis, dwell : optional
+        Passed to :func:`sim.make_controller` with a controller given by name (``hysteresis``
+        [rad/s] and ``dwell`` [s]: the switching rule of the ``regulator``, default the sign of
+        the measured velocity).
 
     Returns
     -------
@@ -320,10 +327,15 @@ def validate(
             kw["gamma"] = gamma
         if gains is not None:
             kw["gains"] = gains
+        if hysteresis is not None:
+            kw["hysteresis"] = hysteresis
+        if dwell is not None:
+            kw["dwell"] = dwell
         ctrl = make_controller(controller, **kw)
     else:
-        if gamma is not None or gains is not None:
-            raise ValueError("gamma and gains apply only when the controller is given by name")
+        if not (gamma is None and gains is None and hysteresis is None and dwell is None):
+            raise ValueError("gamma, gains, hysteresis and dwell apply only when the controller "
+                             "is given by name")
         if not (callable(getattr(controller, "torque", None))
                 and callable(getattr(controller, "reset", None))):
             raise ValueError("controller must be a name or have reset(direction) and "

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import sim
-from fitting import PAPER_TABLE_II, ClosedLoop, Pulse, SwitchedGains
+from fitting import PAPER_TABLE_II, ClosedLoop, Pulse, Regulator, SwitchedGains
 from fitting.testing import lqr_result
 
 pytest.importorskip("mujoco")
@@ -225,6 +225,94 @@ def test_delay_postpones_the_switch_by_the_delay():
     assert k_switch - k_cross == round(delay * SPEC.control_rate)
     np.testing.assert_array_equal(S["qdot_meas"][20:], S["qdot"][:-20])
     assert np.all(S["qdot_meas"][:20] == 0.0)  # at rest before the impact reached the sensor
+
+
+class _SignRule:
+    """The paper's switch written out on its own: phase 1 while s qdot > 0, phase 2 while
+    s qdot < 0, an exact zero keeps the phase; the reference the Regulator must reproduce."""
+
+    name = "sign-rule"
+
+    def __init__(self, gains: SwitchedGains) -> None:
+        self.g = gains
+
+    def reset(self, direction: float) -> None:
+        self.s = 1.0 if direction >= 0 else -1.0
+        self.phase, self.switches = 1, 0
+
+    def torque(self, t: float, q: float, qdot: float) -> float:
+        y = self.s * qdot
+        ph = 1 if y > 0.0 else (2 if y < 0.0 else self.phase)
+        if ph != self.phase:
+            self.phase, self.switches = ph, self.switches + 1
+        K, D = self.g.phase_gains(ph)
+        return K * q + D * qdot
+
+
+@pytest.mark.parametrize(("impulse", "noise", "delay"),
+                         [(4.0, 0.0, 0.0), (-3.0, 0.02, 0.0), (4.0, 0.01, 0.015)],
+                         ids=["quiet", "noisy-backward", "noisy-delayed"])
+def test_regulator_is_the_sign_rule(impulse, noise, delay):
+    """With no hysteresis and no dwell, the wrapped fitting.Regulator switches and pushes
+    exactly as the sign rule of (14): the same series to the bit, noise and delay included."""
+    kw = {"impulse": impulse, "elastic": False, "duration": 1.5, "noise": noise,
+          "delay": delay, "seed": 5}
+    ref = sim.validate(_SignRule(G700), **kw)
+    ctrl = sim.RegulatorController(G700)
+    res = sim.validate(ctrl, **kw)
+    assert isinstance(ctrl.regulator, Regulator) and ctrl.rule.is_sign
+    assert res.switches == ref.switches and res.switches >= 1
+    for key in ("q", "qdot", "tau_cmd", "phase"):
+        np.testing.assert_array_equal(res.series[key], ref.series[key], err_msg=key)
+
+
+def test_hysteresis_cuts_noise_switches():
+    """Velocity noise of std 0.02 rad/s makes the sign rule chatter once |qdot| is small; a
+    band of 0.1 rad/s (5 std: P(|noise| > band) ~ 6e-7 per sample) switches only at the true
+    reversals, no more often than the noise-free run."""
+    kw = {"impulse": 4.0, "elastic": False, "duration": 3.0, "noise": 0.02, "seed": 1}
+    quiet = sim.validate("regulator", impulse=4.0, elastic=False, duration=3.0, gains=G700)
+    sign = sim.validate("regulator", gains=G700, **kw)
+    hyst = sim.validate("regulator", gains=G700, hysteresis=0.1, **kw)
+    assert sign.survived and hyst.survived
+    assert sign.switches > quiet.switches + 100
+    assert 1 <= hyst.switches <= quiet.switches
+
+
+def test_dwell_bounds_the_switch_rate():
+    """No two switches closer than the dwell: at most duration / dwell + 1 of them."""
+    dwell = 0.2
+    res = sim.validate("regulator", gains=G700, impulse=4.0, elastic=False, duration=3.0,
+                       noise=0.02, seed=1, dwell=dwell)
+    S = res.series
+    t_sw = S["t"][np.flatnonzero(np.diff(S["phase"]) != 0) + 1]
+    assert len(t_sw) == res.switches >= 1
+    assert res.switches <= 3.0 / dwell + 1
+    # sample times are k * 1 ms: the gaps are whole periods, compare with half a period slack
+    assert np.all(np.diff(t_sw) >= dwell - 0.5 * SPEC.control_dt)
+
+
+def test_switching_rule_options_need_the_regulator():
+    with pytest.raises(ValueError, match="hysteresis and dwell apply to the 'regulator'"):
+        sim.make_controller("lqr", hysteresis=0.1)
+    with pytest.raises(ValueError, match="hysteresis must be >= 0"):
+        sim.make_controller("regulator", gains=G700, hysteresis=-0.1)
+    with pytest.raises(ValueError, match="dwell must be finite, got nan"):
+        sim.make_controller("regulator", gains=G700, dwell=math.nan)
+    with pytest.raises(ValueError, match="apply only when the controller is given by name"):
+        sim.validate(sim.RegulatorController(G700), impulse=1.0, hysteresis=0.1)
+    with pytest.raises(ValueError, match="brings its own rule"):
+        sim.RegulatorController(Regulator(G700), dwell=0.1)
+    c = sim.make_controller("regulator", gains=G700, hysteresis=0.05, dwell=0.01)
+    assert (c.rule.hysteresis, c.rule.dwell) == (0.05, 0.01)
+
+
+def test_regulator_saturation_is_the_regulators():
+    """A configured Regulator drives the robot with its own torque limits."""
+    reg = Regulator(G700, u_min=-2.0, u_max=3.0)
+    res = sim.validate(sim.RegulatorController(reg), impulse=2.0, elastic=False, duration=0.5)
+    assert res.series["tau_cmd"].max() == 3.0
+    assert res.series["tau_cmd"].min() >= -2.0
 
 
 def test_noise_is_seeded():
