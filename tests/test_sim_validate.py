@@ -483,3 +483,14 @@ def test_a_diverged_simulation_is_reported_not_survived(tmp_path, monkeypatch):
     assert "diverged" in res.reason and "reset the state" in res.reason
     one = sim.validate(_Huge(), impulse=1.0, elastic=False, duration=0.5)
     assert not one.survived and one.fall_time < 0.06
+
+
+def test_regulator_controller_pickles_with_its_rule():
+    """Sent to a worker process, the controller keeps its rule and its one switching state."""
+    c = pickle.loads(pickle.dumps(sim.RegulatorController(G700, hysteresis=0.1, dwell=0.01)))
+    assert c._step.__self__ is c.regulator  # the copy steps its own regulator
+    res = sim.validate(c, impulse=4.0, elastic=False, duration=1.0, noise=0.02, seed=1)
+    ref = sim.validate("regulator", gains=G700, hysteresis=0.1, dwell=0.01, impulse=4.0,
+                       elastic=False, duration=1.0, noise=0.02, seed=1)
+    assert res.switches == ref.switches == c.switches
+    np.testing.assert_array_equal(res.series["phase"], ref.series["phase"])
