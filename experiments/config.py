@@ -27,6 +27,7 @@ from pydantic import (
     model_validator,
 )
 
+from experiments.validation_config import ValidationConfig
 from ocp.model import PendulumModel
 
 __all__ = ["ConfigError", "ExperimentConfig", "load_config", "parse_config"]
@@ -242,6 +243,7 @@ class ExperimentConfig(_Strict):
     closed_loop: ClosedLoopConfig | None = None
     figures: list[Literal[FIGURES]] = []  # type: ignore[valid-type]
     executor: ExecutorConfig = ExecutorConfig()
+    validation: ValidationConfig | None = None
 
     @field_validator("model")
     @classmethod
@@ -263,6 +265,8 @@ class ExperimentConfig(_Strict):
         for part in (self.certificates, self.closed_loop):
             if part is not None and part.fit not in names:
                 raise ValueError(f"unknown fit group {part.fit!r}; defined: {names}")
+        if self.validation is not None:
+            self.validation.check_against(self)
         if self.ocp.box:
             lo, hi = self.base_model().capture_bounds()
             for f in self.fits:

@@ -338,6 +338,10 @@ def run_experiment(config: ExperimentConfig, out: str, *, resume: bool = False,
     log(f"cases: {counts['solved']} solved, {counts['skipped']} already in the store, "
         f"{counts['failed']} not optimal ({time.perf_counter() - t0:.1f} s)")
     result = analyse(store, log=log)
+    if config.validation is not None:
+        from experiments.validation import run_validation
+
+        run_validation(store, workers=workers, address=address, log=log)
     if figures:
         from experiments.report import build_report
 

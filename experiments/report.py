@@ -19,6 +19,7 @@ from typing import Any
 from experiments.figures import FIGURE_FUNCTIONS, make_figures, table2_group
 from experiments.store import RunStore
 from experiments.sweep import case_id, plan
+from experiments.validation import report_section as validation_section
 
 __all__ = ["TABLE_II_TOLERANCE", "build_report", "fmt"]
 
@@ -602,6 +603,7 @@ def build_report(store: RunStore, *, log: Callable[[str], None] = print) -> Path
     lines += _certificates(store)
     lines += _closed_loop(store)
     lines += _recovery(store)
+    lines += validation_section(store)
     lines += _figures(store, written, skipped)
     lines += _all_fits(fits)
     path = store.write_text("report.md", "\n".join(lines).rstrip() + "\n")

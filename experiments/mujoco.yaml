@@ -1,0 +1,62 @@
+# The paper's practical claims on a MuJoCo robot with real foot contact (see sim/ and
+# experiments/validation.py): the pendulum model against the simulator, the largest survivable
+# impact per controller, the peak-power reduction of (14), and a Monte Carlo over model error,
+# velocity noise and delay. A small sweep gives the Table II fits (±0.9) at the controllers' γ.
+name: mujoco
+description: >
+  Table II fits at gamma = 0, 100, 400, 700 (qdot0 = ±0.9, unconstrained), then the MuJoCo
+  validation of the LQR, the fitted regulator (14) and u* replayed open loop.
+
+model: {}            # Table I
+
+ocp:
+  scheme: radau
+  degree: 5
+  intervals: 50
+  horizon: 5.0
+  box: false
+
+sweep:
+  gamma: [0, 100, 400, 700]
+  qdot0: [0.9, -0.9]
+  delta: [0.0]
+
+fits:
+  - {name: table2, qdot0: [0.9, -0.9]}
+
+validation:
+  fit: table2
+  gammas: [100, 400, 700]
+  optimal_gammas: [700]
+  duration: 5.0
+  power_qdot0: 0.5     # inside the LQR's x_cop limit (0.742 rad/s), so both keep the foot flat
+  cross_check:
+    qdot0: [0.1, 0.3]
+    elastic: [false, true]
+    onset: true
+    onset_tol: 0.005
+    lift_threshold: 0.005
+  recovery:
+    tol: 0.01
+    saturate: [false, true]
+    elastic: [false, true]
+    directions: [1, -1]
+  monte_carlo:
+    samples: 32
+    seed: 0
+    qdot0: 0.5
+    mass: 0.1
+    com_height: 0.1
+    inertia: 0.1
+    friction: [0.6, 1.2]
+    spring: 0.2
+    noise: 0.01
+    delay: 0.005
+    elastic: true
+    saturate: true
+    chunk: 4
+  render: true
+
+executor:
+  kind: process
+  workers: 2

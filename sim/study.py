@@ -1,0 +1,421 @@
+"""Studies of the paper's practical claims on the MuJoCo robot (real foot contact).
+
+The studies are independent *jobs*: plain, picklable dicts in, JSON-safe dicts out, so that
+:mod:`experiments.validation` can send them to any executor (serial, process pool, Dask) and
+commit each answer to the run store. The kinds:
+
+``xval``
+    For impacts small enough that the foot stays flat, the MuJoCo ankle angle against the
+    pendulum model's (:class:`fitting.ClosedLoop`, ``sin q`` plant, same gains).
+``onset``
+    The impact at which the foot starts to rotate, by bisection in MuJoCo, next to the
+    pendulum's prediction: the impact at which ``x_cop`` reaches ``d1`` (or ``-d2``).
+``recovery``
+    The largest survivable impact per controller, by bisection, with and without torque
+    saturation, rigid and elastic ankle (the pendulum side is
+    :func:`fitting.recoverable_impact_table`).
+``power``
+    Peak power of (14) against the LQR at the same impact.
+``mc``
+    Monte Carlo over model error, velocity noise and delay.
+
+Impacts are given as the pendulum's equivalent initial velocity ``qdot0`` [rad/s]; the
+simulator receives the impulse ``PendulumModel.qdot0_to_impulse(qdot0)`` [N·s] at the CoM
+height. Nothing in this module imports MuJoCo at import time: the report of a stored run is
+built without it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import traceback
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import numpy as np
+
+from fitting import ClosedLoop, SwitchedGains
+from ocp.model import PendulumModel
+
+__all__ = [
+    "bisect_impact",
+    "controller_specs",
+    "cross_validate",
+    "foot_onset",
+    "monte_carlo",
+    "monte_carlo_sample",
+    "pendulum_onset",
+    "power",
+    "recovery",
+    "run_job",
+]
+#: samples of the pendulum and MuJoCo angle kept per cross-validation case (for the figure)
+_XVAL_SAMPLES = 501
+
+
+# ---------------------------------------------------------------------------------------------
+# Controllers as plain data (they cross process boundaries)
+# ---------------------------------------------------------------------------------------------
+def controller_specs(model: PendulumModel, gains: dict[float, list[float]],
+                     gammas: Iterable[float], optimal_gammas: Iterable[float],
+                     delta: float = 0.0) -> list[dict]:
+    """The controllers of a study: the LQR, (14) at each γ, u* replayed at each γ.
+
+    Parameters
+    ----------
+    model : PendulumModel
+        Nominal model (the LQR's design model).
+    gains : dict
+        ``{gamma: [K1, D1, K2, D2]}`` fitted gains (Table II).
+    gammas, optimal_gammas : iterable of float
+        γ of the regulators and of the open-loop replays.
+
+    Returns
+    -------
+    list of dict
+        ``{"name", "kind", "gamma", "gains"}`` with ``kind`` in {"lqr", "regulator",
+        "optimal"} (``gains`` is None for "optimal").
+
+    Raises
+    ------
+    ValueError
+        If a γ has no fitted gains.
+    """
+    lqr = SwitchedGains.from_lqr(model, delta)
+    out = [{"name": "LQR", "kind": "lqr", "gamma": 0.0, "gains": list(lqr.as_tuple())}]
+    for g in gammas:
+        if g not in gains:
+            raise ValueError(f"no fitted gains at gamma = {g:g} (have {sorted(gains)})")
+        out.append({"name": f"(14) γ={g:g}", "kind": "regulator", "gamma": float(g),
+                    "gains": [float(v) for v in gains[g]]})
+    for g in optimal_gammas:
+        out.append({"name": f"u* γ={g:g} (open loop)", "kind": "optimal", "gamma": float(g),
+                    "gains": None})
+    return out
+
+
+_SOLVERS: dict[str, Any] = {}
+_METHOD_KEYS = ("scheme", "degree", "intervals", "horizon", "grading", "switch_share", "tol",
+                "max_iter", "max_refinements", "check_refinement")
+
+
+def _solver(model: dict, ocp: dict, box: bool):
+    """One parametric NLP per (model, method, box) per process (building it is the cost)."""
+    key = json.dumps([model, ocp, bool(box)], sort_keys=True)
+    if key not in _SOLVERS:
+        from ocp import Collocation, DirectSolver
+
+        method = Collocation(**{k: ocp[k] for k in _METHOD_KEYS if k in ocp})
+        _SOLVERS[key] = DirectSolver(PendulumModel().with_params(**model), method, box=box,
+                                     nonlinear=bool(ocp.get("nonlinear", False)))
+    return _SOLVERS[key]
+
+
+def _make_controller(ctrl: dict, model: dict, ocp: dict, qdot0: float, saturate: bool):
+    """A ``sim`` controller for one run, or ``(None, why)`` if it does not exist.
+
+    u* is solved for this very impact (warm-started solvers are cached per process); with
+    saturation it is the box-constrained optimum (11), which does not exist beyond the capture
+    bound.
+    """
+    import sim
+
+    if ctrl["kind"] in ("lqr", "regulator"):
+        return sim.RegulatorController(SwitchedGains(*ctrl["gains"])), ""
+    res = _solver(model, ocp, saturate).solve(ctrl["gamma"], qdot0)
+    if not res.ok:
+        return None, f"no optimum u* at qdot0 = {qdot0:.4g}: {res.status.value}"
+    return sim.OptimalReplay(res), ""
+
+
+def _spec(model: dict, robot: dict, **extra: float):
+    import sim
+
+    return sim.RobotSpec.from_model(PendulumModel().with_params(**model), **{**robot, **extra})
+
+
+def _run(job: dict, ctrl: dict, qdot0: float, *, elastic: bool, saturate: bool,
+         record: bool = False, noise: float = 0.0, delay: float = 0.0, seed: int = 0,
+         model: dict | None = None, spec_extra: dict | None = None):
+    """One MuJoCo run; returns ``(ValidationResult | None, message)``."""
+    import sim
+
+    nominal = PendulumModel().with_params(**job["model"])
+    controller, why = _make_controller(ctrl, job["model"], job["ocp"], qdot0, saturate)
+    if controller is None:
+        return None, why
+    spec = _spec(job["model"] if model is None else model, job["robot"], **(spec_extra or {}))
+    res = sim.validate(controller, impulse=nominal.qdot0_to_impulse(qdot0), elastic=elastic,
+                       saturate=saturate, noise=noise, delay=delay,
+                       duration=job["duration"], spec=spec, seed=seed, record=record)
+    return res, res.reason
+
+
+# ---------------------------------------------------------------------------------------------
+# Bisection
+# ---------------------------------------------------------------------------------------------
+def bisect_impact(ok: Callable[[float], tuple[bool, str]], hi: float, *, tol: float,
+                  max_expansions: int = 6) -> dict:
+    """Largest ``v`` with ``ok(v)`` true, by bisection on ``[0, hi]``.
+
+    The bracket's upper end grows by 1.5 until ``ok`` fails (at most ``max_expansions`` times).
+
+    Parameters
+    ----------
+    ok : callable
+        ``ok(v) -> (passed, reason)`` for an impact ``v > 0`` [rad/s].
+    hi : float
+        First upper end, > 0.
+    tol : float
+        Final bracket width [rad/s].
+
+    Returns
+    -------
+    dict
+        ``lo`` (largest impact that passed, 0.0 if none did), ``hi`` (smallest that failed,
+        None if every tried impact passed), ``bracketed``, the reasons at both ends, and
+        every evaluation in ``steps``.
+
+    Notes
+    -----
+    Like :func:`fitting.largest_recoverable_impact`, this assumes the passing set is an
+    interval ``[0, v_max)``.
+    """
+    if not (hi > 0 and math.isfinite(hi)):
+        raise ValueError(f"hi must be a positive finite impact, got {hi!r}")
+    if not (tol > 0 and math.isfinite(tol)):
+        raise ValueError(f"tol must be > 0 rad/s, got {tol!r}")
+    steps: list[dict] = []
+
+    def test(v: float) -> bool:
+        passed, reason = ok(v)
+        steps.append({"qdot0": v, "passed": bool(passed), "reason": reason})
+        return bool(passed)
+
+    lo, lo_reason, hi_reason = 0.0, "no impact", ""
+    grown = 0
+    while test(hi):
+        lo, lo_reason = hi, steps[-1]["reason"]
+        if grown >= max_expansions:
+            return {"lo": lo, "hi": None, "bracketed": False, "lo_reason": lo_reason,
+                    "hi_reason": "", "steps": steps}
+        hi *= 1.5
+        grown += 1
+    hi_reason = steps[-1]["reason"]
+    while hi - lo > tol:
+        mid = 0.5 * (lo + hi)
+        if test(mid):
+            lo, lo_reason = mid, steps[-1]["reason"]
+        else:
+            hi, hi_reason = mid, steps[-1]["reason"]
+    return {"lo": lo, "hi": hi, "bracketed": True, "lo_reason": lo_reason,
+            "hi_reason": hi_reason, "steps": steps}
+
+
+# ---------------------------------------------------------------------------------------------
+# The studies (one job each)
+# ---------------------------------------------------------------------------------------------
+def _pendulum_loop(job: dict, ctrl: dict, *, saturate: bool = False) -> ClosedLoop:
+    model = PendulumModel().with_params(**job["model"])
+    return ClosedLoop(model, SwitchedGains(*ctrl["gains"]), nonlinear=True, saturate=saturate,
+                      horizon=job["duration"])
+
+
+def cross_validate(job: dict) -> dict:
+    """MuJoCo against the pendulum for one controller, impact and ankle (job kind "xval").
+
+    The pendulum is the ``sin q`` plant under the same gains, started at the simulator's
+    equivalent velocity. Reported: the largest ``|q_mujoco - q_pendulum|`` over the run, the
+    same relative to the pendulum's peak ``|q|``, the foot rotation and ``x_cop`` extremes.
+    """
+    ctrl, v = job["controller"], job["qdot0"]
+    res, why = _run(job, ctrl, v, elastic=job["elastic"], saturate=False, record=True)
+    out: dict[str, Any] = {"controller": ctrl["name"], "kind": ctrl["kind"],
+                           "gamma": ctrl["gamma"], "qdot0": v, "elastic": job["elastic"]}
+    if res is None:
+        return {**out, "status": "failed", "message": why}
+    s = res.series
+    t, q = np.asarray(s["t"], float), np.asarray(s["q"], float)
+    v_eq = float(res.equivalent_qdot0)
+    pend = _pendulum_loop(job, ctrl).simulate(v_eq)
+    qp = pend.state_at(t)[:, 0]
+    dev = np.abs(q - qp)
+    peak = float(np.max(np.abs(qp)))
+    m = pend.metrics
+    grid = np.linspace(t[0], t[-1], _XVAL_SAMPLES)
+    return {**out, "status": "ok", "message": res.reason, "equivalent_qdot0": v_eq,
+            "max_deviation": float(dev.max()), "relative_deviation": float(dev.max() / peak),
+            "t_max_deviation": float(t[int(np.argmax(dev))]), "peak_q_pendulum": peak,
+            "peak_q_mujoco": float(np.max(np.abs(q))), "foot_lift": float(res.foot_lift),
+            "survived": bool(res.survived), "mujoco_max_cop": float(res.max_cop),
+            "mujoco_min_cop": float(res.min_cop), "pendulum_max_x_cop": m.max_x_cop,
+            "pendulum_min_x_cop": m.min_x_cop,
+            "curve_t": grid.tolist(), "curve_q_mujoco": np.interp(grid, t, q).tolist(),
+            "curve_q_pendulum": np.interp(grid, t, qp).tolist()}
+
+
+def pendulum_onset(model: PendulumModel, gains: SwitchedGains, direction: int, *,
+                   horizon: float, tol: float) -> float:
+    """Impact [rad/s] at which the pendulum's ``x_cop`` reaches ``d1`` (``-d2`` backwards).
+
+    Bisection on the ``sin q`` plant without saturation: beyond this impact the paper's model
+    says the foot would rotate about its toe (heel).
+    """
+    loop = ClosedLoop(model, gains, nonlinear=True, horizon=horizon)
+
+    def ok(v: float) -> tuple[bool, str]:
+        mt = loop.simulate(direction * v).metrics
+        inside = mt.max_x_cop < model.d1 if direction > 0 else mt.min_x_cop > -model.d2
+        return inside, f"x_cop in [{mt.min_x_cop:.4g}, {mt.max_x_cop:.4g}] m"
+
+    lo_b, hi_b = model.capture_bounds()
+    return bisect_impact(ok, hi_b if direction > 0 else -lo_b, tol=tol)["lo"]
+
+
+def foot_onset(job: dict) -> dict:
+    """Impact at which the MuJoCo foot starts to rotate, and the pendulum's prediction (job
+    kind "onset")."""
+    ctrl, d, thr = job["controller"], job["direction"], job["lift_threshold"]
+
+    def ok(v: float) -> tuple[bool, str]:
+        res, why = _run(job, ctrl, d * v, elastic=job["elastic"], saturate=False)
+        if res is None:
+            return False, why
+        return res.foot_lift < thr, f"foot rotation {res.foot_lift:.3g} rad ({res.reason})"
+
+    model = PendulumModel().with_params(**job["model"])
+    lo_b, hi_b = model.capture_bounds()
+    start = hi_b if d > 0 else -lo_b
+    b = bisect_impact(ok, start, tol=job["tol"], max_expansions=job["max_expansions"])
+    pend = pendulum_onset(model, SwitchedGains(*ctrl["gains"]), d, horizon=job["duration"],
+                          tol=job["tol"])
+    return {"controller": ctrl["name"], "kind": ctrl["kind"], "gamma": ctrl["gamma"],
+            "direction": d, "elastic": job["elastic"], "lift_threshold": thr,
+            "mujoco": b["lo"], "mujoco_hi": b["hi"], "bracketed": b["bracketed"],
+            "pendulum": pend, "steps": b["steps"], "status": "ok", "message": ""}
+
+
+def recovery(job: dict) -> dict:
+    """Largest survivable impact in MuJoCo for one controller and setting (job kind
+    "recovery")."""
+    ctrl, d = job["controller"], job["direction"]
+
+    def ok(v: float) -> tuple[bool, str]:
+        res, why = _run(job, ctrl, d * v, elastic=job["elastic"], saturate=job["saturate"])
+        if res is None:
+            return False, why
+        return bool(res.survived), res.reason
+
+    model = PendulumModel().with_params(**job["model"])
+    lo_b, hi_b = model.capture_bounds()
+    b = bisect_impact(ok, hi_b if d > 0 else -lo_b, tol=job["tol"],
+                      max_expansions=job["max_expansions"])
+    return {"controller": ctrl["name"], "kind": ctrl["kind"], "gamma": ctrl["gamma"],
+            "direction": d, "elastic": job["elastic"], "saturate": job["saturate"],
+            "impulse_lo": model.qdot0_to_impulse(b["lo"]), **b, "status": "ok", "message": ""}
+
+
+def power(job: dict) -> dict:
+    """Peak torque and power at one impact, MuJoCo and pendulum (job kind "power")."""
+    ctrl, v = job["controller"], job["qdot0"]
+    res, why = _run(job, ctrl, v, elastic=job["elastic"], saturate=False)
+    out = {"controller": ctrl["name"], "kind": ctrl["kind"], "gamma": ctrl["gamma"],
+           "qdot0": v, "elastic": job["elastic"]}
+    if res is None:
+        return {**out, "status": "failed", "message": why}
+    m = _pendulum_loop(job, ctrl).simulate(float(res.equivalent_qdot0)).metrics
+    return {**out, "status": "ok", "message": res.reason, "survived": bool(res.survived),
+            "peak_power_motor": float(res.peak_power_motor),
+            "peak_power_link": float(res.peak_power_link),
+            "peak_torque_motor": float(res.peak_torque_motor),
+            "peak_torque_link": float(res.peak_torque_link), "foot_lift": float(res.foot_lift),
+            "pendulum_peak_power": m.peak_power, "pendulum_peak_torque": m.peak_torque,
+            "pendulum_tipped": m.tipped}
+
+
+def monte_carlo_sample(mc: dict, model: dict, index: int) -> dict:
+    """The perturbation of sample ``index``, drawn from ``default_rng([seed, index])``.
+
+    Returns
+    -------
+    dict
+        ``model`` (perturbed pendulum parameters), ``friction``, ``K_p``, ``delay`` [s],
+        ``noise`` [rad/s] and the noise ``seed``.
+    """
+    rng = np.random.default_rng([int(mc["seed"]), int(index)])
+    nominal = PendulumModel().with_params(**model)
+
+    def scale(rel: float) -> float:
+        return float(1.0 + rng.uniform(-rel, rel))
+
+    params = nominal.params()
+    params["m"] *= scale(mc["mass"])
+    params["l"] *= scale(mc["com_height"])
+    params["I_c"] *= scale(mc["inertia"])
+    params["K_p"] *= scale(mc["spring"])
+    lo, hi = mc["friction"]
+    return {"index": int(index), "model": params, "friction": float(rng.uniform(lo, hi)),
+            "K_p": params["K_p"], "delay": float(rng.uniform(0.0, mc["delay"])),
+            "noise": float(mc["noise"]), "seed": int(rng.integers(2**31 - 1))}
+
+
+def monte_carlo(job: dict) -> list[tuple[str, dict]]:
+    """Samples ``job["indices"]`` of the Monte Carlo, every controller (job kind "mc")."""
+    mc = job["mc"]
+    out = []
+    for i in job["indices"]:
+        p = monte_carlo_sample(mc, job["model"], i)
+        runs = []
+        for ctrl in job["controllers"]:
+            try:
+                res, why = _run(job, ctrl, mc["qdot0"], elastic=mc["elastic"],
+                                saturate=mc["saturate"], noise=p["noise"], delay=p["delay"],
+                                seed=p["seed"], model=p["model"],
+                                spec_extra={"friction": p["friction"]})
+            except Exception as exc:  # a perturbed robot the simulator rejects: data, not a crash
+                res, why = None, f"{type(exc).__name__}: {exc}"
+            if res is None:
+                runs.append({"controller": ctrl["name"], "status": "failed", "message": why,
+                             "survived": False})
+                continue
+            runs.append({"controller": ctrl["name"], "status": "ok", "message": res.reason,
+                         "survived": bool(res.survived),
+                         "peak_power_motor": float(res.peak_power_motor),
+                         "peak_power_link": float(res.peak_power_link),
+                         "peak_torque_link": float(res.peak_torque_link),
+                         "foot_lift": float(res.foot_lift),
+                         "settling_time": float(res.settling_time)})
+        out.append((f"mc/sample_{i:06d}", {**p, "runs": runs}))
+    return out
+
+
+_KINDS: dict[str, Callable[[dict], dict]] = {
+    "xval": cross_validate, "onset": foot_onset, "recovery": recovery, "power": power,
+}
+
+
+def run_job(job: dict) -> list[tuple[str, dict]]:
+    """Worker entry point: run one job and return ``[(key, payload), ...]`` to commit.
+
+    An exception inside a job is recorded as that job's answer (status "error"), not raised:
+    one broken case must not lose the rest of the study.
+    """
+    t0 = time.perf_counter()
+    try:
+        if job["kind"] == "mc":
+            out = monte_carlo(job)
+        else:
+            out = [(job["key"], _KINDS[job["kind"]](job))]
+    except Exception as exc:
+        if job["kind"] == "mc":
+            return [(f"mc/sample_{i:06d}", {"index": i, "status": "error",
+                                            "message": f"{type(exc).__name__}: {exc}",
+                                            "runs": []}) for i in job["indices"]]
+        return [(job["key"], {"status": "error", "message": f"{type(exc).__name__}: {exc}\n"
+                              f"{traceback.format_exc(limit=4)}"})]
+    dt = time.perf_counter() - t0
+    for _, payload in out:
+        payload["seconds"] = dt / len(out)
+    return out
