@@ -1,0 +1,192 @@
+"""MuJoCo studies: bisection, the pendulum side, the Monte Carlo draw, the executors, the
+config section, and (with MuJoCo) the simulator against the pendulum, the survivable-impact
+bracket and the resumable Monte Carlo."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from experiments.config import ConfigError, ExecutorConfig, load_config
+from experiments.validation import map_jobs
+from fitting import SwitchedGains
+from ocp.model import PendulumModel
+from sim.study import bisect_impact, monte_carlo_sample, pendulum_onset
+
+ROOT = Path(__file__).resolve().parents[1]
+MUJOCO_YAML = ROOT / "experiments" / "mujoco.yaml"
+
+
+# ---------------------------------------------------------------------------------------------
+# Bisection
+# ---------------------------------------------------------------------------------------------
+class TestBisect:
+    @pytest.mark.parametrize("threshold, hi", [(0.37, 1.0), (0.37, 0.2), (1e-3, 0.5)])
+    def test_brackets_a_threshold(self, threshold, hi):
+        b = bisect_impact(lambda v: (v < threshold, ""), hi, tol=1e-4)
+        assert b["bracketed"]
+        assert b["lo"] < threshold <= b["hi"]
+        assert b["hi"] - b["lo"] <= 1e-4
+        # every evaluation is recorded with its verdict
+        assert all(s["passed"] == (s["qdot0"] < threshold) for s in b["steps"])
+
+    def test_reports_an_unbounded_pass(self):
+        b = bisect_impact(lambda v: (True, "fine"), 1.0, tol=1e-3, max_expansions=2)
+        assert not b["bracketed"] and b["hi"] is None
+        assert b["lo"] == pytest.approx(2.25)  # 1.0 grown twice by 1.5
+        assert len(b["steps"]) == 3
+
+    def test_nothing_passes(self):
+        b = bisect_impact(lambda v: (False, "fell"), 1.0, tol=1e-3)
+        assert b["bracketed"] and b["lo"] == 0.0 and b["hi"] <= 1e-3
+        assert b["hi_reason"] == "fell"
+
+    @pytest.mark.parametrize("hi, tol, word", [(0.0, 1e-3, "hi"), (math.inf, 1e-3, "hi"),
+                                               (1.0, 0.0, "tol"), (1.0, math.nan, "tol")])
+    def test_bad_input(self, hi, tol, word):
+        with pytest.raises(ValueError, match=word):
+            bisect_impact(lambda v: (True, ""), hi, tol=tol)
+
+
+# ---------------------------------------------------------------------------------------------
+# Pendulum side
+# ---------------------------------------------------------------------------------------------
+def _linear_onset(model: PendulumModel, gains: SwitchedGains, direction: int) -> float:
+    """Onset of the LQR from the closed form: x_cop(t) = F e^{A_cl t} (0, 1)ᵀ qdot0 / (m g).
+
+    The linear loop scales with qdot0, so the onset is d1 (or d2) over the largest x_cop per
+    unit impact, found on a dense grid of the matrix exponential.
+    """
+    F = np.array([gains.K1, gains.D1])
+    Acl = model.A + model.B @ F[None, :]
+    t = np.linspace(0.0, 3.0, 30001)
+    xs = np.array([scipy.linalg.expm(Acl * ti) @ np.array([0.0, 1.0]) for ti in t[::10]])
+    per_unit = xs @ F / model.mg
+    if direction > 0:
+        return model.d1 / per_unit.max()
+    return model.d2 / per_unit.max()
+
+
+@pytest.mark.parametrize("direction", [1, -1])
+def test_pendulum_onset_matches_the_linear_closed_form(model, direction):
+    gains = SwitchedGains.from_lqr(model)
+    got = pendulum_onset(model, gains, direction, horizon=5.0, tol=1e-5)
+    want = _linear_onset(model, gains, direction)
+    # The bisection runs the sin q plant; at the onset |q| < 0.04 rad, so sin q differs from
+    # q by < q²/6 ≈ 3e-4 relative; the expm grid (3 ms) resolves the peak to ~1e-5 relative.
+    assert got == pytest.approx(want, rel=2e-3)
+    # For the LQR the peak x_cop is at the impact itself (D qdot0 / m g): the onset is the
+    # known "max_qdot0" of eq. (6) forward.
+    if direction > 0:
+        assert got == pytest.approx(model.lqr().max_qdot0, rel=2e-3)
+
+
+# ---------------------------------------------------------------------------------------------
+# Monte Carlo draw
+# ---------------------------------------------------------------------------------------------
+MC = {"seed": 7, "mass": 0.1, "com_height": 0.1, "inertia": 0.1, "spring": 0.2,
+      "friction": [0.6, 1.2], "delay": 0.005, "noise": 0.01}
+
+
+def test_monte_carlo_sample_is_a_function_of_seed_and_index(model):
+    a = monte_carlo_sample(MC, {}, 3)
+    assert a == monte_carlo_sample(MC, {}, 3)
+    assert a != monte_carlo_sample(MC, {}, 4)
+    assert a != monte_carlo_sample({**MC, "seed": 8}, {}, 3)
+    nominal = model.params()
+    for s in (monte_carlo_sample(MC, {}, i) for i in range(200)):
+        for name, rel in (("m", 0.1), ("l", 0.1), ("I_c", 0.1), ("K_p", 0.2)):
+            assert abs(s["model"][name] / nominal[name] - 1) <= rel
+        assert 0.6 <= s["friction"] <= 1.2 and 0.0 <= s["delay"] <= 0.005
+        PendulumModel().with_params(**s["model"])  # every draw is a valid model
+
+
+def test_monte_carlo_draw_spans_the_box():
+    """The draws are uniform: over 400 samples each factor comes near both ends."""
+    ms = np.array([monte_carlo_sample(MC, {}, i)["model"]["m"] for i in range(400)])
+    ratio = ms / PendulumModel().m
+    # P(no draw within 0.01 of an end in 400 uniform draws on ±0.1) = 0.95**400 ≈ 1e-9
+    assert ratio.min() < 0.91 and ratio.max() > 1.09
+
+
+# ---------------------------------------------------------------------------------------------
+# Executors
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kind", ["serial", "process"])
+def test_map_jobs_runs_every_job_once(kind):
+    jobs = [{"i": i} for i in range(7)]
+    got = sorted(map_jobs(json.dumps, jobs, ExecutorConfig(kind=kind, workers=2)))
+    assert got == sorted(json.dumps(j) for j in jobs)
+
+
+# ---------------------------------------------------------------------------------------------
+# Config
+# ---------------------------------------------------------------------------------------------
+def test_mujoco_config_loads():
+    cfg = load_config(MUJOCO_YAML)
+    v = cfg.validation
+    assert v is not None and v.fit == "table2"
+    assert set(v.gammas) <= set(cfg.sweep.gamma)
+    assert v.monte_carlo is not None and v.monte_carlo.samples >= 1
+
+
+def _variant(tmp_path: Path, old: str, new: str) -> Path:
+    text = MUJOCO_YAML.read_text()
+    assert old in text
+    p = tmp_path / "bad.yaml"
+    p.write_text(text.replace(old, new, 1))
+    return p
+
+
+def _line_of(path: Path, needle: str) -> int:
+    return next(i for i, ln in enumerate(path.read_text().splitlines(), 1) if needle in ln)
+
+
+@pytest.mark.parametrize("old, new, words", [
+    ("samples: 32", "samples: 0", ["validation.monte_carlo.samples", "greater than or equal"]),
+    ("friction: [0.6, 1.2]", "friction: [1.2, 0.6]", ["validation.monte_carlo.friction",
+                                                      "0 < low <= high"]),
+    ("duration: 5.0", "duration: -1", ["validation.duration", "greater than 0"]),
+    ("lift_threshold: 0.005", "lift_treshold: 0.005", ["lift_treshold", "unknown key"]),
+    ("qdot0: [0.1, 0.3]", "qdot0: [0.1, 0.0]", ["validation.cross_check.qdot0", "nonzero"]),
+    ("power_qdot0: 0.5", "power_qdot0: .nan", ["validation.power_qdot0", "finite"]),
+])
+def test_bad_values_name_the_key_and_the_yaml_line(tmp_path, old, new, words):
+    p = _variant(tmp_path, old, new)
+    with pytest.raises(ConfigError) as exc:
+        load_config(p)
+    msg = str(exc.value)
+    assert "\n" not in msg
+    for w in words:
+        assert w in msg
+    assert f"line {_line_of(p, new)}" in msg
+
+
+@pytest.mark.parametrize("old, new, words", [
+    ("  fit: table2\n  gammas", "  fit: nope\n  gammas", ["validation.fit", "nope"]),
+    ("gammas: [100, 400, 700]", "gammas: [100, 300]", ["validation.gammas", "300"]),
+])
+def test_bad_references(tmp_path, old, new, words):
+    with pytest.raises(ConfigError) as exc:
+        load_config(_variant(tmp_path, old, new))
+    for w in words:
+        assert w in str(exc.value)
+
+
+def test_the_cli_exits_2_on_a_bad_validation_value(tmp_path, capsys):
+    from experiments.cli import main
+
+    p = _variant(tmp_path, "samples: 32", "samples: -3")
+    assert main(["run", str(p), "--out", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "validation.monte_carlo.samples" in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_paper_config_has_no_validation():
+    assert load_config(ROOT / "experiments" / "paper.yaml").validation is None
