@@ -190,3 +190,97 @@ def test_the_cli_exits_2_on_a_bad_validation_value(tmp_path, capsys):
 
 def test_paper_config_has_no_validation():
     assert load_config(ROOT / "experiments" / "paper.yaml").validation is None
+
+
+# ---------------------------------------------------------------------------------------------
+# With MuJoCo
+# ---------------------------------------------------------------------------------------------
+def _sim():
+    pytest.importorskip("mujoco")
+    import sim
+
+    return sim
+
+
+def _job(**kw) -> dict:
+    from experiments.config import OCPConfig
+
+    return {"model": {}, "robot": {}, "ocp": OCPConfig().model_dump(), "duration": 4.0, **kw}
+
+
+def _controllers(model: PendulumModel) -> dict[str, dict]:
+    from fitting import PAPER_TABLE_II
+    from sim.study import controller_specs
+
+    gains = {float(g): list(v.as_tuple()) for g, v in PAPER_TABLE_II.items()}
+    return {c["name"]: c for c in controller_specs(model, gains, [400.0], [])}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, saturate, elastic", [
+    ("LQR", False, False),
+    ("(14) γ=400", True, True),
+])
+def test_survivable_impact_is_bracketed_by_fresh_runs(model, name, saturate, elastic):
+    _sim()
+    from sim.study import _run, recovery
+
+    ctrl = _controllers(model)[name]
+    job = _job(kind="recovery", controller=ctrl, direction=1, saturate=saturate,
+               elastic=elastic, tol=0.02, max_expansions=4)
+    r = recovery(job)
+    assert r["bracketed"] and r["lo"] > 0 and r["hi"] - r["lo"] <= 0.02
+    low, _ = _run(job, ctrl, r["lo"], elastic=elastic, saturate=saturate)
+    high, _ = _run(job, ctrl, r["hi"], elastic=elastic, saturate=saturate)
+    assert low.survived, low.reason
+    assert not high.survived, high.reason
+
+
+# ---------------------------------------------------------------------------------------------
+# Report section (from stored files only)
+# ---------------------------------------------------------------------------------------------
+def _store(tmp_path: Path):
+    from experiments.store import RunStore
+
+    return RunStore.create(tmp_path / "run", load_config(MUJOCO_YAML))
+
+
+def test_report_section_says_when_the_stage_did_not_run(tmp_path):
+    from experiments.validation import report_section
+
+    text = "\n".join(report_section(_store(tmp_path)))
+    assert "validation/ is missing" in text and 'pip install -e ".[sim]"' in text
+
+
+def test_report_section_aggregates_the_stored_files(tmp_path):
+    from experiments.validation import VALIDATION_DIR, report_section, summarize
+
+    store = _store(tmp_path)
+    base = {"status": "ok", "message": "ran to end", "qdot0": 0.5}
+    store.write_json(f"{VALIDATION_DIR}/power/lqr_g0_rigid.json", {
+        **base, "controller": "LQR", "kind": "lqr", "gamma": 0.0, "elastic": False,
+        "peak_power_link": 8.0, "peak_power_motor": 8.0, "pendulum_peak_power": 10.0})
+    store.write_json(f"{VALIDATION_DIR}/power/regulator_g400_rigid.json", {
+        **base, "controller": "(14) γ=400", "kind": "regulator", "gamma": 400.0,
+        "elastic": False, "peak_power_link": 2.0, "peak_power_motor": 2.0,
+        "pendulum_peak_power": 5.0})
+    runs = [[True, False], [True, True], [False, True], [True, True]]
+    for i, (a, b) in enumerate(runs):
+        store.write_json(f"{VALIDATION_DIR}/mc/sample_{i:06d}.json", {"index": i, "runs": [
+            {"controller": "LQR", "status": "ok", "survived": a, "peak_power_link": 1.0 + i,
+             "peak_power_motor": 2.0 + i},
+            {"controller": "(14) γ=400", "status": "ok", "survived": b,
+             "peak_power_link": 0.5, "peak_power_motor": 0.5}]})
+    s = summarize(store)
+    by = {r["controller"]: r for r in s["power"]}
+    assert by["(14) γ=400"]["peak_power_link_reduction"] == pytest.approx(0.75)
+    assert by["(14) γ=400"]["pendulum_peak_power_reduction"] == pytest.approx(0.5)
+    lqr = s["monte_carlo"]["LQR"]
+    assert (lqr["survived"], lqr["samples"]) == (3, 4)
+    # percentiles over the survivors only (samples 0, 1 and 3: 1, 2, 4 W)
+    assert lqr["power_link"]["median"] == pytest.approx(2.0)
+    lo, hi = lqr["rate_ci95"]
+    assert lo < 0.75 < hi  # the Wilson interval contains the point estimate
+    text = "\n".join(report_section(store))
+    assert "−75 %" in text and "−50 %" in text  # link and pendulum reductions of (14)
+    assert "3/4" in text and (store.root / "figures" / "validation_mc.png").is_file()
