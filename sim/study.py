@@ -43,6 +43,7 @@ __all__ = [
     "bisect_impact",
     "controller_specs",
     "cross_validate",
+    "foot_cop",
     "foot_onset",
     "monte_carlo",
     "monte_carlo_sample",
@@ -256,19 +257,59 @@ def cross_validate(job: dict) -> dict:
             "curve_q_pendulum": np.interp(grid, t, qp).tolist()}
 
 
+def foot_cop(model: PendulumModel, x: np.ndarray, u: np.ndarray, *, foot_mass: float = 0.0,
+             foot_com_x: float = 0.0, ankle_height: float = 0.0) -> np.ndarray:
+    """Centre of pressure [m] under a flat, static foot, from the pendulum's motion.
+
+    Moments about the ground point below the ankle, on the foot: the ground reaction at the
+    CoP, the foot's weight at ``foot_com_x``, the ankle torque ``u`` and the joint force of the
+    body at the ankle height ``h``. The joint force is ``m`` times the CoM acceleration plus
+    the weight, so
+
+        x_cop = (u + m_f g x_f - h m ẍ_c) / (m_f g + m (g + z̈_c)),
+
+    with ``x_c = l sin q``, ``z_c = l cos q`` (``sin q`` plant). With ``m_f = h = 0`` and the
+    vertical acceleration neglected it is the paper's ``u / (m g)`` (eq. 2).
+
+    Parameters
+    ----------
+    model : PendulumModel
+    x : numpy.ndarray, shape (n, 2)
+        ``(q, qdot)``.
+    u : numpy.ndarray, shape (n,)
+        Ankle torque [N·m].
+    foot_mass, foot_com_x, ankle_height : float
+        Foot mass [kg], its CoM ahead of the ankle [m], ankle height over the sole [m].
+    """
+    q, qd = x[:, 0], x[:, 1]
+    qdd = model.dynamics(np.vstack([q, qd]), u, nonlinear=True)[1]
+    m, g, l = model.m, model.g, model.l
+    xdd = l * (qdd * np.cos(q) - qd**2 * np.sin(q))
+    zdd = -l * (qdd * np.sin(q) + qd**2 * np.cos(q))
+    return (u + foot_mass * g * foot_com_x - ankle_height * m * xdd) / (
+        foot_mass * g + m * (g + zdd))
+
+
 def pendulum_onset(model: PendulumModel, gains: SwitchedGains, direction: int, *,
-                   horizon: float, tol: float) -> float:
+                   horizon: float, tol: float, foot: dict | None = None) -> float:
     """Impact [rad/s] at which the pendulum's ``x_cop`` reaches ``d1`` (``-d2`` backwards).
 
-    Bisection on the ``sin q`` plant without saturation: beyond this impact the paper's model
-    says the foot would rotate about its toe (heel).
+    Bisection on the ``sin q`` plant without saturation: beyond this impact the model says the
+    foot would rotate about its toe (heel). Without ``foot`` the CoP is the paper's
+    ``u / (m g)`` (eq. 2); with ``foot`` (keywords of :func:`foot_cop`) it includes the foot's
+    weight, the ankle height and the vertical acceleration.
     """
     loop = ClosedLoop(model, gains, nonlinear=True, horizon=horizon)
 
     def ok(v: float) -> tuple[bool, str]:
-        mt = loop.simulate(direction * v).metrics
-        inside = mt.max_x_cop < model.d1 if direction > 0 else mt.min_x_cop > -model.d2
-        return inside, f"x_cop in [{mt.min_x_cop:.4g}, {mt.max_x_cop:.4g}] m"
+        run = loop.simulate(direction * v)
+        if foot is None:
+            lo, hi = run.metrics.min_x_cop, run.metrics.max_x_cop
+        else:
+            cop = foot_cop(model, run.x, run.u, **foot)
+            lo, hi = float(cop.min()), float(cop.max())
+        inside = hi < model.d1 if direction > 0 else lo > -model.d2
+        return inside, f"x_cop in [{lo:.4g}, {hi:.4g}] m"
 
     lo_b, hi_b = model.capture_bounds()
     return bisect_impact(ok, hi_b if direction > 0 else -lo_b, tol=tol)["lo"]

@@ -284,3 +284,30 @@ def test_report_section_aggregates_the_stored_files(tmp_path):
     text = "\n".join(report_section(store))
     assert "−75 %" in text and "−50 %" in text  # link and pendulum reductions of (14)
     assert "3/4" in text and (store.root / "figures" / "validation_mc.png").is_file()
+
+
+class TestFootCop:
+    def test_reduces_to_eq2_at_rest(self, model):
+        from sim.study import foot_cop
+
+        x = np.zeros((3, 2))
+        u = np.array([-5.0, 0.0, 12.0])
+        np.testing.assert_allclose(foot_cop(model, x, u), u / model.mg, rtol=1e-14)
+
+    def test_static_weights_average_the_two_centres_of_mass(self, model):
+        """At rest with no torque the CoP is the mass-weighted mean of the CoM positions."""
+        from sim.study import foot_cop
+
+        cop = foot_cop(model, np.zeros((1, 2)), np.zeros(1), foot_mass=1.5, foot_com_x=0.03,
+                       ankle_height=0.08)
+        assert cop[0] == pytest.approx(1.5 * 0.03 / (1.5 + model.m), rel=1e-14)
+
+    def test_ankle_height_moves_the_cop_with_the_body_acceleration(self, model):
+        """Right after an impact (q = 0) the torque u decelerates the body, q̈ = -u/I; the
+        joint force m l q̈ at height h adds h m l u / I to the moment about the ground."""
+        from sim.study import foot_cop
+
+        u, h = np.array([10.0]), 0.08
+        cop = foot_cop(model, np.array([[0.0, 0.0]]), u, ankle_height=h)
+        assert cop[0] == pytest.approx(u[0] * (1 + h * model.m * model.l / model.I) / model.mg,
+                                       rel=1e-12)
