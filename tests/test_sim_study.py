@@ -311,3 +311,59 @@ class TestFootCop:
         cop = foot_cop(model, np.array([[0.0, 0.0]]), u, ankle_height=h)
         assert cop[0] == pytest.approx(u[0] * (1 + h * model.m * model.l / model.I) / model.mg,
                                        rel=1e-12)
+
+
+SMALL_MC = """
+name: mc
+ocp: {intervals: 30}
+sweep: {gamma: [0, 400], qdot0: [0.9, -0.9]}
+fits: [{name: t2, qdot0: [0.9, -0.9]}]
+validation:
+  fit: t2
+  gammas: [400]
+  optimal_gammas: []
+  duration: 2.0
+  cross_check: null
+  recovery: null
+  monte_carlo: {samples: 3, seed: 11, qdot0: 0.4, chunk: 1}
+executor: {kind: serial}
+"""
+
+
+def _mc_files(root: Path) -> dict[str, dict]:
+    out = {}
+    for p in sorted((root / "validation" / "mc").glob("*.json")):
+        d = json.loads(p.read_text())
+        d.pop("seconds", None)  # machine speed, not a number of the study
+        out[p.name] = d
+    return out
+
+
+@pytest.mark.slow
+def test_monte_carlo_is_reproducible_and_resumes(tmp_path):
+    _sim()
+    import yaml
+
+    from experiments.config import parse_config
+    from experiments.pipeline import analyse
+    from experiments.store import RunStore
+    from experiments.sweep import run_sweep
+    from experiments.validation import run_validation
+
+    cfg = parse_config(yaml.safe_load(SMALL_MC))
+    roots = []
+    for name in ("a", "b"):
+        store = RunStore.create(tmp_path / name, cfg)
+        run_sweep(cfg, store, progress=False)
+        analyse(store)
+        first = run_validation(store, log=lambda s: None)
+        assert first["run"] == first["jobs"] and first["errors"] == 0
+        roots.append(store.root)
+    a, b = (_mc_files(r) for r in roots)
+    assert len(a) == 3 and a == b  # same seed, fresh store: the same samples
+    # drop one sample: a resume recomputes exactly that one, and it comes back identical
+    (roots[0] / "validation" / "mc" / "sample_000001.json").unlink()
+    again = run_validation(RunStore.open(roots[0]), log=lambda s: None)
+    assert again["run"] == 1 and again["skipped"] == again["jobs"] - 1
+    assert _mc_files(roots[0]) == a
+    assert all(len(s["runs"]) == 2 for s in a.values())  # LQR and (14) γ=400
