@@ -35,7 +35,7 @@ validation:
     elastic: [false, true]
     onset: true
     onset_tol: 0.005
-    lift_threshold: 0.005
+    cop_margin: 0.0005
   recovery:
     tol: 0.01
     saturate: [false, true]

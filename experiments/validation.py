@@ -101,7 +101,7 @@ def plan_jobs(cfg, gains: dict[float, list[float]]) -> list[dict]:
                                f"{_flag(d > 0, 'fwd', 'bwd')}")
                         jobs.append({**base, "kind": "onset", "key": key, "controller": c,
                                      "direction": d, "elastic": el, "tol": x.onset_tol,
-                                     "lift_threshold": x.lift_threshold, "max_expansions": 4})
+                                     "cop_margin": x.cop_margin, "max_expansions": 4})
                 for v in x.qdot0:
                     key = (f"xval/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}_"
                            f"v{v:+g}").replace(".", "p")
@@ -418,7 +418,7 @@ def report_section(store: RunStore) -> list[str]:
     if s["xval"]:
         out += ["### Ankle angle against the pendulum model (foot flat)", ""]
         out += [_table(("controller", "ankle", "q̇0", "equiv. q̇0", "peak |q| [rad]",
-                        "max |Δq| [rad]", "max |Δq| / peak", "foot rotation [rad]",
+                        "max |Δq| [rad]", "max |Δq| / peak", "first 1 s", "foot rotation [rad]",
                         "x_cop pendulum [m]", "CoP MuJoCo [m]"),
                        [(r["controller"], _ankle(r["elastic"]), fmt(r["qdot0"], "+g"),
                          fmt(r.get("equivalent_qdot0"), ".4f"), fmt(r.get("peak_q_pendulum"),
@@ -426,30 +426,52 @@ def report_section(store: RunStore) -> list[str]:
                          fmt(r.get("max_deviation"), ".2e"),
                          fmt(100 * r["relative_deviation"], ".2f") + " %"
                          if r.get("relative_deviation") is not None else "—",
+                         fmt(100 * r["relative_deviation_early"], ".2f") + " %"
+                         if r.get("relative_deviation_early") is not None else "—",
                          fmt(r.get("foot_lift"), ".2e"),
                          f"[{fmt(r.get('pendulum_min_x_cop'), '.4f')}, "
                          f"{fmt(r.get('pendulum_max_x_cop'), '.4f')}]",
                          f"[{fmt(r.get('mujoco_min_cop'), '.4f')}, "
                          f"{fmt(r.get('mujoco_max_cop'), '.4f')}]")
                         for r in s["xval"]]), ""]
-        worst = {el: max((r["relative_deviation"] for r in s["xval"]
-                          if r.get("status") == "ok" and bool(r["elastic"]) == el),
-                         default=None) for el in (False, True)}
-        out += ["Largest deviation relative to the peak angle: "
-                + ", ".join(f"{_ankle(el)} {fmt(100 * w, '.2f')} %" for el, w in worst.items()
-                            if w is not None) + ".", ""]
+        for key, what in (("relative_deviation", "over the whole run"),
+                          ("relative_deviation_early", "in the first second")):
+            worst = {el: max((r[key] for r in s["xval"]
+                              if r.get("status") == "ok" and bool(r["elastic"]) == el),
+                             default=None) for el in (False, True)}
+            out += [f"Largest deviation relative to the peak angle {what}: "
+                    + ", ".join(f"{_ankle(el)} {fmt(100 * w, '.2f')} %"
+                                for el, w in worst.items() if w is not None) + ".", ""]
+        phi = [r["foot_angle_rest"] for r in s["xval"] if r.get("foot_angle_rest") is not None]
+        if phi:
+            out += [f"At rest the sole sits tilted by {fmt(phi[0], '.2e')} rad in its soft "
+                    "contact. Under a stiffness K the body rests where (K − m g l) q = m g l φ, "
+                    "so a phase-2 stiffness K2 close to m g l (γ ≥ 400) turns that tilt into a "
+                    "rest angle many times larger, reached slowly: that drift, not the impact "
+                    "response, is the late deviation of (14) from the footless pendulum.", ""]
     if s["onset"]:
         out += ["### Impact at which the foot starts to rotate", ""]
-        out += [f"MuJoCo: largest impact with foot rotation below "
-                f"{fmt(s['onset'][0].get('lift_threshold'), 'g')} rad (bisection, no torque "
-                "saturation). Pendulum: largest impact with x_cop inside [−d2, d1] (eq. 2).", ""]
+        out += [f"MuJoCo: the largest impact whose contact CoP stays "
+                f"{fmt(1000 * s['onset'][0].get('cop_margin', math.nan), 'g')} mm inside the "
+                "sole's edge (bisection, no saturation; beyond it the foot pivots on the edge), "
+                "with the foot rotation just below and above. Pendulum, eq. 2: x_cop = u/(m g) "
+                "reaches d1 (−d2) after the initial velocity q̇0 (the paper's model). Pendulum, "
+                "flat foot: the CoP of the foot under the same 10 ms force pulse, with the "
+                "foot's weight, the ankle height and the vertical acceleration "
+                "(`sim.study.foot_cop`).", ""]
         out += [_table(("controller", "ankle", "direction", "MuJoCo [rad/s]",
-                        "pendulum x_cop [rad/s]", "MuJoCo / pendulum"),
+                        "foot rotation below / above [rad]", "pendulum eq. 2 [rad/s]",
+                        "MuJoCo / eq. 2", "pendulum flat foot [rad/s]", "MuJoCo / flat foot"),
                        [(r["controller"], _ankle(r["elastic"]), _SIDE[r["direction"]],
-                         fmt(r.get("mujoco"), ".4f"), fmt(r.get("pendulum"), ".4f"),
-                         fmt(r["mujoco"] / r["pendulum"], ".3f")
-                         if r.get("pendulum") else "—") for r in s["onset"]
-                        if r.get("status") == "ok"]), ""]
+                         fmt(r.get("mujoco"), ".4f"),
+                         f"{fmt(r.get('foot_lift_lo'), '.2g')} / "
+                         f"{fmt(r.get('foot_lift_hi'), '.2g')}",
+                         fmt(r.get("pendulum"), ".4f"),
+                         fmt(r["mujoco"] / r["pendulum"], ".3f") if r.get("pendulum") else "—",
+                         fmt(r.get("pendulum_foot"), ".4f"),
+                         fmt(r["mujoco"] / r["pendulum_foot"], ".3f")
+                         if r.get("pendulum_foot") else "—")
+                        for r in s["onset"] if r.get("status") == "ok"]), ""]
     if s["recovery"]:
         out += _recovery_lines(s, val)
     if s["power"]:

@@ -43,14 +43,15 @@ class CrossCheckConfig(_Strict):
     ``qdot0``: impacts small enough that ``x_cop`` stays inside the foot for every controller.
     ``onset``: also find the impact at which the foot starts to rotate (by bisection, MuJoCo)
     and the pendulum's prediction of it (``x_cop`` reaches ``d1`` or ``-d2``).
-    ``lift_threshold``: foot rotation [rad] above which the foot counts as rotating.
+    ``cop_margin``: the MuJoCo foot counts as rotating once its contact CoP comes this close
+    to the sole's edge [m] (the contact is then on the edge only, and the foot pivots).
     """
 
     qdot0: list[float] = Field([0.1, 0.2, 0.3], min_length=1)
     elastic: list[bool] = Field([False, True], min_length=1)
     onset: bool = True
     onset_tol: float = Field(2e-3, gt=0, le=0.5)
-    lift_threshold: float = Field(5e-3, gt=0, le=0.5)
+    cop_margin: float = Field(5e-4, gt=0, le=0.01)
 
     @field_validator("qdot0")
     @classmethod

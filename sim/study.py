@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from fitting import ClosedLoop, SwitchedGains
+from fitting import ClosedLoop, Pulse, SwitchedGains
 from ocp.model import PendulumModel
 
 __all__ = [
@@ -47,6 +47,7 @@ __all__ = [
     "foot_onset",
     "monte_carlo",
     "monte_carlo_sample",
+    "pendulum_impact",
     "pendulum_onset",
     "power",
     "recovery",
@@ -54,6 +55,9 @@ __all__ = [
 ]
 #: samples of the pendulum and MuJoCo angle kept per cross-validation case (for the figure)
 _XVAL_SAMPLES = 501
+#: the impact response proper: the deviation is also reported over this first part of a run
+#: [s] (later, a slow phase 2 of (14) drifts to a rest posture set by the foot's tilt)
+_XVAL_WINDOW = 1.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -85,7 +89,8 @@ def controller_specs(model: PendulumModel, gains: dict[float, list[float]],
         If a γ has no fitted gains.
     """
     lqr = SwitchedGains.from_lqr(model, delta)
-    out = [{"name": "LQR", "kind": "lqr", "gamma": 0.0, "gains": list(lqr.as_tuple())}]
+    out = [{"name": "LQR", "kind": "lqr", "gamma": 0.0, "gains": list(lqr.as_tuple()),
+            "delta": float(delta)}]
     for g in gammas:
         if g not in gains:
             raise ValueError(f"no fitted gains at gamma = {g:g} (have {sorted(gains)})")
@@ -123,7 +128,10 @@ def _make_controller(ctrl: dict, model: dict, ocp: dict, qdot0: float, saturate:
     """
     import sim
 
-    if ctrl["kind"] in ("lqr", "regulator"):
+    if ctrl["kind"] == "lqr":  # designed on the nominal model (a Monte Carlo perturbs the robot)
+        return sim.LQRController(PendulumModel().with_params(**model),
+                                 delta=ctrl.get("delta", 0.0)), ""
+    if ctrl["kind"] == "regulator":
         return sim.RegulatorController(SwitchedGains(*ctrl["gains"])), ""
     res = _solver(model, ocp, saturate).solve(ctrl["gamma"], qdot0)
     if not res.ok:
@@ -218,36 +226,83 @@ def bisect_impact(ok: Callable[[float], tuple[bool, str]], hi: float, *, tol: fl
 # ---------------------------------------------------------------------------------------------
 # The studies (one job each)
 # ---------------------------------------------------------------------------------------------
-def _pendulum_loop(job: dict, ctrl: dict, *, saturate: bool = False) -> ClosedLoop:
+def _plant(job: dict, elastic: bool) -> tuple[PendulumModel, Any]:
+    """The pendulum that the MuJoCo robot is while its foot is flat, and the robot's spec.
+
+    On the rigid ankle the motor's reflected inertia (``rotor_inertia``, an armature on the
+    ankle hinge) turns with the body about the fixed foot, so it adds to ``I_c``; on the
+    elastic ankle it sits behind the spring and the link is the plain pendulum.
+    """
+    spec = _spec(job["model"], job["robot"])
     model = PendulumModel().with_params(**job["model"])
-    return ClosedLoop(model, SwitchedGains(*ctrl["gains"]), nonlinear=True, saturate=saturate,
-                      horizon=job["duration"])
+    if not elastic:
+        model = model.with_params(I_c=model.I_c + spec.rotor_inertia)
+    return model, spec
+
+
+def pendulum_impact(model: PendulumModel, gains: SwitchedGains, qdot0: float, *,
+                    pulse_duration: float | None, horizon: float, saturate: bool = False,
+                    impulse_model: PendulumModel | None = None):
+    """The ``sin q`` pendulum under (14) after the impact of equivalent velocity ``qdot0``.
+
+    With ``pulse_duration`` the impact is the simulator's: a rectangular force at the CoM of
+    impulse ``impulse_model.qdot0_to_impulse(qdot0)`` (default ``model``) lasting that long;
+    without, it is the paper's initial velocity. Returns the :class:`fitting.ClosedLoopResult`.
+    """
+    loop = ClosedLoop(model, gains, nonlinear=True, saturate=saturate, horizon=horizon)
+    if pulse_duration is None:
+        return loop.simulate(qdot0)
+    impulse = (impulse_model or model).qdot0_to_impulse(qdot0)
+    return loop.simulate(0.0, pulse=Pulse(force=impulse / pulse_duration,
+                                          duration=pulse_duration))
+
+
+def _pulse_force(run) -> np.ndarray:
+    """External force at each output sample of a :class:`fitting.ClosedLoopResult`."""
+    t, p = run.t, run.pulse
+    if p is None:
+        return np.zeros_like(t)
+    on = (t >= p.start) & (t < p.end)
+    at_end = np.flatnonzero(t == p.end)
+    if at_end.size:  # a segment boundary appears twice: the first sample still has the force
+        on[at_end[0]] = True
+    return np.where(on, p.force, 0.0)
 
 
 def cross_validate(job: dict) -> dict:
     """MuJoCo against the pendulum for one controller, impact and ankle (job kind "xval").
 
-    The pendulum is the ``sin q`` plant under the same gains, started at the simulator's
-    equivalent velocity. Reported: the largest ``|q_mujoco - q_pendulum|`` over the run, the
-    same relative to the pendulum's peak ``|q|``, the foot rotation and ``x_cop`` extremes.
+    The pendulum is the ``sin q`` plant under the same gains, pushed by the same force pulse
+    (:func:`pendulum_impact`; rigid ankle: ``I_c`` plus the rotor's inertia). Reported: the
+    largest ``|q_mujoco - q_rest - q_pendulum|`` over the run (``q_rest`` the ankle angle at
+    rest before the impact), the same relative to the pendulum's peak ``|q|``, the foot
+    rotation and the CoP extremes.
     """
-    ctrl, v = job["controller"], job["qdot0"]
-    res, why = _run(job, ctrl, v, elastic=job["elastic"], saturate=False, record=True)
+    ctrl, v, el = job["controller"], job["qdot0"], job["elastic"]
+    res, why = _run(job, ctrl, v, elastic=el, saturate=False, record=True)
     out: dict[str, Any] = {"controller": ctrl["name"], "kind": ctrl["kind"],
-                           "gamma": ctrl["gamma"], "qdot0": v, "elastic": job["elastic"]}
+                           "gamma": ctrl["gamma"], "qdot0": v, "elastic": el}
     if res is None:
         return {**out, "status": "failed", "message": why}
     s = res.series
     t, q = np.asarray(s["t"], float), np.asarray(s["q"], float)
-    v_eq = float(res.equivalent_qdot0)
-    pend = _pendulum_loop(job, ctrl).simulate(v_eq)
+    q = q - q[0]
+    plant, spec = _plant(job, el)
+    nominal = PendulumModel().with_params(**job["model"])
+    pend = pendulum_impact(plant, SwitchedGains(*ctrl["gains"]), v,
+                           pulse_duration=spec.pulse_duration, horizon=job["duration"],
+                           impulse_model=nominal)
     qp = pend.state_at(t)[:, 0]
     dev = np.abs(q - qp)
     peak = float(np.max(np.abs(qp)))
+    early = t <= _XVAL_WINDOW
     m = pend.metrics
     grid = np.linspace(t[0], t[-1], _XVAL_SAMPLES)
-    return {**out, "status": "ok", "message": res.reason, "equivalent_qdot0": v_eq,
+    return {**out, "status": "ok", "message": res.reason,
+            "equivalent_qdot0": float(res.equivalent_qdot0),
             "max_deviation": float(dev.max()), "relative_deviation": float(dev.max() / peak),
+            "relative_deviation_early": float(dev[early].max() / peak),
+            "foot_angle_rest": float(s["foot_angle"][0]),
             "t_max_deviation": float(t[int(np.argmax(dev))]), "peak_q_pendulum": peak,
             "peak_q_mujoco": float(np.max(np.abs(q))), "foot_lift": float(res.foot_lift),
             "survived": bool(res.survived), "mujoco_max_cop": float(res.max_cop),
@@ -257,16 +312,17 @@ def cross_validate(job: dict) -> dict:
             "curve_q_pendulum": np.interp(grid, t, qp).tolist()}
 
 
-def foot_cop(model: PendulumModel, x: np.ndarray, u: np.ndarray, *, foot_mass: float = 0.0,
-             foot_com_x: float = 0.0, ankle_height: float = 0.0) -> np.ndarray:
+def foot_cop(model: PendulumModel, x: np.ndarray, u: np.ndarray, *, force: Any = 0.0,
+             foot_mass: float = 0.0, foot_com_x: float = 0.0,
+             ankle_height: float = 0.0) -> np.ndarray:
     """Centre of pressure [m] under a flat, static foot, from the pendulum's motion.
 
     Moments about the ground point below the ankle, on the foot: the ground reaction at the
     CoP, the foot's weight at ``foot_com_x``, the ankle torque ``u`` and the joint force of the
-    body at the ankle height ``h``. The joint force is ``m`` times the CoM acceleration plus
-    the weight, so
+    body at the ankle height ``h``. The joint force is the body's ``m`` times its CoM
+    acceleration minus the external force ``F`` at the CoM, plus its weight, so
 
-        x_cop = (u + m_f g x_f - h m ẍ_c) / (m_f g + m (g + z̈_c)),
+        x_cop = (u + m_f g x_f - h (m ẍ_c - F)) / (m_f g + m (g + z̈_c)),
 
     with ``x_c = l sin q``, ``z_c = l cos q`` (``sin q`` plant). With ``m_f = h = 0`` and the
     vertical acceleration neglected it is the paper's ``u / (m g)`` (eq. 2).
@@ -278,35 +334,40 @@ def foot_cop(model: PendulumModel, x: np.ndarray, u: np.ndarray, *, foot_mass: f
         ``(q, qdot)``.
     u : numpy.ndarray, shape (n,)
         Ankle torque [N·m].
+    force : float or numpy.ndarray
+        Horizontal external force at the CoM [N] (the impact pulse).
     foot_mass, foot_com_x, ankle_height : float
         Foot mass [kg], its CoM ahead of the ankle [m], ankle height over the sole [m].
     """
     q, qd = x[:, 0], x[:, 1]
-    qdd = model.dynamics(np.vstack([q, qd]), u, nonlinear=True)[1]
+    force = np.broadcast_to(np.asarray(force, dtype=float), q.shape)
+    qdd = model.dynamics(np.vstack([q, qd]), u, force, nonlinear=True)[1]
     m, g, l = model.m, model.g, model.l
     xdd = l * (qdd * np.cos(q) - qd**2 * np.sin(q))
     zdd = -l * (qdd * np.sin(q) + qd**2 * np.cos(q))
-    return (u + foot_mass * g * foot_com_x - ankle_height * m * xdd) / (
+    return (u + foot_mass * g * foot_com_x - ankle_height * (m * xdd - force)) / (
         foot_mass * g + m * (g + zdd))
 
 
 def pendulum_onset(model: PendulumModel, gains: SwitchedGains, direction: int, *,
-                   horizon: float, tol: float, foot: dict | None = None) -> float:
-    """Impact [rad/s] at which the pendulum's ``x_cop`` reaches ``d1`` (``-d2`` backwards).
+                   horizon: float, tol: float, foot: dict | None = None,
+                   pulse_duration: float | None = None,
+                   impulse_model: PendulumModel | None = None) -> float:
+    """Impact [rad/s] at which the pendulum's CoP reaches ``d1`` (``-d2`` backwards).
 
     Bisection on the ``sin q`` plant without saturation: beyond this impact the model says the
     foot would rotate about its toe (heel). Without ``foot`` the CoP is the paper's
     ``u / (m g)`` (eq. 2); with ``foot`` (keywords of :func:`foot_cop`) it includes the foot's
-    weight, the ankle height and the vertical acceleration.
+    weight, the ankle height and the vertical acceleration. ``pulse_duration`` and
+    ``impulse_model`` make the impact a force pulse (:func:`pendulum_impact`).
     """
-    loop = ClosedLoop(model, gains, nonlinear=True, horizon=horizon)
-
     def ok(v: float) -> tuple[bool, str]:
-        run = loop.simulate(direction * v)
+        run = pendulum_impact(model, gains, direction * v, pulse_duration=pulse_duration,
+                              horizon=horizon, impulse_model=impulse_model)
         if foot is None:
             lo, hi = run.metrics.min_x_cop, run.metrics.max_x_cop
         else:
-            cop = foot_cop(model, run.x, run.u, **foot)
+            cop = foot_cop(model, run.x, run.u, force=_pulse_force(run), **foot)
             lo, hi = float(cop.min()), float(cop.max())
         inside = hi < model.d1 if direction > 0 else lo > -model.d2
         return inside, f"x_cop in [{lo:.4g}, {hi:.4g}] m"
@@ -316,26 +377,47 @@ def pendulum_onset(model: PendulumModel, gains: SwitchedGains, direction: int, *
 
 
 def foot_onset(job: dict) -> dict:
-    """Impact at which the MuJoCo foot starts to rotate, and the pendulum's prediction (job
-    kind "onset")."""
-    ctrl, d, thr = job["controller"], job["direction"], job["lift_threshold"]
+    """Impact at which the MuJoCo foot starts to rotate, and the pendulum's predictions (job
+    kind "onset").
+
+    MuJoCo: the largest impact whose contact CoP stays ``cop_margin`` inside the sole's edge
+    (beyond it the contact is on the edge and the foot pivots), by bisection without
+    saturation; the foot rotation at both ends of the bracket is reported too. Pendulum: the
+    paper's prediction (eq. 2, initial velocity) and the CoP of the flat foot under the same
+    force pulse with the foot's weight and the ankle height (:func:`foot_cop`).
+    """
+    ctrl, d, el = job["controller"], job["direction"], job["elastic"]
+    plant, spec = _plant(job, el)
+    nominal = PendulumModel().with_params(**job["model"])
+    edge = nominal.d1 if d > 0 else nominal.d2
+    margin = job["cop_margin"]
+    lifts: dict[float, float] = {}
 
     def ok(v: float) -> tuple[bool, str]:
-        res, why = _run(job, ctrl, d * v, elastic=job["elastic"], saturate=False)
+        res, why = _run(job, ctrl, d * v, elastic=el, saturate=False)
         if res is None:
             return False, why
-        return res.foot_lift < thr, f"foot rotation {res.foot_lift:.3g} rad ({res.reason})"
+        lifts[v] = float(res.foot_lift)
+        reach = res.max_cop if d > 0 else -res.min_cop
+        return bool(reach < edge - margin), (f"CoP reached {reach:.4g} m of {edge:g}, foot "
+                                             f"rotation {res.foot_lift:.3g} rad")
 
-    model = PendulumModel().with_params(**job["model"])
-    lo_b, hi_b = model.capture_bounds()
+    lo_b, hi_b = nominal.capture_bounds()
     start = hi_b if d > 0 else -lo_b
     b = bisect_impact(ok, start, tol=job["tol"], max_expansions=job["max_expansions"])
-    pend = pendulum_onset(model, SwitchedGains(*ctrl["gains"]), d, horizon=job["duration"],
-                          tol=job["tol"])
+    gains = SwitchedGains(*ctrl["gains"])
+    paper = pendulum_onset(nominal, gains, d, horizon=job["duration"], tol=job["tol"])
+    foot = {"foot_mass": spec.foot_mass, "foot_com_x": 0.5 * (nominal.d1 - nominal.d2),
+            "ankle_height": spec.ankle_height}
+    refined = pendulum_onset(plant, gains, d, horizon=job["duration"], tol=job["tol"],
+                             foot=foot, pulse_duration=spec.pulse_duration,
+                             impulse_model=nominal)
     return {"controller": ctrl["name"], "kind": ctrl["kind"], "gamma": ctrl["gamma"],
-            "direction": d, "elastic": job["elastic"], "lift_threshold": thr,
+            "direction": d, "elastic": el, "cop_margin": margin,
             "mujoco": b["lo"], "mujoco_hi": b["hi"], "bracketed": b["bracketed"],
-            "pendulum": pend, "steps": b["steps"], "status": "ok", "message": ""}
+            "foot_lift_lo": lifts.get(b["lo"]), "foot_lift_hi": lifts.get(b["hi"]),
+            "pendulum": paper, "pendulum_foot": refined, "foot": foot, "steps": b["steps"],
+            "status": "ok", "message": ""}
 
 
 def recovery(job: dict) -> dict:
@@ -366,7 +448,10 @@ def power(job: dict) -> dict:
            "qdot0": v, "elastic": job["elastic"]}
     if res is None:
         return {**out, "status": "failed", "message": why}
-    m = _pendulum_loop(job, ctrl).simulate(float(res.equivalent_qdot0)).metrics
+    plant, spec = _plant(job, job["elastic"])
+    m = pendulum_impact(plant, SwitchedGains(*ctrl["gains"]), v,
+                        pulse_duration=spec.pulse_duration, horizon=job["duration"],
+                        impulse_model=PendulumModel().with_params(**job["model"])).metrics
     return {**out, "status": "ok", "message": res.reason, "survived": bool(res.survived),
             "peak_power_motor": float(res.peak_power_motor),
             "peak_power_link": float(res.peak_power_link),

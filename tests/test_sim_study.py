@@ -152,7 +152,7 @@ def _line_of(path: Path, needle: str) -> int:
     ("friction: [0.6, 1.2]", "friction: [1.2, 0.6]", ["validation.monte_carlo.friction",
                                                       "0 < low <= high"]),
     ("duration: 5.0", "duration: -1", ["validation.duration", "greater than 0"]),
-    ("lift_threshold: 0.005", "lift_treshold: 0.005", ["lift_treshold", "unknown key"]),
+    ("cop_margin: 0.0005", "cop_marign: 0.0005", ["cop_marign", "unknown key"]),
     ("qdot0: [0.1, 0.3]", "qdot0: [0.1, 0.0]", ["validation.cross_check.qdot0", "nonzero"]),
     ("power_qdot0: 0.5", "power_qdot0: .nan", ["validation.power_qdot0", "finite"]),
 ])
