@@ -36,6 +36,8 @@ validation:
     onset: true
     onset_tol: 0.005
     cop_margin: 0.0005
+    onset_elastic: [false]
+    onset_friction: [1.0, 3.0]   # the robot's, and one high enough that the foot cannot slip
   recovery:
     tol: 0.01
     saturate: [false, true]
@@ -44,7 +46,7 @@ validation:
   monte_carlo:
     samples: 32
     seed: 0
-    qdot0: 0.5
+    qdot0: 1.2           # near the limit, where robustness matters (the capture bound: 1.48)
     mass: 0.1
     com_height: 0.1
     inertia: 0.1

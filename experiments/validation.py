@@ -95,18 +95,24 @@ def plan_jobs(cfg, gains: dict[float, list[float]]) -> list[dict]:
         x = val.cross_check
         for c in feedback:
             for el in x.elastic:
-                if x.onset:
-                    for d in (1, -1):
-                        key = (f"onset/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}_"
-                               f"{_flag(d > 0, 'fwd', 'bwd')}")
-                        jobs.append({**base, "kind": "onset", "key": key, "controller": c,
-                                     "direction": d, "elastic": el, "tol": x.onset_tol,
-                                     "cop_margin": x.cop_margin, "max_expansions": 4})
                 for v in x.qdot0:
                     key = (f"xval/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}_"
                            f"v{v:+g}").replace(".", "p")
                     jobs.append({**base, "kind": "xval", "key": key, "controller": c,
                                  "qdot0": v, "elastic": el})
+            if not x.onset:
+                continue
+            for el in x.onset_elastic:
+                for mu in x.onset_friction or [None]:
+                    robot = dict(val.robot) if mu is None else {**val.robot, "friction": mu}
+                    tag = "" if mu is None else f"_mu{mu:g}".replace(".", "p")
+                    for d in (1, -1):
+                        key = (f"onset/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}{tag}_"
+                               f"{_flag(d > 0, 'fwd', 'bwd')}")
+                        jobs.append({**base, "robot": robot, "kind": "onset", "key": key,
+                                     "controller": c, "direction": d, "elastic": el,
+                                     "tol": x.onset_tol, "cop_margin": x.cop_margin,
+                                     "max_expansions": 4})
     for c in feedback:
         for el in (False, True):
             key = f"power/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}"
@@ -459,18 +465,24 @@ def report_section(store: RunStore) -> list[str]:
                 "flat foot: the CoP of the foot under the same 10 ms force pulse, with the "
                 "foot's weight, the ankle height and the vertical acceleration "
                 "(`sim.study.foot_cop`).", ""]
-        out += [_table(("controller", "ankle", "direction", "MuJoCo [rad/s]",
-                        "foot rotation below / above [rad]", "pendulum eq. 2 [rad/s]",
-                        "MuJoCo / eq. 2", "pendulum flat foot [rad/s]", "MuJoCo / flat foot"),
-                       [(r["controller"], _ankle(r["elastic"]), _SIDE[r["direction"]],
-                         fmt(r.get("mujoco"), ".4f"),
+        out += ["Where the flat-foot model stops holding also depends on friction: the "
+                "10 ms pulse is mostly carried by the ground (the ankle's horizontal force is "
+                "about (1 − m l²/I) F), and once that exceeds μ (m + m_f) g the foot slides and "
+                "rocks and its CoP swings to the edges, whatever the controller. \"Slip\" is "
+                "that impact on the pendulum (`sim.study.pendulum_slip`); \"flat foot\" is "
+                "the smaller of the two.", ""]
+        out += [_table(("controller", "ankle", "μ", "direction", "MuJoCo [rad/s]",
+                        "foot rotation below / above [rad]", "eq. 2 [rad/s]", "MuJoCo / eq. 2",
+                        "CoP at edge [rad/s]", "slip [rad/s]", "flat foot [rad/s]",
+                        "MuJoCo / flat foot"),
+                       [(r["controller"], _ankle(r["elastic"]), fmt(r.get("friction"), "g"),
+                         _SIDE[r["direction"]], fmt(r.get("mujoco"), ".4f"),
                          f"{fmt(r.get('foot_lift_lo'), '.2g')} / "
                          f"{fmt(r.get('foot_lift_hi'), '.2g')}",
-                         fmt(r.get("pendulum"), ".4f"),
-                         fmt(r["mujoco"] / r["pendulum"], ".3f") if r.get("pendulum") else "—",
-                         fmt(r.get("pendulum_foot"), ".4f"),
-                         fmt(r["mujoco"] / r["pendulum_foot"], ".3f")
-                         if r.get("pendulum_foot") else "—")
+                         fmt(r.get("pendulum"), ".4f"), _ratio(r.get("mujoco"), r.get("pendulum")),
+                         fmt(r.get("pendulum_foot"), ".4f"), fmt(r.get("pendulum_slip"), ".4f"),
+                         fmt(r.get("pendulum_flat"), ".4f"),
+                         _ratio(r.get("mujoco"), r.get("pendulum_flat")))
                         for r in s["onset"] if r.get("status") == "ok"]), ""]
     if s["recovery"]:
         out += _recovery_lines(s, val)
@@ -512,6 +524,12 @@ def report_section(store: RunStore) -> list[str]:
     elif note:
         out += [f"*Frames not rendered: {note.get('message', '')}*", ""]
     return out
+
+
+def _ratio(a: Any, b: Any) -> str:
+    from experiments.report import fmt
+
+    return fmt(a / b, ".3f") if a is not None and b else "—"
 
 
 def _recovery_lines(s: dict, val) -> list[str]:

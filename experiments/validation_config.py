@@ -52,6 +52,18 @@ class CrossCheckConfig(_Strict):
     onset: bool = True
     onset_tol: float = Field(2e-3, gt=0, le=0.5)
     cop_margin: float = Field(5e-4, gt=0, le=0.01)
+    #: the onset is found on these ankles only, and for each sole friction listed (empty: the
+    #: robot's own); a high friction separates the CoP limit from the foot slipping
+    onset_elastic: list[bool] = Field([False], min_length=1)
+    onset_friction: list[float] = []
+
+    @field_validator("onset_friction")
+    @classmethod
+    def _friction(cls, v: list[float]) -> list[float]:
+        bad = [x for x in v if not math.isfinite(x) or x <= 0]
+        if bad:
+            raise ValueError(f"onset_friction must be > 0, got {bad}")
+        return v
 
     @field_validator("qdot0")
     @classmethod

@@ -45,10 +45,12 @@ __all__ = [
     "cross_validate",
     "foot_cop",
     "foot_onset",
+    "ground_force",
     "monte_carlo",
     "monte_carlo_sample",
     "pendulum_impact",
     "pendulum_onset",
+    "pendulum_slip",
     "power",
     "recovery",
     "run_job",
@@ -103,6 +105,8 @@ def controller_specs(model: PendulumModel, gains: dict[float, list[float]],
 
 
 _SOLVERS: dict[str, Any] = {}
+#: u* per (model, method, box, gamma, qdot0) in this process (a Monte Carlo replays the same one)
+_OPTIMA: dict[str, Any] = {}
 _METHOD_KEYS = ("scheme", "degree", "intervals", "horizon", "grading", "switch_share", "tol",
                 "max_iter", "max_refinements", "check_refinement")
 
@@ -133,7 +137,12 @@ def _make_controller(ctrl: dict, model: dict, ocp: dict, qdot0: float, saturate:
                                  delta=ctrl.get("delta", 0.0)), ""
     if ctrl["kind"] == "regulator":
         return sim.RegulatorController(SwitchedGains(*ctrl["gains"])), ""
-    res = _solver(model, ocp, saturate).solve(ctrl["gamma"], qdot0)
+    key = json.dumps([model, ocp, bool(saturate), ctrl["gamma"], qdot0], sort_keys=True)
+    if key not in _OPTIMA:
+        if len(_OPTIMA) > 64:
+            _OPTIMA.clear()
+        _OPTIMA[key] = _solver(model, ocp, saturate).solve(ctrl["gamma"], qdot0)
+    res = _OPTIMA[key]
     if not res.ok:
         return None, f"no optimum u* at qdot0 = {qdot0:.4g}: {res.status.value}"
     return sim.OptimalReplay(res), ""
@@ -349,6 +358,43 @@ def foot_cop(model: PendulumModel, x: np.ndarray, u: np.ndarray, *, force: Any =
         foot_mass * g + m * (g + zdd))
 
 
+def ground_force(model: PendulumModel, x: np.ndarray, u: np.ndarray, *, force: Any = 0.0,
+                 foot_mass: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Horizontal and vertical ground reaction [N] on a flat, static foot.
+
+    The foot carries the body's joint force ``(m ẍ_c - F, m (g + z̈_c))`` and its own weight;
+    the foot slips once ``|G_x| > mu G_z``. Arguments as :func:`foot_cop`.
+    """
+    q, qd = x[:, 0], x[:, 1]
+    force = np.broadcast_to(np.asarray(force, dtype=float), q.shape)
+    qdd = model.dynamics(np.vstack([q, qd]), u, force, nonlinear=True)[1]
+    m, g, l = model.m, model.g, model.l
+    xdd = l * (qdd * np.cos(q) - qd**2 * np.sin(q))
+    zdd = -l * (qdd * np.sin(q) + qd**2 * np.cos(q))
+    return m * xdd - force, foot_mass * g + m * (g + zdd)
+
+
+def pendulum_slip(model: PendulumModel, gains: SwitchedGains, direction: int, *,
+                  friction: float, foot_mass: float, pulse_duration: float, horizon: float,
+                  tol: float, impulse_model: PendulumModel | None = None) -> float:
+    """Impact [rad/s] at which the ground's horizontal force under the flat foot exceeds
+    friction (``|G_x| = mu G_z``, :func:`ground_force`) during the force pulse.
+
+    A short pulse at the CoM is mostly carried by the ground: the ankle's horizontal force is
+    about ``(1 - m l² / I) F``. Once it exceeds ``mu (m + m_f) g`` the foot slides and rocks,
+    and its CoP swings to the edges whatever the controller.
+    """
+    def ok(v: float) -> tuple[bool, str]:
+        run = pendulum_impact(model, gains, direction * v, pulse_duration=pulse_duration,
+                              horizon=horizon, impulse_model=impulse_model)
+        gx, gz = ground_force(model, run.x, run.u, force=_pulse_force(run), foot_mass=foot_mass)
+        ratio = float(np.max(np.abs(gx) / gz))
+        return ratio < friction, f"max |G_x| / G_z = {ratio:.4g}"
+
+    lo_b, hi_b = model.capture_bounds()
+    return bisect_impact(ok, hi_b if direction > 0 else -lo_b, tol=tol)["lo"]
+
+
 def pendulum_onset(model: PendulumModel, gains: SwitchedGains, direction: int, *,
                    horizon: float, tol: float, foot: dict | None = None,
                    pulse_duration: float | None = None,
@@ -383,8 +429,10 @@ def foot_onset(job: dict) -> dict:
     MuJoCo: the largest impact whose contact CoP stays ``cop_margin`` inside the sole's edge
     (beyond it the contact is on the edge and the foot pivots), by bisection without
     saturation; the foot rotation at both ends of the bracket is reported too. Pendulum: the
-    paper's prediction (eq. 2, initial velocity) and the CoP of the flat foot under the same
-    force pulse with the foot's weight and the ankle height (:func:`foot_cop`).
+    paper's prediction (eq. 2, initial velocity); the CoP of the flat foot under the same
+    force pulse with the foot's weight and the ankle height (:func:`foot_cop`); the impact at
+    which the pulse makes the foot slip (:func:`pendulum_slip`); and the smaller of the last
+    two, where the flat-foot model stops holding.
     """
     ctrl, d, el = job["controller"], job["direction"], job["elastic"]
     plant, spec = _plant(job, el)
@@ -412,11 +460,15 @@ def foot_onset(job: dict) -> dict:
     refined = pendulum_onset(plant, gains, d, horizon=job["duration"], tol=job["tol"],
                              foot=foot, pulse_duration=spec.pulse_duration,
                              impulse_model=nominal)
+    slip = pendulum_slip(plant, gains, d, friction=spec.friction, foot_mass=spec.foot_mass,
+                         pulse_duration=spec.pulse_duration, horizon=job["duration"],
+                         tol=job["tol"], impulse_model=nominal)
     return {"controller": ctrl["name"], "kind": ctrl["kind"], "gamma": ctrl["gamma"],
-            "direction": d, "elastic": el, "cop_margin": margin,
+            "direction": d, "elastic": el, "cop_margin": margin, "friction": spec.friction,
             "mujoco": b["lo"], "mujoco_hi": b["hi"], "bracketed": b["bracketed"],
             "foot_lift_lo": lifts.get(b["lo"]), "foot_lift_hi": lifts.get(b["hi"]),
-            "pendulum": paper, "pendulum_foot": refined, "foot": foot, "steps": b["steps"],
+            "pendulum": paper, "pendulum_foot": refined, "pendulum_slip": slip,
+            "pendulum_flat": min(refined, slip), "foot": foot, "steps": b["steps"],
             "status": "ok", "message": ""}
 
 
