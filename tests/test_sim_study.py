@@ -367,3 +367,45 @@ def test_monte_carlo_is_reproducible_and_resumes(tmp_path):
     assert again["run"] == 1 and again["skipped"] == again["jobs"] - 1
     assert _mc_files(roots[0]) == a
     assert all(len(s["runs"]) == 2 for s in a.values())  # LQR and (14) γ=400
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("qdot0", [0.1, -0.1, 0.3])
+def test_mujoco_follows_the_pendulum_while_the_foot_is_flat(model, qdot0):
+    """Rigid ankle, LQR, impacts well inside the foot: the same force pulse on the pendulum
+    (I_c plus the rotor's inertia) and on the robot give the same ankle angle."""
+    _sim()
+    from sim.study import cross_validate
+
+    r = cross_validate(_job(kind="xval", controller=_controllers(model)["LQR"], qdot0=qdot0,
+                            elastic=False, duration=2.0))
+    assert r["status"] == "ok" and r["survived"]
+    assert r["foot_lift"] < 1e-3  # the foot stays flat (its rest tilt in the soft contact)
+    # 2 % of the peak angle: the 1 kHz zero-order hold delays D·q̇ by half a period (≈ 0.4 %
+    # of the impulse I·q̇0 during the 10 ms pulse), semi-implicit Euler at 0.5 ms (≈ ω·dt/2 ≈
+    # 0.1 %), and the soft sole contact (time constant 5 ms, half the pulse) tilts with the
+    # torque, ≈ 1 % of the angle.
+    assert r["relative_deviation"] < 0.02
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("gamma", [100, 400])
+def test_regulator_rest_posture_is_set_by_the_foot_tilt(model, gamma):
+    """After the impact (14) rests in phase 2 where the body's weight on its pitch q + φ
+    (φ: the sole's tilt in the soft contact) balances K2 q: (K2 - m g l) q = m g l φ."""
+    sim = _sim()
+    from fitting import PAPER_TABLE_II
+
+    g = PAPER_TABLE_II[gamma]
+    res = sim.validate(sim.RegulatorController(g), impulse=model.qdot0_to_impulse(0.3),
+                       elastic=False, duration=30.0)
+    s = res.series
+    assert res.survived and s["phase"][-1] == 2
+    # phase 2's slow pole is at ≥ 0.9 1/s for these gains: after 30 s the transient is below
+    # e^-27 of the impact
+    phi, q_end = float(s["foot_angle"][-1]), float(s["q"][-1])
+    predicted = model.mgl * phi / (g.K2 - model.mgl)
+    # 1 %: the linearisation (|q| < 4e-3 rad: sin q = q to 3e-6) and the zero-order hold at
+    # rest leave far less; the margin covers the sole's tilt not being exactly uniform in time
+    assert q_end == pytest.approx(predicted, rel=0.01)
+    assert abs(q_end) > 2 * abs(phi)  # the amplification K2 close to m g l gives
