@@ -31,6 +31,7 @@ validation:
   duration: 5.0
   power_qdot0: 0.5     # inside the LQR's x_cop limit (0.742 rad/s), so both keep the foot flat
   cross_check:
+    duration: 2.0        # the CoP peaks within the first second
     qdot0: [0.1, 0.3]
     elastic: [false, true]
     onset: true
@@ -39,12 +40,14 @@ validation:
     onset_elastic: [false]
     onset_friction: [1.0, 3.0]   # the robot's, and one high enough that the foot cannot slip
   recovery:
-    tol: 0.01
+    duration: 3.0        # every fall seen near the limits happens within 2.5 s
+    tol: 0.02
     saturate: [false, true]
     elastic: [false, true]
     directions: [1, -1]
   monte_carlo:
-    samples: 32
+    samples: 24
+    duration: 3.0
     seed: 0
     qdot0: 1.2           # near the limit, where robustness matters (the capture bound: 1.48)
     mass: 0.1

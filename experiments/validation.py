@@ -74,13 +74,14 @@ def plan_jobs(cfg, gains: dict[float, list[float]]) -> list[dict]:
     jobs: list[dict] = []
     if val.recovery is not None:
         r = val.recovery
+        rbase = {**base, "duration": r.duration or val.duration}
         for c in ctrls:
             for sat in r.saturate:
                 for el in r.elastic:
                     for d in r.directions:
                         key = (f"recovery/{_ctrl_key(c)}_{_flag(sat, 'sat', 'free')}_"
                                f"{_flag(el, 'elastic', 'rigid')}_{_flag(d > 0, 'fwd', 'bwd')}")
-                        jobs.append({**base, "kind": "recovery", "key": key, "controller": c,
+                        jobs.append({**rbase, "kind": "recovery", "key": key, "controller": c,
                                      "direction": d, "saturate": sat, "elastic": el,
                                      "tol": r.tol, "max_expansions": r.max_expansions})
     if val.monte_carlo is not None:
@@ -88,11 +89,13 @@ def plan_jobs(cfg, gains: dict[float, list[float]]) -> list[dict]:
         idx = list(range(mc.samples))
         for k in range(0, len(idx), mc.chunk):
             chunk = idx[k:k + mc.chunk]
-            jobs.append({**base, "kind": "mc", "key": f"mc/chunk_{chunk[0]:06d}",
+            jobs.append({**base, "duration": mc.duration or val.duration, "kind": "mc",
+                         "key": f"mc/chunk_{chunk[0]:06d}",
                          "keys": [f"mc/sample_{i:06d}" for i in chunk], "indices": chunk,
                          "mc": mc.model_dump(), "controllers": ctrls})
     if val.cross_check is not None:
         x = val.cross_check
+        base = {**base, "duration": x.duration or val.duration}
         for c in feedback:
             for el in x.elastic:
                 for v in x.qdot0:
@@ -116,7 +119,8 @@ def plan_jobs(cfg, gains: dict[float, list[float]]) -> list[dict]:
     for c in feedback:
         for el in (False, True):
             key = f"power/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}"
-            jobs.append({**base, "kind": "power", "key": key, "controller": c,
+            jobs.append({**base, "duration": val.duration, "kind": "power", "key": key,
+                         "controller": c,
                          "qdot0": val.power_qdot0, "elastic": el})
     return jobs
 
@@ -415,9 +419,9 @@ def report_section(store: RunStore) -> list[str]:
     if robot:
         out += ["Robot: " + ", ".join(f"{k} = {fmt(v, 'g') if isinstance(v, float) else v}"
                                       for k, v in robot.items()) + ".", ""]
-    out += [f"Impacts are the pendulum's equivalent initial velocity q̇0 [rad/s]; MuJoCo gets the "
-            f"impulse I q̇0 / l at the CoM height. Runs last {val.duration:g} s. The pendulum is "
-            f"the sin q plant under the same gains.", ""]
+    out += ["Impacts are the pendulum's equivalent initial velocity q̇0 [rad/s]; MuJoCo gets the "
+            "impulse I q̇0 / l at the CoM height, as a 10 ms force pulse. The pendulum is the "
+            "sin q plant under the same gains and the same pulse.", ""]
     if s["errors"]:
         out += [f"**{len(s['errors'])} job(s) failed with an error:** "
                 + "; ".join(e.splitlines()[0] for e in s["errors"][:5]), ""]
@@ -492,7 +496,8 @@ def report_section(store: RunStore) -> list[str]:
         mc = val.monte_carlo
         out += ["### Robustness: Monte Carlo", ""]
         if mc is not None:
-            out += [f"{s['monte_carlo_samples']} samples at q̇0 = {mc.qdot0:+g} rad/s "
+            out += [f"{s['monte_carlo_samples']} samples at q̇0 = {mc.qdot0:+g} rad/s, "
+                    f"{mc.duration or val.duration:g} s runs "
                     f"({_ankle(mc.elastic)} ankle, saturation {'on' if mc.saturate else 'off'}"
                     f"): m, l, I_c × U(1 ± {mc.mass:g}, {mc.com_height:g}, {mc.inertia:g}), "
                     f"friction U({mc.friction[0]:g}, {mc.friction[1]:g}), K_p × "
@@ -540,9 +545,10 @@ def _recovery_lines(s: dict, val) -> list[str]:
     prow = {r["name"]: r for r in pend.get("rows", [])}
     cap = pend.get("capture_bounds") or [None, None]
     out += [f"MuJoCo: largest impact after which the robot has not fallen within "
-            f"{val.duration:g} s (bisection, tolerance {fmt(val.recovery.tol, 'g')} rad/s; the "
+            f"{val.recovery.duration or val.duration:g} s (bisection, tolerance "
+            f"{fmt(val.recovery.tol, 'g')} rad/s; the "
             f"foot may rotate and land again). Pendulum (sin q): x_cop stays in the foot and the "
-            f"state settles (:func:`fitting.recoverable_impact_table`); for u* the capture bound "
+            f"state settles (`fitting.recoverable_impact_table`); for u* the capture bound "
             f"({fmt(cap[0], '.4f')}, {fmt(cap[1], '.4f')}) rad/s. Saturation clips the torque "
             f"to [−m g d2, m g d1] (eq. 11).", ""]
     rows, reasons = [], {}

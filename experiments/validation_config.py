@@ -48,6 +48,8 @@ class CrossCheckConfig(_Strict):
     """
 
     qdot0: list[float] = Field([0.1, 0.2, 0.3], min_length=1)
+    #: length of these runs [s]; default the validation's ``duration``
+    duration: float | None = Field(None, gt=0, le=120.0)
     elastic: list[bool] = Field([False, True], min_length=1)
     onset: bool = True
     onset_tol: float = Field(2e-3, gt=0, le=0.5)
@@ -75,6 +77,8 @@ class RecoveryStudyConfig(_Strict):
     """Largest survivable impact per controller, by bisection on the impact."""
 
     tol: float = Field(0.01, gt=0, le=1.0)
+    #: length of these runs [s]; default the validation's ``duration``
+    duration: float | None = Field(None, gt=0, le=120.0)
     saturate: list[bool] = Field([False, True], min_length=1)
     elastic: list[bool] = Field([False, True], min_length=1)
     directions: list[Literal[1, -1]] = Field([1, -1], min_length=1)
@@ -96,6 +100,8 @@ class MonteCarloConfig(_Strict):
     """
 
     samples: int = Field(32, ge=1, le=1_000_000)
+    #: length of these runs [s]; default the validation's ``duration``
+    duration: float | None = Field(None, gt=0, le=120.0)
     seed: int = Field(0, ge=0)
     qdot0: float = 0.5
     mass: float = Field(0.10, ge=0, lt=1)
