@@ -105,8 +105,11 @@ def controller_specs(model: PendulumModel, gains: dict[float, list[float]],
 
 
 _SOLVERS: dict[str, Any] = {}
-#: u* per (model, method, box, gamma, qdot0) in this process (a Monte Carlo replays the same one)
-_OPTIMA: dict[str, Any] = {}
+#: u* per (model, method, box, gamma) and qdot0 in this process (warm starts, and a Monte Carlo
+#: replays the same one)
+_OPTIMA: dict[str, dict[float, Any]] = {}
+#: the survivable-impact bisection starts at this share of the capture bound
+_START_SHARE = 0.95
 _METHOD_KEYS = ("scheme", "degree", "intervals", "horizon", "grading", "switch_share", "tol",
                 "max_iter", "max_refinements", "check_refinement")
 
@@ -137,15 +140,26 @@ def _make_controller(ctrl: dict, model: dict, ocp: dict, qdot0: float, saturate:
                                  delta=ctrl.get("delta", 0.0)), ""
     if ctrl["kind"] == "regulator":
         return sim.RegulatorController(SwitchedGains(*ctrl["gains"])), ""
-    key = json.dumps([model, ocp, bool(saturate), ctrl["gamma"], qdot0], sort_keys=True)
-    if key not in _OPTIMA:
-        if len(_OPTIMA) > 64:
-            _OPTIMA.clear()
-        _OPTIMA[key] = _solver(model, ocp, saturate).solve(ctrl["gamma"], qdot0)
-    res = _OPTIMA[key]
+    res = _optimum(model, ocp, bool(saturate), float(ctrl["gamma"]), float(qdot0))
     if not res.ok:
         return None, f"no optimum u* at qdot0 = {qdot0:.4g}: {res.status.value}"
     return sim.OptimalReplay(res), ""
+
+
+def _optimum(model: dict, ocp: dict, box: bool, gamma: float, qdot0: float):
+    """u* at ``qdot0``, warm-started from the nearest impact solved in this process.
+
+    The bisection solves a chain of nearby impacts; a warm start saves most of the
+    iterations. Each answer still passes every quality gate of the solver (its status says
+    so), warm or cold.
+    """
+    group = json.dumps([model, ocp, box, gamma], sort_keys=True)
+    cache = _OPTIMA.setdefault(group, {})
+    if qdot0 not in cache:
+        near = [v for v, r in cache.items() if r.ok and v * qdot0 > 0]
+        warm = cache[min(near, key=lambda v: abs(v - qdot0))] if near else None
+        cache[qdot0] = _solver(model, ocp, box).solve(gamma, qdot0, warm_start=warm)
+    return cache[qdot0]
 
 
 def _spec(model: dict, robot: dict, **extra: float):
@@ -485,8 +499,10 @@ def recovery(job: dict) -> dict:
 
     model = PendulumModel().with_params(**job["model"])
     lo_b, hi_b = model.capture_bounds()
-    b = bisect_impact(ok, hi_b if d > 0 else -lo_b, tol=job["tol"],
-                      max_expansions=job["max_expansions"])
+    # the capture bound itself is recoverable only asymptotically (the box optimum there is
+    # degenerate): start just inside it; the bracket grows if the robot survives more
+    start = _START_SHARE * (hi_b if d > 0 else -lo_b)
+    b = bisect_impact(ok, start, tol=job["tol"], max_expansions=job["max_expansions"])
     return {"controller": ctrl["name"], "kind": ctrl["kind"], "gamma": ctrl["gamma"],
             "direction": d, "elastic": job["elastic"], "saturate": job["saturate"],
             "impulse_lo": model.qdot0_to_impulse(b["lo"]), **b, "status": "ok", "message": ""}
