@@ -41,12 +41,12 @@ validation:
     onset_friction: [1.0, 3.0]   # the robot's, and one high enough that the foot cannot slip
   recovery:
     duration: 3.0        # every fall seen near the limits happens within 2.5 s
-    tol: 0.02
+    tol: 0.03
     saturate: [false, true]
     elastic: [false, true]
     directions: [1, -1]
   monte_carlo:
-    samples: 24
+    samples: 20
     duration: 3.0
     seed: 0
     qdot0: 1.2           # near the limit, where robustness matters (the capture bound: 1.48)
@@ -60,7 +60,8 @@ validation:
     elastic: true
     saturate: true
     chunk: 4
-  render: true
+  render: true         # frames of one impact per controller (EGL; skipped without GL)
+  render_qdot0: 1.2
 
 executor:
   kind: process

@@ -223,7 +223,12 @@ def run_validation(store: RunStore, *, workers: int | None = None, address: str 
     if val is None:
         return {"jobs": 0, "skipped": 0, "run": 0, "errors": 0, "seconds": 0.0}
     import dataclasses
+    import os
+    import sys
 
+    if val.render and "mujoco" not in sys.modules:
+        # the GL backend is chosen when mujoco is imported; EGL renders without a display
+        os.environ.setdefault("MUJOCO_GL", "egl")
     import sim
 
     spec = sim.RobotSpec.from_model(PendulumModel().with_params(**_point(cfg)), **val.robot)
@@ -248,12 +253,58 @@ def run_validation(store: RunStore, *, workers: int | None = None, address: str 
     if not _path(store, "pendulum_recovery").is_file():
         store.write_json(f"{VALIDATION_DIR}/pendulum_recovery.json",
                          _pendulum_recovery(cfg, gains))
+    if val.render and not _path(store, "render").is_file():
+        note = render_impacts(store, jobs)
+        store.write_json(f"{VALIDATION_DIR}/render.json", note)
+        log(f"validation: {note['message']}")
     store.write_json(f"{VALIDATION_DIR}/summary.json", summarize(store))
     dt = time.perf_counter() - t0
     log(f"validation: {len(todo)} of {len(jobs)} jobs run, {len(jobs) - len(todo)} already in "
         f"the store, {errors} errors ({dt:.1f} s)")
     return {"jobs": len(jobs), "skipped": len(jobs) - len(todo), "run": len(todo),
             "errors": errors, "seconds": dt}
+
+
+_FRAME_TIMES = (0.0, 0.05, 0.15, 0.3, 0.6, 1.5)
+
+
+def render_impacts(store: RunStore, jobs: list[dict]) -> dict:
+    """``figures/frames_<controller>.png``: frames of one impact per controller.
+
+    Returns a note ``{"rendered": [...], "message": ...}``; without an OpenGL context nothing
+    is drawn and the message says why (rendering is optional).
+    """
+    from matplotlib.image import imsave
+
+    from sim.study import _run, _spec, render_frames
+
+    cfg = store.config
+    val = cfg.validation
+    seen: dict[str, dict] = {}
+    for j in jobs:
+        c = j.get("controller")
+        if c is not None and c["name"] not in seen:
+            seen[c["name"]] = j
+    out_dir = store.root / "figures"
+    done = []
+    for name, job in seen.items():
+        job = {**job, "duration": max(_FRAME_TIMES) + 0.5, "robot": dict(val.robot)}
+        res, _ = _run(job, job["controller"], val.render_qdot0, elastic=False,
+                      saturate=False, record=True)
+        if res is None:
+            continue
+        times = [t for t in _FRAME_TIMES if t <= res.series["t"][-1]] or [0.0]
+        try:
+            frames = render_frames(res.series, _spec(job["model"], job["robot"]), False, times)
+        except RuntimeError as exc:
+            return {"rendered": done, "message": f"frames not rendered: {exc}"}
+        out_dir.mkdir(parents=True, exist_ok=True)
+        key = _ctrl_key(job["controller"])
+        imsave(out_dir / f"frames_{key}.png", np.concatenate(frames, axis=1))
+        done.append({"controller": name, "file": f"figures/frames_{key}.png", "times": times,
+                     "reason": res.reason})
+    return {"rendered": done, "qdot0": val.render_qdot0,
+            "message": f"rendered {len(done)} impacts at q̇0 = {val.render_qdot0:+g} rad/s"}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -520,14 +571,16 @@ def report_section(store: RunStore) -> list[str]:
     for name, png in figs.items():
         rel = png.relative_to(store.root).as_posix()
         out += [f"![{name}]({rel})", "", f"*{name}* ([PDF]({rel[:-4]}.pdf))", ""]
-    frames = sorted((store.root / "figures").glob("frames_*.png")) \
-        if (store.root / "figures").is_dir() else []
     note = store.read_json(f"{VALIDATION_DIR}/render.json")
-    if frames:
-        out += ["Rendered impacts: " + ", ".join(
-            f"[{p.stem}]({p.relative_to(store.root).as_posix()})" for p in frames) + ".", ""]
+    if note and note.get("rendered"):
+        out += [f"Rendered impacts at q̇0 = {fmt(note.get('qdot0'), '+g')} rad/s (rigid ankle), "
+                "frames at t = " + ", ".join(f"{t:g}" for t in note["rendered"][0]["times"])
+                + " s:", ""]
+        for r in note["rendered"]:
+            out += [f"![{r['controller']}]({r['file']})", "",
+                    f"*{r['controller']}: {r['reason']}.*", ""]
     elif note:
-        out += [f"*Frames not rendered: {note.get('message', '')}*", ""]
+        out += [f"*{note.get('message', '')}*", ""]
     return out
 
 

@@ -150,6 +150,8 @@ class ValidationConfig(_Strict):
         Impact at which the peak power of (14) is compared with the LQR's [rad/s].
     render : bool
         Render a few frames of one impact per controller (needs an OpenGL context).
+    render_qdot0 : float
+        The impact of the rendered runs [rad/s] (rigid ankle, no saturation).
     """
 
     fit: str = Field(min_length=1)
@@ -162,6 +164,7 @@ class ValidationConfig(_Strict):
     recovery: RecoveryStudyConfig | None = RecoveryStudyConfig()
     monte_carlo: MonteCarloConfig | None = None
     render: bool = False
+    render_qdot0: float = 1.2
 
     @field_validator("gammas", "optimal_gammas")
     @classmethod
@@ -173,10 +176,10 @@ class ValidationConfig(_Strict):
             raise ValueError(f"gamma values must not repeat, got {v}")
         return v
 
-    @field_validator("power_qdot0")
+    @field_validator("power_qdot0", "render_qdot0")
     @classmethod
-    def _power(cls, v: float) -> float:
-        return _impacts([v], "power_qdot0")[0]
+    def _power(cls, v: float, info) -> float:
+        return _impacts([v], info.field_name)[0]
 
     @field_validator("robot")
     @classmethod

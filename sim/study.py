@@ -613,3 +613,64 @@ def run_job(job: dict) -> list[tuple[str, dict]]:
     for _, payload in out:
         payload["seconds"] = dt / len(out)
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Frames
+# ---------------------------------------------------------------------------------------------
+def _pose(spec, elastic: bool, qpos0: np.ndarray, q: float, foot: float) -> np.ndarray:
+    """Joint positions of a recorded instant: the foot pitch and ankle angle as recorded, the
+    foot lowered until its lowest sole corner touches the floor (the recorded signals do not
+    hold the foot's slide, so it is drawn at its rest x)."""
+    m = spec.model
+    qpos = np.array(qpos0, dtype=float)
+    qpos[2] = foot
+    # sole corners (toe d1, heel -d2) at the sole's bottom, -ankle_height below the ankle
+    h = spec.ankle_height
+    corners_z = [x * math.sin(-foot) - h * math.cos(foot) for x in (m.d1, -m.d2)]
+    qpos[1] = -min(corners_z) - h  # foot_z is the ankle's height change from its rest
+    if elastic:
+        qpos[3], qpos[4] = q, 0.0  # motor and spring: the ankle angle is their sum
+    else:
+        qpos[3] = q
+    return qpos
+
+
+def render_frames(series, spec, elastic: bool, times: Iterable[float], *, width: int = 320,
+                  height: int = 320) -> list[np.ndarray]:
+    """RGB frames of a recorded run at ``times`` [s] (offscreen, ``mujoco.Renderer``).
+
+    Raises
+    ------
+    RuntimeError
+        If no OpenGL context can be made (no display, no EGL or OSMesa): rendering is optional.
+    """
+    import mujoco
+
+    from sim import compile_model
+    from sim._mjcf import _compiled
+
+    mm = compile_model(spec, elastic)
+    qpos0 = _compiled(spec, elastic).qpos0
+    d = mujoco.MjData(mm)
+    try:
+        renderer = mujoco.Renderer(mm, height, width)
+    except Exception as exc:  # the GL backends raise various types
+        raise RuntimeError(f"no OpenGL context for offscreen rendering ({type(exc).__name__}: "
+                           f"{exc}); set MUJOCO_GL=egl or osmesa") from None
+    cam = mujoco.MjvCamera()
+    cam.lookat[:] = (0.0, 0.0, 0.3)
+    cam.distance, cam.azimuth, cam.elevation = 1.4, 90.0, -5.0
+    t = np.asarray(series["t"])
+    frames = []
+    try:
+        for ti in times:
+            k = int(np.clip(np.searchsorted(t, ti), 0, t.size - 1))
+            d.qpos[:] = _pose(spec, elastic, qpos0, float(series["q"][k]),
+                              float(series["foot_angle"][k]))
+            mujoco.mj_forward(mm, d)
+            renderer.update_scene(d, camera=cam)
+            frames.append(renderer.render().copy())
+    finally:
+        renderer.close()
+    return frames

@@ -148,7 +148,7 @@ def _line_of(path: Path, needle: str) -> int:
 
 
 @pytest.mark.parametrize("old, new, words", [
-    ("samples: 24", "samples: 0", ["validation.monte_carlo.samples", "greater than or equal"]),
+    ("samples: 20", "samples: 0", ["validation.monte_carlo.samples", "greater than or equal"]),
     ("friction: [0.6, 1.2]", "friction: [1.2, 0.6]", ["validation.monte_carlo.friction",
                                                       "0 < low <= high"]),
     ("duration: 5.0", "duration: -1", ["validation.duration", "greater than 0"]),
@@ -181,7 +181,7 @@ def test_bad_references(tmp_path, old, new, words):
 def test_the_cli_exits_2_on_a_bad_validation_value(tmp_path, capsys):
     from experiments.cli import main
 
-    p = _variant(tmp_path, "samples: 24", "samples: -3")
+    p = _variant(tmp_path, "samples: 20", "samples: -3")
     assert main(["run", str(p), "--out", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "validation.monte_carlo.samples" in err
