@@ -49,7 +49,7 @@ validation:
     samples: 20
     duration: 3.0
     seed: 0
-    qdot0: 1.2           # near the limit, where robustness matters (the capture bound: 1.48)
+    qdot0: 1.4           # near the limit (1.44-1.50 nominal), where robustness matters
     mass: 0.1
     com_height: 0.1
     inertia: 0.1

@@ -473,6 +473,7 @@ def report_section(store: RunStore) -> list[str]:
     out += ["Impacts are the pendulum's equivalent initial velocity q̇0 [rad/s]; MuJoCo gets the "
             "impulse I q̇0 / l at the CoM height, as a 10 ms force pulse. The pendulum is the "
             "sin q plant under the same gains and the same pulse.", ""]
+    out += _claims(s)
     if s["errors"]:
         out += [f"**{len(s['errors'])} job(s) failed with an error:** "
                 + "; ".join(e.splitlines()[0] for e in s["errors"][:5]), ""]
@@ -582,6 +583,65 @@ def report_section(store: RunStore) -> list[str]:
     elif note:
         out += [f"*{note.get('message', '')}*", ""]
     return out
+
+
+def _span(values: list[float], spec: str = ".0f", scale: float = 100.0) -> str:
+    from experiments.report import fmt
+
+    v = [x * scale for x in values if x is not None and math.isfinite(x)]
+    if not v:
+        return "—"
+    lo, hi = min(v), max(v)
+    a, b = fmt(lo, spec), fmt(hi, spec)
+    return a if a == b else f"{a} to {b}"
+
+
+def _claims(s: dict) -> list[str]:
+    """The paper's claims next to what the simulator says (computed from the summary)."""
+    out = ["**In short.**", ""]
+    pw = [r for r in s["power"] if r.get("status") == "ok" and r.get("kind") == "regulator"]
+    if pw:
+        def red(key: str, elastic: bool) -> str:
+            return _span([-r.get(f"{key}_reduction", math.nan) for r in pw
+                          if bool(r["elastic"]) == elastic])
+
+        out += [f"- Peak power of (14) against the LQR at the same impact (paper: about −50 %): "
+                f"pendulum {red('pendulum_peak_power', False)} %, MuJoCo rigid ankle "
+                f"{red('peak_power_link', False)} %, elastic ankle at the link "
+                f"{red('peak_power_link', True)} % and at the motor "
+                f"{red('peak_power_motor', True)} %."]
+    rec = [r for r in s["recovery"] if r.get("status") == "ok"]
+    pend = {r["name"]: r for r in (s.get("pendulum_recovery") or {}).get("rows", [])}
+    fb = [r for r in rec if r["kind"] != "optimal" and r["direction"] > 0]
+    if fb and pend:
+        free = [pend[r["controller"]]["forward"] for r in fb if r["controller"] in pend]
+        sat = [pend[r["controller"]]["forward_saturated"] for r in fb if r["controller"] in pend]
+        cap = (s.get("pendulum_recovery") or {}).get("capture_bounds", [None, None])[1]
+        out += [f"- Largest survivable forward impact of the feedback laws: MuJoCo "
+                f"{_span([r['lo'] for r in fb], '.2f', 1.0)} rad/s (either ankle, with or "
+                f"without saturation), the pendulum with saturation "
+                f"{_span(sat, '.2f', 1.0)}"
+                f" and its capture bound {_span([cap], '.2f', 1.0)}; the pendulum's "
+                f"x_cop-in-the-foot criterion without saturation says "
+                f"{_span(free, '.2f', 1.0)}. With real contact the CoP cannot leave the "
+                "sole: the foot tips a little and lands again, so that criterion is "
+                "conservative, and the contact itself saturates the torque."]
+    opt = [r for r in rec if r["kind"] == "optimal"]
+    if opt:
+        best = max(r["lo"] for r in opt)
+        smallest = min((st for r in opt for st in [r.get("hi")] if st is not None),
+                       default=None)
+        out += [f"- u* replayed open loop: the largest impact survived is "
+                f"{_span([best], '.3f', 1.0)} rad/s"
+                + (f" (it fell even at {_span([smallest], '.3f', 1.0)} rad/s)" if best == 0
+                   and smallest is not None else "")
+                + ": the open-loop optimum does not carry over; on the unstable pendulum any "
+                "mismatch (finite pulse, foot, spring) grows like e^{ωt}."]
+    mc = s.get("monte_carlo") or {}
+    if mc:
+        out += ["- Monte Carlo survival: " + ", ".join(
+            f"{n} {d['survived']}/{d['samples']}" for n, d in mc.items()) + "."]
+    return [*out, ""] if len(out) > 2 else []
 
 
 def _ratio(a: Any, b: Any) -> str:
