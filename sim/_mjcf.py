@@ -68,7 +68,7 @@ def build_mjcf(spec: RobotSpec, elastic: bool) -> str:
         actuator = '<motor name="ankle_motor" joint="ankle" gear="1"/>'
     return f"""<mujoco model="coman_ankle_{'elastic' if elastic else 'rigid'}">
   <compiler angle="radian" inertiafromgeom="auto"/>
-  <option timestep="{_f(spec.timestep)}" gravity="0 0 {_f(-m.g)}" integrator="Euler"
+  <option timestep="{_f(spec.timestep)}" gravity="0 0 {_f(-m.g)}" integrator="RK4"
           cone="elliptic"/>
   <worldbody>
     <geom name="floor" type="plane" size="2 2 0.1" friction="{_f(mu)} 0.005 0.0001"/>
@@ -141,6 +141,35 @@ def torque_loop_gains(spec: RobotSpec) -> TorqueLoopGains:
                            lag=dt_ / kt - spec.D_p / spec.K_p + 0.5 * spec.control_dt)
 
 
+#: largest omega * timestep allowed for the fastest mode of the elastic ankle; RK4's stability
+#: limit is 2.8, and at 1.0 its per-step amplitude error is (omega h)^6 / 144 < 1 %
+_MAX_OMEGA_H = 1.0
+
+
+def foot_pitch_inertia(spec: RobotSpec) -> float:
+    """Pitch inertia of the foot about the ankle axis [kg·m²]: the sole box plus the armature."""
+    m = spec.model
+    L, t = m.d1 + m.d2, spec.sole_thickness
+    x, z = 0.5 * (m.d1 - m.d2), spec.ankle_height - 0.5 * t
+    return spec.foot_mass * ((L * L + t * t) / 12.0 + x * x + z * z) + spec.foot_armature
+
+
+def check_elastic_timestep(spec: RobotSpec) -> None:
+    """Raise ``ValueError`` naming ``timestep`` if it cannot resolve the elastic ankle.
+
+    The series spring couples the link to the light foot and to the rotor; the faster of
+    ``sqrt(K_p / I_foot)`` and ``sqrt(K_p / J)`` must satisfy ``omega * timestep <= 1``.
+    """
+    # the sole box alone (not its armature) sets the bound: conservative
+    box = foot_pitch_inertia(spec) - spec.foot_armature
+    omega = math.sqrt(spec.K_p / min(box, spec.rotor_inertia))
+    if omega * spec.timestep > _MAX_OMEGA_H:
+        raise ValueError(
+            f"timestep = {spec.timestep:g} s is too long for the elastic ankle with K_p = "
+            f"{spec.K_p:g} N·m/rad: its spring mode at {omega:.4g} rad/s needs timestep <= "
+            f"{_MAX_OMEGA_H / omega:.3g} s (a whole fraction of the control period)")
+
+
 @dataclass(frozen=True, eq=False)
 class _Compiled:
     """A compiled model, its joint addresses and the settled state before the impact."""
@@ -172,6 +201,7 @@ def _compiled(spec: RobotSpec, elastic: bool) -> _Compiled:
     mujoco = require_mujoco()
     if elastic:
         torque_loop_gains(spec)  # checks rotor_inertia > 0
+        check_elastic_timestep(spec)
     mm = mujoco.MjModel.from_xml_string(build_mjcf(spec, elastic))
     jid = mujoco.mj_name2id(mm, mujoco.mjtObj.mjOBJ_JOINT, "motor" if elastic else "ankle")
     i_ankle = int(mm.jnt_qposadr[jid])
@@ -188,10 +218,13 @@ def _compiled(spec: RobotSpec, elastic: bool) -> _Compiled:
 
 
 def _settle(spec: RobotSpec, comp: _Compiled) -> _Compiled:
-    """Let the robot sink into the contact under the LQR, then zero the velocities.
+    """Let the robot sink into the contact under the LQR on the body's pitch, zero velocities.
 
     The impact run starts from this state, so that what it records is the response to the
-    impact and not the landing on the floor.
+    impact and not the landing on the floor. Feeding back the pitch in the world (not the ankle
+    angle) brings the body upright over the ankle with zero torque; the foot rests slightly
+    tilted on the soft contact (its weight and the ankle are behind the sole's centre), and the
+    ankle angle there is the encoder's zero in :func:`sim.validate`.
     """
     mujoco = require_mujoco()
     mm = comp.model
@@ -201,8 +234,8 @@ def _settle(spec: RobotSpec, comp: _Compiled) -> _Compiled:
     loop = torque_loop_gains(spec) if comp.elastic else None
     n = round(spec.settle_time * spec.control_rate)
     for _ in range(n):
-        q = d.qpos[ia] + (d.qpos[isp] if isp >= 0 else 0.0)
-        qd = d.qvel[ia] + (d.qvel[isp] if isp >= 0 else 0.0)
+        q = d.qpos[2] + d.qpos[ia] + (d.qpos[isp] if isp >= 0 else 0.0)
+        qd = d.qvel[2] + d.qvel[ia] + (d.qvel[isp] if isp >= 0 else 0.0)
         tau = g.K * q + g.D * qd
         d.ctrl[0] = -_motor_torque(spec, loop, tau, d, isp) if loop else -tau
         for _ in range(spec.substeps):

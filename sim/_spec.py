@@ -55,11 +55,13 @@ class RobotSpec:
         ankle force times this height shifts the CoP by ``h * x''_com / g`` from ``u / (m g)``.
     foot_armature : float
         Extra pitch inertia of the foot about the ankle axis [kg·m²] (``armature`` of
-        ``foot_pitch``); 0.02. The 0.3 kg sole box alone has 6.5e-4 kg·m²; on the soft contact
-        that light a foot has a fast pitch mode which, fed back through the ankle encoders and
-        the elastic ankle's torque loop, goes unstable at a 0.5 ms step (measured: the robot
-        "falls" at t = 0 without it). The foot hardly rotates while it is flat, so this changes
-        the rigid-ankle response by < 1e-3 relative (measured), but it slows a tipping foot.
+        ``foot_pitch``), beyond the sole box's own 1.05e-3 kg·m²; 0.02. It regularises MuJoCo's
+        soft contact, whose compliance scales with the inverse inertia the contact sees: with
+        the sole box alone the elastic ankle's foot tilts 3.5x more than the rigid one under the
+        same load (rest tilt 1.33 vs 0.38 mrad; measured), an artefact of the contact model that
+        made the ankle angles of the two ankles differ by 3 % even with a 1e5 N·m/rad spring.
+        At 0.02 the two tilt alike (0.37 vs 0.34 mrad) and the stiff-spring limit meets the
+        rigid ankle to 0.1 %; the rigid response moves by < 1 %.
     friction : float
         Sliding friction coefficient of sole and floor; 1.0.
     rotor_inertia : float
@@ -70,7 +72,10 @@ class RobotSpec:
         Series spring stiffness [N·m/rad] and damping [N·m·s/rad] of the elastic ankle;
         default the model's Table I values (400, 2.5).
     timestep : float
-        MuJoCo time step [s]; 0.5 ms. ``1 / control_rate`` must be a whole number of steps.
+        MuJoCo time step of the RK4 integrator [s]; 1 ms, one step per control period.
+        ``1 / control_rate`` must be a whole number of steps. Converged: halving it changes the
+        peak torques by < 1e-4 relative (measured), where semi-implicit Euler needs 0.05 ms for
+        the elastic ankle's 250-350 rad/s torque loop.
     control_rate : float
         Rate of the sensors and of the controller, zero-order hold in between [Hz]; 1 kHz.
     torque_bandwidth : float
@@ -104,7 +109,7 @@ class RobotSpec:
     rotor_inertia: float = 0.02
     K_p: float = 400.0
     D_p: float = 2.5
-    timestep: float = 0.0005
+    timestep: float = 0.001
     control_rate: float = 1000.0
     torque_bandwidth: float = 40.0
     contact_timeconst: float = 0.005
@@ -176,11 +181,6 @@ class RobotSpec:
     def control_dt(self) -> float:
         """Control period [s]."""
         return 1.0 / self.control_rate
-
-    @property
-    def total_mass(self) -> float:
-        """Body, foot and rotor [kg]: what the floor carries."""
-        return self.model.m + self.foot_mass + _ROTOR_MASS
 
     @property
     def pulse_steps(self) -> int:

@@ -31,9 +31,11 @@ class Series(Mapping):
     """Read-only mapping of the recorded signals (numpy arrays, one sample per control period).
 
     ``t`` [s] from the onset of the impact; ``q``, ``qdot`` the ankle angle [rad] and velocity
-    [rad/s] (link relative to foot); ``q_meas``, ``qdot_meas`` what the controller saw (delayed,
-    noisy); ``tau_cmd`` the controller's torque after saturation, ``tau_motor`` the motor torque
-    and ``tau_link`` the torque that reaches the link [N·m], all in the paper's sign;
+    [rad/s] (link relative to foot; the encoder is zeroed at the standing rest pose, body
+    upright, which differs from the raw hinge angle by the foot's rest tilt of ~3e-4 rad);
+    ``q_meas``, ``qdot_meas`` what the controller saw (delayed, noisy); ``tau_cmd`` the
+    controller's torque after saturation, ``tau_motor`` the motor torque and ``tau_link`` the
+    torque that reaches the link [N·m], all in the paper's sign;
     ``power_motor`` (motor torque times the motor hinge velocity) and ``power_link``
     (``tau_link * qdot``) [W]; ``cop`` the centre of pressure from the sole's contact forces,
     forward of the ankle [m] (NaN while the foot is in the air); ``foot_angle`` the foot pitch
@@ -99,9 +101,7 @@ class ValidationResult:
     max_cop, min_cop : float
         Extremes of the contact CoP forward of the ankle [m] (the foot spans ``[-d2, d1]``).
     settling_time : float
-        First time after which ``|q - q_rest|`` and ``|qdot|`` stay within 2 % of their own
-        peaks [s], ``q_rest`` the ankle angle at rest before the impact (the foot's weight
-        offsets it from 0 by ~1e-4 rad);
+        First time after which ``|q|`` and ``|qdot|`` stay within 2 % of their own peaks [s];
         ``inf`` if not by the end (or if it fell).
     switches : int
         Phase switches of (14) (0 for controllers without phases).
@@ -112,8 +112,9 @@ class ValidationResult:
     fall_time : float
         When a fall criterion was met [s] (NaN if it survived).
     diverged : bool
-        The physics became non-finite or MuJoCo reported an instability (then ``survived`` is
-        False and the numbers are not to be trusted).
+        The physics became non-finite, MuJoCo reported an instability, or the controller
+        returned a non-finite torque (then ``survived`` is False and the numbers are not to be
+        trusted).
     series : Series or None
         The recorded signals (``record=True``), up to the end or the fall.
     """
@@ -170,11 +171,11 @@ class ValidationResult:
         return out
 
 
-def _settling_time(t: np.ndarray, q: np.ndarray, qd: np.ndarray, q_rest: float) -> float:
-    """First sample time after which ``|q - q_rest|`` and ``|qdot|`` stay in the 2 % band."""
+def _settling_time(t: np.ndarray, q: np.ndarray, qd: np.ndarray) -> float:
+    """First sample time after which ``|q|`` and ``|qdot|`` stay in the 2 % band."""
     if t.size == 0:
         return math.inf
-    aq, aqd = np.abs(q - q_rest), np.abs(qd)
+    aq, aqd = np.abs(q), np.abs(qd)
     thr_q, thr_qd = SETTLING_BAND * aq.max(), SETTLING_BAND * aqd.max()
     out = (aq > thr_q) | (aqd > thr_qd)
     if not out.any():
@@ -183,6 +184,43 @@ def _settling_time(t: np.ndarray, q: np.ndarray, qd: np.ndarray, q_rest: float) 
     if last == t.size - 1:
         return math.inf
     return float(t[last + 1])
+
+
+def _cop(qpos: np.ndarray, qfrc_c: np.ndarray, h0: float) -> float:
+    """CoP forward of the ankle [m] from the contacts' generalized forces on the foot's joints.
+
+    ``foot_x`` carries ``F_x``, ``foot_z`` ``F_z`` and ``foot_pitch`` the moment about the ankle
+    axis; with the contact points on the floor, ``h = h0 + foot_z`` below the ankle, the moment
+    is ``-x_cop F_z - h F_x``. NaN when nothing touches.
+    """
+    fz = qfrc_c[1]
+    if not fz > 0:
+        return math.nan
+    return -(qfrc_c[2] + (qpos[1] + h0) * qfrc_c[0]) / fz
+
+
+def contact_cop(spec: RobotSpec, model, data) -> float:
+    """CoP forward of the ankle [m] by summing ``mj_contactForce`` over the sole's contacts.
+
+    The reference for the fast CoP of :func:`validate` (which reads the same forces as
+    generalized forces); ``data`` must have been through ``mj_forward``.
+    """
+    mujoco = require_mujoco()
+    sole = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "sole")
+    buf = np.zeros(6)
+    fz = mz = 0.0
+    for i in range(data.ncon):
+        c = data.contact[i]
+        if sole not in (c.geom1, c.geom2):
+            continue
+        mujoco.mj_contactForce(model, data, i, buf)
+        # contact frame: the first axis is the normal; rotate the force into the world
+        f = c.frame.reshape(3, 3).T @ buf[:3]
+        fz += f[2]
+        mz += f[2] * c.pos[0]
+    if not fz > 0:
+        return math.nan
+    return mz / fz - data.qpos[0]
 
 
 def _check_nonneg(name: str, v: Any) -> float:
@@ -214,7 +252,8 @@ def validate(
     controller : Controller or {"lqr", "regulator", "optimal"}
         An object with ``reset(direction)`` and ``torque(t, q, qdot)``, or a name for
         :func:`sim.make_controller` (``gamma=``, ``gains=`` pass through; ``optimal`` solves J2
-        at the impact's ``equivalent_qdot0``, with the torque box if ``saturate``).
+        at the impact's ``equivalent_qdot0``, with the torque box if ``saturate``, and replays
+        it from the middle of the pulse, where the equivalent instantaneous impact is).
     impulse : float
         Impulse of the horizontal pulse on the body at the CoM [N·s], nonzero; positive pushes
         forward. The pulse lasts ``spec.pulse_duration`` (10 ms) from ``t = 0``.
@@ -254,8 +293,9 @@ def validate(
     ``saturate``. The rigid ankle applies ``u`` directly. The elastic ankle's motor runs the
     deflection loop of :class:`sim.TorqueLoopGains` with the spring deflection as torque sensor,
     so the link receives ``K_p delta + D_p delta'``. The torque is held for the period
-    (``spec.substeps`` MuJoCo steps). The CoP is computed with ``mj_contactForce`` on the sole's
-    contacts at the start of each period, after the contact solve that uses this period's torque.
+    (``spec.substeps`` MuJoCo RK4 steps, one by default). The CoP is computed from the contact
+    forces on the sole at the start of each period, from the contact solve that uses this
+    period's torque.
     """
     mujoco = require_mujoco()
     spec = RobotSpec.from_model() if spec is None else spec
@@ -274,7 +314,8 @@ def validate(
         raise ValueError(f"seed must be an integer, got {seed!r}")
     qdot0_eq = model.impulse_to_qdot0(impulse)
     if isinstance(controller, str):
-        kw: dict[str, Any] = {"model": model, "qdot0": qdot0_eq, "box": saturate}
+        kw: dict[str, Any] = {"model": model, "qdot0": qdot0_eq, "box": saturate,
+                              "start": 0.5 * spec.pulse_duration}
         if gamma is not None:
             kw["gamma"] = gamma
         if gains is not None:
@@ -312,15 +353,17 @@ def validate(
         loop = torque_loop_gains(spec)
         kp, kd, K_p, D_p = loop.kp, loop.kd, spec.K_p, spec.D_p
     foot_fall, body_fall = spec.foot_fall_angle, spec.body_fall_angle
-    link_id, sole_id = comp.link_id, comp.sole_id
+    link_id = comp.link_id
     qpos, qvel, ctrl_arr, xfrc = d.qpos, d.qvel, d.ctrl, d.xfrc_applied
-    contact_force = mujoco.mj_contactForce
-    step, step1, step2 = mujoco.mj_step, mujoco.mj_step1, mujoco.mj_step2
-    fbuf = np.zeros(6)
+    step, forward, rk4 = mujoco.mj_step, mujoco.mj_forward, mujoco.mj_RungeKutta
+    check_acc = mujoco.mj_checkAcc
+    qfrc_c = d.qfrc_constraint
+    h0 = spec.ankle_height  # the foot body's height at foot_z = 0
 
+    # the encoder's zero: the ankle angle at rest, body upright (see _settle)
+    q_zero = float(qpos[ia] + (qpos[isp] if elastic else 0.0))
     # ring buffer of the measured (q, qdot); before the impact the robot is at rest
-    q_rest = float(qpos[ia] + (qpos[isp] if elastic else 0.0))
-    ring_q = [q_rest] * (n_delay + 1)
+    ring_q = [0.0] * (n_delay + 1)
     ring_qd = [0.0] * (n_delay + 1)
     nr = n_delay + 1
 
@@ -339,15 +382,14 @@ def validate(
         t = k * dt
         if k == n_pulse:
             xfrc[link_id, 0] = 0.0
-        step1(mm, d)  # positions, velocities, contacts at t
         if elastic:
-            q = qpos[ia] + qpos[isp]
+            q = qpos[ia] + qpos[isp] - q_zero
             qd = qvel[ia] + qvel[isp]
         else:
-            q = qpos[ia]
+            q = qpos[ia] - q_zero
             qd = qvel[ia]
         foot = qpos[2]
-        pitch = foot + q
+        pitch = foot + q + q_zero
         if not (abs(foot) < foot_fall and abs(pitch) < body_fall):
             if not (math.isfinite(foot) and math.isfinite(q)):
                 diverged = True
@@ -360,13 +402,19 @@ def validate(
                                f"(limit {body_fall:g}) at t = {t:.4g} s")
             k_end = k
             break
-        j = k % nr
-        qm, qdm = ring_q[j], ring_qd[j]  # the sample of k - n_delay (rest before the impact)
-        ring_q[j], ring_qd[j] = q, qd
-        if n_delay == 0:
+        if n_delay:
+            ring_q[k % nr], ring_qd[k % nr] = q, qd
+            j = (k - n_delay) % nr  # the sample of k - n_delay; before the impact: at rest
+            qm, qdm = ring_q[j], ring_qd[j]
+        else:
             qm, qdm = q, qd
         qdm = qdm + noise_seq[k]
         u = ctrl.torque(t, qm, qdm)
+        if not math.isfinite(u):  # MuJoCo would silently apply 0 instead
+            diverged = True
+            fell_reason = f"the controller returned a non-finite torque {u!r} at t = {t:.4g} s"
+            k_end = k
+            break
         if saturate:
             u = lo if u < lo else (hi if u > hi else u)
         if elastic:
@@ -379,16 +427,15 @@ def validate(
             ctrl_arr[0] = -u
             um = ul = u
             pm = u * qd
-        step2(mm, d)  # forces at t with this torque, then integrate
-        # CoP of the contact forces on the sole at t
-        fz = mz = 0.0
-        for i in range(d.ncon):
-            c = d.contact[i]
-            if c.geom1 == sole_id or c.geom2 == sole_id:
-                contact_force(mm, d, i, fbuf)
-                fn = fbuf[0]
-                fz += fn
-                mz += fn * c.pos[0]
+        # mj_step of the RK4 integrator, split: the contact forces at t with this torque (for
+        # the CoP), then the four-stage step
+        forward(mm, d)
+        check_acc(mm, d)  # as mj_step does: on a huge acceleration, reset and warn
+        # CoP: the contacts' wrench on the foot, read as the constraint forces on its planar
+        # joints (foot_x: sum f_x, foot_z: sum f_z, foot_pitch: moment about the ankle); the
+        # contact points are on the floor, h_a below the ankle. Equal to summing
+        # mj_contactForce over the sole's contacts (tested), at a fraction of the cost.
+        COP[k] = _cop(qpos, qfrc_c, h0)
         T[k] = t
         Q[k] = q
         QD[k] = qd
@@ -399,19 +446,23 @@ def validate(
         TL[k] = ul
         PM[k] = pm
         PL[k] = ul * qd
-        COP[k] = (mz / fz - qpos_x0(d)) if fz > 0 else math.nan
         FA[k] = foot
         BP[k] = pitch
         PH[k] = ctrl.phase
+        rk4(mm, d, 4)
         if nsub > 1:
             step(mm, d, nsub - 1)
+    if not fell_reason and not np.all(np.isfinite(qpos)):
+        diverged = True  # in the last period
+        fell_reason = f"simulation diverged (non-finite state) at t = {duration:.4g} s"
     if not diverged and d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
+        # MuJoCo reset the state on a bad acceleration: the rest of the run is void
         diverged = True
-        fell_reason = "simulation diverged (MuJoCo reported a bad acceleration)"
+        fell_reason = "simulation diverged (MuJoCo reported a bad acceleration and reset)"
     S = {k: v[:k_end] for k, v in cols.items()}
     fell = bool(fell_reason)
     survived = not fell
-    ts = _settling_time(S["t"], S["q"], S["qdot"], q_rest) if survived else math.inf
+    ts = _settling_time(S["t"], S["q"], S["qdot"]) if survived else math.inf
     if survived:
         reason = "settled" if math.isfinite(ts) else "ran to end"
     else:
@@ -435,7 +486,3 @@ def validate(
         series=Series(S) if record else None,
     )
 
-
-def qpos_x0(d) -> float:
-    """World x of the ankle (the foot frame's origin; the foot starts at x = 0)."""
-    return d.qpos[0]
