@@ -211,10 +211,9 @@ def run_validation(store: RunStore, *, workers: int | None = None, address: str 
 
     Raises
     ------
-    sim.MissingExtra
-        If MuJoCo is not installed.
     ValueError
-        If a γ of the validation has no successful fit.
+        If MuJoCo is not installed (the message says how to install it), or a γ of the
+        validation has no successful fit.
     """
     from experiments.pipeline import _gains_by_gamma
 
@@ -230,7 +229,13 @@ def run_validation(store: RunStore, *, workers: int | None = None, address: str 
         # the GL backend is chosen when mujoco is imported; EGL renders without a display
         os.environ.setdefault("MUJOCO_GL", "egl")
     import sim
+    from sim._errors import require_mujoco
 
+    try:
+        require_mujoco()
+    except sim.MissingExtra as exc:
+        # a bad environment for this config, reported like a bad value: one line, exit 2
+        raise ValueError(f"validation: {exc}") from None
     spec = sim.RobotSpec.from_model(PendulumModel().with_params(**_point(cfg)), **val.robot)
     t0 = time.perf_counter()
     store.write_json(f"{VALIDATION_DIR}/robot.json", {

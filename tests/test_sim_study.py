@@ -409,3 +409,27 @@ def test_regulator_rest_posture_is_set_by_the_foot_tilt(model, gamma):
     # rest leave far less; the margin covers the sole's tilt not being exactly uniform in time
     assert q_end == pytest.approx(predicted, rel=0.01)
     assert abs(q_end) > 2 * abs(phi)  # the amplification K2 close to m g l gives
+
+
+def test_run_validation_without_mujoco_is_one_line(tmp_path, monkeypatch):
+    """Without the sim extra the validation stage stops with the install hint (the CLI prints
+    it as one line and exits 2) before any job runs."""
+    import builtins
+
+    from experiments.validation import run_validation
+
+    real_import = builtins.__import__
+
+    def no_mujoco(name, *args, **kwargs):
+        if name == "mujoco" or name.startswith("mujoco."):
+            raise ImportError("No module named 'mujoco'")
+        return real_import(name, *args, **kwargs)
+
+    store = _store(tmp_path)
+    monkeypatch.delitem(__import__("sys").modules, "mujoco", raising=False)
+    monkeypatch.setattr(builtins, "__import__", no_mujoco)
+    with pytest.raises(ValueError) as exc:
+        run_validation(store, log=lambda s: None)
+    msg = str(exc.value)
+    assert "\n" not in msg and 'pip install -e ".[sim]"' in msg
+    assert not (store.root / "validation").exists()
