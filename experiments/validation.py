@@ -48,9 +48,10 @@ def _ctrl_key(ctrl: dict) -> str:
 
 
 def _point(cfg) -> dict:
-    from experiments.pipeline import _study_point
+    """The model overrides of the studies (the sweep's first model point), as a dict."""
+    from experiments.records import StudySelection
 
-    return _study_point(cfg)
+    return dict(StudySelection.of(cfg).model)
 
 
 def plan_jobs(cfg, gains: dict[float, list[float]]) -> list[dict]:
@@ -216,6 +217,7 @@ def run_validation(store: RunStore, *, workers: int | None = None, address: str 
         validation has no successful fit.
     """
     from experiments.pipeline import _gains_by_gamma
+    from experiments.records import StudySelection, read_fits
 
     cfg = store.config
     val = cfg.validation
@@ -241,7 +243,8 @@ def run_validation(store: RunStore, *, workers: int | None = None, address: str 
     store.write_json(f"{VALIDATION_DIR}/robot.json", {
         f.name: getattr(spec, f.name) for f in dataclasses.fields(spec)
         if isinstance(getattr(spec, f.name), int | float | str | bool)})
-    gains = _gains_by_gamma(store.read_json("fits.json") or [], val.fit, cfg)
+    gains = {g: v.as_list() for g, v in _gains_by_gamma(
+        read_fits(store) or [], val.fit, StudySelection.of(cfg)).items()}
     missing = [g for g in val.gammas if g not in gains]
     if missing:
         raise ValueError(f"validation.gammas: no successful fit in group {val.fit!r} at gamma "

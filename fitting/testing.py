@@ -8,9 +8,10 @@ and ``D``, and any switched linear closed loop (15), whose fit must give back it
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -64,6 +65,22 @@ def collocation_rule(
     t = (0.5 * (b - a) * (x[None, :] + 1.0) + a).ravel()
     w = (0.5 * (b - a) * wx[None, :]).ravel()
     return t, w
+
+
+@dataclass(frozen=True)
+class _SwitchedLoop:
+    """``t -> (x, u)`` of the switched linear closed loop (picklable if ``torque`` is)."""
+
+    model: PendulumModel
+    gains: SwitchedGains
+    qdot0: float
+    torque: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+
+    def __call__(self, tt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r = switched_linear_response(self.model, self.gains, tt, qdot0=self.qdot0)
+        if self.torque is None:
+            return r.x, r.u
+        return r.x, np.asarray(self.torque(r.x[:, 0], r.x[:, 1]), dtype=float)
 
 
 def _mesh(t_switch: float, horizon: float, n_intervals: int, grading: float) -> np.ndarray:
@@ -131,10 +148,7 @@ def synthetic_result(
     breaks = _mesh(t_switch, horizon, int(n_intervals), float(grading))
     qt, qw = collocation_rule(breaks, degree, scheme)
 
-    def evaluate(tt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        r = switched_linear_response(model, gains, tt, qdot0=qdot0)
-        u = r.u if torque is None else np.asarray(torque(r.x[:, 0], r.x[:, 1]), dtype=float)
-        return r.x, u
+    evaluate = _SwitchedLoop(model, gains, qdot0, torque)
 
     t = np.unique(np.concatenate([breaks, qt]))
     x, u = evaluate(t)
@@ -167,8 +181,9 @@ def synthetic_result(
 def lqr_result(model: PendulumModel, qdot0: float, *, delta: float = 0.0, **mesh) -> OCPResult:
     """The exact solution of J2 with ``gamma = 0`` (J1, eq. 4): the LQR closed loop of eq. (6).
 
-    ``u = K q + D qdot``, ``x(t) = expm((A + B F) t) x0``, cost ``x0ᵀ P x0`` (infinite horizon) and
-    costates ``λ = 2 P x`` (``H = L + λᵀ f``). ``mesh`` is passed to :func:`synthetic_result`.
+    ``u = K q + D qdot`` and ``x(t)`` from :meth:`ocp.LQRGains.trajectory`, cost ``x0ᵀ P x0``
+    (infinite horizon) and costates ``λ = 2 P x`` (``H = L + λᵀ f``). ``mesh`` is passed to
+    :func:`synthetic_result`, which gives the mesh, the quadrature and the switch.
 
     Examples
     --------
@@ -180,11 +195,20 @@ def lqr_result(model: PendulumModel, qdot0: float, *, delta: float = 0.0, **mesh
     g = model.lqr(delta)
     res = synthetic_result(model, SwitchedGains.from_lqr(model, delta), qdot0, gamma=0.0,
                            delta=delta, **mesh)
-    x0 = np.array([0.0, float(qdot0)])
+    qdot0 = float(qdot0)
+    evaluate = functools.partial(g.trajectory, qdot0=qdot0)  # picklable, like the solvers'
+
+    x, u = evaluate(res.t)
+    qx, qu = evaluate(res.quad_t)
+    terms = CostTerms(cop=float(res.quad_w @ (qu / model.mg) ** 2),
+                      com=float(res.quad_w @ (delta * (model.l * qx[:, 0]) ** 2)), power=0.0)
     return replace(
         res,
-        costates=2.0 * res.x @ g.P,
-        cost=float(x0 @ g.P @ x0),
+        x=x, u=u, x_cop=u / model.mg, quad_x=qx, quad_u=qu, cost_terms=terms,
+        peak_torque=float(np.max(np.abs(u))), peak_power=float(np.max(np.abs(x[:, 1] * u))),
+        costates=2.0 * x @ g.P,
+        cost=g.cost(qdot0),
         message="analytic: LQR closed loop of J1 (eq. 6)",
         method="analytic",
+        interpolant=evaluate,
     )

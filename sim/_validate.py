@@ -186,7 +186,7 @@ def _settling_time(t: np.ndarray, q: np.ndarray, qd: np.ndarray) -> float:
     return float(t[last + 1])
 
 
-def _cop(qpos: np.ndarray, qfrc_c: np.ndarray, h0: float) -> float:
+def _cop(foot_z: float, qfrc_c: np.ndarray, h0: float) -> float:
     """CoP forward of the ankle [m] from the contacts' generalized forces on the foot's joints.
 
     ``foot_x`` carries ``F_x``, ``foot_z`` ``F_z`` and ``foot_pitch`` the moment about the ankle
@@ -196,7 +196,7 @@ def _cop(qpos: np.ndarray, qfrc_c: np.ndarray, h0: float) -> float:
     fz = qfrc_c[1]
     if not fz > 0:
         return math.nan
-    return -(qfrc_c[2] + (qpos[1] + h0) * qfrc_c[0]) / fz
+    return -(qfrc_c[2] + (foot_z + h0) * qfrc_c[0]) / fz
 
 
 def contact_cop(spec: RobotSpec, model, data) -> float:
@@ -345,8 +345,10 @@ def validate(
     n_pulse = spec.pulse_steps
     force = impulse / spec.pulse_duration
     nsub = spec.substeps
+    split = spec.integrator == "RK4"
     rng = np.random.default_rng(int(seed))
-    noise_seq = (rng.normal(0.0, noise, n) if noise > 0 else np.zeros(n)).tolist()
+    noisy = noise > 0
+    noise_seq = rng.normal(0.0, noise, n).tolist() if noisy else []
     lo, hi = model.u_min, model.u_max
     ia, isp = comp.i_ankle, comp.i_spring
     if elastic:
@@ -356,7 +358,7 @@ def validate(
     link_id = comp.link_id
     qpos, qvel, ctrl_arr, xfrc = d.qpos, d.qvel, d.ctrl, d.xfrc_applied
     step, forward, rk4 = mujoco.mj_step, mujoco.mj_forward, mujoco.mj_RungeKutta
-    check_acc = mujoco.mj_checkAcc
+    check_pos, check_vel, check_acc = mujoco.mj_checkPos, mujoco.mj_checkVel, mujoco.mj_checkAcc
     qfrc_c = d.qfrc_constraint
     h0 = spec.ankle_height  # the foot body's height at foot_z = 0
 
@@ -367,13 +369,12 @@ def validate(
     ring_qd = [0.0] * (n_delay + 1)
     nr = n_delay + 1
 
-    cols = {k: np.empty(n) for k in SERIES_NAMES}
-    T, Q, QD, QM, QDM = cols["t"], cols["q"], cols["qdot"], cols["q_meas"], cols["qdot_meas"]
-    TC, TM, TL = cols["tau_cmd"], cols["tau_motor"], cols["tau_link"]
-    PM, PL, COP, FA, BP, PH = (cols["power_motor"], cols["power_link"], cols["cop"],
-                               cols["foot_angle"], cols["body_pitch"], cols["phase"])
+    # per-period records in preallocated lists (cheaper to fill than numpy arrays item by
+    # item); t, power_link and body_pitch follow from them after the run
+    Q, QD, QM, QDM, TC, TM, TL, PM, COP, FA, PH = ([0.0] * n for _ in range(11))
 
     ctrl.reset(1.0 if impulse > 0 else -1.0)
+    torque = ctrl.torque
     fell_reason = ""
     diverged = False
     k_end = n
@@ -382,13 +383,16 @@ def validate(
         t = k * dt
         if k == n_pulse:
             xfrc[link_id, 0] = 0.0
+        # the state as Python floats: one copy each, and float arithmetic from here on
+        qp = qpos.tolist()
+        qv = qvel.tolist()
         if elastic:
-            q = qpos[ia] + qpos[isp] - q_zero
-            qd = qvel[ia] + qvel[isp]
+            q = qp[ia] + qp[isp] - q_zero
+            qd = qv[ia] + qv[isp]
         else:
-            q = qpos[ia] - q_zero
-            qd = qvel[ia]
-        foot = qpos[2]
+            q = qp[ia] - q_zero
+            qd = qv[ia]
+        foot = qp[2]
         pitch = foot + q + q_zero
         if not (abs(foot) < foot_fall and abs(pitch) < body_fall):
             if not (math.isfinite(foot) and math.isfinite(q)):
@@ -408,8 +412,9 @@ def validate(
             qm, qdm = ring_q[j], ring_qd[j]
         else:
             qm, qdm = q, qd
-        qdm = qdm + noise_seq[k]
-        u = ctrl.torque(t, qm, qdm)
+        if noisy:
+            qdm = qdm + noise_seq[k]
+        u = torque(t, qm, qdm)
         if not math.isfinite(u):  # MuJoCo would silently apply 0 instead
             diverged = True
             fell_reason = f"the controller returned a non-finite torque {u!r} at t = {t:.4g} s"
@@ -418,25 +423,38 @@ def validate(
         if saturate:
             u = lo if u < lo else (hi if u > hi else u)
         if elastic:
-            dl, dld = qpos[isp], qvel[isp]
+            dl, dld = qp[isp], qv[isp]
             um = u + kp * (u / K_p - dl) - kd * dld
             ctrl_arr[0] = -um
             ul = K_p * dl + D_p * dld
-            pm = um * qvel[ia]
+            pm = um * qv[ia]
         else:
             ctrl_arr[0] = -u
             um = ul = u
             pm = u * qd
-        # mj_step of the RK4 integrator, split: the contact forces at t with this torque (for
-        # the CoP), then the four-stage step
-        forward(mm, d)
-        check_acc(mm, d)  # as mj_step does: on a huge acceleration, reset and warn
-        # CoP: the contacts' wrench on the foot, read as the constraint forces on its planar
-        # joints (foot_x: sum f_x, foot_z: sum f_z, foot_pitch: moment about the ankle); the
-        # contact points are on the floor, h_a below the ankle. Equal to summing
-        # mj_contactForce over the sole's contacts (tested), at a fraction of the cost.
-        COP[k] = _cop(qpos, qfrc_c, h0)
-        T[k] = t
+        if split:
+            # mj_step of the RK4 integrator, split: the contact forces at t with this torque
+            # (for the CoP), then the four-stage step, whose later stages overwrite them.
+            # The checks of mj_step: on a NaN or huge position, velocity or acceleration
+            # MuJoCo resets the state and warns (the warning voids the run below)
+            check_pos(mm, d)
+            check_vel(mm, d)
+            forward(mm, d)
+            check_acc(mm, d)
+            # CoP: the contacts' wrench on the foot, read as the constraint forces on its
+            # planar joints (foot_x: sum f_x, foot_z: sum f_z, foot_pitch: moment about the
+            # ankle); the contact points are on the floor, h_a below the ankle. Equal to
+            # summing mj_contactForce over the sole's contacts (tested), at a fraction of the
+            # cost.
+            COP[k] = _cop(qp[1], qfrc_c.tolist(), h0)
+            rk4(mm, d, 4)
+        else:
+            # one-stage integrators: mj_step's contact forces are those of its forward pass
+            # at t with this torque, and the step leaves them in place
+            step(mm, d)
+            COP[k] = _cop(qp[1], qfrc_c.tolist(), h0)
+        if nsub > 1:
+            step(mm, d, nsub - 1)
         Q[k] = q
         QD[k] = qd
         QM[k] = qm
@@ -445,21 +463,27 @@ def validate(
         TM[k] = um
         TL[k] = ul
         PM[k] = pm
-        PL[k] = ul * qd
         FA[k] = foot
-        BP[k] = pitch
         PH[k] = ctrl.phase
-        rk4(mm, d, 4)
-        if nsub > 1:
-            step(mm, d, nsub - 1)
     if not fell_reason and not np.all(np.isfinite(qpos)):
         diverged = True  # in the last period
         fell_reason = f"simulation diverged (non-finite state) at t = {duration:.4g} s"
-    if not diverged and d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
-        # MuJoCo reset the state on a bad acceleration: the rest of the run is void
+    W = mujoco.mjtWarning
+    bad = [w for w in ("BADQPOS", "BADQVEL", "BADQACC")
+           if d.warning[getattr(W, f"mjWARN_{w}")].number > 0]
+    if not diverged and bad:
+        # MuJoCo reset the state: the rest of the run is void
         diverged = True
-        fell_reason = "simulation diverged (MuJoCo reported a bad acceleration and reset)"
-    S = {k: v[:k_end] for k, v in cols.items()}
+        fell_reason = (f"simulation diverged (MuJoCo found a NaN or huge value, "
+                       f"{', '.join(bad)}, and reset the state)")
+    S = {k: np.array(v[:k_end], dtype=float) for k, v in (
+        ("q", Q), ("qdot", QD), ("q_meas", QM), ("qdot_meas", QDM), ("tau_cmd", TC),
+        ("tau_motor", TM), ("tau_link", TL), ("power_motor", PM), ("cop", COP),
+        ("foot_angle", FA), ("phase", PH))}
+    S["t"] = np.arange(k_end) * dt  # k * dt, as the controller saw it
+    S["power_link"] = S["tau_link"] * S["qdot"]
+    S["body_pitch"] = S["foot_angle"] + S["q"] + q_zero
+    S = {k: S[k] for k in SERIES_NAMES}
     fell = bool(fell_reason)
     survived = not fell
     ts = _settling_time(S["t"], S["q"], S["qdot"]) if survived else math.inf

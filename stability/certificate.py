@@ -1,7 +1,7 @@
 """All certificates of one gain set, sweeps over gain sets, and checked expectations.
 
-:class:`Certifier` builds the three LMIs once (DPP) and runs every certificate of issue 4 on a gain
-set; :func:`certify_gain_sets` does it for a sweep and checks expectations written in a small
+:class:`Certifier` builds the three LMIs once (DPP) and runs every certificate of the package on a
+gain set; :func:`certify_gain_sets` does it for a sweep and checks expectations written in a small
 language (:class:`Expectation`), which is what ``ankle certify CONFIG`` calls.
 """
 
@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ocp.model import PendulumModel
-from stability._core import Certificate, Status, SwitchedLoop, Verdict, _encode
+from stability._core import Certificate, GainsLike, Status, SwitchedLoop, Verdict, _encode
 from stability._lmi import (
     DEFAULT_KAPPA,
     DEFAULT_MARGIN_TOL,
@@ -46,6 +46,7 @@ __all__ = [
     "SweepReport",
     "certify",
     "certify_gain_sets",
+    "gamma_of_label",
 ]
 
 #: Names of the certificates in a :class:`CertificationReport` (and in the expectation language).
@@ -62,7 +63,7 @@ _VERDICT_NAMES = ("state_dependent_exact", "arbitrary_switching_exact")
 
 @dataclass(frozen=True, eq=False)
 class CertificationReport:
-    """Every certificate of issue 4 for one gain set.
+    """Every certificate of the package for one gain set.
 
     Attributes
     ----------
@@ -207,7 +208,7 @@ def _findings(r: dict[str, Certificate], rate_bound: float) -> tuple[str, ...]:
 
 
 class Certifier:
-    """Runs every certificate of issue 4; the LMIs are built once and re-solved (DPP).
+    """Runs every certificate of the package; the LMIs are built once and re-solved (DPP).
 
     Parameters
     ----------
@@ -252,10 +253,16 @@ class Certifier:
             raise ValueError(f"model must be a PendulumModel, got {type(model).__name__}")
         self.model = PendulumModel() if model is None else model
 
-    def loop(self, gains: SwitchedLoop | Sequence[float]) -> SwitchedLoop:
-        """``gains`` as a :class:`SwitchedLoop` (4 numbers ``(K1, D1, K2, D2)``, or a loop)."""
+    def loop(self, gains: SwitchedLoop | GainsLike | Sequence[float]) -> SwitchedLoop:
+        """``gains`` as a :class:`SwitchedLoop`.
+
+        ``gains`` is a loop, an object with ``K1, D1, K2, D2`` attributes (such as
+        ``fitting.SwitchedGains``) or 4 numbers ``(K1, D1, K2, D2)``.
+        """
         if isinstance(gains, SwitchedLoop):
             return gains
+        if isinstance(gains, GainsLike):
+            return SwitchedLoop.of(gains, model=self.model)
         try:
             values = None if isinstance(gains, str | bytes) else tuple(gains)
         except TypeError:
@@ -265,14 +272,15 @@ class Certifier:
         return SwitchedLoop.from_gains(*values, model=self.model)
 
     def certify(
-        self, gains: SwitchedLoop | Sequence[float], rate_bound: float = 0.0
+        self, gains: SwitchedLoop | GainsLike | Sequence[float], rate_bound: float = 0.0
     ) -> CertificationReport:
         """All certificates for one gain set.
 
         Parameters
         ----------
-        gains : SwitchedLoop or (K1, D1, K2, D2)
-            The switched loop, or the gains of eq. (14) [N·m/rad, N·m·s/rad].
+        gains : SwitchedLoop, SwitchedGains or (K1, D1, K2, D2)
+            The switched loop, or the gains of eq. (14) [N·m/rad, N·m·s/rad] as an object with
+            ``K1, D1, K2, D2`` attributes or a sequence.
         rate_bound : float
             ``nu`` for the parameter-dependent certificate [1/s]; 0 = frozen parameter
             (pdlstab), ``math.inf`` = quadratic stability.
@@ -300,15 +308,17 @@ class Certifier:
 
 
 def certify(
-    K1: float, D1: float, K2: float, D2: float, *, rate_bound: float = 0.0,
-    model: PendulumModel | None = None, **settings: Any,
+    K1: float | GainsLike, D1: float | None = None, K2: float | None = None,
+    D2: float | None = None, *, rate_bound: float = 0.0, model: PendulumModel | None = None,
+    **settings: Any,
 ) -> CertificationReport:
-    """One call: every certificate of issue 4 for the gains of eq. (14).
+    """One call: every certificate of the package for the gains of eq. (14).
 
     Parameters
     ----------
     K1, D1, K2, D2 : float
-        Gains of the two modes [N·m/rad, N·m·s/rad].
+        Gains of the two modes [N·m/rad, N·m·s/rad]; or ``K1`` alone is an object with the four
+        gains as attributes (``fitting.SwitchedGains``).
     rate_bound : float
         ``nu`` for the parameter-dependent certificate [1/s].
     model : PendulumModel, optional
@@ -326,7 +336,15 @@ def certify(
     >>> r.quadratic.certified, r.state_dependent_exact.verdict.value
     (True, 'stable')
     """
-    return Certifier(model=model, **settings).certify((K1, D1, K2, D2), rate_bound)
+    rest = (D1, K2, D2)
+    if isinstance(K1, GainsLike) and rest == (None, None, None):
+        gains: GainsLike | tuple = K1
+    elif any(v is None for v in rest) or isinstance(K1, GainsLike):
+        raise ValueError("certify takes K1, D1, K2, D2 as four numbers or one object with those "
+                         f"attributes, got K1={K1!r}, D1={D1!r}, K2={K2!r}, D2={D2!r}")
+    else:
+        gains = (K1, D1, K2, D2)
+    return Certifier(model=model, **settings).certify(gains, rate_bound)
 
 
 # -- expectations ------------------------------------------------------------------------------
@@ -337,14 +355,24 @@ _CLAUSE = re.compile(r"^\s*gamma\s*(<=|>=|==|!=|<|>)\s*(\S+)\s*$")
 _EXPECTATION_KEYS = ("certificate", "certified", "verdict", "where")
 
 
-def _gamma_of(label: Hashable) -> float | None:
+def gamma_of_label(label: Hashable) -> float | None:
+    """The gamma a gain-set key stands for, or None if it names none.
+
+    A number is its own gamma; a string is a number (``"700"``) or ends with one after a space
+    (``"paper 700"``, the labels of an experiment config's ``paper_gains``).
+
+    Examples
+    --------
+    >>> gamma_of_label("paper 700"), gamma_of_label(400), gamma_of_label("LQR")
+    (700.0, 400.0, None)
+    """
     if isinstance(label, bool):
         return None
     if isinstance(label, int | float):
         return float(label)
-    if isinstance(label, str):
+    if isinstance(label, str) and label.split():
         try:
-            return float(label)
+            return float(label.split()[-1])
         except ValueError:
             return None
     return None
@@ -474,7 +502,7 @@ class Expectation:
         """Whether the gain set with key ``label`` is covered by ``where``."""
         if not self.clauses:
             return True
-        gamma = _gamma_of(label)
+        gamma = gamma_of_label(label)
         if gamma is None:
             raise ValueError(
                 f"expectation where={self.where!r} compares gamma, but gain set {label!r} has no "
@@ -571,7 +599,7 @@ def _check(
 
 
 def certify_gain_sets(
-    gain_sets: Mapping[Hashable, Sequence[float]],
+    gain_sets: Mapping[Hashable, GainsLike | Sequence[float]],
     *,
     rate_bound: float = 0.0,
     expectations: Sequence[Mapping[str, Any] | Expectation] = (),
@@ -585,7 +613,8 @@ def certify_gain_sets(
     Parameters
     ----------
     gain_sets : mapping
-        Key (gamma, or a label) -> ``(K1, D1, K2, D2)`` [N·m/rad, N·m·s/rad].
+        Key (gamma, or a label) -> ``(K1, D1, K2, D2)`` [N·m/rad, N·m·s/rad], as a sequence or
+        an object with those attributes (``fitting.SwitchedGains``).
     rate_bound : float
         ``nu`` for the parameter-dependent certificate [1/s].
     expectations : sequence of mapping or Expectation

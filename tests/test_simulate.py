@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.linalg import expm
+from scipy.linalg import solve_continuous_lyapunov
 
 from fitting import (
     PAPER_TABLE_II,
@@ -43,9 +44,7 @@ def not_at_boundaries(t):
 # -- anchors ---------------------------------------------------------------------------------
 def test_lqr_gains_reproduce_the_lqr_trajectory():
     run = simulate(MODEL, LQR_GAINS, qdot0=0.9, horizon=5.0)
-    F = np.array([[LQR.K, LQR.D]])
-    Acl = MODEL.A + MODEL.B @ F
-    exact = np.array([expm(Acl * t) @ [0.0, 0.9] for t in run.t[::50]])
+    exact, _ = LQR.trajectory(run.t[::50], 0.9)
     # DOP853 at rtol 1e-10 / atol 1e-12 on a signal of size 1: 1e-9 absolute
     np.testing.assert_allclose(run.x[::50], exact, atol=1e-9)
     np.testing.assert_allclose(run.u, LQR.K * run.x[:, 0] + LQR.D * run.x[:, 1], atol=1e-12)
@@ -64,6 +63,102 @@ def test_switched_loop_matches_the_closed_form():
     np.testing.assert_allclose(run.x, exact.x, atol=1e-9)  # integrator tolerance
     keep = not_at_boundaries(run.t)
     assert np.array_equal(run.phase[keep], exact.phase[keep])
+
+
+# A stable loop whose state decays by ~10x per half cycle: after ~8 s it is at the size of the
+# integrator's atol, where the sign of qdot is rounding noise.
+FAST_DECAY = SwitchedGains(K1=267.764, D1=25.668, K2=293.822, D2=7.5)
+
+
+def lyapunov_cost(model, gains, qdot0, t_switch, delta=0.0):
+    """J2 with gamma = 0 of the switched linear loop, phase by phase in closed form.
+
+    On a phase with Hurwitz ``A_i`` and running cost ``xᵀ Q_i x``, ``∫ xᵀ Q_i x dt`` from ``x_a``
+    to ``x_b`` is ``x_aᵀ P_i x_a - x_bᵀ P_i x_b`` with ``A_iᵀ P_i + P_i A_i = -Q_i``; the states at
+    the switches come from :func:`switched_linear_response` (no integrator).
+    """
+    A = dict(zip((1, 2), gains.closed_loop_matrices(model), strict=True))
+    P = {}
+    for i in (1, 2):
+        F = np.array([gains.phase_gains(i)]) / model.mg  # x_cop = F x
+        Q = F.T @ F + delta * model.l**2 * np.diag([1.0, 0.0])
+        P[i] = solve_continuous_lyapunov(A[i].T, -Q)
+    xs = switched_linear_response(model, gains, np.asarray(t_switch), qdot0=qdot0).x
+    states = [np.array([0.0, qdot0]), *xs]
+    cost, mode = 0.0, 1
+    for a, b in itertools.pairwise(states):
+        cost += a @ P[mode] @ a - b @ P[mode] @ b
+        mode = 3 - mode
+    return cost + states[-1] @ P[mode] @ states[-1]  # the last phase runs to infinity
+
+
+@pytest.mark.parametrize("qdot0", [0.7, -0.7, 0.7067551608191455, 0.7085353966561797])
+def test_fast_decaying_loop_settles_with_the_closed_form_switches_and_cost(qdot0):
+    run = simulate(MODEL, FAST_DECAY, qdot0=qdot0)
+    assert run.status is SimStatus.COMPLETED and run.metrics.settled, run.message
+    assert "settled" in run.message
+    exact = switched_linear_response(MODEL, FAST_DECAY, np.array([60.0]), qdot0=qdot0)
+    q_sw = np.abs(switched_linear_response(MODEL, FAST_DECAY, exact.t_switch, qdot0=qdot0).x[:, 0])
+    n = run.t_switch.size
+    # no switch is counted twice or invented below the resolution: the run's switches are the
+    # first n of the closed form, each within 1e-3 s (the root is flat where |q| ~ 1e-10; the
+    # switches are 0.35 s apart, so a spurious one cannot match)
+    assert 0 < n <= exact.t_switch.size
+    np.testing.assert_allclose(run.t_switch, exact.t_switch[:n], rtol=0, atol=1e-3)
+    # where |q| at the switch is >= 1e-4 rad the event is located to the integrator's tolerance
+    big = q_sw[:n] >= 1e-4
+    np.testing.assert_allclose(run.t_switch[big], exact.t_switch[:n][big], rtol=0, atol=1e-8)
+    # and no switch is missed while the state is well above the integrator's atol (1e4 atol)
+    assert n >= np.count_nonzero(q_sw >= 1e4 * 1e-12)
+    # cost: integrated at rtol 1e-10 against the phase-wise Lyapunov closed form; the part after
+    # settling (|x| <= 1e-10) is below 1e-18 and is covered by the tail term
+    expected = lyapunov_cost(MODEL, FAST_DECAY, qdot0, exact.t_switch)
+    assert math.isfinite(run.metrics.cost)
+    assert run.metrics.cost == pytest.approx(expected, rel=1e-8)
+
+
+def test_a_long_push_against_a_stiffer_phase_one_is_a_sliding_mode():
+    # Under a constant force F the velocity stops at q where, on qdot = 0, phase 1 pulls back
+    # ((K1 - mgl) q > l F) and phase 2 pushes on ((K2 - mgl) q < l F): both vector fields point
+    # onto the switching surface, infinitely fast switching that events cannot follow.
+    force = 20.0
+    run = simulate(MODEL, G700, pulse=Pulse(force=force, duration=3.0), horizon=6.0)
+    assert run.status is SimStatus.SLIDING and "sliding" in run.message
+    q, qd = run.x[-1]
+    lf = MODEL.l * force
+    assert lf / (G700.K1 - MODEL.mgl) < q < lf / (G700.K2 - MODEL.mgl)
+    assert abs(qd) < 1e-9  # stopped on the surface (event tolerance)
+    assert run.metrics.n_switches == 0  # the refused switch is not counted
+    assert math.isnan(run.metrics.cost) and not run.metrics.recovered
+
+
+def test_a_phase_two_without_net_stiffness_slides_at_the_first_stop():
+    # K2 < mgl: on qdot = 0 at q > 0 phase 2 pushes forward (qddot = (mgl - K2) q / I > 0) and
+    # phase 1 pulls back: the first switch cannot be integrated, wherever it happens.
+    gains = SwitchedGains(G700.K1, G700.D1, 0.9 * MODEL.mgl, G700.D2)
+    run = simulate(MODEL, gains, qdot0=0.5, check_stability=False)
+    assert run.status is SimStatus.SLIDING and "phase 2 pushes it back" in run.message
+    t_stop = switched_linear_response(MODEL, gains, np.array([1.0]), qdot0=0.5).t_switch[0]
+    assert run.t[-1] == pytest.approx(t_stop, abs=1e-8)  # the event, to integrator tolerance
+    assert run.metrics.n_switches == 0 and math.isnan(run.metrics.cost)
+    # the same refused switch within 10x the settling floor (100 atol = 1e-10) is at the
+    # origin: |q| ~ 4e-10 at the stop of an impact of 3e-9 rad/s
+    tiny = simulate(MODEL, gains, qdot0=3e-9, check_stability=False)
+    assert tiny.status is SimStatus.COMPLETED and "settled: a switch at the origin" in tiny.message
+    assert tiny.metrics.n_switches == 0 and math.isfinite(tiny.metrics.cost)
+
+
+@pytest.mark.parametrize("qdot0", [1e-12, 1e-11])
+def test_an_impact_below_the_integrator_resolution_settles_at_once(qdot0):
+    run = simulate(MODEL, FAST_DECAY, qdot0=qdot0)
+    # |x| < 100 atol from the start: nothing is integrated, no switch is counted, and the cost
+    # is the tail x0ᵀ P x0 (a lower bound, J2 >= J1 = x0ᵀ P x0 with gamma = 0 < the true cost)
+    assert run.status is SimStatus.COMPLETED and "settled" in run.message
+    assert run.metrics.n_switches == 0
+    x0 = np.array([0.0, qdot0])
+    assert run.metrics.cost == run.metrics.cost_tail == pytest.approx(x0 @ LQR.P @ x0, rel=1e-12)
+    exact = switched_linear_response(MODEL, FAST_DECAY, np.array([60.0]), qdot0=qdot0)
+    assert run.metrics.cost <= lyapunov_cost(MODEL, FAST_DECAY, qdot0, exact.t_switch)
 
 
 def test_event_switching_gives_the_expected_phases():
@@ -124,13 +219,28 @@ def test_unsaturated_lqr_tips_beyond_its_cop_limit():
     assert not sat.metrics.tipped and sat.metrics.recovered
 
 
-def test_beyond_the_capture_bound_it_falls():
-    hi = MODEL.capture_bounds()[1]
-    run = simulate(MODEL, LQR_GAINS, qdot0=1.02 * hi, saturate=True)
-    assert run.status is SimStatus.FELL and run.metrics.tipped
-    assert math.isinf(run.metrics.cost)
+@pytest.mark.parametrize("direction", [1, -1])
+def test_the_capture_bound_by_simulation_without_the_shortcut(direction):
+    # The saturated LQR, integrated until |q| reaches q_fall (capture_exit=False): just inside
+    # omega d/l it still recovers, just outside it falls, whatever the torque (section II-A).
+    lo, hi = MODEL.capture_bounds()
+    bound = hi if direction == 1 else lo
+    loop = ClosedLoop(MODEL, LQR_GAINS, saturate=True, capture_exit=False)
+    inside, outside = loop.simulate(0.99 * bound), loop.simulate(1.01 * bound)
+    assert inside.metrics.recovered, inside.message
+    assert outside.status is SimStatus.FELL and "q_fall" in outside.message
+    assert outside.metrics.max_x_cop <= MODEL.d1 * (1 + 1e-12)  # saturated: on the foot
+    assert math.isinf(outside.metrics.cost) and outside.metrics.tipped
+    # the shortcut stops the same run at t = 0 with the same verdict
+    short = ClosedLoop(MODEL, LQR_GAINS, saturate=True).simulate(1.01 * bound)
+    assert short.status is SimStatus.FELL and short.t[-1] == 0.0
+    assert ClosedLoop(MODEL, LQR_GAINS, saturate=True).simulate(0.99 * bound).metrics.recovered
+
+
+def test_the_nonlinear_plant_falls_at_q_fall():
     nl = simulate(MODEL, LQR_GAINS, qdot0=3.0, saturate=True, nonlinear=True)
     assert nl.status is SimStatus.FELL and "q_fall" in nl.message
+    assert abs(nl.x[-1, 0]) == pytest.approx(0.5, abs=1e-9)  # located by the event
 
 
 def test_regulator_keeps_the_cop_inside_at_0_9():
@@ -223,9 +333,30 @@ def test_recovery_table():
     assert (open_loop.forward, open_loop.backward) == (hi, lo)
     # the regulator's lower damping takes larger impacts before x_cop leaves the foot
     assert reg.forward > 1.3 * lqr.forward and reg.backward < 1.3 * lqr.backward
-    for r in (lqr, reg):  # no controller beats the capture bound (linear plant)
-        assert r.forward_saturated <= hi and r.backward_saturated >= lo
+    # the unsaturated limits are where x_cop first leaves the foot: the largest of them is
+    # recovered, and 1 % more tips (linear loop: x_cop scales with the impact)
+    for r, g in ((lqr, LQR_GAINS), (reg, G700)):
+        for v in (r.forward, r.backward):
+            assert simulate(MODEL, g, qdot0=v).metrics.recovered
+            assert simulate(MODEL, g, qdot0=1.01 * v).metrics.tipped
     assert "capture" in table.format()
+
+
+@pytest.mark.parametrize("direction", [1, -1])
+def test_saturated_recovery_does_not_depend_on_the_capture_shortcut(direction):
+    lo, hi = MODEL.capture_bounds()
+    found = {}
+    for name, g in (("LQR", LQR_GAINS), ("700", G700)):
+        with_shortcut = largest_recoverable_impact(MODEL, g, direction=direction, saturate=True,
+                                                   tol=1e-3)
+        found[name] = largest_recoverable_impact(MODEL, g, direction=direction, saturate=True,
+                                                 tol=1e-3, capture_exit=False)
+        # the shortcut only stops runs that fall anyway: the same bisection verdicts
+        assert with_shortcut == found[name]
+    # the saturated LQR recovers the whole capture interval (bisection tolerance 1e-3) ...
+    assert found["LQR"] == pytest.approx(hi if direction == 1 else -lo, abs=1e-3)
+    # ... and it is a property of the controller: the regulator of gamma = 700 recovers less
+    assert found["700"] < found["LQR"] - 1e-3
 
 
 # -- bad input ---------------------------------------------------------------------------------
