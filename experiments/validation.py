@@ -512,13 +512,6 @@ def report_section(store: RunStore) -> list[str]:
             out += [f"Largest deviation relative to the peak angle {what}: "
                     + ", ".join(f"{_ankle(el)} {fmt(100 * w, '.2f')} %"
                                 for el, w in worst.items() if w is not None) + ".", ""]
-        phi = [r["foot_angle_rest"] for r in s["xval"] if r.get("foot_angle_rest") is not None]
-        if phi:
-            out += [f"At rest the sole sits tilted by {fmt(phi[0], '.2e')} rad in its soft "
-                    "contact. Under a stiffness K the body rests where (K − m g l) q = m g l φ, "
-                    "so a phase-2 stiffness K2 close to m g l (γ ≥ 400) turns that tilt into a "
-                    "rest angle many times larger, reached slowly: that drift, not the impact "
-                    "response, is the late deviation of (14) from the footless pendulum.", ""]
     if s["onset"]:
         out += ["### Impact at which the foot starts to rotate", ""]
         out += [f"MuJoCo: the largest impact whose contact CoP stays "

@@ -58,7 +58,7 @@ __all__ = [
 #: samples of the pendulum and MuJoCo angle kept per cross-validation case (for the figure)
 _XVAL_SAMPLES = 501
 #: the impact response proper: the deviation is also reported over this first part of a run
-#: [s] (later, a slow phase 2 of (14) drifts to a rest posture set by the foot's tilt)
+#: [s] (later, the slow phase 2 of (14) at high γ accumulates small differences)
 _XVAL_WINDOW = 1.0
 
 

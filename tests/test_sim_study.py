@@ -382,17 +382,17 @@ def test_mujoco_follows_the_pendulum_while_the_foot_is_flat(model, qdot0):
     assert r["status"] == "ok" and r["survived"]
     assert r["foot_lift"] < 1e-3  # the foot stays flat (its rest tilt in the soft contact)
     # 2 % of the peak angle: the 1 kHz zero-order hold delays D·q̇ by half a period (≈ 0.4 %
-    # of the impulse I·q̇0 during the 10 ms pulse), semi-implicit Euler at 0.5 ms (≈ ω·dt/2 ≈
-    # 0.1 %), and the soft sole contact (time constant 5 ms, half the pulse) tilts with the
-    # torque, ≈ 1 % of the angle.
+    # of the impulse I·q̇0 during the 10 ms pulse), and the soft sole contact (time constant
+    # 5 ms, half the pulse) lets the foot tilt and slide with the load, ≈ 1 % of the angle;
+    # the integrator (RK4, 1 ms) adds far less.
     assert r["relative_deviation"] < 0.02
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("gamma", [100, 400])
-def test_regulator_rest_posture_is_set_by_the_foot_tilt(model, gamma):
-    """After the impact (14) rests in phase 2 where the body's weight on its pitch q + φ
-    (φ: the sole's tilt in the soft contact) balances K2 q: (K2 - m g l) q = m g l φ."""
+def test_regulator_returns_upright(model, gamma):
+    """(14) is asymptotically stable on the robot too: long after the impact the ankle is back
+    at the encoder's zero (the body upright over the ankle) in phase 2."""
     sim = _sim()
     from fitting import PAPER_TABLE_II
 
@@ -401,14 +401,12 @@ def test_regulator_rest_posture_is_set_by_the_foot_tilt(model, gamma):
                        elastic=False, duration=30.0)
     s = res.series
     assert res.survived and s["phase"][-1] == 2
-    # phase 2's slow pole is at ≥ 0.9 1/s for these gains: after 30 s the transient is below
-    # e^-27 of the impact
-    phi, q_end = float(s["foot_angle"][-1]), float(s["q"][-1])
-    predicted = model.mgl * phi / (g.K2 - model.mgl)
-    # 1 %: the linearisation (|q| < 4e-3 rad: sin q = q to 3e-6) and the zero-order hold at
-    # rest leave far less; the margin covers the sole's tilt not being exactly uniform in time
-    assert q_end == pytest.approx(predicted, rel=0.01)
-    assert abs(q_end) > 2 * abs(phi)  # the amplification K2 close to m g l gives
+    # phase 2's slowest pole, Re λ of s² + (D2/I) s + (K2 - m g l)/I, is below -0.9 1/s for
+    # these gains: after 30 s the transient is below e^-27 of the impact; 1e-3 of the peak
+    # leaves room for the soft contact's slow creep
+    A2 = g.closed_loop_matrices(model)[1]
+    assert max(np.linalg.eigvals(A2).real) < -0.9
+    assert abs(s["q"][-1]) < 1e-3 * res.max_deviation
 
 
 def test_run_validation_without_mujoco_is_one_line(tmp_path, monkeypatch):
