@@ -350,9 +350,10 @@ def test_monte_carlo_is_reproducible_and_resumes(tmp_path):
     from experiments.sweep import run_sweep
     from experiments.validation import run_validation
 
-    cfg = parse_config(yaml.safe_load(SMALL_MC))
+    serial = parse_config(yaml.safe_load(SMALL_MC))
+    pool = serial.model_copy(update={"executor": ExecutorConfig(kind="process", workers=2)})
     roots = []
-    for name in ("a", "b"):
+    for name, cfg in (("a", serial), ("b", pool)):
         store = RunStore.create(tmp_path / name, cfg)
         run_sweep(cfg, store, progress=False)
         analyse(store)
@@ -360,7 +361,8 @@ def test_monte_carlo_is_reproducible_and_resumes(tmp_path):
         assert first["run"] == first["jobs"] and first["errors"] == 0
         roots.append(store.root)
     a, b = (_mc_files(r) for r in roots)
-    assert len(a) == 3 and a == b  # same seed, fresh store: the same samples
+    # same seed, a fresh store and another executor: the same samples
+    assert len(a) == 3 and a == b
     # drop one sample: a resume recomputes exactly that one, and it comes back identical
     (roots[0] / "validation" / "mc" / "sample_000001.json").unlink()
     again = run_validation(RunStore.open(roots[0]), log=lambda s: None)
