@@ -29,6 +29,7 @@ from experiments.records import (
 )
 from experiments.store import RunStore
 from experiments.sweep import plan
+from experiments.switching import switching_section
 from experiments.validation import report_section as validation_section
 
 if TYPE_CHECKING:
@@ -636,6 +637,7 @@ def build_report(store: RunStore, *, log: Callable[[str], None] = print) -> Path
     lines += _certificates(store)
     lines += _closed_loop(store)
     lines += _recovery(store)
+    lines += switching_section(store)
     lines += validation_section(store)
     lines += _figures(store, outcomes)
     lines += _all_fits(store, fits)

@@ -196,13 +196,14 @@ class ValidationConfig(_Strict):
                              "monte_carlo")
         return self
 
-    def check_against(self, config: ExperimentConfig) -> None:
-        """Raise ``ValueError`` if the fit group or a γ is not in ``config``."""
+    def problem_with(self, config: ExperimentConfig) -> tuple[str, tuple] | None:
+        """What does not match ``config`` (the fit group, a γ not swept), with its key path."""
         names = [f.name for f in config.fits]
         if self.fit not in names:
-            raise ValueError(f"validation.fit: unknown fit group {self.fit!r}; defined: {names}")
+            return (f"unknown fit group {self.fit!r}; defined: {names}", ("validation", "fit"))
         swept = set(config.sweep.gamma)
         missing = sorted(set(self.gammas) - swept)
         if missing:
-            raise ValueError(f"validation.gammas: {missing} not in sweep.gamma "
-                             f"({sorted(swept)}): no fitted gains there")
+            return (f"gamma {missing} not in sweep.gamma ({sorted(swept)}): no fitted gains "
+                    "there", ("validation", "gammas"))
+        return None

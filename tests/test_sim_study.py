@@ -172,10 +172,12 @@ def test_bad_values_name_the_key_and_the_yaml_line(tmp_path, old, new, words):
     ("gammas: [100, 400, 700]", "gammas: [100, 300]", ["validation.gammas", "300"]),
 ])
 def test_bad_references(tmp_path, old, new, words):
+    p = _variant(tmp_path, old, new)
     with pytest.raises(ConfigError) as exc:
-        load_config(_variant(tmp_path, old, new))
+        load_config(p)
     for w in words:
         assert w in str(exc.value)
+    assert f"line {_line_of(p, new.splitlines()[0].strip())}" in str(exc.value)
 
 
 def test_the_cli_exits_2_on_a_bad_validation_value(tmp_path, capsys):

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 
+from experiments.commands._args import check_delta, check_gamma, check_qdot0, real
+from experiments.commands._series import jsonable
 from fitting import fit_regulator, fit_trajectory
-from ocp.model import PendulumModel, check_delta, check_finite
+from ocp.model import PendulumModel
 
 EXIT_SOLVER = 1
 
@@ -21,10 +22,10 @@ def register(subparsers) -> None:
         "collocation solver and fit the switched compliance law (14) to the optimal torque by "
         "least squares in time (Table II fits --qdot0 0.9 --qdot0 -0.9).",
     )
-    p.add_argument("--gamma", type=float, required=True, help="power weight gamma >= 0")
-    p.add_argument("--qdot0", type=float, action="append", required=True,
+    p.add_argument("--gamma", type=real, required=True, help="power weight gamma >= 0")
+    p.add_argument("--qdot0", type=real, action="append", required=True,
                    help="initial velocity [rad/s], nonzero; repeat to fit several together")
-    p.add_argument("--delta", type=float, default=0.0, help="x_com weight delta > -1 (default 0)")
+    p.add_argument("--delta", type=real, default=0.0, help="x_com weight delta > -1 (default 0)")
     p.add_argument("--method", choices=("torque", "trajectory"), default="torque",
                    help="least squares on the torque (default) or closed-loop trajectory matching")
     p.add_argument("--quadrature", choices=("collocation", "dense"), default="collocation",
@@ -43,14 +44,10 @@ def make_solver(model: PendulumModel):
 
 
 def _validate(args: argparse.Namespace) -> None:
-    gamma = check_finite("gamma", args.gamma)
-    if gamma < 0:
-        raise ValueError(f"--gamma must be >= 0, got {gamma:g}")
+    check_gamma(args.gamma)
     check_delta(args.delta)
     for v in args.qdot0:
-        v = check_finite("qdot0", v)
-        if v == 0.0:
-            raise ValueError("--qdot0 must be nonzero: its sign defines the phases of (14)")
+        check_qdot0(v)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,14 +67,14 @@ def run(args: argparse.Namespace) -> int:
     fitter = fit_regulator if args.method == "torque" else fit_trajectory
     fit = fitter(results, quadrature=args.quadrature)
     if args.json:
-        print(json.dumps(_finite(fit.summary())))
+        print(json.dumps(jsonable(fit.summary()), allow_nan=False))
         return _check_fit(fit)
     print(f"fit of (14) to u* of J2: gamma = {fit.gamma:g}, delta = {fit.delta:g}, "
           f"qdot0 = {', '.join(f'{v:g}' for v in fit.qdot0)} ({fit.method}, {fit.quadrature})")
-    print(f"{'phase':<6} {'K [Nm/rad]':>11} {'D [Nms/rad]':>12} {'rms [Nm]':>9} {'R2':>8} "
+    print(f"{'phase':<6} {'K [N·m/rad]':>12} {'D [N·m·s/rad]':>14} {'rms [N·m]':>10} {'R2':>8} "
           f"{'span [s]':>16}")
     for p in (fit.phase1, fit.phase2):
-        print(f"{p.phase:<6} {p.K:11.4f} {p.D:12.4f} {p.rms_residual:9.4f} {p.r_squared:8.5f} "
+        print(f"{p.phase:<6} {p.K:12.4f} {p.D:14.4f} {p.rms_residual:10.4f} {p.r_squared:8.5f} "
               f"{p.t_span[0]:7.3f}..{p.t_span[1]:<7.3f}")
     print(f"torque rms residual {fit.rms_residual:.4g} N·m; closed-loop state mismatch "
           f"{fit.trajectory_rms:.3g} (relative)")
@@ -91,14 +88,3 @@ def _check_fit(fit) -> int:
     print(f"ankle fit: warning: the fitted law is {fit.status.value}: {fit.reason}",
           file=sys.stderr)
     return EXIT_SOLVER
-
-
-def _finite(obj):
-    """Replace non-finite floats by None so that the output is strict JSON."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    return obj

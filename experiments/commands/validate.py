@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from experiments.commands.fit import _finite
+from experiments.commands._series import jsonable
 
 EXIT_BAD_INPUT = 2
 
@@ -14,8 +14,7 @@ EXIT_BAD_INPUT = 2
 def register(subparsers) -> None:
     p = subparsers.add_parser(
         "validate",
-        help="push the MuJoCo robot (foot contact, rigid or series elastic ankle) and report "
-        "whether the controller keeps it up",
+        help="push the MuJoCo robot (foot contact, rigid or elastic ankle) under a controller",
         description="Simulate one impact (a 10 ms horizontal pulse at the CoM height) on the "
         "MuJoCo model of the COMAN lower body standing on a foot with real contact, under the "
         "LQR, the switched regulator (14) or the optimal torque u*(t) replayed open loop, with "
@@ -67,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     out = res.to_dict()
     if args.json:
-        print(json.dumps(_finite(out)))
+        print(json.dumps(jsonable(out), allow_nan=False))
         return 0
     ankle = "elastic" if res.elastic else "rigid"
     print(f"{res.controller} on the {ankle} ankle, impulse {res.impulse:g} N·s "
