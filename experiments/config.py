@@ -27,6 +27,7 @@ from pydantic import (
     model_validator,
 )
 
+from experiments.validation_config import ValidationConfig
 from ocp.model import PendulumModel
 
 __all__ = ["ConfigError", "ExperimentConfig", "load_config", "parse_config"]
@@ -262,6 +263,7 @@ class ExperimentConfig(_Strict):
     design: DesignConfig | None = None
     figures: list[Literal[FIGURES]] = []  # type: ignore[valid-type]
     executor: ExecutorConfig = ExecutorConfig()
+    validation: ValidationConfig | None = None
 
     @field_validator("model")
     @classmethod
@@ -287,6 +289,9 @@ class ExperimentConfig(_Strict):
             if part is not None and part.fit not in names:
                 raise _Located(f"unknown fit group {part.fit!r}; defined: {names}",
                                (key, "fit"))
+        problem = self.validation.problem_with(self) if self.validation is not None else None
+        if problem is not None:
+            raise _Located(*problem)
         if self.ocp.box:
             lo, hi = self.base_model().capture_bounds()
             for i, f in enumerate(self.fits):

@@ -336,6 +336,10 @@ def run_experiment(config: ExperimentConfig, out: str, *, resume: bool = False,
         store.forget_derived()
         result = analyse(store, log=log)
         store.record_derived()
+        if config.validation is not None:
+            from experiments.validation import run_validation
+
+            run_validation(store, workers=workers, address=address, log=log)
         if figures:
             from experiments.report import build_report
 

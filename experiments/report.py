@@ -31,6 +31,7 @@ from experiments.records import (
 from experiments.store import RunStore
 from experiments.sweep import plan
 from experiments.switching import switching_section
+from experiments.validation import report_section as validation_section
 
 if TYPE_CHECKING:
     from ocp.model import PendulumModel
@@ -639,6 +640,7 @@ def build_report(store: RunStore, *, log: Callable[[str], None] = print) -> Path
     lines += _recovery(store)
     lines += switching_section(store)
     lines += design_section(store)
+    lines += validation_section(store)
     lines += _figures(store, outcomes)
     lines += _all_fits(store, fits)
     path = store.write_text("report.md", "\n".join(lines).rstrip() + "\n")
