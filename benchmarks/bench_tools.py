@@ -331,3 +331,198 @@ class OptiTranscription:
             for i, g in enumerate(sorted(gammas)):
                 out.append(self.solve(g, v, chain_start=i == 0))
         return out
+
+
+# ---------------------------------------------------------------------------------------------
+# rockit
+# ---------------------------------------------------------------------------------------------
+def rockit_version() -> str | None:
+    """rockit's version, or None if it cannot be imported."""
+    try:
+        import rockit
+    except Exception:  # any import failure means: not available
+        return None
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("rockit-meco")
+    except PackageNotFoundError:
+        return getattr(rockit, "__version__", "unknown")
+
+
+def _exact_cost_matrices(tab: Table, N: int, stride: int, starts: np.ndarray):
+    """Sparse maps from stacked state nodes / control values to the 2d Gauss points."""
+    d, nq = tab.d, tab.gq.size
+    Sq, Cq = tab.state_basis(tab.gq), tab.control_basis(tab.gq)
+    rx = [starts[k] + r for k in range(N) for i in range(nq) for r in range(d + 1)]
+    cx = [k * nq + i for k in range(N) for i in range(nq) for r in range(d + 1)]
+    vx = [Sq[i, r] for k in range(N) for i in range(nq) for r in range(d + 1)]
+    rv = [k * d + j for k in range(N) for i in range(nq) for j in range(d)]
+    cv = [k * nq + i for k in range(N) for i in range(nq) for j in range(d)]
+    vv = [Cq[i, j] for k in range(N) for i in range(nq) for j in range(d)]
+    n_rows = int(starts[-1]) + stride + (1 if stride == d else 0)
+    MX_ = ca.DM(ca.Sparsity.triplet(n_rows, N * nq, rx, cx), vx)
+    MV_ = ca.DM(ca.Sparsity.triplet(N * d, N * nq, rv, cv), vv)
+    return MX_, MV_
+
+
+class _OptiWarm:
+    """Primal + dual warm start of a ``casadi.Opti`` whose states and controls scale with q̇0
+    (every variable except the time variables ``fixed``), with a first cold solve."""
+
+    def _init_warm(self, opti: ca.Opti, fixed: list) -> None:
+        self.opti = opti
+        idx: set[int] = set()
+        for e in fixed:
+            idx.update(int(i) for i in ca.jacobian(e, opti.x).sparsity().get_col())
+        self._scaled = np.setdiff1d(np.arange(opti.nx), sorted(idx))
+        self.prev: dict | None = None
+        self.first: dict | None = None
+        self._warm_solver = False
+
+    def _start(self, qdot0: float, scale: float, chain_start: bool) -> None:
+        base = self.first if chain_start else self.prev
+        if base is None:
+            return
+        r = qdot0 / base["qdot0"]  # the problem is odd in q̇0 and exactly linear at γ = 0
+        x = base["x"].copy()
+        x[self._scaled] *= r
+        ca.Opti.set_initial(self.opti, self.opti.x, x)
+        ca.Opti.set_initial(self.opti, self.opti.lam_g, base["lam_g"] * r * scale / base["scale"])
+        if not self._warm_solver:
+            ca.Opti.solver(self.opti, "ipopt", {"print_time": False, "error_on_fail": False},
+                             dict(_IPOPT_WARM))
+            self._warm_solver = True
+
+    def _finish(self, sol, qdot0: float, scale: float, chain_start: bool) -> tuple[bool, str]:
+        raw = str(self.opti.stats().get("return_status"))
+        ok = raw == "Solve_Succeeded"
+        self.prev = {"x": np.asarray(sol.value(self.opti.x)).ravel(),
+                     "lam_g": np.asarray(sol.value(self.opti.lam_g)).ravel(),
+                     "qdot0": qdot0, "scale": scale} if ok else None
+        if chain_start and ok:
+            self.first = self.prev
+        return ok, raw
+
+    def sweep(self, gammas: Sequence[float], qdot0s: Sequence[float]) -> list[CaseResult]:
+        out = []
+        for v in qdot0s:
+            for i, g in enumerate(sorted(gammas)):
+                out.append(self.solve(g, v, chain_start=i == 0))
+        return out
+
+
+class RockitMatched(_OptiWarm):
+    """Our transcription built by rockit: two stages split at the free switch time, each a
+    ``DirectCollocation(degree=5, scheme="radau")`` on the graded mesh (``FunctionGrid``),
+    the control an algebraic variable (one value per collocation point, interpolated through
+    them as ours). rockit's ``integral`` uses the collocation weights, so the exact 2d-point
+    Gauss cost, the J1 cost-to-go, the initial state, the switch condition and the sign of q̇
+    in phase 1 are added on the underlying ``casadi.Opti``; the first solve is cold, every
+    later one warm-started primal + dual through it."""
+
+    def __init__(self, model: PendulumModel, N: int, d: int = DEGREE, T: float = HORIZON):
+        from rockit import DirectCollocation, FreeTime, Ocp
+        from rockit.sampling_method import FunctionGrid
+
+        self.model, self.T, self.d = model, T, d
+        tab = self.tab = Table.radau(d)
+        meshes = phase_meshes(N)
+        ocp = self.ocp = Ocp()
+        s1 = ocp.stage(t0=0, T=FreeTime(0.3 * T))
+        s2 = ocp.stage(t0=FreeTime(0.3 * T), T=FreeTime(0.7 * T))
+        ocp.subject_to(s2.t0 == s1.tf)
+        ocp.subject_to(s2.t0 + s2.T == T)
+        for st, e in zip((s1, s2), meshes, strict=True):
+            q, qd, v = st.state(), st.state(), st.algebraic()
+            st.set_der(q, qd)
+            st.set_der(qd, (model.mgl * q - model.mg * v) / model.I)
+            st.method(DirectCollocation(N=e.size - 1, degree=d, scheme="radau",
+                                        grid=FunctionGrid(lambda n, e=e: list(e))))
+        ocp.solver("ipopt", {"print_time": False, "error_on_fail": False, "ipopt": dict(_IPOPT)})
+        aug = ocp._transcribed  # transcribes (rockit works on a copy)
+        opti = aug._method.opti
+        self.p_gamma, self.p_qdot0 = opti.parameter(), opti.parameter()
+        self.p_sign, self.p_scale = opti.parameter(), opti.parameter()
+        J = 0
+        self.stages = []
+        for st in aug._stages:
+            me = st._method
+            Nk = me.N
+            Xall = ca.horzcat(*[ca.horzcat(me.X[k], me.xr[k][0]) for k in range(Nk)])
+            Vall = ca.horzcat(*[me.Zc[k][0] for k in range(Nk)])
+            h = ca.diff(me.control_grid, 1, 1)  # 1 x N
+            starts = np.arange(Nk) * (d + 1)
+            MXq, MVq = _exact_cost_matrices(tab, Nk, d + 1, starts)
+            nq = tab.gq.size
+            Xq, Vq = ca.mtimes(Xall, MXq[: (d + 1) * Nk, :]), ca.mtimes(Vall, MVq)
+            w = ca.reshape(ca.repmat(h, nq, 1), 1, Nk * nq) * ca.DM(np.tile(tab.gw, Nk)).T
+            J = J + ca.sum2(w * (Vq**2 + self.p_gamma * (Xq[1, :] * Vq) ** 2))
+            self.stages.append(me)
+        m1, m2 = self.stages
+        xT = m2.X[-1]
+        J = J + ca.mtimes([xT.T, ca.DM(model.lqr(0.0).P), xT])
+        self.J = J
+        ca.Opti.subject_to(opti, m1.X[0] == ca.vertcat(0, self.p_qdot0))
+        ca.Opti.subject_to(opti, m2.X[0] == m1.X[-1])
+        ca.Opti.subject_to(opti, m1.X[-1][1] == 0)
+        qd1 = ca.horzcat(*[m1.xr[k][0][1, :] for k in range(m1.N)])
+        ca.Opti.subject_to(opti, self.p_sign * qd1[:-1] >= 0)  # every phase-1 point but the switch
+        self.ts = m1.control_grid[-1]
+        ca.Opti.subject_to(opti, opti.bounded(1e-3 * T, self.ts, 0.9 * T))
+        opti.minimize(self.p_scale * J)
+        ca.Opti.solver(opti, "ipopt", {"print_time": False, "error_on_fail": False}, dict(_IPOPT))
+        self._init_warm(opti, [m1.T, m2.T, m2.t0])
+        # the LQR trajectory as the first primal guess
+        traj, ts = lqr_trajectory(model, 1.0)
+        self._lqr = traj, ts
+
+    def _lqr_guess(self, qdot0: float) -> None:
+        traj, ts = self._lqr
+        opti = self.opti
+        ca.Opti.set_initial(opti, self.stages[0].T, ts)
+        ca.Opti.set_initial(opti, self.stages[1].t0, ts)
+        ca.Opti.set_initial(opti, self.stages[1].T, self.T - ts)
+        for me, (a, b) in zip(self.stages, ((0.0, ts), (ts, self.T)), strict=True):
+            e = a + (b - a) * _normalised_grid(me)
+            for k in range(me.N):
+                hk = e[k + 1] - e[k]
+                tk = e[k] + hk * self.tab.tau
+                x, v = traj(tk)
+                ca.Opti.set_initial(opti, me.X[k], qdot0 * x[0])
+                ca.Opti.set_initial(opti, me.xr[k][0], qdot0 * x[1:].T)
+                ca.Opti.set_initial(opti, me.Zc[k][0], qdot0 * v[None, 1:])
+            x, _ = traj(np.array([e[-1]]))
+            ca.Opti.set_initial(opti, me.X[-1], qdot0 * x[0])
+
+    def solve(self, gamma: float, qdot0: float, *, chain_start: bool = False) -> CaseResult:
+        opti = self.opti
+        scale = 1.0 / self.model.lqr(0.0).cost(qdot0)
+        opti.set_value(self.p_gamma, gamma)
+        opti.set_value(self.p_qdot0, qdot0)
+        opti.set_value(self.p_sign, math.copysign(1.0, qdot0))
+        opti.set_value(self.p_scale, scale)
+        if self.first is None and self.prev is None:
+            self._lqr_guess(qdot0)
+        else:
+            self._start(qdot0, scale, chain_start)
+        sol = ca.Opti.solve(opti)
+        ok, raw = self._finish(sol, qdot0, scale, chain_start)
+        ts = float(sol.value(self.ts))
+        Xs, Vs, es = [], [], []
+        for me in self.stages:
+            Xs.append(np.stack([np.c_[np.asarray(sol.value(me.X[k])).reshape(2, 1),
+                                      np.asarray(sol.value(me.xr[k][0])).reshape(2, -1)].T
+                                for k in range(me.N)]))
+            Vs.append(np.stack([np.asarray(sol.value(me.Zc[k][0])).ravel()
+                                for k in range(me.N)]))
+            es.append(np.asarray(sol.value(me.control_grid)).ravel())
+        edges = np.r_[es[0][:-1], es[1]]
+        traj = PolyTrajectory(self.tab, edges, np.concatenate(Xs), np.concatenate(Vs),
+                              self.model.mg)
+        return CaseResult(gamma, qdot0, float(sol.value(self.J)), ok, ts, traj, raw)
+
+
+def _normalised_grid(me) -> np.ndarray:
+    """The normalised control grid of a rockit stage (its FunctionGrid at T = 1, t0 = 0)."""
+    return np.asarray(me.time_grid.normalized(me.N), dtype=float)
