@@ -526,3 +526,205 @@ class RockitMatched(_OptiWarm):
 def _normalised_grid(me) -> np.ndarray:
     """The normalised control grid of a rockit stage (its FunctionGrid at T = 1, t0 = 0)."""
     return np.asarray(me.time_grid.normalized(me.N), dtype=float)
+
+
+class RockitStandard(_OptiWarm):
+    """rockit's standard formulation: one stage on [0, T], uniform grid, piecewise-constant
+    control, multiple shooting (RK4, one step per interval), the cost as ``integral`` plus the
+    J1 cost-to-go. The first solve is cold, later ones warm-started primal + dual."""
+
+    def __init__(self, model: PendulumModel, N: int, T: float = HORIZON):
+        from rockit import MultipleShooting, Ocp
+
+        self.model, self.T, self.N = model, T, N
+        ocp = self.ocp = Ocp(T=T)
+        q, qd, v = ocp.state(), ocp.state(), ocp.control()
+        self.gamma, self.qdot0, self.scale = ocp.parameter(), ocp.parameter(), ocp.parameter()
+        ocp.set_der(q, qd)
+        ocp.set_der(qd, (model.mgl * q - model.mg * v) / model.I)
+        P = model.lqr(0.0).P
+        xT = ca.vertcat(ocp.at_tf(q), ocp.at_tf(qd))
+        self.J_expr = ocp.integral(v**2 + self.gamma * (qd * v) ** 2) + ca.mtimes(
+            [xT.T, ca.DM(P), xT])
+        ocp.add_objective(self.scale * self.J_expr)
+        ocp.subject_to(ocp.at_t0(q) == 0)
+        ocp.subject_to(ocp.at_t0(qd) == self.qdot0)
+        ocp.method(MultipleShooting(N=N))
+        ocp.solver("ipopt", {"print_time": False, "error_on_fail": False, "ipopt": dict(_IPOPT)})
+        for p, val in ((self.gamma, 0.0), (self.qdot0, 1.0), (self.scale, 1.0)):
+            ocp.set_value(p, val)
+        self.q, self.qd, self.v = q, qd, v
+        aug = ocp._transcribed
+        self._init_warm(aug._method.opti, [])
+        self.started = False
+
+    def solve(self, gamma: float, qdot0: float, *, chain_start: bool = False) -> CaseResult:
+        ocp = self.ocp
+        scale = 1.0 / self.model.lqr(0.0).cost(qdot0)
+        ocp.set_value(self.gamma, gamma)
+        ocp.set_value(self.qdot0, qdot0)
+        ocp.set_value(self.scale, scale)
+        if self.started:
+            self._start(qdot0, scale, chain_start)
+        self.started = True
+        sol = ocp.solve()
+        ok, raw = self._finish(sol.sol if hasattr(sol, "sol") else sol, qdot0, scale,
+                               chain_start)
+        J = float(sol.value(self.J_expr))
+        t, x1 = sol.sample(self.q, grid="control")
+        _, x2 = sol.sample(self.qd, grid="control")
+        _, u = sol.sample(self.v, grid="control")
+        x = np.c_[x1, x2]
+        mg = self.model.mg
+
+        def traj(tt, t=t, x=x, u=u):
+            tt = np.atleast_1d(np.asarray(tt, dtype=float))
+            k = np.clip(np.searchsorted(t, tt, side="right") - 1, 0, t.size - 2)
+            xs = np.c_[np.interp(tt, t, x[:, 0]), np.interp(tt, t, x[:, 1])]
+            return xs, u[k] * mg
+
+        qd_t = x[:, 1] * np.sign(qdot0)
+        i = int(np.argmax(qd_t <= 0))
+        ts = float(t[i]) if qd_t[i] <= 0 else math.nan
+        return CaseResult(gamma, qdot0, J, ok, ts, traj, raw)
+
+
+# ---------------------------------------------------------------------------------------------
+# ours and solve_bvp as tools
+# ---------------------------------------------------------------------------------------------
+class Ours:
+    """:class:`ocp.DirectSolver` with every gate, continuation in γ per q̇0."""
+
+    def __init__(self, model: PendulumModel, N: int):
+        self.solver = DirectSolver(model, Collocation(intervals=N))
+        self.results: list = []
+
+    def sweep(self, gammas, qdot0s) -> list[CaseResult]:
+        self.results = self.solver.sweep(gammas, qdot0s)
+        return [CaseResult(r.problem.gamma, r.problem.qdot0, r.cost, r.ok, r.t_switch, r,
+                           r.status.value) for r in self.results]
+
+
+class Indirect:
+    """:func:`ocp.solve_indirect` continued in γ: each solve seeded with the previous γ."""
+
+    def __init__(self, model: PendulumModel, tol: float = 1e-8):
+        self.model, self.tol = model, tol
+        self.results: list = []
+
+    def sweep(self, gammas, qdot0s) -> list[CaseResult]:
+        out, self.results = [], []
+        for v in qdot0s:
+            prev = None
+            for g in sorted(gammas):
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    r = solve_indirect(J2Problem(gamma=g, qdot0=v, model=self.model),
+                                       horizon=HORIZON, seed=prev, tol=self.tol)
+                self.results.append(r)
+                out.append(CaseResult(g, v, r.cost, r.ok, r.t_switch, r, r.status.value))
+                prev = r if r.ok else prev
+        return out
+
+
+#: name -> (factory(model, N), matched transcription?)
+def tool_factories(N: int, *, with_rockit: bool, rockit_std_N: int | None = None,
+                   bvp_tol: float = 1e-8) -> dict[str, tuple[Callable, bool]]:
+    tools: dict[str, tuple[Callable, bool]] = {
+        "ours": (lambda m: Ours(m, N), True),
+        "opti": (lambda m: OptiTranscription(m, N), True),
+    }
+    if with_rockit:
+        tools["rockit"] = (lambda m: RockitMatched(m, N), True)
+        tools["rockit-std"] = (lambda m: RockitStandard(m, rockit_std_N or N), False)
+    tools["bvp"] = (lambda m: Indirect(m, bvp_tol), False)
+    return tools
+
+
+def timed(fn: Callable):
+    """``(result, cpu seconds, wall seconds)`` of ``fn()``."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    out = fn()
+    return out, time.process_time() - c0, time.perf_counter() - w0
+
+
+def run_tool(name: str, factory: Callable, model: PendulumModel, gammas, qdot0s) -> SweepRun:
+    """Build one tool and run the sweep, timing both (CPU and wall)."""
+    tool, bc, bw = timed(lambda: factory(model))
+    cases, sc, sw = timed(lambda: tool.sweep(gammas, qdot0s))
+    return SweepRun(name, bc, bw, sc, sw, cases)
+
+
+def reference(model: PendulumModel, N: int, gammas, qdot0s) -> dict[tuple[float, float], object]:
+    """Our solver on 4x the intervals, every gate: ``(γ, q̇0) -> OCPResult``."""
+    res = DirectSolver(model, Collocation(intervals=4 * N)).sweep(gammas, qdot0s)
+    bad = [r.message for r in res if not r.ok]
+    if bad:
+        raise RuntimeError(f"reference solve not optimal: {bad[0]}")
+    return {(r.problem.gamma, r.problem.qdot0): r for r in res}
+
+
+def max_rel_error(cases: list[CaseResult], ref: dict) -> float:
+    """max |J - J_ref| / J_ref over the cases; inf if any case failed."""
+    if not all(c.ok for c in cases):
+        return math.inf
+    return max(abs(c.J - ref[(c.gamma, c.qdot0)].cost) / ref[(c.gamma, c.qdot0)].cost
+               for c in cases)
+
+
+def compare(model: PendulumModel, N: int, repeat: int, *, gammas=GAMMAS, qdot0s=QDOT0,
+            with_rockit: bool = True, rockit_std_N: int | None = None):
+    """Interleaved repetitions of every tool on the sweep; returns (runs by tool, reference)."""
+    tools = tool_factories(N, with_rockit=with_rockit, rockit_std_N=rockit_std_N)
+    runs: dict[str, list[SweepRun]] = {k: [] for k in tools}
+    for _ in range(repeat):
+        for name, (factory, _) in tools.items():
+            runs[name].append(run_tool(name, factory, model, gammas, qdot0s))
+    ref = reference(model, N, gammas, qdot0s)
+    return runs, ref, {k: v[1] for k, v in tools.items()}
+
+
+def table(runs: dict[str, list[SweepRun]], ref: dict, matched: dict[str, bool]) -> str:
+    """The Markdown table: medians over the repetitions, CPU time (wall in parentheses)."""
+    med = statistics.median
+    base = med(r.build_cpu + r.sweep_cpu for r in runs["ours"])
+    lines = ["| tool | build s | sweep s (median) | per-solve ms | max \\|ΔJ\\|/J | "
+             "ratio to ours |", "|---|---|---|---|---|---|"]
+    for name, rs in runs.items():
+        n = len(rs[0].cases)
+        b, bw = med(r.build_cpu for r in rs), med(r.build_wall for r in rs)
+        s, sw = med(r.sweep_cpu for r in rs), med(r.sweep_wall for r in rs)
+        err = max(max_rel_error(r.cases, ref) for r in rs)
+        fails = sum(not c.ok for r in rs for c in r.cases)
+        agrees = err <= MATCH_TOL
+        if name == "ours":
+            ratio = "1"
+        elif agrees and matched[name]:
+            ratio = f"{(b + s) / base:.2f}"
+        elif agrees:
+            ratio = f"{(b + s) / base:.2f} (not the same transcription)"
+        else:
+            ratio = "— (J does not agree)"
+        err_s = f"{err:.1e}" if math.isfinite(err) else f"{fails} failed"
+        lines.append(f"| {name} | {b:.3f} ({bw:.3f}) | {s:.3f} ({sw:.3f}) | "
+                     f"{1e3 * s / n:.1f} | {err_s} | {ratio} |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3, help="interleaved repetitions")
+    ap.add_argument("--intervals", type=int, default=50, help="mesh intervals N")
+    args = ap.parse_args(argv)
+    ver = rockit_version()
+    if ver is None:
+        print("rockit is not importable (pip install '.[bench]'): its rows are skipped")
+    runs, ref, matched = compare(PendulumModel(), args.intervals, args.repeat,
+                                 with_rockit=ver is not None)
+    print(f"{len(GAMMAS) * len(QDOT0)} cases, N = {args.intervals}, repeat = {args.repeat}; "
+          "CPU s (wall s)")
+    print(table(runs, ref, matched))
+
+
+if __name__ == "__main__":
+    main()
