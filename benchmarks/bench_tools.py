@@ -38,7 +38,6 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from fitting import fit_regulator
 from ocp import Collocation, DirectSolver, J2Problem, PendulumModel, solve_indirect
 
 GAMMAS: list[float] = [float(g) for g in range(0, 701, 100)]
@@ -685,11 +684,12 @@ def compare(model: PendulumModel, N: int, repeat: int, *, gammas=GAMMAS, qdot0s=
 
 
 def table(runs: dict[str, list[SweepRun]], ref: dict, matched: dict[str, bool]) -> str:
-    """The Markdown table: medians over the repetitions, CPU time (wall in parentheses)."""
+    """The Markdown table: medians over the repetitions, CPU time (wall in parentheses); the
+    ratio is (build + sweep) CPU of the tool over that of ours (< 1: faster than ours)."""
     med = statistics.median
     base = med(r.build_cpu + r.sweep_cpu for r in runs["ours"])
     lines = ["| tool | build s | sweep s (median) | per-solve ms | max \\|ΔJ\\|/J | "
-             "ratio to ours |", "|---|---|---|---|---|---|"]
+             "time ratio to ours |", "|---|---|---|---|---|---|"]
     for name, rs in runs.items():
         n = len(rs[0].cases)
         b, bw = med(r.build_cpu for r in rs), med(r.build_wall for r in rs)
