@@ -582,9 +582,12 @@ class RockitStandard(_OptiWarm):
             xs = np.c_[np.interp(tt, t, x[:, 0]), np.interp(tt, t, x[:, 1])]
             return xs, u[k] * mg
 
+        # first zero of q̇, linear between the grid points (O(h²), as the states here)
         qd_t = x[:, 1] * np.sign(qdot0)
         i = int(np.argmax(qd_t <= 0))
-        ts = float(t[i]) if qd_t[i] <= 0 else math.nan
+        ts = math.nan
+        if qd_t[i] <= 0 and i > 0:
+            ts = float(t[i - 1] + (t[i] - t[i - 1]) * qd_t[i - 1] / (qd_t[i - 1] - qd_t[i]))
         return CaseResult(gamma, qdot0, J, ok, ts, traj, raw)
 
 
