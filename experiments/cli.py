@@ -83,12 +83,29 @@ def project_version() -> str:
         text = f"ankle-compliance {version('ankle-compliance')}"
     except PackageNotFoundError:
         text = "ankle-compliance (version unknown: not installed)"
-    root = Path(__file__).resolve().parent.parent
-    commit = _git_commit(root)
-    return f"{text} (git {commit}, {root})" if commit else text
+    root = _package_root()
+    state = _git_commit(root, short=True)
+    if state is None:
+        return text
+    commit, dirty = state
+    return f"{text} (git {commit}{' with uncommitted changes' if dirty else ''}, {root})"
 
 
-def _git_commit(root: Path) -> str | None:
+def _package_root() -> Path:
+    return Path(__file__).resolve().parent.parent
+
+
+def package_commit() -> tuple[str, bool] | None:
+    """The git commit (full hash) of the checkout this package runs from, and whether tracked
+    files have uncommitted changes; ``None`` outside a checkout.
+
+    As in :func:`project_version`: the checkout is the directory holding the ``experiments``
+    package, and only if it is the top of its own git work tree.
+    """
+    return _git_commit(_package_root(), short=False)
+
+
+def _git_commit(root: Path, short: bool) -> tuple[str, bool] | None:
     if not (root / ".git").exists():
         return None
     env = {k: v for k, v in os.environ.items() if not k.startswith("GIT_")}
@@ -100,11 +117,11 @@ def _git_commit(root: Path) -> str | None:
     try:
         if Path(git("rev-parse", "--show-toplevel")).resolve() != root:
             return None
-        commit = git("rev-parse", "--short=12", "HEAD")
+        commit = git("rev-parse", "--short=12" if short else "--verify", "HEAD")
         dirty = git("status", "--porcelain", "--untracked-files=no")
     except (OSError, subprocess.SubprocessError):
         return None
-    return commit + (" with uncommitted changes" if dirty else "")
+    return commit, bool(dirty)
 
 
 class _Version(argparse.Action):

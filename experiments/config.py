@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -30,7 +31,8 @@ from pydantic import (
 from experiments.validation_config import ValidationConfig
 from ocp.model import PendulumModel
 
-__all__ = ["ConfigError", "ExperimentConfig", "load_config", "parse_config"]
+__all__ = ["ConfigError", "ExperimentConfig", "describe_config", "load_config", "packaged_configs",
+           "parse_config", "resolve_config"]
 
 FIGURES = ("fig3", "fig4", "fig5", "fig6", "fig7", "fig8", "fig9", "fig10", "fig11")
 MODEL_FIELDS = tuple(PendulumModel().params())
@@ -561,13 +563,72 @@ def parse_config(data: dict, *, source: str = "<config>",
         raise ConfigError(_format_errors(exc, sources or [(data, {}, source)])) from None
 
 
+def _packaged_dir() -> Path:
+    """The directory of the configs installed with the package (``experiments/*.yaml``)."""
+    from importlib.resources import files
+
+    # setuptools installs packages unpacked, so the resource root is a real directory; its
+    # path is what ``extends`` inside a packaged config is resolved against.
+    return Path(str(files("experiments")))
+
+
+def packaged_configs() -> dict[str, Path]:
+    """The configs installed with the package, by name (file stem), sorted."""
+    return {p.stem: p for p in sorted(_packaged_dir().glob("*.yaml"))}
+
+
+def resolve_config(path: str | Path) -> Path:
+    """The file of a config: ``path`` itself, or a packaged config named by a bare word.
+
+    A bare name (no path separator, no ``.yaml``/``.yml`` suffix) that is not an existing
+    file, such as ``paper``, means ``experiments/paper.yaml`` of the installed package, so that
+    ``ankle run paper`` works from any directory.
+
+    Raises
+    ------
+    ConfigError
+        A bare name that is neither a file nor a packaged config; the message lists the
+        packaged ones.
+    """
+    text = str(path)
+    p = Path(path)
+    bare = (p.name == text and p.suffix.lower() not in (".yaml", ".yml")
+            and text not in ("", ".", ".."))
+    if not bare or p.exists():
+        return p
+    known = packaged_configs()
+    if text in known:
+        return known[text]
+    raise ConfigError(f"cannot read config {text}: no such file, and no packaged config of "
+                      f"that name (packaged: {', '.join(known) or 'none'})")
+
+
+def describe_config(path: Path) -> str:
+    """One line about a config file: its ``description`` (first sentence), else its first
+    comment line, else its ``name``. Read without validating the config."""
+    text = path.read_text(encoding="utf-8-sig")
+    data, _ = _load_yaml(text, str(path))
+    if isinstance(data, dict) and isinstance(data.get("description"), str) \
+            and data["description"].strip():
+        text = " ".join(data["description"].split())
+        # a sentence ends at ". " before a capital ("eq. 8" does not end one)
+        return re.split(r"\.\s+(?=[A-Z])", text)[0].rstrip(".")
+    for line in text.splitlines():
+        if line.startswith("#") and line.lstrip("#").strip():
+            return line.lstrip("#").strip()
+    if isinstance(data, dict) and isinstance(data.get("name"), str):
+        return data["name"]
+    return ""
+
+
 def load_config(path: str | Path) -> ExperimentConfig:
     """Read, resolve (``extends``) and validate an experiment config.
 
     Parameters
     ----------
     path : str or Path
-        The YAML file.
+        The YAML file, or the bare name of a packaged config (``"paper"``; see
+        :func:`resolve_config`).
 
     Raises
     ------
@@ -581,7 +642,7 @@ def load_config(path: str | Path) -> ExperimentConfig:
     >>> cfg.sweep.gamma[-1]
     700.0
     """
-    path = Path(path).resolve()
+    path = resolve_config(path).resolve()
     data, sources = _read(path, ())
     data.pop("extends", None)
     return parse_config(data, source=str(path), sources=sources)

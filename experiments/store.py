@@ -6,7 +6,6 @@ import io
 import json
 import os
 import platform
-import subprocess
 import sys
 import tempfile
 import time
@@ -123,25 +122,19 @@ def provenance(config: ExperimentConfig) -> dict:
             pkgs[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             continue
-    commit = None
-    try:
-        root = Path(__file__).resolve().parents[1]
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
-                             text=True, timeout=5, check=False)
-        if out.returncode == 0:
-            commit = out.stdout.strip()
-            dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain"],
-                                   capture_output=True, text=True, timeout=5, check=False)
-            if dirty.stdout.strip():
-                commit += "+dirty"
-    except (OSError, subprocess.SubprocessError):
-        pass
+    # the commit of this package's own checkout, never that of a repository around the working
+    # directory or the environment (one implementation with 'ankle --version')
+    from experiments.cli import package_commit
+
+    state = package_commit()
+    commit = None if state is None else state[0] + ("+dirty" if state[1] else "")
     return {
         "config_hash": config.digest(),
         "packages": pkgs,
         "solvers": {"nlp": f"IPOPT via CasADi {pkgs.get('casadi', '?')}",
                     "lmi": f"Clarabel {pkgs.get('clarabel', '?')} via cvxpy "
                            f"{pkgs.get('cvxpy', '?')}", "bvp": "scipy.integrate.solve_bvp"},
+        "version": pkgs.get("ankle-compliance"),
         "git_commit": commit,
         "python": sys.version.split()[0],
         "platform": platform.platform(),

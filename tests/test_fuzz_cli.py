@@ -328,12 +328,18 @@ def _ankle(*argv: str) -> list[str]:
     return [sys.executable, "-m", "experiments", *argv]
 
 
-HEAVY = ("casadi", "scipy", "cvxpy", "numpy", "matplotlib", "pydantic", "yaml")
+HEAVY = ("casadi", "scipy", "cvxpy", "numpy", "matplotlib", "pydantic", "yaml", "mujoco")
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["--version"], ["solve", "--help"],
-                                  ["simulate", "--help"], ["solve", "--gamma", "-inf",
-                                                           "--qdot0", "1"],
+def _commands() -> tuple[str, ...]:
+    from experiments.commands import COMMANDS
+
+    return COMMANDS
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["--version"],
+                                  *([c, "--help"] for c in _commands()),
+                                  ["solve", "--gamma", "-inf", "--qdot0", "1"],
                                   ["simulate", "--lqr", "--qdot0", "1e308"]])
 def test_help_and_bad_input_import_nothing_heavy(argv, tmp_path):
     """Help and argument errors must not wait for CasADi, SciPy or cvxpy (a check of what is

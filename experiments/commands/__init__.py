@@ -5,7 +5,8 @@ without importing the command modules (which pull in CasADi, SciPy and cvxpy). A
 an entry here is still listed, at the price of importing its module.
 """
 
-COMMANDS = ("solve", "fit", "simulate", "certify", "run", "report", "validate", "export", "design")
+COMMANDS = ("solve", "fit", "simulate", "certify", "run", "report", "validate", "export", "design",
+            "configs")
 
 SUMMARIES = {
     "solve": "solve J2 (eq. 8) for one impact",
@@ -17,4 +18,5 @@ SUMMARIES = {
     "validate": "push the MuJoCo robot (foot contact, rigid or elastic ankle) under a controller",
     "export": "write the regulator (14) with its rule, model and verdicts for a robot",
     "design": "closed-loop-optimal K1, D1, K2, D2 of (14) (minimise the J2 of the law itself)",
+    "configs": "list the packaged experiment configs ('ankle run NAME')",
 }

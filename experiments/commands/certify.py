@@ -31,9 +31,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from stability.certificate import CERTIFICATE_NAMES, CertificationReport, Certifier, SweepReport
+if TYPE_CHECKING:
+    from stability.certificate import CertificationReport, SweepReport
 
 __all__ = ["register", "run"]
 
@@ -85,6 +86,8 @@ def _print_report(report: CertificationReport, indent: str = "") -> None:
          f"{_fmt(s['arbitrary_switching_exact']['growth'])} "
          f"({s['arbitrary_switching_exact']['direction']})"),
     ]
+    from stability.certificate import CERTIFICATE_NAMES
+
     assert [n for n, _ in lines] == list(CERTIFICATE_NAMES)
     for name, text in lines:
         print(f"{indent}{name:<26} {text}")
@@ -100,6 +103,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--rate must be >= 0 (inf allowed), got {args.rate!r}")
     if args.gains is None:
         return _run_config(args)
+    # imported here, so that 'ankle certify --help' does not wait for cvxpy and SciPy
+    from stability.certificate import Certifier
+
     report = Certifier().certify(tuple(args.gains), 0.0 if args.rate is None else args.rate)
     if args.json:
         print(json.dumps(report.summary(), allow_nan=False, indent=2, ensure_ascii=False))
@@ -154,7 +160,7 @@ def _run_config(args: argparse.Namespace) -> int:
         return EXIT_OK if passed else EXIT_EXPECTATION_FAILED
     for title, key in (("fitted gains (fit group "
                         f"{cfg.certificates.fit!r})", "fitted"), ("paper's gains", "paper")):
-        sweep: SweepReport | None = reports.get(key)
+        sweep = reports.get(key)
         if sweep is None:
             continue
         print(f"== {title}")

@@ -5,11 +5,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import TYPE_CHECKING
 
 from experiments.commands._series import jsonable
 from experiments.commands.fit import make_solver
-from fitting import DesignConstraints, check_impacts, design_gains, fit_regulator
-from ocp.model import PendulumModel, check_delta, check_finite
+
+if TYPE_CHECKING:
+    from fitting import DesignConstraints
+    from ocp.model import PendulumModel
 
 EXIT_SOLVER = 1
 
@@ -43,6 +46,9 @@ def register(subparsers) -> None:
 
 
 def _constraints(args: argparse.Namespace, model: PendulumModel) -> DesignConstraints:
+    from fitting import DesignConstraints
+    from ocp.model import check_finite
+
     cop = None
     if args.max_cop is not None:
         if args.max_cop.strip().lower() == "foot":
@@ -64,6 +70,10 @@ def _constraints(args: argparse.Namespace, model: PendulumModel) -> DesignConstr
 
 
 def run(args: argparse.Namespace) -> int:
+    # imported here, so that 'ankle design --help' does not wait for NumPy and SciPy
+    from fitting import check_impacts, design_gains, fit_regulator
+    from ocp.model import PendulumModel, check_delta, check_finite
+
     gamma = check_finite("--gamma", args.gamma)
     if gamma < 0:
         raise ValueError(f"--gamma must be >= 0, got {gamma:g}")

@@ -5,11 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import TYPE_CHECKING
 
 from experiments.commands._args import check_delta, check_gamma, check_qdot0, real
 from experiments.commands._series import jsonable
-from fitting import fit_regulator, fit_trajectory
-from ocp.model import PendulumModel
+
+if TYPE_CHECKING:
+    from ocp.model import PendulumModel
 
 EXIT_SOLVER = 1
 
@@ -54,6 +56,10 @@ def _validate(args: argparse.Namespace) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    # imported here, so that 'ankle fit --help' does not wait for NumPy and SciPy
+    from fitting import fit_regulator, fit_trajectory
+    from ocp.model import PendulumModel
+
     _validate(args)
     model = PendulumModel()
     solver = make_solver(model)

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 
-from experiments.store import RunStore
-
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="rebuild the figures and report of a stored run",
@@ -17,6 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from experiments.report import build_report
+    from experiments.store import RunStore
 
     store = RunStore.open(args.run_dir)
     # a case or an analysis file that is not what the run committed is refused, not drawn

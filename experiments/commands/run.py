@@ -9,17 +9,6 @@ import sys
 import time
 from pathlib import Path
 
-from experiments.config import load_config
-from experiments.pipeline import run_experiment
-from experiments.store import RunExistsError, RunStore
-from experiments.sweep import (
-    MAX_CASES,
-    SweepError,
-    SweepInterrupted,
-    check_address,
-    count_cases,
-)
-
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports it
 
 
@@ -40,7 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="Dask scheduler address, e.g. tcp://HOST:8786 (implies executor kind "
                         "dask; not part of the config hash, so a run can be resumed locally)")
     p.add_argument("--force", action="store_true",
-                   help=f"run a sweep of more than {MAX_CASES:,} cases")
+                   help="run a sweep of more cases than experiments.sweep.MAX_CASES (a guard "
+                        "against a mistyped axis)")
     p.add_argument("--no-figures", action="store_true", help="skip figures and report")
     verbosity = p.add_mutually_exclusive_group()
     verbosity.add_argument("--quiet", action="store_true",
@@ -66,6 +56,9 @@ def _resume_command(args: argparse.Namespace, out: Path) -> str:
 
 def _saved(cfg, out: Path) -> tuple[int, int]:
     """Cases the run directory holds (by its manifest) and cases of the config."""
+    from experiments.store import RunStore
+    from experiments.sweep import count_cases
+
     try:
         saved = RunStore.open(out).count_committed()
     except ValueError:  # not a run directory yet
@@ -74,6 +67,12 @@ def _saved(cfg, out: Path) -> tuple[int, int]:
 
 
 def run(args: argparse.Namespace) -> int:
+    # imported here, so that 'ankle run --help' does not wait for CasADi, SciPy and pydantic
+    from experiments.config import load_config
+    from experiments.pipeline import run_experiment
+    from experiments.store import RunExistsError
+    from experiments.sweep import SweepError, SweepInterrupted, check_address
+
     cfg = load_config(args.config)
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
