@@ -1,7 +1,7 @@
 """Push the MuJoCo robot (real foot contact, series elastic ankle) once under the regulator (14).
 
 Usage: python examples/mujoco_push.py [--impulse P] [--gamma G] [--rigid]
-(needs the ``mujoco`` extra: ``pip install -e ".[mujoco]"``).
+(needs the ``sim`` extra: ``pip install -e ".[sim]"``).
 """
 
 from __future__ import annotations

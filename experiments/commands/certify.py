@@ -13,12 +13,12 @@ With ``--gains`` every certificate of :mod:`stability` is computed for one gain 
 trajectory), each with ``status``, ``margin`` and ``reason``. Non-finite numbers are written as
 the strings ``"nan"`` and ``"inf"``. The exit code is 0: "not certified" is an answer, not an error.
 
-``CONFIG`` is an experiment config (``experiments/paper.yaml``; see :mod:`experiments.config`)
-with a ``certificates`` section. Two families of gain sets are certified, each against its
-expectations: the gains fitted by the section's fit group (its cases are solved and fitted here,
-at the model point and δ of the run's studies) and the printed ``paper_gains`` (a label such as
-``"paper 700"`` gives γ = 700, its last word). ``--json`` prints what a run writes to
-``certificates.json``, with ``fit_failures`` (the fits that failed) added.
+``CONFIG`` is an experiment config (``experiments/paper.yaml``, or a packaged one by name:
+``paper``; see :mod:`experiments.config`) with a ``certificates`` section. Two families of gain
+sets are certified, each against its expectations: the gains fitted by the section's fit group (its
+cases are solved and fitted here, at the model point and δ of the run's studies) and the printed
+``paper_gains`` (a label such as ``"paper 700"`` gives γ = 700, its last word). ``--json`` prints
+what a run writes to ``certificates.json``, with ``fit_failures`` (the fits that failed) added.
 
 The LMIs are compiled once; the exit code is 1 if any expectation fails or a fit failed.
 ``--rate`` overrides ``certificates.rate_bound``. Invalid values (non-finite gains, a negative
@@ -50,7 +50,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         description=__doc__.splitlines()[0],
     )
     p.add_argument("config", nargs="?", metavar="CONFIG",
-                   help="experiment config (YAML) with a certificates section")
+                   help="experiment config with a certificates section: a YAML file, or "
+                        "the name of a packaged one ('ankle configs')")
     p.add_argument("--gains", nargs=4, type=float, metavar=("K1", "D1", "K2", "D2"),
                    help="gains of the two modes [N·m/rad, N·m·s/rad]")
     p.add_argument("--rate", type=float, default=None, metavar="NU",

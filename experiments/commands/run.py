@@ -17,7 +17,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "run", help="run an experiment config (sweep, fits, certificates, figures, report)",
         description="Run an experiment config into a run directory (see experiments.store). "
                     "Ctrl-C stops it within about a second and keeps every case solved so far.")
-    p.add_argument("config", help="experiment config (YAML)")
+    p.add_argument("config", help="experiment config: a YAML file, or the name of a packaged "
+                                  "one ('ankle configs' lists them)")
     p.add_argument("--out", help="run directory (default runs/<config name>-<date>-<time>)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run: compute the missing cases and those whose "
