@@ -13,12 +13,12 @@ With ``--gains`` every certificate of :mod:`stability` is computed for one gain 
 trajectory), each with ``status``, ``margin`` and ``reason``. Non-finite numbers are written as
 the strings ``"nan"`` and ``"inf"``. The exit code is 0: "not certified" is an answer, not an error.
 
-``CONFIG`` is an experiment config (``experiments/paper.yaml``; see :mod:`experiments.config`)
-with a ``certificates`` section. Two families of gain sets are certified, each against its
-expectations: the gains fitted by the section's fit group (its cases are solved and fitted here,
-at the model point and δ of the run's studies) and the printed ``paper_gains`` (a label such as
-``"paper 700"`` gives γ = 700, its last word). ``--json`` prints what a run writes to
-``certificates.json``, with ``fit_failures`` (the fits that failed) added.
+``CONFIG`` is an experiment config (``experiments/paper.yaml``, or a packaged one by name:
+``paper``; see :mod:`experiments.config`) with a ``certificates`` section. Two families of gain
+sets are certified, each against its expectations: the gains fitted by the section's fit group (its
+cases are solved and fitted here, at the model point and δ of the run's studies) and the printed
+``paper_gains`` (a label such as ``"paper 700"`` gives γ = 700, its last word). ``--json`` prints
+what a run writes to ``certificates.json``, with ``fit_failures`` (the fits that failed) added.
 
 The LMIs are compiled once; the exit code is 1 if any expectation fails or a fit failed.
 ``--rate`` overrides ``certificates.rate_bound``. Invalid values (non-finite gains, a negative
@@ -31,9 +31,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from stability.certificate import CERTIFICATE_NAMES, CertificationReport, Certifier, SweepReport
+if TYPE_CHECKING:
+    from stability.certificate import CertificationReport, SweepReport
 
 __all__ = ["register", "run"]
 
@@ -49,7 +50,8 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         description=__doc__.splitlines()[0],
     )
     p.add_argument("config", nargs="?", metavar="CONFIG",
-                   help="experiment config (YAML) with a certificates section")
+                   help="experiment config with a certificates section: a YAML file, or "
+                        "the name of a packaged one ('ankle configs')")
     p.add_argument("--gains", nargs=4, type=float, metavar=("K1", "D1", "K2", "D2"),
                    help="gains of the two modes [N·m/rad, N·m·s/rad]")
     p.add_argument("--rate", type=float, default=None, metavar="NU",
@@ -85,6 +87,8 @@ def _print_report(report: CertificationReport, indent: str = "") -> None:
          f"{_fmt(s['arbitrary_switching_exact']['growth'])} "
          f"({s['arbitrary_switching_exact']['direction']})"),
     ]
+    from stability.certificate import CERTIFICATE_NAMES
+
     assert [n for n, _ in lines] == list(CERTIFICATE_NAMES)
     for name, text in lines:
         print(f"{indent}{name:<26} {text}")
@@ -100,6 +104,9 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--rate must be >= 0 (inf allowed), got {args.rate!r}")
     if args.gains is None:
         return _run_config(args)
+    # imported here, so that 'ankle certify --help' does not wait for cvxpy and SciPy
+    from stability.certificate import Certifier
+
     report = Certifier().certify(tuple(args.gains), 0.0 if args.rate is None else args.rate)
     if args.json:
         print(json.dumps(report.summary(), allow_nan=False, indent=2, ensure_ascii=False))
@@ -154,7 +161,7 @@ def _run_config(args: argparse.Namespace) -> int:
         return EXIT_OK if passed else EXIT_EXPECTATION_FAILED
     for title, key in (("fitted gains (fit group "
                         f"{cfg.certificates.fit!r})", "fitted"), ("paper's gains", "paper")):
-        sweep: SweepReport | None = reports.get(key)
+        sweep = reports.get(key)
         if sweep is None:
             continue
         print(f"== {title}")
