@@ -308,7 +308,38 @@ def validate(
     spec = RobotSpec.from_model() if spec is None else spec
     if not isinstance(spec, RobotSpec):
         raise ValueError(f"spec must be a RobotSpec or None, got {type(spec).__name__}")
-    model = spec.model
+    impulse, noise, delay, duration = _check_run_args(impulse, noise, delay, duration, seed)
+    qdot0_eq = spec.model.impulse_to_qdot0(impulse)
+    ctrl = _resolve_controller(controller, spec, qdot0_eq, saturate, gamma=gamma, gains=gains,
+                               hysteresis=hysteresis, dwell=dwell)
+    name = getattr(ctrl, "name", type(ctrl).__name__)
+
+    comp = _compiled(spec, bool(elastic))
+    d = _standing_data(mujoco, comp)
+    n = round(duration * spec.control_rate)
+    rng = np.random.default_rng(int(seed))
+    noise_seq = rng.normal(0.0, noise, n).tolist() if noise > 0 else []
+    # the encoder's zero: the ankle angle at rest, body upright (see _settle)
+    q_zero = float(d.qpos[comp.i_ankle] + (d.qpos[comp.i_spring] if elastic else 0.0))
+
+    ctrl.reset(1.0 if impulse > 0 else -1.0)
+    records, k_end, stop = _run_periods(
+        mujoco, spec, comp, d, ctrl, force=impulse / spec.pulse_duration, n=n,
+        n_delay=round(delay * spec.control_rate), noise_seq=noise_seq, q_zero=q_zero,
+        elastic=bool(elastic), saturate=bool(saturate))
+    diverged, fell_reason = _stop_reason(mujoco, spec, d, stop, duration)
+    S = _assemble_series(records, k_end, spec.control_dt, q_zero)
+    return _result(
+        S, fell_reason=fell_reason, diverged=diverged, k_end=k_end, dt=spec.control_dt,
+        controller=name, switches=int(ctrl.switches), impulse=impulse,
+        equivalent_qdot0=qdot0_eq, elastic=bool(elastic), saturate=bool(saturate), noise=noise,
+        delay=delay, duration=duration, seed=int(seed), record=record)
+
+
+def _check_run_args(
+    impulse: Any, noise: Any, delay: Any, duration: Any, seed: Any
+) -> tuple[float, float, float, float]:
+    """The run's numbers checked: ``(impulse, noise, delay, duration)`` as floats."""
     impulse = check_finite("impulse", impulse)
     if impulse == 0.0:
         raise ValueError("impulse must be nonzero: its sign defines the phases of (14)")
@@ -319,53 +350,77 @@ def validate(
         raise ValueError(f"duration must be > 0 s, got {duration:g}")
     if isinstance(seed, bool) or int(seed) != seed:
         raise ValueError(f"seed must be an integer, got {seed!r}")
-    qdot0_eq = model.impulse_to_qdot0(impulse)
-    if isinstance(controller, str):
-        kw: dict[str, Any] = {"model": model, "qdot0": qdot0_eq, "box": saturate,
-                              "start": 0.5 * spec.pulse_duration}
-        if gamma is not None:
-            kw["gamma"] = gamma
-        if gains is not None:
-            kw["gains"] = gains
-        if hysteresis is not None:
-            kw["hysteresis"] = hysteresis
-        if dwell is not None:
-            kw["dwell"] = dwell
-        ctrl = make_controller(controller, **kw)
-    else:
-        if not (gamma is None and gains is None and hysteresis is None and dwell is None):
-            raise ValueError("gamma, gains, hysteresis and dwell apply only when the controller "
-                             "is given by name")
-        if not (callable(getattr(controller, "torque", None))
-                and callable(getattr(controller, "reset", None))):
-            raise ValueError("controller must be a name or have reset(direction) and "
-                             f"torque(t, q, qdot) methods, got {type(controller).__name__}")
-        ctrl = controller
-    name = getattr(ctrl, "name", type(ctrl).__name__)
+    return impulse, noise, delay, duration
 
-    comp = _compiled(spec, bool(elastic))
-    mm = comp.model
-    d = mujoco.MjData(mm)
+
+def _resolve_controller(
+    controller: Controller | str,
+    spec: RobotSpec,
+    qdot0_eq: float,
+    saturate: bool,
+    **options: Any,
+) -> Controller:
+    """The controller object: built by name (``options`` not None pass through), else checked.
+
+    ``options`` are ``gamma``, ``gains``, ``hysteresis`` and ``dwell``, which apply only to a
+    controller given by name.
+    """
+    given = {k: v for k, v in options.items() if v is not None}
+    if isinstance(controller, str):
+        kw: dict[str, Any] = {"model": spec.model, "qdot0": qdot0_eq, "box": saturate,
+                              "start": 0.5 * spec.pulse_duration}
+        kw.update(given)
+        return make_controller(controller, **kw)
+    if given:
+        raise ValueError("gamma, gains, hysteresis and dwell apply only when the controller "
+                         "is given by name")
+    if not (callable(getattr(controller, "torque", None))
+            and callable(getattr(controller, "reset", None))):
+        raise ValueError("controller must be a name or have reset(direction) and "
+                         f"torque(t, q, qdot) methods, got {type(controller).__name__}")
+    return controller
+
+
+def _standing_data(mujoco, comp):
+    """Fresh ``MjData`` of the compiled model in its settled standing state, forwarded."""
+    d = mujoco.MjData(comp.model)
     d.qpos[:] = comp.qpos0
     d.qvel[:] = comp.qvel0
     d.qacc_warmstart[:] = comp.warm0
-    mujoco.mj_forward(mm, d)
+    mujoco.mj_forward(comp.model, d)
+    return d
 
+
+def _torque_loop_constants(spec: RobotSpec, elastic: bool) -> tuple[float, float, float, float]:
+    """``(kp, kd, K_p, D_p)`` of the elastic ankle's deflection loop (zeros when rigid: unused)."""
+    if not elastic:
+        return 0.0, 0.0, 0.0, 0.0
+    loop = torque_loop_gains(spec)
+    return loop.kp, loop.kd, spec.K_p, spec.D_p
+
+
+def _run_periods(
+    mujoco, spec: RobotSpec, comp, d, ctrl: Controller, *, force: float, n: int, n_delay: int,
+    noise_seq: list[float], q_zero: float, elastic: bool, saturate: bool,
+) -> tuple[tuple[list[float], ...], int, tuple | None]:
+    """The control loop: ``n`` periods from the onset of the pulse, or up to a stop.
+
+    Returns the per-period records ``(Q, QD, QM, QDM, TC, TM, TL, PM, COP, FA, PH)`` (filled up
+    to ``k_end``), ``k_end`` and the stop: ``None`` if it ran to the end, ``("state", t, foot,
+    q, pitch)`` when a fall criterion was met (or the state was non-finite), ``("torque", t,
+    u)`` when the controller returned a non-finite torque. Everything the periods touch is a
+    local variable, the loop being the cost of a run.
+    """
+    model = spec.model
+    mm = comp.model
     dt = spec.control_dt
-    n = round(duration * spec.control_rate)
-    n_delay = round(delay * spec.control_rate)
     n_pulse = spec.pulse_steps
-    force = impulse / spec.pulse_duration
     nsub = spec.substeps
     split = spec.integrator == "RK4"
-    rng = np.random.default_rng(int(seed))
-    noisy = noise > 0
-    noise_seq = rng.normal(0.0, noise, n).tolist() if noisy else []
+    noisy = bool(noise_seq)
     lo, hi = model.u_min, model.u_max
     ia, isp = comp.i_ankle, comp.i_spring
-    if elastic:
-        loop = torque_loop_gains(spec)
-        kp, kd, K_p, D_p = loop.kp, loop.kd, spec.K_p, spec.D_p
+    kp, kd, K_p, D_p = _torque_loop_constants(spec, elastic)
     foot_fall, body_fall = spec.foot_fall_angle, spec.body_fall_angle
     link_id = comp.link_id
     qpos, qvel, ctrl_arr, xfrc = d.qpos, d.qvel, d.ctrl, d.xfrc_applied
@@ -374,8 +429,6 @@ def validate(
     qfrc_c = d.qfrc_constraint
     h0 = spec.ankle_height  # the foot body's height at foot_z = 0
 
-    # the encoder's zero: the ankle angle at rest, body upright (see _settle)
-    q_zero = float(qpos[ia] + (qpos[isp] if elastic else 0.0))
     # ring buffer of the measured (q, qdot); before the impact the robot is at rest
     ring_q = [0.0] * (n_delay + 1)
     ring_qd = [0.0] * (n_delay + 1)
@@ -383,13 +436,9 @@ def validate(
 
     # per-period records in preallocated lists (cheaper to fill than numpy arrays item by
     # item); t, power_link and body_pitch follow from them after the run
-    Q, QD, QM, QDM, TC, TM, TL, PM, COP, FA, PH = ([0.0] * n for _ in range(11))
+    records = Q, QD, QM, QDM, TC, TM, TL, PM, COP, FA, PH = tuple([0.0] * n for _ in range(11))
 
-    ctrl.reset(1.0 if impulse > 0 else -1.0)
     torque = ctrl.torque
-    fell_reason = ""
-    diverged = False
-    k_end = n
     xfrc[link_id, 0] = force
     for k in range(n):
         t = k * dt
@@ -407,17 +456,7 @@ def validate(
         foot = qp[2]
         pitch = foot + q + q_zero
         if not (abs(foot) < foot_fall and abs(pitch) < body_fall):
-            if not (math.isfinite(foot) and math.isfinite(q)):
-                diverged = True
-                fell_reason = f"simulation diverged (non-finite state) at t = {t:.4g} s"
-            elif abs(foot) >= foot_fall:
-                fell_reason = (f"fell: the foot rotated {foot:+.3g} rad off the floor "
-                               f"(limit {foot_fall:g}) at t = {t:.4g} s")
-            else:
-                fell_reason = (f"fell: the body pitch reached {pitch:+.3g} rad "
-                               f"(limit {body_fall:g}) at t = {t:.4g} s")
-            k_end = k
-            break
+            return records, k, ("state", t, foot, q, pitch)
         if n_delay:
             ring_q[k % nr], ring_qd[k % nr] = q, qd
             j = (k - n_delay) % nr  # the sample of k - n_delay; before the impact: at rest
@@ -428,10 +467,7 @@ def validate(
             qdm = qdm + noise_seq[k]
         u = torque(t, qm, qdm)
         if not math.isfinite(u):  # MuJoCo would silently apply 0 instead
-            diverged = True
-            fell_reason = f"the controller returned a non-finite torque {u!r} at t = {t:.4g} s"
-            k_end = k
-            break
+            return records, k, ("torque", t, u)
         if saturate:
             u = lo if u < lo else (hi if u > hi else u)
         if elastic:
@@ -477,7 +513,35 @@ def validate(
         PM[k] = pm
         FA[k] = foot
         PH[k] = ctrl.phase
-    if not fell_reason and not np.all(np.isfinite(qpos)):
+    return records, n, None
+
+
+def _stop_reason(mujoco, spec: RobotSpec, d, stop: tuple | None, duration: float
+                 ) -> tuple[bool, str]:
+    """``(diverged, fell_reason)`` from the loop's stop and the final state (``""``: no fall).
+
+    A run that went to the end still diverged if its last state is non-finite, or if MuJoCo
+    warned of a NaN or huge value (it then reset the state, voiding the rest of the run).
+    """
+    diverged = False
+    fell_reason = ""
+    if stop is not None and stop[0] == "torque":
+        _, t, u = stop
+        diverged = True
+        fell_reason = f"the controller returned a non-finite torque {u!r} at t = {t:.4g} s"
+    elif stop is not None:
+        _, t, foot, q, pitch = stop
+        foot_fall, body_fall = spec.foot_fall_angle, spec.body_fall_angle
+        if not (math.isfinite(foot) and math.isfinite(q)):
+            diverged = True
+            fell_reason = f"simulation diverged (non-finite state) at t = {t:.4g} s"
+        elif abs(foot) >= foot_fall:
+            fell_reason = (f"fell: the foot rotated {foot:+.3g} rad off the floor "
+                           f"(limit {foot_fall:g}) at t = {t:.4g} s")
+        else:
+            fell_reason = (f"fell: the body pitch reached {pitch:+.3g} rad "
+                           f"(limit {body_fall:g}) at t = {t:.4g} s")
+    if not fell_reason and not np.all(np.isfinite(d.qpos)):
         diverged = True  # in the last period
         fell_reason = f"simulation diverged (non-finite state) at t = {duration:.4g} s"
     W = mujoco.mjtWarning
@@ -488,14 +552,31 @@ def validate(
         diverged = True
         fell_reason = (f"simulation diverged (MuJoCo found a NaN or huge value, "
                        f"{', '.join(bad)}, and reset the state)")
-    S = {k: np.array(v[:k_end], dtype=float) for k, v in (
-        ("q", Q), ("qdot", QD), ("q_meas", QM), ("qdot_meas", QDM), ("tau_cmd", TC),
-        ("tau_motor", TM), ("tau_link", TL), ("power_motor", PM), ("cop", COP),
-        ("foot_angle", FA), ("phase", PH))}
+    return diverged, fell_reason
+
+
+def _assemble_series(records: tuple[list[float], ...], k_end: int, dt: float, q_zero: float
+                     ) -> dict[str, np.ndarray]:
+    """The recorded signals up to ``k_end`` as arrays, in the order of ``SERIES_NAMES``."""
+    names = ("q", "qdot", "q_meas", "qdot_meas", "tau_cmd", "tau_motor", "tau_link",
+             "power_motor", "cop", "foot_angle", "phase")
+    S = {k: np.array(v[:k_end], dtype=float) for k, v in zip(names, records, strict=True)}
     S["t"] = np.arange(k_end) * dt  # k * dt, as the controller saw it
     S["power_link"] = S["tau_link"] * S["qdot"]
     S["body_pitch"] = S["foot_angle"] + S["q"] + q_zero
-    S = {k: S[k] for k in SERIES_NAMES}
+    return {k: S[k] for k in SERIES_NAMES}
+
+
+def _amax(a: np.ndarray) -> float:
+    return float(np.max(np.abs(a))) if a.size else math.nan
+
+
+def _result(S: dict[str, np.ndarray], *, fell_reason: str, diverged: bool, k_end: int,
+            dt: float, record: bool, **run: Any) -> ValidationResult:
+    """The run's :class:`ValidationResult` from its signals and how it ended.
+
+    ``run`` carries the fields that describe the run (controller, impulse, ..., switches).
+    """
     fell = bool(fell_reason)
     survived = not fell
     ts = _settling_time(S["t"], S["q"], S["qdot"]) if survived else math.inf
@@ -504,21 +585,14 @@ def validate(
     else:
         reason = fell_reason
     fall_time = k_end * dt if fell else math.nan
-
-    def amax(a: np.ndarray) -> float:
-        return float(np.max(np.abs(a))) if a.size else math.nan
-
     cop = S["cop"][np.isfinite(S["cop"])]
     return ValidationResult(
-        survived=survived, reason=reason, controller=name, impulse=impulse,
-        equivalent_qdot0=qdot0_eq, elastic=bool(elastic), saturate=bool(saturate), noise=noise,
-        delay=delay, duration=duration, seed=int(seed),
-        peak_torque_motor=amax(S["tau_motor"]), peak_torque_link=amax(S["tau_link"]),
-        peak_power_motor=amax(S["power_motor"]), peak_power_link=amax(S["power_link"]),
+        survived=survived, reason=reason, **run,
+        peak_torque_motor=_amax(S["tau_motor"]), peak_torque_link=_amax(S["tau_link"]),
+        peak_power_motor=_amax(S["power_motor"]), peak_power_link=_amax(S["power_link"]),
         max_cop=float(cop.max()) if cop.size else math.nan,
         min_cop=float(cop.min()) if cop.size else math.nan,
-        settling_time=ts, switches=int(ctrl.switches), foot_lift=amax(S["foot_angle"]),
-        max_deviation=amax(S["q"]), fall_time=fall_time, diverged=diverged,
+        settling_time=ts, foot_lift=_amax(S["foot_angle"]),
+        max_deviation=_amax(S["q"]), fall_time=fall_time, diverged=diverged,
         series=Series(S) if record else None,
     )
-
