@@ -553,6 +553,54 @@ def _close(items: Iterator) -> None:
         close()
 
 
+def _reusable_cases(store: RunStore, planned: set[str], retry_failed: bool,
+                    log: Callable[[str], None]) -> set[str]:
+    """The committed cases that need no solve: verified, and optimal if ``retry_failed``.
+
+    Corrupt case files are named through ``log`` (recomputed if they are ``planned``).
+    """
+    for cid, problem in store.corrupt().items():
+        log(f"recomputing: {problem}" if cid in planned else
+            f"ignored (not a case of this config): {problem}")
+    done = store.completed()
+    if retry_failed:
+        failed_before = {cid for cid in done if store.load_case(cid)[0]["status"] != "optimal"}
+        if failed_before:
+            log(f"retrying {len(failed_before)} failed cases")
+        done -= failed_before
+    return done
+
+
+def _pending_jobs(chains: list[Chain], done: set[str]) -> tuple[list[Job], int]:
+    """The jobs of the chains with a case not ``done``, and how many cases they solve."""
+    jobs: list[Job] = []
+    todo = 0
+    for c in chains:
+        ids = c.case_ids
+        missing = [i for i in ids if i not in done]
+        if missing:
+            jobs.append((c.spec(), tuple(i for i in ids if i in done), len(missing)))
+            todo += len(missing)
+    return jobs, todo
+
+
+def _case_items(jobs: list[Job], kind: str, n_workers: int, address: str | None,
+                config_address: str | None, poll: Callable[[], None]
+                ) -> Iterator[tuple[str, str, bytes]]:
+    """The ``(case_id, status, encoded)`` stream of the executor ``kind`` over ``jobs``.
+
+    Generators: nothing starts before the caller iterates.
+    """
+    if not jobs:
+        return iter(())
+    if kind == "serial":
+        return _serial_iter(jobs, poll)
+    if kind == "process":
+        return _process_iter(jobs, min(n_workers, len(jobs)), poll)
+    return _dask_iter(jobs, address or config_address or "",
+                      "--address" if address else "executor.address", poll)
+
+
 def run_sweep(config: ExperimentConfig, store: RunStore, *,
               on_case: Callable[[str, str], None] | None = None,
               progress: bool | None = None, workers: int | None = None,
@@ -605,23 +653,8 @@ def run_sweep(config: ExperimentConfig, store: RunStore, *,
             "workers): check the sweep axes, or pass --force to run it anyway")
     chains = plan(config)
     planned = {i for c in chains for i in c.case_ids}
-    for cid, problem in store.corrupt().items():
-        log(f"recomputing: {problem}" if cid in planned else
-            f"ignored (not a case of this config): {problem}")
-    done = store.completed()
-    if retry_failed:
-        failed_before = {cid for cid in done if store.load_case(cid)[0]["status"] != "optimal"}
-        if failed_before:
-            log(f"retrying {len(failed_before)} failed cases")
-        done -= failed_before
-    jobs: list[Job] = []
-    todo = 0
-    for c in chains:
-        ids = c.case_ids
-        missing = [i for i in ids if i not in done]
-        if missing:
-            jobs.append((c.spec(), tuple(i for i in ids if i in done), len(missing)))
-            todo += len(missing)
+    done = _reusable_cases(store, planned, retry_failed, log)
+    jobs, todo = _pending_jobs(chains, done)
     if todo:
         n = 1 if kind == "serial" else min(n_workers, len(jobs))
         log(f"sweep: {todo} of {total} cases to solve, about "
@@ -637,15 +670,7 @@ def run_sweep(config: ExperimentConfig, store: RunStore, *,
             interrupt.check()
             bar.update(0)  # redraws the elapsed time while a case is being solved
 
-        # generators: nothing starts before the loop below
-        items: Iterator[tuple[str, str, bytes]] = iter(())
-        if jobs and kind == "serial":
-            items = _serial_iter(jobs, poll)
-        elif jobs and kind == "process":
-            items = _process_iter(jobs, min(n_workers, len(jobs)), poll)
-        elif jobs:
-            items = _dask_iter(jobs, address or ex.address or "",
-                               "--address" if address else "executor.address", poll)
+        items = _case_items(jobs, kind, n_workers, address, ex.address, poll)
         try:
             for cid, status, data in items:
                 interrupt.committing = True

@@ -73,8 +73,8 @@ def _saved(cfg, out: Path) -> tuple[int, int]:
     return saved, count_cases(cfg)
 
 
-def run(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config)
+def _check_args(args: argparse.Namespace) -> None:
+    """Reject inconsistent options before anything runs (one-line ``ValueError``)."""
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers must be >= 1, got {args.workers}")
     if args.address is not None:
@@ -82,6 +82,27 @@ def run(args: argparse.Namespace) -> int:
     if args.retry_failed and not args.resume:
         raise ValueError("--retry-failed needs --resume (it recomputes the failed cases of an "
                          "existing run)")
+
+
+def _print_summary(summary, no_figures: bool) -> int:
+    """Print what the run did to stdout; the exit code (1 if a case or expectation failed)."""
+    print(f"run directory: {summary.out}")
+    print(f"cases: {summary.cases['total']} ({summary.cases['solved']} computed now, "
+          f"{summary.cases['skipped']} from before), {len(summary.failed_cases)} not optimal")
+    if summary.failed_cases:
+        print("not optimal: " + ", ".join(summary.failed_cases))
+    if summary.expectations_passed is not None:
+        print("certificate expectations: "
+              + ("passed" if summary.expectations_passed else "FAILED (see report.md)"))
+    print(f"time: {summary.seconds:.1f} s")
+    if not no_figures:
+        print(f"report: {Path(summary.out) / 'report.md'}")
+    return 0 if not summary.failed_cases and summary.expectations_passed is not False else 1
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    _check_args(args)
     if args.verbose:
         logging.basicConfig(level=logging.DEBUG, stream=sys.stderr,
                             format="%(asctime)s %(name)s %(levelname)s: %(message)s")
@@ -111,15 +132,4 @@ def run(args: argparse.Namespace) -> int:
         print(f"ankle run: error: {exc}; {saved} of {total} cases are saved in {out}; resume "
               f"with: {_resume_command(args, out)}", file=sys.stderr)
         return 1
-    print(f"run directory: {summary.out}")
-    print(f"cases: {summary.cases['total']} ({summary.cases['solved']} computed now, "
-          f"{summary.cases['skipped']} from before), {len(summary.failed_cases)} not optimal")
-    if summary.failed_cases:
-        print("not optimal: " + ", ".join(summary.failed_cases))
-    if summary.expectations_passed is not None:
-        print("certificate expectations: "
-              + ("passed" if summary.expectations_passed else "FAILED (see report.md)"))
-    print(f"time: {summary.seconds:.1f} s")
-    if not args.no_figures:
-        print(f"report: {Path(summary.out) / 'report.md'}")
-    return 0 if not summary.failed_cases and summary.expectations_passed is not False else 1
+    return _print_summary(summary, args.no_figures)
