@@ -317,6 +317,86 @@ def _closed_loop_cost(loop_kw: dict, gains: SwitchedGains, qdot0: Sequence[float
     return float(sum(costs)) if all(math.isfinite(c) for c in costs) else math.inf
 
 
+def _check_variant_options(node_step: float, n_offsets: int, windows: Sequence[float],
+                           horizons: Sequence[float]) -> float:
+    """Check the options of the fit's variants; ``node_step`` as a float."""
+    node_step = check_finite("node_step", node_step)
+    if node_step <= 0:
+        raise ValueError(f"node_step must be > 0 s, got {node_step:g}")
+    if isinstance(n_offsets, bool) or not isinstance(n_offsets, int) or n_offsets < 1:
+        raise ValueError(f"n_offsets must be a positive integer, got {n_offsets!r}")
+    for name, values in (("windows", windows), ("horizons", horizons)):
+        for v in values:
+            if not check_finite(name, v) > 0:
+                raise ValueError(f"{name} must be > 0 s, got {v!r}")
+    return node_step
+
+
+def _regression_variants(
+    results: Sequence[OCPResult], *, node_step: float, n_offsets: int, seed: int,
+    windows: Sequence[float], horizons: Sequence[float], pools: Sequence[Sequence[OCPResult]],
+    dense_step: float,
+) -> list[tuple[str, str, SwitchedGains]]:
+    """``(family, label, gains)`` of the regression refitted over each choice of the fit.
+
+    Random node offsets, windows removed around the switch, shorter horizons, and other sets
+    of impacts (each single impact of several ``results``, then ``pools``).
+    """
+    found: list[tuple[str, str, SwitchedGains]] = []
+    rng = np.random.default_rng(seed)
+    for off in np.sort(rng.uniform(0.0, node_step, n_offsets)):
+        found.append(("nodes", f"{1e3 * node_step:g} ms nodes, offset {1e3 * off:.2f} ms",
+                      _node_fit(results, node_step, float(off))))
+    T = min(r.horizon for r in results)
+    for wdw in windows:
+        found.append(("switch_window", f"±{1e3 * wdw:g} ms around t_s removed",
+                      _window_fit(results, dense_step, float(wdw), T)))
+    for h in horizons:
+        if h < T:
+            found.append(("horizon", f"integral over [0, {h:g}] s",
+                          _window_fit(results, dense_step, 0.0, float(h))))
+    subsets = [[r] for r in results] if len(results) > 1 else []
+    for pool in [*subsets, *pools]:
+        pool = _as_results(pool)
+        label = "qdot0 = " + ", ".join(f"{r.problem.qdot0:g}" for r in pool)
+        found.append(("impacts", label, fit_regulator(pool).gains))
+    return found
+
+
+def _finite_horizon_variant(
+    results: Sequence[OCPResult], horizon: float
+) -> tuple[tuple[str, str, SwitchedGains] | None, str | None]:
+    """The finite-horizon variant on ``[0, horizon]`` and/or a note on why there is none."""
+    p = results[0].problem
+    if p.nonlinear or p.box:
+        return None, ("finite_horizon: skipped (the x(T) = 0 BVP is for the unconstrained "
+                      "linear J2 only)")
+    fh = finite_horizon_fit(results, horizon=horizon)
+    if not fh.success:
+        return None, f"finite_horizon: the x(T) = 0 BVP did not converge ({fh.message})"
+    return ("finite_horizon", f"optimum on T = {fh.horizon:g} s with x(T) = 0 (solve_bvp)",
+            fh.gains), None
+
+
+def _gain_bands(variants: list[BandVariant], base: SwitchedGains, loop_kw: dict,
+                qdot0: Sequence[float], base_cost: float, flat_cost: float
+                ) -> dict[str, GainBand]:
+    """Each gain's range over the variants, with the cost of moving it alone to either end."""
+    bands = {}
+    for k, name in enumerate(GAIN_NAMES):
+        vals = np.array([v.gains.as_tuple()[k] for v in variants])
+        lo, hi = float(vals.min()), float(vals.max())
+        rel = []
+        for end in (lo, hi):
+            g = list(base.as_tuple())
+            g[k] = end
+            rel.append(_closed_loop_cost(loop_kw, SwitchedGains(*g), qdot0) / base_cost - 1.0)
+        bands[name] = GainBand(name=name, value=base.as_tuple()[k], low=lo, high=hi,
+                               cost_low=rel[0], cost_high=rel[1],
+                               harmless=bool(max(abs(rel[0]), abs(rel[1])) < flat_cost))
+    return bands
+
+
 def sensitivity_bands(
     results: OCPResult | Sequence[OCPResult],
     *,
@@ -371,15 +451,7 @@ def sensitivity_bands(
         On invalid options or results (as :func:`fitting.fit_regulator`).
     """
     results = _as_results(results)
-    node_step = check_finite("node_step", node_step)
-    if node_step <= 0:
-        raise ValueError(f"node_step must be > 0 s, got {node_step:g}")
-    if isinstance(n_offsets, bool) or not isinstance(n_offsets, int) or n_offsets < 1:
-        raise ValueError(f"n_offsets must be a positive integer, got {n_offsets!r}")
-    for name, values in (("windows", windows), ("horizons", horizons)):
-        for v in values:
-            if not check_finite(name, v) > 0:
-                raise ValueError(f"{name} must be > 0 s, got {v!r}")
+    node_step = _check_variant_options(node_step, n_offsets, windows, horizons)
     p = results[0].problem
     qdot0 = tuple(r.problem.qdot0 for r in results)
     loop_kw = dict(model=p.model, nonlinear=p.nonlinear, saturate=p.box, gamma=p.gamma,
@@ -392,51 +464,22 @@ def sensitivity_bands(
         raise ValueError(f"flat_share must be > 0, got {flat_share:g}")
     flat_cost = max(flat_share * (base_cost / opt - 1.0), _FLAT_FLOOR)
     found: list[tuple[str, str, SwitchedGains]] = [("integral", "integral (collocation)", base)]
-    rng = np.random.default_rng(seed)
-    for off in np.sort(rng.uniform(0.0, node_step, n_offsets)):
-        found.append(("nodes", f"{1e3 * node_step:g} ms nodes, offset {1e3 * off:.2f} ms",
-                      _node_fit(results, node_step, float(off))))
-    T = min(r.horizon for r in results)
-    for wdw in windows:
-        found.append(("switch_window", f"±{1e3 * wdw:g} ms around t_s removed",
-                      _window_fit(results, dense_step, float(wdw), T)))
-    for h in horizons:
-        if h < T:
-            found.append(("horizon", f"integral over [0, {h:g}] s",
-                          _window_fit(results, dense_step, 0.0, float(h))))
-    subsets = [[r] for r in results] if len(results) > 1 else []
-    for pool in [*subsets, *pools]:
-        pool = _as_results(pool)
-        label = "qdot0 = " + ", ".join(f"{r.problem.qdot0:g}" for r in pool)
-        found.append(("impacts", label, fit_regulator(pool).gains))
+    found += _regression_variants(results, node_step=node_step, n_offsets=n_offsets, seed=seed,
+                                  windows=windows, horizons=horizons, pools=pools,
+                                  dense_step=dense_step)
     notes = []
-    if finite_horizon is not None and (p.nonlinear or p.box):
-        notes.append("finite_horizon: skipped (the x(T) = 0 BVP is for the unconstrained "
-                     "linear J2 only)")
-    elif finite_horizon is not None:
-        fh = finite_horizon_fit(results, horizon=finite_horizon)
-        if fh.success:
-            found.append(("finite_horizon", f"optimum on T = {fh.horizon:g} s with x(T) = 0 "
-                          "(solve_bvp)", fh.gains))
-        else:
-            notes.append(f"finite_horizon: the x(T) = 0 BVP did not converge ({fh.message})")
+    if finite_horizon is not None:
+        variant, note = _finite_horizon_variant(results, finite_horizon)
+        if variant is not None:
+            found.append(variant)
+        if note is not None:
+            notes.append(note)
     variants = []
     for fam, label, g in found:
         c = base_cost if fam == "integral" else _closed_loop_cost(loop_kw, g, qdot0)
         variants.append(BandVariant(family=fam, label=label, gains=g, cost=c,
                                     relative_cost=c / base_cost - 1.0))
-    bands = {}
-    for k, name in enumerate(GAIN_NAMES):
-        vals = np.array([v.gains.as_tuple()[k] for v in variants])
-        lo, hi = float(vals.min()), float(vals.max())
-        rel = []
-        for end in (lo, hi):
-            g = list(base.as_tuple())
-            g[k] = end
-            rel.append(_closed_loop_cost(loop_kw, SwitchedGains(*g), qdot0) / base_cost - 1.0)
-        bands[name] = GainBand(name=name, value=base.as_tuple()[k], low=lo, high=hi,
-                               cost_low=rel[0], cost_high=rel[1],
-                               harmless=bool(max(abs(rel[0]), abs(rel[1])) < flat_cost))
+    bands = _gain_bands(variants, base, loop_kw, qdot0, base_cost, flat_cost)
     return SensitivityBands(baseline=base, baseline_cost=base_cost, optimal_cost=opt,
                             flat_cost=flat_cost, gamma=p.gamma, qdot0=qdot0,
                             variants=tuple(variants), bands=bands, notes=tuple(notes))
