@@ -622,6 +622,114 @@ def _weighted(runs, w) -> float:
     return float(w @ costs) if np.all(np.isfinite(costs)) else math.inf
 
 
+def _check_design_args(
+    model: Any, initial: Any, *, gamma: Any, delta: Any, qdot0: Any, weights: Any,
+    saturate: bool, constraints: Any, method: Any,
+) -> tuple[float, float, np.ndarray, np.ndarray, DesignConstraints, DesignMethod]:
+    """Check the design's input: ``(gamma, delta, qdot0, weights, constraints, method)``.
+
+    Raises the one-line ``ValueError`` of :func:`design_gains`, including for an impact beyond
+    the capture bound.
+    """
+    if not isinstance(model, PendulumModel):
+        raise ValueError(f"model must be a PendulumModel, got {type(model).__name__}")
+    if not isinstance(initial, SwitchedGains):
+        raise ValueError(f"initial must be a SwitchedGains, got {type(initial).__name__}")
+    initial.check_stabilising(model)
+    gamma = check_finite("gamma", gamma)
+    if gamma < 0:
+        raise ValueError(f"gamma must be >= 0, got {gamma:g}")
+    delta = check_delta(delta)
+    q, w = _check_impacts(qdot0, weights)
+    constraints = constraints if constraints is not None else DesignConstraints()
+    if not isinstance(constraints, DesignConstraints):
+        raise ValueError(f"constraints must be a DesignConstraints, got "
+                         f"{type(constraints).__name__}")
+    method = method if method is not None else DesignMethod()
+    if not isinstance(method, DesignMethod):
+        raise ValueError(f"method must be a DesignMethod, got {type(method).__name__}")
+    _check_capture(model, q, saturate, constraints)
+    return gamma, delta, q, w, constraints, method
+
+
+def _weighted_optimum(optimal_costs: Sequence[float] | None, q: np.ndarray, w: np.ndarray
+                      ) -> float:
+    """``sum w_j J2*_j`` of the given optimal costs (one per impact); NaN without them."""
+    if optimal_costs is None:
+        return math.nan
+    oc = np.atleast_1d(np.asarray([check_finite("optimal_costs", v)
+                                   for v in np.atleast_1d(optimal_costs)]))
+    if oc.size != q.size:
+        raise ValueError(f"optimal_costs must have one entry per impact ({q.size}), "
+                         f"got {oc.size}")
+    return float(w @ oc)
+
+
+def _optimise(
+    model: PendulumModel, initial: SwitchedGains, q: np.ndarray, w: np.ndarray, ts: np.ndarray,
+    scale: float, *, gamma: float, delta: float, saturate: bool, nonlinear: bool,
+    constraints: DesignConstraints, method: DesignMethod,
+) -> tuple[Any, np.ndarray, SwitchedGains, Any, int, float, bool]:
+    """Solve the transcription from ``initial``, lengthening phase 2 as the result needs.
+
+    Returns ``(transcription, x, gains, solver_status, iterations, solve_time, success)`` of
+    the last solve (iterations and time summed over the solves).
+    """
+    start, length, iters, dt = initial, _phase2_length(model, initial, method), 0, 0.0
+    # phase 2 must outlast the slowest mode of the *result*: rebuild with a longer phase 2 and
+    # restart from the solution if the optimiser slowed A2 down
+    for _ in range(3):
+        tr = _Transcription(model, q, w, gamma=gamma, delta=delta, saturate=saturate,
+                            nonlinear=nonlinear, constraints=constraints, method=method,
+                            phase2_length=length)
+        xs, solver_status, it, t_solve, success = tr.solve(start, ts, scale)
+        iters, dt = iters + it, dt + t_solve
+        new = SwitchedGains(*(float(v) for v in xs[:4]))
+        ts = xs[4:]
+        start = new
+        need = _phase2_length(model, new, method) if new.is_stabilising(model) else length
+        if need <= 1.01 * length:
+            break
+        length = need
+    return tr, xs, new, solver_status, iters, dt, success
+
+
+def _verdict(
+    *, success: bool, solver_status: Any, violations: list[str], J0: float, J1: float,
+    verr: float, ok0: bool, note: str, method: DesignMethod, initial: SwitchedGains,
+    runs0: list, new: SwitchedGains, runs1: list | None,
+) -> tuple[DesignStatus, SwitchedGains, list, str]:
+    """``(status, gains, runs, message)``: the optimised gains, or the start kept, or failure."""
+    # the start (the regression fit) is the floor: the optimiser's gains are returned only if
+    # their *simulated* cost is no worse, or the start violates the constraints
+    better = J1 <= J0 or not ok0
+    if success and not violations and better and verr <= method.verify_tol:
+        status, gains, runs = DesignStatus.OPTIMAL, new, runs1
+        msg = f"IPOPT: {solver_status}; simulated cost {J1:.8g} vs start {J0:.8g}{note}"
+    elif success and not violations and better:
+        status, gains, runs = DesignStatus.INACCURATE, new, runs1
+        msg = (f"the simulation differs from the transcription by {verr:.3g} "
+               f"> verify_tol = {method.verify_tol:g}{note}")
+    elif ok0:
+        status, gains, runs = DesignStatus.INITIAL_KEPT, initial, runs0
+        if not success:
+            why = f"IPOPT: {solver_status}"
+        elif violations:
+            why = "; ".join(violations)
+        elif J1 - J0 <= method.verify_tol * J0:
+            why = (f"IPOPT: {solver_status}; the start is optimal to the verification tolerance, "
+                   f"simulated cost {J1:.10g} vs start {J0:.10g}")
+        else:
+            why = f"simulated cost {J1:.8g} > start {J0:.8g}"
+        msg = f"the optimised gains are not better ({why}): the starting gains are returned"
+    else:
+        status, gains, runs = DesignStatus.FAILED, new, runs1 or runs0
+        msg = (f"no feasible gains: IPOPT {solver_status}; the optimised gains: "
+               f"{'; '.join(violations) or 'no violation'}; the starting gains violate the "
+               "constraints or do not recover")
+    return status, gains, runs, msg
+
+
 def design_gains(
     model: PendulumModel,
     initial: SwitchedGains,
@@ -684,55 +792,18 @@ def design_gains(
     The sign conditions (13), ``K_i > mgl`` and ``D_i > 0``, are bounds of the NLP, so both
     modes stay Hurwitz; stability of the *switched* loop is then what ``certificates`` says.
     """
-    if not isinstance(model, PendulumModel):
-        raise ValueError(f"model must be a PendulumModel, got {type(model).__name__}")
-    if not isinstance(initial, SwitchedGains):
-        raise ValueError(f"initial must be a SwitchedGains, got {type(initial).__name__}")
-    initial.check_stabilising(model)
-    gamma = check_finite("gamma", gamma)
-    if gamma < 0:
-        raise ValueError(f"gamma must be >= 0, got {gamma:g}")
-    delta = check_delta(delta)
-    q, w = _check_impacts(qdot0, weights)
-    constraints = constraints if constraints is not None else DesignConstraints()
-    if not isinstance(constraints, DesignConstraints):
-        raise ValueError(f"constraints must be a DesignConstraints, got "
-                         f"{type(constraints).__name__}")
-    method = method if method is not None else DesignMethod()
-    if not isinstance(method, DesignMethod):
-        raise ValueError(f"method must be a DesignMethod, got {type(method).__name__}")
-    _check_capture(model, q, saturate, constraints)
-    if optimal_costs is None:
-        J_opt = math.nan
-    else:
-        oc = np.atleast_1d(np.asarray([check_finite("optimal_costs", v)
-                                       for v in np.atleast_1d(optimal_costs)]))
-        if oc.size != q.size:
-            raise ValueError(f"optimal_costs must have one entry per impact ({q.size}), "
-                             f"got {oc.size}")
-        J_opt = float(w @ oc)
+    gamma, delta, q, w, constraints, method = _check_design_args(
+        model, initial, gamma=gamma, delta=delta, qdot0=qdot0, weights=weights,
+        saturate=saturate, constraints=constraints, method=method)
+    J_opt = _weighted_optimum(optimal_costs, q, w)
     sim = dict(gamma=gamma, delta=delta, saturate=saturate, nonlinear=nonlinear)
     runs0 = _simulate_all(model, initial, q, horizon=_sim_horizon(model, initial, method), **sim)
     J0 = _weighted(runs0, w)
     ok0 = math.isfinite(J0) and not any(constraints.violations(r, model, 1e-6) for r in runs0)
     ts = np.array([r.t_switch[0] if r.t_switch.size else 0.3 for r in runs0])
     scale = J0 if math.isfinite(J0) and J0 > 0 else float(w @ (q**2))
-    start, length, iters, dt = initial, _phase2_length(model, initial, method), 0, 0.0
-    # phase 2 must outlast the slowest mode of the *result*: rebuild with a longer phase 2 and
-    # restart from the solution if the optimiser slowed A2 down
-    for _ in range(3):
-        tr = _Transcription(model, q, w, gamma=gamma, delta=delta, saturate=saturate,
-                            nonlinear=nonlinear, constraints=constraints, method=method,
-                            phase2_length=length)
-        xs, solver_status, it, t_solve, success = tr.solve(start, ts, scale)
-        iters, dt = iters + it, dt + t_solve
-        new = SwitchedGains(*(float(v) for v in xs[:4]))
-        ts = xs[4:]
-        start = new
-        need = _phase2_length(model, new, method) if new.is_stabilising(model) else length
-        if need <= 1.01 * length:
-            break
-        length = need
+    tr, xs, new, solver_status, iters, dt, success = _optimise(
+        model, initial, q, w, ts, scale, constraints=constraints, method=method, **sim)
     trans = np.asarray(tr.cost_fn(xs)).ravel()
     J_tr = float(w @ trans)
     runs1 = (_simulate_all(model, new, q, horizon=_sim_horizon(model, new, method), **sim)
@@ -745,33 +816,10 @@ def design_gains(
                                              strict=True) if v >= hi * (1 - 1e-6)]
     note = (f"; {', '.join(at_bound)} at the upper bound of the transcription "
             "(DesignMethod.max_step)" if at_bound else "")
-    # the start (the regression fit) is the floor: the optimiser's gains are returned only if
-    # their *simulated* cost is no worse, or the start violates the constraints
-    better = J1 <= J0 or not ok0
-    if success and not viol1 and better and verr <= method.verify_tol:
-        status, gains, runs = DesignStatus.OPTIMAL, new, runs1
-        msg = f"IPOPT: {solver_status}; simulated cost {J1:.8g} vs start {J0:.8g}{note}"
-    elif success and not viol1 and better:
-        status, gains, runs = DesignStatus.INACCURATE, new, runs1
-        msg = (f"the simulation differs from the transcription by {verr:.3g} "
-               f"> verify_tol = {method.verify_tol:g}{note}")
-    elif ok0:
-        status, gains, runs = DesignStatus.INITIAL_KEPT, initial, runs0
-        if not success:
-            why = f"IPOPT: {solver_status}"
-        elif viol1:
-            why = "; ".join(viol1)
-        elif J1 - J0 <= method.verify_tol * J0:
-            why = (f"IPOPT: {solver_status}; the start is optimal to the verification tolerance, "
-                   f"simulated cost {J1:.10g} vs start {J0:.10g}")
-        else:
-            why = f"simulated cost {J1:.8g} > start {J0:.8g}"
-        msg = f"the optimised gains are not better ({why}): the starting gains are returned"
-    else:
-        status, gains, runs = DesignStatus.FAILED, new, runs1 or runs0
-        msg = (f"no feasible gains: IPOPT {solver_status}; the optimised gains: "
-               f"{'; '.join(viol1) or 'no violation'}; the starting gains violate the "
-               "constraints or do not recover")
+    status, gains, runs, msg = _verdict(
+        success=success, solver_status=solver_status, violations=viol1, J0=J0, J1=J1,
+        verr=verr, ok0=ok0, note=note, method=method, initial=initial, runs0=runs0, new=new,
+        runs1=runs1)
     cost = _weighted(runs, w)
     impacts = tuple(
         ImpactDesign(
