@@ -74,55 +74,79 @@ def plan_jobs(cfg, gains: dict[float, list[float]]) -> list[dict]:
             "duration": val.duration}
     jobs: list[dict] = []
     if val.recovery is not None:
-        r = val.recovery
-        rbase = {**base, "duration": r.duration or val.duration}
-        for c in ctrls:
-            for sat in r.saturate:
-                for el in r.elastic:
-                    for d in r.directions:
-                        key = (f"recovery/{_ctrl_key(c)}_{_flag(sat, 'sat', 'free')}_"
-                               f"{_flag(el, 'elastic', 'rigid')}_{_flag(d > 0, 'fwd', 'bwd')}")
-                        jobs.append({**rbase, "kind": "recovery", "key": key, "controller": c,
-                                     "direction": d, "saturate": sat, "elastic": el,
-                                     "tol": r.tol, "max_expansions": r.max_expansions})
+        jobs += _recovery_jobs(val.recovery, base, ctrls)
     if val.monte_carlo is not None:
-        mc = val.monte_carlo
-        idx = list(range(mc.samples))
-        for k in range(0, len(idx), mc.chunk):
-            chunk = idx[k:k + mc.chunk]
-            jobs.append({**base, "duration": mc.duration or val.duration, "kind": "mc",
-                         "key": f"mc/chunk_{chunk[0]:06d}",
-                         "keys": [f"mc/sample_{i:06d}" for i in chunk], "indices": chunk,
-                         "mc": mc.model_dump(), "controllers": ctrls})
+        jobs += _monte_carlo_jobs(val.monte_carlo, base, ctrls)
     if val.cross_check is not None:
         x = val.cross_check
-        base = {**base, "duration": x.duration or val.duration}
+        xbase = {**base, "duration": x.duration or val.duration}
         for c in feedback:
-            for el in x.elastic:
-                for v in x.qdot0:
-                    key = (f"xval/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}_"
-                           f"v{v:+g}").replace(".", "p")
-                    jobs.append({**base, "kind": "xval", "key": key, "controller": c,
-                                 "qdot0": v, "elastic": el})
-            if not x.onset:
-                continue
-            for el in x.onset_elastic:
-                for mu in x.onset_friction or [None]:
-                    robot = dict(val.robot) if mu is None else {**val.robot, "friction": mu}
-                    tag = "" if mu is None else f"_mu{mu:g}".replace(".", "p")
-                    for d in (1, -1):
-                        key = (f"onset/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}{tag}_"
-                               f"{_flag(d > 0, 'fwd', 'bwd')}")
-                        jobs.append({**base, "robot": robot, "kind": "onset", "key": key,
-                                     "controller": c, "direction": d, "elastic": el,
-                                     "tol": x.onset_tol, "cop_margin": x.cop_margin,
-                                     "max_expansions": 4})
+            jobs += _cross_check_jobs(x, xbase, c)
+            if x.onset:
+                jobs += _onset_jobs(x, xbase, c, val.robot)
     for c in feedback:
         for el in (False, True):
             key = f"power/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}"
-            jobs.append({**base, "duration": val.duration, "kind": "power", "key": key,
-                         "controller": c,
+            jobs.append({**base, "kind": "power", "key": key, "controller": c,
                          "qdot0": val.power_qdot0, "elastic": el})
+    return jobs
+
+
+def _recovery_jobs(r, base: dict, ctrls: list[dict]) -> list[dict]:
+    """Bisections of the largest survivable impact, per controller, saturation, ankle, side."""
+    rbase = {**base, "duration": r.duration or base["duration"]}
+    jobs = []
+    for c in ctrls:
+        for sat in r.saturate:
+            for el in r.elastic:
+                for d in r.directions:
+                    key = (f"recovery/{_ctrl_key(c)}_{_flag(sat, 'sat', 'free')}_"
+                           f"{_flag(el, 'elastic', 'rigid')}_{_flag(d > 0, 'fwd', 'bwd')}")
+                    jobs.append({**rbase, "kind": "recovery", "key": key, "controller": c,
+                                 "direction": d, "saturate": sat, "elastic": el,
+                                 "tol": r.tol, "max_expansions": r.max_expansions})
+    return jobs
+
+
+def _monte_carlo_jobs(mc, base: dict, ctrls: list[dict]) -> list[dict]:
+    """The Monte Carlo samples in chunks of ``mc.chunk`` (one job a chunk)."""
+    idx = list(range(mc.samples))
+    jobs = []
+    for k in range(0, len(idx), mc.chunk):
+        chunk = idx[k:k + mc.chunk]
+        jobs.append({**base, "duration": mc.duration or base["duration"], "kind": "mc",
+                     "key": f"mc/chunk_{chunk[0]:06d}",
+                     "keys": [f"mc/sample_{i:06d}" for i in chunk], "indices": chunk,
+                     "mc": mc.model_dump(), "controllers": ctrls})
+    return jobs
+
+
+def _cross_check_jobs(x, base: dict, c: dict) -> list[dict]:
+    """MuJoCo against the pendulum at the cross-check impacts, for one feedback controller."""
+    jobs = []
+    for el in x.elastic:
+        for v in x.qdot0:
+            key = (f"xval/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}_"
+                   f"v{v:+g}").replace(".", "p")
+            jobs.append({**base, "kind": "xval", "key": key, "controller": c,
+                         "qdot0": v, "elastic": el})
+    return jobs
+
+
+def _onset_jobs(x, base: dict, c: dict, robot0) -> list[dict]:
+    """Bisections of the impact at which the foot starts to rotate, for one controller."""
+    jobs = []
+    for el in x.onset_elastic:
+        for mu in x.onset_friction or [None]:
+            robot = dict(robot0) if mu is None else {**robot0, "friction": mu}
+            tag = "" if mu is None else f"_mu{mu:g}".replace(".", "p")
+            for d in (1, -1):
+                key = (f"onset/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}{tag}_"
+                       f"{_flag(d > 0, 'fwd', 'bwd')}")
+                jobs.append({**base, "robot": robot, "kind": "onset", "key": key,
+                             "controller": c, "direction": d, "elastic": el,
+                             "tol": x.onset_tol, "cop_margin": x.cop_margin,
+                             "max_expansions": 4})
     return jobs
 
 
@@ -459,32 +483,11 @@ def _save(fig, fig_dir: Path, name: str, store: RunStore) -> Path:
     return fig_dir / f"{name}.png"
 
 
-def report_section(store: RunStore) -> list[str]:
-    """The report's "MuJoCo validation" section (Markdown lines), with its figures.
-
-    Empty if the config has no ``validation`` section; a note if it was not run.
-    """
+def _xval_lines(s: dict) -> list[str]:
+    """The cross-validation table: the ankle angle against the pendulum's."""
     from experiments.report import _table, fmt
 
-    val = store.config.validation
-    if val is None:
-        return []
-    out = ["## MuJoCo validation: the claims with real foot contact", ""]
-    if not (store.root / VALIDATION_DIR).is_dir():
-        return [*out, "*validation/ is missing: the validation stage did not run (is the `sim` "
-                "extra installed? `pip install -e \".[sim]\"`).*", ""]
-    s = summarize(store)
-    robot = store.read_json(f"{VALIDATION_DIR}/robot.json") or {}
-    if robot:
-        out += ["Robot: " + ", ".join(f"{k} = {fmt(v, 'g') if isinstance(v, float) else v}"
-                                      for k, v in robot.items()) + ".", ""]
-    out += ["Impacts are the pendulum's equivalent initial velocity q̇0 [rad/s]; MuJoCo gets the "
-            "impulse I q̇0 / l at the CoM height, as a 10 ms force pulse. The pendulum is the "
-            "sin q plant under the same gains and the same pulse.", ""]
-    out += _claims(s)
-    if s["errors"]:
-        out += [f"**{len(s['errors'])} job(s) failed with an error:** "
-                + "; ".join(e.splitlines()[0] for e in s["errors"][:5]), ""]
+    out: list[str] = []
     if s["xval"]:
         out += ["### Ankle angle against the pendulum model (foot flat)", ""]
         out += [_table(("controller", "ankle", "q̇0", "equiv. q̇0", "peak |q| [rad]",
@@ -512,6 +515,14 @@ def report_section(store: RunStore) -> list[str]:
             out += [f"Largest deviation relative to the peak angle {what}: "
                     + ", ".join(f"{_ankle(el)} {fmt(100 * w, '.2f')} %"
                                 for el, w in worst.items() if w is not None) + ".", ""]
+    return out
+
+
+def _onset_lines(s: dict) -> list[str]:
+    """The onset table: the impact at which the foot starts to rotate, MuJoCo and pendulum."""
+    from experiments.report import _table, fmt
+
+    out: list[str] = []
     if s["onset"]:
         out += ["### Impact at which the foot starts to rotate", ""]
         out += [f"MuJoCo: the largest impact whose contact CoP stays "
@@ -541,10 +552,14 @@ def report_section(store: RunStore) -> list[str]:
                          fmt(r.get("pendulum_flat"), ".4f"),
                          _ratio(r.get("mujoco"), r.get("pendulum_flat")))
                         for r in s["onset"] if r.get("status") == "ok"]), ""]
-    if s["recovery"]:
-        out += _recovery_lines(s, val)
-    if s["power"]:
-        out += _power_lines(s, val)
+    return out
+
+
+def _monte_carlo_lines(s: dict, val) -> list[str]:
+    """The Monte Carlo table: survival and peak power per controller under model error."""
+    from experiments.report import _table, fmt
+
+    out: list[str] = []
     if s["monte_carlo"]:
         mc = val.monte_carlo
         out += ["### Robustness: Monte Carlo", ""]
@@ -569,6 +584,42 @@ def report_section(store: RunStore) -> list[str]:
                          f"[{fmt(d['power_motor']['p5'], '.3g')}, "
                          f"{fmt(d['power_motor']['p95'], '.3g')}]")
                         for n, d in s["monte_carlo"].items()]), ""]
+    return out
+
+
+def report_section(store: RunStore) -> list[str]:
+    """The report's "MuJoCo validation" section (Markdown lines), with its figures.
+
+    Empty if the config has no ``validation`` section; a note if it was not run.
+    """
+    from experiments.report import fmt
+
+    val = store.config.validation
+    if val is None:
+        return []
+    out = ["## MuJoCo validation: the claims with real foot contact", ""]
+    if not (store.root / VALIDATION_DIR).is_dir():
+        return [*out, "*validation/ is missing: the validation stage did not run (is the `sim` "
+                "extra installed? `pip install -e \".[sim]\"`).*", ""]
+    s = summarize(store)
+    robot = store.read_json(f"{VALIDATION_DIR}/robot.json") or {}
+    if robot:
+        out += ["Robot: " + ", ".join(f"{k} = {fmt(v, 'g') if isinstance(v, float) else v}"
+                                      for k, v in robot.items()) + ".", ""]
+    out += ["Impacts are the pendulum's equivalent initial velocity q̇0 [rad/s]; MuJoCo gets the "
+            "impulse I q̇0 / l at the CoM height, as a 10 ms force pulse. The pendulum is the "
+            "sin q plant under the same gains and the same pulse.", ""]
+    out += _claims(s)
+    if s["errors"]:
+        out += [f"**{len(s['errors'])} job(s) failed with an error:** "
+                + "; ".join(e.splitlines()[0] for e in s["errors"][:5]), ""]
+    out += _xval_lines(s)
+    out += _onset_lines(s)
+    if s["recovery"]:
+        out += _recovery_lines(s, val)
+    if s["power"]:
+        out += _power_lines(s, val)
+    out += _monte_carlo_lines(s, val)
     figs = _validation_figures(store, s)
     for name, png in figs.items():
         rel = png.relative_to(store.root).as_posix()
