@@ -388,6 +388,37 @@ class TestCrossCheck:
         assert cc.agree, cc.message
 
 
+@pytest.fixture(scope="module")
+def box_worst() -> OCPResult:
+    """The largest direct/indirect cost gap over the cross-check sweep with the torque box:
+    u* starts on the limit u = -mg d2 and leaves it at t ≈ 0.315 s."""
+    from ocp.collocation import DirectSolver
+
+    return DirectSolver(PendulumModel(), box=True).solve(0.0, -0.5, 0.5)
+
+
+@pytest.mark.slow
+def test_box_switch_indirect_cost_does_not_move_with_tol(box_worst):
+    """The indirect cost on an active limit is converged: tightening solve_bvp by 10× moves it
+    by far less than its gap to the direct cost (4e-7)."""
+    a = solve_indirect(box_worst.problem, horizon=box_worst.horizon, seed=box_worst, tol=1e-8)
+    b = solve_indirect(box_worst.problem, horizon=box_worst.horizon, seed=box_worst, tol=1e-9)
+    assert a.ok and b.ok, (a.message, b.message)
+    # 1e-9: a hundredth of the direct/indirect gap on this case, ~100 tol
+    assert a.cost == pytest.approx(b.cost, rel=1e-9)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="on an active torque limit direct and indirect costs "
+                   "differ by ~4e-7 (README, independent checks); not yet resolved")
+def test_box_switch_cross_check_agrees_as_without_box(box_worst):
+    """With an active limit the two methods should agree as they do without it."""
+    cc = cross_check(box_worst)
+    assert cc.indirect.ok, cc.message
+    # 1e-9: without the box the sweep agrees to 1.5e-11; two orders of margin
+    assert cc.cost_rel_diff <= 1e-9, cc.message
+
+
 # --------------------------------------------------------------------------------------------
 # bad input
 # --------------------------------------------------------------------------------------------
