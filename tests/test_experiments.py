@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -227,6 +228,26 @@ REDUCED = """
 """
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("quiet", [True, False])
+def test_run_verbosity(tmp_path, quiet):
+    """--quiet: empty stderr and the run directory as the only stdout line; without it (not a
+    TTY, so no bars) one line per phase with its elapsed time."""
+    cfg = _write(tmp_path, "c.yaml", SMALL)
+    out = tmp_path / "run"
+    p = _ankle("run", str(cfg), "--out", str(out), "--no-figures", *(["--quiet"] * quiet))
+    stdout, stderr = p.communicate(timeout=300)
+    assert p.returncode == 0, stderr
+    if quiet:
+        assert stderr == ""
+        assert stdout.splitlines() == [str(out)]
+    else:
+        assert "run directory: " + str(out) in stdout
+        for phase in ("sweep: ", "cases: ", "fits: "):
+            assert phase in stderr, (phase, stderr)
+        assert re.search(r"fits: .*\(\d+\.\d s\)", stderr), stderr
+
+
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory):
     """The paper config end to end, on a reduced mesh and without the recovery bisections."""
@@ -241,7 +262,7 @@ def paper_run(tmp_path_factory):
 @pytest.mark.slow
 def test_paper_config_end_to_end(paper_run):
     code, stdout, stderr, out = paper_run
-    assert "run directory" in stdout, stderr
+    assert stdout.strip() == str(out), stderr  # --quiet: the path and nothing else
     for name in ("config.yaml", "provenance.json", "results.csv", "fits.json",
                  "certificates.json", "closed_loop.npz", "lqr.npz", "report.md"):
         assert (out / name).is_file(), name

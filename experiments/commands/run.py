@@ -44,7 +44,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-figures", action="store_true", help="skip figures and report")
     verbosity = p.add_mutually_exclusive_group()
     verbosity.add_argument("--quiet", action="store_true",
-                           help="no progress bar and no log lines (only errors)")
+                           help="no progress bar and no log lines; stdout is only the run "
+                                "directory's path (errors and warnings still go to stderr)")
     verbosity.add_argument("--verbose", action="store_true",
                            help="debug logging (each committed case, executor events)")
     p.set_defaults(func=run)
@@ -111,6 +112,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"ankle run: error: {exc}; {saved} of {total} cases are saved in {out}; resume "
               f"with: {_resume_command(args, out)}", file=sys.stderr)
         return 1
+    code = 0 if not summary.failed_cases and summary.expectations_passed is not False else 1
+    if args.quiet:  # the one line a script needs; the exit code carries the verdict
+        print(summary.out)
+        return code
     print(f"run directory: {summary.out}")
     print(f"cases: {summary.cases['total']} ({summary.cases['solved']} computed now, "
           f"{summary.cases['skipped']} from before), {len(summary.failed_cases)} not optimal")
@@ -122,4 +127,4 @@ def run(args: argparse.Namespace) -> int:
     print(f"time: {summary.seconds:.1f} s")
     if not args.no_figures:
         print(f"report: {Path(summary.out) / 'report.md'}")
-    return 0 if not summary.failed_cases and summary.expectations_passed is not False else 1
+    return code
