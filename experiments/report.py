@@ -11,6 +11,7 @@ as missing, not raised.
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -617,9 +618,11 @@ def build_report(store: RunStore, *, log: Callable[[str], None] = print) -> Path
     :class:`experiments.records.StudySelection`.
     """
     study = StudySelection.of(store.config)
+    t0 = time.perf_counter()
     outcomes = make_figures(store, log=log)
     log(f"figures: {sum(o.written for o in outcomes.values())} of {len(outcomes)} written to "
-        f"{store.root / 'figures'}")
+        f"{store.root / 'figures'} ({time.perf_counter() - t0:.1f} s)")
+    t0 = time.perf_counter()
     rows = store.rows()
     fits = read_fits(store)
 
@@ -644,5 +647,5 @@ def build_report(store: RunStore, *, log: Callable[[str], None] = print) -> Path
     lines += _figures(store, outcomes)
     lines += _all_fits(store, fits)
     path = store.write_text("report.md", "\n".join(lines).rstrip() + "\n")
-    log(f"report: {path}")
+    log(f"report: {path} ({time.perf_counter() - t0:.1f} s)")
     return path
