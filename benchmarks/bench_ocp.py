@@ -75,8 +75,13 @@ def main() -> None:
     from experiments.store import RunStore
     from experiments.sweep import run_sweep
 
-    cfg = parse_config({"name": "bench", "sweep": {"gamma": GAMMAS, "qdot0": QDOT0},
-                        "executor": {"kind": "process", "workers": 2}})
+    cfg = parse_config(
+        {
+            "name": "bench",
+            "sweep": {"gamma": GAMMAS, "qdot0": QDOT0},
+            "executor": {"kind": "process", "workers": 2},
+        }
+    )
     pooled = []
     for _ in range(args.repeat):
         with tempfile.TemporaryDirectory() as tmp:
@@ -87,16 +92,23 @@ def main() -> None:
     med = statistics.median
     print(f"mesh: {method.describe()}")
     print(f"build parametric NLP      {1e3 * build:8.1f} ms   (target < 1000 ms)")
-    print(f"warm solve, IPOPT only    {1e3 * med(warm_ipopt):8.1f} ms   (median of "
-          f"{len(warm_ipopt)})")
+    print(
+        f"warm solve, IPOPT only    {1e3 * med(warm_ipopt):8.1f} ms   (median of {len(warm_ipopt)})"
+    )
     print(f"warm solve, with gates    {1e3 * med(warm_total):8.1f} ms   (target < 20 ms)")
-    print(f"cold solve, with gates    {1e3 * med(cold_total):8.1f} ms   "
-          f"ratio cold/warm {med(cold_total) / med(warm_total):5.1f}x")
+    print(
+        f"cold solve, with gates    {1e3 * med(cold_total):8.1f} ms   "
+        f"ratio cold/warm {med(cold_total) / med(warm_total):5.1f}x"
+    )
     print(f"48-solve sweep incl build {med(sweeps):8.2f} s    (target < 3 s)")
-    print(f"  on 2 worker processes   {med(pooled):8.2f} s    (sweep engine, worker start "
-          f"included; ratio {med(sweeps) / med(pooled):4.2f}x)")
-    print(f"  rebuild per solve       {naive[0]:8.2f} s    (extrapolated from 8 solves) "
-          f"ratio naive/sweep {naive[0] / med(sweeps):5.1f}x")
+    print(
+        f"  on 2 worker processes   {med(pooled):8.2f} s    (sweep engine, worker start "
+        f"included; ratio {med(sweeps) / med(pooled):4.2f}x)"
+    )
+    print(
+        f"  rebuild per solve       {naive[0]:8.2f} s    (extrapolated from 8 solves) "
+        f"ratio naive/sweep {naive[0] / med(sweeps):5.1f}x"
+    )
 
 
 if __name__ == "__main__":

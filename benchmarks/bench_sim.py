@@ -60,20 +60,30 @@ def _validate(spec: sim.RobotSpec, name: str, elastic: bool) -> tuple[float, flo
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=7, help="repetitions of each timing")
-    ap.add_argument("--integrator", choices=sim.INTEGRATORS, default=None,
-                    help="MuJoCo integrator (default: RobotSpec's)")
-    ap.add_argument("--timestep", type=float, default=None,
-                    help="MuJoCo step [s] (default: RobotSpec's)")
+    ap.add_argument(
+        "--integrator",
+        choices=sim.INTEGRATORS,
+        default=None,
+        help="MuJoCo integrator (default: RobotSpec's)",
+    )
+    ap.add_argument(
+        "--timestep", type=float, default=None, help="MuJoCo step [s] (default: RobotSpec's)"
+    )
     args = ap.parse_args()
-    over = {k: v for k, v in (("integrator", args.integrator), ("timestep", args.timestep))
-            if v is not None}
+    over = {
+        k: v
+        for k, v in (("integrator", args.integrator), ("timestep", args.timestep))
+        if v is not None
+    }
     spec = sim.RobotSpec.from_model(**over)
     n_steps = round(DURATION * spec.control_rate) * spec.substeps
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    print(f"5 s impact (4 N·s), control {spec.control_rate:g} Hz, MuJoCo {spec.integrator} "
-          f"step {spec.timestep * 1e3:g} ms ({spec.substeps} per period); median of "
-          f"{args.repeat}; CPU time (process_time); load average {load:.1f} on "
-          f"{os.cpu_count()} CPUs")
+    print(
+        f"5 s impact (4 N·s), control {spec.control_rate:g} Hz, MuJoCo {spec.integrator} "
+        f"step {spec.timestep * 1e3:g} ms ({spec.substeps} per period); median of "
+        f"{args.repeat}; CPU time (process_time); load average {load:.1f} on "
+        f"{os.cpu_count()} CPUs"
+    )
     for elastic in (False, True):
         t0 = time.process_time()
         sim.compile_model(spec, elastic)
@@ -89,11 +99,13 @@ def main() -> None:
                 bare.append(b)
                 ratio.append(c / b)
             med = statistics.median(cpu)
-            print(f"  {'elastic' if elastic else 'rigid  '} {name:<9}  validate CPU {med:6.3f} s "
-                  f"({'OK' if med < TARGET else 'over'} the {TARGET:g} s target)   bare mj_step "
-                  f"CPU {statistics.median(bare):6.3f} s   ratio {statistics.median(ratio):5.2f}"
-                  f"   validate wall {statistics.median(wall):6.3f} s   compile+settle CPU "
-                  f"{setup:6.3f} s   [{reason}]")
+            print(
+                f"  {'elastic' if elastic else 'rigid  '} {name:<9}  validate CPU {med:6.3f} s "
+                f"({'OK' if med < TARGET else 'over'} the {TARGET:g} s target)   bare mj_step "
+                f"CPU {statistics.median(bare):6.3f} s   ratio {statistics.median(ratio):5.2f}"
+                f"   validate wall {statistics.median(wall):6.3f} s   compile+settle CPU "
+                f"{setup:6.3f} s   [{reason}]"
+            )
 
 
 if __name__ == "__main__":

@@ -56,8 +56,13 @@ _IPOPT = {
     "max_iter": 500,
     "acceptable_iter": 0,
 }
-_IPOPT_WARM = dict(_IPOPT, warm_start_init_point="yes", warm_start_bound_push=1e-9,
-                   warm_start_mult_bound_push=1e-9, mu_init=1e-7)
+_IPOPT_WARM = dict(
+    _IPOPT,
+    warm_start_init_point="yes",
+    warm_start_bound_push=1e-9,
+    warm_start_mult_bound_push=1e-9,
+    mu_init=1e-7,
+)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -178,8 +183,9 @@ class PolyTrajectory:
     """Evaluate a collocation solution: states (degree d) and controls (through the d points)
     per interval, on absolute interval edges."""
 
-    def __init__(self, tab: Table, edges: np.ndarray, Xint: np.ndarray, Vint: np.ndarray,
-                 mg: float):
+    def __init__(
+        self, tab: Table, edges: np.ndarray, Xint: np.ndarray, Vint: np.ndarray, mg: float
+    ):
         self.tab, self.edges, self.Xint, self.Vint, self.mg = tab, edges, Xint, Vint, mg
 
     def __call__(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -239,7 +245,7 @@ class OptiTranscription:
         self.n_col_eq = 2 * N * d
         opti.subject_to(X[0, 0] == 0)
         opti.subject_to(X[1, 0] == self.p_qdot0)
-        opti.subject_to(self.p_sign * X[1, 1:self.switch_node] >= 0)  # phase 1: q̇0 q̇ >= 0
+        opti.subject_to(self.p_sign * X[1, 1 : self.switch_node] >= 0)  # phase 1: q̇0 q̇ >= 0
         opti.subject_to(X[1, self.switch_node] == 0)
         opti.subject_to(opti.bounded(1e-3 * T, ts, 0.9 * T))
         nq = tab.gq.size
@@ -281,7 +287,7 @@ class OptiTranscription:
     def node_times(self, ts: float) -> np.ndarray:
         e = np.r_[ts * self.e1[:-1], ts + (self.T - ts) * self.e2]
         h = np.diff(e)
-        t = (e[:-1, None] + h[:, None] * self.tab.tau[None, :self.d]).ravel()
+        t = (e[:-1, None] + h[:, None] * self.tab.tau[None, : self.d]).ravel()
         return np.r_[t, self.T]
 
     def solve(self, gamma: float, qdot0: float, *, chain_start: bool = False) -> CaseResult:
@@ -389,16 +395,24 @@ class _OptiWarm:
         ca.Opti.set_initial(self.opti, self.opti.x, x)
         ca.Opti.set_initial(self.opti, self.opti.lam_g, base["lam_g"] * r * scale / base["scale"])
         if not self._warm_solver:
-            ca.Opti.solver(self.opti, "ipopt", {"print_time": False, "error_on_fail": False},
-                             dict(_IPOPT_WARM))
+            ca.Opti.solver(
+                self.opti, "ipopt", {"print_time": False, "error_on_fail": False}, dict(_IPOPT_WARM)
+            )
             self._warm_solver = True
 
     def _finish(self, sol, qdot0: float, scale: float, chain_start: bool) -> tuple[bool, str]:
         raw = str(self.opti.stats().get("return_status"))
         ok = raw == "Solve_Succeeded"
-        self.prev = {"x": np.asarray(sol.value(self.opti.x)).ravel(),
-                     "lam_g": np.asarray(sol.value(self.opti.lam_g)).ravel(),
-                     "qdot0": qdot0, "scale": scale} if ok else None
+        self.prev = (
+            {
+                "x": np.asarray(sol.value(self.opti.x)).ravel(),
+                "lam_g": np.asarray(sol.value(self.opti.lam_g)).ravel(),
+                "qdot0": qdot0,
+                "scale": scale,
+            }
+            if ok
+            else None
+        )
         if chain_start and ok:
             self.first = self.prev
         return ok, raw
@@ -436,8 +450,14 @@ class RockitMatched(_OptiWarm):
             q, qd, v = st.state(), st.state(), st.algebraic()
             st.set_der(q, qd)
             st.set_der(qd, (model.mgl * q - model.mg * v) / model.I)
-            st.method(DirectCollocation(N=e.size - 1, degree=d, scheme="radau",
-                                        grid=FunctionGrid(lambda n, e=e: list(e))))
+            st.method(
+                DirectCollocation(
+                    N=e.size - 1,
+                    degree=d,
+                    scheme="radau",
+                    grid=FunctionGrid(lambda n, e=e: list(e)),
+                )
+            )
         ocp.solver("ipopt", {"print_time": False, "error_on_fail": False, "ipopt": dict(_IPOPT)})
         aug = ocp._transcribed  # transcribes (rockit works on a copy)
         opti = aug._method.opti
@@ -510,15 +530,23 @@ class RockitMatched(_OptiWarm):
         ts = float(sol.value(self.ts))
         Xs, Vs, es = [], [], []
         for me in self.stages:
-            Xs.append(np.stack([np.c_[np.asarray(sol.value(me.X[k])).reshape(2, 1),
-                                      np.asarray(sol.value(me.xr[k][0])).reshape(2, -1)].T
-                                for k in range(me.N)]))
-            Vs.append(np.stack([np.asarray(sol.value(me.Zc[k][0])).ravel()
-                                for k in range(me.N)]))
+            Xs.append(
+                np.stack(
+                    [
+                        np.c_[
+                            np.asarray(sol.value(me.X[k])).reshape(2, 1),
+                            np.asarray(sol.value(me.xr[k][0])).reshape(2, -1),
+                        ].T
+                        for k in range(me.N)
+                    ]
+                )
+            )
+            Vs.append(np.stack([np.asarray(sol.value(me.Zc[k][0])).ravel() for k in range(me.N)]))
             es.append(np.asarray(sol.value(me.control_grid)).ravel())
         edges = np.r_[es[0][:-1], es[1]]
-        traj = PolyTrajectory(self.tab, edges, np.concatenate(Xs), np.concatenate(Vs),
-                              self.model.mg)
+        traj = PolyTrajectory(
+            self.tab, edges, np.concatenate(Xs), np.concatenate(Vs), self.model.mg
+        )
         return CaseResult(gamma, qdot0, float(sol.value(self.J)), ok, ts, traj, raw)
 
 
@@ -544,7 +572,8 @@ class RockitStandard(_OptiWarm):
         P = model.lqr(0.0).P
         xT = ca.vertcat(ocp.at_tf(q), ocp.at_tf(qd))
         self.J_expr = ocp.integral(v**2 + self.gamma * (qd * v) ** 2) + ca.mtimes(
-            [xT.T, ca.DM(P), xT])
+            [xT.T, ca.DM(P), xT]
+        )
         ocp.add_objective(self.scale * self.J_expr)
         ocp.subject_to(ocp.at_t0(q) == 0)
         ocp.subject_to(ocp.at_t0(qd) == self.qdot0)
@@ -567,8 +596,7 @@ class RockitStandard(_OptiWarm):
             self._start(qdot0, scale, chain_start)
         self.started = True
         sol = ocp.solve()
-        ok, raw = self._finish(sol.sol if hasattr(sol, "sol") else sol, qdot0, scale,
-                               chain_start)
+        ok, raw = self._finish(sol.sol if hasattr(sol, "sol") else sol, qdot0, scale, chain_start)
         J = float(sol.value(self.J_expr))
         t, x1 = sol.sample(self.q, grid="control")
         _, x2 = sol.sample(self.qd, grid="control")
@@ -603,8 +631,12 @@ class Ours:
 
     def sweep(self, gammas, qdot0s) -> list[CaseResult]:
         self.results = self.solver.sweep(gammas, qdot0s)
-        return [CaseResult(r.problem.gamma, r.problem.qdot0, r.cost, r.ok, r.t_switch, r,
-                           r.status.value) for r in self.results]
+        return [
+            CaseResult(
+                r.problem.gamma, r.problem.qdot0, r.cost, r.ok, r.t_switch, r, r.status.value
+            )
+            for r in self.results
+        ]
 
 
 class Indirect:
@@ -621,8 +653,12 @@ class Indirect:
             for g in sorted(gammas):
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    r = solve_indirect(J2Problem(gamma=g, qdot0=v, model=self.model),
-                                       horizon=HORIZON, seed=prev, tol=self.tol)
+                    r = solve_indirect(
+                        J2Problem(gamma=g, qdot0=v, model=self.model),
+                        horizon=HORIZON,
+                        seed=prev,
+                        tol=self.tol,
+                    )
                 self.results.append(r)
                 out.append(CaseResult(g, v, r.cost, r.ok, r.t_switch, r, r.status.value))
                 prev = r if r.ok else prev
@@ -630,8 +666,9 @@ class Indirect:
 
 
 #: name -> (factory(model, N), matched transcription?)
-def tool_factories(N: int, *, with_rockit: bool, rockit_std_N: int | None = None,
-                   bvp_tol: float = 1e-8) -> dict[str, tuple[Callable, bool]]:
+def tool_factories(
+    N: int, *, with_rockit: bool, rockit_std_N: int | None = None, bvp_tol: float = 1e-8
+) -> dict[str, tuple[Callable, bool]]:
     tools: dict[str, tuple[Callable, bool]] = {
         "ours": (lambda m: Ours(m, N), True),
         "opti": (lambda m: OptiTranscription(m, N), True),
@@ -670,12 +707,21 @@ def max_rel_error(cases: list[CaseResult], ref: dict) -> float:
     """max |J - J_ref| / J_ref over the cases; inf if any case failed."""
     if not all(c.ok for c in cases):
         return math.inf
-    return max(abs(c.J - ref[(c.gamma, c.qdot0)].cost) / ref[(c.gamma, c.qdot0)].cost
-               for c in cases)
+    return max(
+        abs(c.J - ref[(c.gamma, c.qdot0)].cost) / ref[(c.gamma, c.qdot0)].cost for c in cases
+    )
 
 
-def compare(model: PendulumModel, N: int, repeat: int, *, gammas=GAMMAS, qdot0s=QDOT0,
-            with_rockit: bool = True, rockit_std_N: int | None = None):
+def compare(
+    model: PendulumModel,
+    N: int,
+    repeat: int,
+    *,
+    gammas=GAMMAS,
+    qdot0s=QDOT0,
+    with_rockit: bool = True,
+    rockit_std_N: int | None = None,
+):
     """Interleaved repetitions of every tool on the sweep; returns (runs by tool, reference)."""
     tools = tool_factories(N, with_rockit=with_rockit, rockit_std_N=rockit_std_N)
     runs: dict[str, list[SweepRun]] = {k: [] for k in tools}
@@ -691,8 +737,11 @@ def table(runs: dict[str, list[SweepRun]], ref: dict, matched: dict[str, bool]) 
     ratio is (build + sweep) CPU of the tool over that of ours (< 1: faster than ours)."""
     med = statistics.median
     base = med(r.build_cpu + r.sweep_cpu for r in runs["ours"])
-    lines = ["| tool | build s | sweep s (median) | per-solve ms | max \\|ΔJ\\|/J | "
-             "time ratio to ours |", "|---|---|---|---|---|---|"]
+    lines = [
+        "| tool | build s | sweep s (median) | per-solve ms | max \\|ΔJ\\|/J | "
+        "time ratio to ours |",
+        "|---|---|---|---|---|---|",
+    ]
     for name, rs in runs.items():
         n = len(rs[0].cases)
         b, bw = med(r.build_cpu for r in rs), med(r.build_wall for r in rs)
@@ -709,8 +758,10 @@ def table(runs: dict[str, list[SweepRun]], ref: dict, matched: dict[str, bool]) 
         else:
             ratio = "— (J does not agree)"
         err_s = f"{err:.1e}" if math.isfinite(err) else f"{fails} failed"
-        lines.append(f"| {name} | {b:.3f} ({bw:.3f}) | {s:.3f} ({sw:.3f}) | "
-                     f"{1e3 * s / n:.1f} | {err_s} | {ratio} |")
+        lines.append(
+            f"| {name} | {b:.3f} ({bw:.3f}) | {s:.3f} ({sw:.3f}) | "
+            f"{1e3 * s / n:.1f} | {err_s} | {ratio} |"
+        )
     return "\n".join(lines)
 
 
@@ -722,10 +773,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     ver = rockit_version()
     if ver is None:
         print("rockit is not importable (pip install '.[bench]'): its rows are skipped")
-    runs, ref, matched = compare(PendulumModel(), args.intervals, args.repeat,
-                                 with_rockit=ver is not None)
-    print(f"{len(GAMMAS) * len(QDOT0)} cases, N = {args.intervals}, repeat = {args.repeat}; "
-          "CPU s (wall s)")
+    runs, ref, matched = compare(
+        PendulumModel(), args.intervals, args.repeat, with_rockit=ver is not None
+    )
+    print(
+        f"{len(GAMMAS) * len(QDOT0)} cases, N = {args.intervals}, repeat = {args.repeat}; "
+        "CPU s (wall s)"
+    )
     print(table(runs, ref, matched))
 
 

@@ -83,31 +83,44 @@ def pareto(model, quick: bool, with_rockit: bool, gammas, ref: dict):
     gref = reference_gains(ref, gammas)
     fam: dict[str, list] = {
         "ours": [(N, lambda m, N=N: bt.Ours(m, N)) for N in ((12,) if quick else (12, 25, 50))],
-        "opti": [(N, lambda m, N=N: bt.OptiTranscription(m, N))
-                 for N in ((6, 12, 25) if quick else (6, 12, 25, 50))],
-        "bvp": [(tol, lambda m, tol=tol: bt.Indirect(m, tol))
-                for tol in ((1e-6,) if quick else (1e-4, 1e-6, 1e-8))],
+        "opti": [
+            (N, lambda m, N=N: bt.OptiTranscription(m, N))
+            for N in ((6, 12, 25) if quick else (6, 12, 25, 50))
+        ],
+        "bvp": [
+            (tol, lambda m, tol=tol: bt.Indirect(m, tol))
+            for tol in ((1e-6,) if quick else (1e-4, 1e-6, 1e-8))
+        ],
     }
     if with_rockit and not quick:  # rockit's build alone is ~1 s: its N = 50 point is above
         fam["rockit"] = [(N, lambda m, N=N: bt.RockitMatched(m, N)) for N in (12, 25)]
-        fam["rockit-std"] = [(N, lambda m, N=N: bt.RockitStandard(m, N))
-                             for N in (50, 100, 200, 400)]
+        fam["rockit-std"] = [
+            (N, lambda m, N=N: bt.RockitStandard(m, N)) for N in (50, 100, 200, 400)
+        ]
     rows = []
     for name, items in fam.items():
         for knob, factory in items:
             run = bt.run_tool(name, factory, model, gammas, qd)
             n = len(run.cases)
-            rows.append({"tool": name, "mesh": knob, "cpu_per_case": run.sweep_cpu / n,
-                         "build_cpu": run.build_cpu,
-                         "J_err": bt.max_rel_error(run.cases, ref),
-                         "gain_err": gain_error(run.cases, gref)})
+            rows.append(
+                {
+                    "tool": name,
+                    "mesh": knob,
+                    "cpu_per_case": run.sweep_cpu / n,
+                    "build_cpu": run.build_cpu,
+                    "J_err": bt.max_rel_error(run.cases, ref),
+                    "gain_err": gain_error(run.cases, gref),
+                }
+            )
     return rows
 
 
 def plot_pareto(rows, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
-    for ax, key, lab in ((axes[0], "J_err", "max |ΔJ|/J"), (axes[1], "gain_err",
-                                                              "max relative gain error")):
+    for ax, key, lab in (
+        (axes[0], "J_err", "max |ΔJ|/J"),
+        (axes[1], "gain_err", "max relative gain error"),
+    ):
         for tool in dict.fromkeys(r["tool"] for r in rows):
             rs = [r for r in rows if r["tool"] == tool and math.isfinite(r[key])]
             if not rs:
@@ -116,8 +129,13 @@ def plot_pareto(rows, path: Path) -> None:
             y = [max(r[key], 1e-16) for r in rs]
             ax.loglog(x, y, "o-", label=tool)
             for xi, yi, r in zip(x, y, rs, strict=True):
-                ax.annotate(f"{r['mesh']:g}", (xi, yi), fontsize=7, xytext=(3, 3),
-                            textcoords="offset points")
+                ax.annotate(
+                    f"{r['mesh']:g}",
+                    (xi, yi),
+                    fontsize=7,
+                    xytext=(3, 3),
+                    textcoords="offset points",
+                )
         ax.set_xlabel("CPU time per case [ms] (sweep, warm-started)")
         ax.set_ylabel(lab)
         ax.grid(True, which="both", alpha=0.3)
@@ -136,8 +154,9 @@ def scaling_N(model, quick: bool):
         prev = ours.solver.solve(300.0, 0.9)
         ws, ipo = [], []
         for k in range(3):
-            r, c, _ = bt.timed(lambda k=k, s=ours.solver, p=prev:
-                               s.solve(310.0 + k, 0.9, warm_start=p))
+            r, c, _ = bt.timed(
+                lambda k=k, s=ours.solver, p=prev: s.solve(310.0 + k, 0.9, warm_start=p)
+            )
             ws.append(c)
             ipo.append(r.stats.solve_time_s)
         opti, oc, _ = bt.timed(lambda N=N: bt.OptiTranscription(model, N))
@@ -148,8 +167,16 @@ def scaling_N(model, quick: bool):
             _, c, _ = bt.timed(lambda k=k, o=opti: o.solve(310.0 + k, 0.9))
             ow.append(c)
         med = statistics.median
-        rows.append({"N": N, "ours_build": bc, "ours_warm": med(ws), "ours_ipopt": med(ipo),
-                     "opti_build": oc, "opti_warm": med(ow)})
+        rows.append(
+            {
+                "N": N,
+                "ours_build": bc,
+                "ours_warm": med(ws),
+                "ours_ipopt": med(ipo),
+                "opti_build": oc,
+                "opti_warm": med(ow),
+            }
+        )
     return rows
 
 
@@ -166,19 +193,23 @@ def lmi_bench(model, gain_sets: list[np.ndarray], repeat: int):
     classes = (QuadraticStabilityLMI, ParameterDependentLMI, PiecewiseQuadraticLMI)
     reuse, rebuild = [], []
     for _ in range(repeat):  # interleaved
+
         def once():
             probs = [c() for c in classes]
             return [[p.solve(lp).certified for p in probs] for lp in loops]
 
         a, c1, _ = bt.timed(once)
         reuse.append(c1)
-        b, c2, _ = bt.timed(lambda: [[c().solve(lp).certified for c in classes]
-                                     for lp in loops])
+        b, c2, _ = bt.timed(lambda: [[c().solve(lp).certified for c in classes] for lp in loops])
         rebuild.append(c2)
         if a != b:
             raise RuntimeError("built-once and rebuilt LMIs disagree")
-    return {"n": len(loops), "reuse": statistics.median(reuse),
-            "rebuild": statistics.median(rebuild), "verdicts": a}
+    return {
+        "n": len(loops),
+        "reuse": statistics.median(reuse),
+        "rebuild": statistics.median(rebuild),
+        "verdicts": a,
+    }
 
 
 def machine() -> dict[str, str]:
@@ -194,10 +225,16 @@ def machine() -> dict[str, str]:
     import cvxpy
     import scipy
 
-    return {"nproc": str(os.cpu_count()), "cpu": cpu, "python": platform.python_version(),
-            "casadi": casadi.__version__, "scipy": scipy.__version__,
-            "numpy": np.__version__, "cvxpy": cvxpy.__version__,
-            "rockit": bt.rockit_version() or "not importable"}
+    return {
+        "nproc": str(os.cpu_count()),
+        "cpu": cpu,
+        "python": platform.python_version(),
+        "casadi": casadi.__version__,
+        "scipy": scipy.__version__,
+        "numpy": np.__version__,
+        "cvxpy": cvxpy.__version__,
+        "rockit": bt.rockit_version() or "not importable",
+    }
 
 
 def main(argv=None) -> int:
@@ -221,8 +258,9 @@ def main(argv=None) -> int:
     # quick: the first three γ of the sweep (continuation steps as in the full one), ±0.9
     gammas = bt.GAMMAS[:3] if args.quick else bt.GAMMAS
     qdot0s = [0.9, -0.9] if args.quick else bt.QDOT0
-    runs, ref, matched = bt.compare(model, 50, repeat, gammas=gammas, qdot0s=qdot0s,
-                                    with_rockit=rockit_ok)
+    runs, ref, matched = bt.compare(
+        model, 50, repeat, gammas=gammas, qdot0s=qdot0s, with_rockit=rockit_ok
+    )
     n_cases = len(gammas) * len(qdot0s)
     tab = bt.table(runs, ref, matched)
     errors = {k: max(bt.max_rel_error(r.cases, ref) for r in v) for k, v in runs.items()}
@@ -232,60 +270,100 @@ def main(argv=None) -> int:
     ours = runs["ours"]
     build = statistics.median(r.build_cpu for r in ours)
     per = statistics.median(r.sweep_cpu for r in ours) / n_cases
-    gain_sets = [fit_gains([c for c in ours[0].cases if c.gamma == g and abs(c.qdot0) == 0.9])
-                 for g in gammas]
+    gain_sets = [
+        fit_gains([c for c in ours[0].cases if c.gamma == g and abs(c.qdot0) == 0.9])
+        for g in gammas
+    ]
     lmi = lmi_bench(model, gain_sets, repeat)
 
     m = machine()
     now = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
-    md = [f"# Benchmarks{' (quick mode)' if args.quick else ''}", "",
-          f"{now}; `nproc` = {m['nproc']}, {m['cpu']}; Python {m['python']}, CasADi "
-          f"{m['casadi']}, SciPy {m['scipy']}, NumPy {m['numpy']}, cvxpy {m['cvxpy']}, "
-          f"rockit {m['rockit']}.", "",
-          "The machine was shared with other jobs while this ran: the wall times are inflated "
-          "and noisy; CPU times (`time.process_time`) are less affected, and the tools were "
-          "interleaved (every tool once per repetition) so that ratios stay fair.", ""]
+    md = [
+        f"# Benchmarks{' (quick mode)' if args.quick else ''}",
+        "",
+        f"{now}; `nproc` = {m['nproc']}, {m['cpu']}; Python {m['python']}, CasADi "
+        f"{m['casadi']}, SciPy {m['scipy']}, NumPy {m['numpy']}, cvxpy {m['cvxpy']}, "
+        f"rockit {m['rockit']}.",
+        "",
+        "The machine was shared with other jobs while this ran: the wall times are inflated "
+        "and noisy; CPU times (`time.process_time`) are less affected, and the tools were "
+        "interleaved (every tool once per repetition) so that ratios stay fair.",
+        "",
+    ]
     if msg:
         md += [msg, ""]
-    md += [f"## The sweep: {n_cases} cases (γ = {', '.join(f'{g:g}' for g in gammas)}; q̇0 = "
-           f"{', '.join(f'{v:g}' for v in qdot0s)}), N = 50, median of {repeat}", "",
-           "CPU seconds, wall seconds in parentheses. Build = constructing the tool (for Opti "
-           "the NLP is assembled lazily inside the first solve, so it is in the sweep time). "
-           f"Reference: ours on N = 200 (every gate passed). A ratio counts only where "
-           f"max |ΔJ|/J <= {bt.MATCH_TOL:g}; `ours` runs every quality gate (re-integration, "
-           "cost, Hamiltonian, and a re-solve on 2N intervals), the baselines none.", "",
-           tab, "",
-           "## Accuracy per unit time (q̇0 = ±0.9)", "",
-           "![pareto](pareto.png)", "",
-           "| tool | N or tol | CPU ms/case | build s | max \\|ΔJ\\|/J | max gain error |",
-           "|---|---|---|---|---|---|"]
+    md += [
+        f"## The sweep: {n_cases} cases (γ = {', '.join(f'{g:g}' for g in gammas)}; q̇0 = "
+        f"{', '.join(f'{v:g}' for v in qdot0s)}), N = 50, median of {repeat}",
+        "",
+        "CPU seconds, wall seconds in parentheses. Build = constructing the tool (for Opti "
+        "the NLP is assembled lazily inside the first solve, so it is in the sweep time). "
+        f"Reference: ours on N = 200 (every gate passed). A ratio counts only where "
+        f"max |ΔJ|/J <= {bt.MATCH_TOL:g}; `ours` runs every quality gate (re-integration, "
+        "cost, Hamiltonian, and a re-solve on 2N intervals), the baselines none.",
+        "",
+        tab,
+        "",
+        "## Accuracy per unit time (q̇0 = ±0.9)",
+        "",
+        "![pareto](pareto.png)",
+        "",
+        "| tool | N or tol | CPU ms/case | build s | max \\|ΔJ\\|/J | max gain error |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        md.append(f"| {r['tool']} | {r['mesh']:g} | {1e3 * r['cpu_per_case']:.1f} | "
-                  f"{r['build_cpu']:.3f} | {r['J_err']:.1e} | {r['gain_err']:.1e} |")
-    md += ["", "Gains: K1, D1, K2, D2 fitted on ±0.9 by least squares in time (dense 6-point "
-           "Gauss rule), relative to the fit of the reference.", "",
-           "## Scaling with the number of intervals N (γ = 310, q̇0 = 0.9, warm, median of 3)",
-           "", "| N | ours build s | ours warm solve s (gates) | ours IPOPT s (wall) | "
-           "opti build s | opti warm solve s |", "|---|---|---|---|---|---|"]
+        md.append(
+            f"| {r['tool']} | {r['mesh']:g} | {1e3 * r['cpu_per_case']:.1f} | "
+            f"{r['build_cpu']:.3f} | {r['J_err']:.1e} | {r['gain_err']:.1e} |"
+        )
+    md += [
+        "",
+        "Gains: K1, D1, K2, D2 fitted on ±0.9 by least squares in time (dense 6-point "
+        "Gauss rule), relative to the fit of the reference.",
+        "",
+        "## Scaling with the number of intervals N (γ = 310, q̇0 = 0.9, warm, median of 3)",
+        "",
+        "| N | ours build s | ours warm solve s (gates) | ours IPOPT s (wall) | "
+        "opti build s | opti warm solve s |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in sc:
-        md.append(f"| {r['N']} | {r['ours_build']:.3f} | {r['ours_warm']:.3f} | "
-                  f"{r['ours_ipopt']:.3f} | {r['opti_build']:.3f} | {r['opti_warm']:.3f} |")
-    md += ["", "## Scaling with the number of cases (ours, N = 50)", "",
-           f"Measured: build {build:.3f} s CPU, {1e3 * per:.1f} ms CPU per warm-started case "
-           f"(the {n_cases}-case sweep). Above that, **extrapolated** linearly as "
-           "build + n × per-case (continuation chains of 8 γ each; serial):", "",
-           "| cases | CPU s | |", "|---|---|---|"]
+        md.append(
+            f"| {r['N']} | {r['ours_build']:.3f} | {r['ours_warm']:.3f} | "
+            f"{r['ours_ipopt']:.3f} | {r['opti_build']:.3f} | {r['opti_warm']:.3f} |"
+        )
+    md += [
+        "",
+        "## Scaling with the number of cases (ours, N = 50)",
+        "",
+        f"Measured: build {build:.3f} s CPU, {1e3 * per:.1f} ms CPU per warm-started case "
+        f"(the {n_cases}-case sweep). Above that, **extrapolated** linearly as "
+        "build + n × per-case (continuation chains of 8 γ each; serial):",
+        "",
+        "| cases | CPU s | |",
+        "|---|---|---|",
+    ]
     for n in (12, 48, 192, 1000, 10_000):
         kind = "measured" if n == n_cases else "extrapolated"  # only n_cases is measured
         md.append(f"| {n} | {build + n * per:.1f} | {kind} |")
-    md += ["", f"## LMI certificates ({lmi['n']} gain sets × quadratic, parameter-dependent, "
-           "piecewise-quadratic)", "",
-           f"Problems built once (cvxpy Parameters, DPP): {lmi['reuse']:.2f} s CPU; rebuilt "
-           f"for every gain set: {lmi['rebuild']:.2f} s CPU (ratio "
-           f"{lmi['rebuild'] / lmi['reuse']:.2f}); the verdicts agree.", ""]
+    md += [
+        "",
+        f"## LMI certificates ({lmi['n']} gain sets × quadratic, parameter-dependent, "
+        "piecewise-quadratic)",
+        "",
+        f"Problems built once (cvxpy Parameters, DPP): {lmi['reuse']:.2f} s CPU; rebuilt "
+        f"for every gain set: {lmi['rebuild']:.2f} s CPU (ratio "
+        f"{lmi['rebuild'] / lmi['reuse']:.2f}); the verdicts agree.",
+        "",
+    ]
     (out / "RESULTS.md").write_text("\n".join(md) + "\n", encoding="utf-8")
-    summary = {"errors": errors, "pareto": rows, "matched": matched,
-               "rockit": rockit_ok, "lmi_verdicts": lmi["verdicts"]}
+    summary = {
+        "errors": errors,
+        "pareto": rows,
+        "matched": matched,
+        "rockit": rockit_ok,
+        "lmi_verdicts": lmi["verdicts"],
+    }
     (out / "summary.json").write_text(json.dumps(summary, default=float, indent=1))
     print((out / "RESULTS.md").read_text(encoding="utf-8"))
     return 0

@@ -22,10 +22,15 @@ def _num(x: object) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("gains", nargs="*", type=float, metavar="GAIN",
-                    help="K1 D1 K2 D2 [N·m/rad, N·m·s/rad]")
-    ap.add_argument("--rate", type=float, default=0.0,
-                    help="bound on |dp/dt| for the parameter-dependent certificate [1/s]")
+    ap.add_argument(
+        "gains", nargs="*", type=float, metavar="GAIN", help="K1 D1 K2 D2 [N·m/rad, N·m·s/rad]"
+    )
+    ap.add_argument(
+        "--rate",
+        type=float,
+        default=0.0,
+        help="bound on |dp/dt| for the parameter-dependent certificate [1/s]",
+    )
     args = ap.parse_args(argv)
     if args.gains and len(args.gains) != 4:
         ap.error(f"give four gains K1 D1 K2 D2, got {len(args.gains)}")
@@ -34,8 +39,10 @@ def main(argv: list[str] | None = None) -> int:
     report = certify(*gains, rate_bound=args.rate)
     s = report.summary()
     print("gains K1={:g} D1={:g} K2={:g} D2={:g}".format(*gains))
-    print(f"  quadratic (common Lyapunov function): {s['quadratic']['status']}, "
-          f"margin {_num(s['quadratic']['margin'])}")
+    print(
+        f"  quadratic (common Lyapunov function): {s['quadratic']['status']}, "
+        f"margin {_num(s['quadratic']['margin'])}"
+    )
     print(f"  common quadratic Lyapunov function exists: {s['cqlf_exact']}")
     print(f"  piecewise quadratic (state-dependent law): {s['piecewise_quadratic']['status']}")
     print(f"  exact, switching by the sign rule of (14): {s['state_dependent_exact']['verdict']}")

@@ -52,21 +52,29 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
 
     model = PendulumModel()
-    reg = Regulator.from_model(PAPER_TABLE_II[700], model,  # saturated to the foot (11)
-                               rule=SwitchingRule(hysteresis=0.01, dwell=0.02), dt=DT)
+    reg = Regulator.from_model(
+        PAPER_TABLE_II[700],
+        model,  # saturated to the foot (11)
+        rule=SwitchingRule(hysteresis=0.01, dwell=0.02),
+        dt=DT,
+    )
     log = run_loop(reg, model, args.qdot0, args.seconds)
     q, u = log[:, 1], log[:, 3]
-    print(f"{len(log)} samples at {1 / DT:g} Hz: peak |q| = {np.abs(q).max():.4g} rad, "
-          f"peak |u| = {np.abs(u).max():.4g} N·m, final |q| = {abs(q[-1]):.2e} rad, "
-          f"{reg.n_switches} switch(es)")
+    print(
+        f"{len(log)} samples at {1 / DT:g} Hz: peak |q| = {np.abs(q).max():.4g} rad, "
+        f"peak |u| = {np.abs(u).max():.4g} N·m, final |q| = {abs(q[-1]):.2e} rad, "
+        f"{reg.n_switches} switch(es)"
+    )
 
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp()) / "regulator.yaml"
     reg.save(out)
     loaded = Regulator.load(out, dt=DT)
     again = run_loop(loaded, model, args.qdot0, args.seconds)
     same = bool(np.array_equal(again, log))
-    print(f"exported to {out}; the loaded regulator replays the loop "
-          f"{'identically' if same else 'DIFFERENTLY'}")
+    print(
+        f"exported to {out}; the loaded regulator replays the loop "
+        f"{'identically' if same else 'DIFFERENTLY'}"
+    )
     # the phase-2 gains of γ = 700 return slowly: 5 s bring q within a few % of its peak
     upright = math.isfinite(q[-1]) and abs(q[-1]) < 0.05 * np.abs(q).max()
     if not upright:

@@ -30,8 +30,10 @@ def main(argv: list[str] | None = None) -> int:
     model = PendulumModel()  # Table I
     result = DirectSolver(model, Collocation()).solve(gamma=args.gamma, qdot0=args.qdot0)
     # every solve reports a status: plot only an optimum
-    print(f"status: {result.status.value}; J2 = {result.cost:.6g}, peak |u| = "
-          f"{result.peak_torque:.4g} N·m, peak |q̇ u| = {result.peak_power:.4g} W")
+    print(
+        f"status: {result.status.value}; J2 = {result.cost:.6g}, peak |u| = "
+        f"{result.peak_torque:.4g} N·m, peak |q̇ u| = {result.peak_power:.4g} W"
+    )
     if not result.ok:
         print(f"no optimal trajectory: {result.message}", file=sys.stderr)
         return 1

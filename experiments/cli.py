@@ -37,8 +37,10 @@ EXIT_INTERRUPTED = 130
 #: 128 + SIGPIPE, what a shell reports for a process ended by a closed pipe
 EXIT_BROKEN_PIPE = 141
 
-DESCRIPTION = ("ankle-compliance: power-efficient ankle balance controllers (J2 solves, regulator "
-               "fits, closed-loop simulations, stability certificates)")
+DESCRIPTION = (
+    "ankle-compliance: power-efficient ankle balance controllers (J2 solves, regulator "
+    "fits, closed-loop simulations, stability certificates)"
+)
 EPILOG = """\
 exit codes (every command):
   0    done: every solve optimal, every expectation held (simulate: the run reached its
@@ -56,7 +58,8 @@ exit codes (every command):
 # and "-.5"); every option value may be a negative number, so accept them all as values and let
 # the commands reject them with the argument's name.
 _NEGATIVE_NUMBER = re.compile(
-    r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE)
+    r"^-(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?$|^-(inf|infinity|nan)$", re.IGNORECASE
+)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -111,8 +114,14 @@ def _git_commit(root: Path, short: bool) -> tuple[str, bool] | None:
     env = {k: v for k, v in os.environ.items() if not k.startswith("GIT_")}
 
     def git(*args: str) -> str:
-        return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True,
-                              check=True, timeout=5, env=env).stdout.strip()
+        return subprocess.run(
+            ["git", "-C", str(root), *args],
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=5,
+            env=env,
+        ).stdout.strip()
 
     try:
         if Path(git("rev-parse", "--show-toplevel")).resolve() != root:
@@ -127,8 +136,13 @@ def _git_commit(root: Path, short: bool) -> tuple[str, bool] | None:
 class _Version(argparse.Action):
     """``--version``, computed only when asked for (it may run git)."""
 
-    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
-                 help="print the version (and git commit) and exit"):
+    def __init__(
+        self,
+        option_strings,
+        dest=argparse.SUPPRESS,
+        default=argparse.SUPPRESS,
+        help="print the version (and git commit) and exit",
+    ):
         super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
 
     def __call__(self, parser, namespace, values, option_string=None):
@@ -146,8 +160,12 @@ def build_parser(command: str | None = "*") -> argparse.ArgumentParser:
         listed by their one-line summary only. ``"*"`` (default) builds every sub-command,
         ``None`` none.
     """
-    parser = _Parser(prog="ankle", description=DESCRIPTION, epilog=EPILOG,
-                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = _Parser(
+        prog="ankle",
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--version", action=_Version)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in COMMANDS:
@@ -199,13 +217,14 @@ def _main(argv: list[str], command: str | None) -> int:
             parser = build_parser(command)
             if not argv:
                 parser.print_usage(sys.stderr)
-                print("ankle: error: give a COMMAND ('ankle --help' lists them)",
-                      file=sys.stderr)
+                print("ankle: error: give a COMMAND ('ankle --help' lists them)", file=sys.stderr)
                 return EXIT_BAD_INPUT
             stray = _stray_option(argv)
             if stray:
-                parser.error(f"unknown option {stray}: options of a command go after it, "
-                             "e.g. 'ankle solve --gamma 300 --qdot0 0.9'")
+                parser.error(
+                    f"unknown option {stray}: options of a command go after it, "
+                    "e.g. 'ankle solve --gamma 300 --qdot0 0.9'"
+                )
             args = parser.parse_args(argv)
             with _Interrupts():
                 code = int(args.func(args) or 0)
@@ -217,8 +236,11 @@ def _main(argv: list[str], command: str | None) -> int:
             return EXIT_BAD_INPUT
         except KeyboardInterrupt as exc:
             detail = " ".join(" ".join(map(str, exc.args)).split())
-            print(f"ankle{' ' + command if command else ''}: interrupted"
-                  + (f": {detail}" if detail else ""), file=sys.stderr)
+            print(
+                f"ankle{' ' + command if command else ''}: interrupted"
+                + (f": {detail}" if detail else ""),
+                file=sys.stderr,
+            )
             return EXIT_INTERRUPTED
     except BrokenPipeError:
         _silence_stdout()
@@ -243,8 +265,9 @@ class _Interrupts:
         self.active = False
 
     def __enter__(self) -> _Interrupts:
-        self.active = threading.current_thread() is threading.main_thread() and \
-            hasattr(signal, "setitimer")
+        self.active = threading.current_thread() is threading.main_thread() and hasattr(
+            signal, "setitimer"
+        )
         if self.active:
             self._old_int = signal.signal(signal.SIGINT, self._on_sigint)
             self._old_alarm = signal.signal(signal.SIGALRM, self._on_alarm)

@@ -31,8 +31,15 @@ from pydantic import (
 from experiments.validation_config import ValidationConfig
 from ocp.model import PendulumModel
 
-__all__ = ["ConfigError", "ExperimentConfig", "describe_config", "load_config", "packaged_configs",
-           "parse_config", "resolve_config"]
+__all__ = [
+    "ConfigError",
+    "ExperimentConfig",
+    "describe_config",
+    "load_config",
+    "packaged_configs",
+    "parse_config",
+    "resolve_config",
+]
 
 FIGURES = ("fig3", "fig4", "fig5", "fig6", "fig7", "fig8", "fig9", "fig10", "fig11")
 MODEL_FIELDS = tuple(PendulumModel().params())
@@ -107,8 +114,18 @@ class OCPConfig(_Strict):
         # where each would fail with the same "building the solver failed"
         from ocp import Collocation
 
-        keys = ("scheme", "degree", "intervals", "horizon", "grading", "switch_share", "tol",
-                "max_iter", "max_refinements", "check_refinement")
+        keys = (
+            "scheme",
+            "degree",
+            "intervals",
+            "horizon",
+            "grading",
+            "switch_share",
+            "tol",
+            "max_iter",
+            "max_refinements",
+            "check_refinement",
+        )
         Collocation(**{k: getattr(self, k) for k in keys})
         return self
 
@@ -128,8 +145,9 @@ class SweepConfig(_Strict):
             raise ValueError("expected a mapping parameter -> axis")
         unknown = set(v) - set(MODEL_FIELDS)
         if unknown:
-            raise ValueError(f"unknown model parameter(s) {sorted(unknown)}; "
-                             f"allowed: {list(MODEL_FIELDS)}")
+            raise ValueError(
+                f"unknown model parameter(s) {sorted(unknown)}; allowed: {list(MODEL_FIELDS)}"
+            )
         out = {k: _axis(a) for k, a in v.items()}
         for k, values in out.items():
             for x in values:  # each value must make a valid model on its own
@@ -200,8 +218,9 @@ class CertificatesConfig(_Strict):
             try:
                 float(label.split()[-1])
             except (ValueError, IndexError):
-                raise ValueError(f"gain set label {label!r} must end with its gamma, "
-                                 "e.g. 'paper 700'") from None
+                raise ValueError(
+                    f"gain set label {label!r} must end with its gamma, e.g. 'paper 700'"
+                ) from None
         return v
 
 
@@ -225,6 +244,7 @@ class ClosedLoopConfig(_Strict):
         if not np.isfinite(v) or v == 0:
             raise ValueError(f"qdot0 must be finite and nonzero, got {v}")
         return v
+
     nonlinear: bool = False
     recovery: bool = True
     recovery_tol: float = Field(1e-3, gt=0, allow_inf_nan=False)
@@ -278,19 +298,22 @@ class ExperimentConfig(_Strict):
         names = [f.name for f in self.fits]
         for i, name in enumerate(names):
             if name in names[:i]:
-                raise _Located(f"fit group names must be unique, {name!r} is given twice",
-                               ("fits", i, "name"))
+                raise _Located(
+                    f"fit group names must be unique, {name!r} is given twice", ("fits", i, "name")
+                )
         swept = set(self.sweep.qdot0)
         for i, f in enumerate(self.fits):
             missing = sorted(set(f.qdot0) - swept)
             if missing:
-                raise _Located(f"fit group {f.name!r} uses qdot0 {missing} that the sweep "
-                               f"does not contain ({sorted(swept)})", ("fits", i, "qdot0"))
+                raise _Located(
+                    f"fit group {f.name!r} uses qdot0 {missing} that the sweep "
+                    f"does not contain ({sorted(swept)})",
+                    ("fits", i, "qdot0"),
+                )
         for key in ("certificates", "closed_loop"):
             part = getattr(self, key)
             if part is not None and part.fit not in names:
-                raise _Located(f"unknown fit group {part.fit!r}; defined: {names}",
-                               (key, "fit"))
+                raise _Located(f"unknown fit group {part.fit!r}; defined: {names}", (key, "fit"))
         problem = self.validation.problem_with(self) if self.validation is not None else None
         if problem is not None:
             raise _Located(*problem)
@@ -302,7 +325,8 @@ class ExperimentConfig(_Strict):
                     raise _Located(
                         f"fit group {f.name!r}: qdot0 {out} is beyond the capture bound "
                         f"({lo:.4f}, {hi:.4f}) of the box constraints: no optimum to fit",
-                        ("fits", i, "qdot0"))
+                        ("fits", i, "qdot0"),
+                    )
         return self
 
     # -- helpers -------------------------------------------------------------------------
@@ -315,8 +339,9 @@ class ExperimentConfig(_Strict):
         The executor is left out: where the cases run does not change their numbers, so a
         run started on a Dask cluster can be resumed on a local process pool and back.
         """
-        blob = json.dumps(self.model_dump(mode="json", exclude={"executor"}),
-                          sort_keys=True).encode()
+        blob = json.dumps(
+            self.model_dump(mode="json", exclude={"executor"}), sort_keys=True
+        ).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 
 
@@ -339,9 +364,11 @@ class _LineLoader(yaml.SafeLoader):
         if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
             mark = event.start_mark
             kind = "alias" if isinstance(event, yaml.AliasEvent) else "anchor"
-            raise ConfigError(f"{self.source}:{mark.line + 1}:{mark.column + 1}: YAML {kind} "
-                              f"{'*' if kind == 'alias' else '&'}{event.anchor} is not allowed "
-                              "in a config: write the value out (or use 'extends')")
+            raise ConfigError(
+                f"{self.source}:{mark.line + 1}:{mark.column + 1}: YAML {kind} "
+                f"{'*' if kind == 'alias' else '&'}{event.anchor} is not allowed "
+                "in a config: write the value out (or use 'extends')"
+            )
         return super().compose_node(parent, index)
 
 
@@ -352,12 +379,16 @@ def _construct_mapping(loader: _LineLoader, node: yaml.MappingNode, deep: bool =
         line = key_node.start_mark.line + 1
         if not isinstance(key_node, yaml.ScalarNode):
             kind = "list" if isinstance(key_node, yaml.SequenceNode) else "mapping"
-            raise ConfigError(f"{loader.source}: line {line}: a key must be a plain value "
-                              f"(a name or a number), got a {kind}")
+            raise ConfigError(
+                f"{loader.source}: line {line}: a key must be a plain value "
+                f"(a name or a number), got a {kind}"
+            )
         key = loader.construct_object(key_node, deep=True)
         if key in mapping:
-            raise ConfigError(f"{loader.source}: line {line}: duplicate key {key!r} (first at "
-                              f"line {lines[key]}); give each key once")
+            raise ConfigError(
+                f"{loader.source}: line {line}: duplicate key {key!r} (first at "
+                f"line {lines[key]}); give each key once"
+            )
         mapping[key] = loader.construct_object(value_node, deep=True)
         lines[key] = line
     loader.lines[id(mapping)] = (node.start_mark.line + 1, lines)
@@ -366,8 +397,10 @@ def _construct_mapping(loader: _LineLoader, node: yaml.MappingNode, deep: bool =
 
 def _construct_sequence(loader: _LineLoader, node: yaml.SequenceNode, deep: bool = False):
     seq = [loader.construct_object(n, deep=True) for n in node.value]
-    loader.lines[id(seq)] = (node.start_mark.line + 1,
-                             {i: n.start_mark.line + 1 for i, n in enumerate(node.value)})
+    loader.lines[id(seq)] = (
+        node.start_mark.line + 1,
+        {i: n.start_mark.line + 1 for i, n in enumerate(node.value)},
+    )
     return seq
 
 
@@ -387,8 +420,10 @@ def _load_yaml(text: str, source: str) -> tuple[Any, dict]:
         line = text.count("\n", 0, exc.position) + 1
         column = exc.position - (text.rfind("\n", 0, exc.position) + 1) + 1
         char = exc.character if isinstance(exc.character, int) else ord(exc.character)
-        raise ConfigError(f"{source}:{line}:{column}: not valid YAML: character U+{char:04X} "
-                          f"is not allowed ({_one_line(exc.reason)})") from None
+        raise ConfigError(
+            f"{source}:{line}:{column}: not valid YAML: character U+{char:04X} "
+            f"is not allowed ({_one_line(exc.reason)})"
+        ) from None
     try:
         data = loader.get_single_data()
     except yaml.MarkedYAMLError as exc:
@@ -402,8 +437,9 @@ def _load_yaml(text: str, source: str) -> tuple[Any, dict]:
     except yaml.YAMLError as exc:  # anything else of PyYAML's, still one line
         raise ConfigError(f"{source}: not valid YAML: {_one_line(exc)}") from None
     except RecursionError:  # PyYAML composes nested collections recursively
-        raise ConfigError(f"{source}: lists or mappings nested too deeply (a config needs a "
-                          "few levels)") from None
+        raise ConfigError(
+            f"{source}: lists or mappings nested too deeply (a config needs a few levels)"
+        ) from None
     finally:
         loader.dispose()
     return data, loader.lines
@@ -445,8 +481,10 @@ def _decode(raw: bytes, path: Path) -> str:
         return raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         line = raw.count(b"\n", 0, exc.start) + 1
-        raise ConfigError(f"{path}: line {line}: not UTF-8 text: byte 0x{raw[exc.start]:02x} "
-                          f"at byte offset {exc.start} ({exc.reason})") from None
+        raise ConfigError(
+            f"{path}: line {line}: not UTF-8 text: byte 0x{raw[exc.start]:02x} "
+            f"at byte offset {exc.start} ({exc.reason})"
+        ) from None
 
 
 def _read(path: Path, seen: tuple[Path, ...]) -> tuple[dict, list[tuple[Any, dict, str]]]:
@@ -464,8 +502,7 @@ def _read(path: Path, seen: tuple[Path, ...]) -> tuple[dict, list[tuple[Any, dic
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigError(f"{path}: line 1: a config must be a mapping, got "
-                          f"{type(data).__name__}")
+        raise ConfigError(f"{path}: line 1: a config must be a mapping, got {type(data).__name__}")
     sources = [(data, lines, str(path))]
     parent = data.get("extends")
     if parent is None:
@@ -501,8 +538,11 @@ def _fields_at(loc: tuple) -> list[str]:
     for part in loc:
         if isinstance(part, int):
             continue  # an item of a list: the item's type was taken with the list
-        field = model.model_fields.get(part) if isinstance(model, type) and \
-            issubclass(model, BaseModel) else None
+        field = (
+            model.model_fields.get(part)
+            if isinstance(model, type) and issubclass(model, BaseModel)
+            else None
+        )
         if field is None:
             return []
         ann = field.annotation
@@ -536,13 +576,19 @@ def _format_errors(exc: ValidationError, sources: list[tuple[Any, dict, str]]) -
                 break
         value = err.get("input")
         text = err["msg"].removeprefix("Value error, ")
-        shown = "" if whole or err["type"] == "missing" or repr(value) in text \
+        shown = (
+            ""
+            if whole or err["type"] == "missing" or repr(value) in text
             else f" (got {_short(value)})"
+        )
         if err["type"] == "extra_forbidden":
             allowed = _fields_at(loc[:-1])
             close = difflib.get_close_matches(str(loc[-1]), allowed, n=1, cutoff=0.6)
-            text = "unknown key" + (f"; did you mean {close[0]!r}?" if close else "") + \
-                (f" (allowed: {', '.join(allowed)})" if allowed else "")
+            text = (
+                "unknown key"
+                + (f"; did you mean {close[0]!r}?" if close else "")
+                + (f" (allowed: {', '.join(allowed)})" if allowed else "")
+            )
             shown = ""
         msgs.append(f"{where}{key}: {text}{shown}")
     return "; ".join(msgs)
@@ -554,8 +600,9 @@ def _short(value: Any, limit: int = 80) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
-def parse_config(data: dict, *, source: str = "<config>",
-                 sources: list[tuple[Any, dict, str]] | None = None) -> ExperimentConfig:
+def parse_config(
+    data: dict, *, source: str = "<config>", sources: list[tuple[Any, dict, str]] | None = None
+) -> ExperimentConfig:
     """Validate an already-parsed mapping."""
     try:
         return ExperimentConfig.model_validate(data)
@@ -592,15 +639,18 @@ def resolve_config(path: str | Path) -> Path:
     """
     text = str(path)
     p = Path(path)
-    bare = (p.name == text and p.suffix.lower() not in (".yaml", ".yml")
-            and text not in ("", ".", ".."))
+    bare = (
+        p.name == text and p.suffix.lower() not in (".yaml", ".yml") and text not in ("", ".", "..")
+    )
     if not bare or p.exists():
         return p
     known = packaged_configs()
     if text in known:
         return known[text]
-    raise ConfigError(f"cannot read config {text}: no such file, and no packaged config of "
-                      f"that name (packaged: {', '.join(known) or 'none'})")
+    raise ConfigError(
+        f"cannot read config {text}: no such file, and no packaged config of "
+        f"that name (packaged: {', '.join(known) or 'none'})"
+    )
 
 
 def describe_config(path: Path) -> str:
@@ -608,8 +658,11 @@ def describe_config(path: Path) -> str:
     comment line, else its ``name``. Read without validating the config."""
     text = path.read_text(encoding="utf-8-sig")
     data, _ = _load_yaml(text, str(path))
-    if isinstance(data, dict) and isinstance(data.get("description"), str) \
-            and data["description"].strip():
+    if (
+        isinstance(data, dict)
+        and isinstance(data.get("description"), str)
+        and data["description"].strip()
+    ):
         text = " ".join(data["description"].split())
         # a sentence ends at ". " before a capital ("eq. 8" does not end one)
         return re.split(r"\.\s+(?=[A-Z])", text)[0].rstrip(".")

@@ -60,8 +60,11 @@ def analyse_design(store: RunStore, *, log: Callable[[str], None] = lambda s: No
         d = design_from_optima(res)
         reg_cert = certify(d.initial, model=model)
         rec = recoverable_impact_table(
-            model, {"regression": d.initial, "design": d.gains}, include_open_loop=False,
-            nonlinear=store.config.ocp.nonlinear).as_dict()["rows"]
+            model,
+            {"regression": d.initial, "design": d.gains},
+            include_open_loop=False,
+            nonlinear=store.config.ocp.nonlinear,
+        ).as_dict()["rows"]
         s = d.summary()
         s["regression_certificates"] = {
             "quadratic": bool(reg_cert.quadratic.certified),
@@ -74,12 +77,18 @@ def analyse_design(store: RunStore, *, log: Callable[[str], None] = lambda s: No
             band = sensitivity_bands(res).summary()
             band["gamma"] = gamma
             paper = PAPER_TABLE_II.get(int(gamma)) if float(gamma).is_integer() else None
-            band["paper"] = None if paper is None else dict(zip(
-                ("K1", "D1", "K2", "D2"), paper.as_tuple(), strict=True))
-    store.write_json(_FILE, {"fit_group": group.name, "qdot0": list(group.qdot0),
-                             "rows": rows, "bands": band})
-    log(f"design: {sum('K1' in r for r in rows)}/{len(rows)} gammas "
-        f"({time.perf_counter() - t0:.1f} s)")
+            band["paper"] = (
+                None
+                if paper is None
+                else dict(zip(("K1", "D1", "K2", "D2"), paper.as_tuple(), strict=True))
+            )
+    store.write_json(
+        _FILE, {"fit_group": group.name, "qdot0": list(group.qdot0), "rows": rows, "bands": band}
+    )
+    log(
+        f"design: {sum('K1' in r for r in rows)}/{len(rows)} gammas "
+        f"({time.perf_counter() - t0:.1f} s)"
+    )
 
 
 def _num(x: Any, spec: str) -> str:
@@ -91,9 +100,16 @@ def _yes(v: Any) -> str:
 
 
 def _recovery_cell(row: dict) -> str:
-    return (_num(row["forward"], ".3f") + " / " + _num(row["backward"], ".3f") + " (sat. "
-            + _num(row["forward_saturated"], ".3f") + " / "
-            + _num(row["backward_saturated"], ".3f") + ")")
+    return (
+        _num(row["forward"], ".3f")
+        + " / "
+        + _num(row["backward"], ".3f")
+        + " (sat. "
+        + _num(row["forward_saturated"], ".3f")
+        + " / "
+        + _num(row["backward_saturated"], ".3f")
+        + ")"
+    )
 
 
 def _figure(store: RunStore, band: dict) -> bool:
@@ -109,8 +125,13 @@ def _figure(store: RunStore, band: dict) -> bool:
             for j, fam in enumerate(fams):
                 vs = [v for v in band["variants"] if v["family"] == fam]
                 if vs:
-                    ax[k].plot([v[name] for v in vs], [100 * v["relative_cost"] for v in vs],
-                               "o^sdv"[j], label=fam.replace("_", " "), alpha=0.75)
+                    ax[k].plot(
+                        [v[name] for v in vs],
+                        [100 * v["relative_cost"] for v in vs],
+                        "o^sdv"[j],
+                        label=fam.replace("_", " "),
+                        alpha=0.75,
+                    )
             ax[k].axvline(band["baseline"][name], color="k", lw=1, label="ours (integral)")
             if band.get("paper"):
                 ax[k].axvline(band["paper"][name], color="C3", ls="--", lw=1, label="paper")
@@ -134,21 +155,39 @@ def design_section(store: RunStore) -> list[str]:
     out = ["## Closed-loop-optimal gains against the regression fit", ""]
     if not data or "rows" not in data:
         return [*out, f"*{_FILE} is missing: the design study did not run.*", ""]
-    out += [f"Fit group `{data['fit_group']}` (q̇0 = "
-            + ", ".join(f"{v:+g}" for v in data["qdot0"]) + " rad/s). *Regression*: (14) "
-            "fitted to u* by least squares in time (Table II). *Design*: the gains minimising "
-            "Σ J2 of the law itself in closed loop, started from the regression and returned only "
-            "if no worse on that objective; every cost is an independent simulation. Gap = "
-            "closed-loop Σ J2 / Σ J2* − 1. Recovery: largest forward / backward impact [rad/s] "
-            "(with the torque saturated to the foot in brackets). Certificates: quadratic "
-            "(CQLF) / parameter-dependent / exact state-dependent.", ""]
-    head = ["γ", "regression gains", "gap", "design gains", "gap", "P_peak reg/des [W]",
-            "recovery reg", "recovery des", "certs reg", "certs des", "status"]
+    out += [
+        f"Fit group `{data['fit_group']}` (q̇0 = "
+        + ", ".join(f"{v:+g}" for v in data["qdot0"])
+        + " rad/s). *Regression*: (14) "
+        "fitted to u* by least squares in time (Table II). *Design*: the gains minimising "
+        "Σ J2 of the law itself in closed loop, started from the regression and returned only "
+        "if no worse on that objective; every cost is an independent simulation. Gap = "
+        "closed-loop Σ J2 / Σ J2* − 1. Recovery: largest forward / backward impact [rad/s] "
+        "(with the torque saturated to the foot in brackets). Certificates: quadratic "
+        "(CQLF) / parameter-dependent / exact state-dependent.",
+        "",
+    ]
+    head = [
+        "γ",
+        "regression gains",
+        "gap",
+        "design gains",
+        "gap",
+        "P_peak reg/des [W]",
+        "recovery reg",
+        "recovery des",
+        "certs reg",
+        "certs des",
+        "status",
+    ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in data["rows"]:
         if "K1" not in r:
-            lines.append(f"| {r['gamma']:g} | " + " | ".join(["—"] * (len(head) - 2))
-                         + f" | {r.get('message', '')} |")
+            lines.append(
+                f"| {r['gamma']:g} | "
+                + " | ".join(["—"] * (len(head) - 2))
+                + f" | {r.get('message', '')} |"
+            )
             continue
         opt = r["optimal_cost"]
         rg = r["regression_gains"]
@@ -156,21 +195,29 @@ def design_section(store: RunStore) -> list[str]:
         rc, dc = r["regression_certificates"], r.get("certificates", {})
         peaks = [i["peak_power"] for i in r["impacts"]]
         peaks0 = [i["regression_peak_power"] for i in r["impacts"]]
-        lines.append("| " + " | ".join([
-            f"{r['gamma']:g}",
-            ", ".join(_num(rg[k], ".4g") for k in ("K1", "D1", "K2", "D2")),
-            _num(100 * (r["regression_cost"] / opt - 1), "+.3f") + " %",
-            ", ".join(_num(r[k], ".4g") for k in ("K1", "D1", "K2", "D2")),
-            _num(100 * (r["cost"] / opt - 1), "+.3f") + " %",
-            _num(max(peaks0), ".3g") + " / " + _num(max(peaks), ".3g"),
-            _recovery_cell(rec["regression"]),
-            _recovery_cell(rec["design"]),
-            " ".join(_yes(rc.get(k)) for k in ("quadratic", "parameter_dependent")) + " "
-            + str(rc.get("state_dependent_exact")),
-            " ".join(_yes(dc.get(k)) for k in ("quadratic", "parameter_dependent")) + " "
-            + str(dc.get("state_dependent_exact")),
-            r["status"],
-        ]) + " |")
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    f"{r['gamma']:g}",
+                    ", ".join(_num(rg[k], ".4g") for k in ("K1", "D1", "K2", "D2")),
+                    _num(100 * (r["regression_cost"] / opt - 1), "+.3f") + " %",
+                    ", ".join(_num(r[k], ".4g") for k in ("K1", "D1", "K2", "D2")),
+                    _num(100 * (r["cost"] / opt - 1), "+.3f") + " %",
+                    _num(max(peaks0), ".3g") + " / " + _num(max(peaks), ".3g"),
+                    _recovery_cell(rec["regression"]),
+                    _recovery_cell(rec["design"]),
+                    " ".join(_yes(rc.get(k)) for k in ("quadratic", "parameter_dependent"))
+                    + " "
+                    + str(rc.get("state_dependent_exact")),
+                    " ".join(_yes(dc.get(k)) for k in ("quadratic", "parameter_dependent"))
+                    + " "
+                    + str(dc.get("state_dependent_exact")),
+                    r["status"],
+                ]
+            )
+            + " |"
+        )
     out += [*lines, ""]
     band = data.get("bands")
     if band:
@@ -185,37 +232,55 @@ def design_section(store: RunStore) -> list[str]:
 
 def _band_lines(band: dict) -> list[str]:
     g = band["gamma"]
-    out = [f"### How far the regression gains can be trusted (γ = {g:g})", "",
-           "Each gain refitted under the fit's hidden choices: 10 ms nodes at seeded random "
-           "offsets instead of the integral, ±5 ms around the switch removed, shorter "
-           "integration horizons, one impact instead of the pool, and the optimum of a 4 s "
-           "horizon with x(T) = 0 (a finite-horizon BVP, as the paper likely solved). Cost "
-           "columns: closed-loop "
-           "Σ J2 with only that gain moved to the band's end, relative to ours; harmless = "
-           f"below {100 * band['flat_cost']:.3g} % (a tenth of the regression's gap to J2*).",
-           ""]
+    out = [
+        f"### How far the regression gains can be trusted (γ = {g:g})",
+        "",
+        "Each gain refitted under the fit's hidden choices: 10 ms nodes at seeded random "
+        "offsets instead of the integral, ±5 ms around the switch removed, shorter "
+        "integration horizons, one impact instead of the pool, and the optimum of a 4 s "
+        "horizon with x(T) = 0 (a finite-horizon BVP, as the paper likely solved). Cost "
+        "columns: closed-loop "
+        "Σ J2 with only that gain moved to the band's end, relative to ours; harmless = "
+        f"below {100 * band['flat_cost']:.3g} % (a tenth of the regression's gap to J2*).",
+        "",
+    ]
     head = ["gain", "ours", "paper", "band", "cost at low", "cost at high", "harmless"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     paper = band.get("paper") or {}
     for k in ("K1", "D1", "K2", "D2"):
         lo, hi = band["bands"][k]
         cl, ch = band["band_cost"][k]
-        lines.append("| " + " | ".join([
-            k, _num(band["baseline"][k], ".4g"), _num(paper.get(k), ".4g"),
-            f"[{_num(lo, '.4g')}, {_num(hi, '.4g')}]", _num(100 * cl, "+.3f") + " %",
-            _num(100 * ch, "+.3f") + " %", _yes(band["harmless"][k])]) + " |")
+        lines.append(
+            "| "
+            + " | ".join(
+                [
+                    k,
+                    _num(band["baseline"][k], ".4g"),
+                    _num(paper.get(k), ".4g"),
+                    f"[{_num(lo, '.4g')}, {_num(hi, '.4g')}]",
+                    _num(100 * cl, "+.3f") + " %",
+                    _num(100 * ch, "+.3f") + " %",
+                    _yes(band["harmless"][k]),
+                ]
+            )
+            + " |"
+        )
     out += [*lines, ""]
     d2 = band["bands"]["D2"]
     win = [v for v in band["variants"] if v["family"] == "switch_window"]
     nodes = [v["D2"] for v in band["variants"] if v["family"] == "nodes"]
-    text = (f"Worked example, D2 at γ = {g:g}: ours {band['baseline']['D2']:.4g}, band "
-            f"[{d2[0]:.4g}, {d2[1]:.4g}]")
+    text = (
+        f"Worked example, D2 at γ = {g:g}: ours {band['baseline']['D2']:.4g}, band "
+        f"[{d2[0]:.4g}, {d2[1]:.4g}]"
+    )
     if paper.get("D2") is not None:
         inside = d2[0] <= paper["D2"] <= d2[1]
         text += f", the paper's {paper['D2']:.4g} {'inside' if inside else 'OUTSIDE'} it"
     if nodes:
-        text += (f"; 10 ms nodes alone give {min(nodes):.4g} to {max(nodes):.4g} depending only "
-                 "on where the nodes fall")
+        text += (
+            f"; 10 ms nodes alone give {min(nodes):.4g} to {max(nodes):.4g} depending only "
+            "on where the nodes fall"
+        )
     if win:
         text += f"; without ±5 ms around the switch {win[0]['D2']:.4g}"
     out += [text + ". " + " ".join(band.get("notes", [])), ""]

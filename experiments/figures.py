@@ -111,8 +111,10 @@ def _optimal_cases(store: RunStore, qdot0: float) -> tuple[list[_Case], list[str
 def _closed_loop(store: RunStore) -> tuple[dict[str, np.ndarray], list[ClosedLoopRecord]]:
     got = read_closed_loop(store)
     if store.config.closed_loop is None or got is None:
-        raise FigureDataError("no closed-loop simulations (closed_loop.npz; the config has no "
-                              "closed_loop section or the analysis did not run)")
+        raise FigureDataError(
+            "no closed-loop simulations (closed_loop.npz; the config has no "
+            "closed_loop section or the analysis did not run)"
+        )
     return got
 
 
@@ -161,8 +163,9 @@ def _gamma_colorbar(fig: Figure, ax: Axes | Sequence[Axes], gammas: Sequence[flo
     else:
         mids = [(a + b) / 2 for a, b in itertools.pairwise(gs)]
         edges = [gs[0] - (mids[0] - gs[0]), *mids, gs[-1] + (gs[-1] - mids[-1])]
-    sm = ScalarMappable(norm=BoundaryNorm(edges, len(gs)),
-                        cmap=ListedColormap([colors[g] for g in gs]))
+    sm = ScalarMappable(
+        norm=BoundaryNorm(edges, len(gs)), cmap=ListedColormap([colors[g] for g in gs])
+    )
     cb = fig.colorbar(sm, ax=ax, ticks=gs, pad=0.02, fraction=0.05)
     cb.set_label("γ (power weight of J2, eq. 8)")
     cb.ax.set_yticklabels([f"{g:g}" for g in gs])
@@ -172,8 +175,12 @@ def _qdot0_style(v: float, values: Iterable[float]) -> dict[str, Any]:
     """Colour by |q̇0| (tab10, in increasing |q̇0|), solid for +q̇0, dashed for −q̇0."""
     mags = sorted({abs(x) for x in values})
     color = colormaps["tab10"](mags.index(abs(v)) % 10)
-    return {"color": color, "linestyle": "-" if v > 0 else "--",
-            "marker": "o" if v > 0 else "s", "markersize": 3.5}
+    return {
+        "color": color,
+        "linestyle": "-" if v > 0 else "--",
+        "marker": "o" if v > 0 else "s",
+        "markersize": 3.5,
+    }
 
 
 def _num(x: float, fmt: str = ".3g") -> str:
@@ -186,8 +193,13 @@ def _new_figure(size: tuple[float, float] = _SIZE) -> Figure:
     return Figure(figsize=size, layout="constrained")
 
 
-def _window(curves: Iterable[tuple[np.ndarray, np.ndarray]], *, share: float = _WINDOW_SHARE,
-            step: float = 0.5, minimum: float = 1.0) -> float:
+def _window(
+    curves: Iterable[tuple[np.ndarray, np.ndarray]],
+    *,
+    share: float = _WINDOW_SHARE,
+    step: float = 0.5,
+    minimum: float = 1.0,
+) -> float:
     """End of the time window [s]: when every curve has settled below ``share`` of the peak.
 
     The peak is the largest ``|y|`` over all curves, so the window shows the whole transient
@@ -208,22 +220,37 @@ def _window(curves: Iterable[tuple[np.ndarray, np.ndarray]], *, share: float = _
     return float(min(end, t_end))
 
 
-def _foot_limits(ax: Axes, lo: float, hi: float, *, unit: str, scale: float = 1.0,
-                 label: bool = True) -> None:
+def _foot_limits(
+    ax: Axes, lo: float, hi: float, *, unit: str, scale: float = 1.0, label: bool = True
+) -> None:
     """The support polygon: ``x_cop`` in ``[-d2, d1]`` (or the torque ``mg·x_cop``, eq. 11)."""
     kw = {"color": "tab:red", "linewidth": 1.0, "linestyle": (0, (5, 3)), "zorder": 1}
     ax.axhline(hi * scale, **kw)
     ax.axhline(lo * scale, **kw)
     if label:
         pre = ("d1 = ", "−d2 = ") if unit == "m" else ("m g d1 = ", "−m g d2 = ")
-        ax.annotate(f"foot edge: {pre[0]}{_num(hi * scale)} {unit}", xy=(1, hi * scale),
-                    xycoords=("axes fraction", "data"), xytext=(-3, 3),
-                    textcoords="offset points", ha="right", va="bottom", fontsize=7.5,
-                    color="tab:red")
-        ax.annotate(f"foot edge: {pre[1]}{_num(lo * scale)} {unit}", xy=(1, lo * scale),
-                    xycoords=("axes fraction", "data"), xytext=(-3, -3),
-                    textcoords="offset points", ha="right", va="top", fontsize=7.5,
-                    color="tab:red")
+        ax.annotate(
+            f"foot edge: {pre[0]}{_num(hi * scale)} {unit}",
+            xy=(1, hi * scale),
+            xycoords=("axes fraction", "data"),
+            xytext=(-3, 3),
+            textcoords="offset points",
+            ha="right",
+            va="bottom",
+            fontsize=7.5,
+            color="tab:red",
+        )
+        ax.annotate(
+            f"foot edge: {pre[1]}{_num(lo * scale)} {unit}",
+            xy=(1, lo * scale),
+            xycoords=("axes fraction", "data"),
+            xytext=(-3, -3),
+            textcoords="offset points",
+            ha="right",
+            va="top",
+            fontsize=7.5,
+            color="tab:red",
+        )
 
 
 def _xcop_axis(ax: Axes, mg: float) -> None:
@@ -236,9 +263,19 @@ def _missing_note(ax: Axes, missing: Sequence[str], log: Log | None, what: str) 
     if not missing:
         return
     text = "not shown: " + ", ".join(missing)
-    ax.text(0.99, 0.02, text, transform=ax.transAxes, ha="right", va="bottom", fontsize=7,
-            color="0.3", wrap=True, zorder=5,
-            bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "none", "pad": 1.5})
+    ax.text(
+        0.99,
+        0.02,
+        text,
+        transform=ax.transAxes,
+        ha="right",
+        va="bottom",
+        fontsize=7,
+        color="0.3",
+        wrap=True,
+        zorder=5,
+        bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "none", "pad": 1.5},
+    )
     if log is not None:
         log(f"{what}: {text}")
 
@@ -295,9 +332,12 @@ def fig3(store: RunStore, *, log: Log | None = None) -> Figure:
     ax.set_ylim(-model.d2 * 1.35, model.d1 * 1.2)
     ax.set_xlabel("time [s]")
     ax.set_ylabel("x_cop = τ / mg [m]")
-    ax.set_title(f"Fig. 3 — LQR (6), δ = {store.config.lqr_figure.delta:g}: K = {lqr.K:.4g} "
-                 f"N·m/rad, D = {lqr.D:.4g} N·m·s/rad;\nx_cop(0⁺) = D q̇0 / mg stays in the "
-                 f"foot for q̇0 < mg d1 / D = {lqr.max_qdot0:.3f} rad/s", fontsize=9)
+    ax.set_title(
+        f"Fig. 3 — LQR (6), δ = {store.config.lqr_figure.delta:g}: K = {lqr.K:.4g} "
+        f"N·m/rad, D = {lqr.D:.4g} N·m·s/rad;\nx_cop(0⁺) = D q̇0 / mg stays in the "
+        f"foot for q̇0 < mg d1 / D = {lqr.max_qdot0:.3f} rad/s",
+        fontsize=9,
+    )
     ax.legend(fontsize=8, ncols=2, loc="upper right", bbox_to_anchor=(1.0, 0.9))
     return fig
 
@@ -315,9 +355,14 @@ def _optimal_data(store: RunStore) -> tuple[float, list[_Case], list[str]]:
 
 def _state_window(cases: Sequence[_Case]) -> float:
     """One time window for Figs. 4–6, so that they read side by side: the slowest of u, q, q̇."""
-    return max(_window((c.arrays["t_dense"], y(c)) for c in cases)
-               for y in (lambda c: c.arrays["u_dense"], lambda c: c.arrays["x_dense"][:, 0],
-                         lambda c: c.arrays["x_dense"][:, 1]))
+    return max(
+        _window((c.arrays["t_dense"], y(c)) for c in cases)
+        for y in (
+            lambda c: c.arrays["u_dense"],
+            lambda c: c.arrays["x_dense"][:, 0],
+            lambda c: c.arrays["x_dense"][:, 1],
+        )
+    )
 
 
 def _zoom_end(t_switch: Iterable[float | None], t_end: float) -> float:
@@ -334,9 +379,15 @@ def _time_panels(size: tuple[float, float] = (9.6, 4.2)) -> tuple[Figure, Axes, 
     return fig, ax, zoom
 
 
-def _optimal_figure(store: RunStore, log: Log | None, *, number: int, quantity: str,
-                    ylabel: str, series: Callable[[_Case], np.ndarray]
-                    ) -> tuple[Figure, Axes, list[_Case]]:
+def _optimal_figure(
+    store: RunStore,
+    log: Log | None,
+    *,
+    number: int,
+    quantity: str,
+    ylabel: str,
+    series: Callable[[_Case], np.ndarray],
+) -> tuple[Figure, Axes, list[_Case]]:
     v, cases, missing = _optimal_data(store)
     study = _study(store)
     colors = gamma_colors(study.gammas)
@@ -352,8 +403,10 @@ def _optimal_figure(store: RunStore, log: Log | None, *, number: int, quantity: 
     _finish(ax, t_end=t_end)
     ax.set_xlabel("time [s]")
     ax.set_ylabel(ylabel)
-    ax.set_title(f"Fig. {number} — optimal {quantity} of J2 (eq. 8), q̇0 = {v:g} rad/s, "
-                 f"{study.describe()}", fontsize=9)
+    ax.set_title(
+        f"Fig. {number} — optimal {quantity} of J2 (eq. 8), q̇0 = {v:g} rad/s, {study.describe()}",
+        fontsize=9,
+    )
     _gamma_colorbar(fig, ax, study.gammas)
     _missing_note(ax, missing, log, f"fig{number}")
     return fig, ax, cases
@@ -390,8 +443,7 @@ def fig4(store: RunStore, *, log: Log | None = None) -> Figure:
     fig, ax, zoom = _time_panels()
     for c in cases:
         for a in (ax, zoom):
-            a.plot(c.arrays["t_dense"], c.arrays["u_dense"], color=colors[c.gamma],
-                   linewidth=1.3)
+            a.plot(c.arrays["t_dense"], c.arrays["u_dense"], color=colors[c.gamma], linewidth=1.3)
     for a in (ax, zoom):
         _foot_limits(a, model.u_min, model.u_max, unit="N·m", label=a is ax)
     t_end = _state_window(cases)
@@ -404,11 +456,21 @@ def fig4(store: RunStore, *, log: Log | None = None) -> Figure:
     zoom.set_title("impact phase (zoom)", fontsize=9)
     over = [c for c in cases if (c.row.get("peak_torque") or 0.0) > model.u_max]
     if over and not store.config.ocp.box:
-        ax.text(0.98, 0.80, "unconstrained optimum (ocp.box = false): u* > m g d1,\n"
-                "x_cop leaves the foot for γ = " + ", ".join(f"{c.gamma:g}" for c in over),
-                transform=ax.transAxes, ha="right", va="top", fontsize=7.5, color="tab:red")
-    fig.suptitle(f"Fig. 4 — optimal torque u* of J2 (eq. 8), q̇0 = {v:g} rad/s, "
-                 f"{study.describe()}", fontsize=10)
+        ax.text(
+            0.98,
+            0.80,
+            "unconstrained optimum (ocp.box = false): u* > m g d1,\n"
+            "x_cop leaves the foot for γ = " + ", ".join(f"{c.gamma:g}" for c in over),
+            transform=ax.transAxes,
+            ha="right",
+            va="top",
+            fontsize=7.5,
+            color="tab:red",
+        )
+    fig.suptitle(
+        f"Fig. 4 — optimal torque u* of J2 (eq. 8), q̇0 = {v:g} rad/s, {study.describe()}",
+        fontsize=10,
+    )
     _gamma_colorbar(fig, [ax, zoom], gammas)
     _missing_note(ax, missing, log, "fig4")
     return fig
@@ -419,8 +481,14 @@ def fig5(store: RunStore, *, log: Log | None = None) -> Figure:
 
     Same window as Figs. 4 and 6. See :func:`fig4` for parameters and raises.
     """
-    fig, _, _ = _optimal_figure(store, log, number=5, quantity="angle q", ylabel="q [rad]",
-                                series=lambda c: c.arrays["x_dense"][:, 0])
+    fig, _, _ = _optimal_figure(
+        store,
+        log,
+        number=5,
+        quantity="angle q",
+        ylabel="q [rad]",
+        series=lambda c: c.arrays["x_dense"][:, 0],
+    )
     return fig
 
 
@@ -429,8 +497,14 @@ def fig6(store: RunStore, *, log: Log | None = None) -> Figure:
 
     See :func:`fig4` for parameters and raises.
     """
-    fig, _, _ = _optimal_figure(store, log, number=6, quantity="velocity q̇",
-                                ylabel="q̇ [rad/s]", series=lambda c: c.arrays["x_dense"][:, 1])
+    fig, _, _ = _optimal_figure(
+        store,
+        log,
+        number=6,
+        quantity="velocity q̇",
+        ylabel="q̇ [rad/s]",
+        series=lambda c: c.arrays["x_dense"][:, 1],
+    )
     return fig
 
 
@@ -441,15 +515,28 @@ def fig7(store: RunStore, *, log: Log | None = None) -> Figure:
     50 % less). See :func:`fig4` for parameters and raises.
     """
     fig, ax, cases = _optimal_figure(
-        store, log, number=7, quantity="power q̇·u*", ylabel="power q̇·u* [W]",
-        series=lambda c: c.arrays["x_dense"][:, 1] * c.arrays["u_dense"])
-    peaks = [(c.gamma, c.row.get("peak_power")) for c in cases
-             if c.row.get("peak_power") is not None]
+        store,
+        log,
+        number=7,
+        quantity="power q̇·u*",
+        ylabel="power q̇·u* [W]",
+        series=lambda c: c.arrays["x_dense"][:, 1] * c.arrays["u_dense"],
+    )
+    peaks = [
+        (c.gamma, c.row.get("peak_power")) for c in cases if c.row.get("peak_power") is not None
+    ]
     if len(peaks) >= 2:
         (g0, p0), (g1, p1) = peaks[0], peaks[-1]
-        ax.text(0.98, 0.95, f"peak power {p0:.3g} W (γ = {g0:g}) → {p1:.3g} W (γ = {g1:g}), "
-                f"{_num(100 * (p1 / p0 - 1), '+.0f')} %", transform=ax.transAxes, ha="right",
-                va="top", fontsize=8)
+        ax.text(
+            0.98,
+            0.95,
+            f"peak power {p0:.3g} W (γ = {g0:g}) → {p1:.3g} W (γ = {g1:g}), "
+            f"{_num(100 * (p1 / p0 - 1), '+.0f')} %",
+            transform=ax.transAxes,
+            ha="right",
+            va="top",
+            fontsize=8,
+        )
     return fig
 
 
@@ -462,8 +549,9 @@ def _gain(f: FitRecord, name: str) -> float:
     return getattr(f.gains, name)
 
 
-def _mirror_gap(fits: list[FitRecord], singles: Sequence[FitGroup], names: Sequence[str]
-                ) -> float | None:
+def _mirror_gap(
+    fits: list[FitRecord], singles: Sequence[FitGroup], names: Sequence[str]
+) -> float | None:
     """Largest relative difference between the fits on +q̇0 and on −q̇0 (None if no pair)."""
     by = {(f.group, f.gamma): f for f in fits if f.ok}
     value = {g.qdot0[0]: g.name for g in singles}
@@ -473,8 +561,10 @@ def _mirror_gap(fits: list[FitRecord], singles: Sequence[FitGroup], names: Seque
             for (grp, gamma), f in by.items():
                 other = by.get((value[-v], gamma))
                 if grp == name and other is not None:
-                    gaps += [abs(_gain(f, k) - _gain(other, k)) / max(abs(_gain(f, k)), 1e-12)
-                             for k in names]
+                    gaps += [
+                        abs(_gain(f, k) - _gain(other, k)) / max(abs(_gain(f, k)), 1e-12)
+                        for k in names
+                    ]
     return max(gaps) if gaps else None
 
 
@@ -484,13 +574,22 @@ def _table2_line(ax: Axes, fits: list[FitRecord], group: FitGroup, name: str) ->
     if not recs:
         return None
     lab = f"our Table II fit ({group.name}: q̇0 = {', '.join(_num(v, '+g') for v in group.qdot0)})"
-    (h,) = ax.plot([f.gamma for f in recs], [_gain(f, name) for f in recs], color="0.55",
-                   linewidth=5.0, alpha=0.55, label=lab, zorder=1, solid_capstyle="round")
+    (h,) = ax.plot(
+        [f.gamma for f in recs],
+        [_gain(f, name) for f in recs],
+        color="0.55",
+        linewidth=5.0,
+        alpha=0.55,
+        label=lab,
+        zorder=1,
+        solid_capstyle="round",
+    )
     return h
 
 
-def _single_lines(ax: Axes, fits: list[FitRecord], singles: Sequence[FitGroup], name: str
-                  ) -> tuple[list[Any], list[str]]:
+def _single_lines(
+    ax: Axes, fits: list[FitRecord], singles: Sequence[FitGroup], name: str
+) -> tuple[list[Any], list[str]]:
     """One line per single-impact fit group; the handles and the γ whose fit failed."""
     all_v = [g.qdot0[0] for g in singles]
     handles, missing = [], []
@@ -503,9 +602,14 @@ def _single_lines(ax: Axes, fits: list[FitRecord], singles: Sequence[FitGroup], 
         style = _qdot0_style(grp.qdot0[0], all_v)
         if grp.qdot0[0] > 0:  # hollow and larger, so that a coinciding −q̇0 shows inside
             style.update(markersize=6.5, markerfacecolor="white")
-        (h,) = ax.plot([f.gamma for f in ok], [_gain(f, name) for f in ok],
-                       label=f"fit on q̇0 = {_num(grp.qdot0[0], '+g')} rad/s", **style,
-                       linewidth=1.0, zorder=2)
+        (h,) = ax.plot(
+            [f.gamma for f in ok],
+            [_gain(f, name) for f in ok],
+            label=f"fit on q̇0 = {_num(grp.qdot0[0], '+g')} rad/s",
+            **style,
+            linewidth=1.0,
+            zorder=2,
+        )
         handles.append(h)
     return handles, missing
 
@@ -514,21 +618,43 @@ def _paper_markers(ax: Axes, name: str) -> Any:
     from fitting import PAPER_TABLE_II
 
     pg = sorted(PAPER_TABLE_II)
-    (h,) = ax.plot(pg, [getattr(PAPER_TABLE_II[g], name) for g in pg], linestyle="none",
-                   marker="D", markersize=8, markerfacecolor="none", markeredgecolor="crimson",
-                   markeredgewidth=1.6, label="paper, Table II (±0.9)", zorder=4)
+    (h,) = ax.plot(
+        pg,
+        [getattr(PAPER_TABLE_II[g], name) for g in pg],
+        linestyle="none",
+        marker="D",
+        markersize=8,
+        markerfacecolor="none",
+        markeredgecolor="crimson",
+        markeredgewidth=1.6,
+        label="paper, Table II (±0.9)",
+        zorder=4,
+    )
     return h
 
 
 def _mgl_line(ax: Axes, mgl: float) -> None:
     ax.axhline(mgl, color="0.4", linestyle=":", linewidth=1.0)
-    ax.annotate(f"m g l = {mgl:.4g} N·m/rad: each mode needs K > m g l (13)",
-                xy=(0, mgl), xycoords=("axes fraction", "data"), xytext=(3, 3),
-                textcoords="offset points", fontsize=7.5, color="0.3")
+    ax.annotate(
+        f"m g l = {mgl:.4g} N·m/rad: each mode needs K > m g l (13)",
+        xy=(0, mgl),
+        xycoords=("axes fraction", "data"),
+        xytext=(3, 3),
+        textcoords="offset points",
+        fontsize=7.5,
+        color="0.3",
+    )
 
 
-def _gain_figure(store: RunStore, log: Log | None, *, number: int, names: tuple[str, str],
-                 ylabel: str, quantity: str) -> Figure:
+def _gain_figure(
+    store: RunStore,
+    log: Log | None,
+    *,
+    number: int,
+    names: tuple[str, str],
+    ylabel: str,
+    quantity: str,
+) -> Figure:
     fits = _fits(store)
     study = _study(store)
     singles = [g for g in store.config.fits if len(g.qdot0) == 1]
@@ -560,12 +686,22 @@ def _gain_figure(store: RunStore, log: Log | None, *, number: int, names: tuple[
     if number == 9:
         axes[0].set_ylim(bottom=min(axes[0].get_ylim()[0], 0.9 * study.plant().mgl))
     gap = _mirror_gap(fits, singles, names)
-    sym = ("\nthe +q̇0 and −q̇0 fits coincide (mirror symmetry without box constraints)"
-           if gap is not None and gap < 1e-6 else "")
-    fig.suptitle(f"Fig. {number} — {quantity} of (14) fitted to u* versus γ "
-                 f"({study.describe()}){sym}", fontsize=10)
-    fig.legend(list(handles.values()), list(handles.keys()), loc="outside lower center",
-               ncols=3, fontsize=8)
+    sym = (
+        "\nthe +q̇0 and −q̇0 fits coincide (mirror symmetry without box constraints)"
+        if gap is not None and gap < 1e-6
+        else ""
+    )
+    fig.suptitle(
+        f"Fig. {number} — {quantity} of (14) fitted to u* versus γ ({study.describe()}){sym}",
+        fontsize=10,
+    )
+    fig.legend(
+        list(handles.values()),
+        list(handles.keys()),
+        loc="outside lower center",
+        ncols=3,
+        fontsize=8,
+    )
     _missing_note(axes[1], sorted(set(missing)), log, f"fig{number}")
     return fig
 
@@ -592,8 +728,14 @@ def fig8(store: RunStore, *, log: Log | None = None) -> Figure:
     FigureDataError
         If ``fits.json`` is missing or holds no successful fit of these groups.
     """
-    return _gain_figure(store, log, number=8, names=("D1", "D2"), ylabel="damping [N·m·s/rad]",
-                        quantity="damping D1, D2")
+    return _gain_figure(
+        store,
+        log,
+        number=8,
+        names=("D1", "D2"),
+        ylabel="damping [N·m·s/rad]",
+        quantity="damping D1, D2",
+    )
 
 
 def fig9(store: RunStore, *, log: Log | None = None) -> Figure:
@@ -601,8 +743,14 @@ def fig9(store: RunStore, *, log: Log | None = None) -> Figure:
 
     See :func:`fig8` for parameters and raises.
     """
-    return _gain_figure(store, log, number=9, names=("K1", "K2"), ylabel="stiffness [N·m/rad]",
-                        quantity="stiffness K1, K2")
+    return _gain_figure(
+        store,
+        log,
+        number=9,
+        names=("K1", "K2"),
+        ylabel="stiffness [N·m/rad]",
+        quantity="stiffness K1, K2",
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -648,15 +796,15 @@ def fig10(store: RunStore, *, log: Log | None = None) -> Figure:
     gmax = study.gammas[-1]
     usable = [g for g in study.gammas if g in by_gamma and g in sims]
     if not usable:
-        raise FigureDataError(f"no γ with both an optimal case at q̇0 = {v:g} and a closed-loop "
-                              "simulation")
+        raise FigureDataError(
+            f"no γ with both an optimal case at q̇0 = {v:g} and a closed-loop simulation"
+        )
     gamma = usable[-1]
     note = ""
     if gamma != gmax:
         note = f" (γ = {gmax:g}: no optimal case or no simulation)"
         if log is not None:
-            log(f"fig10: γ = {gmax:g} has no optimal case or no simulation; showing γ = "
-                f"{gamma:g}")
+            log(f"fig10: γ = {gmax:g} has no optimal case or no simulation; showing γ = {gamma:g}")
     case, m = by_gamma[gamma], sims[gamma]
     t_cl, _, u_cl = _sim(arrays, gamma)
     model = study.plant()
@@ -664,34 +812,55 @@ def fig10(store: RunStore, *, log: Log | None = None) -> Figure:
     fig, ax, zoom = _time_panels((9.6, 4.9))
     td, xd, ud = case.arrays["t_dense"], case.arrays["x_dense"], case.arrays["u_dense"]
     k1, d1, k2, d2 = m.gains.as_list()
-    u_fit = np.where(v * xd[:, 1] > 0, k1 * xd[:, 0] + d1 * xd[:, 1],
-                     k2 * xd[:, 0] + d2 * xd[:, 1])
-    gtxt = (f"K1 = {k1:.4g}, D1 = {d1:.4g}, K2 = {k2:.4g}, D2 = {d2:.4g} "
-            f"(fit group {store.config.closed_loop.fit})")
+    u_fit = np.where(v * xd[:, 1] > 0, k1 * xd[:, 0] + d1 * xd[:, 1], k2 * xd[:, 0] + d2 * xd[:, 1])
+    gtxt = (
+        f"K1 = {k1:.4g}, D1 = {d1:.4g}, K2 = {k2:.4g}, D2 = {d2:.4g} "
+        f"(fit group {store.config.closed_loop.fit})"
+    )
     for a in (ax, zoom):
         a.plot(td, ud, color=color, linewidth=2.6, label=f"optimal u* (12), γ = {gamma:g}")
-        a.plot(t_cl, u_cl, color="black", linewidth=1.2, linestyle="--",
-               label="regulator (14) in closed loop")
-        a.plot(td, u_fit, color="tab:orange", linewidth=1.1, linestyle=":",
-               label="(14) along the optimal x*(t) (the fit)")
+        a.plot(
+            t_cl,
+            u_cl,
+            color="black",
+            linewidth=1.2,
+            linestyle="--",
+            label="regulator (14) in closed loop",
+        )
+        a.plot(
+            td,
+            u_fit,
+            color="tab:orange",
+            linewidth=1.1,
+            linestyle=":",
+            label="(14) along the optimal x*(t) (the fit)",
+        )
         for ts in m.t_switch:
             a.axvline(ts, color="0.5", linewidth=0.8, linestyle="-.")
         _foot_limits(a, model.u_min, model.u_max, unit="N·m", label=a is ax)
         a.set_xlabel("time [s]")
     if m.t_switch:
-        ax.plot([], [], color="0.5", linewidth=0.8, linestyle="-.",
-                label="switch of (14) in closed loop (q̇ = 0)")
+        ax.plot(
+            [],
+            [],
+            color="0.5",
+            linewidth=0.8,
+            linestyle="-.",
+            label="switch of (14) in closed loop (q̇ = 0)",
+        )
     t_end = _window([(td, ud), (t_cl, u_cl)])
     _finish(ax, t_end=t_end)
-    _finish(zoom, t_end=_zoom_end([case.row.get("t_switch"), *m.t_switch],
-                                  t_end))
+    _finish(zoom, t_end=_zoom_end([case.row.get("t_switch"), *m.t_switch], t_end))
     _xcop_axis(zoom, model.mg)
     zoom.set_title("impact phase (zoom)", fontsize=9)
     ax.set_ylabel("u [N·m]")
     # below the panels: inside, it would hide the torque limit or a curve for some data
     fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncols=2, fontsize=8)
-    fig.suptitle(f"Fig. 10 — optimal and approximate (14) torque, q̇0 = {v:g} rad/s, "
-                 f"γ = {gamma:g}{note}\n{gtxt}", fontsize=10)
+    fig.suptitle(
+        f"Fig. 10 — optimal and approximate (14) torque, q̇0 = {v:g} rad/s, "
+        f"γ = {gamma:g}{note}\n{gtxt}",
+        fontsize=10,
+    )
     return fig
 
 
@@ -737,29 +906,52 @@ def fig11(store: RunStore, *, log: Log | None = None) -> Figure:
         curves.append((t, x[:, 0]))
         if g in by_gamma:
             c = by_gamma[g]
-            ax.plot(c.arrays["t_dense"], c.arrays["x_dense"][:, 0], color=colors[g],
-                    linewidth=0.9, linestyle=":")
+            ax.plot(
+                c.arrays["t_dense"],
+                c.arrays["x_dense"][:, 0],
+                color=colors[g],
+                linewidth=0.9,
+                linestyle=":",
+            )
     if not curves:
         raise FigureDataError("closed_loop.npz holds no simulation")
     ax.plot([], [], color="0.2", linewidth=1.3, label="regulator (14), closed loop")
     if by_gamma:
-        ax.plot([], [], color="0.2", linewidth=0.9, linestyle=":",
-                label="optimum q* (Fig. 5, horizon T)")
+        ax.plot(
+            [],
+            [],
+            color="0.2",
+            linewidth=0.9,
+            linestyle=":",
+            label="optimum q* (Fig. 5, horizon T)",
+        )
     ax.legend(fontsize=8, loc="upper right")
     _finish(ax, t_end=_window(curves))
     ax.set_xlabel("time [s]")
     ax.set_ylabel("q [rad]")
-    ax.set_title(f"Fig. 11 — q under the regulator (14), q̇0 = {v:g} rad/s, gains of fit group "
-                 f"{store.config.closed_loop.fit}", fontsize=9)
+    ax.set_title(
+        f"Fig. 11 — q under the regulator (14), q̇0 = {v:g} rad/s, gains of fit group "
+        f"{store.config.closed_loop.fit}",
+        fontsize=9,
+    )
     # only an unsaturated loop can tip: a saturated torque keeps x_cop in the foot (eq. 11)
     tipped = [r for r in records if r.tipped]
     if tipped:
         d1 = study.plant().d1
-        lines = [f"γ = {r.gamma:g}: max x_cop = {r.max_x_cop:.3g} m > d1 = {d1:g} m"
-                 for r in tipped]
-        ax.text(0.98, 0.80, "x_cop leaves the foot (the robot would tip;\nsimulated without "
-                "saturation):\n" + "\n".join(lines), transform=ax.transAxes, ha="right",
-                va="top", fontsize=7.5, color="tab:red")
+        lines = [
+            f"γ = {r.gamma:g}: max x_cop = {r.max_x_cop:.3g} m > d1 = {d1:g} m" for r in tipped
+        ]
+        ax.text(
+            0.98,
+            0.80,
+            "x_cop leaves the foot (the robot would tip;\nsimulated without "
+            "saturation):\n" + "\n".join(lines),
+            transform=ax.transAxes,
+            ha="right",
+            va="top",
+            fontsize=7.5,
+            color="tab:red",
+        )
     _gamma_colorbar(fig, ax, gammas)
     _missing_note(ax, missing, log, "fig11")
     return fig
@@ -767,8 +959,15 @@ def fig11(store: RunStore, *, log: Log | None = None) -> Figure:
 
 #: figure name -> function
 FIGURE_FUNCTIONS: dict[str, Callable[..., Figure]] = {
-    "fig3": fig3, "fig4": fig4, "fig5": fig5, "fig6": fig6, "fig7": fig7, "fig8": fig8,
-    "fig9": fig9, "fig10": fig10, "fig11": fig11,
+    "fig3": fig3,
+    "fig4": fig4,
+    "fig5": fig5,
+    "fig6": fig6,
+    "fig7": fig7,
+    "fig8": fig8,
+    "fig9": fig9,
+    "fig10": fig10,
+    "fig11": fig11,
 }
 
 
@@ -795,8 +994,9 @@ class FigureOutcome:
         return self.skipped is None
 
 
-def make_figures(store: RunStore, names: Iterable[str] | None = None, *,
-                 log: Log | None = None) -> dict[str, FigureOutcome]:
+def make_figures(
+    store: RunStore, names: Iterable[str] | None = None, *, log: Log | None = None
+) -> dict[str, FigureOutcome]:
     """Write ``figures/<name>.png`` and ``.pdf`` for every requested figure.
 
     Parameters

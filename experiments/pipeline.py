@@ -36,7 +36,12 @@ if TYPE_CHECKING:
     from stability import SweepReport
 
 __all__ = [
-    "RunSummary", "analyse", "certify_config", "fit_groups", "fitted_gains", "run_experiment",
+    "RunSummary",
+    "analyse",
+    "certify_config",
+    "fit_groups",
+    "fitted_gains",
+    "run_experiment",
     "stored_result",
 ]
 
@@ -62,12 +67,20 @@ def stored_result(store: RunStore, cid: str):
     if "result" in row:
         return OCPResult.from_payload(row["result"], a)
     if a:
-        raise ValueError(f"case {cid} was stored without its result payload (an older run "
-                         f"store): delete cases/{cid}.npz and --resume to compute it again")
+        raise ValueError(
+            f"case {cid} was stored without its result payload (an older run "
+            f"store): delete cases/{cid}.npz and --resume to compute it again"
+        )
     cfg = store.config
     model = PendulumModel().with_params(**(row.get("model") or {}))
-    problem = J2Problem(gamma=row["gamma"], qdot0=row["qdot0"], delta=row["delta"],
-                        box=cfg.ocp.box, nonlinear=cfg.ocp.nonlinear, model=model)
+    problem = J2Problem(
+        gamma=row["gamma"],
+        qdot0=row["qdot0"],
+        delta=row["delta"],
+        box=cfg.ocp.box,
+        nonlinear=cfg.ocp.nonlinear,
+        model=model,
+    )
     return empty_result(problem, SolveStatus(row["status"]), row["message"])
 
 
@@ -76,13 +89,18 @@ def fit_groups(store: RunStore) -> list[FitRecord]:
     cfg = store.config
     done = store.completed()
     gammas = sorted(set(cfg.sweep.gamma))
-    return [_fit_stored(store, done, group, model, delta, gamma)
-            for group in cfg.fits for model in model_points(cfg)
-            for delta in cfg.sweep.delta for gamma in gammas]
+    return [
+        _fit_stored(store, done, group, model, delta, gamma)
+        for group in cfg.fits
+        for model in model_points(cfg)
+        for delta in cfg.sweep.delta
+        for gamma in gammas
+    ]
 
 
-def _fit_stored(store: RunStore, done: set[str], group: FitGroup, model: ModelPoint,
-                delta: float, gamma: float) -> FitRecord:
+def _fit_stored(
+    store: RunStore, done: set[str], group: FitGroup, model: ModelPoint, delta: float, gamma: float
+) -> FitRecord:
     ids = [case_id(gamma, v, delta, dict(model)) for v in group.qdot0]
     missing = [i for i in ids if i not in done]
     results = [stored_result(store, i) for i in ids if i in done]
@@ -90,9 +108,18 @@ def _fit_stored(store: RunStore, done: set[str], group: FitGroup, model: ModelPo
     if missing or bad:
         why = [f"{i}: not computed" for i in missing] + [
             f"qdot0={r.problem.qdot0:g}: {r.status.value} "
-            f"({r.message.splitlines()[0][:160] if r.message else ''})" for r in bad]
-        return FitRecord.failed(group.name, gamma, delta, model, group.qdot0, group.method,
-                                "no optimal trajectory: " + "; ".join(why))
+            f"({r.message.splitlines()[0][:160] if r.message else ''})"
+            for r in bad
+        ]
+        return FitRecord.failed(
+            group.name,
+            gamma,
+            delta,
+            model,
+            group.qdot0,
+            group.method,
+            "no optimal trajectory: " + "; ".join(why),
+        )
     return _fit(group, model, results)
 
 
@@ -104,20 +131,26 @@ def _fit(group: FitGroup, model: ModelPoint, results: list) -> FitRecord:
     try:
         fit = (fit_regulator if group.method == "torque" else fit_trajectory)(results)
     except ValueError as exc:
-        return FitRecord.failed(group.name, p.gamma, p.delta, model, group.qdot0,
-                                group.method, str(exc))
+        return FitRecord.failed(
+            group.name, p.gamma, p.delta, model, group.qdot0, group.method, str(exc)
+        )
     return FitRecord.from_fit(group.name, model, fit)
 
 
-def _gains_by_gamma(fits: Iterable[FitRecord], group: str, study: StudySelection
-                    ) -> dict[float, Gains]:
+def _gains_by_gamma(
+    fits: Iterable[FitRecord], group: str, study: StudySelection
+) -> dict[float, Gains]:
     """Fitted gains per γ of one group, at the model point and δ of the studies."""
-    return {f.gamma: f.gains for f in fits
-            if f.group == group and f.ok and study.selects(f) and f.gains is not None}
+    return {
+        f.gamma: f.gains
+        for f in fits
+        if f.group == group and f.ok and study.selects(f) and f.gains is not None
+    }
 
 
-def certify_config(cfg: ExperimentConfig, gains: Mapping[float, Gains]
-                   ) -> tuple[CertificatesRecord, dict[str, SweepReport]]:
+def certify_config(
+    cfg: ExperimentConfig, gains: Mapping[float, Gains]
+) -> tuple[CertificatesRecord, dict[str, SweepReport]]:
     """Certificates of the fitted gains and of the paper's gains, with the expectations.
 
     Parameters
@@ -146,21 +179,35 @@ def certify_config(cfg: ExperimentConfig, gains: Mapping[float, Gains]
         raise ValueError("certify_config: the config has no 'certificates' section")
     if not gains:
         return CertificatesRecord(
-            fit_group=c.fit, fitted=None, paper=None, passed=False,
-            message=f"no successful fit in group {c.fit!r}: nothing to certify (see fits.json)"
+            fit_group=c.fit,
+            fitted=None,
+            paper=None,
+            passed=False,
+            message=f"no successful fit in group {c.fit!r}: nothing to certify (see fits.json)",
         ), {}
     model = StudySelection.of(cfg).plant()
-    reports = {"fitted": certify_gain_sets(
-        {g: v.as_list() for g, v in gains.items()}, rate_bound=c.rate_bound, model=model,
-        expectations=[e.model_dump(exclude_none=True) for e in c.expectations])}
+    reports = {
+        "fitted": certify_gain_sets(
+            {g: v.as_list() for g, v in gains.items()},
+            rate_bound=c.rate_bound,
+            model=model,
+            expectations=[e.model_dump(exclude_none=True) for e in c.expectations],
+        )
+    }
     if c.paper_gains:
         reports["paper"] = certify_gain_sets(
             {float(k.split()[-1]): v for k, v in c.paper_gains.items()},
-            rate_bound=c.rate_bound, model=model,
-            expectations=[e.model_dump(exclude_none=True) for e in c.paper_expectations])
+            rate_bound=c.rate_bound,
+            model=model,
+            expectations=[e.model_dump(exclude_none=True) for e in c.paper_expectations],
+        )
     sets = {k: CertificateSet.from_sweep(r) for k, r in reports.items()}
-    record = CertificatesRecord(fit_group=c.fit, fitted=sets["fitted"], paper=sets.get("paper"),
-                                passed=all(r.passed for r in reports.values()))
+    record = CertificatesRecord(
+        fit_group=c.fit,
+        fitted=sets["fitted"],
+        paper=sets.get("paper"),
+        passed=all(r.passed for r in reports.values()),
+    )
     return record, reports
 
 
@@ -182,16 +229,27 @@ def fitted_gains(cfg: ExperimentConfig, group: str) -> list[FitRecord]:
         results = [per_v[v][i] for v in g.qdot0]
         bad = [r for r in results if not r.ok]
         if bad:
-            records.append(FitRecord.failed(
-                g.name, gamma, study.delta, study.model, g.qdot0, g.method, "; ".join(
-                    f"qdot0={r.problem.qdot0:g}: {r.status.value}: {r.message}" for r in bad)))
+            records.append(
+                FitRecord.failed(
+                    g.name,
+                    gamma,
+                    study.delta,
+                    study.model,
+                    g.qdot0,
+                    g.method,
+                    "; ".join(
+                        f"qdot0={r.problem.qdot0:g}: {r.status.value}: {r.message}" for r in bad
+                    ),
+                )
+            )
             continue
         records.append(_fit(g, study.model, results))
     return records
 
 
-def _closed_loop(store: RunStore, fits: list[FitRecord], study: StudySelection
-                 ) -> tuple[dict[str, np.ndarray], list[ClosedLoopRecord]]:
+def _closed_loop(
+    store: RunStore, fits: list[FitRecord], study: StudySelection
+) -> tuple[dict[str, np.ndarray], list[ClosedLoopRecord]]:
     """Figs. 10 and 11: the plant under the fitted regulator, one simulation per γ."""
     from fitting import SwitchedGains, simulate
 
@@ -211,11 +269,20 @@ def _closed_loop(store: RunStore, fits: list[FitRecord], study: StudySelection
             ref = stored_result(store, cid)
             ref = ref if ref.ok else None
         # saturated like the optimum it is compared with (eq. 11 when ocp.box)
-        sim = simulate(model, SwitchedGains(*g.as_list()), qdot0=cl.qdot0,
-                       nonlinear=cl.nonlinear, horizon=cl.horizon, saturate=cfg.ocp.box,
-                       gamma=gamma, delta=study.delta, reference=ref)
-        rec = ClosedLoopRecord.from_simulation(sim, gamma=gamma, saturated=cfg.ocp.box,
-                                               nonlinear=cl.nonlinear)
+        sim = simulate(
+            model,
+            SwitchedGains(*g.as_list()),
+            qdot0=cl.qdot0,
+            nonlinear=cl.nonlinear,
+            horizon=cl.horizon,
+            saturate=cfg.ocp.box,
+            gamma=gamma,
+            delta=study.delta,
+            reference=ref,
+        )
+        rec = ClosedLoopRecord.from_simulation(
+            sim, gamma=gamma, saturated=cfg.ocp.box, nonlinear=cl.nonlinear
+        )
         arrays[f"{rec.key}_t"] = sim.t
         arrays[f"{rec.key}_x"] = sim.x
         arrays[f"{rec.key}_u"] = sim.u
@@ -223,8 +290,7 @@ def _closed_loop(store: RunStore, fits: list[FitRecord], study: StudySelection
     return arrays, records
 
 
-def _recovery(cfg: ExperimentConfig, fits: list[FitRecord], study: StudySelection
-              ) -> dict | None:
+def _recovery(cfg: ExperimentConfig, fits: list[FitRecord], study: StudySelection) -> dict | None:
     from fitting import SwitchedGains, recoverable_impact_table
 
     cl = cfg.closed_loop
@@ -235,8 +301,9 @@ def _recovery(cfg: ExperimentConfig, fits: list[FitRecord], study: StudySelectio
     for gamma, g in sorted(_gains_by_gamma(fits, cl.fit, study).items()):
         if gamma > 0:
             controllers[f"(14), gamma={gamma:g}"] = SwitchedGains(*g.as_list())
-    table = recoverable_impact_table(model, controllers, tol=cl.recovery_tol,
-                                     nonlinear=cl.nonlinear)
+    table = recoverable_impact_table(
+        model, controllers, tol=cl.recovery_tol, nonlinear=cl.nonlinear
+    )
     return table.as_dict()
 
 
@@ -267,8 +334,10 @@ def _annotate_rows(store: RunStore, fits: list[FitRecord]) -> None:
     for r in rows:
         f = by_case.get(r["case_id"])
         if f is not None and f.gains is not None:
-            r.update(fit_group=f.group, **dict(zip(("K1", "D1", "K2", "D2"), f.gains.as_list(),
-                                                   strict=True)))
+            r.update(
+                fit_group=f.group,
+                **dict(zip(("K1", "D1", "K2", "D2"), f.gains.as_list(), strict=True)),
+            )
     store.write_table(rows, [f"model.{k}" for k in store.config.sweep.model])
 
 
@@ -294,8 +363,11 @@ def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> 
         certs, _ = certify_config(cfg, _gains_by_gamma(fits, cfg.certificates.fit, study))
         write_certificates(store, certs)
         result["expectations_passed"] = passed = certs.expectations_passed
-        verdict = ("no expectations to check" if passed is None else
-                   f"expectations {'passed' if passed else 'FAILED'}")
+        verdict = (
+            "no expectations to check"
+            if passed is None
+            else f"expectations {'passed' if passed else 'FAILED'}"
+        )
         log(f"certificates: {verdict} ({time.perf_counter() - t0:.1f} s)")
     if cfg.closed_loop is not None:
         t0 = time.perf_counter()
@@ -313,11 +385,19 @@ def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> 
     return result
 
 
-def run_experiment(config: ExperimentConfig, out: str, *, resume: bool = False,
-                   workers: int | None = None, address: str | None = None,
-                   progress: bool | None = None, figures: bool = True,
-                   retry_failed: bool = False, force: bool = False,
-                   log: Callable[[str], None] = print) -> RunSummary:
+def run_experiment(
+    config: ExperimentConfig,
+    out: str,
+    *,
+    resume: bool = False,
+    workers: int | None = None,
+    address: str | None = None,
+    progress: bool | None = None,
+    figures: bool = True,
+    retry_failed: bool = False,
+    force: bool = False,
+    log: Callable[[str], None] = print,
+) -> RunSummary:
     """Run an experiment into ``out`` (see :mod:`experiments.store` for what it writes).
 
     The run directory is locked for the whole run; ``retry_failed`` and ``force`` are passed
@@ -327,10 +407,20 @@ def run_experiment(config: ExperimentConfig, out: str, *, resume: bool = False,
     with RunStore.create(out, config, resume=resume) as store:
         for p in store.cleaned:
             log(f"removed {p} (left by an interrupted write)")
-        counts = run_sweep(config, store, progress=progress, workers=workers, address=address,
-                           retry_failed=retry_failed, force=force, log=log)
-        log(f"cases: {counts['solved']} solved, {counts['skipped']} already in the store, "
-            f"{counts['failed']} not optimal ({time.perf_counter() - t0:.1f} s)")
+        counts = run_sweep(
+            config,
+            store,
+            progress=progress,
+            workers=workers,
+            address=address,
+            retry_failed=retry_failed,
+            force=force,
+            log=log,
+        )
+        log(
+            f"cases: {counts['solved']} solved, {counts['skipped']} already in the store, "
+            f"{counts['failed']} not optimal ({time.perf_counter() - t0:.1f} s)"
+        )
         # the record of what the analysis read goes first, and is written again only once
         # every analysis file is: an interrupted analysis leaves files with no record
         store.forget_derived()
@@ -345,6 +435,10 @@ def run_experiment(config: ExperimentConfig, out: str, *, resume: bool = False,
 
             build_report(store, log=log)
         failed = tuple(r["case_id"] for r in store.rows() if r["status"] != "optimal")
-    return RunSummary(out=str(store.root), cases=counts, failed_cases=failed,
-                      expectations_passed=result["expectations_passed"],
-                      seconds=time.perf_counter() - t0)
+    return RunSummary(
+        out=str(store.root),
+        cases=counts,
+        failed_cases=failed,
+        expectations_passed=result["expectations_passed"],
+        seconds=time.perf_counter() - t0,
+    )

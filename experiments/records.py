@@ -33,10 +33,26 @@ if TYPE_CHECKING:
     from stability import SweepReport
 
 __all__ = [
-    "CHECK_NAMES", "CertificateSet", "CertificatesRecord", "CheckRecord", "ClosedLoopRecord",
-    "ExpectationRecord", "FitRecord", "GainSetRecord", "Gains", "ModelPoint", "PhaseRecord",
-    "StudySelection", "json_text", "model_points", "read_certificates", "read_closed_loop",
-    "read_fits", "write_certificates", "write_closed_loop", "write_fits",
+    "CHECK_NAMES",
+    "CertificateSet",
+    "CertificatesRecord",
+    "CheckRecord",
+    "ClosedLoopRecord",
+    "ExpectationRecord",
+    "FitRecord",
+    "GainSetRecord",
+    "Gains",
+    "ModelPoint",
+    "PhaseRecord",
+    "StudySelection",
+    "json_text",
+    "model_points",
+    "read_certificates",
+    "read_closed_loop",
+    "read_fits",
+    "write_certificates",
+    "write_closed_loop",
+    "write_fits",
 ]
 
 #: a model point: the sorted ``(parameter, value)`` pairs of the Table I overrides
@@ -89,8 +105,10 @@ def model_points(cfg: ExperimentConfig) -> list[ModelPoint]:
     [(('l', 0.5), ('m', 16.0)), (('l', 0.5), ('m', 18.0))]
     """
     names = list(cfg.sweep.model)
-    combos = [dict(zip(names, v, strict=True))
-              for v in itertools.product(*(cfg.sweep.model[n] for n in names))] or [{}]
+    combos = [
+        dict(zip(names, v, strict=True))
+        for v in itertools.product(*(cfg.sweep.model[n] for n in names))
+    ] or [{}]
     return [_model_point({**cfg.model, **c}) for c in combos]
 
 
@@ -144,9 +162,13 @@ class StudySelection:
     @classmethod
     def of(cls, cfg: ExperimentConfig) -> StudySelection:
         """The selection of a config."""
-        return cls(model=model_points(cfg)[0], delta=cfg.sweep.delta[0],
-                   fit_group=_table2_group(cfg), impact=_impact(cfg),
-                   gammas=tuple(sorted(set(cfg.sweep.gamma))))
+        return cls(
+            model=model_points(cfg)[0],
+            delta=cfg.sweep.delta[0],
+            fit_group=_table2_group(cfg),
+            impact=_impact(cfg),
+            gammas=tuple(sorted(set(cfg.sweep.gamma))),
+        )
 
     @property
     def overrides(self) -> dict[str, float]:
@@ -213,19 +235,32 @@ class PhaseRecord:
     n_nodes: int
 
     def to_json(self) -> dict[str, Any]:
-        return {"K": self.K, "D": self.D, "rms_residual": self.rms_residual, "ise": self.ise,
-                "r_squared": self.r_squared, "t_span": list(self.t_span),
-                "duration": self.duration, "n_nodes": self.n_nodes}
+        return {
+            "K": self.K,
+            "D": self.D,
+            "rms_residual": self.rms_residual,
+            "ise": self.ise,
+            "r_squared": self.r_squared,
+            "t_span": list(self.t_span),
+            "duration": self.duration,
+            "n_nodes": self.n_nodes,
+        }
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any] | None) -> PhaseRecord | None:
         if d is None:
             return None
         lo, hi = d["t_span"]
-        return cls(K=_float(d["K"]), D=_float(d["D"]), rms_residual=_float(d["rms_residual"]),
-                   ise=_float(d["ise"]), r_squared=_float(d["r_squared"]),
-                   t_span=(_float(lo), _float(hi)), duration=_float(d["duration"]),
-                   n_nodes=int(d["n_nodes"]))
+        return cls(
+            K=_float(d["K"]),
+            D=_float(d["D"]),
+            rms_residual=_float(d["rms_residual"]),
+            ise=_float(d["ise"]),
+            r_squared=_float(d["r_squared"]),
+            t_span=(_float(lo), _float(hi)),
+            duration=_float(d["duration"]),
+            n_nodes=int(d["n_nodes"]),
+        )
 
 
 @dataclass(frozen=True)
@@ -257,42 +292,84 @@ class FitRecord:
         return self.status == "ok" and self.gains is not None
 
     @classmethod
-    def failed(cls, group: str, gamma: float, delta: float, model: ModelPoint,
-               qdot0: Sequence[float], method: str, message: str) -> FitRecord:
+    def failed(
+        cls,
+        group: str,
+        gamma: float,
+        delta: float,
+        model: ModelPoint,
+        qdot0: Sequence[float],
+        method: str,
+        message: str,
+    ) -> FitRecord:
         """A fit that could not be computed, with the reason."""
-        return cls(group=group, gamma=gamma, delta=delta, model=model, qdot0=tuple(qdot0),
-                   method=method, status="failed", message=message)
+        return cls(
+            group=group,
+            gamma=gamma,
+            delta=delta,
+            model=model,
+            qdot0=tuple(qdot0),
+            method=method,
+            status="failed",
+            message=message,
+        )
 
     @classmethod
     def from_fit(cls, group: str, model: ModelPoint, fit: RegulatorFit) -> FitRecord:
         """The record of a computed fit: "ok" only if the fit is usable (``fit.ok``)."""
 
         def phase(p: Any) -> PhaseRecord:
-            return PhaseRecord(K=p.K, D=p.D, rms_residual=p.rms_residual, ise=p.ise,
-                               r_squared=p.r_squared, t_span=tuple(p.t_span),
-                               duration=p.duration, n_nodes=p.n_nodes)
+            return PhaseRecord(
+                K=p.K,
+                D=p.D,
+                rms_residual=p.rms_residual,
+                ise=p.ise,
+                r_squared=p.r_squared,
+                t_span=tuple(p.t_span),
+                duration=p.duration,
+                n_nodes=p.n_nodes,
+            )
 
-        return cls(group=group, gamma=float(fit.gamma), delta=float(fit.delta), model=model,
-                   qdot0=tuple(float(v) for v in fit.qdot0), method=fit.method,
-                   status="ok" if fit.ok else "failed",
-                   message=fit.message if fit.ok else f"{fit.status.value}: {fit.reason}",
-                   gains=Gains(fit.K1, fit.D1, fit.K2, fit.D2),
-                   rms_residual=fit.rms_residual, trajectory_rms=fit.trajectory_rms,
-                   quadrature=fit.quadrature, t_switch=tuple(float(t) for t in fit.t_switch),
-                   phase1=phase(fit.phase1), phase2=phase(fit.phase2))
+        return cls(
+            group=group,
+            gamma=float(fit.gamma),
+            delta=float(fit.delta),
+            model=model,
+            qdot0=tuple(float(v) for v in fit.qdot0),
+            method=fit.method,
+            status="ok" if fit.ok else "failed",
+            message=fit.message if fit.ok else f"{fit.status.value}: {fit.reason}",
+            gains=Gains(fit.K1, fit.D1, fit.K2, fit.D2),
+            rms_residual=fit.rms_residual,
+            trajectory_rms=fit.trajectory_rms,
+            quadrature=fit.quadrature,
+            t_switch=tuple(float(t) for t in fit.t_switch),
+            phase1=phase(fit.phase1),
+            phase2=phase(fit.phase2),
+        )
 
     def to_json(self) -> dict[str, Any]:
         g = self.gains
         out: dict[str, Any] = {
-            "group": self.group, "gamma": self.gamma, "delta": self.delta,
-            "model": dict(self.model), "qdot0": list(self.qdot0), "method": self.method,
-            "status": self.status, "success": self.ok, "message": self.message,
+            "group": self.group,
+            "gamma": self.gamma,
+            "delta": self.delta,
+            "model": dict(self.model),
+            "qdot0": list(self.qdot0),
+            "method": self.method,
+            "status": self.status,
+            "success": self.ok,
+            "message": self.message,
         }
         out.update(dict(zip(_GAIN_NAMES, g.as_list() if g else [None] * 4, strict=True)))
-        out.update(rms_residual=self.rms_residual, trajectory_rms=self.trajectory_rms,
-                   quadrature=self.quadrature, t_switch=list(self.t_switch),
-                   phase1=self.phase1.to_json() if self.phase1 else None,
-                   phase2=self.phase2.to_json() if self.phase2 else None)
+        out.update(
+            rms_residual=self.rms_residual,
+            trajectory_rms=self.trajectory_rms,
+            quadrature=self.quadrature,
+            t_switch=list(self.t_switch),
+            phase1=self.phase1.to_json() if self.phase1 else None,
+            phase2=self.phase2.to_json() if self.phase2 else None,
+        )
         return out
 
     @classmethod
@@ -301,16 +378,23 @@ class FitRecord:
         if status not in ("ok", "failed"):
             raise ValueError(f"fits.json: status must be 'ok' or 'failed', got {status!r}")
         gains = Gains.from_json(d) if d.get("K1") is not None else None
-        return cls(group=str(d["group"]), gamma=_float(d["gamma"]), delta=_float(d["delta"]),
-                   model=_model_point(d.get("model")),
-                   qdot0=tuple(_float(v) for v in d["qdot0"]), method=str(d["method"]),
-                   status=status, message=str(d.get("message") or ""), gains=gains,
-                   rms_residual=_float(d.get("rms_residual")),
-                   trajectory_rms=_float(d.get("trajectory_rms")),
-                   quadrature=d.get("quadrature"),
-                   t_switch=tuple(_float(t) for t in d.get("t_switch") or ()),
-                   phase1=PhaseRecord.from_json(d.get("phase1")),
-                   phase2=PhaseRecord.from_json(d.get("phase2")))
+        return cls(
+            group=str(d["group"]),
+            gamma=_float(d["gamma"]),
+            delta=_float(d["delta"]),
+            model=_model_point(d.get("model")),
+            qdot0=tuple(_float(v) for v in d["qdot0"]),
+            method=str(d["method"]),
+            status=status,
+            message=str(d.get("message") or ""),
+            gains=gains,
+            rms_residual=_float(d.get("rms_residual")),
+            trajectory_rms=_float(d.get("trajectory_rms")),
+            quadrature=d.get("quadrature"),
+            t_switch=tuple(_float(t) for t in d.get("t_switch") or ()),
+            phase1=PhaseRecord.from_json(d.get("phase1")),
+            phase2=PhaseRecord.from_json(d.get("phase2")),
+        )
 
 
 def _parsed(name: str, parse: Callable[[], Any]) -> Any:
@@ -318,8 +402,10 @@ def _parsed(name: str, parse: Callable[[], Any]) -> Any:
     try:
         return parse()
     except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"{name} does not hold the records of this version ({exc!r}): run "
-                         "'ankle run CONFIG --out DIR --resume' to redo the analysis") from None
+        raise ValueError(
+            f"{name} does not hold the records of this version ({exc!r}): run "
+            "'ankle run CONFIG --out DIR --resume' to redo the analysis"
+        ) from None
 
 
 def write_fits(store: RunStore, fits: Iterable[FitRecord]) -> None:
@@ -339,10 +425,24 @@ def read_fits(store: RunStore) -> list[FitRecord] | None:
 # Stability certificates
 # ---------------------------------------------------------------------------------------------
 #: keys of a certificate's summary that :class:`CheckRecord` holds in typed fields
-_CHECK_KEYS = ("status", "margin", "reason", "certified", "verdict", "tmin", "growth",
-               "rate_bound", "covers_switching")
-CHECK_NAMES = ("quadratic", "parameter_dependent", "piecewise_quadratic",
-               "state_dependent_exact", "arbitrary_switching_exact")
+_CHECK_KEYS = (
+    "status",
+    "margin",
+    "reason",
+    "certified",
+    "verdict",
+    "tmin",
+    "growth",
+    "rate_bound",
+    "covers_switching",
+)
+CHECK_NAMES = (
+    "quadratic",
+    "parameter_dependent",
+    "piecewise_quadratic",
+    "state_dependent_exact",
+    "arbitrary_switching_exact",
+)
 
 
 @dataclass(frozen=True)
@@ -371,8 +471,7 @@ class CheckRecord:
         return self.status in ("certified", "not certified")
 
     def to_json(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"status": self.status, "margin": self.margin,
-                               "reason": self.reason}
+        out: dict[str, Any] = {"status": self.status, "margin": self.margin, "reason": self.reason}
         for k in _CHECK_KEYS[3:]:
             if getattr(self, k) is not None:
                 out[k] = getattr(self, k)
@@ -380,13 +479,18 @@ class CheckRecord:
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> CheckRecord:
-        return cls(status=str(d["status"]), margin=_float(d.get("margin")),
-                   reason=str(d.get("reason") or ""), certified=_opt_bool(d.get("certified")),
-                   verdict=d.get("verdict"), tmin=_opt_float(d.get("tmin")),
-                   growth=_opt_float(d.get("growth")),
-                   rate_bound=_opt_float(d.get("rate_bound")),
-                   covers_switching=_opt_bool(d.get("covers_switching")),
-                   details=from_jsonable({k: v for k, v in d.items() if k not in _CHECK_KEYS}))
+        return cls(
+            status=str(d["status"]),
+            margin=_float(d.get("margin")),
+            reason=str(d.get("reason") or ""),
+            certified=_opt_bool(d.get("certified")),
+            verdict=d.get("verdict"),
+            tmin=_opt_float(d.get("tmin")),
+            growth=_opt_float(d.get("growth")),
+            rate_bound=_opt_float(d.get("rate_bound")),
+            covers_switching=_opt_bool(d.get("covers_switching")),
+            details=from_jsonable({k: v for k, v in d.items() if k not in _CHECK_KEYS}),
+        )
 
 
 @dataclass(frozen=True)
@@ -416,19 +520,26 @@ class GainSetRecord:
         return {n: getattr(self, n) for n in CHECK_NAMES}
 
     def to_json(self) -> dict[str, Any]:
-        return {"gains": dict(zip(_GAIN_NAMES, self.gains.as_list(), strict=True))
-                if self.gains else None,
-                **{n: c.to_json() for n, c in self.checks().items()},
-                "cqlf_exact": self.cqlf_exact, "cqlf_exact_margin": self.cqlf_exact_margin,
-                "findings": list(self.findings)}
+        return {
+            "gains": dict(zip(_GAIN_NAMES, self.gains.as_list(), strict=True))
+            if self.gains
+            else None,
+            **{n: c.to_json() for n, c in self.checks().items()},
+            "cqlf_exact": self.cqlf_exact,
+            "cqlf_exact_margin": self.cqlf_exact_margin,
+            "findings": list(self.findings),
+        }
 
     @classmethod
     def from_json(cls, label: str, d: Mapping[str, Any]) -> GainSetRecord:
-        return cls(label=label, gains=Gains.from_json(d.get("gains")),
-                   **{n: CheckRecord.from_json(d[n]) for n in CHECK_NAMES},
-                   cqlf_exact=bool(d["cqlf_exact"]),
-                   cqlf_exact_margin=_float(d.get("cqlf_exact_margin")),
-                   findings=tuple(d.get("findings") or ()))
+        return cls(
+            label=label,
+            gains=Gains.from_json(d.get("gains")),
+            **{n: CheckRecord.from_json(d[n]) for n in CHECK_NAMES},
+            cqlf_exact=bool(d["cqlf_exact"]),
+            cqlf_exact_margin=_float(d.get("cqlf_exact_margin")),
+            findings=tuple(d.get("findings") or ()),
+        )
 
 
 @dataclass(frozen=True)
@@ -442,15 +553,23 @@ class ExpectationRecord:
     failures: tuple[str, ...] = ()
 
     def to_json(self) -> dict[str, Any]:
-        return {"expectation": self.expectation, "passed": self.passed,
-                "message": self.message, "selected": list(self.selected),
-                "failures": list(self.failures)}
+        return {
+            "expectation": self.expectation,
+            "passed": self.passed,
+            "message": self.message,
+            "selected": list(self.selected),
+            "failures": list(self.failures),
+        }
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> ExpectationRecord:
-        return cls(expectation=str(d["expectation"]), passed=bool(d["passed"]),
-                   message=str(d.get("message") or ""), selected=tuple(d.get("selected") or ()),
-                   failures=tuple(d.get("failures") or ()))
+        return cls(
+            expectation=str(d["expectation"]),
+            passed=bool(d["passed"]),
+            message=str(d.get("message") or ""),
+            selected=tuple(d.get("selected") or ()),
+            failures=tuple(d.get("failures") or ()),
+        )
 
 
 @dataclass(frozen=True)
@@ -468,10 +587,12 @@ class CertificateSet:
         return cls.from_json(sweep.summary())
 
     def to_json(self) -> dict[str, Any]:
-        return {"rate_bound": self.rate_bound,
-                "gain_sets": {g.label: g.to_json() for g in self.gain_sets},
-                "expectations": [e.to_json() for e in self.expectations],
-                "passed": self.passed}
+        return {
+            "rate_bound": self.rate_bound,
+            "gain_sets": {g.label: g.to_json() for g in self.gain_sets},
+            "expectations": [e.to_json() for e in self.expectations],
+            "passed": self.passed,
+        }
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any] | None) -> CertificateSet | None:
@@ -479,10 +600,12 @@ class CertificateSet:
             return None
         sets = [GainSetRecord.from_json(str(k), v) for k, v in (d.get("gain_sets") or {}).items()]
         sets.sort(key=lambda g: (g.gamma is None, g.gamma or 0.0, g.label))
-        return cls(rate_bound=_float(d.get("rate_bound")), gain_sets=tuple(sets),
-                   expectations=tuple(ExpectationRecord.from_json(e)
-                                      for e in d.get("expectations") or ()),
-                   passed=bool(d["passed"]))
+        return cls(
+            rate_bound=_float(d.get("rate_bound")),
+            gain_sets=tuple(sets),
+            expectations=tuple(ExpectationRecord.from_json(e) for e in d.get("expectations") or ()),
+            passed=bool(d["passed"]),
+        )
 
 
 @dataclass(frozen=True)
@@ -511,16 +634,23 @@ class CertificatesRecord:
         return self.passed
 
     def to_json(self) -> dict[str, Any]:
-        return {"fit_group": self.fit_group,
-                "fitted": self.fitted.to_json() if self.fitted else None,
-                "paper": self.paper.to_json() if self.paper else None,
-                "passed": self.passed, "message": self.message}
+        return {
+            "fit_group": self.fit_group,
+            "fitted": self.fitted.to_json() if self.fitted else None,
+            "paper": self.paper.to_json() if self.paper else None,
+            "passed": self.passed,
+            "message": self.message,
+        }
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> CertificatesRecord:
-        return cls(fit_group=str(d["fit_group"]), fitted=CertificateSet.from_json(d["fitted"]),
-                   paper=CertificateSet.from_json(d.get("paper")), passed=bool(d["passed"]),
-                   message=str(d.get("message") or ""))
+        return cls(
+            fit_group=str(d["fit_group"]),
+            fitted=CertificateSet.from_json(d["fitted"]),
+            paper=CertificateSet.from_json(d.get("paper")),
+            passed=bool(d["passed"]),
+            message=str(d.get("message") or ""),
+        )
 
 
 def write_certificates(store: RunStore, record: CertificatesRecord) -> None:
@@ -577,20 +707,36 @@ class ClosedLoopRecord:
         return f"g{self.gamma:g}"
 
     @classmethod
-    def from_simulation(cls, sim: ClosedLoopResult, *, gamma: float, saturated: bool,
-                        nonlinear: bool) -> ClosedLoopRecord:
+    def from_simulation(
+        cls, sim: ClosedLoopResult, *, gamma: float, saturated: bool, nonlinear: bool
+    ) -> ClosedLoopRecord:
         m = sim.metrics
-        return cls(gamma=gamma, qdot0=float(sim.qdot0),
-                   gains=Gains(*(float(g) for g in sim.gains.as_tuple())), saturated=saturated,
-                   nonlinear=nonlinear, status=sim.status.value, message=sim.message,
-                   peak_torque=m.peak_torque, peak_power=m.peak_power,
-                   settling_time=m.settling_time, max_x_cop=m.max_x_cop,
-                   min_x_cop=m.min_x_cop, max_x_com=m.max_x_com, cost=m.cost,
-                   cost_tail=m.cost_tail, gap=m.gap, tipped=bool(m.tipped),
-                   settled=bool(m.settled), fell=bool(m.fell), recovered=bool(m.recovered),
-                   cop_left_support=bool(m.cop_left_support), n_switches=int(m.n_switches),
-                   # enough switches to draw; a chattering loop can have thousands
-                   t_switch=tuple(float(t) for t in sim.t_switch[:100]))
+        return cls(
+            gamma=gamma,
+            qdot0=float(sim.qdot0),
+            gains=Gains(*(float(g) for g in sim.gains.as_tuple())),
+            saturated=saturated,
+            nonlinear=nonlinear,
+            status=sim.status.value,
+            message=sim.message,
+            peak_torque=m.peak_torque,
+            peak_power=m.peak_power,
+            settling_time=m.settling_time,
+            max_x_cop=m.max_x_cop,
+            min_x_cop=m.min_x_cop,
+            max_x_com=m.max_x_com,
+            cost=m.cost,
+            cost_tail=m.cost_tail,
+            gap=m.gap,
+            tipped=bool(m.tipped),
+            settled=bool(m.settled),
+            fell=bool(m.fell),
+            recovered=bool(m.recovered),
+            cop_left_support=bool(m.cop_left_support),
+            n_switches=int(m.n_switches),
+            # enough switches to draw; a chattering loop can have thousands
+            t_switch=tuple(float(t) for t in sim.t_switch[:100]),
+        )
 
     def to_json(self) -> dict[str, Any]:
         out = {k: getattr(self, k) for k in self.__dataclass_fields__}
@@ -599,29 +745,54 @@ class ClosedLoopRecord:
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> ClosedLoopRecord:
-        floats = ("gamma", "qdot0", "peak_torque", "peak_power", "settling_time", "max_x_cop",
-                  "min_x_cop", "max_x_com", "cost", "cost_tail", "gap")
-        flags = ("saturated", "nonlinear", "tipped", "settled", "fell", "recovered",
-                 "cop_left_support")
-        return cls(gains=Gains.from_json(d["gains"]), status=str(d["status"]),
-                   message=str(d.get("message") or ""), n_switches=int(d["n_switches"]),
-                   t_switch=tuple(_float(t) for t in d.get("t_switch") or ()),
-                   **{k: _float(d[k]) for k in floats}, **{k: bool(d[k]) for k in flags})
+        floats = (
+            "gamma",
+            "qdot0",
+            "peak_torque",
+            "peak_power",
+            "settling_time",
+            "max_x_cop",
+            "min_x_cop",
+            "max_x_com",
+            "cost",
+            "cost_tail",
+            "gap",
+        )
+        flags = (
+            "saturated",
+            "nonlinear",
+            "tipped",
+            "settled",
+            "fell",
+            "recovered",
+            "cop_left_support",
+        )
+        return cls(
+            gains=Gains.from_json(d["gains"]),
+            status=str(d["status"]),
+            message=str(d.get("message") or ""),
+            n_switches=int(d["n_switches"]),
+            t_switch=tuple(_float(t) for t in d.get("t_switch") or ()),
+            **{k: _float(d[k]) for k in floats},
+            **{k: bool(d[k]) for k in flags},
+        )
 
 
-def write_closed_loop(store: RunStore, arrays: dict[str, np.ndarray],
-                      records: Iterable[ClosedLoopRecord]) -> None:
+def write_closed_loop(
+    store: RunStore, arrays: dict[str, np.ndarray], records: Iterable[ClosedLoopRecord]
+) -> None:
     """``closed_loop.npz``: the arrays of every simulation, the records as its metadata."""
-    store.write_arrays("closed_loop.npz", arrays,
-                       meta=[to_jsonable(r.to_json()) for r in records])
+    store.write_arrays("closed_loop.npz", arrays, meta=[to_jsonable(r.to_json()) for r in records])
 
 
-def read_closed_loop(store: RunStore
-                     ) -> tuple[dict[str, np.ndarray], list[ClosedLoopRecord]] | None:
+def read_closed_loop(
+    store: RunStore,
+) -> tuple[dict[str, np.ndarray], list[ClosedLoopRecord]] | None:
     """Arrays and records of ``closed_loop.npz``; ``None`` if the analysis did not write it."""
     got = store.read_arrays("closed_loop.npz")
     if got is None:
         return None
     arrays, meta = got
-    return arrays, _parsed("closed_loop.npz",
-                           lambda: [ClosedLoopRecord.from_json(d) for d in meta or ()])
+    return arrays, _parsed(
+        "closed_loop.npz", lambda: [ClosedLoopRecord.from_json(d) for d in meta or ()]
+    )

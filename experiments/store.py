@@ -21,19 +21,52 @@ import yaml
 from experiments.config import ExperimentConfig, parse_config
 from ocp import from_jsonable, to_jsonable
 
-__all__ = ["COLUMNS", "DERIVED_FILES", "CorruptRunError", "RunExistsError", "RunLockedError",
-           "RunStore", "decode_case", "encode_case", "provenance"]
+__all__ = [
+    "COLUMNS",
+    "DERIVED_FILES",
+    "CorruptRunError",
+    "RunExistsError",
+    "RunLockedError",
+    "RunStore",
+    "decode_case",
+    "encode_case",
+    "provenance",
+]
 
 #: columns of results.csv, in order (model parameters that are swept are appended)
 COLUMNS = (
-    "case_id", "gamma", "qdot0", "delta", "status", "message", "cost", "cost_cop", "cost_com",
-    "cost_power", "peak_torque", "peak_power", "t_switch", "iterations", "solve_time_s",
-    "refinements", "fit_group", "K1", "D1", "K2", "D2",
+    "case_id",
+    "gamma",
+    "qdot0",
+    "delta",
+    "status",
+    "message",
+    "cost",
+    "cost_cop",
+    "cost_com",
+    "cost_power",
+    "peak_torque",
+    "peak_power",
+    "t_switch",
+    "iterations",
+    "solve_time_s",
+    "refinements",
+    "fit_group",
+    "K1",
+    "D1",
+    "K2",
+    "D2",
 )
 
 #: files the analysis derives from the cases; ``derived.json`` records their checksums
-DERIVED_FILES = ("results.csv", "fits.json", "certificates.json", "closed_loop.npz",
-                 "recovery.json", "lqr.npz")
+DERIVED_FILES = (
+    "results.csv",
+    "fits.json",
+    "certificates.json",
+    "closed_loop.npz",
+    "recovery.json",
+    "lqr.npz",
+)
 MANIFEST = "manifest.jsonl"
 DERIVED = "derived.json"
 LOCK = ".lock"
@@ -80,8 +113,9 @@ def _mkdir(path: Path) -> None:
         _fsync_dir(p.parent)
 
 
-def _atomic_write_bytes(path: Path, data: bytes,
-                        before_rename: Callable[[], None] | None = None) -> None:
+def _atomic_write_bytes(
+    path: Path, data: bytes, before_rename: Callable[[], None] | None = None
+) -> None:
     _mkdir(path.parent)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -116,8 +150,19 @@ def _loads(text: str) -> Any:
 def provenance(config: ExperimentConfig) -> dict:
     """Versions of everything that shapes the numbers, and where the code came from."""
     pkgs = {}
-    for name in ("ankle-compliance", "casadi", "numpy", "scipy", "cvxpy", "clarabel",
-                 "matplotlib", "pydantic", "pyyaml", "dask", "distributed"):
+    for name in (
+        "ankle-compliance",
+        "casadi",
+        "numpy",
+        "scipy",
+        "cvxpy",
+        "clarabel",
+        "matplotlib",
+        "pydantic",
+        "pyyaml",
+        "dask",
+        "distributed",
+    ):
         try:
             pkgs[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -131,9 +176,11 @@ def provenance(config: ExperimentConfig) -> dict:
     return {
         "config_hash": config.digest(),
         "packages": pkgs,
-        "solvers": {"nlp": f"IPOPT via CasADi {pkgs.get('casadi', '?')}",
-                    "lmi": f"Clarabel {pkgs.get('clarabel', '?')} via cvxpy "
-                           f"{pkgs.get('cvxpy', '?')}", "bvp": "scipy.integrate.solve_bvp"},
+        "solvers": {
+            "nlp": f"IPOPT via CasADi {pkgs.get('casadi', '?')}",
+            "lmi": f"Clarabel {pkgs.get('clarabel', '?')} via cvxpy {pkgs.get('cvxpy', '?')}",
+            "bvp": "scipy.integrate.solve_bvp",
+        },
         "version": pkgs.get("ankle-compliance"),
         "git_commit": commit,
         "python": sys.version.split()[0],
@@ -209,8 +256,9 @@ class RunStore:
 
     # -- opening -------------------------------------------------------------------------
     @classmethod
-    def create(cls, root: str | Path, config: ExperimentConfig, *,
-               resume: bool = False) -> RunStore:
+    def create(
+        cls, root: str | Path, config: ExperimentConfig, *, resume: bool = False
+    ) -> RunStore:
         """Start a run in ``root``, or continue one with ``resume=True``; takes the lock.
 
         On resume, temporary files left by a killed run are removed and the manifest is
@@ -238,7 +286,8 @@ class RunStore:
         except Timeout:
             raise RunLockedError(
                 f"{root} is being written by another 'ankle run' (it holds {root / LOCK}); "
-                "wait for it to finish") from None
+                "wait for it to finish"
+            ) from None
         try:
             store = cls._create_locked(root, config, resume)
         except BaseException:
@@ -254,12 +303,14 @@ class RunStore:
             if not resume:
                 raise RunExistsError(
                     f"run directory {root} exists already; use --resume to continue it or "
-                    "choose another --out")
+                    "choose another --out"
+                )
             stored = cls.open(root)
             if stored.config.digest() != config.digest():
                 raise RunExistsError(
                     f"cannot resume {root}: it holds a run of another config (hash "
-                    f"{stored.config.digest()} != {config.digest()})")
+                    f"{stored.config.digest()} != {config.digest()})"
+                )
             stored.config = config  # same numbers; the execution settings may differ
             stored.cleaned = stored.clean_temporary()
             stored._compact_manifest()
@@ -271,8 +322,9 @@ class RunStore:
         store = cls(root, config)
         # config.yaml marks a run directory: written before anything else, so that a run
         # killed at any later moment can be resumed (provenance is rewritten if missing)
-        store.write_text("config.yaml", yaml.safe_dump(config.model_dump(mode="json"),
-                                                       sort_keys=False))
+        store.write_text(
+            "config.yaml", yaml.safe_dump(config.model_dump(mode="json"), sort_keys=False)
+        )
         store.write_text("provenance.json", _dumps(provenance(config)))
         _mkdir(store.cases_dir)
         store._manifest = {}
@@ -298,8 +350,9 @@ class RunStore:
             first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
             raise CorruptRunError(f"{cfg_file}: not valid YAML ({first})") from None
         if not isinstance(data, dict):
-            raise CorruptRunError(f"{cfg_file}: not a config (a mapping), got "
-                                  f"{type(data).__name__}")
+            raise CorruptRunError(
+                f"{cfg_file}: not a config (a mapping), got {type(data).__name__}"
+            )
         config = parse_config(data, source=str(cfg_file))
         return cls(root, config)
 
@@ -350,8 +403,9 @@ class RunStore:
         except UnicodeDecodeError:
             raise CorruptRunError(f"{path}: not valid JSON (not UTF-8 text)") from None
         except json.JSONDecodeError as exc:
-            raise CorruptRunError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}, "
-                                  f"column {exc.colno})") from None
+            raise CorruptRunError(
+                f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})"
+            ) from None
 
     def write_arrays(self, name: str, arrays: dict[str, np.ndarray], meta: Any = None) -> Path:
         buf = io.BytesIO()
@@ -378,8 +432,9 @@ class RunStore:
                 arrays = {k: z[k] for k in z.files if k != "meta"}
                 meta = _loads(str(z["meta"])) if "meta" in z.files else None
         except Exception as exc:  # a damaged archive raises zip, zlib, OS or JSON errors
-            raise CorruptRunError(f"{path}: cannot be read as an npz archive "
-                                  f"({type(exc).__name__}: {exc})") from None
+            raise CorruptRunError(
+                f"{path}: cannot be read as an npz archive ({type(exc).__name__}: {exc})"
+            ) from None
         return arrays, meta
 
     # -- the manifest --------------------------------------------------------------------
@@ -399,15 +454,20 @@ class RunStore:
                     continue
                 try:
                     e = json.loads(line)
-                    ok = isinstance(e, dict) and isinstance(e.get("case_id"), str) and \
-                        isinstance(e.get("sha256"), str)
+                    ok = (
+                        isinstance(e, dict)
+                        and isinstance(e.get("case_id"), str)
+                        and isinstance(e.get("sha256"), str)
+                    )
                 except json.JSONDecodeError:
                     ok = False
                 if not ok:
                     # the last line may be torn by a kill while it was appended
                     torn = n == len(lines) and not text.endswith("\n")
-                    problems.append(f"{path}: line {n} is not a manifest entry"
-                                    + (" (torn by an interrupted commit)" if torn else ""))
+                    problems.append(
+                        f"{path}: line {n} is not a manifest entry"
+                        + (" (torn by an interrupted commit)" if torn else "")
+                    )
                     continue
                 entries[e["case_id"]] = e  # the last line of a case wins (it was recommitted)
             self._manifest, self._manifest_problems = entries, problems
@@ -484,11 +544,15 @@ class RunStore:
         except ValueError as exc:
             return f"{path}: {exc}"
         if row["case_id"] != case_id:
-            return (f"{path}: holds case {row['case_id']!r}, not {case_id!r} (another case's "
-                    "file was copied over it)")
+            return (
+                f"{path}: holds case {row['case_id']!r}, not {case_id!r} (another case's "
+                "file was copied over it)"
+            )
         if entry is None:
-            return (f"{path}: not recorded in {MANIFEST} (its commit was interrupted, or the "
-                    "file comes from elsewhere)")
+            return (
+                f"{path}: not recorded in {MANIFEST} (its commit was interrupted, or the "
+                "file comes from elsewhere)"
+            )
         return f"{path}: does not match the checksum recorded when it was committed"
 
     def case_checksums(self) -> dict[str, str]:
@@ -515,8 +579,11 @@ class RunStore:
         if not self.cases_dir.is_dir():
             return {}
         good = self.completed()
-        return {p.stem: self.case_problem(p.stem) or "" for p in
-                sorted(self.cases_dir.glob("*.npz")) if p.stem not in good}
+        return {
+            p.stem: self.case_problem(p.stem) or ""
+            for p in sorted(self.cases_dir.glob("*.npz"))
+            if p.stem not in good
+        }
 
     def count_committed(self) -> int:
         """Committed cases by the manifest (no checksums computed: cheap, for messages)."""
@@ -552,8 +619,14 @@ class RunStore:
     def rows(self) -> list[dict]:
         """Rows of every verified case, sorted by (model, delta, qdot0, gamma)."""
         rows = [self.load_case(cid)[0] for cid in self.completed()]
-        rows.sort(key=lambda r: (json.dumps(r.get("model", {}), sort_keys=True), r["delta"],
-                                 -r["qdot0"], r["gamma"]))
+        rows.sort(
+            key=lambda r: (
+                json.dumps(r.get("model", {}), sort_keys=True),
+                r["delta"],
+                -r["qdot0"],
+                r["gamma"],
+            )
+        )
         return rows
 
     # -- what the analysis was derived from ----------------------------------------------
@@ -579,12 +652,17 @@ class RunStore:
         if not present:
             return []
         rec = self.read_json(DERIVED)
-        if not isinstance(rec, dict) or not isinstance(rec.get("files"), dict) or \
-                not isinstance(rec.get("cases"), dict):
+        if (
+            not isinstance(rec, dict)
+            or not isinstance(rec.get("files"), dict)
+            or not isinstance(rec.get("cases"), dict)
+        ):
             names = ", ".join(str(self.root / n) for n in present)
             why = "has no record" if rec is None else f"{self.root / DERIVED} is not a record"
-            return [f"{names}: {why} of the cases they were derived from (the analysis did "
-                    "not finish); resume the run to redo it"]
+            return [
+                f"{names}: {why} of the cases they were derived from (the analysis did "
+                "not finish); resume the run to redo it"
+            ]
         problems = []
         for name in present:
             p = self.root / name
@@ -595,15 +673,22 @@ class RunStore:
         changed = sorted(c for c in set(then) & set(now) if then[c] != now[c])
         added = sorted(set(now) - set(then))
         if gone or changed or added:
-            what = [f"{label} {', '.join(ids[:3])}" + (f" and {len(ids) - 3} more"
-                                                       if len(ids) > 3 else "")
-                    for label, ids in (("gone:", gone), ("changed:", changed),
-                                       ("new:", added)) if ids]
-            names = ", ".join(str(self.root / n) for n in present
-                              if n in ("results.csv", "fits.json", "certificates.json"))
-            problems.append(f"{names or self.root / DERIVED}: stale, the cases they were "
-                            f"derived from changed ({'; '.join(what)}); resume the run to "
-                            "redo the analysis")
+            what = [
+                f"{label} {', '.join(ids[:3])}"
+                + (f" and {len(ids) - 3} more" if len(ids) > 3 else "")
+                for label, ids in (("gone:", gone), ("changed:", changed), ("new:", added))
+                if ids
+            ]
+            names = ", ".join(
+                str(self.root / n)
+                for n in present
+                if n in ("results.csv", "fits.json", "certificates.json")
+            )
+            problems.append(
+                f"{names or self.root / DERIVED}: stale, the cases they were "
+                f"derived from changed ({'; '.join(what)}); resume the run to "
+                "redo the analysis"
+            )
         return problems
 
     def problems(self) -> list[str]:
@@ -611,8 +696,7 @@ class RunStore:
         self._load_manifest()
         out = list(self._manifest_problems)
         out += [p for p in self.corrupt().values() if p]
-        for name in ("provenance.json", "fits.json", "certificates.json", "recovery.json",
-                     DERIVED):
+        for name in ("provenance.json", "fits.json", "certificates.json", "recovery.json", DERIVED):
             try:
                 self.read_json(name)
             except CorruptRunError as exc:

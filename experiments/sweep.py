@@ -37,8 +37,19 @@ from tqdm import tqdm
 from experiments.config import ExperimentConfig
 from experiments.store import RunStore, encode_case
 
-__all__ = ["MAX_CASES", "Chain", "SweepError", "SweepInterrupted", "case_id", "check_address",
-           "count_cases", "estimate_seconds", "plan", "run_chain", "run_sweep"]
+__all__ = [
+    "MAX_CASES",
+    "Chain",
+    "SweepError",
+    "SweepInterrupted",
+    "case_id",
+    "check_address",
+    "count_cases",
+    "estimate_seconds",
+    "plan",
+    "run_chain",
+    "run_sweep",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -77,16 +88,23 @@ class Chain:
 
     def spec(self) -> dict:
         """A plain, picklable description for the worker."""
-        return {"model": dict(self.model), "delta": self.delta, "qdot0": self.qdot0,
-                "gammas": list(self.gammas), "ocp": dict(self.ocp)}
+        return {
+            "model": dict(self.model),
+            "delta": self.delta,
+            "qdot0": self.qdot0,
+            "gammas": list(self.gammas),
+            "ocp": dict(self.ocp),
+        }
 
 
 def plan(config: ExperimentConfig) -> list[Chain]:
     """The chains of a config, longest first."""
     sw = config.sweep
     names = list(sw.model)
-    model_grid = [dict(zip(names, vals, strict=True))
-                  for vals in itertools.product(*(sw.model[n] for n in names))] or [{}]
+    model_grid = [
+        dict(zip(names, vals, strict=True))
+        for vals in itertools.product(*(sw.model[n] for n in names))
+    ] or [{}]
     ocp = tuple(sorted(config.ocp.model_dump().items()))
     gammas = tuple(sorted(set(sw.gamma)))
     chains = []
@@ -115,11 +133,22 @@ def solver_for(model: dict, ocp: dict):
     if key not in _SOLVERS:
         from ocp import Collocation, DirectSolver, PendulumModel
 
-        method_keys = ("scheme", "degree", "intervals", "horizon", "grading", "switch_share",
-                       "tol", "max_iter", "max_refinements", "check_refinement")
+        method_keys = (
+            "scheme",
+            "degree",
+            "intervals",
+            "horizon",
+            "grading",
+            "switch_share",
+            "tol",
+            "max_iter",
+            "max_refinements",
+            "check_refinement",
+        )
         method = Collocation(**{k: ocp[k] for k in method_keys})
-        _SOLVERS[key] = DirectSolver(PendulumModel().with_params(**model), method,
-                                     box=ocp["box"], nonlinear=ocp["nonlinear"])
+        _SOLVERS[key] = DirectSolver(
+            PendulumModel().with_params(**model), method, box=ocp["box"], nonlinear=ocp["nonlinear"]
+        )
     return _SOLVERS[key]
 
 
@@ -129,16 +158,29 @@ def _case_payload(res, cid: str, model: dict) -> tuple[str, dict, dict[str, np.n
     meta, arrays = res.to_payload()
     p, st = res.problem, res.stats
     row = {
-        "case_id": cid, "gamma": p.gamma, "qdot0": p.qdot0, "delta": p.delta, "model": model,
-        "status": res.status.value, "message": res.message, "cost": res.cost,
-        "cost_cop": res.cost_terms.cop, "cost_com": res.cost_terms.com,
-        "cost_power": res.cost_terms.power, "peak_torque": res.peak_torque,
-        "peak_power": res.peak_power, "t_switch": res.t_switch,
-        "iterations": st.iterations, "solve_time_s": st.solve_time_s,
-        "check_time_s": st.check_time_s, "refinements": st.refinements,
-        "mesh": st.mesh, "horizon": st.horizon,
-        "gates": [{"name": g.name, "value": g.value, "tol": g.tol, "passed": g.passed}
-                  for g in res.gates],
+        "case_id": cid,
+        "gamma": p.gamma,
+        "qdot0": p.qdot0,
+        "delta": p.delta,
+        "model": model,
+        "status": res.status.value,
+        "message": res.message,
+        "cost": res.cost,
+        "cost_cop": res.cost_terms.cop,
+        "cost_com": res.cost_terms.com,
+        "cost_power": res.cost_terms.power,
+        "peak_torque": res.peak_torque,
+        "peak_power": res.peak_power,
+        "t_switch": res.t_switch,
+        "iterations": st.iterations,
+        "solve_time_s": st.solve_time_s,
+        "check_time_s": st.check_time_s,
+        "refinements": st.refinements,
+        "mesh": st.mesh,
+        "horizon": st.horizon,
+        "gates": [
+            {"name": g.name, "value": g.value, "tol": g.tol, "passed": g.passed} for g in res.gates
+        ],
         "result": meta,
     }
     if res.t.size:
@@ -226,8 +268,15 @@ def _encoded_chain(spec: dict, skip: tuple[str, ...]) -> Iterator[tuple[str, str
 
 
 def _error_row(cid, gamma, qdot0, delta, model, message) -> dict:
-    return {"case_id": cid, "gamma": gamma, "qdot0": qdot0, "delta": delta, "model": model,
-            "status": "error", "message": message}
+    return {
+        "case_id": cid,
+        "gamma": gamma,
+        "qdot0": qdot0,
+        "delta": delta,
+        "model": model,
+        "status": "error",
+        "message": message,
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -305,8 +354,10 @@ class _DeferredInterrupt:
     def __enter__(self) -> _DeferredInterrupt:
         global _ACTIVE_INTERRUPT
         # (a process that ignores Ctrl-C, e.g. a background job of a script, keeps ignoring it)
-        if threading.current_thread() is threading.main_thread() and \
-                signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+        if (
+            threading.current_thread() is threading.main_thread()
+            and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN
+        ):
             self._old = signal.signal(signal.SIGINT, self._handler)
             _ACTIVE_INTERRUPT = self
         return self
@@ -379,12 +430,14 @@ def _serial_iter(jobs: list[Job], poll: Callable[[], None]) -> Iterator[tuple[st
             poll()
 
 
-def _process_iter(jobs: list[Job], n: int, poll: Callable[[], None]
-                  ) -> Iterator[tuple[str, str, bytes]]:
+def _process_iter(
+    jobs: list[Job], n: int, poll: Callable[[], None]
+) -> Iterator[tuple[str, str, bytes]]:
     ctx = _mp_context()
     q = ctx.Queue()
-    pool = ProcessPoolExecutor(max_workers=n, mp_context=ctx, initializer=_worker_init,
-                               initargs=(q,))
+    pool = ProcessPoolExecutor(
+        max_workers=n, mp_context=ctx, initializer=_worker_init, initargs=(q,)
+    )
     expected = sum(j[2] for j in jobs)
     received = 0
     try:
@@ -399,7 +452,8 @@ def _process_iter(jobs: list[Job], n: int, poll: Callable[[], None]
                         exc = f.exception()
                         raise SweepError(
                             f"a worker process failed ({type(exc).__name__}: {exc}); the "
-                            "cases it had not sent are not saved") from exc
+                            "cases it had not sent are not saved"
+                        ) from exc
                 if all(f.done() for f in futs) and received >= sum(f.result() for f in futs):
                     break
                 continue
@@ -438,8 +492,10 @@ def check_address(address: str, label: str = "--address") -> str:
     if not sep:
         scheme, rest = "tcp", address
     if scheme not in _SCHEMES:
-        raise ValueError(f"{label} {address!r}: unknown scheme {scheme!r}; allowed: "
-                         f"{', '.join(s + '://' for s in _SCHEMES)}")
+        raise ValueError(
+            f"{label} {address!r}: unknown scheme {scheme!r}; allowed: "
+            f"{', '.join(s + '://' for s in _SCHEMES)}"
+        )
     if scheme == "inproc":
         return address
     host, colon, port = rest.rpartition(":")
@@ -448,8 +504,10 @@ def check_address(address: str, label: str = "--address") -> str:
     if not host.strip("[]"):
         raise ValueError(f"{label} {address!r}: no host (expected {scheme}://HOST:PORT)")
     if port and not (port.isdigit() and 1 <= int(port) <= 65535):
-        raise ValueError(f"{label} {address!r}: the port {port!r} is not a number in "
-                         f"1..65535 (expected {scheme}://HOST:PORT)")
+        raise ValueError(
+            f"{label} {address!r}: the port {port!r} is not a number in "
+            f"1..65535 (expected {scheme}://HOST:PORT)"
+        )
     if scheme == "tls":
         import dask
 
@@ -459,7 +517,8 @@ def check_address(address: str, label: str = "--address") -> str:
             raise ValueError(
                 f"{label} {address!r}: a tls:// scheduler needs certificates, and none are "
                 "configured (set distributed.comm.tls.ca-file, client.cert and client.key "
-                "in the Dask config)")
+                "in the Dask config)"
+            )
     return address
 
 
@@ -467,8 +526,9 @@ def _dask_client(address: str, label: str):
     try:
         from distributed import Client
     except ImportError as exc:  # pragma: no cover - depends on the optional extra
-        raise ValueError("executor kind 'dask' needs the optional extra: "
-                         "pip install 'ankle-compliance[dask]'") from exc
+        raise ValueError(
+            "executor kind 'dask' needs the optional extra: pip install 'ankle-compliance[dask]'"
+        ) from exc
     # the connect timeout of distributed covers the TCP connection but not the handshake after
     # it, so a server that accepts and never answers would hang here: connect in a thread and
     # stop waiting at the deadline
@@ -491,14 +551,17 @@ def _dask_client(address: str, label: str):
         return got["client"]
     except (OSError, TimeoutError) as exc:
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ValueError(f"{label} {address}: no Dask scheduler answered within "
-                         f"{DASK_CONNECT_TIMEOUT:g} s ({first})") from None
+        raise ValueError(
+            f"{label} {address}: no Dask scheduler answered within "
+            f"{DASK_CONNECT_TIMEOUT:g} s ({first})"
+        ) from None
     except (TypeError, ValueError) as exc:
         raise ValueError(f"{label} {address}: {exc}") from None
 
 
-def _dask_iter(jobs: list[Job], address: str, label: str, poll: Callable[[], None]
-               ) -> Iterator[tuple[str, str, bytes]]:
+def _dask_iter(
+    jobs: list[Job], address: str, label: str, poll: Callable[[], None]
+) -> Iterator[tuple[str, str, bytes]]:
     from distributed import Queue
 
     check_address(address, label)
@@ -509,8 +572,10 @@ def _dask_iter(jobs: list[Job], address: str, label: str, poll: Callable[[], Non
     futs: list[Any] = []
     try:
         q = Queue(f"ankle-sweep-{uuid.uuid4().hex}", client=client)
-        futs = [client.submit(_chain_to_dask_queue, spec, skip, q.name, pure=False)
-                for spec, skip, _ in jobs]
+        futs = [
+            client.submit(_chain_to_dask_queue, spec, skip, q.name, pure=False)
+            for spec, skip, _ in jobs
+        ]
         no_worker_since: float | None = None
         last_check = 0.0
         while received < expected:
@@ -521,8 +586,10 @@ def _dask_iter(jobs: list[Job], address: str, label: str, poll: Callable[[], Non
                 err = next((f for f in futs if f.status == "error"), None)
                 if err is not None:
                     exc = err.exception()
-                    raise SweepError(f"a Dask task failed ({type(exc).__name__}: {exc}); the "
-                                       "cases it had not sent are not saved") from None
+                    raise SweepError(
+                        f"a Dask task failed ({type(exc).__name__}: {exc}); the "
+                        "cases it had not sent are not saved"
+                    ) from None
                 now = time.monotonic()
                 if now - last_check > 1.0:
                     last_check = now
@@ -534,9 +601,11 @@ def _dask_iter(jobs: list[Job], address: str, label: str, poll: Callable[[], Non
                         raise SweepError(
                             f"the Dask cluster at {address} has had no worker for "
                             f"{DASK_NO_WORKER_GRACE:g} s (the last one died or left); "
-                            f"{expected - received} cases are not computed") from None
-                if all(f.status == "finished" for f in futs) and \
-                        received >= sum(f.result() for f in futs):
+                            f"{expected - received} cases are not computed"
+                        ) from None
+                if all(f.status == "finished" for f in futs) and received >= sum(
+                    f.result() for f in futs
+                ):
                     break
                 continue
             received += 1
@@ -553,15 +622,19 @@ def _close(items: Iterator) -> None:
         close()
 
 
-def _reusable_cases(store: RunStore, planned: set[str], retry_failed: bool,
-                    log: Callable[[str], None]) -> set[str]:
+def _reusable_cases(
+    store: RunStore, planned: set[str], retry_failed: bool, log: Callable[[str], None]
+) -> set[str]:
     """The committed cases that need no solve: verified, and optimal if ``retry_failed``.
 
     Corrupt case files are named through ``log`` (recomputed if they are ``planned``).
     """
     for cid, problem in store.corrupt().items():
-        log(f"recomputing: {problem}" if cid in planned else
-            f"ignored (not a case of this config): {problem}")
+        log(
+            f"recomputing: {problem}"
+            if cid in planned
+            else f"ignored (not a case of this config): {problem}"
+        )
     done = store.completed()
     if retry_failed:
         failed_before = {cid for cid in done if store.load_case(cid)[0]["status"] != "optimal"}
@@ -584,9 +657,14 @@ def _pending_jobs(chains: list[Chain], done: set[str]) -> tuple[list[Job], int]:
     return jobs, todo
 
 
-def _case_items(jobs: list[Job], kind: str, n_workers: int, address: str | None,
-                config_address: str | None, poll: Callable[[], None]
-                ) -> Iterator[tuple[str, str, bytes]]:
+def _case_items(
+    jobs: list[Job],
+    kind: str,
+    n_workers: int,
+    address: str | None,
+    config_address: str | None,
+    poll: Callable[[], None],
+) -> Iterator[tuple[str, str, bytes]]:
     """The ``(case_id, status, encoded)`` stream of the executor ``kind`` over ``jobs``.
 
     Generators: nothing starts before the caller iterates.
@@ -597,15 +675,23 @@ def _case_items(jobs: list[Job], kind: str, n_workers: int, address: str | None,
         return _serial_iter(jobs, poll)
     if kind == "process":
         return _process_iter(jobs, min(n_workers, len(jobs)), poll)
-    return _dask_iter(jobs, address or config_address or "",
-                      "--address" if address else "executor.address", poll)
+    return _dask_iter(
+        jobs, address or config_address or "", "--address" if address else "executor.address", poll
+    )
 
 
-def run_sweep(config: ExperimentConfig, store: RunStore, *,
-              on_case: Callable[[str, str], None] | None = None,
-              progress: bool | None = None, workers: int | None = None,
-              address: str | None = None, retry_failed: bool = False, force: bool = False,
-              log: Callable[[str], None] = lambda s: None) -> dict[str, int]:
+def run_sweep(
+    config: ExperimentConfig,
+    store: RunStore,
+    *,
+    on_case: Callable[[str, str], None] | None = None,
+    progress: bool | None = None,
+    workers: int | None = None,
+    address: str | None = None,
+    retry_failed: bool = False,
+    force: bool = False,
+    log: Callable[[str], None] = lambda s: None,
+) -> dict[str, int]:
     """Solve every case of ``config`` that ``store`` does not hold yet.
 
     Each case is committed atomically as soon as it is solved, whichever the executor. A
@@ -650,21 +736,36 @@ def run_sweep(config: ExperimentConfig, store: RunStore, *,
         raise ValueError(
             f"the sweep has {total:,} cases, more than {MAX_CASES:,} (about "
             f"{_duration(estimate_seconds(config, total, n_workers))} on {n_workers} "
-            "workers): check the sweep axes, or pass --force to run it anyway")
+            "workers): check the sweep axes, or pass --force to run it anyway"
+        )
     chains = plan(config)
     planned = {i for c in chains for i in c.case_ids}
     done = _reusable_cases(store, planned, retry_failed, log)
     jobs, todo = _pending_jobs(chains, done)
     if todo:
         n = 1 if kind == "serial" else min(n_workers, len(jobs))
-        log(f"sweep: {todo} of {total} cases to solve, about "
-            f"{_duration(estimate_seconds(config, todo, n))} on {n} worker(s)")
-    enabled = progress if progress is not None else \
-        bool(getattr(sys.stderr, "isatty", lambda: False)()) and not os.environ.get("CI")
+        log(
+            f"sweep: {todo} of {total} cases to solve, about "
+            f"{_duration(estimate_seconds(config, todo, n))} on {n} worker(s)"
+        )
+    enabled = (
+        progress
+        if progress is not None
+        else bool(getattr(sys.stderr, "isatty", lambda: False)()) and not os.environ.get("CI")
+    )
     solved = failed = 0
-    with _DeferredInterrupt() as interrupt, \
-            tqdm(total=todo, unit="case", desc="cases", disable=not enabled or not todo,
-                 file=sys.stderr, dynamic_ncols=True, mininterval=0.5) as bar:
+    with (
+        _DeferredInterrupt() as interrupt,
+        tqdm(
+            total=todo,
+            unit="case",
+            desc="cases",
+            disable=not enabled or not todo,
+            file=sys.stderr,
+            dynamic_ncols=True,
+            mininterval=0.5,
+        ) as bar,
+    ):
 
         def poll() -> None:
             interrupt.check()

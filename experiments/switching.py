@@ -17,8 +17,14 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     from experiments.store import RunStore
 
-__all__ = ["SwitchingRow", "SwitchingStudy", "read_switching", "switching_section",
-           "switching_study", "write_switching_study"]
+__all__ = [
+    "SwitchingRow",
+    "SwitchingStudy",
+    "read_switching",
+    "switching_section",
+    "switching_study",
+    "write_switching_study",
+]
 
 #: standard deviation of the velocity-measurement noise [rad/s] (a differentiated encoder of
 #: the ankle, filtered: about 0.5 deg/s)
@@ -49,9 +55,14 @@ class SwitchingRow:
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> SwitchingRow:
-        return cls(hysteresis=float(d["hysteresis"]), dwell=float(d["dwell"]),
-                   n_switches=int(d["n_switches"]), cost=float(d["cost"]),
-                   peak_torque=float(d["peak_torque"]), status=str(d["status"]))
+        return cls(
+            hysteresis=float(d["hysteresis"]),
+            dwell=float(d["dwell"]),
+            n_switches=int(d["n_switches"]),
+            cost=float(d["cost"]),
+            peak_torque=float(d["peak_torque"]),
+            status=str(d["status"]),
+        )
 
 
 @dataclass(frozen=True)
@@ -75,11 +86,17 @@ class SwitchingStudy:
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> SwitchingStudy:
-        return cls(gamma=float(d["gamma"]), gains=tuple(float(v) for v in d["gains"]),
-                   qdot0=float(d["qdot0"]), horizon=float(d["horizon"]),
-                   noise=float(d["noise"]), noise_rate=float(d["noise_rate"]),
-                   seed=int(d["seed"]), certified_dwell=float(d["certified_dwell"]),
-                   rows=tuple(SwitchingRow.from_json(r) for r in d["rows"]))
+        return cls(
+            gamma=float(d["gamma"]),
+            gains=tuple(float(v) for v in d["gains"]),
+            qdot0=float(d["qdot0"]),
+            horizon=float(d["horizon"]),
+            noise=float(d["noise"]),
+            noise_rate=float(d["noise_rate"]),
+            seed=int(d["seed"]),
+            certified_dwell=float(d["certified_dwell"]),
+            rows=tuple(SwitchingRow.from_json(r) for r in d["rows"]),
+        )
 
 
 def switching_study(store: RunStore) -> SwitchingStudy | None:
@@ -108,16 +125,42 @@ def switching_study(store: RunStore) -> SwitchingStudy | None:
         rules += [(0.0, cert.dwell), (BANDS[-1] * NOISE, cert.dwell)]
     rows = []
     for H, dwell in rules:
-        sim = simulate(model, gains, qdot0=rec.qdot0, nonlinear=rec.nonlinear,
-                       saturate=rec.saturated, horizon=horizon, gamma=rec.gamma,
-                       delta=StudySelection.of(store.config).delta, noise=NOISE,
-                       noise_rate=NOISE_RATE, seed=SEED, hysteresis=H, dwell=dwell)
-        rows.append(SwitchingRow(hysteresis=H, dwell=dwell, n_switches=sim.metrics.n_switches,
-                                 cost=sim.metrics.cost, peak_torque=sim.metrics.peak_torque,
-                                 status=sim.status.value))
-    return SwitchingStudy(gamma=rec.gamma, gains=tuple(gains.as_tuple()), qdot0=rec.qdot0,
-                          horizon=horizon, noise=NOISE, noise_rate=NOISE_RATE, seed=SEED,
-                          certified_dwell=cert.dwell, rows=tuple(rows))
+        sim = simulate(
+            model,
+            gains,
+            qdot0=rec.qdot0,
+            nonlinear=rec.nonlinear,
+            saturate=rec.saturated,
+            horizon=horizon,
+            gamma=rec.gamma,
+            delta=StudySelection.of(store.config).delta,
+            noise=NOISE,
+            noise_rate=NOISE_RATE,
+            seed=SEED,
+            hysteresis=H,
+            dwell=dwell,
+        )
+        rows.append(
+            SwitchingRow(
+                hysteresis=H,
+                dwell=dwell,
+                n_switches=sim.metrics.n_switches,
+                cost=sim.metrics.cost,
+                peak_torque=sim.metrics.peak_torque,
+                status=sim.status.value,
+            )
+        )
+    return SwitchingStudy(
+        gamma=rec.gamma,
+        gains=tuple(gains.as_tuple()),
+        qdot0=rec.qdot0,
+        horizon=horizon,
+        noise=NOISE,
+        noise_rate=NOISE_RATE,
+        seed=SEED,
+        certified_dwell=cert.dwell,
+        rows=tuple(rows),
+    )
 
 
 def write_switching_study(store: RunStore) -> SwitchingStudy | None:
@@ -147,21 +190,33 @@ def switching_section(store: RunStore) -> list[str]:
     if s is None:
         return [*out, "*switching.json is missing: the analysis did not run.*", ""]
     base = next((r for r in s.rows if r.hysteresis == 0 and r.dwell == 0), None)
-    dwell = (f"{s.certified_dwell:.4g} s" if math.isfinite(s.certified_dwell)
-             else "none up to the search limit")
-    out += [f"The closed loop at γ = {s.gamma:g} (gains {', '.join(f'{g:.4g}' for g in s.gains)}"
-            f"), q̇0 = {s.qdot0:g} rad/s, for {s.horizon:g} s, with the measured velocity "
-            f"perturbed by zero-order-hold Gaussian noise of σ = {s.noise:g} rad/s at "
-            f"{s.noise_rate:g} Hz (seed {s.seed}). Hysteresis H: phase 1 ends when s q̇ ≤ −H, "
-            f"phase 2 when s q̇ > H. Dwell: no switch sooner than that after the previous one; "
-            f"the dwell-time certificate (Geromel–Colaneri) gives {dwell}. Cost: J2 in closed "
-            "loop; its change is relative to the sign rule.", ""]
+    dwell = (
+        f"{s.certified_dwell:.4g} s"
+        if math.isfinite(s.certified_dwell)
+        else "none up to the search limit"
+    )
+    out += [
+        f"The closed loop at γ = {s.gamma:g} (gains {', '.join(f'{g:.4g}' for g in s.gains)}"
+        f"), q̇0 = {s.qdot0:g} rad/s, for {s.horizon:g} s, with the measured velocity "
+        f"perturbed by zero-order-hold Gaussian noise of σ = {s.noise:g} rad/s at "
+        f"{s.noise_rate:g} Hz (seed {s.seed}). Hysteresis H: phase 1 ends when s q̇ ≤ −H, "
+        f"phase 2 when s q̇ > H. Dwell: no switch sooner than that after the previous one; "
+        f"the dwell-time certificate (Geromel–Colaneri) gives {dwell}. Cost: J2 in closed "
+        "loop; its change is relative to the sign rule.",
+        "",
+    ]
     rows = []
     for r in s.rows:
         rel = (r.cost / base.cost - 1.0) if base and base.cost and math.isfinite(r.cost) else None
-        rows.append(f"| {r.hysteresis:g} | {r.dwell:.4g} | {r.n_switches} | {r.cost:.6g} | "
-                    + (f"{100 * rel:+.3f} %" if rel is not None else "—")
-                    + f" | {r.peak_torque:.3f} | {r.status} |")
-    out += ["| H [rad/s] | dwell [s] | switches | cost | cost change | peak torque [N·m] | "
-            "status |", "|---:|---:|---:|---:|---:|---:|:---|", *rows, ""]
+        rows.append(
+            f"| {r.hysteresis:g} | {r.dwell:.4g} | {r.n_switches} | {r.cost:.6g} | "
+            + (f"{100 * rel:+.3f} %" if rel is not None else "—")
+            + f" | {r.peak_torque:.3f} | {r.status} |"
+        )
+    out += [
+        "| H [rad/s] | dwell [s] | switches | cost | cost change | peak torque [N·m] | status |",
+        "|---:|---:|---:|---:|---:|---:|:---|",
+        *rows,
+        "",
+    ]
     return out

@@ -70,8 +70,12 @@ def plan_jobs(cfg, gains: dict[float, list[float]]) -> list[dict]:
     model = PendulumModel().with_params(**point)
     ctrls = controller_specs(model, gains, val.gammas, val.optimal_gammas, cfg.sweep.delta[0])
     feedback = [c for c in ctrls if c["kind"] != "optimal"]
-    base = {"model": point, "robot": dict(val.robot), "ocp": cfg.ocp.model_dump(),
-            "duration": val.duration}
+    base = {
+        "model": point,
+        "robot": dict(val.robot),
+        "ocp": cfg.ocp.model_dump(),
+        "duration": val.duration,
+    }
     jobs: list[dict] = []
     if val.recovery is not None:
         jobs += _recovery_jobs(val.recovery, base, ctrls)
@@ -87,8 +91,16 @@ def plan_jobs(cfg, gains: dict[float, list[float]]) -> list[dict]:
     for c in feedback:
         for el in (False, True):
             key = f"power/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}"
-            jobs.append({**base, "kind": "power", "key": key, "controller": c,
-                         "qdot0": val.power_qdot0, "elastic": el})
+            jobs.append(
+                {
+                    **base,
+                    "kind": "power",
+                    "key": key,
+                    "controller": c,
+                    "qdot0": val.power_qdot0,
+                    "elastic": el,
+                }
+            )
     return jobs
 
 
@@ -100,11 +112,23 @@ def _recovery_jobs(r, base: dict, ctrls: list[dict]) -> list[dict]:
         for sat in r.saturate:
             for el in r.elastic:
                 for d in r.directions:
-                    key = (f"recovery/{_ctrl_key(c)}_{_flag(sat, 'sat', 'free')}_"
-                           f"{_flag(el, 'elastic', 'rigid')}_{_flag(d > 0, 'fwd', 'bwd')}")
-                    jobs.append({**rbase, "kind": "recovery", "key": key, "controller": c,
-                                 "direction": d, "saturate": sat, "elastic": el,
-                                 "tol": r.tol, "max_expansions": r.max_expansions})
+                    key = (
+                        f"recovery/{_ctrl_key(c)}_{_flag(sat, 'sat', 'free')}_"
+                        f"{_flag(el, 'elastic', 'rigid')}_{_flag(d > 0, 'fwd', 'bwd')}"
+                    )
+                    jobs.append(
+                        {
+                            **rbase,
+                            "kind": "recovery",
+                            "key": key,
+                            "controller": c,
+                            "direction": d,
+                            "saturate": sat,
+                            "elastic": el,
+                            "tol": r.tol,
+                            "max_expansions": r.max_expansions,
+                        }
+                    )
     return jobs
 
 
@@ -113,11 +137,19 @@ def _monte_carlo_jobs(mc, base: dict, ctrls: list[dict]) -> list[dict]:
     idx = list(range(mc.samples))
     jobs = []
     for k in range(0, len(idx), mc.chunk):
-        chunk = idx[k:k + mc.chunk]
-        jobs.append({**base, "duration": mc.duration or base["duration"], "kind": "mc",
-                     "key": f"mc/chunk_{chunk[0]:06d}",
-                     "keys": [f"mc/sample_{i:06d}" for i in chunk], "indices": chunk,
-                     "mc": mc.model_dump(), "controllers": ctrls})
+        chunk = idx[k : k + mc.chunk]
+        jobs.append(
+            {
+                **base,
+                "duration": mc.duration or base["duration"],
+                "kind": "mc",
+                "key": f"mc/chunk_{chunk[0]:06d}",
+                "keys": [f"mc/sample_{i:06d}" for i in chunk],
+                "indices": chunk,
+                "mc": mc.model_dump(),
+                "controllers": ctrls,
+            }
+        )
     return jobs
 
 
@@ -126,10 +158,10 @@ def _cross_check_jobs(x, base: dict, c: dict) -> list[dict]:
     jobs = []
     for el in x.elastic:
         for v in x.qdot0:
-            key = (f"xval/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}_"
-                   f"v{v:+g}").replace(".", "p")
-            jobs.append({**base, "kind": "xval", "key": key, "controller": c,
-                         "qdot0": v, "elastic": el})
+            key = (f"xval/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}_v{v:+g}").replace(".", "p")
+            jobs.append(
+                {**base, "kind": "xval", "key": key, "controller": c, "qdot0": v, "elastic": el}
+            )
     return jobs
 
 
@@ -141,12 +173,24 @@ def _onset_jobs(x, base: dict, c: dict, robot0) -> list[dict]:
             robot = dict(robot0) if mu is None else {**robot0, "friction": mu}
             tag = "" if mu is None else f"_mu{mu:g}".replace(".", "p")
             for d in (1, -1):
-                key = (f"onset/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}{tag}_"
-                       f"{_flag(d > 0, 'fwd', 'bwd')}")
-                jobs.append({**base, "robot": robot, "kind": "onset", "key": key,
-                             "controller": c, "direction": d, "elastic": el,
-                             "tol": x.onset_tol, "cop_margin": x.cop_margin,
-                             "max_expansions": 4})
+                key = (
+                    f"onset/{_ctrl_key(c)}_{_flag(el, 'elastic', 'rigid')}{tag}_"
+                    f"{_flag(d > 0, 'fwd', 'bwd')}"
+                )
+                jobs.append(
+                    {
+                        **base,
+                        "robot": robot,
+                        "kind": "onset",
+                        "key": key,
+                        "controller": c,
+                        "direction": d,
+                        "elastic": el,
+                        "tol": x.onset_tol,
+                        "cop_margin": x.cop_margin,
+                        "max_expansions": 4,
+                    }
+                )
     return jobs
 
 
@@ -157,8 +201,14 @@ def _mp_context():
     return ctx
 
 
-def map_jobs(fn: Callable[[dict], Any], jobs: list[dict], executor, *,
-             workers: int | None = None, address: str | None = None) -> Iterator[Any]:
+def map_jobs(
+    fn: Callable[[dict], Any],
+    jobs: list[dict],
+    executor,
+    *,
+    workers: int | None = None,
+    address: str | None = None,
+) -> Iterator[Any]:
     """Run ``fn(job)`` for every job on the configured executor, yielding results as they come.
 
     Parameters
@@ -181,8 +231,7 @@ def map_jobs(fn: Callable[[dict], Any], jobs: list[dict], executor, *,
             yield fn(job)
         return
     if kind == "process":
-        with ProcessPoolExecutor(max_workers=min(n, len(jobs)),
-                                 mp_context=_mp_context()) as pool:
+        with ProcessPoolExecutor(max_workers=min(n, len(jobs)), mp_context=_mp_context()) as pool:
             futs = [pool.submit(fn, job) for job in jobs]
             for f in as_completed(futs):
                 yield f.result()
@@ -191,8 +240,9 @@ def map_jobs(fn: Callable[[dict], Any], jobs: list[dict], executor, *,
         from distributed import Client
         from distributed import as_completed as dask_completed
     except ImportError as exc:  # pragma: no cover - depends on the optional extra
-        raise ValueError("executor kind 'dask' needs the optional extra: "
-                         "pip install 'ankle-compliance[dask]'") from exc
+        raise ValueError(
+            "executor kind 'dask' needs the optional extra: pip install 'ankle-compliance[dask]'"
+        ) from exc
     with Client(address or executor.address, timeout=30) as client:
         futs = [client.submit(fn, job, pure=False) for job in jobs]
         for f in dask_completed(futs):
@@ -217,13 +267,18 @@ def _pendulum_recovery(cfg, gains: dict[float, list[float]]) -> dict:
     ctrls = controller_specs(model, gains, val.gammas, (), cfg.sweep.delta[0])
     tol = val.recovery.tol if val.recovery is not None else 1e-2
     table = recoverable_impact_table(
-        model, {c["name"]: SwitchedGains(*c["gains"]) for c in ctrls}, tol=tol,
-        nonlinear=True)
+        model, {c["name"]: SwitchedGains(*c["gains"]) for c in ctrls}, tol=tol, nonlinear=True
+    )
     return table.as_dict()
 
 
-def run_validation(store: RunStore, *, workers: int | None = None, address: str | None = None,
-                   log: Callable[[str], None] = print) -> dict:
+def run_validation(
+    store: RunStore,
+    *,
+    workers: int | None = None,
+    address: str | None = None,
+    log: Callable[[str], None] = print,
+) -> dict:
     """Run the ``validation`` section of the store's config into ``validation/``.
 
     Jobs already committed are skipped (``--resume``). The regulator's gains come from the
@@ -264,15 +319,24 @@ def run_validation(store: RunStore, *, workers: int | None = None, address: str 
         raise ValueError(f"validation: {exc}") from None
     spec = sim.RobotSpec.from_model(PendulumModel().with_params(**_point(cfg)), **val.robot)
     t0 = time.perf_counter()
-    store.write_json(f"{VALIDATION_DIR}/robot.json", {
-        f.name: getattr(spec, f.name) for f in dataclasses.fields(spec)
-        if isinstance(getattr(spec, f.name), int | float | str | bool)})
-    gains = {g: v.as_list() for g, v in _gains_by_gamma(
-        read_fits(store) or [], val.fit, StudySelection.of(cfg)).items()}
+    store.write_json(
+        f"{VALIDATION_DIR}/robot.json",
+        {
+            f.name: getattr(spec, f.name)
+            for f in dataclasses.fields(spec)
+            if isinstance(getattr(spec, f.name), int | float | str | bool)
+        },
+    )
+    gains = {
+        g: v.as_list()
+        for g, v in _gains_by_gamma(read_fits(store) or [], val.fit, StudySelection.of(cfg)).items()
+    }
     missing = [g for g in val.gammas if g not in gains]
     if missing:
-        raise ValueError(f"validation.gammas: no successful fit in group {val.fit!r} at gamma "
-                         f"= {missing} (see fits.json)")
+        raise ValueError(
+            f"validation.gammas: no successful fit in group {val.fit!r} at gamma "
+            f"= {missing} (see fits.json)"
+        )
     from sim.study import run_job
 
     jobs = plan_jobs(cfg, gains)
@@ -283,18 +347,24 @@ def run_validation(store: RunStore, *, workers: int | None = None, address: str 
             errors += payload.get("status") == "error"
             store.write_json(f"{VALIDATION_DIR}/{key}.json", payload)
     if not _path(store, "pendulum_recovery").is_file():
-        store.write_json(f"{VALIDATION_DIR}/pendulum_recovery.json",
-                         _pendulum_recovery(cfg, gains))
+        store.write_json(f"{VALIDATION_DIR}/pendulum_recovery.json", _pendulum_recovery(cfg, gains))
     if val.render and not _path(store, "render").is_file():
         note = render_impacts(store, jobs)
         store.write_json(f"{VALIDATION_DIR}/render.json", note)
         log(f"validation: {note['message']}")
     store.write_json(f"{VALIDATION_DIR}/summary.json", summarize(store))
     dt = time.perf_counter() - t0
-    log(f"validation: {len(todo)} of {len(jobs)} jobs run, {len(jobs) - len(todo)} already in "
-        f"the store, {errors} errors ({dt:.1f} s)")
-    return {"jobs": len(jobs), "skipped": len(jobs) - len(todo), "run": len(todo),
-            "errors": errors, "seconds": dt}
+    log(
+        f"validation: {len(todo)} of {len(jobs)} jobs run, {len(jobs) - len(todo)} already in "
+        f"the store, {errors} errors ({dt:.1f} s)"
+    )
+    return {
+        "jobs": len(jobs),
+        "skipped": len(jobs) - len(todo),
+        "run": len(todo),
+        "errors": errors,
+        "seconds": dt,
+    }
 
 
 _FRAME_TIMES = (0.0, 0.05, 0.15, 0.3, 0.6, 1.5)
@@ -321,8 +391,9 @@ def render_impacts(store: RunStore, jobs: list[dict]) -> dict:
     done = []
     for name, job in seen.items():
         job = {**job, "duration": max(_FRAME_TIMES) + 0.5, "robot": dict(val.robot)}
-        res, _ = _run(job, job["controller"], val.render_qdot0, elastic=False,
-                      saturate=False, record=True)
+        res, _ = _run(
+            job, job["controller"], val.render_qdot0, elastic=False, saturate=False, record=True
+        )
         if res is None:
             continue
         times = [t for t in _FRAME_TIMES if t <= res.series["t"][-1]] or [0.0]
@@ -333,10 +404,19 @@ def render_impacts(store: RunStore, jobs: list[dict]) -> dict:
         out_dir.mkdir(parents=True, exist_ok=True)
         key = _ctrl_key(job["controller"])
         imsave(out_dir / f"frames_{key}.png", np.concatenate(frames, axis=1))
-        done.append({"controller": name, "file": f"figures/frames_{key}.png", "times": times,
-                     "reason": res.reason})
-    return {"rendered": done, "qdot0": val.render_qdot0,
-            "message": f"rendered {len(done)} impacts at q̇0 = {val.render_qdot0:+g} rad/s"}
+        done.append(
+            {
+                "controller": name,
+                "file": f"figures/frames_{key}.png",
+                "times": times,
+                "reason": res.reason,
+            }
+        )
+    return {
+        "rendered": done,
+        "qdot0": val.render_qdot0,
+        "message": f"rendered {len(done)} impacts at q̇0 = {val.render_qdot0:+g} rad/s",
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -378,8 +458,9 @@ def summarize(store: RunStore) -> dict:
         Carlo: survival count and rate with its 95 % Wilson interval, and percentiles of the
         peak link and motor power of the runs that survived.
     """
-    xval = [{k: v for k, v in r.items() if not k.startswith("curve_")}
-            for r in _read_all(store, "xval")]
+    xval = [
+        {k: v for k, v in r.items() if not k.startswith("curve_")} for r in _read_all(store, "xval")
+    ]
     onset = [{k: v for k, v in r.items() if k != "steps"} for r in _read_all(store, "onset")]
     rec = [{k: v for k, v in r.items() if k != "steps"} for r in _read_all(store, "recovery")]
     pw = _read_all(store, "power")
@@ -394,8 +475,9 @@ def summarize(store: RunStore) -> dict:
     per: dict[str, dict[str, list]] = {}
     for s in samples:
         for run in s.get("runs", []):
-            d = per.setdefault(run["controller"], {"survived": [], "link": [], "motor": [],
-                                                   "not_run": []})
+            d = per.setdefault(
+                run["controller"], {"survived": [], "link": [], "motor": [], "not_run": []}
+            )
             d["survived"].append(bool(run.get("survived")))
             if run.get("status") != "ok":
                 d["not_run"].append(run.get("message", ""))
@@ -406,16 +488,32 @@ def summarize(store: RunStore) -> dict:
     for name, d in per.items():
         n, k = len(d["survived"]), int(sum(d["survived"]))
         link, motor = np.asarray(d["link"], float), np.asarray(d["motor"], float)
-        mc[name] = {"samples": n, "survived": k, "rate": k / n if n else math.nan,
-                    "rate_ci95": list(_wilson(k, n)), "not_run": len(d["not_run"]),
-                    "not_run_reasons": sorted(set(d["not_run"]))[:5],
-                    "power_link": _percentiles(link), "power_motor": _percentiles(motor),
-                    "power_link_values": link.tolist(), "power_motor_values": motor.tolist()}
-    return {"xval": xval, "onset": onset, "recovery": rec, "power": pw,
-            "pendulum_recovery": store.read_json(f"{VALIDATION_DIR}/pendulum_recovery.json"),
-            "monte_carlo": mc, "monte_carlo_samples": len(samples),
-            "errors": [r.get("message", "")[:300] for r in [*xval, *onset, *rec, *pw]
-                       if r.get("status") == "error"]}
+        mc[name] = {
+            "samples": n,
+            "survived": k,
+            "rate": k / n if n else math.nan,
+            "rate_ci95": list(_wilson(k, n)),
+            "not_run": len(d["not_run"]),
+            "not_run_reasons": sorted(set(d["not_run"]))[:5],
+            "power_link": _percentiles(link),
+            "power_motor": _percentiles(motor),
+            "power_link_values": link.tolist(),
+            "power_motor_values": motor.tolist(),
+        }
+    return {
+        "xval": xval,
+        "onset": onset,
+        "recovery": rec,
+        "power": pw,
+        "pendulum_recovery": store.read_json(f"{VALIDATION_DIR}/pendulum_recovery.json"),
+        "monte_carlo": mc,
+        "monte_carlo_samples": len(samples),
+        "errors": [
+            r.get("message", "")[:300]
+            for r in [*xval, *onset, *rec, *pw]
+            if r.get("status") == "error"
+        ],
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -443,8 +541,13 @@ def _validation_figures(store: RunStore, summary: dict) -> dict[str, Path]:
             for i, r in enumerate(sel):
                 color = f"C{i % 10}"
                 ax.plot(r["curve_t"], r["curve_q_pendulum"], color=color, lw=1.0, ls=":")
-                ax.plot(r["curve_t"], r["curve_q_mujoco"], color=color, lw=1.2,
-                        label=f"{r['controller']}, q̇0={r['qdot0']:g}")
+                ax.plot(
+                    r["curve_t"],
+                    r["curve_q_mujoco"],
+                    color=color,
+                    lw=1.2,
+                    label=f"{r['controller']}, q̇0={r['qdot0']:g}",
+                )
             ax.set_title(f"{_ankle(elastic)} ankle: MuJoCo (solid), pendulum (dotted)")
             ax.set_xlabel("t [s]")
             ax.grid(alpha=0.3)
@@ -477,8 +580,9 @@ def _validation_figures(store: RunStore, summary: dict) -> dict[str, Path]:
 def _save(fig, fig_dir: Path, name: str, store: RunStore) -> Path:
     fig_dir.mkdir(parents=True, exist_ok=True)
     for ext in ("png", "pdf"):
-        fig.savefig(fig_dir / f"{name}.{ext}", dpi=150,
-                    metadata={"Title": f"{store.config.name}: {name}"})
+        fig.savefig(
+            fig_dir / f"{name}.{ext}", dpi=150, metadata={"Title": f"{store.config.name}: {name}"}
+        )
     fig.clear()
     return fig_dir / f"{name}.png"
 
@@ -490,31 +594,71 @@ def _xval_lines(s: dict) -> list[str]:
     out: list[str] = []
     if s["xval"]:
         out += ["### Ankle angle against the pendulum model (foot flat)", ""]
-        out += [_table(("controller", "ankle", "q̇0", "equiv. q̇0", "peak |q| [rad]",
-                        "max |Δq| [rad]", "max |Δq| / peak", "first 1 s", "foot rotation [rad]",
-                        "x_cop pendulum [m]", "CoP MuJoCo [m]"),
-                       [(r["controller"], _ankle(r["elastic"]), fmt(r["qdot0"], "+g"),
-                         fmt(r.get("equivalent_qdot0"), ".4f"), fmt(r.get("peak_q_pendulum"),
-                                                                    ".4f"),
-                         fmt(r.get("max_deviation"), ".2e"),
-                         fmt(100 * r["relative_deviation"], ".2f") + " %"
-                         if r.get("relative_deviation") is not None else "—",
-                         fmt(100 * r["relative_deviation_early"], ".2f") + " %"
-                         if r.get("relative_deviation_early") is not None else "—",
-                         fmt(r.get("foot_lift"), ".2e"),
-                         f"[{fmt(r.get('pendulum_min_x_cop'), '.4f')}, "
-                         f"{fmt(r.get('pendulum_max_x_cop'), '.4f')}]",
-                         f"[{fmt(r.get('mujoco_min_cop'), '.4f')}, "
-                         f"{fmt(r.get('mujoco_max_cop'), '.4f')}]")
-                        for r in s["xval"]]), ""]
-        for key, what in (("relative_deviation", "over the whole run"),
-                          ("relative_deviation_early", "in the first second")):
-            worst = {el: max((r[key] for r in s["xval"]
-                              if r.get("status") == "ok" and bool(r["elastic"]) == el),
-                             default=None) for el in (False, True)}
-            out += [f"Largest deviation relative to the peak angle {what}: "
-                    + ", ".join(f"{_ankle(el)} {fmt(100 * w, '.2f')} %"
-                                for el, w in worst.items() if w is not None) + ".", ""]
+        out += [
+            _table(
+                (
+                    "controller",
+                    "ankle",
+                    "q̇0",
+                    "equiv. q̇0",
+                    "peak |q| [rad]",
+                    "max |Δq| [rad]",
+                    "max |Δq| / peak",
+                    "first 1 s",
+                    "foot rotation [rad]",
+                    "x_cop pendulum [m]",
+                    "CoP MuJoCo [m]",
+                ),
+                [
+                    (
+                        r["controller"],
+                        _ankle(r["elastic"]),
+                        fmt(r["qdot0"], "+g"),
+                        fmt(r.get("equivalent_qdot0"), ".4f"),
+                        fmt(r.get("peak_q_pendulum"), ".4f"),
+                        fmt(r.get("max_deviation"), ".2e"),
+                        fmt(100 * r["relative_deviation"], ".2f") + " %"
+                        if r.get("relative_deviation") is not None
+                        else "—",
+                        fmt(100 * r["relative_deviation_early"], ".2f") + " %"
+                        if r.get("relative_deviation_early") is not None
+                        else "—",
+                        fmt(r.get("foot_lift"), ".2e"),
+                        f"[{fmt(r.get('pendulum_min_x_cop'), '.4f')}, "
+                        f"{fmt(r.get('pendulum_max_x_cop'), '.4f')}]",
+                        f"[{fmt(r.get('mujoco_min_cop'), '.4f')}, "
+                        f"{fmt(r.get('mujoco_max_cop'), '.4f')}]",
+                    )
+                    for r in s["xval"]
+                ],
+            ),
+            "",
+        ]
+        for key, what in (
+            ("relative_deviation", "over the whole run"),
+            ("relative_deviation_early", "in the first second"),
+        ):
+            worst = {
+                el: max(
+                    (
+                        r[key]
+                        for r in s["xval"]
+                        if r.get("status") == "ok" and bool(r["elastic"]) == el
+                    ),
+                    default=None,
+                )
+                for el in (False, True)
+            }
+            out += [
+                f"Largest deviation relative to the peak angle {what}: "
+                + ", ".join(
+                    f"{_ankle(el)} {fmt(100 * w, '.2f')} %"
+                    for el, w in worst.items()
+                    if w is not None
+                )
+                + ".",
+                "",
+            ]
     return out
 
 
@@ -525,33 +669,64 @@ def _onset_lines(s: dict) -> list[str]:
     out: list[str] = []
     if s["onset"]:
         out += ["### Impact at which the foot starts to rotate", ""]
-        out += [f"MuJoCo: the largest impact whose contact CoP stays "
-                f"{fmt(1000 * s['onset'][0].get('cop_margin', math.nan), 'g')} mm inside the "
-                "sole's edge (bisection, no saturation; beyond it the foot pivots on the edge), "
-                "with the foot rotation just below and above. Pendulum, eq. 2: x_cop = u/(m g) "
-                "reaches d1 (−d2) after the initial velocity q̇0 (the paper's model). Pendulum, "
-                "flat foot: the CoP of the foot under the same 10 ms force pulse, with the "
-                "foot's weight, the ankle height and the vertical acceleration "
-                "(`sim.study.foot_cop`).", ""]
-        out += ["Where the flat-foot model stops holding also depends on friction: the "
-                "10 ms pulse is mostly carried by the ground (the ankle's horizontal force is "
-                "about (1 − m l²/I) F), and once that exceeds μ (m + m_f) g the foot slides and "
-                "rocks and its CoP swings to the edges, whatever the controller. \"Slip\" is "
-                "that impact on the pendulum (`sim.study.pendulum_slip`); \"flat foot\" is "
-                "the smaller of the two.", ""]
-        out += [_table(("controller", "ankle", "μ", "direction", "MuJoCo [rad/s]",
-                        "foot rotation below / above [rad]", "eq. 2 [rad/s]", "MuJoCo / eq. 2",
-                        "CoP at edge [rad/s]", "slip [rad/s]", "flat foot [rad/s]",
-                        "MuJoCo / flat foot"),
-                       [(r["controller"], _ankle(r["elastic"]), fmt(r.get("friction"), "g"),
-                         _SIDE[r["direction"]], fmt(r.get("mujoco"), ".4f"),
-                         f"{fmt(r.get('foot_lift_lo'), '.2g')} / "
-                         f"{fmt(r.get('foot_lift_hi'), '.2g')}",
-                         fmt(r.get("pendulum"), ".4f"), _ratio(r.get("mujoco"), r.get("pendulum")),
-                         fmt(r.get("pendulum_foot"), ".4f"), fmt(r.get("pendulum_slip"), ".4f"),
-                         fmt(r.get("pendulum_flat"), ".4f"),
-                         _ratio(r.get("mujoco"), r.get("pendulum_flat")))
-                        for r in s["onset"] if r.get("status") == "ok"]), ""]
+        out += [
+            f"MuJoCo: the largest impact whose contact CoP stays "
+            f"{fmt(1000 * s['onset'][0].get('cop_margin', math.nan), 'g')} mm inside the "
+            "sole's edge (bisection, no saturation; beyond it the foot pivots on the edge), "
+            "with the foot rotation just below and above. Pendulum, eq. 2: x_cop = u/(m g) "
+            "reaches d1 (−d2) after the initial velocity q̇0 (the paper's model). Pendulum, "
+            "flat foot: the CoP of the foot under the same 10 ms force pulse, with the "
+            "foot's weight, the ankle height and the vertical acceleration "
+            "(`sim.study.foot_cop`).",
+            "",
+        ]
+        out += [
+            "Where the flat-foot model stops holding also depends on friction: the "
+            "10 ms pulse is mostly carried by the ground (the ankle's horizontal force is "
+            "about (1 − m l²/I) F), and once that exceeds μ (m + m_f) g the foot slides and "
+            'rocks and its CoP swings to the edges, whatever the controller. "Slip" is '
+            'that impact on the pendulum (`sim.study.pendulum_slip`); "flat foot" is '
+            "the smaller of the two.",
+            "",
+        ]
+        out += [
+            _table(
+                (
+                    "controller",
+                    "ankle",
+                    "μ",
+                    "direction",
+                    "MuJoCo [rad/s]",
+                    "foot rotation below / above [rad]",
+                    "eq. 2 [rad/s]",
+                    "MuJoCo / eq. 2",
+                    "CoP at edge [rad/s]",
+                    "slip [rad/s]",
+                    "flat foot [rad/s]",
+                    "MuJoCo / flat foot",
+                ),
+                [
+                    (
+                        r["controller"],
+                        _ankle(r["elastic"]),
+                        fmt(r.get("friction"), "g"),
+                        _SIDE[r["direction"]],
+                        fmt(r.get("mujoco"), ".4f"),
+                        f"{fmt(r.get('foot_lift_lo'), '.2g')} / "
+                        f"{fmt(r.get('foot_lift_hi'), '.2g')}",
+                        fmt(r.get("pendulum"), ".4f"),
+                        _ratio(r.get("mujoco"), r.get("pendulum")),
+                        fmt(r.get("pendulum_foot"), ".4f"),
+                        fmt(r.get("pendulum_slip"), ".4f"),
+                        fmt(r.get("pendulum_flat"), ".4f"),
+                        _ratio(r.get("mujoco"), r.get("pendulum_flat")),
+                    )
+                    for r in s["onset"]
+                    if r.get("status") == "ok"
+                ],
+            ),
+            "",
+        ]
     return out
 
 
@@ -564,26 +739,43 @@ def _monte_carlo_lines(s: dict, val) -> list[str]:
         mc = val.monte_carlo
         out += ["### Robustness: Monte Carlo", ""]
         if mc is not None:
-            out += [f"{s['monte_carlo_samples']} samples at q̇0 = {mc.qdot0:+g} rad/s, "
-                    f"{mc.duration or val.duration:g} s runs "
-                    f"({_ankle(mc.elastic)} ankle, saturation {'on' if mc.saturate else 'off'}"
-                    f"): m, l, I_c × U(1 ± {mc.mass:g}, {mc.com_height:g}, {mc.inertia:g}), "
-                    f"friction U({mc.friction[0]:g}, {mc.friction[1]:g}), K_p × "
-                    f"U(1 ± {mc.spring:g}), velocity noise σ = {mc.noise:g} rad/s, delay "
-                    f"U(0, {mc.delay:g}) s; seed {mc.seed}. Gains stay nominal.", ""]
-        out += [_table(("controller", "survived", "rate (95 % CI)",
-                        "peak link power [W] median [p5, p95]",
-                        "peak motor power [W] median [p5, p95]"),
-                       [(n, f"{d['survived']}/{d['samples']}",
-                         f"{fmt(100 * d['rate'], '.0f')} % [{fmt(100 * d['rate_ci95'][0], '.0f')}"
-                         f", {fmt(100 * d['rate_ci95'][1], '.0f')}]",
-                         f"{fmt(d['power_link']['median'], '.3g')} "
-                         f"[{fmt(d['power_link']['p5'], '.3g')}, "
-                         f"{fmt(d['power_link']['p95'], '.3g')}]",
-                         f"{fmt(d['power_motor']['median'], '.3g')} "
-                         f"[{fmt(d['power_motor']['p5'], '.3g')}, "
-                         f"{fmt(d['power_motor']['p95'], '.3g')}]")
-                        for n, d in s["monte_carlo"].items()]), ""]
+            out += [
+                f"{s['monte_carlo_samples']} samples at q̇0 = {mc.qdot0:+g} rad/s, "
+                f"{mc.duration or val.duration:g} s runs "
+                f"({_ankle(mc.elastic)} ankle, saturation {'on' if mc.saturate else 'off'}"
+                f"): m, l, I_c × U(1 ± {mc.mass:g}, {mc.com_height:g}, {mc.inertia:g}), "
+                f"friction U({mc.friction[0]:g}, {mc.friction[1]:g}), K_p × "
+                f"U(1 ± {mc.spring:g}), velocity noise σ = {mc.noise:g} rad/s, delay "
+                f"U(0, {mc.delay:g}) s; seed {mc.seed}. Gains stay nominal.",
+                "",
+            ]
+        out += [
+            _table(
+                (
+                    "controller",
+                    "survived",
+                    "rate (95 % CI)",
+                    "peak link power [W] median [p5, p95]",
+                    "peak motor power [W] median [p5, p95]",
+                ),
+                [
+                    (
+                        n,
+                        f"{d['survived']}/{d['samples']}",
+                        f"{fmt(100 * d['rate'], '.0f')} % [{fmt(100 * d['rate_ci95'][0], '.0f')}"
+                        f", {fmt(100 * d['rate_ci95'][1], '.0f')}]",
+                        f"{fmt(d['power_link']['median'], '.3g')} "
+                        f"[{fmt(d['power_link']['p5'], '.3g')}, "
+                        f"{fmt(d['power_link']['p95'], '.3g')}]",
+                        f"{fmt(d['power_motor']['median'], '.3g')} "
+                        f"[{fmt(d['power_motor']['p5'], '.3g')}, "
+                        f"{fmt(d['power_motor']['p95'], '.3g')}]",
+                    )
+                    for n, d in s["monte_carlo"].items()
+                ],
+            ),
+            "",
+        ]
     return out
 
 
@@ -599,20 +791,36 @@ def report_section(store: RunStore) -> list[str]:
         return []
     out = ["## MuJoCo validation: the claims with real foot contact", ""]
     if not (store.root / VALIDATION_DIR).is_dir():
-        return [*out, "*validation/ is missing: the validation stage did not run (is the `sim` "
-                "extra installed? `pip install -e \".[sim]\"`).*", ""]
+        return [
+            *out,
+            "*validation/ is missing: the validation stage did not run (is the `sim` "
+            'extra installed? `pip install -e ".[sim]"`).*',
+            "",
+        ]
     s = summarize(store)
     robot = store.read_json(f"{VALIDATION_DIR}/robot.json") or {}
     if robot:
-        out += ["Robot: " + ", ".join(f"{k} = {fmt(v, 'g') if isinstance(v, float) else v}"
-                                      for k, v in robot.items()) + ".", ""]
-    out += ["Impacts are the pendulum's equivalent initial velocity q̇0 [rad/s]; MuJoCo gets the "
-            "impulse I q̇0 / l at the CoM height, as a 10 ms force pulse. The pendulum is the "
-            "sin q plant under the same gains and the same pulse.", ""]
+        out += [
+            "Robot: "
+            + ", ".join(
+                f"{k} = {fmt(v, 'g') if isinstance(v, float) else v}" for k, v in robot.items()
+            )
+            + ".",
+            "",
+        ]
+    out += [
+        "Impacts are the pendulum's equivalent initial velocity q̇0 [rad/s]; MuJoCo gets the "
+        "impulse I q̇0 / l at the CoM height, as a 10 ms force pulse. The pendulum is the "
+        "sin q plant under the same gains and the same pulse.",
+        "",
+    ]
     out += _claims(s)
     if s["errors"]:
-        out += [f"**{len(s['errors'])} job(s) failed with an error:** "
-                + "; ".join(e.splitlines()[0] for e in s["errors"][:5]), ""]
+        out += [
+            f"**{len(s['errors'])} job(s) failed with an error:** "
+            + "; ".join(e.splitlines()[0] for e in s["errors"][:5]),
+            "",
+        ]
     out += _xval_lines(s)
     out += _onset_lines(s)
     if s["recovery"]:
@@ -626,12 +834,18 @@ def report_section(store: RunStore) -> list[str]:
         out += [f"![{name}]({rel})", "", f"*{name}* ([PDF]({rel[:-4]}.pdf))", ""]
     note = store.read_json(f"{VALIDATION_DIR}/render.json")
     if note and note.get("rendered"):
-        out += [f"Rendered impacts at q̇0 = {fmt(note.get('qdot0'), '+g')} rad/s (rigid ankle), "
-                "frames at t = " + ", ".join(f"{t:g}" for t in note["rendered"][0]["times"])
-                + " s:", ""]
+        out += [
+            f"Rendered impacts at q̇0 = {fmt(note.get('qdot0'), '+g')} rad/s (rigid ankle), "
+            "frames at t = " + ", ".join(f"{t:g}" for t in note["rendered"][0]["times"]) + " s:",
+            "",
+        ]
         for r in note["rendered"]:
-            out += [f"![{r['controller']}]({r['file']})", "",
-                    f"*{r['controller']}: {r['reason']}.*", ""]
+            out += [
+                f"![{r['controller']}]({r['file']})",
+                "",
+                f"*{r['controller']}: {r['reason']}.*",
+                "",
+            ]
     elif note:
         out += [f"*{note.get('message', '')}*", ""]
     return out
@@ -653,15 +867,19 @@ def _claims(s: dict) -> list[str]:
     out = ["**In short.**", ""]
     pw = [r for r in s["power"] if r.get("status") == "ok" and r.get("kind") == "regulator"]
     if pw:
-        def red(key: str, elastic: bool) -> str:
-            return _span([-r.get(f"{key}_reduction", math.nan) for r in pw
-                          if bool(r["elastic"]) == elastic])
 
-        out += [f"- Peak power of (14) against the LQR at the same impact (paper: about −50 %): "
-                f"pendulum {red('pendulum_peak_power', False)} %, MuJoCo rigid ankle "
-                f"{red('peak_power_link', False)} %, elastic ankle at the link "
-                f"{red('peak_power_link', True)} % and at the motor "
-                f"{red('peak_power_motor', True)} %."]
+        def red(key: str, elastic: bool) -> str:
+            return _span(
+                [-r.get(f"{key}_reduction", math.nan) for r in pw if bool(r["elastic"]) == elastic]
+            )
+
+        out += [
+            f"- Peak power of (14) against the LQR at the same impact (paper: about −50 %): "
+            f"pendulum {red('pendulum_peak_power', False)} %, MuJoCo rigid ankle "
+            f"{red('peak_power_link', False)} %, elastic ankle at the link "
+            f"{red('peak_power_link', True)} % and at the motor "
+            f"{red('peak_power_motor', True)} %."
+        ]
     rec = [r for r in s["recovery"] if r.get("status") == "ok"]
     pend = {r["name"]: r for r in (s.get("pendulum_recovery") or {}).get("rows", [])}
     fb = [r for r in rec if r["kind"] != "optimal" and r["direction"] > 0]
@@ -669,30 +887,39 @@ def _claims(s: dict) -> list[str]:
         free = [pend[r["controller"]]["forward"] for r in fb if r["controller"] in pend]
         sat = [pend[r["controller"]]["forward_saturated"] for r in fb if r["controller"] in pend]
         cap = (s.get("pendulum_recovery") or {}).get("capture_bounds", [None, None])[1]
-        out += [f"- Largest survivable forward impact of the feedback laws: MuJoCo "
-                f"{_span([r['lo'] for r in fb], '.2f', 1.0)} rad/s (either ankle, with or "
-                f"without saturation), the pendulum with saturation "
-                f"{_span(sat, '.2f', 1.0)}"
-                f" and its capture bound {_span([cap], '.2f', 1.0)}; the pendulum's "
-                f"x_cop-in-the-foot criterion without saturation says "
-                f"{_span(free, '.2f', 1.0)}. With real contact the CoP cannot leave the "
-                "sole: the foot tips a little and lands again, so that criterion is "
-                "conservative, and the contact itself saturates the torque."]
+        out += [
+            f"- Largest survivable forward impact of the feedback laws: MuJoCo "
+            f"{_span([r['lo'] for r in fb], '.2f', 1.0)} rad/s (either ankle, with or "
+            f"without saturation), the pendulum with saturation "
+            f"{_span(sat, '.2f', 1.0)}"
+            f" and its capture bound {_span([cap], '.2f', 1.0)}; the pendulum's "
+            f"x_cop-in-the-foot criterion without saturation says "
+            f"{_span(free, '.2f', 1.0)}. With real contact the CoP cannot leave the "
+            "sole: the foot tips a little and lands again, so that criterion is "
+            "conservative, and the contact itself saturates the torque."
+        ]
     opt = [r for r in rec if r["kind"] == "optimal"]
     if opt:
         best = max(r["lo"] for r in opt)
-        smallest = min((st for r in opt for st in [r.get("hi")] if st is not None),
-                       default=None)
-        out += [f"- u* replayed open loop: the largest impact survived is "
-                f"{_span([best], '.3f', 1.0)} rad/s"
-                + (f" (it fell even at {_span([smallest], '.3f', 1.0)} rad/s)" if best == 0
-                   and smallest is not None else "")
-                + ": the open-loop optimum does not carry over; on the unstable pendulum any "
-                "mismatch (finite pulse, foot, spring) grows like e^{ωt}."]
+        smallest = min((st for r in opt for st in [r.get("hi")] if st is not None), default=None)
+        out += [
+            f"- u* replayed open loop: the largest impact survived is "
+            f"{_span([best], '.3f', 1.0)} rad/s"
+            + (
+                f" (it fell even at {_span([smallest], '.3f', 1.0)} rad/s)"
+                if best == 0 and smallest is not None
+                else ""
+            )
+            + ": the open-loop optimum does not carry over; on the unstable pendulum any "
+            "mismatch (finite pulse, foot, spring) grows like e^{ωt}."
+        ]
     mc = s.get("monte_carlo") or {}
     if mc:
-        out += ["- Monte Carlo survival: " + ", ".join(
-            f"{n} {d['survived']}/{d['samples']}" for n, d in mc.items()) + "."]
+        out += [
+            "- Monte Carlo survival: "
+            + ", ".join(f"{n} {d['survived']}/{d['samples']}" for n, d in mc.items())
+            + "."
+        ]
     return [*out, ""] if len(out) > 2 else []
 
 
@@ -709,16 +936,22 @@ def _recovery_lines(s: dict, val) -> list[str]:
     pend = s.get("pendulum_recovery") or {}
     prow = {r["name"]: r for r in pend.get("rows", [])}
     cap = pend.get("capture_bounds") or [None, None]
-    out += [f"MuJoCo: largest impact after which the robot has not fallen within "
-            f"{val.recovery.duration or val.duration:g} s (bisection, tolerance "
-            f"{fmt(val.recovery.tol, 'g')} rad/s; the "
-            f"foot may rotate and land again). Pendulum (sin q): x_cop stays in the foot and the "
-            f"state settles (`fitting.recoverable_impact_table`); for u* the capture bound "
-            f"({fmt(cap[0], '.4f')}, {fmt(cap[1], '.4f')}) rad/s. Saturation clips the torque "
-            f"to [−m g d2, m g d1] (eq. 11).", ""]
+    out += [
+        f"MuJoCo: largest impact after which the robot has not fallen within "
+        f"{val.recovery.duration or val.duration:g} s (bisection, tolerance "
+        f"{fmt(val.recovery.tol, 'g')} rad/s; the "
+        f"foot may rotate and land again). Pendulum (sin q): x_cop stays in the foot and the "
+        f"state settles (`fitting.recoverable_impact_table`); for u* the capture bound "
+        f"({fmt(cap[0], '.4f')}, {fmt(cap[1], '.4f')}) rad/s. Saturation clips the torque "
+        f"to [−m g d2, m g d1] (eq. 11).",
+        "",
+    ]
     rows, reasons = [], {}
-    keyed = {(r["controller"], r["direction"], r["saturate"], bool(r["elastic"])): r
-             for r in s["recovery"] if r.get("status") == "ok"}
+    keyed = {
+        (r["controller"], r["direction"], r["saturate"], bool(r["elastic"])): r
+        for r in s["recovery"]
+        if r.get("status") == "ok"
+    }
     names = list(dict.fromkeys(r["controller"] for r in s["recovery"] if "controller" in r))
     for name in names:
         for d in (1, -1):
@@ -735,16 +968,26 @@ def _recovery_lines(s: dict, val) -> list[str]:
                         reasons.setdefault(r["hi_reason"].split(" at ")[0], []).append(name)
                 if all(c == "—" for c in cells):
                     continue
-                p = prow.get(name) or (prow.get("open-loop optimum (box): capture")
-                                       if name.startswith("u*") else None)
+                p = prow.get(name) or (
+                    prow.get("open-loop optimum (box): capture") if name.startswith("u*") else None
+                )
                 key = ("forward" if d > 0 else "backward") + ("_saturated" if sat else "")
                 pv = fmt(p.get(key), "+.3f") if p else "—"
                 rows.append((name, _SIDE[d], "on" if sat else "off", pv, *cells))
-    out += [_table(("controller", "direction", "saturation", "pendulum", "MuJoCo rigid",
-                    "MuJoCo elastic"), rows), ""]
+    out += [
+        _table(
+            ("controller", "direction", "saturation", "pendulum", "MuJoCo rigid", "MuJoCo elastic"),
+            rows,
+        ),
+        "",
+    ]
     if reasons:
-        out += ["Why MuJoCo runs just above the bracket failed: "
-                + "; ".join(f"{k} ({len(v)}×)" for k, v in sorted(reasons.items())) + ".", ""]
+        out += [
+            "Why MuJoCo runs just above the bracket failed: "
+            + "; ".join(f"{k} ({len(v)}×)" for k, v in sorted(reasons.items()))
+            + ".",
+            "",
+        ]
     return out
 
 
@@ -763,12 +1006,31 @@ def _power_lines(s: dict, val) -> list[str]:
     names = list(dict.fromkeys(r["controller"] for r in s["power"] if "controller" in r))
     for n in names:
         rig, ela = by.get((n, False)), by.get((n, True))
-        rows.append((n, cell(rig, "pendulum_peak_power") if rig else "—",
-                     cell(rig, "peak_power_link") if rig else "—",
-                     cell(ela, "peak_power_link") if ela else "—",
-                     cell(ela, "peak_power_motor") if ela else "—"))
-    out += ["Peak |q̇ τ| [W] and its change against the LQR. The paper claims about −50 % for "
-            "(14) in the pendulum model.", ""]
-    out += [_table(("controller", "pendulum", "MuJoCo rigid (link)", "MuJoCo elastic (link)",
-                    "MuJoCo elastic (motor)"), rows), ""]
+        rows.append(
+            (
+                n,
+                cell(rig, "pendulum_peak_power") if rig else "—",
+                cell(rig, "peak_power_link") if rig else "—",
+                cell(ela, "peak_power_link") if ela else "—",
+                cell(ela, "peak_power_motor") if ela else "—",
+            )
+        )
+    out += [
+        "Peak |q̇ τ| [W] and its change against the LQR. The paper claims about −50 % for "
+        "(14) in the pendulum model.",
+        "",
+    ]
+    out += [
+        _table(
+            (
+                "controller",
+                "pendulum",
+                "MuJoCo rigid (link)",
+                "MuJoCo elastic (link)",
+                "MuJoCo elastic (motor)",
+            ),
+            rows,
+        ),
+        "",
+    ]
     return out

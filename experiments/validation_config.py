@@ -192,8 +192,7 @@ class ValidationConfig(_Strict):
     @model_validator(mode="after")
     def _something(self) -> ValidationConfig:
         if self.cross_check is None and self.recovery is None and self.monte_carlo is None:
-            raise ValueError("validation needs at least one of cross_check, recovery, "
-                             "monte_carlo")
+            raise ValueError("validation needs at least one of cross_check, recovery, monte_carlo")
         return self
 
     def problem_with(self, config: ExperimentConfig) -> tuple[str, tuple] | None:
@@ -204,6 +203,8 @@ class ValidationConfig(_Strict):
         swept = set(config.sweep.gamma)
         missing = sorted(set(self.gammas) - swept)
         if missing:
-            return (f"gamma {missing} not in sweep.gamma ({sorted(swept)}): no fitted gains "
-                    "there", ("validation", "gammas"))
+            return (
+                f"gamma {missing} not in sweep.gamma ({sorted(swept)}): no fitted gains there",
+                ("validation", "gammas"),
+            )
         return None

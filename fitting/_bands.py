@@ -155,9 +155,12 @@ class SensitivityBands:
             "optimal_cost": self.optimal_cost,
             "flat_cost": self.flat_cost,
             "variants": [
-                {"family": v.family, "label": v.label,
-                 **dict(zip(GAIN_NAMES, v.gains.as_tuple(), strict=True)),
-                 "relative_cost": v.relative_cost}
+                {
+                    "family": v.family,
+                    "label": v.label,
+                    **dict(zip(GAIN_NAMES, v.gains.as_tuple(), strict=True)),
+                    "relative_cost": v.relative_cost,
+                }
                 for v in self.variants
             ],
             "notes": list(self.notes),
@@ -235,9 +238,14 @@ def _hard_terminal_bvp(res: OCPResult, T: float, tol: float):
 
     def f(t, y):
         u = u_of(y)
-        return np.vstack([y[1], (mgl * y[0] - u) / inertia,
-                          -(2.0 * delta * ell2 * y[0] + y[3] * mgl / inertia),
-                          -(2.0 * gamma * y[1] * u**2 / mg2 + y[2])])
+        return np.vstack(
+            [
+                y[1],
+                (mgl * y[0] - u) / inertia,
+                -(2.0 * delta * ell2 * y[0] + y[3] * mgl / inertia),
+                -(2.0 * gamma * y[1] * u**2 / mg2 + y[2]),
+            ]
+        )
 
     def bc(ya, yb):
         return np.array([ya[0], ya[1] - v0, yb[0], yb[1]])
@@ -253,8 +261,13 @@ def _hard_terminal_bvp(res: OCPResult, T: float, tol: float):
     return sol, u_of
 
 
-def finite_horizon_fit(results: OCPResult | Sequence[OCPResult], *, horizon: float = 4.0,
-                       tol: float = 1e-6, dense_step: float = 0.001) -> FiniteHorizonFit:
+def finite_horizon_fit(
+    results: OCPResult | Sequence[OCPResult],
+    *,
+    horizon: float = 4.0,
+    tol: float = 1e-6,
+    dense_step: float = 0.001,
+) -> FiniteHorizonFit:
     """Fit (14) to the optimum of J2 on a finite horizon with the hard end ``x(T) = 0``.
 
     A finite-horizon BVP of (10) (e.g. MATLAB's ``bvp5c``) with ``x(T) = 0`` is the likely
@@ -304,8 +317,9 @@ def finite_horizon_fit(results: OCPResult | Sequence[OCPResult], *, horizon: flo
         on1 = t < t_s
         parts.append((t, y[0], y[1], u, w * on1, w * ~on1))
     gains = _fit_samples(*(np.concatenate([p[k] for p in parts]) for k in range(6)))
-    return FiniteHorizonFit(gains=gains, horizon=T, success=ok, message="; ".join(msgs),
-                            max_residual=worst)
+    return FiniteHorizonFit(
+        gains=gains, horizon=T, success=ok, message="; ".join(msgs), max_residual=worst
+    )
 
 
 def _closed_loop_cost(loop_kw: dict, gains: SwitchedGains, qdot0: Sequence[float]) -> float:
@@ -317,8 +331,9 @@ def _closed_loop_cost(loop_kw: dict, gains: SwitchedGains, qdot0: Sequence[float
     return float(sum(costs)) if all(math.isfinite(c) for c in costs) else math.inf
 
 
-def _check_variant_options(node_step: float, n_offsets: int, windows: Sequence[float],
-                           horizons: Sequence[float]) -> float:
+def _check_variant_options(
+    node_step: float, n_offsets: int, windows: Sequence[float], horizons: Sequence[float]
+) -> float:
     """Check the options of the fit's variants; ``node_step`` as a float."""
     node_step = check_finite("node_step", node_step)
     if node_step <= 0:
@@ -333,8 +348,14 @@ def _check_variant_options(node_step: float, n_offsets: int, windows: Sequence[f
 
 
 def _regression_variants(
-    results: Sequence[OCPResult], *, node_step: float, n_offsets: int, seed: int,
-    windows: Sequence[float], horizons: Sequence[float], pools: Sequence[Sequence[OCPResult]],
+    results: Sequence[OCPResult],
+    *,
+    node_step: float,
+    n_offsets: int,
+    seed: int,
+    windows: Sequence[float],
+    horizons: Sequence[float],
+    pools: Sequence[Sequence[OCPResult]],
     dense_step: float,
 ) -> list[tuple[str, str, SwitchedGains]]:
     """``(family, label, gains)`` of the regression refitted over each choice of the fit.
@@ -345,16 +366,31 @@ def _regression_variants(
     found: list[tuple[str, str, SwitchedGains]] = []
     rng = np.random.default_rng(seed)
     for off in np.sort(rng.uniform(0.0, node_step, n_offsets)):
-        found.append(("nodes", f"{1e3 * node_step:g} ms nodes, offset {1e3 * off:.2f} ms",
-                      _node_fit(results, node_step, float(off))))
+        found.append(
+            (
+                "nodes",
+                f"{1e3 * node_step:g} ms nodes, offset {1e3 * off:.2f} ms",
+                _node_fit(results, node_step, float(off)),
+            )
+        )
     T = min(r.horizon for r in results)
     for wdw in windows:
-        found.append(("switch_window", f"±{1e3 * wdw:g} ms around t_s removed",
-                      _window_fit(results, dense_step, float(wdw), T)))
+        found.append(
+            (
+                "switch_window",
+                f"±{1e3 * wdw:g} ms around t_s removed",
+                _window_fit(results, dense_step, float(wdw), T),
+            )
+        )
     for h in horizons:
         if h < T:
-            found.append(("horizon", f"integral over [0, {h:g}] s",
-                          _window_fit(results, dense_step, 0.0, float(h))))
+            found.append(
+                (
+                    "horizon",
+                    f"integral over [0, {h:g}] s",
+                    _window_fit(results, dense_step, 0.0, float(h)),
+                )
+            )
     subsets = [[r] for r in results] if len(results) > 1 else []
     for pool in [*subsets, *pools]:
         pool = _as_results(pool)
@@ -369,18 +405,27 @@ def _finite_horizon_variant(
     """The finite-horizon variant on ``[0, horizon]`` and/or a note on why there is none."""
     p = results[0].problem
     if p.nonlinear or p.box:
-        return None, ("finite_horizon: skipped (the x(T) = 0 BVP is for the unconstrained "
-                      "linear J2 only)")
+        return None, (
+            "finite_horizon: skipped (the x(T) = 0 BVP is for the unconstrained linear J2 only)"
+        )
     fh = finite_horizon_fit(results, horizon=horizon)
     if not fh.success:
         return None, f"finite_horizon: the x(T) = 0 BVP did not converge ({fh.message})"
-    return ("finite_horizon", f"optimum on T = {fh.horizon:g} s with x(T) = 0 (solve_bvp)",
-            fh.gains), None
+    return (
+        "finite_horizon",
+        f"optimum on T = {fh.horizon:g} s with x(T) = 0 (solve_bvp)",
+        fh.gains,
+    ), None
 
 
-def _gain_bands(variants: list[BandVariant], base: SwitchedGains, loop_kw: dict,
-                qdot0: Sequence[float], base_cost: float, flat_cost: float
-                ) -> dict[str, GainBand]:
+def _gain_bands(
+    variants: list[BandVariant],
+    base: SwitchedGains,
+    loop_kw: dict,
+    qdot0: Sequence[float],
+    base_cost: float,
+    flat_cost: float,
+) -> dict[str, GainBand]:
     """Each gain's range over the variants, with the cost of moving it alone to either end."""
     bands = {}
     for k, name in enumerate(GAIN_NAMES):
@@ -391,9 +436,15 @@ def _gain_bands(variants: list[BandVariant], base: SwitchedGains, loop_kw: dict,
             g = list(base.as_tuple())
             g[k] = end
             rel.append(_closed_loop_cost(loop_kw, SwitchedGains(*g), qdot0) / base_cost - 1.0)
-        bands[name] = GainBand(name=name, value=base.as_tuple()[k], low=lo, high=hi,
-                               cost_low=rel[0], cost_high=rel[1],
-                               harmless=bool(max(abs(rel[0]), abs(rel[1])) < flat_cost))
+        bands[name] = GainBand(
+            name=name,
+            value=base.as_tuple()[k],
+            low=lo,
+            high=hi,
+            cost_low=rel[0],
+            cost_high=rel[1],
+            harmless=bool(max(abs(rel[0]), abs(rel[1])) < flat_cost),
+        )
     return bands
 
 
@@ -454,8 +505,15 @@ def sensitivity_bands(
     node_step = _check_variant_options(node_step, n_offsets, windows, horizons)
     p = results[0].problem
     qdot0 = tuple(r.problem.qdot0 for r in results)
-    loop_kw = dict(model=p.model, nonlinear=p.nonlinear, saturate=p.box, gamma=p.gamma,
-                   delta=p.delta, horizon=60.0, check_stability=False)
+    loop_kw = dict(
+        model=p.model,
+        nonlinear=p.nonlinear,
+        saturate=p.box,
+        gamma=p.gamma,
+        delta=p.delta,
+        horizon=60.0,
+        check_stability=False,
+    )
     base = fit_regulator(results).gains
     base_cost = _closed_loop_cost(loop_kw, base, qdot0)
     opt = float(sum(r.cost for r in results))
@@ -464,9 +522,16 @@ def sensitivity_bands(
         raise ValueError(f"flat_share must be > 0, got {flat_share:g}")
     flat_cost = max(flat_share * (base_cost / opt - 1.0), _FLAT_FLOOR)
     found: list[tuple[str, str, SwitchedGains]] = [("integral", "integral (collocation)", base)]
-    found += _regression_variants(results, node_step=node_step, n_offsets=n_offsets, seed=seed,
-                                  windows=windows, horizons=horizons, pools=pools,
-                                  dense_step=dense_step)
+    found += _regression_variants(
+        results,
+        node_step=node_step,
+        n_offsets=n_offsets,
+        seed=seed,
+        windows=windows,
+        horizons=horizons,
+        pools=pools,
+        dense_step=dense_step,
+    )
     notes = []
     if finite_horizon is not None:
         variant, note = _finite_horizon_variant(results, finite_horizon)
@@ -477,9 +542,18 @@ def sensitivity_bands(
     variants = []
     for fam, label, g in found:
         c = base_cost if fam == "integral" else _closed_loop_cost(loop_kw, g, qdot0)
-        variants.append(BandVariant(family=fam, label=label, gains=g, cost=c,
-                                    relative_cost=c / base_cost - 1.0))
+        variants.append(
+            BandVariant(family=fam, label=label, gains=g, cost=c, relative_cost=c / base_cost - 1.0)
+        )
     bands = _gain_bands(variants, base, loop_kw, qdot0, base_cost, flat_cost)
-    return SensitivityBands(baseline=base, baseline_cost=base_cost, optimal_cost=opt,
-                            flat_cost=flat_cost, gamma=p.gamma, qdot0=qdot0,
-                            variants=tuple(variants), bands=bands, notes=tuple(notes))
+    return SensitivityBands(
+        baseline=base,
+        baseline_cost=base_cost,
+        optimal_cost=opt,
+        flat_cost=flat_cost,
+        gamma=p.gamma,
+        qdot0=qdot0,
+        variants=tuple(variants),
+        bands=bands,
+        notes=tuple(notes),
+    )

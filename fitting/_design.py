@@ -107,8 +107,9 @@ class DesignConstraints:
                 raise ValueError(f"cop must be a pair (lo, hi) [m], got {self.cop!r}") from None
             lo, hi = check_finite("cop lo", lo), check_finite("cop hi", hi)
             if not lo < 0.0 < hi:
-                raise ValueError(f"cop must satisfy lo < 0 < hi (x_cop = 0 at rest), got "
-                                 f"({lo:g}, {hi:g})")
+                raise ValueError(
+                    f"cop must satisfy lo < 0 < hi (x_cop = 0 at rest), got ({lo:g}, {hi:g})"
+                )
             object.__setattr__(self, "cop", (lo, hi))
         for name in ("max_power", "max_torque"):
             v = getattr(self, name)
@@ -195,19 +196,21 @@ class DesignMethod:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < lo:
                 raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
-        for name in ("first_step", "max_step", "tail", "decay", "tol", "verify_tol",
-                     "sim_horizon"):
+        for name in ("first_step", "max_step", "tail", "decay", "tol", "verify_tol", "sim_horizon"):
             v = check_finite(name, getattr(self, name))
             if v <= 0:
                 raise ValueError(f"{name} must be > 0, got {v:g}")
         for name in ("backoff", "smoothing"):
             v = check_finite(name, getattr(self, name))
             if v < 0 or (name == "backoff" and v >= 0.5):
-                raise ValueError(f"{name} must be >= 0{' and < 0.5' if name == 'backoff' else ''}"
-                                 f", got {v:g}")
+                raise ValueError(
+                    f"{name} must be >= 0{' and < 0.5' if name == 'backoff' else ''}, got {v:g}"
+                )
         if not self.first_step <= self.max_step < self.tail:
-            raise ValueError(f"need first_step <= max_step < tail, got {self.first_step:g}, "
-                             f"{self.max_step:g}, {self.tail:g} s")
+            raise ValueError(
+                f"need first_step <= max_step < tail, got {self.first_step:g}, "
+                f"{self.max_step:g}, {self.tail:g} s"
+            )
 
     def phase2_steps(self, length: float) -> np.ndarray:
         """Phase-2 step lengths [s] summing to ``length``: 2 % growth, then ``max_step``."""
@@ -343,22 +346,39 @@ class DesignResult:
         """JSON-friendly scalars."""
         g = self.gains
         out = {
-            "K1": g.K1, "D1": g.D1, "K2": g.K2, "D2": g.D2,
-            "cost": self.cost, "regression_cost": self.initial_cost,
+            "K1": g.K1,
+            "D1": g.D1,
+            "K2": g.K2,
+            "D2": g.D2,
+            "cost": self.cost,
+            "regression_cost": self.initial_cost,
             "optimal_cost": self.optimal_cost,
-            "regression_gains": dict(zip(("K1", "D1", "K2", "D2"), self.initial.as_tuple(),
-                                         strict=True)),
-            "transcribed_cost": self.transcribed_cost, "verify_error": self.verify_error,
-            "status": self.status.value, "message": self.message,
-            "solver_status": self.solver_status, "iterations": self.iterations,
-            "gamma": self.gamma, "delta": self.delta, "saturate": self.saturate,
+            "regression_gains": dict(
+                zip(("K1", "D1", "K2", "D2"), self.initial.as_tuple(), strict=True)
+            ),
+            "transcribed_cost": self.transcribed_cost,
+            "verify_error": self.verify_error,
+            "status": self.status.value,
+            "message": self.message,
+            "solver_status": self.solver_status,
+            "iterations": self.iterations,
+            "gamma": self.gamma,
+            "delta": self.delta,
+            "saturate": self.saturate,
             "nonlinear": self.nonlinear,
             "impacts": [
-                {"qdot0": i.qdot0, "weight": i.weight, "cost": i.cost,
-                 "regression_cost": i.initial_cost, "t_switch": i.t_switch,
-                 "peak_power": i.peak_power, "peak_torque": i.peak_torque,
-                 "max_x_cop": i.max_x_cop, "min_x_cop": i.min_x_cop,
-                 "regression_peak_power": i.initial_peak_power}
+                {
+                    "qdot0": i.qdot0,
+                    "weight": i.weight,
+                    "cost": i.cost,
+                    "regression_cost": i.initial_cost,
+                    "t_switch": i.t_switch,
+                    "peak_power": i.peak_power,
+                    "peak_torque": i.peak_torque,
+                    "max_x_cop": i.max_x_cop,
+                    "min_x_cop": i.min_x_cop,
+                    "regression_peak_power": i.initial_peak_power,
+                }
                 for i in self.impacts
             ],
         }
@@ -394,8 +414,15 @@ def _clip(u, model: PendulumModel, saturate: bool, smoothing: float):
     return model.u_min + softplus(u - model.u_min) - softplus(u - model.u_max)
 
 
-def _rk4_step(model: PendulumModel, *, gamma: float, delta: float, saturate: bool,
-              nonlinear: bool, smoothing: float = 0.0) -> ca.Function:
+def _rk4_step(
+    model: PendulumModel,
+    *,
+    gamma: float,
+    delta: float,
+    saturate: bool,
+    nonlinear: bool,
+    smoothing: float = 0.0,
+) -> ca.Function:
     """``z_next = step(z, (K, D, h))`` for ``z = (q, qdot, J)``, classical Runge-Kutta."""
     z = ca.SX.sym("z", 3)
     p = ca.SX.sym("p", 3)
@@ -407,8 +434,9 @@ def _rk4_step(model: PendulumModel, *, gamma: float, delta: float, saturate: boo
         u = _clip(K * q + D * qd, model, saturate, smoothing)
         grav = ca.sin(q) if nonlinear else q
         v = u / mg
-        return ca.vertcat(qd, (mgl * grav - u) / inertia,
-                          v * v + delta * (ell * q) ** 2 + gamma * (qd * v) ** 2)
+        return ca.vertcat(
+            qd, (mgl * grav - u) / inertia, v * v + delta * (ell * q) ** 2 + gamma * (qd * v) ** 2
+        )
 
     k1 = f(z)
     k2 = f(z + 0.5 * h * k1)
@@ -440,14 +468,30 @@ def _lyapunov_tail(model: PendulumModel, K, D, delta: float):
 class _Transcription:
     """The NLP for one (model, gamma, delta, impacts, options); built once."""
 
-    def __init__(self, model: PendulumModel, qdot0: np.ndarray, weights: np.ndarray, *,
-                 gamma: float, delta: float, saturate: bool, nonlinear: bool,
-                 constraints: DesignConstraints, method: DesignMethod,
-                 phase2_length: float) -> None:
+    def __init__(
+        self,
+        model: PendulumModel,
+        qdot0: np.ndarray,
+        weights: np.ndarray,
+        *,
+        gamma: float,
+        delta: float,
+        saturate: bool,
+        nonlinear: bool,
+        constraints: DesignConstraints,
+        method: DesignMethod,
+        phase2_length: float,
+    ) -> None:
         self.model = model
         n = qdot0.size
-        step = _rk4_step(model, gamma=gamma, delta=delta, saturate=saturate,
-                         nonlinear=nonlinear, smoothing=method.smoothing)
+        step = _rk4_step(
+            model,
+            gamma=gamma,
+            delta=delta,
+            saturate=saturate,
+            nonlinear=nonlinear,
+            smoothing=method.smoothing,
+        )
         N1, h2 = method.steps1, method.phase2_steps(phase2_length)
         N2 = h2.size
         roll1 = step.mapaccum("phase1", N1)
@@ -469,8 +513,9 @@ class _Transcription:
         for j in range(n):
             s = math.copysign(1.0, float(qdot0[j]))
             z0 = ca.DM([0.0, float(qdot0[j]), 0.0])
-            P1 = ca.vertcat(ca.repmat(K1, 1, N1), ca.repmat(D1, 1, N1),
-                            ca.repmat(ts[j] / N1, 1, N1))
+            P1 = ca.vertcat(
+                ca.repmat(K1, 1, N1), ca.repmat(D1, 1, N1), ca.repmat(ts[j] / N1, 1, N1)
+            )
             Z1 = roll1(z0, P1)
             zs = Z1[:, -1]
             P2 = ca.vertcat(ca.repmat(K2, 1, N2), ca.repmat(D2, 1, N2), ca.DM(h2).T)
@@ -511,9 +556,16 @@ class _Transcription:
                     ubg.append(np.full(m, tight))
         x = ca.vertcat(gk, ts)
         nlp = {"x": x, "p": scale, "f": obj / scale, "g": ca.vertcat(*g)}
-        opts = {"ipopt": {"print_level": 0, "sb": "yes", "tol": method.tol,
-                          "max_iter": method.max_iter, "mu_strategy": "adaptive"},
-                "print_time": False}
+        opts = {
+            "ipopt": {
+                "print_level": 0,
+                "sb": "yes",
+                "tol": method.tol,
+                "max_iter": method.max_iter,
+                "mu_strategy": "adaptive",
+            },
+            "print_time": False,
+        }
         t0 = time.perf_counter()
         self.solver = ca.nlpsol("design", "ipopt", nlp, opts)
         self.build_time = time.perf_counter() - t0
@@ -533,19 +585,24 @@ class _Transcription:
         x0 = np.r_[gains0.as_tuple(), ts0]
         x0 = np.clip(x0, self.lbx, self.ubx)
         t0 = time.perf_counter()
-        sol = self.solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg,
-                          p=scale)
+        sol = self.solver(x0=x0, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg, p=scale)
         dt = time.perf_counter() - t0
         st = self.solver.stats()
         xs = np.asarray(sol["x"]).ravel()
-        return xs, st.get("return_status", "unknown"), int(st.get("iter_count", 0)), dt, \
-            bool(st.get("success", False))
+        return (
+            xs,
+            st.get("return_status", "unknown"),
+            int(st.get("iter_count", 0)),
+            dt,
+            bool(st.get("success", False)),
+        )
 
 
 # -- the public function -------------------------------------------------------------------------
 def _check_impacts(qdot0, weights) -> tuple[np.ndarray, np.ndarray]:
-    q = np.atleast_1d(np.asarray(
-        [check_finite("qdot0", v) for v in np.atleast_1d(qdot0)], dtype=float))
+    q = np.atleast_1d(
+        np.asarray([check_finite("qdot0", v) for v in np.atleast_1d(qdot0)], dtype=float)
+    )
     if q.size == 0:
         raise ValueError("qdot0 must name at least one impact, got none")
     if np.any(q == 0.0):
@@ -553,8 +610,9 @@ def _check_impacts(qdot0, weights) -> tuple[np.ndarray, np.ndarray]:
     if weights is None:
         w = np.ones(q.size)
     else:
-        w = np.atleast_1d(np.asarray([check_finite("weights", v) for v in
-                                      np.atleast_1d(weights)], dtype=float))
+        w = np.atleast_1d(
+            np.asarray([check_finite("weights", v) for v in np.atleast_1d(weights)], dtype=float)
+        )
         if w.size != q.size:
             raise ValueError(f"weights must have one entry per impact ({q.size}), got {w.size}")
         if np.any(w < 0) or not np.any(w > 0):
@@ -588,8 +646,9 @@ def check_impacts(
     return q, w
 
 
-def _check_capture(model: PendulumModel, q: np.ndarray, saturate: bool,
-                   constraints: DesignConstraints) -> None:
+def _check_capture(
+    model: PendulumModel, q: np.ndarray, saturate: bool, constraints: DesignConstraints
+) -> None:
     """Refuse impacts that no torque within the allowed x_cop range can bring back.
 
     With ``lo <= u/mg <= hi`` the divergent component ``q + qdot/omega`` of (3) must start in
@@ -608,12 +667,21 @@ def _check_capture(model: PendulumModel, q: np.ndarray, saturate: bool,
             raise ValueError(
                 f"qdot0 = {bad[0]:g} rad/s is beyond the capture bound of {what}: with "
                 f"{lo:g} <= x_cop <= {hi:g} m only {vlo:.4f} < qdot0 < {vhi:.4f} rad/s can be "
-                "recovered, by any gains")
+                "recovered, by any gains"
+            )
 
 
 def _simulate_all(model, gains, qdot0, *, gamma, delta, saturate, nonlinear, horizon):
-    loop = ClosedLoop(model, gains, nonlinear=nonlinear, saturate=saturate, gamma=gamma,
-                      delta=delta, horizon=horizon, check_stability=False)
+    loop = ClosedLoop(
+        model,
+        gains,
+        nonlinear=nonlinear,
+        saturate=saturate,
+        gamma=gamma,
+        delta=delta,
+        horizon=horizon,
+        check_stability=False,
+    )
     return [loop.simulate(float(v)) for v in qdot0]
 
 
@@ -623,8 +691,16 @@ def _weighted(runs, w) -> float:
 
 
 def _check_design_args(
-    model: Any, initial: Any, *, gamma: Any, delta: Any, qdot0: Any, weights: Any,
-    saturate: bool, constraints: Any, method: Any,
+    model: Any,
+    initial: Any,
+    *,
+    gamma: Any,
+    delta: Any,
+    qdot0: Any,
+    weights: Any,
+    saturate: bool,
+    constraints: Any,
+    method: Any,
 ) -> tuple[float, float, np.ndarray, np.ndarray, DesignConstraints, DesignMethod]:
     """Check the design's input: ``(gamma, delta, qdot0, weights, constraints, method)``.
 
@@ -643,8 +719,9 @@ def _check_design_args(
     q, w = _check_impacts(qdot0, weights)
     constraints = constraints if constraints is not None else DesignConstraints()
     if not isinstance(constraints, DesignConstraints):
-        raise ValueError(f"constraints must be a DesignConstraints, got "
-                         f"{type(constraints).__name__}")
+        raise ValueError(
+            f"constraints must be a DesignConstraints, got {type(constraints).__name__}"
+        )
     method = method if method is not None else DesignMethod()
     if not isinstance(method, DesignMethod):
         raise ValueError(f"method must be a DesignMethod, got {type(method).__name__}")
@@ -652,23 +729,32 @@ def _check_design_args(
     return gamma, delta, q, w, constraints, method
 
 
-def _weighted_optimum(optimal_costs: Sequence[float] | None, q: np.ndarray, w: np.ndarray
-                      ) -> float:
+def _weighted_optimum(optimal_costs: Sequence[float] | None, q: np.ndarray, w: np.ndarray) -> float:
     """``sum w_j J2*_j`` of the given optimal costs (one per impact); NaN without them."""
     if optimal_costs is None:
         return math.nan
-    oc = np.atleast_1d(np.asarray([check_finite("optimal_costs", v)
-                                   for v in np.atleast_1d(optimal_costs)]))
+    oc = np.atleast_1d(
+        np.asarray([check_finite("optimal_costs", v) for v in np.atleast_1d(optimal_costs)])
+    )
     if oc.size != q.size:
-        raise ValueError(f"optimal_costs must have one entry per impact ({q.size}), "
-                         f"got {oc.size}")
+        raise ValueError(f"optimal_costs must have one entry per impact ({q.size}), got {oc.size}")
     return float(w @ oc)
 
 
 def _optimise(
-    model: PendulumModel, initial: SwitchedGains, q: np.ndarray, w: np.ndarray, ts: np.ndarray,
-    scale: float, *, gamma: float, delta: float, saturate: bool, nonlinear: bool,
-    constraints: DesignConstraints, method: DesignMethod,
+    model: PendulumModel,
+    initial: SwitchedGains,
+    q: np.ndarray,
+    w: np.ndarray,
+    ts: np.ndarray,
+    scale: float,
+    *,
+    gamma: float,
+    delta: float,
+    saturate: bool,
+    nonlinear: bool,
+    constraints: DesignConstraints,
+    method: DesignMethod,
 ) -> tuple[Any, np.ndarray, SwitchedGains, Any, int, float, bool]:
     """Solve the transcription from ``initial``, lengthening phase 2 as the result needs.
 
@@ -679,9 +765,18 @@ def _optimise(
     # phase 2 must outlast the slowest mode of the *result*: rebuild with a longer phase 2 and
     # restart from the solution if the optimiser slowed A2 down
     for _ in range(3):
-        tr = _Transcription(model, q, w, gamma=gamma, delta=delta, saturate=saturate,
-                            nonlinear=nonlinear, constraints=constraints, method=method,
-                            phase2_length=length)
+        tr = _Transcription(
+            model,
+            q,
+            w,
+            gamma=gamma,
+            delta=delta,
+            saturate=saturate,
+            nonlinear=nonlinear,
+            constraints=constraints,
+            method=method,
+            phase2_length=length,
+        )
         xs, solver_status, it, t_solve, success = tr.solve(start, ts, scale)
         iters, dt = iters + it, dt + t_solve
         new = SwitchedGains(*(float(v) for v in xs[:4]))
@@ -695,9 +790,20 @@ def _optimise(
 
 
 def _verdict(
-    *, success: bool, solver_status: Any, violations: list[str], J0: float, J1: float,
-    verr: float, ok0: bool, note: str, method: DesignMethod, initial: SwitchedGains,
-    runs0: list, new: SwitchedGains, runs1: list | None,
+    *,
+    success: bool,
+    solver_status: Any,
+    violations: list[str],
+    J0: float,
+    J1: float,
+    verr: float,
+    ok0: bool,
+    note: str,
+    method: DesignMethod,
+    initial: SwitchedGains,
+    runs0: list,
+    new: SwitchedGains,
+    runs1: list | None,
 ) -> tuple[DesignStatus, SwitchedGains, list, str]:
     """``(status, gains, runs, message)``: the optimised gains, or the start kept, or failure."""
     # the start (the regression fit) is the floor: the optimiser's gains are returned only if
@@ -708,8 +814,10 @@ def _verdict(
         msg = f"IPOPT: {solver_status}; simulated cost {J1:.8g} vs start {J0:.8g}{note}"
     elif success and not violations and better:
         status, gains, runs = DesignStatus.INACCURATE, new, runs1
-        msg = (f"the simulation differs from the transcription by {verr:.3g} "
-               f"> verify_tol = {method.verify_tol:g}{note}")
+        msg = (
+            f"the simulation differs from the transcription by {verr:.3g} "
+            f"> verify_tol = {method.verify_tol:g}{note}"
+        )
     elif ok0:
         status, gains, runs = DesignStatus.INITIAL_KEPT, initial, runs0
         if not success:
@@ -717,16 +825,20 @@ def _verdict(
         elif violations:
             why = "; ".join(violations)
         elif J1 - J0 <= method.verify_tol * J0:
-            why = (f"IPOPT: {solver_status}; the start is optimal to the verification tolerance, "
-                   f"simulated cost {J1:.10g} vs start {J0:.10g}")
+            why = (
+                f"IPOPT: {solver_status}; the start is optimal to the verification tolerance, "
+                f"simulated cost {J1:.10g} vs start {J0:.10g}"
+            )
         else:
             why = f"simulated cost {J1:.8g} > start {J0:.8g}"
         msg = f"the optimised gains are not better ({why}): the starting gains are returned"
     else:
         status, gains, runs = DesignStatus.FAILED, new, runs1 or runs0
-        msg = (f"no feasible gains: IPOPT {solver_status}; the optimised gains: "
-               f"{'; '.join(violations) or 'no violation'}; the starting gains violate the "
-               "constraints or do not recover")
+        msg = (
+            f"no feasible gains: IPOPT {solver_status}; the optimised gains: "
+            f"{'; '.join(violations) or 'no violation'}; the starting gains violate the "
+            "constraints or do not recover"
+        )
     return status, gains, runs, msg
 
 
@@ -793,8 +905,16 @@ def design_gains(
     modes stay Hurwitz; stability of the *switched* loop is then what ``certificates`` says.
     """
     gamma, delta, q, w, constraints, method = _check_design_args(
-        model, initial, gamma=gamma, delta=delta, qdot0=qdot0, weights=weights,
-        saturate=saturate, constraints=constraints, method=method)
+        model,
+        initial,
+        gamma=gamma,
+        delta=delta,
+        qdot0=qdot0,
+        weights=weights,
+        saturate=saturate,
+        constraints=constraints,
+        method=method,
+    )
     J_opt = _weighted_optimum(optimal_costs, q, w)
     sim = dict(gamma=gamma, delta=delta, saturate=saturate, nonlinear=nonlinear)
     runs0 = _simulate_all(model, initial, q, horizon=_sim_horizon(model, initial, method), **sim)
@@ -803,32 +923,62 @@ def design_gains(
     ts = np.array([r.t_switch[0] if r.t_switch.size else 0.3 for r in runs0])
     scale = J0 if math.isfinite(J0) and J0 > 0 else float(w @ (q**2))
     tr, xs, new, solver_status, iters, dt, success = _optimise(
-        model, initial, q, w, ts, scale, constraints=constraints, method=method, **sim)
+        model, initial, q, w, ts, scale, constraints=constraints, method=method, **sim
+    )
     trans = np.asarray(tr.cost_fn(xs)).ravel()
     J_tr = float(w @ trans)
-    runs1 = (_simulate_all(model, new, q, horizon=_sim_horizon(model, new, method), **sim)
-             if new.is_stabilising(model) else None)
+    runs1 = (
+        _simulate_all(model, new, q, horizon=_sim_horizon(model, new, method), **sim)
+        if new.is_stabilising(model)
+        else None
+    )
     J1 = _weighted(runs1, w) if runs1 is not None else math.inf
     verr = abs(J1 - J_tr) / J1 if math.isfinite(J1) else math.inf
-    viol1 = ([v for r in runs1 for v in constraints.violations(r, model, 1e-6)] if runs1
-             else ["a mode is not Hurwitz"])
-    at_bound = [name for name, v, hi in zip(("K1", "D1", "K2", "D2"), xs[:4], tr.ubx[:4],
-                                             strict=True) if v >= hi * (1 - 1e-6)]
-    note = (f"; {', '.join(at_bound)} at the upper bound of the transcription "
-            "(DesignMethod.max_step)" if at_bound else "")
+    viol1 = (
+        [v for r in runs1 for v in constraints.violations(r, model, 1e-6)]
+        if runs1
+        else ["a mode is not Hurwitz"]
+    )
+    at_bound = [
+        name
+        for name, v, hi in zip(("K1", "D1", "K2", "D2"), xs[:4], tr.ubx[:4], strict=True)
+        if v >= hi * (1 - 1e-6)
+    ]
+    note = (
+        f"; {', '.join(at_bound)} at the upper bound of the transcription (DesignMethod.max_step)"
+        if at_bound
+        else ""
+    )
     status, gains, runs, msg = _verdict(
-        success=success, solver_status=solver_status, violations=viol1, J0=J0, J1=J1,
-        verr=verr, ok0=ok0, note=note, method=method, initial=initial, runs0=runs0, new=new,
-        runs1=runs1)
+        success=success,
+        solver_status=solver_status,
+        violations=viol1,
+        J0=J0,
+        J1=J1,
+        verr=verr,
+        ok0=ok0,
+        note=note,
+        method=method,
+        initial=initial,
+        runs0=runs0,
+        new=new,
+        runs1=runs1,
+    )
     cost = _weighted(runs, w)
     impacts = tuple(
         ImpactDesign(
-            qdot0=float(v), weight=float(wj), cost=float(r.metrics.cost),
-            initial_cost=float(r0.metrics.cost), transcribed_cost=float(tj),
+            qdot0=float(v),
+            weight=float(wj),
+            cost=float(r.metrics.cost),
+            initial_cost=float(r0.metrics.cost),
+            transcribed_cost=float(tj),
             t_switch=float(r.t_switch[0]) if r.t_switch.size else math.nan,
-            peak_power=float(r.metrics.peak_power), peak_torque=float(r.metrics.peak_torque),
-            max_x_cop=float(r.metrics.max_x_cop), min_x_cop=float(r.metrics.min_x_cop),
-            initial_peak_power=float(r0.metrics.peak_power))
+            peak_power=float(r.metrics.peak_power),
+            peak_torque=float(r.metrics.peak_torque),
+            max_x_cop=float(r.metrics.max_x_cop),
+            min_x_cop=float(r.metrics.min_x_cop),
+            initial_peak_power=float(r0.metrics.peak_power),
+        )
         for v, wj, r, r0, tj in zip(q, w, runs, runs0, trans, strict=True)
     )
     certs = None
@@ -837,11 +987,25 @@ def design_gains(
 
         certs = _certify(gains, model=model)
     return DesignResult(
-        gains=gains, initial=initial, cost=cost, initial_cost=J0, transcribed_cost=J_tr,
-        verify_error=verr, impacts=impacts, status=status, message=msg,
-        solver_status=str(solver_status), iterations=iters, solve_time_s=dt, gamma=gamma,
-        delta=delta, saturate=bool(saturate), nonlinear=bool(nonlinear),
-        constraints=constraints, optimal_cost=J_opt, certificates=certs,
+        gains=gains,
+        initial=initial,
+        cost=cost,
+        initial_cost=J0,
+        transcribed_cost=J_tr,
+        verify_error=verr,
+        impacts=impacts,
+        status=status,
+        message=msg,
+        solver_status=str(solver_status),
+        iterations=iters,
+        solve_time_s=dt,
+        gamma=gamma,
+        delta=delta,
+        saturate=bool(saturate),
+        nonlinear=bool(nonlinear),
+        constraints=constraints,
+        optimal_cost=J_opt,
+        certificates=certs,
     )
 
 
@@ -877,9 +1041,16 @@ def design_from_optima(
     fit = fit_regulator(list(results))
     p = results[0].problem
     return design_gains(
-        p.model, fit.gains, gamma=p.gamma, qdot0=[r.problem.qdot0 for r in results],
-        weights=weights, delta=p.delta, saturate=saturate, nonlinear=p.nonlinear,
-        constraints=constraints, method=method, certify=certify,
-        optimal_costs=(optimal_costs if optimal_costs is not None
-                       else [r.cost for r in results]),
+        p.model,
+        fit.gains,
+        gamma=p.gamma,
+        qdot0=[r.problem.qdot0 for r in results],
+        weights=weights,
+        delta=p.delta,
+        saturate=saturate,
+        nonlinear=p.nonlinear,
+        constraints=constraints,
+        method=method,
+        certify=certify,
+        optimal_costs=(optimal_costs if optimal_costs is not None else [r.cost for r in results]),
     )

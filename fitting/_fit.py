@@ -159,20 +159,35 @@ class RegulatorFit:
 
         def phase(p: PhaseFit) -> dict:
             return {
-                "K": p.K, "D": p.D, "rms_residual": p.rms_residual, "ise": p.ise,
-                "r_squared": p.r_squared, "t_span": list(p.t_span), "duration": p.duration,
+                "K": p.K,
+                "D": p.D,
+                "rms_residual": p.rms_residual,
+                "ise": p.ise,
+                "r_squared": p.r_squared,
+                "t_span": list(p.t_span),
+                "duration": p.duration,
                 "n_nodes": p.n_nodes,
             }
 
         return {
-            "K1": self.K1, "D1": self.D1, "K2": self.K2, "D2": self.D2,
-            "rms_residual": self.rms_residual, "trajectory_rms": self.trajectory_rms,
-            "method": self.method, "quadrature": self.quadrature,
-            "gamma": self.gamma, "delta": self.delta,
-            "qdot0": list(self.qdot0), "t_switch": list(self.t_switch),
-            "success": self.success, "message": self.message,
-            "status": self.status.value, "reason": self.reason,
-            "phase1": phase(self.phase1), "phase2": phase(self.phase2),
+            "K1": self.K1,
+            "D1": self.D1,
+            "K2": self.K2,
+            "D2": self.D2,
+            "rms_residual": self.rms_residual,
+            "trajectory_rms": self.trajectory_rms,
+            "method": self.method,
+            "quadrature": self.quadrature,
+            "gamma": self.gamma,
+            "delta": self.delta,
+            "qdot0": list(self.qdot0),
+            "t_switch": list(self.t_switch),
+            "success": self.success,
+            "message": self.message,
+            "status": self.status.value,
+            "reason": self.reason,
+            "phase1": phase(self.phase1),
+            "phase2": phase(self.phase2),
         }
 
 
@@ -323,8 +338,10 @@ def _lstsq(s: _Samples, phase: int) -> tuple[float, float]:
     X = np.column_stack([s.q, s.qd]) * sw[:, None]
     col = np.linalg.norm(X, axis=0)
     if np.any(col == 0):
-        raise ValueError(f"phase {phase} data do not determine K{phase} and D{phase} "
-                         "(q or qdot is identically zero there)")
+        raise ValueError(
+            f"phase {phase} data do not determine K{phase} and D{phase} "
+            "(q or qdot is identically zero there)"
+        )
     coef, _, rank, sv = np.linalg.lstsq(X / col, s.u * sw, rcond=None)
     if rank < 2 or sv[-1] < 1e-10 * sv[0]:
         raise ValueError(
@@ -343,25 +360,30 @@ def _phase_fit(s: _Samples, phase: int, K: float, D: float) -> PhaseFit:
     uu = float(w @ s.u**2)
     on = w > 0
     return PhaseFit(
-        phase=phase, K=K, D=D,
+        phase=phase,
+        K=K,
+        D=D,
         rms_residual=math.sqrt(ise / dur) if dur > 0 else math.nan,
         ise=ise,
         r_squared=1.0 - ise / uu if uu > 0 else math.nan,
         t_span=(float(s.t[on].min()), float(s.t[on].max())),
-        duration=dur, n_nodes=int(on.sum()),
+        duration=dur,
+        n_nodes=int(on.sum()),
     )
 
 
-def _closed_loop_states(model: PendulumModel, gains: SwitchedGains, res: OCPResult,
-                        t: np.ndarray) -> np.ndarray:
+def _closed_loop_states(
+    model: PendulumModel, gains: SwitchedGains, res: OCPResult, t: np.ndarray
+) -> np.ndarray:
     """State of the loop (14) from the trajectory's initial state, at ``t`` (sorted inside)."""
     order = np.argsort(t, kind="stable")
     out = np.empty((t.size, 2))
     if res.problem.nonlinear:
         from fitting._simulate import ClosedLoop  # only the sin q plant needs an integrator
 
-        loop = ClosedLoop(model, gains, nonlinear=True, horizon=float(t.max()),
-                          check_stability=False)
+        loop = ClosedLoop(
+            model, gains, nonlinear=True, horizon=float(t.max()), check_stability=False
+        )
         sim = loop.simulate(qdot0=res.problem.qdot0)
         out[order] = sim.state_at(t[order])
     else:
@@ -394,18 +416,27 @@ def _finish(results, s, gains, method, quadrature, per_result, scale, success, m
         traj_rms = math.sqrt(float(mis @ mis) / total_w)
     status, reason = _fit_status(results[0].problem.model, gains, traj_rms, success, message)
     return RegulatorFit(
-        gains=gains, phase1=p1, phase2=p2, method=method, quadrature=quadrature,
-        gamma=results[0].problem.gamma, delta=results[0].problem.delta,
+        gains=gains,
+        phase1=p1,
+        phase2=p2,
+        method=method,
+        quadrature=quadrature,
+        gamma=results[0].problem.gamma,
+        delta=results[0].problem.delta,
         qdot0=tuple(r.problem.qdot0 for r in results),
         t_switch=tuple(float(r.t_switch) for r in results),
         rms_residual=math.sqrt((p1.ise + p2.ise) / (p1.duration + p2.duration)),
-        trajectory_rms=traj_rms, success=success, message=message, status=status,
+        trajectory_rms=traj_rms,
+        success=success,
+        message=message,
+        status=status,
         reason=reason,
     )
 
 
-def _fit_status(model: PendulumModel, gains: SwitchedGains, traj_rms: float, success: bool,
-                message: str) -> tuple[FitStatus, str]:
+def _fit_status(
+    model: PendulumModel, gains: SwitchedGains, traj_rms: float, success: bool, message: str
+) -> tuple[FitStatus, str]:
     mismatch = f"closed-loop state mismatch {traj_rms:.3g} (relative to the optimal states)"
     bad = gains.unstable_modes(model)
     if bad:
@@ -487,8 +518,9 @@ def fit_regulator(
     K2, D2 = _lstsq(s, 2)
     gains = SwitchedGains(K1=K1, D1=D1, K2=K2, D2=D2)
     per = _per_result(results, quadrature, dense_step)
-    return _finish(results, s, gains, "torque", quadrature, per, _scale(per), True,
-                   "linear least squares")
+    return _finish(
+        results, s, gains, "torque", quadrature, per, _scale(per), True, "linear least squares"
+    )
 
 
 def fit_trajectory(
@@ -543,9 +575,15 @@ def fit_trajectory(
         return _trajectory_residuals(results, SwitchedGains(*p), per, scale)
 
     sol = scipy.optimize.least_squares(
-        fun, p0, x_scale=np.maximum(np.abs(p0), 1.0), xtol=1e-12, ftol=1e-14, gtol=1e-12,
+        fun,
+        p0,
+        x_scale=np.maximum(np.abs(p0), 1.0),
+        xtol=1e-12,
+        ftol=1e-14,
+        gtol=1e-12,
         method="trf",
     )
     gains = SwitchedGains(*(float(v) for v in sol.x))
-    return _finish(results, s, gains, "trajectory", quadrature, per, scale, bool(sol.success),
-                   str(sol.message))
+    return _finish(
+        results, s, gains, "trajectory", quadrature, per, scale, bool(sol.success), str(sol.message)
+    )

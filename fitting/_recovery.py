@@ -129,17 +129,19 @@ class RecoveryTable:
 
     def format(self) -> str:
         """Plain-text table."""
-        head = (f"{'controller':<34} {'fwd':>8} {'bwd':>8} {'fwd sat':>8} {'bwd sat':>8}"
-                "   [rad/s]")
+        head = f"{'controller':<34} {'fwd':>8} {'bwd':>8} {'fwd sat':>8} {'bwd sat':>8}   [rad/s]"
         lines = [head, "-" * len(head)]
         for r in self.rows:
-            lines.append(f"{r.name:<34} {r.forward:8.4f} {r.backward:8.4f} "
-                         f"{r.forward_saturated:8.4f} {r.backward_saturated:8.4f}")
+            lines.append(
+                f"{r.name:<34} {r.forward:8.4f} {r.backward:8.4f} "
+                f"{r.forward_saturated:8.4f} {r.backward_saturated:8.4f}"
+            )
         return "\n".join(lines)
 
     def as_dict(self) -> dict:
         return {
-            "tol": self.tol, "nonlinear": self.nonlinear,
+            "tol": self.tol,
+            "nonlinear": self.nonlinear,
             "capture_bounds": list(self.capture_bounds),
             "rows": [r.__dict__.copy() for r in self.rows],
         }
@@ -178,16 +180,20 @@ def recoverable_impact_table(
     rows = []
     for name, g in controllers.items():
         vals = [
-            direction * largest_recoverable_impact(
-                model, g, direction=direction, saturate=sat, tol=tol, **options)
-            for sat in (False, True) for direction in (1, -1)
+            direction
+            * largest_recoverable_impact(
+                model, g, direction=direction, saturate=sat, tol=tol, **options
+            )
+            for sat in (False, True)
+            for direction in (1, -1)
         ]
         rows.append(RecoveryRow(str(name), *vals))
     lo, hi = model.capture_bounds()
     if include_open_loop:
         rows.append(RecoveryRow("open-loop optimum (box): capture", hi, lo, hi, lo))
-    return RecoveryTable(rows=tuple(rows), tol=float(tol),
-                         nonlinear=bool(options.get("nonlinear", False)),
-                         capture_bounds=(lo, hi))
-
-
+    return RecoveryTable(
+        rows=tuple(rows),
+        tol=float(tol),
+        nonlinear=bool(options.get("nonlinear", False)),
+        capture_bounds=(lo, hi),
+    )

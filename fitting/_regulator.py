@@ -32,14 +32,25 @@ _DWELL_RTOL = 1e-9
 EXPORT_FORMAT = "ankle-regulator/1"
 _GAIN_NAMES = ("K1", "D1", "K2", "D2")
 UNITS = {
-    "K1": "N*m/rad", "D1": "N*m*s/rad", "K2": "N*m/rad", "D2": "N*m*s/rad",
-    "q": "rad", "qdot": "rad/s", "torque": "N*m", "hysteresis": "rad/s", "dwell": "s",
-    "qdot0": "rad/s", "u_min": "N*m", "u_max": "N*m",
+    "K1": "N*m/rad",
+    "D1": "N*m*s/rad",
+    "K2": "N*m/rad",
+    "D2": "N*m*s/rad",
+    "q": "rad",
+    "qdot": "rad/s",
+    "torque": "N*m",
+    "hysteresis": "rad/s",
+    "dwell": "s",
+    "qdot0": "rad/s",
+    "u_min": "N*m",
+    "u_max": "N*m",
 }
-LAW = ("u = K1 q + D1 qdot in phase 1, u = K2 q + D2 qdot in phase 2 (eq. 14); with s the sign "
-       "of the impact and y = s qdot_measured, phase 1 -> 2 when y <= -hysteresis, phase 2 -> 1 "
-       "when y > hysteresis, and no switch within dwell seconds of the previous one; the torque "
-       "is clipped to [u_min, u_max]")
+LAW = (
+    "u = K1 q + D1 qdot in phase 1, u = K2 q + D2 qdot in phase 2 (eq. 14); with s the sign "
+    "of the impact and y = s qdot_measured, phase 1 -> 2 when y <= -hysteresis, phase 2 -> 1 "
+    "when y > hysteresis, and no switch within dwell seconds of the previous one; the torque "
+    "is clipped to [u_min, u_max]"
+)
 
 
 @dataclass(frozen=True)
@@ -91,8 +102,7 @@ class SwitchingRule:
         """The value of ``y`` whose crossing ends ``mode``: ``-H`` for phase 1, ``+H`` for 2."""
         return -self.hysteresis if mode == 1 else self.hysteresis
 
-    def decide(self, mode: int, y: float, t: float = math.inf,
-               t_switch: float = -math.inf) -> int:
+    def decide(self, mode: int, y: float, t: float = math.inf, t_switch: float = -math.inf) -> int:
         """The phase after seeing ``y = s qdot_measured`` at ``t`` in phase ``mode``.
 
         Parameters
@@ -116,8 +126,11 @@ class SwitchingRule:
         return f"hysteresis {self.hysteresis:g} rad/s, dwell {self.dwell:g} s"
 
     def to_json(self) -> dict[str, Any]:
-        return {"rule": "sign" if self.is_sign else "hysteresis-dwell",
-                "hysteresis": self.hysteresis, "dwell": self.dwell}
+        return {
+            "rule": "sign" if self.is_sign else "hysteresis-dwell",
+            "hysteresis": self.hysteresis,
+            "dwell": self.dwell,
+        }
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> SwitchingRule:
@@ -144,15 +157,22 @@ class DesignPoint:
     source: str = ""
 
     def to_json(self) -> dict[str, Any]:
-        return {"gamma": _num(self.gamma), "delta": _num(self.delta),
-                "qdot0": [float(v) for v in self.qdot0], "source": self.source}
+        return {
+            "gamma": _num(self.gamma),
+            "delta": _num(self.delta),
+            "qdot0": [float(v) for v in self.qdot0],
+            "source": self.source,
+        }
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any] | None) -> DesignPoint:
         d = d or {}
-        return cls(gamma=_unnum(d.get("gamma")), delta=_unnum(d.get("delta", 0.0)),
-                   qdot0=tuple(float(v) for v in d.get("qdot0") or ()),
-                   source=str(d.get("source") or ""))
+        return cls(
+            gamma=_unnum(d.get("gamma")),
+            delta=_unnum(d.get("delta", 0.0)),
+            qdot0=tuple(float(v) for v in d.get("qdot0") or ()),
+            source=str(d.get("source") or ""),
+        )
 
 
 @dataclass(frozen=True)
@@ -173,15 +193,25 @@ class CertificateVerdict:
     value: float = math.nan
 
     def to_json(self) -> dict[str, Any]:
-        return {"certified": self.certified, "status": self.status,
-                "margin": _num(self.margin), "value": _num(self.value), "detail": self.detail}
+        return {
+            "certified": self.certified,
+            "status": self.status,
+            "margin": _num(self.margin),
+            "value": _num(self.value),
+            "detail": self.detail,
+        }
 
     @classmethod
     def from_json(cls, name: str, d: Mapping[str, Any]) -> CertificateVerdict:
         c = d.get("certified")
-        return cls(name=name, certified=None if c is None else bool(c), status=str(d["status"]),
-                   margin=_unnum(d.get("margin")), detail=str(d.get("detail") or ""),
-                   value=_unnum(d.get("value")))
+        return cls(
+            name=name,
+            certified=None if c is None else bool(c),
+            status=str(d["status"]),
+            margin=_unnum(d.get("margin")),
+            detail=str(d.get("detail") or ""),
+            value=_unnum(d.get("value")),
+        )
 
 
 def _num(v: float) -> float | str:
@@ -301,8 +331,9 @@ class Regulator:
         self.reset()
 
     @classmethod
-    def from_model(cls, gains: SwitchedGains, model: PendulumModel, *, saturate: bool = True,
-                   **kwargs: Any) -> Regulator:
+    def from_model(
+        cls, gains: SwitchedGains, model: PendulumModel, *, saturate: bool = True, **kwargs: Any
+    ) -> Regulator:
         """A regulator for ``model``, saturated to the foot ``[-mg d2, mg d1]`` (eq. 11)."""
         if saturate:
             kwargs.setdefault("u_min", model.u_min)
@@ -400,8 +431,9 @@ class Regulator:
             "units": dict(UNITS),
             "gains": dict(zip(_GAIN_NAMES, g.as_tuple(), strict=True)),
             "switching": self.rule.to_json(),
-            "saturation": None if self.u_min is None and self.u_max is None else {
-                "u_min": self.u_min, "u_max": self.u_max},
+            "saturation": None
+            if self.u_min is None and self.u_max is None
+            else {"u_min": self.u_min, "u_max": self.u_max},
             "design": self.design.to_json(),
             "model": None if self.model is None else self.model.params(),
             "schedule": None if self.schedule is None else self.schedule.to_json(),
@@ -437,13 +469,20 @@ class Regulator:
             sat = doc.get("saturation") or {}
             model = None if doc.get("model") is None else PendulumModel(**doc["model"])
             return cls(
-                gains, rule=SwitchingRule.from_json(doc.get("switching") or {}),
-                u_min=sat.get("u_min"), u_max=sat.get("u_max"),
-                schedule=None if doc.get("schedule") is None else GainSchedule.from_json(
-                    doc["schedule"]),
-                dt=dt, model=model, design=DesignPoint.from_json(doc.get("design")),
-                certificates=[CertificateVerdict.from_json(k, v)
-                              for k, v in (doc.get("certificates") or {}).items()],
+                gains,
+                rule=SwitchingRule.from_json(doc.get("switching") or {}),
+                u_min=sat.get("u_min"),
+                u_max=sat.get("u_max"),
+                schedule=None
+                if doc.get("schedule") is None
+                else GainSchedule.from_json(doc["schedule"]),
+                dt=dt,
+                model=model,
+                design=DesignPoint.from_json(doc.get("design")),
+                certificates=[
+                    CertificateVerdict.from_json(k, v)
+                    for k, v in (doc.get("certificates") or {}).items()
+                ],
             )
         except (KeyError, TypeError) as exc:
             raise ValueError(f"not a regulator document: missing or malformed {exc}") from None
@@ -464,5 +503,7 @@ class Regulator:
             raise ValueError(f"{path}: {exc}") from None
 
     def __repr__(self) -> str:
-        return (f"Regulator(gains={self.gains!r}, rule={self.rule!r}, u_min={self.u_min!r}, "
-                f"u_max={self.u_max!r}, schedule={'yes' if self.schedule else None})")
+        return (
+            f"Regulator(gains={self.gains!r}, rule={self.rule!r}, u_min={self.u_min!r}, "
+            f"u_max={self.u_max!r}, schedule={'yes' if self.schedule else None})"
+        )

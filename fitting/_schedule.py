@@ -75,21 +75,25 @@ class GainSchedule:
         if len(knots) < 2:
             raise ValueError(f"qdot0 must have at least 2 knots, got {len(knots)}")
         if not all(math.isfinite(v) for v in knots) or any(
-                b <= a for a, b in itertools.pairwise(knots)):
+            b <= a for a, b in itertools.pairwise(knots)
+        ):
             raise ValueError(f"qdot0 must be finite and strictly increasing, got {list(knots)}")
         if self.symmetric and knots[0] <= 0:
-            raise ValueError(f"qdot0 of a symmetric schedule (|qdot0|) must be > 0, got "
-                             f"{knots[0]:g}")
+            raise ValueError(
+                f"qdot0 of a symmetric schedule (|qdot0|) must be > 0, got {knots[0]:g}"
+            )
         if len(gains) != len(knots) or not all(isinstance(g, SwitchedGains) for g in gains):
-            raise ValueError(f"gains must be {len(knots)} SwitchedGains (one per knot), got "
-                             f"{len(gains)}")
+            raise ValueError(
+                f"gains must be {len(knots)} SwitchedGains (one per knot), got {len(gains)}"
+            )
         object.__setattr__(self, "qdot0", knots)
         object.__setattr__(self, "gains", gains)
         from scipy.interpolate import PchipInterpolator
 
         values = np.array([g.as_tuple() for g in gains])
-        object.__setattr__(self, "_interp", PchipInterpolator(np.array(knots), values, axis=0,
-                                                               extrapolate=False))
+        object.__setattr__(
+            self, "_interp", PchipInterpolator(np.array(knots), values, axis=0, extrapolate=False)
+        )
 
     @property
     def range(self) -> tuple[float, float]:
@@ -120,8 +124,10 @@ class GainSchedule:
         """``[min, max]`` of each gain over the range: the knot values bound PCHIP (it does not
         overshoot them), so the box of the knots holds the whole scheduled family."""
         values = np.array([g.as_tuple() for g in self.gains])
-        return {n: (float(values[:, i].min()), float(values[:, i].max()))
-                for i, n in enumerate(_GAIN_NAMES)}
+        return {
+            n: (float(values[:, i].min()), float(values[:, i].max()))
+            for i, n in enumerate(_GAIN_NAMES)
+        }
 
     def monotone_runs(self) -> list[MonotoneRun]:
         """Maximal ranges of the impact on which each gain's knots, and so PCHIP, are monotone."""
@@ -146,8 +152,10 @@ class GainSchedule:
             "outside": "the gains of the nearest end",
             "qdot0": list(self.qdot0),
             **{n: [g.as_tuple()[i] for g in self.gains] for i, n in enumerate(_GAIN_NAMES)},
-            "monotone": [{"gain": r.gain, "lo": r.lo, "hi": r.hi, "direction": r.direction}
-                         for r in self.monotone_runs()],
+            "monotone": [
+                {"gain": r.gain, "lo": r.lo, "hi": r.hi, "direction": r.direction}
+                for r in self.monotone_runs()
+            ],
         }
 
     @classmethod
@@ -175,16 +183,19 @@ class GainSchedule:
             if knot in by_knot:
                 # mirror images fit the same gains (a tolerance of the fits' quadrature)
                 other = by_knot[knot].as_tuple()
-                if any(not math.isclose(a, b, rel_tol=1e-6) for a, b in
-                       zip(other, gains.as_tuple(), strict=True)):
-                    raise ValueError(f"fits at qdot0 = ±{knot:g} disagree ({other} vs "
-                                     f"{gains.as_tuple()}): not mirror images; use "
-                                     "symmetric=False")
+                if any(
+                    not math.isclose(a, b, rel_tol=1e-6)
+                    for a, b in zip(other, gains.as_tuple(), strict=True)
+                ):
+                    raise ValueError(
+                        f"fits at qdot0 = ±{knot:g} disagree ({other} vs "
+                        f"{gains.as_tuple()}): not mirror images; use "
+                        "symmetric=False"
+                    )
                 continue
             by_knot[knot] = gains
         knots = sorted(by_knot)
-        return cls(qdot0=tuple(knots), gains=tuple(by_knot[k] for k in knots),
-                   symmetric=symmetric)
+        return cls(qdot0=tuple(knots), gains=tuple(by_knot[k] for k in knots), symmetric=symmetric)
 
     @classmethod
     def from_json(cls, d: Mapping[str, Any]) -> GainSchedule:
@@ -192,8 +203,11 @@ class GainSchedule:
             raise ValueError(f"schedule interpolant must be 'pchip', got {d['interpolant']!r}")
         cols: Sequence[Sequence[float]] = [d[n] for n in _GAIN_NAMES]
         gains = [SwitchedGains(*(float(c[k]) for c in cols)) for k in range(len(d["qdot0"]))]
-        return cls(qdot0=tuple(float(v) for v in d["qdot0"]), gains=tuple(gains),
-                   symmetric=d.get("variable", "abs(qdot0)") == "abs(qdot0)")
+        return cls(
+            qdot0=tuple(float(v) for v in d["qdot0"]),
+            gains=tuple(gains),
+            symmetric=d.get("variable", "abs(qdot0)") == "abs(qdot0)",
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -213,8 +227,9 @@ class ScheduleFit:
         return self.schedule is not None
 
 
-def fit_schedule(solver: Any, qdot0: Sequence[float], *, gamma: float, delta: float = 0.0,
-                 symmetric: bool = True) -> ScheduleFit:
+def fit_schedule(
+    solver: Any, qdot0: Sequence[float], *, gamma: float, delta: float = 0.0, symmetric: bool = True
+) -> ScheduleFit:
     """Fit (14) on single impacts at each ``qdot0`` and schedule the gains (PCHIP).
 
     Parameters

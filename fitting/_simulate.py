@@ -263,20 +263,36 @@ class ClosedLoopResult:
 
         m = self.metrics
         return {
-            "status": self.status.value, "message": self.message,
+            "status": self.status.value,
+            "message": self.message,
             "gains": dict(zip(("K1", "D1", "K2", "D2"), self.gains.as_tuple(), strict=True)),
-            "qdot0": self.qdot0, "q0": self.q0,
-            "pulse": None if self.pulse is None else {
-                "force": self.pulse.force, "duration": self.pulse.duration,
-                "start": self.pulse.start},
+            "qdot0": self.qdot0,
+            "q0": self.q0,
+            "pulse": None
+            if self.pulse is None
+            else {
+                "force": self.pulse.force,
+                "duration": self.pulse.duration,
+                "start": self.pulse.start,
+            },
             "seed": self.seed,
-            "peak_torque": num(m.peak_torque), "peak_power": num(m.peak_power),
-            "settling_time": num(m.settling_time), "max_x_com": num(m.max_x_com),
-            "max_x_cop": num(m.max_x_cop), "min_x_cop": num(m.min_x_cop),
-            "cost": num(m.cost), "cost_tail": num(m.cost_tail), "gap": num(m.gap),
-            "cop_left_support": m.cop_left_support, "fell": m.fell, "settled": m.settled,
-            "tipped": m.tipped, "recovered": m.recovered, "n_switches": m.n_switches,
-            "hysteresis": self.rule.hysteresis, "dwell": self.rule.dwell,
+            "peak_torque": num(m.peak_torque),
+            "peak_power": num(m.peak_power),
+            "settling_time": num(m.settling_time),
+            "max_x_com": num(m.max_x_com),
+            "max_x_cop": num(m.max_x_cop),
+            "min_x_cop": num(m.min_x_cop),
+            "cost": num(m.cost),
+            "cost_tail": num(m.cost_tail),
+            "gap": num(m.gap),
+            "cop_left_support": m.cop_left_support,
+            "fell": m.fell,
+            "settled": m.settled,
+            "tipped": m.tipped,
+            "recovered": m.recovered,
+            "n_switches": m.n_switches,
+            "hysteresis": self.rule.hysteresis,
+            "dwell": self.rule.dwell,
             "t_switch": [float(v) for v in self.t_switch[:100]],
         }
 
@@ -285,8 +301,9 @@ def _settling_time(t: np.ndarray, q: np.ndarray, qd: np.ndarray, band: float = 0
     """Last time ``|q|`` or ``|qdot|`` is outside ``band`` times its own peak (interpolated)."""
     aq, aqd = np.abs(q), np.abs(qd)
     thr_q, thr_qd = band * aq.max(), band * aqd.max()
-    ratio = np.maximum(aq / thr_q if thr_q > 0 else 0.0 * aq,
-                       aqd / thr_qd if thr_qd > 0 else 0.0 * aqd)
+    ratio = np.maximum(
+        aq / thr_q if thr_q > 0 else 0.0 * aq, aqd / thr_qd if thr_qd > 0 else 0.0 * aqd
+    )
     out = ratio > 1.0
     if not out.any():
         return 0.0
@@ -361,8 +378,10 @@ class _Run:
     def count_switch(self, t: float, max_switches: int) -> None:
         self.t_sw.append(t)
         if len(self.t_sw) > max_switches:
-            self.stop(SimStatus.MAX_SWITCHES,
-                      f"more than max_switches = {max_switches} switches by t = {t:.4g} s")
+            self.stop(
+                SimStatus.MAX_SWITCHES,
+                f"more than max_switches = {max_switches} switches by t = {t:.4g} s",
+            )
 
 
 @dataclass(frozen=True)
@@ -462,9 +481,15 @@ class ClosedLoop:
         if self.check_stability:
             self.gains.check_stabilising(self.model)
         for name, lo, strict in (
-            ("noise", 0.0, False), ("noise_rate", 0.0, True), ("delay", 0.0, False),
-            ("horizon", 0.0, True), ("gamma", 0.0, False), ("q_fall", 0.0, True),
-            ("output_rate", 0.0, True), ("rtol", 0.0, True), ("atol", 0.0, True),
+            ("noise", 0.0, False),
+            ("noise_rate", 0.0, True),
+            ("delay", 0.0, False),
+            ("horizon", 0.0, True),
+            ("gamma", 0.0, False),
+            ("q_fall", 0.0, True),
+            ("output_rate", 0.0, True),
+            ("rtol", 0.0, True),
+            ("atol", 0.0, True),
         ):
             v = check_finite(name, getattr(self, name))
             if v < lo or (strict and v == lo):
@@ -533,8 +558,13 @@ class ClosedLoop:
         sgn = _impact_sign(qdot0, pulse)
         ref_cost = self._check_reference(reference, qdot0, q0, pulse)
         run = _Run(
-            t=0.0, z=np.array([q0, qdot0, 0.0]), hist=_History(q0), sgn=sgn, pulse=pulse,
-            noise_seq=self._noise_sequence(seed), floor=self._floor(qdot0, q0, pulse),
+            t=0.0,
+            z=np.array([q0, qdot0, 0.0]),
+            hist=_History(q0),
+            sgn=sgn,
+            pulse=pulse,
+            noise_seq=self._noise_sequence(seed),
+            floor=self._floor(qdot0, q0, pulse),
             eps=1e-12 * max(1.0, self.horizon),
         )
         while run.t < self.horizon - run.eps and not run.done:
@@ -551,8 +581,11 @@ class ClosedLoop:
     def _floor(self, qdot0: float, q0: float, pulse: Pulse | None) -> float:
         """Size of ``|q| + |qdot|/omega`` below which a quiet run is settled."""
         m = self.model
-        scale = max(abs(q0), abs(qdot0) / m.omega,
-                    0.0 if pulse is None else abs(m.impulse_to_qdot0(pulse.impulse)) / m.omega)
+        scale = max(
+            abs(q0),
+            abs(qdot0) / m.omega,
+            0.0 if pulse is None else abs(m.impulse_to_qdot0(pulse.impulse)) / m.omega,
+        )
         return max(_FLOOR * scale, _ATOL_FLOOR * self.atol)
 
     def _plan(self, run: _Run) -> _Segment:
@@ -575,7 +608,10 @@ class ClosedLoop:
         if dwelling:
             t_end = min(t_end, run.t_last + self.dwell)
         return _Segment(
-            t0=t, t_end=t_end, force=force, n_val=n_val,
+            t0=t,
+            t_end=t_end,
+            force=force,
+            n_val=n_val,
             pre_impact=self.delay > 0 and t_end - self.delay <= eps,
             meas=self._measurement(run.hist, n_val),
             quiet=run.noise_seq is None and (pulse is None or t >= pulse.end - eps),
@@ -598,10 +634,17 @@ class ClosedLoop:
         if not seg.dwelling and self.rule.dwelling(seg.t0, run.t_last):
             seg = self._plan(run)  # the switch at the start of the segment begins a dwell
         events = self._events(run, seg, mode)
-        sol = solve_ivp(self._rhs(mode, seg.meas, seg.force), (seg.t0, seg.t_end), run.z,
-                        method="DOP853", rtol=self.rtol, atol=self.atol, dense_output=True,
-                        events=events,
-                        first_step=min(seg.t_end - seg.t0, run.step) if run.step else None)
+        sol = solve_ivp(
+            self._rhs(mode, seg.meas, seg.force),
+            (seg.t0, seg.t_end),
+            run.z,
+            method="DOP853",
+            rtol=self.rtol,
+            atol=self.atol,
+            dense_output=True,
+            events=events,
+            first_step=min(seg.t_end - seg.t0, run.step) if run.step else None,
+        )
         if sol.status == -1:
             run.stop(SimStatus.FAILED, f"integrator failed at t = {run.t:.4g}: {sol.message}")
             return
@@ -683,18 +726,26 @@ class ClosedLoop:
         """A switch that cannot be integrated: settling at the origin, else a sliding mode."""
         size = self._size(run.z)
         if seg.quiet and size <= _ORIGIN * run.floor:
-            self._settle(run, mode, f"a switch at the origin (|q| + |qdot|/omega = {size:.3g}, "
-                                    f"within {_ORIGIN:g} x the floor {run.floor:.3g})")
+            self._settle(
+                run,
+                mode,
+                f"a switch at the origin (|q| + |qdot|/omega = {size:.3g}, "
+                f"within {_ORIGIN:g} x the floor {run.floor:.3g})",
+            )
             return
-        run.stop(SimStatus.SLIDING,
-                 f"sliding mode at t = {run.t:.4g} s, away from the origin: phase {mode} drove "
-                 f"the measured velocity onto zero and {why}")
+        run.stop(
+            SimStatus.SLIDING,
+            f"sliding mode at t = {run.t:.4g} s, away from the origin: phase {mode} drove "
+            f"the measured velocity onto zero and {why}",
+        )
 
     def _settle(self, run: _Run, mode: int, why: str = "") -> None:
         """End a quiet run whose state is below the floor; the rest is the cost tail."""
         why = why or f"|q| + |qdot|/omega fell below {run.floor:.3g}"
-        run.stop(SimStatus.COMPLETED,
-                 f"settled: {why} at t = {run.t:.4g} s and was not integrated further")
+        run.stop(
+            SimStatus.COMPLETED,
+            f"settled: {why} at t = {run.t:.4g} s and was not integrated further",
+        )
         # hold the state to the horizon (from t = 0 if the impact was below the floor)
         tt = np.array([self.horizon] if run.chunks else [run.t, self.horizon])
         z = np.repeat(run.z[None, :2], tt.size, axis=0)
@@ -713,11 +764,22 @@ class ClosedLoop:
             PH, QDM = np.ones(1, np.int8), np.zeros(1)
         metrics = self._metrics(T, X, U, run.z, run.status, len(run.t_sw), ref_cost)
         return ClosedLoopResult(
-            t=T, x=X, u=U, phase=PH, qdot_measured=QDM, t_switch=np.asarray(run.t_sw),
-            metrics=metrics, status=run.status, message=run.message, gains=self.gains,
-            qdot0=qdot0, q0=q0, pulse=pulse,
+            t=T,
+            x=X,
+            u=U,
+            phase=PH,
+            qdot_measured=QDM,
+            t_switch=np.asarray(run.t_sw),
+            metrics=metrics,
+            status=run.status,
+            message=run.message,
+            gains=self.gains,
+            qdot0=qdot0,
+            q0=q0,
+            pulse=pulse,
             seed=(seed if isinstance(seed, int) else None) if self.noise > 0 else None,
-            _history=run.hist, rule=self.rule,
+            _history=run.hist,
+            rule=self.rule,
         )
 
     # -- pieces ------------------------------------------------------------------------------
@@ -730,8 +792,11 @@ class ClosedLoop:
             raise ValueError(f"reference has no optimal trajectory (status {ref.status.value!r})")
         p = ref.problem
         mismatch = []
-        for name, mine, theirs in (("gamma", self.gamma, p.gamma), ("delta", self.delta, p.delta),
-                                   ("qdot0", qdot0, p.qdot0)):
+        for name, mine, theirs in (
+            ("gamma", self.gamma, p.gamma),
+            ("delta", self.delta, p.delta),
+            ("qdot0", qdot0, p.qdot0),
+        ):
             if not math.isclose(mine, theirs, rel_tol=1e-12, abs_tol=1e-15):
                 mismatch.append(f"{name} = {mine:g} here, {theirs:g} in the reference")
         if q0 != 0.0 or pulse is not None:
@@ -749,12 +814,15 @@ class ClosedLoop:
     def _measurement(self, hist: _History, n_val: float):
         delay = self.delay
         if delay > 0:
+
             def meas(t, z):
                 q, qd = hist(t - delay)
                 return q, qd + n_val
         else:
+
             def meas(t, z):
                 return z[0], z[1] + n_val
+
         return meas
 
     def _measure_many(self, hist, tt, zz, n_val):
@@ -788,8 +856,11 @@ class ClosedLoop:
             if sat:
                 u = min(max(u, lo), hi)
             x_cop = u / mg
-            return [z[1], accel(z[0], u, force),
-                    x_cop * x_cop + delta * (l * z[0]) ** 2 + gamma * (z[1] * x_cop) ** 2]
+            return [
+                z[1],
+                accel(z[0], u, force),
+                x_cop * x_cop + delta * (l * z[0]) ** 2 + gamma * (z[1] * x_cop) ** 2,
+            ]
 
         return rhs
 
@@ -865,8 +936,9 @@ class ClosedLoop:
         m = self.model
         x_cop = u / m.mg
         fell = status is SimStatus.FELL
-        cop_left = bool(np.any(x_cop > m.d1 * (1 + _COP_TOL)) or
-                        np.any(x_cop < -m.d2 * (1 + _COP_TOL)))
+        cop_left = bool(
+            np.any(x_cop > m.d1 * (1 + _COP_TOL)) or np.any(x_cop < -m.d2 * (1 + _COP_TOL))
+        )
         ts = _settling_time(t, x[:, 0], x[:, 1])
         truncated = status in (SimStatus.FAILED, SimStatus.MAX_SWITCHES, SimStatus.SLIDING)
         if fell:
@@ -884,16 +956,23 @@ class ClosedLoop:
             warnings.warn(
                 f"closed-loop J2 = {cost:.6g} is below the reference optimum {ref_cost:.6g} "
                 f"(gap {gap:.3g}): the reference is not optimal or its horizon is too short",
-                RuntimeWarning, stacklevel=3,
+                RuntimeWarning,
+                stacklevel=3,
             )
         return SimulationMetrics(
             peak_torque=float(np.max(np.abs(u))),
             peak_power=float(np.max(np.abs(x[:, 1] * u))),
             settling_time=ts,
             max_x_com=float(np.max(np.abs(m.x_com(x[:, 0], nonlinear=self.nonlinear)))),
-            max_x_cop=float(x_cop.max()), min_x_cop=float(x_cop.min()),
-            cost=cost, cost_tail=tail, gap=gap, cop_left_support=cop_left, fell=fell,
-            settled=math.isfinite(ts) and not fell and not truncated, n_switches=n_sw,
+            max_x_cop=float(x_cop.max()),
+            min_x_cop=float(x_cop.min()),
+            cost=cost,
+            cost_tail=tail,
+            gap=gap,
+            cop_left_support=cop_left,
+            fell=fell,
+            settled=math.isfinite(ts) and not fell and not truncated,
+            n_switches=n_sw,
         )
 
 

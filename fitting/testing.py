@@ -166,13 +166,28 @@ def synthetic_result(
         problem=problem,
         status=SolveStatus.OPTIMAL,
         message="synthetic: exact switched linear closed loop",
-        t=t, x=x, u=u, costates=np.full_like(x, np.nan), x_cop=u / model.mg,
-        cost=terms.total, cost_terms=terms,
-        peak_torque=float(np.max(np.abs(u))), peak_power=float(np.max(np.abs(x[:, 1] * u))),
-        t_switch=t_switch, quad_t=qt, quad_w=qw, quad_x=qx, quad_u=qu, gates=(),
-        stats=SolveStats(mesh="graded" if grading != 1.0 else "uniform",
-                         n_intervals=breaks.size - 1, degree=int(degree), scheme=scheme,
-                         horizon=horizon),
+        t=t,
+        x=x,
+        u=u,
+        costates=np.full_like(x, np.nan),
+        x_cop=u / model.mg,
+        cost=terms.total,
+        cost_terms=terms,
+        peak_torque=float(np.max(np.abs(u))),
+        peak_power=float(np.max(np.abs(x[:, 1] * u))),
+        t_switch=t_switch,
+        quad_t=qt,
+        quad_w=qw,
+        quad_x=qx,
+        quad_u=qu,
+        gates=(),
+        stats=SolveStats(
+            mesh="graded" if grading != 1.0 else "uniform",
+            n_intervals=breaks.size - 1,
+            degree=int(degree),
+            scheme=scheme,
+            horizon=horizon,
+        ),
         method="synthetic",
         interpolant=evaluate,
     )
@@ -193,19 +208,29 @@ def lqr_result(model: PendulumModel, qdot0: float, *, delta: float = 0.0, **mesh
     (True, 0.228)
     """
     g = model.lqr(delta)
-    res = synthetic_result(model, SwitchedGains.from_lqr(model, delta), qdot0, gamma=0.0,
-                           delta=delta, **mesh)
+    res = synthetic_result(
+        model, SwitchedGains.from_lqr(model, delta), qdot0, gamma=0.0, delta=delta, **mesh
+    )
     qdot0 = float(qdot0)
     evaluate = functools.partial(g.trajectory, qdot0=qdot0)  # picklable, like the solvers'
 
     x, u = evaluate(res.t)
     qx, qu = evaluate(res.quad_t)
-    terms = CostTerms(cop=float(res.quad_w @ (qu / model.mg) ** 2),
-                      com=float(res.quad_w @ (delta * (model.l * qx[:, 0]) ** 2)), power=0.0)
+    terms = CostTerms(
+        cop=float(res.quad_w @ (qu / model.mg) ** 2),
+        com=float(res.quad_w @ (delta * (model.l * qx[:, 0]) ** 2)),
+        power=0.0,
+    )
     return replace(
         res,
-        x=x, u=u, x_cop=u / model.mg, quad_x=qx, quad_u=qu, cost_terms=terms,
-        peak_torque=float(np.max(np.abs(u))), peak_power=float(np.max(np.abs(x[:, 1] * u))),
+        x=x,
+        u=u,
+        x_cop=u / model.mg,
+        quad_x=qx,
+        quad_u=qu,
+        cost_terms=terms,
+        peak_torque=float(np.max(np.abs(u))),
+        peak_power=float(np.max(np.abs(x[:, 1] * u))),
         costates=2.0 * x @ g.P,
         cost=g.cost(qdot0),
         message="analytic: LQR closed loop of J1 (eq. 6)",

@@ -56,8 +56,13 @@ def package(plant: Pontryagin, sol, T: float, stats: dict, note: str) -> OCPResu
     mesh = sol.x
     y = sol.y * s
     arcs = isinstance(sol, ArcSolution)
-    interp = BVPSolution(spline=sol.raw.sol if arcs else sol.sol, scale=plant.scale,
-                         tau=sol.tau if arcs else None, problem=problem, horizon=T)
+    interp = BVPSolution(
+        spline=sol.raw.sol if arcs else sol.sol,
+        scale=plant.scale,
+        tau=sol.tau if arcs else None,
+        problem=problem,
+        horizon=T,
+    )
     dense_y = interp.physical
 
     td = dense_grid(mesh, method.dense_points)
@@ -72,8 +77,11 @@ def package(plant: Pontryagin, sol, T: float, stats: dict, note: str) -> OCPResu
     uq, _ = plant.control(yq[0], yq[1], yq[3])
 
     xT = y[:2, -1]
-    terms = CostTerms(cop=float(y[4, -1] + xT @ P_cop @ xT),
-                      com=float(y[5, -1] + xT @ P_com @ xT), power=float(y[6, -1]))
+    terms = CostTerms(
+        cop=float(y[4, -1] + xT @ P_cop @ xT),
+        com=float(y[5, -1] + xT @ P_com @ xT),
+        power=float(y[6, -1]),
+    )
     J = terms.total
     Jref = abs(J) if J else 1.0
     u_nodes, _ = plant.control(y[0], y[1], y[3])
@@ -88,50 +96,98 @@ def package(plant: Pontryagin, sol, T: float, stats: dict, note: str) -> OCPResu
     fr = plant.fun(tr, zr)
     r2 = np.sum(((zpr - fr) / (1.0 + np.abs(fr))) ** 2, axis=0).reshape(-1, 5)
     gates = [
-        Gate("residual", float(np.max(np.sqrt(r2 @ (0.5 * wg5)))), method.residual_factor * tol,
-             "RMS relative collocation residual, re-evaluated at Gauss points"),
-        Gate("boundary", bc_residual(plant, sol), tol,
-             "x(0) = (0, qdot0), c(0) = 0, λ(T) = 2 P x(T) (and the junctions), scaled"),
+        Gate(
+            "residual",
+            float(np.max(np.sqrt(r2 @ (0.5 * wg5)))),
+            method.residual_factor * tol,
+            "RMS relative collocation residual, re-evaluated at Gauss points",
+        ),
+        Gate(
+            "boundary",
+            bc_residual(plant, sol),
+            tol,
+            "x(0) = (0, qdot0), c(0) = 0, λ(T) = 2 P x(T) (and the junctions), scaled",
+        ),
     ]
     Lmax = float(np.max(np.abs(Ld)))
-    gates.append(Gate("hamiltonian", float(np.max(np.abs(Hd)) / (Lmax or 1.0)),
-                      method.hamiltonian_factor * tol,
-                      "max|H| / max L; H ≡ 0 on the infinite horizon"))
+    gates.append(
+        Gate(
+            "hamiltonian",
+            float(np.max(np.abs(Hd)) / (Lmax or 1.0)),
+            method.hamiltonian_factor * tol,
+            "max|H| / max L; H ≡ 0 on the infinite horizon",
+        )
+    )
     if not problem.nonlinear and not np.any(satd):
         ident = 0.5 * float(y[2:4, 0] @ y[:2, 0])
-        gates.append(Gate("cost_identity", abs(J + terms.power - ident) / Jref,
-                          method.cost_factor * tol, "J + J_pow = λ(0)ᵀ x0 / 2"))
+        gates.append(
+            Gate(
+                "cost_identity",
+                abs(J + terms.power - ident) / Jref,
+                method.cost_factor * tol,
+                "J + J_pow = λ(0)ᵀ x0 / 2",
+            )
+        )
     if arcs:
         modes = np.asarray(sol.arcs.modes)[sol.arc_index(td)]
         uf = plant.u_free(yd[1], yd[3])
-        viol = np.where(modes == 0, np.maximum(uf - m.u_max, m.u_min - uf),
-                        np.where(modes > 0, m.u_max - uf, uf - m.u_min))
-        gates.append(Gate("arc_structure", max(float(np.max(viol)), 0.0) / m.u_max,
-                          method.cost_factor * tol,
-                          "violation of eq. (11) by the arc modes / mg d1"))
+        viol = np.where(
+            modes == 0,
+            np.maximum(uf - m.u_max, m.u_min - uf),
+            np.where(modes > 0, m.u_max - uf, uf - m.u_min),
+        )
+        gates.append(
+            Gate(
+                "arc_structure",
+                max(float(np.max(viol)), 0.0) / m.u_max,
+                method.cost_factor * tol,
+                "violation of eq. (11) by the arc modes / mg d1",
+            )
+        )
     gap, excess = tail_cost(plant, xT)
-    gates.append(Gate("horizon", gap / Jref if excess == 0.0 else math.inf, method.horizon_tol,
-                      "bound on the J2 cost-to-go neglected by the J1 terminal cost"
-                      + ("" if excess == 0.0 else
-                         f"; the J1 tail leaves the box by {excess:.3g} N·m")))
+    gates.append(
+        Gate(
+            "horizon",
+            gap / Jref if excess == 0.0 else math.inf,
+            method.horizon_tol,
+            "bound on the J2 cost-to-go neglected by the J1 terminal cost"
+            + ("" if excess == 0.0 else f"; the J1 tail leaves the box by {excess:.3g} N·m"),
+        )
+    )
     failed = [g for g in gates if not g.passed]
     if failed:
         status = SolveStatus.INACCURATE
-        message = (f"{note}solve_bvp converged but gate(s) failed: "
-                   + "; ".join(g.describe() for g in failed))
+        message = f"{note}solve_bvp converged but gate(s) failed: " + "; ".join(
+            g.describe() for g in failed
+        )
     else:
         status = SolveStatus.OPTIMAL
-        message = (f"{note}solve_bvp converged on {mesh.size} nodes; "
-                   + "; ".join(g.describe() for g in gates))
+        message = f"{note}solve_bvp converged on {mesh.size} nodes; " + "; ".join(
+            g.describe() for g in gates
+        )
 
     stats = dict(stats, check_time_s=time.perf_counter() - t_check)
     return OCPResult(
-        problem=problem, status=status, message=message, t=mesh.copy(), x=y[:2].T.copy(),
-        u=u_nodes, costates=y[2:4].T.copy(), x_cop=np.asarray(m.x_cop(u_nodes)), cost=J,
-        cost_terms=terms, peak_torque=float(np.max(np.abs(ud))),
-        peak_power=float(np.max(np.abs(yd[1] * ud))), t_switch=t_switch, quad_t=quad_t,
-        quad_w=quad_w, quad_x=yq[:2].T.copy(), quad_u=uq, gates=tuple(gates),
-        stats=SolveStats(**stats), method="indirect", interpolant=interp,
+        problem=problem,
+        status=status,
+        message=message,
+        t=mesh.copy(),
+        x=y[:2].T.copy(),
+        u=u_nodes,
+        costates=y[2:4].T.copy(),
+        x_cop=np.asarray(m.x_cop(u_nodes)),
+        cost=J,
+        cost_terms=terms,
+        peak_torque=float(np.max(np.abs(ud))),
+        peak_power=float(np.max(np.abs(yd[1] * ud))),
+        t_switch=t_switch,
+        quad_t=quad_t,
+        quad_w=quad_w,
+        quad_x=yq[:2].T.copy(),
+        quad_u=uq,
+        gates=tuple(gates),
+        stats=SolveStats(**stats),
+        method="indirect",
+        interpolant=interp,
         warm=IndirectWarmStart(t=mesh.copy(), y=y.copy()),
     )
-

@@ -13,8 +13,15 @@ import scipy.optimize
 from ocp._pontryagin import Pontryagin
 from ocp.result import OCPResult
 
-__all__ = ["crossings", "dense_grid", "graded_mesh", "lqr_guess", "merge_meshes",
-           "seed_guess", "sub_grid"]
+__all__ = [
+    "crossings",
+    "dense_grid",
+    "graded_mesh",
+    "lqr_guess",
+    "merge_meshes",
+    "seed_guess",
+    "sub_grid",
+]
 
 
 def merge_meshes(T: float, *parts: np.ndarray, min_gap: float) -> np.ndarray:
@@ -48,16 +55,16 @@ def graded_mesh(T: float, t_cluster, n: int = 400, *, min_gap: float) -> np.ndar
     return merge_meshes(T, *parts, min_gap=min_gap)
 
 
-def crossings(t: np.ndarray, v: np.ndarray, fun: Callable[[float], float] | None = None
-               ) -> list[float]:
+def crossings(
+    t: np.ndarray, v: np.ndarray, fun: Callable[[float], float] | None = None
+) -> list[float]:
     """Times where ``v`` changes sign: linear interpolation, or a root of ``fun`` if given."""
     v = np.asarray(v)
     s = np.sign(v)
     idx = np.nonzero(s[:-1] * s[1:] < 0)[0]
     if fun is None:
         return [float(t[i] - v[i] * (t[i + 1] - t[i]) / (v[i + 1] - v[i])) for i in idx]
-    return [float(scipy.optimize.brentq(fun, t[i], t[i + 1], xtol=1e-14, rtol=1e-15))
-            for i in idx]
+    return [float(scipy.optimize.brentq(fun, t[i], t[i + 1], xtol=1e-14, rtol=1e-15)) for i in idx]
 
 
 def sub_grid(mesh: np.ndarray, nodes01: np.ndarray) -> np.ndarray:
@@ -92,8 +99,9 @@ def lqr_guess(plant: Pontryagin, T: float) -> tuple[np.ndarray, np.ndarray]:
 
     gap = plant.method.min_gap
     t0 = graded_mesh(T, [1.0 / m.omega], n=800, min_gap=gap)
-    ivp = scipy.integrate.solve_ivp(rhs, (0.0, T), [0.0, p.qdot0], t_eval=t0, rtol=1e-10,
-                                    atol=1e-12, method="LSODA")
+    ivp = scipy.integrate.solve_ivp(
+        rhs, (0.0, T), [0.0, p.qdot0], t_eval=t0, rtol=1e-10, atol=1e-12, method="LSODA"
+    )
     x0 = ivp.y
     t = graded_mesh(T, [*crossings(t0, x0[1])[:2], 1.0 / m.omega], min_gap=gap)
     y = np.zeros((7, t.size))
@@ -108,8 +116,13 @@ def seed_guess(plant: Pontryagin, seed: OCPResult, T: float):
     ts = np.asarray(seed.t, dtype=float)
     xs = np.asarray(seed.x, dtype=float)
     n = ts.size
-    if (n < 2 or xs.shape != (n, 2) or not np.all(np.isfinite(ts))
-            or not np.all(np.isfinite(xs)) or np.any(np.diff(ts) < 0)):
+    if (
+        n < 2
+        or xs.shape != (n, 2)
+        or not np.all(np.isfinite(ts))
+        or not np.all(np.isfinite(xs))
+        or np.any(np.diff(ts) < 0)
+    ):
         raise ValueError(
             "seed must carry a finite trajectory (t increasing, shape (n,), n >= 2; x of shape "
             f"(n, 2)); got status {seed.status.value}, t {ts.shape}, x {xs.shape}"
@@ -129,9 +142,11 @@ def seed_guess(plant: Pontryagin, seed: OCPResult, T: float):
         y[i, inside] = np.interp(t[inside], ts, xs[:, i])
         y[2 + i, inside] = np.interp(t[inside], ts, ls[:, i])
     if not np.all(inside):
-        xe = plant.model.lqr(plant.problem.delta).trajectory(t[~inside] - Ts, xs[-1, 1],
-                                                             q0=xs[-1, 0])[0].T
+        xe = (
+            plant.model.lqr(plant.problem.delta)
+            .trajectory(t[~inside] - Ts, xs[-1, 1], q0=xs[-1, 0])[0]
+            .T
+        )
         y[:2, ~inside] = xe
         y[2:4, ~inside] = 2.0 * plant.P @ xe
     return t, with_costs(plant, t, y), note
-

@@ -53,8 +53,15 @@ class Chain:
             # solve_bvp warns for tol < 100 eps; tol is validated by the caller
             warnings.simplefilter("ignore", UserWarning)
             sol = scipy.integrate.solve_bvp(
-                plant.fun, plant.bc, t, y / plant.scale[:, None], fun_jac=plant.fun_jac,
-                bc_jac=plant.bc_jac, tol=tol, max_nodes=max(max_nodes, t.size + 1), bc_tol=tol,
+                plant.fun,
+                plant.bc,
+                t,
+                y / plant.scale[:, None],
+                fun_jac=plant.fun_jac,
+                bc_jac=plant.bc_jac,
+                tol=tol,
+                max_nodes=max(max_nodes, t.size + 1),
+                bc_tol=tol,
             )
         self.iterations += sol.niter
         self.solves += 1
@@ -106,8 +113,7 @@ def continuation(plant: Pontryagin, T: float, chain: Chain, max_nodes: int, star
         w_new = min(w + dw, w_end) if w_end > w else max(w - dw, w_end)
         g_new = target if w_new == w_end else method.gamma_ref * math.expm1(w_new)
         step = replace(plant, gamma=g_new)
-        sol, step = chain.run(step, *predict(step, T, hist, g_new), method.step_tol,
-                                max_nodes)
+        sol, step = chain.run(step, *predict(step, T, hist, g_new), method.step_tol, max_nodes)
         if sol.status == 0:
             hist = [hist[-1], (g_new, Solved(sol, step.scale))]
             chain.gammas.append(g_new)
@@ -117,8 +123,10 @@ def continuation(plant: Pontryagin, T: float, chain: Chain, max_nodes: int, star
         chain.failed_steps += 1
         dw *= 0.5
         if dw < 1e-3:
-            return None, (f"γ-continuation stalled at γ = {hist[-1][0]:g} on the way to "
-                          f"{target:g} (last attempt γ = {g_new:g}: {sol.message})")
+            return None, (
+                f"γ-continuation stalled at γ = {hist[-1][0]:g} on the way to "
+                f"{target:g} (last attempt γ = {g_new:g}: {sol.message})"
+            )
     return hist[-1][1], ""
 
 
@@ -178,11 +186,11 @@ class Arcs:
 
     def bc(self, Ya, Yb, p):
         pl, k = self.plant, self.k
-        res = [pl.bc(Ya[:7], Yb[7 * (k - 1):])]
-        res += [Ya[7 * (j + 1):7 * (j + 2)] - Yb[7 * j:7 * j + 7] for j in range(k - 1)]
+        res = [pl.bc(Ya[:7], Yb[7 * (k - 1) :])]
+        res += [Ya[7 * (j + 1) : 7 * (j + 2)] - Yb[7 * j : 7 * j + 7] for j in range(k - 1)]
         sw = []
         for j in range(k - 1):
-            yb = Yb[7 * j:7 * j + 7] * pl.scale
+            yb = Yb[7 * j : 7 * j + 7] * pl.scale
             sw.append((pl.u_free(yb[1], yb[3]) - self.limit(j)) / abs(self.limit(j)))
         return np.concatenate([*res, np.asarray(sw)])
 
@@ -191,15 +199,15 @@ class Arcs:
         n = 7 * k
         Ja = np.zeros((n + k - 1, n))
         Jb = np.zeros((n + k - 1, n))
-        ja, jb = pl.bc_jac(Ya[:7], Yb[7 * (k - 1):])
+        ja, jb = pl.bc_jac(Ya[:7], Yb[7 * (k - 1) :])
         Ja[:7, :7] = ja
-        Jb[:7, 7 * (k - 1):] = jb
+        Jb[:7, 7 * (k - 1) :] = jb
         for j in range(k - 1):
             r = slice(7 + 7 * j, 14 + 7 * j)
-            Ja[r, 7 * (j + 1):7 * (j + 2)] = np.eye(7)
-            Jb[r, 7 * j:7 * j + 7] = -np.eye(7)
+            Ja[r, 7 * (j + 1) : 7 * (j + 2)] = np.eye(7)
+            Jb[r, 7 * j : 7 * j + 7] = -np.eye(7)
         for j in range(k - 1):
-            yb = Yb[7 * j:7 * j + 7] * pl.scale
+            yb = Yb[7 * j : 7 * j + 7] * pl.scale
             v, l2 = yb[1], yb[3]
             den = 1.0 + pl.gamma * v**2
             lim = abs(self.limit(j))
@@ -237,7 +245,7 @@ class ArcSolution:
 
     @property
     def y(self) -> np.ndarray:
-        parts = [self.raw.y[7 * j:7 * j + 7] for j in range(self.arcs.k)]
+        parts = [self.raw.y[7 * j : 7 * j + 7] for j in range(self.arcs.k)]
         return np.concatenate([parts[0], *(p[:, 1:] for p in parts[1:])], axis=1)
 
     def arc_index(self, t) -> np.ndarray:
@@ -250,7 +258,7 @@ class ArcSolution:
         for a in np.unique(j):
             sel = j == a
             d = self.tau[a + 1] - self.tau[a]
-            out[:, sel] = self.raw.sol((t[sel] - self.tau[a]) / d, nu)[7 * a:7 * a + 7] / d**nu
+            out[:, sel] = self.raw.sol((t[sel] - self.tau[a]) / d, nu)[7 * a : 7 * a + 7] / d**nu
         return out
 
 
@@ -277,8 +285,9 @@ def detect_arcs(plant: Pontryagin, step: Solved) -> tuple[tuple[int, ...], list[
     return tuple(modes), taus
 
 
-def solve_arcs(plant: Pontryagin, step: Solved, T: float, tol: float, max_nodes: int,
-                chain: Chain) -> ArcSolution | None:
+def solve_arcs(
+    plant: Pontryagin, step: Solved, T: float, tol: float, max_nodes: int, chain: Chain
+) -> ArcSolution | None:
     """Polish with the multi-arc formulation; None if no limit is active (or the structure is
     unusable), a solution (possibly not converged) otherwise."""
     modes, taus = detect_arcs(plant, step)
@@ -292,13 +301,22 @@ def solve_arcs(plant: Pontryagin, step: Solved, T: float, tol: float, max_nodes:
         tj = step.t[(step.t >= tau[j]) & (step.t <= tau[j + 1])]
         parts.append((tj - tau[j]) / (tau[j + 1] - tau[j]))
     s = merge_meshes(1.0, *parts, min_gap=plant.method.min_gap)
-    Y = np.concatenate([step(tau[j] + s * (tau[j + 1] - tau[j])) / plant.scale[:, None]
-                        for j in range(arcs.k)])
+    Y = np.concatenate(
+        [step(tau[j] + s * (tau[j + 1] - tau[j])) / plant.scale[:, None] for j in range(arcs.k)]
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         raw = scipy.integrate.solve_bvp(
-            arcs.fun, arcs.bc, s, Y, p=np.asarray(taus), fun_jac=arcs.fun_jac,
-            bc_jac=arcs.bc_jac, tol=tol, max_nodes=max(max_nodes, s.size + 1), bc_tol=tol,
+            arcs.fun,
+            arcs.bc,
+            s,
+            Y,
+            p=np.asarray(taus),
+            fun_jac=arcs.fun_jac,
+            bc_jac=arcs.bc_jac,
+            tol=tol,
+            max_nodes=max(max_nodes, s.size + 1),
+            bc_tol=tol,
         )
     chain.iterations += raw.niter
     chain.solves += 1
@@ -306,4 +324,3 @@ def solve_arcs(plant: Pontryagin, step: Solved, T: float, tol: float, max_nodes:
     if np.any(np.diff(tau_new) <= 0):
         return None  # an arc collapsed: the structure was wrong
     return ArcSolution(raw=raw, arcs=arcs, tau=tau_new)
-

@@ -20,9 +20,19 @@ from ocp.result import Gate, J2Problem, SolveStatus
 __all__ = ["first_crossing", "local_gates", "verdict"]
 
 
-def local_gates(tr: Transcription, problem: J2Problem, sol: PiecewisePolynomial, X, xc, u_col,
-                lam_c, run_c, J, J_int, tol: GateTolerances
-                ) -> tuple[list[Gate], np.ndarray | None]:
+def local_gates(
+    tr: Transcription,
+    problem: J2Problem,
+    sol: PiecewisePolynomial,
+    X,
+    xc,
+    u_col,
+    lam_c,
+    run_c,
+    J,
+    J_int,
+    tol: GateTolerances,
+) -> tuple[list[Gate], np.ndarray | None]:
     """Re-integration, cost and Hamiltonian gates; also each interval's error indicator.
 
     Parameters
@@ -60,24 +70,26 @@ def local_gates(tr: Transcription, problem: J2Problem, sol: PiecewisePolynomial,
     ucoef = sol.ucoef  # (N, d) highest power first
 
     def rhs(s, y):
-        q, qd = y[:N], y[N:2 * N]
+        q, qd = y[:N], y[N : 2 * N]
         u = ucoef[:, 0].copy()
         for c in range(1, d):
             u = u * s + ucoef[:, c]
         grav = np.sin(q) if nonlinear else q
         v = u / mg
-        return np.concatenate([
-            h * qd, h * (mgl * grav - u) / I,
-            h * (v * v + delta * (l * q) ** 2 + gamma * (qd * v) ** 2),
-        ])
+        return np.concatenate(
+            [
+                h * qd,
+                h * (mgl * grav - u) / I,
+                h * (v * v + delta * (l * q) ** 2 + gamma * (qd * v) ** 2),
+            ]
+        )
 
     starts = X[tr.start_idx]
     y0 = np.concatenate([starts[:, 0], starts[:, 1], np.zeros(N)])
     s_eval = tr.tab.tau[1:]
     if s_eval[-1] < 1.0:
         s_eval = np.r_[s_eval, 1.0]
-    ivp = solve_ivp(rhs, (0.0, 1.0), y0, method="DOP853", rtol=1e-12, atol=1e-14,
-                    t_eval=s_eval)
+    ivp = solve_ivp(rhs, (0.0, 1.0), y0, method="DOP853", rtol=1e-12, atol=1e-14, t_eval=s_eval)
     if not ivp.success:
         return [Gate("reintegration", math.inf, tol.reintegration, ivp.message)], None
     # reference values: collocation points, then the interval ends
@@ -85,32 +97,48 @@ def local_gates(tr: Transcription, problem: J2Problem, sol: PiecewisePolynomial,
     ref_qd = X[tr.col_idx, 1]
     ends = np.r_[tr.start_idx[1:], tr.n_nodes - 1]
     yq = ivp.y[:N]  # (N, len(s_eval))
-    yqd = ivp.y[N:2 * N]
+    yqd = ivp.y[N : 2 * N]
     if tr.method.scheme == "legendre":
         ref_q = np.c_[ref_q, X[ends, 0]]
         ref_qd = np.c_[ref_qd, X[ends, 1]]
     scale_x = np.max(np.abs(X), axis=0)
-    err_k = np.maximum(np.max(np.abs(yq - ref_q), axis=1) / scale_x[0],
-                       np.max(np.abs(yqd - ref_qd), axis=1) / scale_x[1])
+    err_k = np.maximum(
+        np.max(np.abs(yq - ref_q), axis=1) / scale_x[0],
+        np.max(np.abs(yqd - ref_qd), axis=1) / scale_x[1],
+    )
     err = float(err_k.max())
     xT = X[-1]
-    J_k = ivp.y[2 * N:, -1]
+    J_k = ivp.y[2 * N :, -1]
     J_ivp = float(J_k.sum()) + float(xT @ m.lqr(delta).P @ xT)
     # where the error is: state defect and cost discrepancy of each interval
     defect = err_k / tol.reintegration + np.abs(J_k - J_int) / (J * tol.cost)
     gates = [
-        Gate("reintegration", float(err), tol.reintegration,
-             "max local defect: solve_ivp of each interval from its start node"),
-        Gate("cost", abs(J_ivp - J) / J, tol.cost,
-             "J along the re-integrated intervals vs the NLP quadrature"),
+        Gate(
+            "reintegration",
+            float(err),
+            tol.reintegration,
+            "max local defect: solve_ivp of each interval from its start node",
+        ),
+        Gate(
+            "cost",
+            abs(J_ivp - J) / J,
+            tol.cost,
+            "J along the re-integrated intervals vs the NLP quadrature",
+        ),
     ]
     # Hamiltonian H = L + λᵀ f at the collocation points (eq. 9)
     grav = np.sin(xc[:, 0]) if nonlinear else xc[:, 0]
     f2 = (mgl * grav - u_col) / I
     H = run_c + lam_c[:, 0] * xc[:, 1] + lam_c[:, 1] * f2
     scale_H = np.max(np.abs(run_c))
-    gates.append(Gate("hamiltonian", float(np.max(np.abs(H)) / scale_H), tol.hamiltonian,
-                      "max |H| / max L, costates from the collocation multipliers"))
+    gates.append(
+        Gate(
+            "hamiltonian",
+            float(np.max(np.abs(H)) / scale_H),
+            tol.hamiltonian,
+            "max |H| / max L, costates from the collocation multipliers",
+        )
+    )
     return gates, defect
 
 
@@ -121,7 +149,8 @@ def verdict(raw: str, gates: list[Gate]) -> tuple[SolveStatus, str]:
     failed = [g for g in gates if not g.passed]
     if failed:
         return SolveStatus.INACCURATE, "quality gate failed: " + "; ".join(
-            g.describe() for g in failed)
+            g.describe() for g in failed
+        )
     return SolveStatus.OPTIMAL, "optimal; " + "; ".join(g.describe() for g in gates)
 
 

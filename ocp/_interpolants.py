@@ -48,8 +48,9 @@ class ZeroSolution:
         return {"kind": self.kind}, {}
 
     @classmethod
-    def from_payload(cls, meta: dict, arrays: dict[str, np.ndarray],
-                     problem: J2Problem) -> ZeroSolution:
+    def from_payload(
+        cls, meta: dict, arrays: dict[str, np.ndarray], problem: J2Problem
+    ) -> ZeroSolution:
         return cls()
 
 
@@ -134,12 +135,17 @@ class PiecewisePolynomial:
         return {"kind": self.kind, "u_limits": limits}, arrays
 
     @classmethod
-    def from_payload(cls, meta: dict, arrays: dict[str, np.ndarray],
-                     problem: J2Problem) -> PiecewisePolynomial:
+    def from_payload(
+        cls, meta: dict, arrays: dict[str, np.ndarray], problem: J2Problem
+    ) -> PiecewisePolynomial:
         limits = meta.get("u_limits")
-        return cls(edges=arrays["edges"], xcoef=arrays["xcoef"], ucoef=arrays["ucoef"],
-                   lamcoef=arrays.get("lamcoef"),
-                   u_limits=None if limits is None else (float(limits[0]), float(limits[1])))
+        return cls(
+            edges=arrays["edges"],
+            xcoef=arrays["xcoef"],
+            ucoef=arrays["ucoef"],
+            lamcoef=arrays.get("lamcoef"),
+            u_limits=None if limits is None else (float(limits[0]), float(limits[1])),
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,7 +187,7 @@ class BVPSolution:
         for a in np.unique(j):
             sel = j == a
             d = self.tau[a + 1] - self.tau[a]
-            out[:, sel] = self.spline((t[sel] - self.tau[a]) / d, nu)[7 * a:7 * a + 7] / d**nu
+            out[:, sel] = self.spline((t[sel] - self.tau[a]) / d, nu)[7 * a : 7 * a + 7] / d**nu
         return out
 
     def physical(self, t: np.ndarray) -> np.ndarray:
@@ -204,8 +210,9 @@ class BVPSolution:
         T = self.horizon
         tt = np.atleast_1d(np.asarray(t, dtype=float))
         slack = 1e-12 * T
-        if tt.size and not (np.all(np.isfinite(tt)) and tt.min() >= -slack
-                            and tt.max() <= T + slack):
+        if tt.size and not (
+            np.all(np.isfinite(tt)) and tt.min() >= -slack and tt.max() <= T + slack
+        ):
             raise ValueError(f"t must lie in [0, {T:g}] s, the horizon of this solution")
         yy = self.physical(np.clip(tt, 0.0, T))
         return yy[:2].T.copy(), self.control(yy[1], yy[3])
@@ -214,16 +221,25 @@ class BVPSolution:
         arrays = {"c": self.spline.c, "x": self.spline.x, "scale": self.scale}
         if self.tau is not None:
             arrays["tau"] = self.tau
-        return {"kind": self.kind, "axis": int(self.spline.axis), "horizon": self.horizon,
-                "extrapolate": bool(self.spline.extrapolate)}, arrays
+        return {
+            "kind": self.kind,
+            "axis": int(self.spline.axis),
+            "horizon": self.horizon,
+            "extrapolate": bool(self.spline.extrapolate),
+        }, arrays
 
     @classmethod
-    def from_payload(cls, meta: dict, arrays: dict[str, np.ndarray],
-                     problem: J2Problem) -> BVPSolution:
-        spline = PPoly.construct_fast(arrays["c"], arrays["x"], meta["extrapolate"],
-                                      meta["axis"])
-        return cls(spline=spline, scale=arrays["scale"], tau=arrays.get("tau"), problem=problem,
-                   horizon=float(meta["horizon"]))
+    def from_payload(
+        cls, meta: dict, arrays: dict[str, np.ndarray], problem: J2Problem
+    ) -> BVPSolution:
+        spline = PPoly.construct_fast(arrays["c"], arrays["x"], meta["extrapolate"], meta["axis"])
+        return cls(
+            spline=spline,
+            scale=arrays["scale"],
+            tau=arrays.get("tau"),
+            problem=problem,
+            horizon=float(meta["horizon"]),
+        )
 
 
 _KINDS: dict[str, type] = {c.kind: c for c in (ZeroSolution, PiecewisePolynomial, BVPSolution)}
@@ -243,12 +259,14 @@ def interpolant_to_payload(interp: Any) -> tuple[dict | None, dict[str, np.ndarr
     if type(interp) not in _KINDS.values():
         raise TypeError(
             f"cannot serialise an interpolant of type {type(interp).__name__}; allowed: "
-            + ", ".join(sorted(c.__name__ for c in _KINDS.values())))
+            + ", ".join(sorted(c.__name__ for c in _KINDS.values()))
+        )
     return interp.to_payload()
 
 
-def interpolant_from_payload(meta: dict | None, arrays: dict[str, np.ndarray],
-                             problem: J2Problem) -> Any:
+def interpolant_from_payload(
+    meta: dict | None, arrays: dict[str, np.ndarray], problem: J2Problem
+) -> Any:
     """Inverse of :func:`interpolant_to_payload`."""
     if meta is None:
         return None

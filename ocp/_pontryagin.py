@@ -82,15 +82,17 @@ class Pontryagin:
         g0, g1, _ = self._grav(q)
         a = m.mgl / m.I
         us2 = (u / m.mg) ** 2
-        return np.array([
-            v,
-            a * g0 - u / m.I,
-            -(2.0 * p.delta * m.l**2 * q + l2 * a * g1),
-            -(2.0 * self.gamma * v * us2 + l1),
-            us2,
-            p.delta * (m.l * q) ** 2,
-            self.gamma * v**2 * us2,
-        ])
+        return np.array(
+            [
+                v,
+                a * g0 - u / m.I,
+                -(2.0 * p.delta * m.l**2 * q + l2 * a * g1),
+                -(2.0 * self.gamma * v * us2 + l1),
+                us2,
+                p.delta * (m.l * q) ** 2,
+                self.gamma * v**2 * us2,
+            ]
+        )
 
     def jac_phys(self, y, mode=None):
         m, p, g = self.model, self.problem, self.gamma
@@ -134,15 +136,17 @@ class Pontryagin:
         s = self.scale
         ya, yb = za * s, zb * s
         lam_T = 2.0 * self.P @ yb[:2]
-        return np.array([
-            za[0],
-            (ya[1] - self.problem.qdot0) / s[1],
-            za[4],
-            za[5],
-            za[6],
-            (yb[2] - lam_T[0]) / s[2],
-            (yb[3] - lam_T[1]) / s[3],
-        ])
+        return np.array(
+            [
+                za[0],
+                (ya[1] - self.problem.qdot0) / s[1],
+                za[4],
+                za[5],
+                za[6],
+                (yb[2] - lam_T[0]) / s[2],
+                (yb[3] - lam_T[1]) / s[3],
+            ]
+        )
 
     def bc_jac(self, za, zb):
         s = self.scale

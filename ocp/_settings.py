@@ -95,12 +95,17 @@ class Collocation:
 
     def __post_init__(self) -> None:
         if self.cost_quadrature not in ("exact", "collocation"):
-            raise ValueError("cost_quadrature must be 'exact' or 'collocation', got "
-                             f"{self.cost_quadrature!r}")
+            raise ValueError(
+                f"cost_quadrature must be 'exact' or 'collocation', got {self.cost_quadrature!r}"
+            )
         if self.scheme not in ("radau", "legendre"):
             raise ValueError(f"scheme must be 'radau' or 'legendre', got {self.scheme!r}")
-        for name, lo, hi in (("degree", 1, 9), ("intervals", 2, 100_000), ("max_iter", 1, 10**6),
-                             ("max_refinements", 0, 10)):
+        for name, lo, hi in (
+            ("degree", 1, 9),
+            ("intervals", 2, 100_000),
+            ("max_iter", 1, 10**6),
+            ("max_refinements", 0, 10),
+        ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | np.integer) or not lo <= v <= hi:
                 raise ValueError(f"{name} must be an integer in [{lo}, {hi}], got {v!r}")
@@ -121,9 +126,10 @@ class Collocation:
 
     def describe(self) -> str:
         split = "split at qdot=0" if self.phase_split else "no phase split"
-        return (f"{self.scheme} d={self.degree} N={self.intervals} T={self.horizon:g}s "
-                f"grading={self.grading:g} ({split})")
-
+        return (
+            f"{self.scheme} d={self.degree} N={self.intervals} T={self.horizon:g}s "
+            f"grading={self.grading:g} ({split})"
+        )
 
 
 @dataclass(frozen=True)
@@ -186,16 +192,29 @@ class PontryaginBVP:
         tol = check_finite("tol", self.tol)
         if not 0.0 < tol < 1.0:
             raise ValueError(f"tol must be in (0, 1), got {tol}")
-        for name, lo in (("max_nodes", 10), ("gauss_points", 1), ("dense_points", 2),
-                         ("step_max_nodes", 10)):
+        for name, lo in (
+            ("max_nodes", 10),
+            ("gauss_points", 1),
+            ("dense_points", 2),
+            ("step_max_nodes", 10),
+        ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int | np.integer):
                 raise ValueError(f"{name} must be an integer, got {v!r}")
             if v < lo:
                 raise ValueError(f"{name} must be >= {lo}, got {v}")
             object.__setattr__(self, name, int(v))
-        for name in ("residual_factor", "hamiltonian_factor", "cost_factor", "horizon_tol",
-                     "step_tol", "gamma_ref", "start_step", "max_step", "min_gap"):
+        for name in (
+            "residual_factor",
+            "hamiltonian_factor",
+            "cost_factor",
+            "horizon_tol",
+            "step_tol",
+            "gamma_ref",
+            "start_step",
+            "max_step",
+            "min_gap",
+        ):
             v = check_finite(name, getattr(self, name))
             if v <= 0:
                 raise ValueError(f"{name} must be > 0, got {v}")

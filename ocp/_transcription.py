@@ -32,8 +32,10 @@ def initial_mesh(method: Collocation) -> tuple[np.ndarray, np.ndarray]:
     N = method.intervals
     N1 = max(1, min(N - 1, round(method.switch_share * N)))
     if method.phase_split:
-        return (graded_mesh(N1, method.grading, dense_at="end"),
-                graded_mesh(N - N1, method.grading, dense_at="start", ramp=0.5))
+        return (
+            graded_mesh(N1, method.grading, dense_at="end"),
+            graded_mesh(N - N1, method.grading, dense_at="start", ramp=0.5),
+        )
     # a fixed uniform mesh, the two parts joined at T * switch_share
     return graded_mesh(N1, 1.0, dense_at="end"), graded_mesh(N - N1, 1.0, dense_at="start")
 
@@ -69,8 +71,16 @@ class Transcription:
         Build the warm-start IPOPT solver now (the cold one is built on first use).
     """
 
-    def __init__(self, model: PendulumModel, method: Collocation, *, box: bool, nonlinear: bool,
-                 edges: tuple[np.ndarray, np.ndarray] | None = None, eager: bool = True):
+    def __init__(
+        self,
+        model: PendulumModel,
+        method: Collocation,
+        *,
+        box: bool,
+        nonlinear: bool,
+        edges: tuple[np.ndarray, np.ndarray] | None = None,
+        eager: bool = True,
+    ):
         t0 = time.perf_counter()
         self.model, self.method, self.box, self.nonlinear = model, method, box, nonlinear
         self.tab = CollocationTable.make(method.scheme, method.degree)
@@ -128,7 +138,7 @@ class Transcription:
         nX, nV = 2 * n_nodes, N * d
         z = ca.SX.sym("z", nX + nV + 1)
         X = ca.reshape(z[:nX], 2, n_nodes)
-        V = z[nX:nX + nV].T  # 1 x (N d): x_cop at the collocation points, in [m]
+        V = z[nX : nX + nV].T  # 1 x (N d): x_cop at the collocation points, in [m]
         ts = z[-1]
         self.nX, self.nV = nX, nV
         method = self.method
@@ -232,16 +242,23 @@ class Transcription:
     def describe(self) -> str:
         m = self.method
         split = "split at qdot=0" if m.phase_split else "no phase split"
-        return (f"{m.scheme} d={self.d} N={self.N} ({self.N1}+{self.N - self.N1}) "
-                f"T={m.horizon:g}s ({split})")
+        return (
+            f"{m.scheme} d={self.d} N={self.N} ({self.N1}+{self.N - self.N1}) "
+            f"T={m.horizon:g}s ({split})"
+        )
 
     def _solver(self, *, warm: bool) -> ca.Function:
         if warm not in self._solvers:
-            opts = dict(_IPOPT_COMMON, tol=self.method.tol, max_iter=self.method.max_iter,
-                        acceptable_iter=0)
+            opts = dict(
+                _IPOPT_COMMON, tol=self.method.tol, max_iter=self.method.max_iter, acceptable_iter=0
+            )
             if warm:
-                opts.update(warm_start_init_point="yes", warm_start_bound_push=1e-9,
-                            warm_start_mult_bound_push=1e-9, mu_init=1e-7)
+                opts.update(
+                    warm_start_init_point="yes",
+                    warm_start_bound_push=1e-9,
+                    warm_start_mult_bound_push=1e-9,
+                    mu_init=1e-7,
+                )
             self._solvers[warm] = ca.nlpsol(
                 "j2", "ipopt", self.nlp, {"ipopt": opts, "print_time": False}
             )
@@ -269,15 +286,16 @@ class Transcription:
             lb[-1] = ub[-1] = 0.0  # unused
         if self.box:
             m = self.model
-            lb[self.nX:self.nX + self.nV] = -m.d2
-            ub[self.nX:self.nX + self.nV] = m.d1
+            lb[self.nX : self.nX + self.nV] = -m.d2
+            ub[self.nX : self.nX + self.nV] = m.d1
         return lb, ub
 
     def node_times(self, ts: float) -> np.ndarray:
         T = self.method.horizon
         split = ts if self.method.phase_split else self.fixed_split
-        return np.where(self.node_phase == 0, split * self.node_pos,
-                        split + (T - split) * self.node_pos)
+        return np.where(
+            self.node_phase == 0, split * self.node_pos, split + (T - split) * self.node_pos
+        )
 
     def interval_edges(self, ts: float) -> np.ndarray:
         T = self.method.horizon
@@ -289,7 +307,7 @@ class Transcription:
 
     def unpack(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
         X = z[: self.nX].reshape(self.n_nodes, 2)
-        V = z[self.nX:self.nX + self.nV]
+        V = z[self.nX : self.nX + self.nV]
         return X, V, float(z[-1])
 
     def guess_from(self, traj, ts: float) -> np.ndarray:
@@ -307,8 +325,13 @@ def mesh_key(edges: tuple[np.ndarray, np.ndarray]) -> bytes:
     return np.asarray(edges[0]).tobytes() + b"|" + np.asarray(edges[1]).tobytes()
 
 
-def piecewise_solution(tr: Transcription, X: np.ndarray, u_col: np.ndarray, ts: float,
-                       lam_col: np.ndarray | None = None) -> PiecewisePolynomial:
+def piecewise_solution(
+    tr: Transcription,
+    X: np.ndarray,
+    u_col: np.ndarray,
+    ts: float,
+    lam_col: np.ndarray | None = None,
+) -> PiecewisePolynomial:
     """Lagrange interpolant of a collocation solution: states of degree d, controls (and
     costates, given at the collocation points) of degree d-1."""
     d = tr.d
@@ -319,5 +342,10 @@ def piecewise_solution(tr: Transcription, X: np.ndarray, u_col: np.ndarray, ts: 
     if lam_col is not None:
         lamcoef = np.einsum("kji,jp->kpi", lam_col.reshape(tr.N, d, 2), tr.tab.control_coeffs)
     m = tr.model
-    return PiecewisePolynomial(edges=tr.interval_edges(ts), xcoef=xcoef, ucoef=ucoef,
-                               lamcoef=lamcoef, u_limits=(m.u_min, m.u_max) if tr.box else None)
+    return PiecewisePolynomial(
+        edges=tr.interval_edges(ts),
+        xcoef=xcoef,
+        ucoef=ucoef,
+        lamcoef=lamcoef,
+        u_limits=(m.u_min, m.u_max) if tr.box else None,
+    )

@@ -91,8 +91,14 @@ class DirectSolver:
     True
     """
 
-    def __init__(self, model: PendulumModel | None = None, method: Collocation | None = None,
-                 *, box: bool = False, nonlinear: bool = False):
+    def __init__(
+        self,
+        model: PendulumModel | None = None,
+        method: Collocation | None = None,
+        *,
+        box: bool = False,
+        nonlinear: bool = False,
+    ):
         self.model = model if model is not None else PendulumModel()
         self.method = method if method is not None else Collocation()
         if not isinstance(self.model, PendulumModel):
@@ -106,13 +112,20 @@ class DirectSolver:
         self._base = self._transcription(initial_mesh(self.method), eager=True)
         self.build_time = self._base.build_time
 
-    def _transcription(self, edges: tuple[np.ndarray, np.ndarray], *,
-                       eager: bool = False) -> Transcription:
+    def _transcription(
+        self, edges: tuple[np.ndarray, np.ndarray], *, eager: bool = False
+    ) -> Transcription:
         """The NLP of a mesh, built on first use and cached."""
         key = mesh_key(edges)
         if key not in self._tr:
-            self._tr[key] = Transcription(self.model, self.method, box=self.box,
-                                          nonlinear=self.nonlinear, edges=edges, eager=eager)
+            self._tr[key] = Transcription(
+                self.model,
+                self.method,
+                box=self.box,
+                nonlinear=self.nonlinear,
+                edges=edges,
+                eager=eager,
+            )
         return self._tr[key]
 
     def _own(self, warm: OCPResult | None) -> DirectWarmStart | None:
@@ -121,20 +134,33 @@ class DirectSolver:
         return w if isinstance(w, DirectWarmStart) and w.signature == self.signature else None
 
     def problem(self, gamma: float, qdot0: float, delta: float = 0.0) -> J2Problem:
-        return J2Problem(gamma=gamma, qdot0=qdot0, delta=delta, box=self.box,
-                         nonlinear=self.nonlinear, model=self.model)
+        return J2Problem(
+            gamma=gamma,
+            qdot0=qdot0,
+            delta=delta,
+            box=self.box,
+            nonlinear=self.nonlinear,
+            model=self.model,
+        )
 
     def _check_problem(self, problem: J2Problem) -> J2Problem:
         for name in ("box", "nonlinear", "model"):
             if getattr(problem, name) != getattr(self, name):
                 raise ValueError(
                     f"problem.{name} = {getattr(problem, name)!r} differs from this solver's "
-                    f"{name} = {getattr(self, name)!r}; build a DirectSolver for it")
+                    f"{name} = {getattr(self, name)!r}; build a DirectSolver for it"
+                )
         return problem
 
     # -- public ------------------------------------------------------------------------------
-    def solve(self, gamma: float | J2Problem, qdot0: float | None = None, delta: float = 0.0,
-              *, warm_start: OCPResult | None = None) -> OCPResult:
+    def solve(
+        self,
+        gamma: float | J2Problem,
+        qdot0: float | None = None,
+        delta: float = 0.0,
+        *,
+        warm_start: OCPResult | None = None,
+    ) -> OCPResult:
         """Solve J2 for one (γ, q̇0, δ), or for a :class:`J2Problem`.
 
         Parameters
@@ -170,8 +196,13 @@ class DirectSolver:
             problem = self.problem(gamma, qdot0, delta)
         ok, why = problem.recoverable()
         if not ok:
-            return empty_result(problem, SolveStatus.UNRECOVERABLE, why,
-                                mesh=self.method.describe(), horizon=self.method.horizon)
+            return empty_result(
+                problem,
+                SolveStatus.UNRECOVERABLE,
+                why,
+                mesh=self.method.describe(),
+                horizon=self.method.horizon,
+            )
         if warm_start is not None and not isinstance(warm_start, OCPResult):
             raise ValueError(f"warm_start must be an OCPResult, got {type(warm_start).__name__}")
         if problem.qdot0 == 0.0:
@@ -179,8 +210,7 @@ class DirectSolver:
         # start on the mesh where the warm start was solved (a sweep stays on it)
         own = self._own(warm_start)
         tr = self._base if own is None else self._transcription((own.edges1, own.edges2))
-        res = self._solve_on(tr, problem, warm_start, refinements=0,
-                             refinement_gate=not self.box)
+        res = self._solve_on(tr, problem, warm_start, refinements=0, refinement_gate=not self.box)
         level = 0
         if self.box:
             for _ in range(_KINK_ROUNDS):
@@ -193,8 +223,13 @@ class DirectSolver:
                 if edges is None:
                     break
                 level += 1
-                res = self._solve_on(self._transcription(edges), problem, res,
-                                     refinements=level, refinement_gate=False)
+                res = self._solve_on(
+                    self._transcription(edges),
+                    problem,
+                    res,
+                    refinements=level,
+                    refinement_gate=False,
+                )
             res = self._with_refinement_gate(res)
         while res.status is SolveStatus.INACCURATE and level < self.method.max_refinements:
             # refine where the local defect is large, keep the rest of the mesh
@@ -208,8 +243,9 @@ class DirectSolver:
         if res.status is not SolveStatus.OPTIMAL:
             return res
         if not self.method.check_refinement:
-            return replace(res, message=res.message + "; refinement gate skipped "
-                           "(check_refinement=False)")
+            return replace(
+                res, message=res.message + "; refinement gate skipped (check_refinement=False)"
+            )
         t0 = time.perf_counter()
         gates = [*res.gates, self._refinement_gate(res.problem, res, res.cost)]
         status, message = verdict(res.stats.solver_status, gates)
@@ -227,7 +263,7 @@ class DirectSolver:
         tr = self._transcription((warm.edges1, warm.edges2))
         sol: PiecewisePolynomial = res.interpolant
         m, gamma = self.model, res.problem.gamma
-        v = warm.z[tr.nX:tr.nX + tr.nV]
+        v = warm.z[tr.nX : tr.nX + tr.nV]
         tc = tr.node_times(res.t_switch)[tr.col_idx.ravel()]
         # on the limit to within 1 µm of x_cop: IPOPT keeps interior iterates a little inside
         tol = 1e-6
@@ -250,8 +286,9 @@ class DirectSolver:
             if roots.size:
                 mid = 0.5 * (tc[i] + tc[i + 1])
                 j = roots[np.argmin(np.abs(ts_[roots] - mid))]
-                kinks.append(brentq(lambda t, lim=limit: u_free(t) - lim, ts_[j], ts_[j + 1],
-                                    xtol=1e-13))
+                kinks.append(
+                    brentq(lambda t, lim=limit: u_free(t) - lim, ts_[j], ts_[j + 1], xtol=1e-13)
+                )
         if not kinks:
             return None
         T, ts = tr.method.horizon, res.t_switch
@@ -286,8 +323,9 @@ class DirectSolver:
                 out.append(r)
                 if r.ok:
                     prev = r
-        order = {(v, g): i for i, (v, g) in
-                 enumerate((v, g) for v in qdot0s for g in sorted(gammas))}
+        order = {
+            (v, g): i for i, (v, g) in enumerate((v, g) for v in qdot0s for g in sorted(gammas))
+        }
         return [out[order[(v, g)]] for v in qdot0s for g in gammas]
 
     # -- internals ---------------------------------------------------------------------------
@@ -298,15 +336,29 @@ class DirectSolver:
         zc = np.zeros(tr.col_idx.size)
         tc = t[tr.col_idx.ravel()]
         w = np.diff(tr.interval_edges(0.5 * self.method.horizon)).repeat(tr.d) * np.tile(
-            tr.tab.B, tr.N)
+            tr.tab.B, tr.N
+        )
 
         return OCPResult(
-            problem=problem, status=SolveStatus.OPTIMAL,
+            problem=problem,
+            status=SolveStatus.OPTIMAL,
             message="qdot0 = 0: the upright equilibrium is optimal (u = 0, J = 0)",
-            t=t, x=z, u=np.zeros(t.size), costates=z.copy(), x_cop=np.zeros(t.size), cost=0.0,
-            cost_terms=CostTerms(0.0, 0.0, 0.0), peak_torque=0.0, peak_power=0.0,
-            t_switch=math.nan, quad_t=tc, quad_w=w, quad_x=np.zeros((tc.size, 2)), quad_u=zc,
-            gates=(), stats=SolveStats(mesh=self.method.describe(), horizon=self.method.horizon),
+            t=t,
+            x=z,
+            u=np.zeros(t.size),
+            costates=z.copy(),
+            x_cop=np.zeros(t.size),
+            cost=0.0,
+            cost_terms=CostTerms(0.0, 0.0, 0.0),
+            peak_torque=0.0,
+            peak_power=0.0,
+            t_switch=math.nan,
+            quad_t=tc,
+            quad_w=w,
+            quad_x=np.zeros((tc.size, 2)),
+            quad_u=zc,
+            gates=(),
+            stats=SolveStats(mesh=self.method.describe(), horizon=self.method.horizon),
             interpolant=ZeroSolution(),
         )
 
@@ -333,8 +385,9 @@ class DirectSolver:
             ts = 0.25 * self.method.horizon
         return traj, float(ts)
 
-    def _initial_point(self, tr: Transcription, problem: J2Problem, warm: OCPResult | None,
-                       scale: float) -> tuple[np.ndarray, dict]:
+    def _initial_point(
+        self, tr: Transcription, problem: J2Problem, warm: OCPResult | None, scale: float
+    ) -> tuple[np.ndarray, dict]:
         """Primal start and, when a solution is at hand, dual start (``lam_g0``/``lam_x0``).
 
         From a result of the same mesh the primal and dual values are reused as they are; from
@@ -343,8 +396,11 @@ class DirectSolver:
         (``ν = -s B λ``, and the bound multipliers of the controls from ``∂H/∂v``).
         """
         qdot0 = problem.qdot0
-        same_side = warm is not None and np.sign(warm.problem.qdot0) == np.sign(qdot0) \
+        same_side = (
+            warm is not None
+            and np.sign(warm.problem.qdot0) == np.sign(qdot0)
             and warm.interpolant is not None
+        )
         if not same_side:
             traj, ts = self._lqr_guess(problem)
             z0 = tr.guess_from(traj, ts)
@@ -375,13 +431,18 @@ class DirectSolver:
         z0 = tr.guess_from(traj, ts)
         if not tr.method.phase_split and np.isfinite(warm.t_switch):
             return z0, {}
-        if isinstance(warm.interpolant, PiecewisePolynomial) and \
-                warm.interpolant.lamcoef is not None:
+        if (
+            isinstance(warm.interpolant, PiecewisePolynomial)
+            and warm.interpolant.lamcoef is not None
+        ):
             lam_at = warm.interpolant.costate
         else:
+
             def lam_at(t):
-                return np.column_stack([np.interp(t, warm.t, warm.costates[:, i])
-                                        for i in range(2)])
+                return np.column_stack(
+                    [np.interp(t, warm.t, warm.costates[:, i]) for i in range(2)]
+                )
+
         X, V, ts = tr.unpack(z0)
         tc = tr.node_times(ts)[tr.col_idx.ravel()]
         lam = lam_at(tc) * r
@@ -395,7 +456,7 @@ class DirectSolver:
         h = np.diff(tr.interval_edges(ts))
         lam_x0 = np.zeros(tr.nX + tr.nV + 1)
         if tr.box:
-            lam_x0[tr.nX:tr.nX + tr.nV] = -scale * np.repeat(h, tr.d) * Bt * H_v
+            lam_x0[tr.nX : tr.nX + tr.nV] = -scale * np.repeat(h, tr.d) * Bt * H_v
         return z0, {"lam_g0": lam_g0, "lam_x0": lam_x0}
 
     def _refine_where_needed(self, res: OCPResult) -> tuple[np.ndarray, np.ndarray]:
@@ -407,11 +468,17 @@ class DirectSolver:
             which = np.ones(N1 + warm.edges2.size - 1, bool)
         else:
             which = defect >= 0.1 * defect.max()
-        return (split_intervals(warm.edges1, which[:N1]),
-                split_intervals(warm.edges2, which[N1:]))
+        return (split_intervals(warm.edges1, which[:N1]), split_intervals(warm.edges2, which[N1:]))
 
-    def _solve_on(self, tr: Transcription, problem: J2Problem, warm: OCPResult | None,
-                  *, refinements: int, refinement_gate: bool = True) -> OCPResult:
+    def _solve_on(
+        self,
+        tr: Transcription,
+        problem: J2Problem,
+        warm: OCPResult | None,
+        *,
+        refinements: int,
+        refinement_gate: bool = True,
+    ) -> OCPResult:
         m = self.model
         gamma, delta, qdot0 = problem.gamma, problem.delta, problem.qdot0
         scale = 1.0 / m.lqr(delta).cost(qdot0)
@@ -431,16 +498,24 @@ class DirectSolver:
         lam_g = np.asarray(sol["lam_g"]).ravel()
         lam_x = np.asarray(sol["lam_x"]).ravel()
         stats = SolveStats(
-            iterations=iters, build_time_s=tr.build_time, solve_time_s=solve_time,
-            solver_status=raw, mesh=tr.describe(), n_intervals=tr.N, degree=tr.d,
-            scheme=tr.method.scheme, horizon=tr.method.horizon, warm_started=use_warm,
+            iterations=iters,
+            build_time_s=tr.build_time,
+            solve_time_s=solve_time,
+            solver_status=raw,
+            mesh=tr.describe(),
+            n_intervals=tr.N,
+            degree=tr.d,
+            scheme=tr.method.scheme,
+            horizon=tr.method.horizon,
+            warm_started=use_warm,
             refinements=refinements,
         )
         res = self._assemble(tr, problem, z, lam_g, lam_x, scale, raw, stats)
         return self._with_refinement_gate(res) if refinement_gate else res
 
-    def _assemble(self, tr: Transcription, problem: J2Problem, z, lam_g, lam_x, scale, raw,
-                  stats: SolveStats) -> OCPResult:
+    def _assemble(
+        self, tr: Transcription, problem: J2Problem, z, lam_g, lam_x, scale, raw, stats: SolveStats
+    ) -> OCPResult:
         m = self.model
         t_chk = time.perf_counter()
         X, V, ts = tr.unpack(z)
@@ -474,24 +549,28 @@ class DirectSolver:
         gamma, delta = problem.gamma, problem.delta
         run_c = problem.running_cost(xc[:, 0], xc[:, 1], u_col)
         xq, uq = sol.raw(tq)  # J and the gates are those of the transcription
-        J_terms = np.array([
-            np.sum(wq * (uq / m.mg) ** 2),
-            np.sum(wq * delta * (m.l * xq[:, 0]) ** 2),
-            np.sum(wq * gamma * (xq[:, 1] * uq / m.mg) ** 2),
-        ])
+        J_terms = np.array(
+            [
+                np.sum(wq * (uq / m.mg) ** 2),
+                np.sum(wq * delta * (m.l * xq[:, 0]) ** 2),
+                np.sum(wq * gamma * (xq[:, 1] * uq / m.mg) ** 2),
+            ]
+        )
         xT = X[-1]
         P = m.lqr(delta).P
         term = float(xT @ P @ xT)
         P_cop, P_com = m.lqr_cost_split(delta)
-        cost_terms = CostTerms(J_terms[0] + float(xT @ P_cop @ xT),
-                               J_terms[1] + float(xT @ P_com @ xT), J_terms[2])
+        cost_terms = CostTerms(
+            J_terms[0] + float(xT @ P_cop @ xT), J_terms[1] + float(xT @ P_com @ xT), J_terms[2]
+        )
         J = float(J_terms.sum() + term)
         defect = None
         if converged:
             run_q = problem.running_cost(xq[:, 0], xq[:, 1], uq)
             J_int = (wq * run_q).reshape(N, -1).sum(axis=1)
-            more, defect = local_gates(tr, problem, sol, X, xc, u_col, lam_c, run_c, J, J_int,
-                                       self.method.gates)
+            more, defect = local_gates(
+                tr, problem, sol, X, xc, u_col, lam_c, run_c, J, J_int, self.method.gates
+            )
             gates.extend(more)
         # dense evaluation for peaks (the torque peak is at t = 0 or at the switch)
         td = np.unique(np.r_[t_nodes, np.linspace(0, tr.method.horizon, 4001)])
@@ -500,41 +579,74 @@ class DirectSolver:
         peak_power = float(max(np.max(np.abs(xd[:, 1] * ud)), np.max(np.abs(xc[:, 1] * u_col))))
 
         status, message = verdict(raw, gates)
-        warm = DirectWarmStart(signature=self.signature, edges1=tr.edges1, edges2=tr.edges2,
-                               z=z, lam_g=lam_g, lam_x=lam_x, scale=scale, defect=defect)
+        warm = DirectWarmStart(
+            signature=self.signature,
+            edges1=tr.edges1,
+            edges2=tr.edges2,
+            z=z,
+            lam_g=lam_g,
+            lam_x=lam_x,
+            scale=scale,
+            defect=defect,
+        )
         res = OCPResult(
-            problem=problem, status=status, message=message, t=t_nodes, x=X, u=u_nodes,
-            costates=lam_nodes, x_cop=u_nodes / m.mg, cost=J, cost_terms=cost_terms,
-            peak_torque=peak_torque, peak_power=peak_power,
-            t_switch=(ts if tr.method.phase_split
-                      else first_crossing(sol, problem, tr.method.horizon)),
-            quad_t=tq, quad_w=wq, quad_x=xq, quad_u=sol(tq)[1], gates=tuple(gates), stats=stats,
-            method="direct", interpolant=sol, warm=warm,
+            problem=problem,
+            status=status,
+            message=message,
+            t=t_nodes,
+            x=X,
+            u=u_nodes,
+            costates=lam_nodes,
+            x_cop=u_nodes / m.mg,
+            cost=J,
+            cost_terms=cost_terms,
+            peak_torque=peak_torque,
+            peak_power=peak_power,
+            t_switch=(
+                ts if tr.method.phase_split else first_crossing(sol, problem, tr.method.horizon)
+            ),
+            quad_t=tq,
+            quad_w=wq,
+            quad_x=xq,
+            quad_u=sol(tq)[1],
+            gates=tuple(gates),
+            stats=stats,
+            method="direct",
+            interpolant=sol,
+            warm=warm,
         )
         return replace(res, stats=replace(stats, check_time_s=time.perf_counter() - t_chk))
 
     def _refinement_gate(self, problem: J2Problem, res_stub: OCPResult, J: float) -> Gate:
         """Re-solve with every interval bisected, started from this solution (primal, dual)."""
         warm = self._own(res_stub)
-        tr2 = self._transcription(tuple(split_intervals(e, np.ones(e.size - 1, bool))
-                                        for e in (warm.edges1, warm.edges2)))
+        tr2 = self._transcription(
+            tuple(split_intervals(e, np.ones(e.size - 1, bool)) for e in (warm.edges1, warm.edges2))
+        )
         tol = self.method.gates.refinement
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
         z0, kw = self._initial_point(tr2, problem, res_stub, scale)
         lbx, ubx = tr2.bounds(problem.qdot0)
         solver = tr2._solver(warm=bool(kw))
-        r = solver(x0=np.clip(z0, lbx, ubx), p=[problem.gamma, problem.delta, scale], lbx=lbx,
-                   ubx=ubx, lbg=tr2.lbg, ubg=tr2.ubg, **kw)
+        r = solver(
+            x0=np.clip(z0, lbx, ubx),
+            p=[problem.gamma, problem.delta, scale],
+            lbx=lbx,
+            ubx=ubx,
+            lbg=tr2.lbg,
+            ubg=tr2.ubg,
+            **kw,
+        )
         raw = str(solver.stats().get("return_status"))
         if raw != "Solve_Succeeded":
             return Gate("refinement", math.inf, tol, f"refined solve (N={tr2.N}): {raw}")
         J2 = float(r["f"]) / scale
-        return Gate("refinement", abs(J2 - J) / J, tol,
-                    f"|J(N={tr2.N}) - J(N={tr2.N // 2})| / J")
+        return Gate("refinement", abs(J2 - J) / J, tol, f"|J(N={tr2.N}) - J(N={tr2.N // 2})| / J")
 
 
-def solve_j2(problem: J2Problem, method: Collocation | None = None, *,
-             warm_start: OCPResult | None = None) -> OCPResult:
+def solve_j2(
+    problem: J2Problem, method: Collocation | None = None, *, warm_start: OCPResult | None = None
+) -> OCPResult:
     """One-call J2 solve (builds a :class:`DirectSolver`; reuse one for sweeps).
 
     Parameters
@@ -550,4 +662,3 @@ def solve_j2(problem: J2Problem, method: Collocation | None = None, *,
         raise ValueError(f"problem must be a J2Problem, got {type(problem).__name__}")
     solver = DirectSolver(problem.model, method, box=problem.box, nonlinear=problem.nonlinear)
     return solver.solve(problem, warm_start=warm_start)
-

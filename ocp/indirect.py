@@ -173,8 +173,9 @@ def solve_indirect(
 
     t_build = time.perf_counter()
     P = problem.model.lqr(problem.delta).P
-    plant = Pontryagin(problem=problem, P=P, scale=lqr_scale(problem, P), gamma=problem.gamma,
-                       method=method)
+    plant = Pontryagin(
+        problem=problem, P=P, scale=lqr_scale(problem, P), gamma=problem.gamma, method=method
+    )
     note = ""
     guess = None
     if seed is not None:
@@ -200,29 +201,46 @@ def solve_indirect(
                 sol, own = chain.run(own, t_s, y_s, method.step_tol, step_nodes)
                 if sol.status == 0:
                     start = (sp.gamma, Solved(sol, own.scale))
-            note += ("continued in γ from the seed's γ instead. " if start is not None
-                     else "continued in γ from J1 instead. ")
+            note += (
+                "continued in γ from the seed's γ instead. "
+                if start is not None
+                else "continued in γ from J1 instead. "
+            )
     warm_started = step is not None or start is not None
     if step is None:
         step, why = continuation(plant, T, chain, max_nodes, start)
         if step is None:
-            return _empty(problem, SolveStatus.NOT_CONVERGED, note + why,
-                          **_stats(chain, build_time, t_solve, T, warm_started, why, None))
+            return _empty(
+                problem,
+                SolveStatus.NOT_CONVERGED,
+                note + why,
+                **_stats(chain, build_time, t_solve, T, warm_started, why, None),
+            )
 
     # stage 3: polish at tol, in arcs if a limit is active
     plant = replace(plant, scale=rescale(step.y, plant.scale))
     sol = solve_arcs(plant, step, T, tol, max_nodes, chain) if problem.box else None
     if sol is not None and sol.status != 0:
-        note += (f"multi-arc polish did not converge ({sol.message}); "
-                 "single-domain polish with the clipped control instead. ")
+        note += (
+            f"multi-arc polish did not converge ({sol.message}); "
+            "single-domain polish with the clipped control instead. "
+        )
         sol = None
     if sol is None:
         sol, plant = chain.run(plant, step.t, step.y, tol, max_nodes)
-    stats = _stats(chain, build_time, t_solve, T, warm_started,
-                   f"solve_bvp status {sol.status}: {sol.message}", sol)
+    stats = _stats(
+        chain,
+        build_time,
+        t_solve,
+        T,
+        warm_started,
+        f"solve_bvp status {sol.status}: {sol.message}",
+        sol,
+    )
     if sol.status != 0:
-        return _empty(problem, SolveStatus.NOT_CONVERGED, f"{note}solve_bvp: {sol.message}",
-                      **stats)
+        return _empty(
+            problem, SolveStatus.NOT_CONVERGED, f"{note}solve_bvp: {sol.message}", **stats
+        )
     return package(plant, sol, T, stats, note)
 
 
@@ -231,14 +249,24 @@ def _stats(chain: Chain, build_time, t_solve, T, warm_started, status, sol) -> d
     mesh = f"solve_bvp adaptive mesh, {nodes} nodes"
     if isinstance(sol, ArcSolution):
         names = {0: "free", 1: "u=mg*d1", -1: "u=-mg*d2"}
-        mesh += (f", {sol.arcs.k} arcs (" + ", ".join(names[m] for m in sol.arcs.modes)
-                 + "; switching at t = " + ", ".join(f"{x:.9g}" for x in sol.tau[1:-1])
-                 + " s)")
+        mesh += (
+            f", {sol.arcs.k} arcs ("
+            + ", ".join(names[m] for m in sol.arcs.modes)
+            + "; switching at t = "
+            + ", ".join(f"{x:.9g}" for x in sol.tau[1:-1])
+            + " s)"
+        )
     return dict(
-        iterations=chain.iterations, build_time_s=build_time,
-        solve_time_s=time.perf_counter() - t_solve, solver_status=status, mesh=mesh,
-        n_intervals=max(nodes - 1, 0), degree=3, scheme="lobatto-iiia (scipy solve_bvp)",
-        horizon=T, warm_started=warm_started,
+        iterations=chain.iterations,
+        build_time_s=build_time,
+        solve_time_s=time.perf_counter() - t_solve,
+        solver_status=status,
+        mesh=mesh,
+        n_intervals=max(nodes - 1, 0),
+        degree=3,
+        scheme="lobatto-iiia (scipy solve_bvp)",
+        horizon=T,
+        warm_started=warm_started,
         continuation_steps=max(len(chain.gammas) - 1, 0),
     )
 
@@ -348,13 +376,25 @@ def cross_check(
     nan = math.nan
     if direct.t.size < 2 or direct.interpolant is None:
         ind = solve_indirect(direct.problem, **kw)
-        return CrossCheck(ind, nan, nan, nan, False,
-                          f"direct result has no trajectory (status {direct.status.value}); "
-                          f"indirect status {ind.status.value}: {ind.message}")
+        return CrossCheck(
+            ind,
+            nan,
+            nan,
+            nan,
+            False,
+            f"direct result has no trajectory (status {direct.status.value}); "
+            f"indirect status {ind.status.value}: {ind.message}",
+        )
     ind = solve_indirect(direct.problem, horizon=direct.horizon, seed=direct, **kw)
     if ind.interpolant is None:
-        return CrossCheck(ind, nan, nan, nan, False,
-                          f"indirect solve did not converge ({ind.status.value}): {ind.message}")
+        return CrossCheck(
+            ind,
+            nan,
+            nan,
+            nan,
+            False,
+            f"indirect solve did not converge ({ind.status.value}): {ind.message}",
+        )
     T = ind.horizon
     n_dense = (kw.get("method") or PontryaginBVP()).dense_points
     tt = np.union1d(dense_grid(ind.t, n_dense), direct.t[(direct.t >= 0.0) & (direct.t <= T)])
@@ -376,7 +416,9 @@ def cross_check(
         reasons.append(f"cost differs by {cost_rel:.3g} > {cost_tol:g}")
     if not ctrl <= control_tol:
         reasons.append(f"control differs by {ctrl:.3g} > {control_tol:g}")
-    message = (f"direct and indirect {'agree' if agree else 'DISAGREE'}: cost rel. diff "
-               f"{cost_rel:.3g}, control max diff {ctrl:.3g} (of peak |u|), state max diff "
-               f"{state:.3g}" + (" — " + "; ".join(reasons) if reasons else ""))
+    message = (
+        f"direct and indirect {'agree' if agree else 'DISAGREE'}: cost rel. diff "
+        f"{cost_rel:.3g}, control max diff {ctrl:.3g} (of peak |u|), state max diff "
+        f"{state:.3g}" + (" — " + "; ".join(reasons) if reasons else "")
+    )
     return CrossCheck(ind, float(cost_rel), ctrl, state, agree, message)

@@ -131,8 +131,9 @@ class LQRGains:
             xs = np.exp(lam * t)[:, None] * (x0[None, :] + t[:, None] * nil[None, :])
         else:
             c = np.linalg.solve(evecs, x0)
-            xs = np.real((evecs[None, :, :] * (c * np.exp(np.outer(t, evals)))[:, None, :])
-                         .sum(axis=2))
+            xs = np.real(
+                (evecs[None, :, :] * (c * np.exp(np.outer(t, evals)))[:, None, :]).sum(axis=2)
+            )
         return xs, xs @ np.array([self.K, self.D])
 
 
@@ -254,8 +255,12 @@ class PendulumModel:
 
     # -- dynamics ----------------------------------------------------------------------------
     def dynamics(
-        self, x: np.ndarray, u: float | np.ndarray, F_ext: float | np.ndarray = 0.0,
-        *, nonlinear: bool = False,
+        self,
+        x: np.ndarray,
+        u: float | np.ndarray,
+        F_ext: float | np.ndarray = 0.0,
+        *,
+        nonlinear: bool = False,
     ) -> np.ndarray:
         """State derivative of eq. (1) (``nonlinear=True``) or of its linearisation (3).
 
@@ -316,11 +321,11 @@ class PendulumModel:
         if key not in self._cache:
             K, D, P11, P12, P22 = lqr_closed_form(self, delta)
             xi = math.sqrt(2.0 * (1.0 + math.sqrt(1.0 + delta))) / (
-                2.0 * math.sqrt(math.sqrt(1.0 + delta)))
+                2.0 * math.sqrt(math.sqrt(1.0 + delta))
+            )
             P = np.array([[P11, P12], [P12, P22]])
             A_cl = self.A + self.B @ np.array([[K, D]])
-            self._cache[key] = LQRGains(K=K, D=D, xi=xi, P=P, max_qdot0=self.u_max / D,
-                                        A_cl=A_cl)
+            self._cache[key] = LQRGains(K=K, D=D, xi=xi, P=P, max_qdot0=self.u_max / D, A_cl=A_cl)
         return self._cache[key]
 
     def lqr_cost_split(self, delta: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
@@ -343,7 +348,8 @@ class PendulumModel:
             F = np.array([[g.K, g.D]])
             P_cop = scipy.linalg.solve_continuous_lyapunov(g.A_cl.T, -(F.T @ F) / self.mg**2)
             P_com = scipy.linalg.solve_continuous_lyapunov(
-                g.A_cl.T, -np.diag([delta * self.l**2, 0.0]))
+                g.A_cl.T, -np.diag([delta * self.l**2, 0.0])
+            )
             self._cache[key] = (0.5 * (P_cop + P_cop.T), 0.5 * (P_com + P_com.T))
         return self._cache[key]
 

@@ -237,9 +237,12 @@ class DirectWarmStart:
 
     @classmethod
     def from_payload(cls, meta: dict, arrays: dict[str, np.ndarray]) -> DirectWarmStart:
-        return cls(signature=meta["signature"], scale=float(meta["scale"]),
-                   defect=arrays.get("defect"),
-                   **{k: arrays[k] for k in ("edges1", "edges2", "z", "lam_g", "lam_x")})
+        return cls(
+            signature=meta["signature"],
+            scale=float(meta["scale"]),
+            defect=arrays.get("defect"),
+            **{k: arrays[k] for k in ("edges1", "edges2", "z", "lam_g", "lam_x")},
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -346,19 +349,30 @@ class OCPResult:
         warm_meta, warm_arrays = (None, {}) if self.warm is None else self.warm.to_payload()
         meta = {
             "format": PAYLOAD_FORMAT,
-            "problem": {"gamma": p.gamma, "qdot0": p.qdot0, "delta": p.delta, "box": p.box,
-                        "nonlinear": p.nonlinear, "model": p.model.params()},
+            "problem": {
+                "gamma": p.gamma,
+                "qdot0": p.qdot0,
+                "delta": p.delta,
+                "box": p.box,
+                "nonlinear": p.nonlinear,
+                "model": p.model.params(),
+            },
             "status": self.status.value,
             "message": self.message,
             "method": self.method,
             "cost": self.cost,
-            "cost_terms": {"cop": self.cost_terms.cop, "com": self.cost_terms.com,
-                           "power": self.cost_terms.power},
+            "cost_terms": {
+                "cop": self.cost_terms.cop,
+                "com": self.cost_terms.com,
+                "power": self.cost_terms.power,
+            },
             "peak_torque": self.peak_torque,
             "peak_power": self.peak_power,
             "t_switch": self.t_switch,
-            "gates": [{"name": g.name, "value": g.value, "tol": g.tol, "detail": g.detail}
-                      for g in self.gates],
+            "gates": [
+                {"name": g.name, "value": g.value, "tol": g.tol, "detail": g.detail}
+                for g in self.gates
+            ],
             "stats": asdict(self.stats),
             "interpolant": interp_meta,
             "warm": warm_meta,
@@ -380,15 +394,21 @@ class OCPResult:
         meta = from_jsonable(meta)
         if not isinstance(meta, dict) or meta.get("format") != PAYLOAD_FORMAT:
             got = meta.get("format") if isinstance(meta, dict) else type(meta).__name__
-            raise ValueError(f"meta must be an OCPResult payload of format {PAYLOAD_FORMAT!r}, "
-                             f"got {got!r}")
+            raise ValueError(
+                f"meta must be an OCPResult payload of format {PAYLOAD_FORMAT!r}, got {got!r}"
+            )
         missing = [k for k in _ARRAYS if k not in arrays]
         if missing:
             raise ValueError(f"arrays of the payload lack {missing}")
         pm = meta["problem"]
-        problem = J2Problem(gamma=pm["gamma"], qdot0=pm["qdot0"], delta=pm["delta"],
-                            box=pm["box"], nonlinear=pm["nonlinear"],
-                            model=PendulumModel(**pm["model"]))
+        problem = J2Problem(
+            gamma=pm["gamma"],
+            qdot0=pm["qdot0"],
+            delta=pm["delta"],
+            box=pm["box"],
+            nonlinear=pm["nonlinear"],
+            model=PendulumModel(**pm["model"]),
+        )
 
         def sub(prefix: str) -> dict[str, np.ndarray]:
             n = len(prefix)
@@ -406,12 +426,13 @@ class OCPResult:
             peak_torque=float(meta["peak_torque"]),
             peak_power=float(meta["peak_power"]),
             t_switch=float(meta["t_switch"]),
-            gates=tuple(Gate(g["name"], float(g["value"]), float(g["tol"]), g["detail"])
-                        for g in meta["gates"]),
+            gates=tuple(
+                Gate(g["name"], float(g["value"]), float(g["tol"]), g["detail"])
+                for g in meta["gates"]
+            ),
             stats=SolveStats(**meta["stats"]),
             method=meta["method"],
-            interpolant=interpolant_from_payload(meta["interpolant"], sub("interpolant."),
-                                                 problem),
+            interpolant=interpolant_from_payload(meta["interpolant"], sub("interpolant."), problem),
             warm=None if warm is None else _WARM[warm["kind"]].from_payload(warm, sub("warm.")),
         )
 
@@ -421,7 +442,8 @@ class OCPResult:
         meta, arrays = self.to_payload()
         meta["arrays"] = {
             k: {"dtype": str(v.dtype), "shape": list(v.shape), "data": to_jsonable(v.ravel())}
-            for k, v in arrays.items()}
+            for k, v in arrays.items()
+        }
         return meta
 
     @classmethod
@@ -431,8 +453,10 @@ class OCPResult:
         packed = d.pop("arrays", None)
         if not isinstance(packed, dict):
             raise ValueError("d must be an OCPResult.to_dict() dict, with an 'arrays' entry")
-        arrays = {k: np.asarray(from_jsonable(v["data"]), dtype=v["dtype"]).reshape(v["shape"])
-                  for k, v in packed.items()}
+        arrays = {
+            k: np.asarray(from_jsonable(v["data"]), dtype=v["dtype"]).reshape(v["shape"])
+            for k, v in packed.items()
+        }
         return cls.from_payload(d, arrays)
 
     def summary(self) -> dict:
@@ -486,8 +510,23 @@ def empty_result(problem: J2Problem, status: SolveStatus, message: str, **stats)
     e2 = np.empty((0, 2))
     nan = math.nan
     return OCPResult(
-        problem=problem, status=status, message=message, t=e, x=e2, u=e, costates=e2,
-        x_cop=e, cost=nan, cost_terms=CostTerms(nan, nan, nan), peak_torque=nan,
-        peak_power=nan, t_switch=nan, quad_t=e, quad_w=e, quad_x=e2, quad_u=e, gates=(),
+        problem=problem,
+        status=status,
+        message=message,
+        t=e,
+        x=e2,
+        u=e,
+        costates=e2,
+        x_cop=e,
+        cost=nan,
+        cost_terms=CostTerms(nan, nan, nan),
+        peak_torque=nan,
+        peak_power=nan,
+        t_switch=nan,
+        quad_t=e,
+        quad_w=e,
+        quad_x=e2,
+        quad_u=e,
+        gates=(),
         stats=SolveStats(**stats),
     )

@@ -97,22 +97,28 @@ class RegulatorController:
 
     name = "regulator"
 
-    def __init__(self, gains: SwitchedGains | Regulator, *, hysteresis: float = 0.0,
-                 dwell: float = 0.0) -> None:
+    def __init__(
+        self, gains: SwitchedGains | Regulator, *, hysteresis: float = 0.0, dwell: float = 0.0
+    ) -> None:
         if isinstance(gains, Regulator):
             if hysteresis != 0.0 or dwell != 0.0:
-                raise ValueError("hysteresis and dwell apply with gains; a Regulator brings its "
-                                 f"own rule ({gains.rule.describe()})")
+                raise ValueError(
+                    "hysteresis and dwell apply with gains; a Regulator brings its "
+                    f"own rule ({gains.rule.describe()})"
+                )
             if gains.schedule is not None:
                 # reset(direction) knows the sign of the impact, not the qdot0 a schedule needs
-                raise ValueError("a Regulator with a gain schedule cannot be driven by "
-                                 "reset(direction): give its gains at the impact instead")
+                raise ValueError(
+                    "a Regulator with a gain schedule cannot be driven by "
+                    "reset(direction): give its gains at the impact instead"
+                )
             reg = gains
         elif isinstance(gains, SwitchedGains):
             reg = Regulator(gains, rule=SwitchingRule(hysteresis=hysteresis, dwell=dwell))
         else:
-            raise ValueError("gains must be a SwitchedGains or a Regulator, got "
-                             f"{type(gains).__name__}")
+            raise ValueError(
+                f"gains must be a SwitchedGains or a Regulator, got {type(gains).__name__}"
+            )
         self.regulator = reg
         self.gains = reg.gains
         self.direction = 1.0
@@ -149,8 +155,10 @@ class RegulatorController:
         return self._step(t, q, qdot)
 
     def __repr__(self) -> str:
-        g = ", ".join(f"{n}={v:.6g}" for n, v in zip(("K1", "D1", "K2", "D2"),
-                                                      self.gains.as_tuple(), strict=True))
+        g = ", ".join(
+            f"{n}={v:.6g}"
+            for n, v in zip(("K1", "D1", "K2", "D2"), self.gains.as_tuple(), strict=True)
+        )
         rule = "" if self.rule.is_sign else f", {self.rule.describe()}"
         return f"RegulatorController({g}{rule})"
 
@@ -180,8 +188,10 @@ class OptimalReplay:
         if not isinstance(result, OCPResult):
             raise ValueError(f"result must be an OCPResult, got {type(result).__name__}")
         if not result.ok:
-            raise ValueError(f"result has no optimal trajectory (status {result.status.value!r}: "
-                             f"{result.message})")
+            raise ValueError(
+                f"result has no optimal trajectory (status {result.status.value!r}: "
+                f"{result.message})"
+            )
         self.result = result
         self.start = check_finite("start", start)
         if self.start < 0:
@@ -236,14 +246,17 @@ def table_ii_gains(gamma: float, model: PendulumModel | None = None) -> Switched
     results = [solver.solve(gamma=gamma, qdot0=v) for v in (0.9, -0.9)]
     for r in results:
         if not r.ok:
-            raise ValueError(f"no optimal J2 trajectory at gamma = {gamma:g}, qdot0 = "
-                             f"{r.problem.qdot0:g}: {r.status.value}: {r.message}")
+            raise ValueError(
+                f"no optimal J2 trajectory at gamma = {gamma:g}, qdot0 = "
+                f"{r.problem.qdot0:g}: {r.status.value}: {r.message}"
+            )
     return fit_regulator(results).gains
 
 
 @functools.lru_cache(maxsize=64)
-def optimal_result(gamma: float, qdot0: float, model: PendulumModel | None = None, *,
-                   box: bool = False) -> OCPResult:
+def optimal_result(
+    gamma: float, qdot0: float, model: PendulumModel | None = None, *, box: bool = False
+) -> OCPResult:
     """The J2 optimum at ``(gamma, qdot0)`` (``box``: with the foot limits (11)).
 
     Raises
@@ -255,9 +268,11 @@ def optimal_result(gamma: float, qdot0: float, model: PendulumModel | None = Non
     model = model or PendulumModel()
     res = _solver(model, bool(box)).solve(gamma=gamma, qdot0=check_finite("qdot0", qdot0))
     if not res.ok:
-        raise ValueError(f"no optimal J2 trajectory at gamma = {gamma:g}, qdot0 = {qdot0:g}"
-                         f"{' with the torque box' if box else ''}: {res.status.value}: "
-                         f"{res.message}")
+        raise ValueError(
+            f"no optimal J2 trajectory at gamma = {gamma:g}, qdot0 = {qdot0:g}"
+            f"{' with the torque box' if box else ''}: {res.status.value}: "
+            f"{res.message}"
+        )
     return res
 
 
@@ -313,8 +328,9 @@ def make_controller(
     if gains is not None and name != "regulator":
         raise ValueError(f"gains apply to the 'regulator' controller only, not {name!r}")
     if (hysteresis != 0.0 or dwell != 0.0) and name != "regulator":
-        raise ValueError(f"hysteresis and dwell apply to the 'regulator' controller only, not "
-                         f"{name!r}")
+        raise ValueError(
+            f"hysteresis and dwell apply to the 'regulator' controller only, not {name!r}"
+        )
     if name == "lqr":
         return LQRController(model)
     if name == "regulator":
@@ -328,5 +344,6 @@ def make_controller(
         return RegulatorController(gains, hysteresis=hysteresis, dwell=dwell)
     if qdot0 is None:
         raise ValueError("the 'optimal' controller needs qdot0 (the impact of its J2 problem)")
-    return OptimalReplay(optimal_result(_check_gamma(gamma), float(qdot0), model, box=bool(box)),
-                         start=start)
+    return OptimalReplay(
+        optimal_result(_check_gamma(gamma), float(qdot0), model, box=bool(box)), start=start
+    )

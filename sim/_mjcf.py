@@ -66,7 +66,7 @@ def build_mjcf(spec: RobotSpec, elastic: bool) -> str:
           <joint name="ankle" type="hinge" axis="0 1 0" armature="{_f(spec.rotor_inertia)}"/>{link}
         </body>"""
         actuator = '<motor name="ankle_motor" joint="ankle" gear="1"/>'
-    return f"""<mujoco model="coman_ankle_{'elastic' if elastic else 'rigid'}">
+    return f"""<mujoco model="coman_ankle_{"elastic" if elastic else "rigid"}">
   <compiler angle="radian" inertiafromgeom="auto"/>
   <option timestep="{_f(spec.timestep)}" gravity="0 0 {_f(-m.g)}" integrator="{spec.integrator}"
           cone="elliptic">
@@ -130,17 +130,25 @@ def torque_loop_gains(spec: RobotSpec) -> TorqueLoopGains:
     """The deflection-loop gains of the elastic ankle (see :class:`TorqueLoopGains`)."""
     J = spec.rotor_inertia
     if J <= 0:
-        raise ValueError("rotor_inertia must be > 0 for the elastic ankle (the rotor between "
-                         f"motor and spring needs an inertia), got {J:g}")
+        raise ValueError(
+            "rotor_inertia must be > 0 for the elastic ankle (the rotor between "
+            f"motor and spring needs an inertia), got {J:g}"
+        )
     w = 2 * math.pi * spec.torque_bandwidth
     kp = max(J * w * w - spec.K_p, 0.0)
     kt = spec.K_p + kp
-    kd = min(max(2 * _TORQUE_LOOP_ZETA * math.sqrt(kt * J) - spec.D_p, 0.0),
-             0.5 * J / spec.control_dt)
+    kd = min(
+        max(2 * _TORQUE_LOOP_ZETA * math.sqrt(kt * J) - spec.D_p, 0.0), 0.5 * J / spec.control_dt
+    )
     dt_ = spec.D_p + kd
     omega = math.sqrt(kt / J)
-    return TorqueLoopGains(kp=kp, kd=kd, omega=omega, zeta=dt_ / (2 * math.sqrt(kt * J)),
-                           lag=dt_ / kt - spec.D_p / spec.K_p + 0.5 * spec.control_dt)
+    return TorqueLoopGains(
+        kp=kp,
+        kd=kd,
+        omega=omega,
+        zeta=dt_ / (2 * math.sqrt(kt * J)),
+        lag=dt_ / kt - spec.D_p / spec.K_p + 0.5 * spec.control_dt,
+    )
 
 
 #: largest omega * timestep allowed for the fastest mode of the elastic ankle; RK4's stability
@@ -169,7 +177,8 @@ def check_elastic_timestep(spec: RobotSpec) -> None:
         raise ValueError(
             f"timestep = {spec.timestep:g} s is too long for the elastic ankle with K_p = "
             f"{spec.K_p:g} N·m/rad: its spring mode at {omega:.4g} rad/s needs timestep <= "
-            f"{_MAX_OMEGA_H / omega:.3g} s (a whole fraction of the control period)")
+            f"{_MAX_OMEGA_H / omega:.3g} s (a whole fraction of the control period)"
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -213,9 +222,17 @@ def _compiled(spec: RobotSpec, elastic: bool) -> _Compiled:
         i_spring = int(mm.jnt_qposadr[sid])
     link_id = mujoco.mj_name2id(mm, mujoco.mjtObj.mjOBJ_BODY, "link")
     sole_id = mujoco.mj_name2id(mm, mujoco.mjtObj.mjOBJ_GEOM, "sole")
-    comp = _Compiled(model=mm, elastic=elastic, qpos0=np.zeros(mm.nq), qvel0=np.zeros(mm.nv),
-                     warm0=np.zeros(mm.nv), link_id=link_id, sole_id=sole_id,
-                     i_ankle=i_ankle, i_spring=i_spring)
+    comp = _Compiled(
+        model=mm,
+        elastic=elastic,
+        qpos0=np.zeros(mm.nq),
+        qvel0=np.zeros(mm.nv),
+        warm0=np.zeros(mm.nv),
+        link_id=link_id,
+        sole_id=sole_id,
+        i_ankle=i_ankle,
+        i_spring=i_spring,
+    )
     return _settle(spec, comp)
 
 
@@ -248,8 +265,17 @@ def _settle(spec: RobotSpec, comp: _Compiled) -> _Compiled:
         a.flags.writeable = False
     qvel0 = np.zeros(mm.nv)
     qvel0.flags.writeable = False
-    return _Compiled(model=mm, elastic=comp.elastic, qpos0=qpos0, qvel0=qvel0, warm0=warm0,
-                     link_id=comp.link_id, sole_id=comp.sole_id, i_ankle=ia, i_spring=isp)
+    return _Compiled(
+        model=mm,
+        elastic=comp.elastic,
+        qpos0=qpos0,
+        qvel0=qvel0,
+        warm0=warm0,
+        link_id=comp.link_id,
+        sole_id=comp.sole_id,
+        i_ankle=ia,
+        i_spring=isp,
+    )
 
 
 def _motor_torque(spec: RobotSpec, loop: TorqueLoopGains, tau_cmd: float, d, isp: int) -> float:

@@ -133,23 +133,34 @@ class RobotSpec:
         if not isinstance(self.model, PendulumModel):
             raise ValueError(f"model must be a PendulumModel, got {type(self.model).__name__}")
         if self.integrator not in INTEGRATORS:
-            raise ValueError(f"integrator must be one of {list(INTEGRATORS)}, "
-                             f"got {self.integrator!r}")
+            raise ValueError(
+                f"integrator must be one of {list(INTEGRATORS)}, got {self.integrator!r}"
+            )
         for name, (lo, strict) in _BOUNDS.items():
             v = check_finite(name, getattr(self, name))
             if v < lo or (strict and v == lo):
                 raise ValueError(f"{name} must be {'>' if strict else '>='} {lo:g}, got {v:g}")
             object.__setattr__(self, name, v)
         if self.ankle_height < self.sole_thickness:
-            raise ValueError(f"ankle_height must be >= sole_thickness = {self.sole_thickness:g} m "
-                             f"(the ankle axis is above the sole), got {self.ankle_height:g}")
+            raise ValueError(
+                f"ankle_height must be >= sole_thickness = {self.sole_thickness:g} m "
+                f"(the ankle axis is above the sole), got {self.ankle_height:g}"
+            )
         if self.contact_timeconst < 2 * self.timestep:
-            raise ValueError(f"contact_timeconst must be >= 2 * timestep = {2 * self.timestep:g} "
-                             f"s (MuJoCo's stable minimum), got {self.contact_timeconst:g}")
-        self._whole("control_rate", 1.0 / self.control_rate / self.timestep,
-                    "1/control_rate must be a whole number of timesteps")
-        self._whole("pulse_duration", self.pulse_duration * self.control_rate,
-                    "pulse_duration must be a whole number of control periods")
+            raise ValueError(
+                f"contact_timeconst must be >= 2 * timestep = {2 * self.timestep:g} "
+                f"s (MuJoCo's stable minimum), got {self.contact_timeconst:g}"
+            )
+        self._whole(
+            "control_rate",
+            1.0 / self.control_rate / self.timestep,
+            "1/control_rate must be a whole number of timesteps",
+        )
+        self._whole(
+            "pulse_duration",
+            self.pulse_duration * self.control_rate,
+            "pulse_duration must be a whole number of control periods",
+        )
 
     def _whole(self, name: str, ratio: float, why: str) -> None:
         if abs(ratio - round(ratio)) > 1e-9 * max(1.0, ratio) or round(ratio) < 1:
@@ -170,8 +181,9 @@ class RobotSpec:
         allowed = {f.name for f in fields(cls)} - {"model"}
         unknown = set(overrides) - allowed
         if unknown:
-            raise ValueError(f"unknown RobotSpec field(s) {sorted(unknown)}; "
-                             f"allowed: {sorted(allowed)}")
+            raise ValueError(
+                f"unknown RobotSpec field(s) {sorted(unknown)}; allowed: {sorted(allowed)}"
+            )
         base = {"K_p": model.K_p, "D_p": model.D_p}
         base.update(overrides)
         return cls(model=model, **base)
@@ -181,8 +193,9 @@ class RobotSpec:
         allowed = {f.name for f in fields(self)}
         unknown = set(overrides) - allowed
         if unknown:
-            raise ValueError(f"unknown RobotSpec field(s) {sorted(unknown)}; "
-                             f"allowed: {sorted(allowed)}")
+            raise ValueError(
+                f"unknown RobotSpec field(s) {sorted(unknown)}; allowed: {sorted(allowed)}"
+            )
         return replace(self, **overrides)
 
     # -- derived ---------------------------------------------------------------------------
@@ -207,4 +220,3 @@ _ROTOR_MASS = 1e-3
 _ROTOR_INERTIA_BODY = 1e-6
 #: critical damping of the deflection loop
 _TORQUE_LOOP_ZETA = 1.0
-

@@ -22,8 +22,20 @@ __all__ = ["Series", "ValidationResult", "validate"]
 SETTLING_BAND = 0.02
 
 SERIES_NAMES = (
-    "t", "q", "qdot", "q_meas", "qdot_meas", "tau_cmd", "tau_motor", "tau_link",
-    "power_motor", "power_link", "cop", "foot_angle", "body_pitch", "phase",
+    "t",
+    "q",
+    "qdot",
+    "q_meas",
+    "qdot_meas",
+    "tau_cmd",
+    "tau_motor",
+    "tau_link",
+    "power_motor",
+    "power_link",
+    "cop",
+    "foot_angle",
+    "body_pitch",
+    "phase",
 )
 
 
@@ -310,8 +322,16 @@ def validate(
         raise ValueError(f"spec must be a RobotSpec or None, got {type(spec).__name__}")
     impulse, noise, delay, duration = _check_run_args(impulse, noise, delay, duration, seed)
     qdot0_eq = spec.model.impulse_to_qdot0(impulse)
-    ctrl = _resolve_controller(controller, spec, qdot0_eq, saturate, gamma=gamma, gains=gains,
-                               hysteresis=hysteresis, dwell=dwell)
+    ctrl = _resolve_controller(
+        controller,
+        spec,
+        qdot0_eq,
+        saturate,
+        gamma=gamma,
+        gains=gains,
+        hysteresis=hysteresis,
+        dwell=dwell,
+    )
     name = getattr(ctrl, "name", type(ctrl).__name__)
 
     comp = _compiled(spec, bool(elastic))
@@ -324,16 +344,39 @@ def validate(
 
     ctrl.reset(1.0 if impulse > 0 else -1.0)
     records, k_end, stop = _run_periods(
-        mujoco, spec, comp, d, ctrl, force=impulse / spec.pulse_duration, n=n,
-        n_delay=round(delay * spec.control_rate), noise_seq=noise_seq, q_zero=q_zero,
-        elastic=bool(elastic), saturate=bool(saturate))
+        mujoco,
+        spec,
+        comp,
+        d,
+        ctrl,
+        force=impulse / spec.pulse_duration,
+        n=n,
+        n_delay=round(delay * spec.control_rate),
+        noise_seq=noise_seq,
+        q_zero=q_zero,
+        elastic=bool(elastic),
+        saturate=bool(saturate),
+    )
     diverged, fell_reason = _stop_reason(mujoco, spec, d, stop, duration)
     S = _assemble_series(records, k_end, spec.control_dt, q_zero)
     return _result(
-        S, fell_reason=fell_reason, diverged=diverged, k_end=k_end, dt=spec.control_dt,
-        controller=name, switches=int(ctrl.switches), impulse=impulse,
-        equivalent_qdot0=qdot0_eq, elastic=bool(elastic), saturate=bool(saturate), noise=noise,
-        delay=delay, duration=duration, seed=int(seed), record=record)
+        S,
+        fell_reason=fell_reason,
+        diverged=diverged,
+        k_end=k_end,
+        dt=spec.control_dt,
+        controller=name,
+        switches=int(ctrl.switches),
+        impulse=impulse,
+        equivalent_qdot0=qdot0_eq,
+        elastic=bool(elastic),
+        saturate=bool(saturate),
+        noise=noise,
+        delay=delay,
+        duration=duration,
+        seed=int(seed),
+        record=record,
+    )
 
 
 def _check_run_args(
@@ -367,17 +410,26 @@ def _resolve_controller(
     """
     given = {k: v for k, v in options.items() if v is not None}
     if isinstance(controller, str):
-        kw: dict[str, Any] = {"model": spec.model, "qdot0": qdot0_eq, "box": saturate,
-                              "start": 0.5 * spec.pulse_duration}
+        kw: dict[str, Any] = {
+            "model": spec.model,
+            "qdot0": qdot0_eq,
+            "box": saturate,
+            "start": 0.5 * spec.pulse_duration,
+        }
         kw.update(given)
         return make_controller(controller, **kw)
     if given:
-        raise ValueError("gamma, gains, hysteresis and dwell apply only when the controller "
-                         "is given by name")
-    if not (callable(getattr(controller, "torque", None))
-            and callable(getattr(controller, "reset", None))):
-        raise ValueError("controller must be a name or have reset(direction) and "
-                         f"torque(t, q, qdot) methods, got {type(controller).__name__}")
+        raise ValueError(
+            "gamma, gains, hysteresis and dwell apply only when the controller is given by name"
+        )
+    if not (
+        callable(getattr(controller, "torque", None))
+        and callable(getattr(controller, "reset", None))
+    ):
+        raise ValueError(
+            "controller must be a name or have reset(direction) and "
+            f"torque(t, q, qdot) methods, got {type(controller).__name__}"
+        )
     return controller
 
 
@@ -400,8 +452,19 @@ def _torque_loop_constants(spec: RobotSpec, elastic: bool) -> tuple[float, float
 
 
 def _run_periods(
-    mujoco, spec: RobotSpec, comp, d, ctrl: Controller, *, force: float, n: int, n_delay: int,
-    noise_seq: list[float], q_zero: float, elastic: bool, saturate: bool,
+    mujoco,
+    spec: RobotSpec,
+    comp,
+    d,
+    ctrl: Controller,
+    *,
+    force: float,
+    n: int,
+    n_delay: int,
+    noise_seq: list[float],
+    q_zero: float,
+    elastic: bool,
+    saturate: bool,
 ) -> tuple[tuple[list[float], ...], int, tuple | None]:
     """The control loop: ``n`` periods from the onset of the pulse, or up to a stop.
 
@@ -516,8 +579,9 @@ def _run_periods(
     return records, n, None
 
 
-def _stop_reason(mujoco, spec: RobotSpec, d, stop: tuple | None, duration: float
-                 ) -> tuple[bool, str]:
+def _stop_reason(
+    mujoco, spec: RobotSpec, d, stop: tuple | None, duration: float
+) -> tuple[bool, str]:
     """``(diverged, fell_reason)`` from the loop's stop and the final state (``""``: no fall).
 
     A run that went to the end still diverged if its last state is non-finite, or if MuJoCo
@@ -536,30 +600,51 @@ def _stop_reason(mujoco, spec: RobotSpec, d, stop: tuple | None, duration: float
             diverged = True
             fell_reason = f"simulation diverged (non-finite state) at t = {t:.4g} s"
         elif abs(foot) >= foot_fall:
-            fell_reason = (f"fell: the foot rotated {foot:+.3g} rad off the floor "
-                           f"(limit {foot_fall:g}) at t = {t:.4g} s")
+            fell_reason = (
+                f"fell: the foot rotated {foot:+.3g} rad off the floor "
+                f"(limit {foot_fall:g}) at t = {t:.4g} s"
+            )
         else:
-            fell_reason = (f"fell: the body pitch reached {pitch:+.3g} rad "
-                           f"(limit {body_fall:g}) at t = {t:.4g} s")
+            fell_reason = (
+                f"fell: the body pitch reached {pitch:+.3g} rad "
+                f"(limit {body_fall:g}) at t = {t:.4g} s"
+            )
     if not fell_reason and not np.all(np.isfinite(d.qpos)):
         diverged = True  # in the last period
         fell_reason = f"simulation diverged (non-finite state) at t = {duration:.4g} s"
     W = mujoco.mjtWarning
-    bad = [w for w in ("BADQPOS", "BADQVEL", "BADQACC")
-           if d.warning[getattr(W, f"mjWARN_{w}")].number > 0]
+    bad = [
+        w
+        for w in ("BADQPOS", "BADQVEL", "BADQACC")
+        if d.warning[getattr(W, f"mjWARN_{w}")].number > 0
+    ]
     if not diverged and bad:
         # MuJoCo reset the state: the rest of the run is void
         diverged = True
-        fell_reason = (f"simulation diverged (MuJoCo found a NaN or huge value, "
-                       f"{', '.join(bad)}, and reset the state)")
+        fell_reason = (
+            f"simulation diverged (MuJoCo found a NaN or huge value, "
+            f"{', '.join(bad)}, and reset the state)"
+        )
     return diverged, fell_reason
 
 
-def _assemble_series(records: tuple[list[float], ...], k_end: int, dt: float, q_zero: float
-                     ) -> dict[str, np.ndarray]:
+def _assemble_series(
+    records: tuple[list[float], ...], k_end: int, dt: float, q_zero: float
+) -> dict[str, np.ndarray]:
     """The recorded signals up to ``k_end`` as arrays, in the order of ``SERIES_NAMES``."""
-    names = ("q", "qdot", "q_meas", "qdot_meas", "tau_cmd", "tau_motor", "tau_link",
-             "power_motor", "cop", "foot_angle", "phase")
+    names = (
+        "q",
+        "qdot",
+        "q_meas",
+        "qdot_meas",
+        "tau_cmd",
+        "tau_motor",
+        "tau_link",
+        "power_motor",
+        "cop",
+        "foot_angle",
+        "phase",
+    )
     S = {k: np.array(v[:k_end], dtype=float) for k, v in zip(names, records, strict=True)}
     S["t"] = np.arange(k_end) * dt  # k * dt, as the controller saw it
     S["power_link"] = S["tau_link"] * S["qdot"]
@@ -571,8 +656,16 @@ def _amax(a: np.ndarray) -> float:
     return float(np.max(np.abs(a))) if a.size else math.nan
 
 
-def _result(S: dict[str, np.ndarray], *, fell_reason: str, diverged: bool, k_end: int,
-            dt: float, record: bool, **run: Any) -> ValidationResult:
+def _result(
+    S: dict[str, np.ndarray],
+    *,
+    fell_reason: str,
+    diverged: bool,
+    k_end: int,
+    dt: float,
+    record: bool,
+    **run: Any,
+) -> ValidationResult:
     """The run's :class:`ValidationResult` from its signals and how it ended.
 
     ``run`` carries the fields that describe the run (controller, impulse, ..., switches).
@@ -587,12 +680,19 @@ def _result(S: dict[str, np.ndarray], *, fell_reason: str, diverged: bool, k_end
     fall_time = k_end * dt if fell else math.nan
     cop = S["cop"][np.isfinite(S["cop"])]
     return ValidationResult(
-        survived=survived, reason=reason, **run,
-        peak_torque_motor=_amax(S["tau_motor"]), peak_torque_link=_amax(S["tau_link"]),
-        peak_power_motor=_amax(S["power_motor"]), peak_power_link=_amax(S["power_link"]),
+        survived=survived,
+        reason=reason,
+        **run,
+        peak_torque_motor=_amax(S["tau_motor"]),
+        peak_torque_link=_amax(S["tau_link"]),
+        peak_power_motor=_amax(S["power_motor"]),
+        peak_power_link=_amax(S["power_link"]),
         max_cop=float(cop.max()) if cop.size else math.nan,
         min_cop=float(cop.min()) if cop.size else math.nan,
-        settling_time=ts, foot_lift=_amax(S["foot_angle"]),
-        max_deviation=_amax(S["q"]), fall_time=fall_time, diverged=diverged,
+        settling_time=ts,
+        foot_lift=_amax(S["foot_angle"]),
+        max_deviation=_amax(S["q"]),
+        fall_time=fall_time,
+        diverged=diverged,
         series=Series(S) if record else None,
     )

@@ -65,9 +65,13 @@ _XVAL_WINDOW = 1.0
 # ---------------------------------------------------------------------------------------------
 # Controllers as plain data (they cross process boundaries)
 # ---------------------------------------------------------------------------------------------
-def controller_specs(model: PendulumModel, gains: dict[float, list[float]],
-                     gammas: Iterable[float], optimal_gammas: Iterable[float],
-                     delta: float = 0.0) -> list[dict]:
+def controller_specs(
+    model: PendulumModel,
+    gains: dict[float, list[float]],
+    gammas: Iterable[float],
+    optimal_gammas: Iterable[float],
+    delta: float = 0.0,
+) -> list[dict]:
     """The controllers of a study: the LQR, (14) at each γ, u* replayed at each γ.
 
     Parameters
@@ -91,16 +95,30 @@ def controller_specs(model: PendulumModel, gains: dict[float, list[float]],
         If a γ has no fitted gains.
     """
     lqr = SwitchedGains.from_lqr(model, delta)
-    out = [{"name": "LQR", "kind": "lqr", "gamma": 0.0, "gains": list(lqr.as_tuple()),
-            "delta": float(delta)}]
+    out = [
+        {
+            "name": "LQR",
+            "kind": "lqr",
+            "gamma": 0.0,
+            "gains": list(lqr.as_tuple()),
+            "delta": float(delta),
+        }
+    ]
     for g in gammas:
         if g not in gains:
             raise ValueError(f"no fitted gains at gamma = {g:g} (have {sorted(gains)})")
-        out.append({"name": f"(14) γ={g:g}", "kind": "regulator", "gamma": float(g),
-                    "gains": [float(v) for v in gains[g]]})
+        out.append(
+            {
+                "name": f"(14) γ={g:g}",
+                "kind": "regulator",
+                "gamma": float(g),
+                "gains": [float(v) for v in gains[g]],
+            }
+        )
     for g in optimal_gammas:
-        out.append({"name": f"u* γ={g:g} (open loop)", "kind": "optimal", "gamma": float(g),
-                    "gains": None})
+        out.append(
+            {"name": f"u* γ={g:g} (open loop)", "kind": "optimal", "gamma": float(g), "gains": None}
+        )
     return out
 
 
@@ -110,8 +128,18 @@ _SOLVERS: dict[str, Any] = {}
 _OPTIMA: dict[str, dict[float, Any]] = {}
 #: the survivable-impact bisection starts at this share of the capture bound
 _START_SHARE = 0.95
-_METHOD_KEYS = ("scheme", "degree", "intervals", "horizon", "grading", "switch_share", "tol",
-                "max_iter", "max_refinements", "check_refinement")
+_METHOD_KEYS = (
+    "scheme",
+    "degree",
+    "intervals",
+    "horizon",
+    "grading",
+    "switch_share",
+    "tol",
+    "max_iter",
+    "max_refinements",
+    "check_refinement",
+)
 
 
 def _solver(model: dict, ocp: dict, box: bool):
@@ -121,8 +149,12 @@ def _solver(model: dict, ocp: dict, box: bool):
         from ocp import Collocation, DirectSolver
 
         method = Collocation(**{k: ocp[k] for k in _METHOD_KEYS if k in ocp})
-        _SOLVERS[key] = DirectSolver(PendulumModel().with_params(**model), method, box=box,
-                                     nonlinear=bool(ocp.get("nonlinear", False)))
+        _SOLVERS[key] = DirectSolver(
+            PendulumModel().with_params(**model),
+            method,
+            box=box,
+            nonlinear=bool(ocp.get("nonlinear", False)),
+        )
     return _SOLVERS[key]
 
 
@@ -136,8 +168,9 @@ def _make_controller(ctrl: dict, model: dict, ocp: dict, qdot0: float, saturate:
     import sim
 
     if ctrl["kind"] == "lqr":  # designed on the nominal model (a Monte Carlo perturbs the robot)
-        return sim.LQRController(PendulumModel().with_params(**model),
-                                 delta=ctrl.get("delta", 0.0)), ""
+        return sim.LQRController(
+            PendulumModel().with_params(**model), delta=ctrl.get("delta", 0.0)
+        ), ""
     if ctrl["kind"] == "regulator":
         return sim.RegulatorController(SwitchedGains(*ctrl["gains"])), ""
     res = _optimum(model, ocp, bool(saturate), float(ctrl["gamma"]), float(qdot0))
@@ -168,9 +201,20 @@ def _spec(model: dict, robot: dict, **extra: float):
     return sim.RobotSpec.from_model(PendulumModel().with_params(**model), **{**robot, **extra})
 
 
-def _run(job: dict, ctrl: dict, qdot0: float, *, elastic: bool, saturate: bool,
-         record: bool = False, noise: float = 0.0, delay: float = 0.0, seed: int = 0,
-         model: dict | None = None, spec_extra: dict | None = None):
+def _run(
+    job: dict,
+    ctrl: dict,
+    qdot0: float,
+    *,
+    elastic: bool,
+    saturate: bool,
+    record: bool = False,
+    noise: float = 0.0,
+    delay: float = 0.0,
+    seed: int = 0,
+    model: dict | None = None,
+    spec_extra: dict | None = None,
+):
     """One MuJoCo run; returns ``(ValidationResult | None, message)``."""
     import sim
 
@@ -179,17 +223,27 @@ def _run(job: dict, ctrl: dict, qdot0: float, *, elastic: bool, saturate: bool,
     if controller is None:
         return None, why
     spec = _spec(job["model"] if model is None else model, job["robot"], **(spec_extra or {}))
-    res = sim.validate(controller, impulse=nominal.qdot0_to_impulse(qdot0), elastic=elastic,
-                       saturate=saturate, noise=noise, delay=delay,
-                       duration=job["duration"], spec=spec, seed=seed, record=record)
+    res = sim.validate(
+        controller,
+        impulse=nominal.qdot0_to_impulse(qdot0),
+        elastic=elastic,
+        saturate=saturate,
+        noise=noise,
+        delay=delay,
+        duration=job["duration"],
+        spec=spec,
+        seed=seed,
+        record=record,
+    )
     return res, res.reason
 
 
 # ---------------------------------------------------------------------------------------------
 # Bisection
 # ---------------------------------------------------------------------------------------------
-def bisect_impact(ok: Callable[[float], tuple[bool, str]], hi: float, *, tol: float,
-                  max_expansions: int = 6) -> dict:
+def bisect_impact(
+    ok: Callable[[float], tuple[bool, str]], hi: float, *, tol: float, max_expansions: int = 6
+) -> dict:
     """Largest ``v`` with ``ok(v)`` true, by bisection on ``[0, hi]``.
 
     The bracket's upper end grows by 1.5 until ``ok`` fails (at most ``max_expansions`` times).
@@ -231,8 +285,14 @@ def bisect_impact(ok: Callable[[float], tuple[bool, str]], hi: float, *, tol: fl
     while test(hi):
         lo, lo_reason = hi, steps[-1]["reason"]
         if grown >= max_expansions:
-            return {"lo": lo, "hi": None, "bracketed": False, "lo_reason": lo_reason,
-                    "hi_reason": "", "steps": steps}
+            return {
+                "lo": lo,
+                "hi": None,
+                "bracketed": False,
+                "lo_reason": lo_reason,
+                "hi_reason": "",
+                "steps": steps,
+            }
         hi *= 1.5
         grown += 1
     hi_reason = steps[-1]["reason"]
@@ -242,8 +302,14 @@ def bisect_impact(ok: Callable[[float], tuple[bool, str]], hi: float, *, tol: fl
             lo, lo_reason = mid, steps[-1]["reason"]
         else:
             hi, hi_reason = mid, steps[-1]["reason"]
-    return {"lo": lo, "hi": hi, "bracketed": True, "lo_reason": lo_reason,
-            "hi_reason": hi_reason, "steps": steps}
+    return {
+        "lo": lo,
+        "hi": hi,
+        "bracketed": True,
+        "lo_reason": lo_reason,
+        "hi_reason": hi_reason,
+        "steps": steps,
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -263,9 +329,16 @@ def _plant(job: dict, elastic: bool) -> tuple[PendulumModel, Any]:
     return model, spec
 
 
-def pendulum_impact(model: PendulumModel, gains: SwitchedGains, qdot0: float, *,
-                    pulse_duration: float | None, horizon: float, saturate: bool = False,
-                    impulse_model: PendulumModel | None = None):
+def pendulum_impact(
+    model: PendulumModel,
+    gains: SwitchedGains,
+    qdot0: float,
+    *,
+    pulse_duration: float | None,
+    horizon: float,
+    saturate: bool = False,
+    impulse_model: PendulumModel | None = None,
+):
     """The ``sin q`` pendulum under (14) after the impact of equivalent velocity ``qdot0``.
 
     With ``pulse_duration`` the impact is the simulator's: a rectangular force at the CoM of
@@ -276,8 +349,7 @@ def pendulum_impact(model: PendulumModel, gains: SwitchedGains, qdot0: float, *,
     if pulse_duration is None:
         return loop.simulate(qdot0)
     impulse = (impulse_model or model).qdot0_to_impulse(qdot0)
-    return loop.simulate(0.0, pulse=Pulse(force=impulse / pulse_duration,
-                                          duration=pulse_duration))
+    return loop.simulate(0.0, pulse=Pulse(force=impulse / pulse_duration, duration=pulse_duration))
 
 
 def _pulse_force(run) -> np.ndarray:
@@ -303,8 +375,13 @@ def cross_validate(job: dict) -> dict:
     """
     ctrl, v, el = job["controller"], job["qdot0"], job["elastic"]
     res, why = _run(job, ctrl, v, elastic=el, saturate=False, record=True)
-    out: dict[str, Any] = {"controller": ctrl["name"], "kind": ctrl["kind"],
-                           "gamma": ctrl["gamma"], "qdot0": v, "elastic": el}
+    out: dict[str, Any] = {
+        "controller": ctrl["name"],
+        "kind": ctrl["kind"],
+        "gamma": ctrl["gamma"],
+        "qdot0": v,
+        "elastic": el,
+    }
     if res is None:
         return {**out, "status": "failed", "message": why}
     s = res.series
@@ -312,32 +389,54 @@ def cross_validate(job: dict) -> dict:
     q = q - q[0]
     plant, spec = _plant(job, el)
     nominal = PendulumModel().with_params(**job["model"])
-    pend = pendulum_impact(plant, SwitchedGains(*ctrl["gains"]), v,
-                           pulse_duration=spec.pulse_duration, horizon=job["duration"],
-                           impulse_model=nominal)
+    pend = pendulum_impact(
+        plant,
+        SwitchedGains(*ctrl["gains"]),
+        v,
+        pulse_duration=spec.pulse_duration,
+        horizon=job["duration"],
+        impulse_model=nominal,
+    )
     qp = pend.state_at(t)[:, 0]
     dev = np.abs(q - qp)
     peak = float(np.max(np.abs(qp)))
     early = t <= _XVAL_WINDOW
     m = pend.metrics
     grid = np.linspace(t[0], t[-1], _XVAL_SAMPLES)
-    return {**out, "status": "ok", "message": res.reason,
-            "equivalent_qdot0": float(res.equivalent_qdot0),
-            "max_deviation": float(dev.max()), "relative_deviation": float(dev.max() / peak),
-            "relative_deviation_early": float(dev[early].max() / peak),
-            "foot_angle_rest": float(s["foot_angle"][0]),
-            "t_max_deviation": float(t[int(np.argmax(dev))]), "peak_q_pendulum": peak,
-            "peak_q_mujoco": float(np.max(np.abs(q))), "foot_lift": float(res.foot_lift),
-            "survived": bool(res.survived), "mujoco_max_cop": float(res.max_cop),
-            "mujoco_min_cop": float(res.min_cop), "pendulum_max_x_cop": m.max_x_cop,
-            "pendulum_min_x_cop": m.min_x_cop,
-            "curve_t": grid.tolist(), "curve_q_mujoco": np.interp(grid, t, q).tolist(),
-            "curve_q_pendulum": np.interp(grid, t, qp).tolist()}
+    return {
+        **out,
+        "status": "ok",
+        "message": res.reason,
+        "equivalent_qdot0": float(res.equivalent_qdot0),
+        "max_deviation": float(dev.max()),
+        "relative_deviation": float(dev.max() / peak),
+        "relative_deviation_early": float(dev[early].max() / peak),
+        "foot_angle_rest": float(s["foot_angle"][0]),
+        "t_max_deviation": float(t[int(np.argmax(dev))]),
+        "peak_q_pendulum": peak,
+        "peak_q_mujoco": float(np.max(np.abs(q))),
+        "foot_lift": float(res.foot_lift),
+        "survived": bool(res.survived),
+        "mujoco_max_cop": float(res.max_cop),
+        "mujoco_min_cop": float(res.min_cop),
+        "pendulum_max_x_cop": m.max_x_cop,
+        "pendulum_min_x_cop": m.min_x_cop,
+        "curve_t": grid.tolist(),
+        "curve_q_mujoco": np.interp(grid, t, q).tolist(),
+        "curve_q_pendulum": np.interp(grid, t, qp).tolist(),
+    }
 
 
-def foot_cop(model: PendulumModel, x: np.ndarray, u: np.ndarray, *, force: Any = 0.0,
-             foot_mass: float = 0.0, foot_com_x: float = 0.0,
-             ankle_height: float = 0.0) -> np.ndarray:
+def foot_cop(
+    model: PendulumModel,
+    x: np.ndarray,
+    u: np.ndarray,
+    *,
+    force: Any = 0.0,
+    foot_mass: float = 0.0,
+    foot_com_x: float = 0.0,
+    ankle_height: float = 0.0,
+) -> np.ndarray:
     """Centre of pressure [m] under a flat, static foot, from the pendulum's motion.
 
     Moments about the ground point below the ankle, on the foot: the ground reaction at the
@@ -369,11 +468,13 @@ def foot_cop(model: PendulumModel, x: np.ndarray, u: np.ndarray, *, force: Any =
     xdd = l * (qdd * np.cos(q) - qd**2 * np.sin(q))
     zdd = -l * (qdd * np.sin(q) + qd**2 * np.cos(q))
     return (u + foot_mass * g * foot_com_x - ankle_height * (m * xdd - force)) / (
-        foot_mass * g + m * (g + zdd))
+        foot_mass * g + m * (g + zdd)
+    )
 
 
-def ground_force(model: PendulumModel, x: np.ndarray, u: np.ndarray, *, force: Any = 0.0,
-                 foot_mass: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def ground_force(
+    model: PendulumModel, x: np.ndarray, u: np.ndarray, *, force: Any = 0.0, foot_mass: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Horizontal and vertical ground reaction [N] on a flat, static foot.
 
     The foot carries the body's joint force ``(m ẍ_c - F, m (g + z̈_c))`` and its own weight;
@@ -388,9 +489,18 @@ def ground_force(model: PendulumModel, x: np.ndarray, u: np.ndarray, *, force: A
     return m * xdd - force, foot_mass * g + m * (g + zdd)
 
 
-def pendulum_slip(model: PendulumModel, gains: SwitchedGains, direction: int, *,
-                  friction: float, foot_mass: float, pulse_duration: float, horizon: float,
-                  tol: float, impulse_model: PendulumModel | None = None) -> float:
+def pendulum_slip(
+    model: PendulumModel,
+    gains: SwitchedGains,
+    direction: int,
+    *,
+    friction: float,
+    foot_mass: float,
+    pulse_duration: float,
+    horizon: float,
+    tol: float,
+    impulse_model: PendulumModel | None = None,
+) -> float:
     """Impact [rad/s] at which the ground's horizontal force under the flat foot exceeds
     friction (``|G_x| = mu G_z``, :func:`ground_force`) during the force pulse.
 
@@ -398,9 +508,16 @@ def pendulum_slip(model: PendulumModel, gains: SwitchedGains, direction: int, *,
     about ``(1 - m l² / I) F``. Once it exceeds ``mu (m + m_f) g`` the foot slides and rocks,
     and its CoP swings to the edges whatever the controller.
     """
+
     def ok(v: float) -> tuple[bool, str]:
-        run = pendulum_impact(model, gains, direction * v, pulse_duration=pulse_duration,
-                              horizon=horizon, impulse_model=impulse_model)
+        run = pendulum_impact(
+            model,
+            gains,
+            direction * v,
+            pulse_duration=pulse_duration,
+            horizon=horizon,
+            impulse_model=impulse_model,
+        )
         gx, gz = ground_force(model, run.x, run.u, force=_pulse_force(run), foot_mass=foot_mass)
         ratio = float(np.max(np.abs(gx) / gz))
         return ratio < friction, f"max |G_x| / G_z = {ratio:.4g}"
@@ -409,10 +526,17 @@ def pendulum_slip(model: PendulumModel, gains: SwitchedGains, direction: int, *,
     return bisect_impact(ok, hi_b if direction > 0 else -lo_b, tol=tol)["lo"]
 
 
-def pendulum_onset(model: PendulumModel, gains: SwitchedGains, direction: int, *,
-                   horizon: float, tol: float, foot: dict | None = None,
-                   pulse_duration: float | None = None,
-                   impulse_model: PendulumModel | None = None) -> float:
+def pendulum_onset(
+    model: PendulumModel,
+    gains: SwitchedGains,
+    direction: int,
+    *,
+    horizon: float,
+    tol: float,
+    foot: dict | None = None,
+    pulse_duration: float | None = None,
+    impulse_model: PendulumModel | None = None,
+) -> float:
     """Impact [rad/s] at which the pendulum's CoP reaches ``d1`` (``-d2`` backwards).
 
     Bisection on the ``sin q`` plant without saturation: beyond this impact the model says the
@@ -421,9 +545,16 @@ def pendulum_onset(model: PendulumModel, gains: SwitchedGains, direction: int, *
     weight, the ankle height and the vertical acceleration. ``pulse_duration`` and
     ``impulse_model`` make the impact a force pulse (:func:`pendulum_impact`).
     """
+
     def ok(v: float) -> tuple[bool, str]:
-        run = pendulum_impact(model, gains, direction * v, pulse_duration=pulse_duration,
-                              horizon=horizon, impulse_model=impulse_model)
+        run = pendulum_impact(
+            model,
+            gains,
+            direction * v,
+            pulse_duration=pulse_duration,
+            horizon=horizon,
+            impulse_model=impulse_model,
+        )
         if foot is None:
             lo, hi = run.metrics.min_x_cop, run.metrics.max_x_cop
         else:
@@ -461,29 +592,63 @@ def foot_onset(job: dict) -> dict:
             return False, why
         lifts[v] = float(res.foot_lift)
         reach = res.max_cop if d > 0 else -res.min_cop
-        return bool(reach < edge - margin), (f"CoP reached {reach:.4g} m of {edge:g}, foot "
-                                             f"rotation {res.foot_lift:.3g} rad")
+        return bool(reach < edge - margin), (
+            f"CoP reached {reach:.4g} m of {edge:g}, foot rotation {res.foot_lift:.3g} rad"
+        )
 
     lo_b, hi_b = nominal.capture_bounds()
     start = hi_b if d > 0 else -lo_b
     b = bisect_impact(ok, start, tol=job["tol"], max_expansions=job["max_expansions"])
     gains = SwitchedGains(*ctrl["gains"])
     paper = pendulum_onset(nominal, gains, d, horizon=job["duration"], tol=job["tol"])
-    foot = {"foot_mass": spec.foot_mass, "foot_com_x": 0.5 * (nominal.d1 - nominal.d2),
-            "ankle_height": spec.ankle_height}
-    refined = pendulum_onset(plant, gains, d, horizon=job["duration"], tol=job["tol"],
-                             foot=foot, pulse_duration=spec.pulse_duration,
-                             impulse_model=nominal)
-    slip = pendulum_slip(plant, gains, d, friction=spec.friction, foot_mass=spec.foot_mass,
-                         pulse_duration=spec.pulse_duration, horizon=job["duration"],
-                         tol=job["tol"], impulse_model=nominal)
-    return {"controller": ctrl["name"], "kind": ctrl["kind"], "gamma": ctrl["gamma"],
-            "direction": d, "elastic": el, "cop_margin": margin, "friction": spec.friction,
-            "mujoco": b["lo"], "mujoco_hi": b["hi"], "bracketed": b["bracketed"],
-            "foot_lift_lo": lifts.get(b["lo"]), "foot_lift_hi": lifts.get(b["hi"]),
-            "pendulum": paper, "pendulum_foot": refined, "pendulum_slip": slip,
-            "pendulum_flat": min(refined, slip), "foot": foot, "steps": b["steps"],
-            "status": "ok", "message": ""}
+    foot = {
+        "foot_mass": spec.foot_mass,
+        "foot_com_x": 0.5 * (nominal.d1 - nominal.d2),
+        "ankle_height": spec.ankle_height,
+    }
+    refined = pendulum_onset(
+        plant,
+        gains,
+        d,
+        horizon=job["duration"],
+        tol=job["tol"],
+        foot=foot,
+        pulse_duration=spec.pulse_duration,
+        impulse_model=nominal,
+    )
+    slip = pendulum_slip(
+        plant,
+        gains,
+        d,
+        friction=spec.friction,
+        foot_mass=spec.foot_mass,
+        pulse_duration=spec.pulse_duration,
+        horizon=job["duration"],
+        tol=job["tol"],
+        impulse_model=nominal,
+    )
+    return {
+        "controller": ctrl["name"],
+        "kind": ctrl["kind"],
+        "gamma": ctrl["gamma"],
+        "direction": d,
+        "elastic": el,
+        "cop_margin": margin,
+        "friction": spec.friction,
+        "mujoco": b["lo"],
+        "mujoco_hi": b["hi"],
+        "bracketed": b["bracketed"],
+        "foot_lift_lo": lifts.get(b["lo"]),
+        "foot_lift_hi": lifts.get(b["hi"]),
+        "pendulum": paper,
+        "pendulum_foot": refined,
+        "pendulum_slip": slip,
+        "pendulum_flat": min(refined, slip),
+        "foot": foot,
+        "steps": b["steps"],
+        "status": "ok",
+        "message": "",
+    }
 
 
 def recovery(job: dict) -> dict:
@@ -503,30 +668,56 @@ def recovery(job: dict) -> dict:
     # degenerate): start just inside it; the bracket grows if the robot survives more
     start = _START_SHARE * (hi_b if d > 0 else -lo_b)
     b = bisect_impact(ok, start, tol=job["tol"], max_expansions=job["max_expansions"])
-    return {"controller": ctrl["name"], "kind": ctrl["kind"], "gamma": ctrl["gamma"],
-            "direction": d, "elastic": job["elastic"], "saturate": job["saturate"],
-            "impulse_lo": model.qdot0_to_impulse(b["lo"]), **b, "status": "ok", "message": ""}
+    return {
+        "controller": ctrl["name"],
+        "kind": ctrl["kind"],
+        "gamma": ctrl["gamma"],
+        "direction": d,
+        "elastic": job["elastic"],
+        "saturate": job["saturate"],
+        "impulse_lo": model.qdot0_to_impulse(b["lo"]),
+        **b,
+        "status": "ok",
+        "message": "",
+    }
 
 
 def power(job: dict) -> dict:
     """Peak torque and power at one impact, MuJoCo and pendulum (job kind "power")."""
     ctrl, v = job["controller"], job["qdot0"]
     res, why = _run(job, ctrl, v, elastic=job["elastic"], saturate=False)
-    out = {"controller": ctrl["name"], "kind": ctrl["kind"], "gamma": ctrl["gamma"],
-           "qdot0": v, "elastic": job["elastic"]}
+    out = {
+        "controller": ctrl["name"],
+        "kind": ctrl["kind"],
+        "gamma": ctrl["gamma"],
+        "qdot0": v,
+        "elastic": job["elastic"],
+    }
     if res is None:
         return {**out, "status": "failed", "message": why}
     plant, spec = _plant(job, job["elastic"])
-    m = pendulum_impact(plant, SwitchedGains(*ctrl["gains"]), v,
-                        pulse_duration=spec.pulse_duration, horizon=job["duration"],
-                        impulse_model=PendulumModel().with_params(**job["model"])).metrics
-    return {**out, "status": "ok", "message": res.reason, "survived": bool(res.survived),
-            "peak_power_motor": float(res.peak_power_motor),
-            "peak_power_link": float(res.peak_power_link),
-            "peak_torque_motor": float(res.peak_torque_motor),
-            "peak_torque_link": float(res.peak_torque_link), "foot_lift": float(res.foot_lift),
-            "pendulum_peak_power": m.peak_power, "pendulum_peak_torque": m.peak_torque,
-            "pendulum_tipped": m.tipped}
+    m = pendulum_impact(
+        plant,
+        SwitchedGains(*ctrl["gains"]),
+        v,
+        pulse_duration=spec.pulse_duration,
+        horizon=job["duration"],
+        impulse_model=PendulumModel().with_params(**job["model"]),
+    ).metrics
+    return {
+        **out,
+        "status": "ok",
+        "message": res.reason,
+        "survived": bool(res.survived),
+        "peak_power_motor": float(res.peak_power_motor),
+        "peak_power_link": float(res.peak_power_link),
+        "peak_torque_motor": float(res.peak_torque_motor),
+        "peak_torque_link": float(res.peak_torque_link),
+        "foot_lift": float(res.foot_lift),
+        "pendulum_peak_power": m.peak_power,
+        "pendulum_peak_torque": m.peak_torque,
+        "pendulum_tipped": m.tipped,
+    }
 
 
 def monte_carlo_sample(mc: dict, model: dict, index: int) -> dict:
@@ -550,9 +741,15 @@ def monte_carlo_sample(mc: dict, model: dict, index: int) -> dict:
     params["I_c"] *= scale(mc["inertia"])
     params["K_p"] *= scale(mc["spring"])
     lo, hi = mc["friction"]
-    return {"index": int(index), "model": params, "friction": float(rng.uniform(lo, hi)),
-            "K_p": params["K_p"], "delay": float(rng.uniform(0.0, mc["delay"])),
-            "noise": float(mc["noise"]), "seed": int(rng.integers(2**31 - 1))}
+    return {
+        "index": int(index),
+        "model": params,
+        "friction": float(rng.uniform(lo, hi)),
+        "K_p": params["K_p"],
+        "delay": float(rng.uniform(0.0, mc["delay"])),
+        "noise": float(mc["noise"]),
+        "seed": int(rng.integers(2**31 - 1)),
+    }
 
 
 def monte_carlo(job: dict) -> list[tuple[str, dict]]:
@@ -564,29 +761,52 @@ def monte_carlo(job: dict) -> list[tuple[str, dict]]:
         runs = []
         for ctrl in job["controllers"]:
             try:
-                res, why = _run(job, ctrl, mc["qdot0"], elastic=mc["elastic"],
-                                saturate=mc["saturate"], noise=p["noise"], delay=p["delay"],
-                                seed=p["seed"], model=p["model"],
-                                spec_extra={"friction": p["friction"]})
+                res, why = _run(
+                    job,
+                    ctrl,
+                    mc["qdot0"],
+                    elastic=mc["elastic"],
+                    saturate=mc["saturate"],
+                    noise=p["noise"],
+                    delay=p["delay"],
+                    seed=p["seed"],
+                    model=p["model"],
+                    spec_extra={"friction": p["friction"]},
+                )
             except Exception as exc:  # a perturbed robot the simulator rejects: data, not a crash
                 res, why = None, f"{type(exc).__name__}: {exc}"
             if res is None:
-                runs.append({"controller": ctrl["name"], "status": "failed", "message": why,
-                             "survived": False})
+                runs.append(
+                    {
+                        "controller": ctrl["name"],
+                        "status": "failed",
+                        "message": why,
+                        "survived": False,
+                    }
+                )
                 continue
-            runs.append({"controller": ctrl["name"], "status": "ok", "message": res.reason,
-                         "survived": bool(res.survived),
-                         "peak_power_motor": float(res.peak_power_motor),
-                         "peak_power_link": float(res.peak_power_link),
-                         "peak_torque_link": float(res.peak_torque_link),
-                         "foot_lift": float(res.foot_lift),
-                         "settling_time": float(res.settling_time)})
+            runs.append(
+                {
+                    "controller": ctrl["name"],
+                    "status": "ok",
+                    "message": res.reason,
+                    "survived": bool(res.survived),
+                    "peak_power_motor": float(res.peak_power_motor),
+                    "peak_power_link": float(res.peak_power_link),
+                    "peak_torque_link": float(res.peak_torque_link),
+                    "foot_lift": float(res.foot_lift),
+                    "settling_time": float(res.settling_time),
+                }
+            )
         out.append((f"mc/sample_{i:06d}", {**p, "runs": runs}))
     return out
 
 
 _KINDS: dict[str, Callable[[dict], dict]] = {
-    "xval": cross_validate, "onset": foot_onset, "recovery": recovery, "power": power,
+    "xval": cross_validate,
+    "onset": foot_onset,
+    "recovery": recovery,
+    "power": power,
 }
 
 
@@ -604,11 +824,27 @@ def run_job(job: dict) -> list[tuple[str, dict]]:
             out = [(job["key"], _KINDS[job["kind"]](job))]
     except Exception as exc:
         if job["kind"] == "mc":
-            return [(f"mc/sample_{i:06d}", {"index": i, "status": "error",
-                                            "message": f"{type(exc).__name__}: {exc}",
-                                            "runs": []}) for i in job["indices"]]
-        return [(job["key"], {"status": "error", "message": f"{type(exc).__name__}: {exc}\n"
-                              f"{traceback.format_exc(limit=4)}"})]
+            return [
+                (
+                    f"mc/sample_{i:06d}",
+                    {
+                        "index": i,
+                        "status": "error",
+                        "message": f"{type(exc).__name__}: {exc}",
+                        "runs": [],
+                    },
+                )
+                for i in job["indices"]
+            ]
+        return [
+            (
+                job["key"],
+                {
+                    "status": "error",
+                    "message": f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}",
+                },
+            )
+        ]
     dt = time.perf_counter() - t0
     for _, payload in out:
         payload["seconds"] = dt / len(out)
@@ -636,8 +872,9 @@ def _pose(spec, elastic: bool, qpos0: np.ndarray, q: float, foot: float) -> np.n
     return qpos
 
 
-def render_frames(series, spec, elastic: bool, times: Iterable[float], *, width: int = 320,
-                  height: int = 320) -> list[np.ndarray]:
+def render_frames(
+    series, spec, elastic: bool, times: Iterable[float], *, width: int = 320, height: int = 320
+) -> list[np.ndarray]:
     """RGB frames of a recorded run at ``times`` [s] (offscreen, ``mujoco.Renderer``).
 
     Raises
@@ -656,8 +893,10 @@ def render_frames(series, spec, elastic: bool, times: Iterable[float], *, width:
     try:
         renderer = mujoco.Renderer(mm, height, width)
     except Exception as exc:  # the GL backends raise various types
-        raise RuntimeError(f"no OpenGL context for offscreen rendering ({type(exc).__name__}: "
-                           f"{exc}); set MUJOCO_GL=egl or osmesa") from None
+        raise RuntimeError(
+            f"no OpenGL context for offscreen rendering ({type(exc).__name__}: "
+            f"{exc}); set MUJOCO_GL=egl or osmesa"
+        ) from None
     cam = mujoco.MjvCamera()
     cam.lookat[:] = (0.0, 0.0, 0.3)
     cam.distance, cam.azimuth, cam.elevation = 1.4, 90.0, -5.0
@@ -666,8 +905,9 @@ def render_frames(series, spec, elastic: bool, times: Iterable[float], *, width:
     try:
         for ti in times:
             k = int(np.clip(np.searchsorted(t, ti), 0, t.size - 1))
-            d.qpos[:] = _pose(spec, elastic, qpos0, float(series["q"][k]),
-                              float(series["foot_angle"][k]))
+            d.qpos[:] = _pose(
+                spec, elastic, qpos0, float(series["q"][k]), float(series["foot_angle"][k])
+            )
             mujoco.mj_forward(mm, d)
             renderer.update_scene(d, camera=cam)
             frames.append(renderer.render().copy())

@@ -78,6 +78,7 @@ def software_versions() -> dict[str, str]:
 
 # -- input validation -------------------------------------------------------------------------
 
+
 def as_mode(name: str, value: Any) -> np.ndarray:
     """``value`` as a read-only finite float array of shape (2, 2), else ``ValueError``."""
     try:
@@ -224,7 +225,8 @@ class SwitchedLoop:
         """
         if not isinstance(gains, GainsLike):
             raise ValueError(
-                f"gains must have attributes K1, D1, K2, D2, got {type(gains).__name__}")
+                f"gains must have attributes K1, D1, K2, D2, got {type(gains).__name__}"
+            )
         return cls.from_gains(gains.K1, gains.D1, gains.K2, gains.D2, model=model)
 
     @property
@@ -273,11 +275,14 @@ def as_loop(value: SwitchedLoop | GainsLike, name: str = "loop") -> SwitchedLoop
         return value
     if isinstance(value, GainsLike):
         return SwitchedLoop.of(value)
-    raise ValueError(f"{name} must be a SwitchedLoop or gains with K1, D1, K2, D2 attributes "
-                     f"(such as fitting.SwitchedGains), got {type(value).__name__}")
+    raise ValueError(
+        f"{name} must be a SwitchedLoop or gains with K1, D1, K2, D2 attributes "
+        f"(such as fitting.SwitchedGains), got {type(value).__name__}"
+    )
 
 
 # -- results ----------------------------------------------------------------------------------
+
 
 def _encode(value: Any) -> Any:
     """JSON encoding: arrays as nested lists, enums by value, non-finite floats as strings."""
@@ -382,9 +387,7 @@ class Certificate:
         if not isinstance(self.status, Status):
             raise ValueError(f"status must be a Status, got {self.status!r}")
         if bool(self.certified) != (self.status is Status.CERTIFIED):
-            raise ValueError(
-                f"certified={self.certified} contradicts status {self.status.value!r}"
-            )
+            raise ValueError(f"certified={self.certified} contradicts status {self.status.value!r}")
         mats = {}
         for k, v in self.matrices.items():
             arr = np.array(v, dtype=float)

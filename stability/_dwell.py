@@ -31,8 +31,15 @@ import scipy.linalg
 from stability._core import Certificate, GainsLike, Status, SwitchedLoop, as_loop
 from stability._lmi import DEFAULT_KAPPA, DEFAULT_MARGIN_TOL, QuadraticStabilityLMI
 
-__all__ = ["DwellTimeCertificate", "DwellTimeLMI", "FamilyCertificate", "certify_gain_family",
-           "dwell_time_certificate", "verify_common", "verify_dwell"]
+__all__ = [
+    "DwellTimeCertificate",
+    "DwellTimeLMI",
+    "FamilyCertificate",
+    "certify_gain_family",
+    "dwell_time_certificate",
+    "verify_common",
+    "verify_dwell",
+]
 
 #: smallest dwell tried [s]: one sample of a 1 kHz loop; below it the jump conditions differ
 #: from the Lyapunov ones by O(T) and drown in the verification margin
@@ -70,8 +77,9 @@ def _sym(M: np.ndarray) -> np.ndarray:
     return 0.5 * (M + M.T)
 
 
-def verify_dwell(A1: np.ndarray, A2: np.ndarray, P1: np.ndarray, P2: np.ndarray,
-                 T: float) -> tuple[float, str]:
+def verify_dwell(
+    A1: np.ndarray, A2: np.ndarray, P1: np.ndarray, P2: np.ndarray, T: float
+) -> tuple[float, str]:
     """Check the Geromel–Colaneri conditions at dwell ``T`` in numpy.
 
     Returns
@@ -96,7 +104,8 @@ def verify_dwell(A1: np.ndarray, A2: np.ndarray, P1: np.ndarray, P2: np.ndarray,
         terms[f"P{i} > 0"] = float(ev[0] / nP)
         L = _sym(Ai.T @ Pi + Pi @ Ai)
         terms[f"A{i}ᵀP{i} + P{i}A{i} < 0"] = float(
-            -np.linalg.eigvalsh(L)[-1] / (2.0 * np.linalg.norm(Ai, 2) * nP))
+            -np.linalg.eigvalsh(L)[-1] / (2.0 * np.linalg.norm(Ai, 2) * nP)
+        )
         E = _expm2(Ai, T)
         J = _sym(E.T @ P[j] @ E - Pi)
         scale = np.linalg.norm(E, 2) ** 2 * np.linalg.norm(P[j], 2) + nP
@@ -157,30 +166,42 @@ class DwellTimeLMI:
     (True, True)
     """
 
-    def __init__(self, *, kappa: float = DEFAULT_KAPPA, margin_tol: float = DEFAULT_MARGIN_TOL,
-                 solver: str = "CLARABEL") -> None:
+    def __init__(
+        self,
+        *,
+        kappa: float = DEFAULT_KAPPA,
+        margin_tol: float = DEFAULT_MARGIN_TOL,
+        solver: str = "CLARABEL",
+    ) -> None:
         for name, v in (("kappa", kappa), ("margin_tol", margin_tol)):
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         if kappa <= 1:
             raise ValueError(f"kappa must be > 1, got {kappa!r}")
         self.kappa, self.margin_tol, self.solver = float(kappa), float(margin_tol), solver
-        basis = [np.array([[1.0, 0.0], [0.0, 0.0]]), np.array([[0.0, 1.0], [1.0, 0.0]]),
-                 np.array([[0.0, 0.0], [0.0, 1.0]])]
+        basis = [
+            np.array([[1.0, 0.0], [0.0, 0.0]]),
+            np.array([[0.0, 1.0], [1.0, 0.0]]),
+            np.array([[0.0, 0.0], [0.0, 1.0]]),
+        ]
         self._p = {i: cp.Variable(3, name=f"p{i}") for i in (1, 2)}
         P = {i: sum(self._p[i][k] * basis[k] for k in range(3)) for i in (1, 2)}
         self._An = {i: cp.Parameter((2, 2), name=f"A{i}n") for i in (1, 2)}
         # E_iᵀ B_k E_i: the jump term E_iᵀP_jE_i is then parameter x variable (DPP)
-        self._C = {i: [cp.Parameter((2, 2), symmetric=True, name=f"C{i}{k}") for k in range(3)]
-                   for i in (1, 2)}
+        self._C = {
+            i: [cp.Parameter((2, 2), symmetric=True, name=f"C{i}{k}") for k in range(3)]
+            for i in (1, 2)
+        }
         self._tau = cp.Variable(name="tau")
         I2 = np.eye(2)
         cons = []
         for i, j in ((1, 2), (2, 1)):
-            cons += [P[i] >> I2 / self.kappa, P[i] << I2,
-                     self._An[i].T @ P[i] + P[i] @ self._An[i] << self._tau * I2,
-                     sum(self._p[j][k] * self._C[i][k] for k in range(3)) - P[i]
-                     << self._tau * I2]
+            cons += [
+                P[i] >> I2 / self.kappa,
+                P[i] << I2,
+                self._An[i].T @ P[i] + P[i] @ self._An[i] << self._tau * I2,
+                sum(self._p[j][k] * self._C[i][k] for k in range(3)) - P[i] << self._tau * I2,
+            ]
         self._basis = basis
         self._problem = cp.Problem(cp.Minimize(self._tau), cons)
 
@@ -198,8 +219,10 @@ class DwellTimeLMI:
         raw = str(self._problem.status)
         if raw != cp.OPTIMAL:
             return False, math.nan, {}, f"cvxpy status {raw!r}", raw
-        mats = {f"P{i}": self.kappa * sum(float(self._p[i].value[k]) * self._basis[k]
-                                          for k in range(3)) for i in (1, 2)}
+        mats = {
+            f"P{i}": self.kappa * sum(float(self._p[i].value[k]) * self._basis[k] for k in range(3))
+            for i in (1, 2)
+        }
         margin, detail = verify_dwell(loop.A1, loop.A2, mats["P1"], mats["P2"], T)
         ok = float(self._tau.value) < 0 and margin > self.margin_tol
         return ok, margin, mats, detail, raw
@@ -214,8 +237,14 @@ class DwellTimeLMI:
             return False
         return self._solve_at(loop, T)[0]
 
-    def certify(self, loop: SwitchedLoop | GainsLike, *, t_min: float = T_MIN,
-                t_max: float = T_MAX, rtol: float = T_RTOL) -> DwellTimeCertificate:
+    def certify(
+        self,
+        loop: SwitchedLoop | GainsLike,
+        *,
+        t_min: float = T_MIN,
+        t_max: float = T_MAX,
+        rtol: float = T_RTOL,
+    ) -> DwellTimeCertificate:
         """The smallest certified dwell in ``[t_min, t_max]``, by doubling and bisection.
 
         Parameters
@@ -235,35 +264,66 @@ class DwellTimeLMI:
         """
         loop = as_loop(loop)
         if not (0 < t_min < t_max and math.isfinite(t_max)):
-            raise ValueError(f"need 0 < t_min < t_max < inf, got t_min = {t_min!r}, "
-                             f"t_max = {t_max!r}")
+            raise ValueError(
+                f"need 0 < t_min < t_max < inf, got t_min = {t_min!r}, t_max = {t_max!r}"
+            )
         if not 0 < rtol < 1:
             raise ValueError(f"rtol must be in (0, 1), got {rtol!r}")
         base: dict[str, Any] = dict(
-            assumptions=_ASSUMPTIONS, covers_switching=False, solver=self.solver,
-            A1=loop.A1, A2=loop.A2, t_min=float(t_min), t_max=float(t_max), kappa=self.kappa,
-            margin_tol=self.margin_tol)
+            assumptions=_ASSUMPTIONS,
+            covers_switching=False,
+            solver=self.solver,
+            A1=loop.A1,
+            A2=loop.A2,
+            t_min=float(t_min),
+            t_max=float(t_max),
+            kappa=self.kappa,
+            margin_tol=self.margin_tol,
+        )
         bad = loop.not_stabilizing_reason()
         if bad:
             return DwellTimeCertificate(
-                certified=False, status=Status.NOT_STABILIZING, reason=bad, margin=math.nan,
-                matrices={}, verified=False, solver_status="not solved", dwell=math.inf,
-                t_refuted=math.nan, **base)
+                certified=False,
+                status=Status.NOT_STABILIZING,
+                reason=bad,
+                margin=math.nan,
+                matrices={},
+                verified=False,
+                solver_status="not solved",
+                dwell=math.inf,
+                t_refuted=math.nan,
+                **base,
+            )
         lo, hi = 0.0, float(t_min)
         best = self._solve_at(loop, hi)
         while not best[0]:
             if best[4] not in (cp.OPTIMAL, cp.INFEASIBLE, cp.UNBOUNDED) and hi >= t_max:
                 return DwellTimeCertificate(
-                    certified=False, status=Status.SOLVER_FAILED, reason=best[3],
-                    margin=math.nan, matrices={}, verified=False, solver_status=best[4],
-                    dwell=math.inf, t_refuted=lo, **base)
+                    certified=False,
+                    status=Status.SOLVER_FAILED,
+                    reason=best[3],
+                    margin=math.nan,
+                    matrices={},
+                    verified=False,
+                    solver_status=best[4],
+                    dwell=math.inf,
+                    t_refuted=lo,
+                    **base,
+                )
             if hi >= t_max:
                 return DwellTimeCertificate(
-                    certified=False, status=Status.NOT_CERTIFIED,
+                    certified=False,
+                    status=Status.NOT_CERTIFIED,
                     reason=f"no P1, P2 with cond <= {self.kappa:g} certify a dwell up to "
-                           f"{t_max:g} s (last check: {best[3]})",
-                    margin=best[1], matrices={}, verified=False, solver_status=best[4],
-                    dwell=math.inf, t_refuted=hi, **base)
+                    f"{t_max:g} s (last check: {best[3]})",
+                    margin=best[1],
+                    matrices={},
+                    verified=False,
+                    solver_status=best[4],
+                    dwell=math.inf,
+                    t_refuted=hi,
+                    **base,
+                )
             lo, hi = hi, min(2.0 * hi, t_max)
             best = self._solve_at(loop, hi)
         while lo > 0 and hi - lo > rtol * hi:
@@ -274,21 +334,36 @@ class DwellTimeLMI:
             else:
                 lo = mid
         _, margin, mats, detail, raw = best
-        below = (f"not certified at {lo:.6g} s" if lo > 0 else
-                 "the smallest dwell tried (at T = 0 the conditions ask for P1 = P2, a common "
-                 "quadratic Lyapunov function; see the quadratic certificate)")
-        reason = (f"P1, P2 certify every switching with dwell >= {hi:.6g} s; {below}; "
-                  f"numpy check: {detail}")
+        below = (
+            f"not certified at {lo:.6g} s"
+            if lo > 0
+            else "the smallest dwell tried (at T = 0 the conditions ask for P1 = P2, a common "
+            "quadratic Lyapunov function; see the quadratic certificate)"
+        )
+        reason = (
+            f"P1, P2 certify every switching with dwell >= {hi:.6g} s; {below}; "
+            f"numpy check: {detail}"
+        )
         return DwellTimeCertificate(
-            certified=True, status=Status.CERTIFIED, reason=reason, margin=margin,
-            matrices=mats, verified=True, solver_status=raw, dwell=hi, t_refuted=lo, **base)
+            certified=True,
+            status=Status.CERTIFIED,
+            reason=reason,
+            margin=margin,
+            matrices=mats,
+            verified=True,
+            solver_status=raw,
+            dwell=hi,
+            t_refuted=lo,
+            **base,
+        )
 
 
 _DEFAULT: DwellTimeLMI | None = None
 
 
-def dwell_time_certificate(gains: SwitchedLoop | GainsLike | Any, *, model: Any = None,
-                           **kwargs: Any) -> DwellTimeCertificate:
+def dwell_time_certificate(
+    gains: SwitchedLoop | GainsLike | Any, *, model: Any = None, **kwargs: Any
+) -> DwellTimeCertificate:
     """:meth:`DwellTimeLMI.certify` with a shared default LMI.
 
     ``gains`` is a :class:`SwitchedLoop` or an object with ``K1, D1, K2, D2``; ``model`` the
@@ -326,8 +401,10 @@ def verify_common(mats: list[np.ndarray], P: np.ndarray) -> tuple[float, str]:
     ev = np.linalg.eigvalsh(P)
     nP = max(abs(ev[-1]), abs(ev[0]), np.finfo(float).tiny)
     pos = float(ev[0] / nP)
-    neg = [float(-np.linalg.eigvalsh(_sym(A.T @ P + P @ A))[-1] / (2 * np.linalg.norm(A, 2) * nP))
-           for A in mats]
+    neg = [
+        float(-np.linalg.eigvalsh(_sym(A.T @ P + P @ A))[-1] / (2 * np.linalg.norm(A, 2) * nP))
+        for A in mats
+    ]
     return min(pos, *neg), f"P > 0: {pos:.3g}, worst vertex AᵀP + PA < 0: {min(neg):.3g}"
 
 
@@ -369,9 +446,14 @@ class FamilyCertificate:
     P_box: np.ndarray | None = None
 
 
-def certify_gain_family(gain_sets: Any, *, box: dict[str, tuple[float, float]] | None = None,
-                        model: Any = None, kappa: float = DEFAULT_KAPPA,
-                        margin_tol: float = DEFAULT_MARGIN_TOL) -> FamilyCertificate:
+def certify_gain_family(
+    gain_sets: Any,
+    *,
+    box: dict[str, tuple[float, float]] | None = None,
+    model: Any = None,
+    kappa: float = DEFAULT_KAPPA,
+    margin_tol: float = DEFAULT_MARGIN_TOL,
+) -> FamilyCertificate:
     """Certify every gain set of a family and the bounding box of the family.
 
     Parameters
@@ -392,8 +474,10 @@ def certify_gain_family(gain_sets: Any, *, box: dict[str, tuple[float, float]] |
         raise ValueError("gain_sets must not be empty")
     if box is None:
         arr = np.array(sets)
-        box = {n: (float(arr[:, i].min()), float(arr[:, i].max()))
-               for i, n in enumerate(("K1", "D1", "K2", "D2"))}
+        box = {
+            n: (float(arr[:, i].min()), float(arr[:, i].max()))
+            for i, n in enumerate(("K1", "D1", "K2", "D2"))
+        }
     quad_lmi = QuadraticStabilityLMI(kappa=kappa, margin_tol=margin_tol)
     dwell_lmi = DwellTimeLMI(kappa=kappa, margin_tol=margin_tol)
     quad, dwell = [], []
@@ -422,10 +506,19 @@ def certify_gain_family(gain_sets: Any, *, box: dict[str, tuple[float, float]] |
             P = kappa * _sym(np.asarray(Pv.value))
             margin, detail = verify_common(verts, P)
             ok = float(tau.value) < 0 and margin > margin_tol
-            reason = (f"one P for the {len(verts)} corner modes of the box: "
-                      f"{'certified' if ok else 'not certified'} (tmin = "
-                      f"{float(tau.value) * kappa:.4g}; numpy check: {detail})")
+            reason = (
+                f"one P for the {len(verts)} corner modes of the box: "
+                f"{'certified' if ok else 'not certified'} (tmin = "
+                f"{float(tau.value) * kappa:.4g}; numpy check: {detail})"
+            )
     return FamilyCertificate(
-        gain_sets=tuple(sets), quadratic=tuple(quad), dwell=tuple(dwell),
-        max_dwell=max(dwell), box=dict(box), box_certified=bool(ok), box_margin=float(margin),
-        box_reason=reason, P_box=P)
+        gain_sets=tuple(sets),
+        quadratic=tuple(quad),
+        dwell=tuple(dwell),
+        max_dwell=max(dwell),
+        box=dict(box),
+        box_certified=bool(ok),
+        box_margin=float(margin),
+        box_reason=reason,
+        P_box=P,
+    )

@@ -45,6 +45,7 @@ DEFAULT_MARGIN_TOL = 1e-6
 
 # -- independent verification (numpy only) ----------------------------------------------------
 
+
 def _sym(M: np.ndarray) -> np.ndarray:
     return 0.5 * (M + M.T)
 
@@ -64,9 +65,7 @@ def _neg_margin(M: np.ndarray, scale: float) -> float:
     return float(-np.linalg.eigvalsh(M)[-1] / scale)
 
 
-def verify_quadratic(
-    A1: np.ndarray, A2: np.ndarray, P: np.ndarray
-) -> tuple[float, str]:
+def verify_quadratic(A1: np.ndarray, A2: np.ndarray, P: np.ndarray) -> tuple[float, str]:
     """Check a common quadratic Lyapunov function in numpy, independently of the solver.
 
     Parameters
@@ -140,8 +139,9 @@ def verify_parameter_dependent(
         terms["P1 = 0 (unbounded rate)"] = -float(np.linalg.norm(P1, 2))
     for v, (A, P) in enumerate(((A1, P0), (A2, P0 + P1))):
         terms[f"P({v}) > 0"] = _pos_margin(P)
-        scale = (2.0 * np.linalg.norm(A, 2) * np.linalg.norm(P, 2)
-                 + nu * np.linalg.norm(P1, 2)) or 1.0
+        scale = (
+            2.0 * np.linalg.norm(A, 2) * np.linalg.norm(P, 2) + nu * np.linalg.norm(P1, 2)
+        ) or 1.0
         for sgn in (1.0, -1.0):
             L = _lyap(A, P) + sgn * nu * P1
             lam = float(np.linalg.eigvalsh(L)[-1]) + 0.25 * c_neg
@@ -183,6 +183,7 @@ def verify_piecewise(
 
 
 # -- certificate types ------------------------------------------------------------------------
+
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class QuadraticCertificate(Certificate):
@@ -275,9 +276,7 @@ class _LMIProblem:
         if not (math.isfinite(margin_tol) and 0.0 < margin_tol < 1.0):
             raise ValueError(f"margin_tol must be in (0, 1), got {margin_tol!r}")
         if not isinstance(solver, str) or solver.upper() not in cp.installed_solvers():
-            raise ValueError(
-                f"solver must be one of {cp.installed_solvers()}, got {solver!r}"
-            )
+            raise ValueError(f"solver must be one of {cp.installed_solvers()}, got {solver!r}")
         self.kappa = kappa
         self.margin_tol = margin_tol
         self.solver = solver.upper()
@@ -323,15 +322,31 @@ class _LMIProblem:
         bad = loop.not_stabilizing_reason()
         if not bad:
             return None
-        return cls(certified=False, status=Status.NOT_STABILIZING, reason=bad, margin=math.nan,
-                   matrices={}, verified=False, solver_status="not solved", tmin=math.nan,
-                   **base)
+        return cls(
+            certified=False,
+            status=Status.NOT_STABILIZING,
+            reason=bad,
+            margin=math.nan,
+            matrices={},
+            verified=False,
+            solver_status="not solved",
+            tmin=math.nan,
+            **base,
+        )
 
     def _solver_failed(self, cls: type, raw: str, base: dict[str, Any]):
         """The certificate of a solve whose cvxpy status is not ``optimal``."""
-        return cls(certified=False, status=Status.SOLVER_FAILED, reason=self._not_optimal(raw),
-                   margin=math.nan, matrices={}, verified=False, solver_status=raw,
-                   tmin=math.nan, **base)
+        return cls(
+            certified=False,
+            status=Status.SOLVER_FAILED,
+            reason=self._not_optimal(raw),
+            margin=math.nan,
+            matrices={},
+            verified=False,
+            solver_status=raw,
+            tmin=math.nan,
+            **base,
+        )
 
     #: what checked the solver's matrices, in the reason of a failed verification
     _check_name = "the numpy check"
@@ -368,8 +383,15 @@ class _LMIProblem:
             status = Status.CERTIFIED
             reason = self._certified_reason(tmin, detail, **params)
         return cls(
-            certified=status is Status.CERTIFIED, status=status, reason=reason, margin=margin,
-            matrices=matrices, verified=verified, solver_status=raw, tmin=tmin, **base,
+            certified=status is Status.CERTIFIED,
+            status=status,
+            reason=reason,
+            margin=margin,
+            matrices=matrices,
+            verified=verified,
+            solver_status=raw,
+            tmin=tmin,
+            **base,
         )
 
     def _prepare(self, scale: float, **params: Any) -> None:
@@ -446,8 +468,11 @@ class QuadraticStabilityLMI(_LMIProblem):
         """
         loop = as_loop(loop)
         base = dict(
-            assumptions=_QUADRATIC_ASSUMPTIONS, covers_switching=True, kappa=self.kappa,
-            margin_tol=self.margin_tol, **self._common(loop),
+            assumptions=_QUADRATIC_ASSUMPTIONS,
+            covers_switching=True,
+            kappa=self.kappa,
+            margin_tol=self.margin_tol,
+            **self._common(loop),
         )
         return self._certify(QuadraticCertificate, loop, base)
 
@@ -569,8 +594,12 @@ class ParameterDependentLMI(_LMIProblem):
         loop = as_loop(loop)
         nu = check_rate_bound(rate_bound)
         base = dict(
-            assumptions=_pdl_assumptions(nu), covers_switching=math.isinf(nu), kappa=self.kappa,
-            margin_tol=self.margin_tol, rate_bound=nu, **self._common(loop),
+            assumptions=_pdl_assumptions(nu),
+            covers_switching=math.isinf(nu),
+            kappa=self.kappa,
+            margin_tol=self.margin_tol,
+            rate_bound=nu,
+            **self._common(loop),
         )
         return self._certify(ParameterDependentCertificate, loop, base, nu=nu)
 
@@ -643,8 +672,11 @@ class PiecewiseQuadraticLMI(_LMIProblem):
         """Solve for one loop (see :meth:`QuadraticStabilityLMI.solve` for the statuses)."""
         loop = as_loop(loop)
         base = dict(
-            assumptions=_PWQ_ASSUMPTIONS, covers_switching=False, kappa=self.kappa,
-            margin_tol=self.margin_tol, **self._common(loop),
+            assumptions=_PWQ_ASSUMPTIONS,
+            covers_switching=False,
+            kappa=self.kappa,
+            margin_tol=self.margin_tol,
+            **self._common(loop),
         )
         return self._certify(PiecewiseQuadraticCertificate, loop, base)
 
@@ -661,5 +693,7 @@ class PiecewiseQuadraticLMI(_LMIProblem):
         return f"tmin = {tmin:.6g} >= 0: no continuous piecewise-quadratic V found"
 
     def _certified_reason(self, tmin: float, detail: str) -> str:
-        return (f"continuous piecewise-quadratic V found, tmin = {tmin:.6g} < 0 "
-                f"(state-dependent law only); {detail}")
+        return (
+            f"continuous piecewise-quadratic V found, tmin = {tmin:.6g} < 0 "
+            f"(state-dependent law only); {detail}"
+        )

@@ -78,6 +78,7 @@ def _qf_roots(M: np.ndarray) -> list[float]:
 
 # -- 2. Shorten–Narendra ----------------------------------------------------------------------
 
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class CQLFTest(Certificate):
     """Exact existence test of a common quadratic Lyapunov function for two 2x2 Hurwitz matrices.
@@ -131,14 +132,24 @@ def shorten_narendra(loop: SwitchedLoop | GainsLike) -> CQLFTest:
             "xdot = A_i x, A_i in {A1, A2}, both Hurwitz, arbitrary switching",
             "exact for 2x2 matrices (Shorten–Narendra); no cond(P) bound",
         ),
-        covers_switching=True, solver="analytic (Shorten–Narendra)", A1=loop.A1, A2=loop.A2,
+        covers_switching=True,
+        solver="analytic (Shorten–Narendra)",
+        A1=loop.A1,
+        A2=loop.A2,
     )
     bad = loop.not_stabilizing_reason()
     if bad:
         return CQLFTest(
-            certified=False, status=Status.NOT_STABILIZING, reason=bad + " (no CQLF can exist)",
-            margin=math.nan, matrices={}, verified=True, solver_status="not evaluated",
-            exists=False, margins=(math.nan, math.nan), **base,
+            certified=False,
+            status=Status.NOT_STABILIZING,
+            reason=bad + " (no CQLF can exist)",
+            margin=math.nan,
+            matrices={},
+            verified=True,
+            solver_status="not evaluated",
+            exists=False,
+            margins=(math.nan, math.nan),
+            **base,
         )
     prods = {"A1A2": loop.A1 @ loop.A2, "A1A2inv": loop.A1 @ np.linalg.inv(loop.A2)}
     margins = []
@@ -157,16 +168,28 @@ def shorten_narendra(loop: SwitchedLoop | GainsLike) -> CQLFTest:
     if abs(margin) < 1e-9:
         reason += f" [margin {margin:.2g} is within rounding of the boundary]"
     return CQLFTest(
-        certified=exists, status=Status.CERTIFIED if exists else Status.NOT_CERTIFIED,
-        reason=reason, margin=margin, matrices=prods, verified=True, solver_status="exact",
-        exists=exists, margins=(margins[0], margins[1]), **base,
+        certified=exists,
+        status=Status.CERTIFIED if exists else Status.NOT_CERTIFIED,
+        reason=reason,
+        margin=margin,
+        matrices=prods,
+        verified=True,
+        solver_status="exact",
+        exists=exists,
+        margins=(margins[0], margins[1]),
+        **base,
     )
 
 
 # -- flows ------------------------------------------------------------------------------------
 
+
 def _flow_to_line(
-    A: np.ndarray, x0: np.ndarray, c: np.ndarray, before: float, max_time: float,
+    A: np.ndarray,
+    x0: np.ndarray,
+    c: np.ndarray,
+    before: float,
+    max_time: float,
 ) -> tuple[float, np.ndarray, float] | None:
     """Flow ``xdot = A x`` from ``x0`` until ``c·x`` first reaches 0 from the side ``before``.
 
@@ -202,6 +225,7 @@ def _flow_to_line(
 
 
 # -- 5a. the state-dependent law (14) ---------------------------------------------------------
+
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class StateDependentAnalysis(Certificate):
@@ -337,17 +361,29 @@ def state_dependent_exact(
             "qdot0*qdot <= 0 (either sign of qdot0, by the symmetry x -> -x)",
             "linearised pendulum (3); exact switching on qdot = 0 (no noise, no delay)",
         ),
-        covers_switching=False, solver="analytic (half-cycle return map) + exact-flow simulation",
-        A1=loop.A1, A2=loop.A2, matrices={},
+        covers_switching=False,
+        solver="analytic (half-cycle return map) + exact-flow simulation",
+        A1=loop.A1,
+        A2=loop.A2,
+        matrices={},
     )
     bad = loop.not_stabilizing_reason()
     if bad:
         nan2 = (math.nan, math.nan)
         return StateDependentAnalysis(
-            certified=False, status=Status.NOT_STABILIZING, reason=bad, margin=math.nan,
-            verified=False, solver_status="not evaluated", verdict=Verdict.NOT_STABILIZING,
-            ratios=nan2, zetas=nan2, half_periods=nan2, growth=math.nan,
-            simulated_growth=math.nan, **base,
+            certified=False,
+            status=Status.NOT_STABILIZING,
+            reason=bad,
+            margin=math.nan,
+            verified=False,
+            solver_status="not evaluated",
+            verdict=Verdict.NOT_STABILIZING,
+            ratios=nan2,
+            zetas=nan2,
+            half_periods=nan2,
+            growth=math.nan,
+            simulated_growth=math.nan,
+            **base,
         )
     ratios, zetas, halves = [], [], []
     for a, b in ab:
@@ -368,29 +404,48 @@ def state_dependent_exact(
         verified = abs(sim - growth) <= SIM_RTOL * growth + 1e-12
     parts = [
         f"mode {i}: ζ = {z:.6g}, "
-        + (f"rho = {r:.6g} per half-cycle of {t:.4g} s" if r > 0 else
-           "overdamped: reaches the origin without switching again")
+        + (
+            f"rho = {r:.6g} per half-cycle of {t:.4g} s"
+            if r > 0
+            else "overdamped: reaches the origin without switching again"
+        )
         for i, (z, r, t) in enumerate(zip(zetas, ratios, halves, strict=True), start=1)
     ]
     if verified:
         status, verdict = Status.CERTIFIED, Verdict.STABLE
-        head = (f"return map r -> {growth:.6g} r per cycle (< 1)" if growth > 0.0 else
-                "an overdamped mode takes the state to the origin after at most two switches")
-        reason = (head + ": " + "; ".join(parts)
-                  + (f"; simulation gives {sim:.6g}" if simulate else ""))
+        head = (
+            f"return map r -> {growth:.6g} r per cycle (< 1)"
+            if growth > 0.0
+            else "an overdamped mode takes the state to the origin after at most two switches"
+        )
+        reason = (
+            head + ": " + "; ".join(parts) + (f"; simulation gives {sim:.6g}" if simulate else "")
+        )
     else:
         status, verdict = Status.VERIFICATION_FAILED, Verdict.NOT_DECIDED
-        reason = (f"closed form gives {growth:.6g} per cycle but the simulation gives "
-                  f"{sim:.6g}: " + "; ".join(parts))
+        reason = (
+            f"closed form gives {growth:.6g} per cycle but the simulation gives "
+            f"{sim:.6g}: " + "; ".join(parts)
+        )
     return StateDependentAnalysis(
-        certified=status is Status.CERTIFIED, status=status, reason=reason, margin=1.0 - growth,
-        verified=verified, solver_status="exact", verdict=verdict,
-        ratios=(ratios[0], ratios[1]), zetas=(zetas[0], zetas[1]),
-        half_periods=(halves[0], halves[1]), growth=growth, simulated_growth=sim, **base,
+        certified=status is Status.CERTIFIED,
+        status=status,
+        reason=reason,
+        margin=1.0 - growth,
+        verified=verified,
+        solver_status="exact",
+        verdict=verdict,
+        ratios=(ratios[0], ratios[1]),
+        zetas=(zetas[0], zetas[1]),
+        half_periods=(halves[0], halves[1]),
+        growth=growth,
+        simulated_growth=sim,
+        **base,
     )
 
 
 # -- 5b. arbitrary switching: the worst-case trajectory ---------------------------------------
+
 
 @dataclass(frozen=True, kw_only=True, eq=False)
 class ArbitrarySwitchingAnalysis(Certificate):
@@ -444,6 +499,7 @@ def _convex_hull_check(A1: np.ndarray, A2: np.ndarray) -> tuple[bool, float, flo
     The trace is affine in α and negative at both ends; the determinant is a quadratic
     ``det(A2 + α (A1 - A2))``, minimised exactly on [0, 1].
     """
+
     def det(a: float) -> float:
         return float(np.linalg.det(a * A1 + (1.0 - a) * A2))
 
@@ -472,8 +528,9 @@ def _log_growth(N: np.ndarray, R: np.ndarray, a: float, b: float) -> float:
     (aN, hN, kN), (aR, hR, kR) = _fourier(N), _fourier(R)
     rho = math.hypot(hR, kR)
     if rho < 1e-3 * abs(aR):  # R within 0.1 % of constant: smooth, quadrature is exact
-        val, _ = scipy.integrate.quad(lambda th: _qf(N, th) / _qf(R, th), a, b,
-                                      epsabs=1e-13, epsrel=1e-12, limit=400)
+        val, _ = scipy.integrate.quad(
+            lambda th: _qf(N, th) / _qf(R, th), a, b, epsabs=1e-13, epsrel=1e-12, limit=400
+        )
         return float(val)
     # cos 2θ and sin 2θ coefficients of λ R + μ R': [[hR, 2kR], [kR, -2hR]] (λ, μ) = (hN, kN)
     lam = (hN * hR + kN * kR) / rho**2
@@ -555,8 +612,11 @@ def _sectors(A1: np.ndarray, A2: np.ndarray, direction: float):
         if b - a < 1e-15:
             continue
         mid = 0.5 * (a + b)
-        rates = [(_qf(N, mid) / _qf(R, mid), i) for i, (N, R) in enumerate(zip(Ns, Rs, strict=True))
-                 if _qf(R, mid) > 0.0]
+        rates = [
+            (_qf(N, mid) / _qf(R, mid), i)
+            for i, (N, R) in enumerate(zip(Ns, Rs, strict=True))
+            if _qf(R, mid) > 0.0
+        ]
         _, i = max(rates)
         N, R = Ns[i], Rs[i]
         total += _log_growth(N, R, a, b)
@@ -568,8 +628,11 @@ def _sectors(A1: np.ndarray, A2: np.ndarray, direction: float):
 
 
 def simulate_worst_case(
-    loop: SwitchedLoop, sectors: tuple[tuple[float, float, int], ...], direction: str,
-    *, rotations: int = 1,
+    loop: SwitchedLoop,
+    sectors: tuple[tuple[float, float, int], ...],
+    direction: str,
+    *,
+    rotations: int = 1,
 ) -> float:
     """Simulate a sector switching law with exact flows; return the log growth per rotation.
 
@@ -593,8 +656,9 @@ def simulate_worst_case(
         raise ValueError(f"direction must be 'clockwise' or 'counterclockwise', got {direction!r}")
     cw = direction == "clockwise"
     modes = loop.modes
-    full = [(a, b, m) for a, b, m in sectors] + [(a + math.pi, b + math.pi, m)
-                                                 for a, b, m in sectors]
+    full = [(a, b, m) for a, b, m in sectors] + [
+        (a + math.pi, b + math.pi, m) for a, b, m in sectors
+    ]
     order = list(reversed(full)) if cw else full
     th = 2.0 * math.pi if cw else 0.0
     x = np.array([math.cos(th), math.sin(th)])
@@ -678,17 +742,33 @@ def arbitrary_switching_exact(
             "(covers noise-driven switching on qdot = 0)",
             "planar linear modes; exact up to quadrature error (~1e-12 in log growth)",
         ),
-        covers_switching=True, solver="worst-case trajectory (quadrature) + exact-flow simulation",
-        A1=A1, A2=A2, matrices={"collinearity_form": Q}, switching_angles=angles,
+        covers_switching=True,
+        solver="worst-case trajectory (quadrature) + exact-flow simulation",
+        A1=A1,
+        A2=A2,
+        matrices={"collinearity_form": Q},
+        switching_angles=angles,
     )
     bad = loop.not_stabilizing_reason()
     if bad:
         return ArbitrarySwitchingAnalysis(
-            certified=False, status=Status.NOT_STABILIZING, reason=bad, margin=math.nan,
-            verified=False, solver_status="not evaluated", verdict=Verdict.NOT_STABILIZING,
-            case="a mode is not Hurwitz", direction="none", growth=math.nan,
-            log_growth=math.nan, growth_cw=math.nan, growth_ccw=math.nan,
-            convex_hull_hurwitz=False, sectors=(), simulated_log_growth=math.nan, **base,
+            certified=False,
+            status=Status.NOT_STABILIZING,
+            reason=bad,
+            margin=math.nan,
+            verified=False,
+            solver_status="not evaluated",
+            verdict=Verdict.NOT_STABILIZING,
+            case="a mode is not Hurwitz",
+            direction="none",
+            growth=math.nan,
+            log_growth=math.nan,
+            growth_cw=math.nan,
+            growth_ccw=math.nan,
+            convex_hull_hurwitz=False,
+            sectors=(),
+            simulated_log_growth=math.nan,
+            **base,
         )
     rotates = _rotation_of_modes(A1, A2)
     hull_ok, a_star, absc = _convex_hull_check(A1, A2)
@@ -707,30 +787,50 @@ def arbitrary_switching_exact(
         cqlf_confirms = verified = shorten_narendra(loop).exists
     verdict = _growth_verdict(w.direction, w.L, cqlf_confirms)
     growth = 0.0 if w.direction == "none" else math.exp(w.L)
-    if (not verified and w.direction != "none" and math.isnan(sim) and w.L < -LOG_GROWTH_TOL
-            and shorten_narendra(loop).exists):
+    if (
+        not verified
+        and w.direction != "none"
+        and math.isnan(sim)
+        and w.L < -LOG_GROWTH_TOL
+        and shorten_narendra(loop).exists
+    ):
         # The simulation could not follow the worst case (a mode that barely rotates, e.g. two
         # nearly identical critically damped modes): a common quadratic Lyapunov function
         # confirms the stable verdict independently instead.
         cqlf_confirms = verified = True
         status = Status.CERTIFIED
-        reason = (f"worst-case growth per rotation {growth:.6g} < 1; the simulation could not "
-                  "follow the worst case (a mode barely rotates), confirmed by Shorten–Narendra: "
-                  "a common quadratic Lyapunov function exists")
+        reason = (
+            f"worst-case growth per rotation {growth:.6g} < 1; the simulation could not "
+            "follow the worst case (a mode barely rotates), confirmed by Shorten–Narendra: "
+            "a common quadratic Lyapunov function exists"
+        )
     elif not verified and w.direction != "none":
         status = Status.VERIFICATION_FAILED
-        reason = (f"quadrature gives log growth {w.L:.9g} per rotation but the simulated worst "
-                  f"case gives {sim:.9g}")
+        reason = (
+            f"quadrature gives log growth {w.L:.9g} per rotation but the simulated worst "
+            f"case gives {sim:.9g}"
+        )
         verdict = Verdict.NOT_DECIDED
     else:
         status, reason = _growth_status(verdict, w.direction, growth, sim)
     return ArbitrarySwitchingAnalysis(
-        certified=status is Status.CERTIFIED, status=status, reason=reason,
+        certified=status is Status.CERTIFIED,
+        status=status,
+        reason=reason,
         margin=-w.L if w.direction != "none" else (math.inf if cqlf_confirms else math.nan),
         verified=verified,
-        solver_status="exact", verdict=verdict, case=w.case, direction=w.direction,
-        growth=growth, log_growth=w.L, growth_cw=w.growth_cw, growth_ccw=w.growth_ccw,
-        convex_hull_hurwitz=True, sectors=w.sectors, simulated_log_growth=sim, **base,
+        solver_status="exact",
+        verdict=verdict,
+        case=w.case,
+        direction=w.direction,
+        growth=growth,
+        log_growth=w.L,
+        growth_cw=w.growth_cw,
+        growth_ccw=w.growth_ccw,
+        convex_hull_hurwitz=True,
+        sectors=w.sectors,
+        simulated_log_growth=sim,
+        **base,
     )
 
 
@@ -766,17 +866,29 @@ def _hull_not_hurwitz(A1, A2, a_star, absc, rotates, simulate, base) -> Arbitrar
         sim = math.log(max(abs(np.linalg.eigvals(M)))) / T  # growth rate [1/s]
         verified = sim > 0.0 if absc > 0.0 else sim >= -1e-6
     verdict = Verdict.UNSTABLE if absc > 0.0 and verified else Verdict.NOT_DECIDED
-    reason = (f"the convex combination {a_star:.6g} A1 + {1 - a_star:.6g} A2 has spectral "
-              f"abscissa {absc:.6g} >= 0; fast switching with that duty cycle realises it"
-              + (f" (simulated growth rate {sim:.6g} 1/s)" if simulate else ""))
+    reason = (
+        f"the convex combination {a_star:.6g} A1 + {1 - a_star:.6g} A2 has spectral "
+        f"abscissa {absc:.6g} >= 0; fast switching with that duty cycle realises it"
+        + (f" (simulated growth rate {sim:.6g} 1/s)" if simulate else "")
+    )
     return ArbitrarySwitchingAnalysis(
         certified=False,
         status=Status.NOT_CERTIFIED if verified else Status.VERIFICATION_FAILED,
-        reason=reason, margin=-absc, verified=verified, solver_status="exact",
-        verdict=verdict, case="; ".join(rotates) + "; the convex hull is not Hurwitz",
-        direction="none", growth=math.nan, log_growth=math.nan, growth_cw=math.nan,
-        growth_ccw=math.nan, convex_hull_hurwitz=False, sectors=(),
-        simulated_log_growth=sim, **base,
+        reason=reason,
+        margin=-absc,
+        verified=verified,
+        solver_status="exact",
+        verdict=verdict,
+        case="; ".join(rotates) + "; the convex hull is not Hurwitz",
+        direction="none",
+        growth=math.nan,
+        log_growth=math.nan,
+        growth_cw=math.nan,
+        growth_ccw=math.nan,
+        convex_hull_hurwitz=False,
+        sectors=(),
+        simulated_log_growth=sim,
+        **base,
     )
 
 
@@ -798,9 +910,11 @@ def _worst_case(A1: np.ndarray, A2: np.ndarray, rotates: list[str]) -> _WorstCas
     g_cw = math.exp(L_cw) if ok_cw else 0.0
     g_ccw = math.exp(L_ccw) if ok_ccw else 0.0
     if not (ok_cw or ok_ccw):
-        case = ("; ".join(rotates) + "; some ray can be crossed in neither sense, so no "
-                "trajectory turns around the origin, and back-and-forth motion contracts because "
-                "every convex combination is Hurwitz")
+        case = (
+            "; ".join(rotates) + "; some ray can be crossed in neither sense, so no "
+            "trajectory turns around the origin, and back-and-forth motion contracts because "
+            "every convex combination is Hurwitz"
+        )
         return _WorstCase("none", -math.inf, (), case, g_cw, g_ccw)
     if ok_cw and (not ok_ccw or L_cw >= L_ccw):
         direction, L, sectors = "clockwise", L_cw, sec_cw
@@ -813,12 +927,16 @@ def _worst_case(A1: np.ndarray, A2: np.ndarray, rotates: list[str]) -> _WorstCas
             used = any(m == i for _, _, m in sectors)
             rotates.append(
                 f"mode {i} enters the worst case only on sectors where it turns {direction}"
-                if used else f"mode {i} is not used by the worst case"
+                if used
+                else f"mode {i} is not used by the worst case"
             )
     case = "; ".join(rotates) + (
         f"; the worst-case trajectory turns {direction}"
-        + (" (rotation the other way is also possible and grows less)" if other else
-           " (the other sense is blocked on some ray)")
+        + (
+            " (rotation the other way is also possible and grows less)"
+            if other
+            else " (the other sense is blocked on some ray)"
+        )
         + ", switching where A1 x and A2 x are collinear"
     )
     return _WorstCase(direction, L, sectors, case, g_cw, g_ccw)
@@ -834,27 +952,33 @@ def _growth_verdict(direction: str, L: float, cqlf_confirms: bool) -> Verdict:
     return Verdict.NOT_DECIDED
 
 
-def _growth_status(verdict: Verdict, direction: str, growth: float,
-                   sim: float) -> tuple[Status, str]:
+def _growth_status(
+    verdict: Verdict, direction: str, growth: float, sim: float
+) -> tuple[Status, str]:
     """Status and reason of a verified worst-case analysis."""
     if verdict is Verdict.STABLE:
         if direction != "none":
             return Status.CERTIFIED, (
                 f"worst-case growth per rotation {growth:.6g} < 1"
-                + (f" (simulated: {math.exp(sim):.6g})" if math.isfinite(sim) else ""))
+                + (f" (simulated: {math.exp(sim):.6g})" if math.isfinite(sim) else "")
+            )
         return Status.CERTIFIED, (
             "no trajectory can turn around the origin and the convex hull is Hurwitz; "
-            "confirmed by Shorten–Narendra: a common quadratic Lyapunov function exists")
+            "confirmed by Shorten–Narendra: a common quadratic Lyapunov function exists"
+        )
     if verdict is Verdict.UNSTABLE:
         return Status.NOT_CERTIFIED, (
             f"the worst-case switching law grows |x| by {growth:.6g} per rotation "
             f"(simulated: {math.exp(sim):.6g}): arbitrary switching is unstable"
-            if math.isfinite(sim) else
-            f"the worst-case switching law grows |x| by {growth:.6g} per rotation")
+            if math.isfinite(sim)
+            else f"the worst-case switching law grows |x| by {growth:.6g} per rotation"
+        )
     if direction == "none":
         return Status.NOT_CERTIFIED, (
             "no trajectory can turn around the origin and the convex hull is Hurwitz, which "
             "implies stability by the argument of case 3 (Notes), but no common quadratic "
-            "Lyapunov function exists to confirm it independently")
+            "Lyapunov function exists to confirm it independently"
+        )
     return Status.NOT_CERTIFIED, (
-        f"worst-case growth {growth:.12g} is within {LOG_GROWTH_TOL:g} of 1 (marginal)")
+        f"worst-case growth {growth:.12g} is within {LOG_GROWTH_TOL:g} of 1 (marginal)"
+    )

@@ -123,22 +123,29 @@ class CertificationReport:
 
         out = {
             "gains": gains,
-            "quadratic": {"certified": q.certified, "tmin": q.tmin, "kappa": q.kappa,
-                          **common(q)},
+            "quadratic": {"certified": q.certified, "tmin": q.tmin, "kappa": q.kappa, **common(q)},
             "cqlf_exact": c.exists,
             "cqlf_exact_margin": c.margin,
             "parameter_dependent": {
-                "certified": p.certified, "rate_bound": p.rate_bound,
-                "covers_switching": p.covers_switching, "tmin": p.tmin, **common(p),
+                "certified": p.certified,
+                "rate_bound": p.rate_bound,
+                "covers_switching": p.covers_switching,
+                "tmin": p.tmin,
+                **common(p),
             },
             "piecewise_quadratic": {"certified": w.certified, "tmin": w.tmin, **common(w)},
             "state_dependent_exact": {
-                "verdict": s.verdict.value, "growth": s.growth, "ratios": list(s.ratios),
+                "verdict": s.verdict.value,
+                "growth": s.growth,
+                "ratios": list(s.ratios),
                 **common(s),
             },
             "arbitrary_switching_exact": {
-                "verdict": a.verdict.value, "growth": a.growth, "log_growth": a.log_growth,
-                "direction": a.direction, **common(a),
+                "verdict": a.verdict.value,
+                "growth": a.growth,
+                "log_growth": a.log_growth,
+                "direction": a.direction,
+                **common(a),
             },
             "findings": list(self.findings),
         }
@@ -161,8 +168,10 @@ class CertificationReport:
         """Inverse of :meth:`to_dict`."""
         certs = {name: Certificate.from_dict(data[name]) for name in CERTIFICATE_NAMES}
         return cls(
-            loop=SwitchedLoop.from_dict(data["loop"]), rate_bound=float(data["rate_bound"]),
-            findings=tuple(data.get("findings", ())), **certs,
+            loop=SwitchedLoop.from_dict(data["loop"]),
+            rate_bound=float(data["rate_bound"]),
+            findings=tuple(data.get("findings", ())),
+            **certs,
         )
 
     @classmethod
@@ -188,22 +197,31 @@ def _findings(r: dict[str, Certificate], rate_bound: float) -> tuple[str, ...]:
             "(Shorten–Narendra); the exact test wins"
         )
     elif not c.exists:
-        out.append("no common quadratic Lyapunov function exists (Shorten–Narendra), and the LMI "
-                   "agrees")
+        out.append(
+            "no common quadratic Lyapunov function exists (Shorten–Narendra), and the LMI agrees"
+        )
     if p.certified and not p.covers_switching:
-        msg = (f"the parameter-dependent certificate (nu = {rate_bound:g} 1/s) holds but does not "
-               "cover switching")
+        msg = (
+            f"the parameter-dependent certificate (nu = {rate_bound:g} 1/s) holds but does not "
+            "cover switching"
+        )
         if a.verdict is Verdict.UNSTABLE:
-            msg += (f"; arbitrary switching is in fact unstable (worst-case growth {a.growth:.4g} "
-                    "per rotation), so polyquadratic stability does not imply stability under "
-                    "switching")
+            msg += (
+                f"; arbitrary switching is in fact unstable (worst-case growth {a.growth:.4g} "
+                "per rotation), so polyquadratic stability does not imply stability under "
+                "switching"
+            )
         out.append(msg)
     if not c.exists and a.verdict is Verdict.STABLE:
-        out.append(f"no CQLF exists, yet arbitrary switching is stable (worst-case growth "
-                   f"{a.growth:.4g} per rotation): quadratic stability is only sufficient")
+        out.append(
+            f"no CQLF exists, yet arbitrary switching is stable (worst-case growth "
+            f"{a.growth:.4g} per rotation): quadratic stability is only sufficient"
+        )
     if s.verdict is Verdict.STABLE and a.verdict is Verdict.UNSTABLE:
-        out.append("the state-dependent law (14) is stable, but switching driven by other causes "
-                   "(noise on qdot) can diverge")
+        out.append(
+            "the state-dependent law (14) is stable, but switching driven by other causes "
+            "(noise on qdot) can diverge"
+        )
     return tuple(out)
 
 
@@ -243,8 +261,9 @@ class Certifier:
         simulate: bool = True,
         model: PendulumModel | None = None,
     ) -> None:
-        opts = dict(kappa=kappa, margin_tol=margin_tol, solver=solver,
-                    solver_options=solver_options)
+        opts = dict(
+            kappa=kappa, margin_tol=margin_tol, solver=solver, solver_options=solver_options
+        )
         self.quadratic = QuadraticStabilityLMI(**opts)
         self.parameter_dependent = ParameterDependentLMI(**opts)
         self.piecewise_quadratic = PiecewiseQuadraticLMI(**opts)
@@ -308,8 +327,13 @@ class Certifier:
 
 
 def certify(
-    K1: float | GainsLike, D1: float | None = None, K2: float | None = None,
-    D2: float | None = None, *, rate_bound: float = 0.0, model: PendulumModel | None = None,
+    K1: float | GainsLike,
+    D1: float | None = None,
+    K2: float | None = None,
+    D2: float | None = None,
+    *,
+    rate_bound: float = 0.0,
+    model: PendulumModel | None = None,
     **settings: Any,
 ) -> CertificationReport:
     """One call: every certificate of the package for the gains of eq. (14).
@@ -340,8 +364,10 @@ def certify(
     if isinstance(K1, GainsLike) and rest == (None, None, None):
         gains: GainsLike | tuple = K1
     elif any(v is None for v in rest) or isinstance(K1, GainsLike):
-        raise ValueError("certify takes K1, D1, K2, D2 as four numbers or one object with those "
-                         f"attributes, got K1={K1!r}, D1={D1!r}, K2={K2!r}, D2={D2!r}")
+        raise ValueError(
+            "certify takes K1, D1, K2, D2 as four numbers or one object with those "
+            f"attributes, got K1={K1!r}, D1={D1!r}, K2={K2!r}, D2={D2!r}"
+        )
     else:
         gains = (K1, D1, K2, D2)
     return Certifier(model=model, **settings).certify(gains, rate_bound)
@@ -349,8 +375,14 @@ def certify(
 
 # -- expectations ------------------------------------------------------------------------------
 
-_OPS = {"<=": operator.le, ">=": operator.ge, "<": operator.lt, ">": operator.gt,
-        "==": operator.eq, "!=": operator.ne}
+_OPS = {
+    "<=": operator.le,
+    ">=": operator.ge,
+    "<": operator.lt,
+    ">": operator.gt,
+    "==": operator.eq,
+    "!=": operator.ne,
+}
 _CLAUSE = re.compile(r"^\s*gamma\s*(<=|>=|==|!=|<|>)\s*(\S+)\s*$")
 _EXPECTATION_KEYS = ("certificate", "certified", "verdict", "where")
 
@@ -494,8 +526,10 @@ class Expectation:
         if "certificate" not in spec:
             raise ValueError(f"expectation{where}: missing 'certificate'")
         return cls(
-            certificate=spec["certificate"], certified=spec.get("certified"),
-            verdict=spec.get("verdict"), where=spec.get("where", "all"),
+            certificate=spec["certificate"],
+            certified=spec.get("certified"),
+            verdict=spec.get("verdict"),
+            where=spec.get("where", "all"),
         )
 
     def selects(self, label: Hashable) -> bool:
@@ -512,8 +546,11 @@ class Expectation:
 
     def describe(self) -> str:
         """The expectation in words, e.g. ``"quadratic: certified = True where gamma <= 600"``."""
-        want = (f"certified = {self.certified}" if self.certified is not None
-                else f"verdict = {self.verdict.value}")
+        want = (
+            f"certified = {self.certified}"
+            if self.certified is not None
+            else f"verdict = {self.verdict.value}"
+        )
         return f"{self.certificate}: {want} where {self.where}"
 
     def actual(self, report: CertificationReport) -> bool | Verdict:
@@ -562,17 +599,23 @@ class SweepReport:
 
     def summary(self) -> dict[str, Any]:
         """JSON object of ``ankle certify CONFIG --json``."""
-        return _encode({
-            "rate_bound": self.rate_bound,
-            "gain_sets": {str(k): r.summary() for k, r in self.reports.items()},
-            "expectations": [
-                {"expectation": o.expectation.describe(), "passed": o.passed,
-                 "selected": list(o.selected), "failures": list(o.failures),
-                 "message": o.message}
-                for o in self.outcomes
-            ],
-            "passed": self.passed,
-        })
+        return _encode(
+            {
+                "rate_bound": self.rate_bound,
+                "gain_sets": {str(k): r.summary() for k, r in self.reports.items()},
+                "expectations": [
+                    {
+                        "expectation": o.expectation.describe(),
+                        "passed": o.passed,
+                        "selected": list(o.selected),
+                        "failures": list(o.failures),
+                        "message": o.message,
+                    }
+                    for o in self.outcomes
+                ],
+                "passed": self.passed,
+            }
+        )
 
 
 def _check(
@@ -590,11 +633,14 @@ def _check(
             shown = got.value if isinstance(got, Verdict) else got
             failures.append(f"{label}: got {shown} ({cert.status.value}: {cert.reason})")
     if not selected:
-        return ExpectationOutcome(expectation, False, (), (),
-                                  f"FAILED {expectation.describe()}: selects no gain set")
+        return ExpectationOutcome(
+            expectation, False, (), (), f"FAILED {expectation.describe()}: selects no gain set"
+        )
     ok = not failures
-    msg = (f"{'ok' if ok else 'FAILED'} {expectation.describe()} "
-           f"({len(selected) - len(failures)}/{len(selected)} gain sets)")
+    msg = (
+        f"{'ok' if ok else 'FAILED'} {expectation.describe()} "
+        f"({len(selected) - len(failures)}/{len(selected)} gain sets)"
+    )
     return ExpectationOutcome(expectation, ok, tuple(selected), tuple(failures), msg)
 
 

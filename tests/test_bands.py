@@ -21,8 +21,13 @@ def test_exact_law_has_no_band(model):
         # the synthetic trajectory is exact to rounding; lstsq on it to ~1e-9
         assert band.low == pytest.approx(getattr(lqr, name), rel=1e-6)
         assert band.high == pytest.approx(getattr(lqr, name), rel=1e-6)
-    assert {v.family for v in b.variants} >= {"integral", "nodes", "switch_window", "horizon",
-                                               "impacts"}
+    assert {v.family for v in b.variants} >= {
+        "integral",
+        "nodes",
+        "switch_window",
+        "horizon",
+        "impacts",
+    }
 
 
 @pytest.mark.slow
@@ -77,8 +82,12 @@ def test_band_at_700_contains_the_paper_and_ours(paper_sweep):
 
 @pytest.mark.parametrize(
     ("kwargs", "match"),
-    [({"node_step": 0.0}, "node_step"), ({"n_offsets": 0}, "n_offsets"),
-     ({"windows": [-1.0]}, "windows"), ({"flat_share": 0.0}, "flat_share")],
+    [
+        ({"node_step": 0.0}, "node_step"),
+        ({"n_offsets": 0}, "n_offsets"),
+        ({"windows": [-1.0]}, "windows"),
+        ({"flat_share": 0.0}, "flat_share"),
+    ],
 )
 def test_bad_input(model, kwargs, match):
     with pytest.raises(ValueError, match=match):

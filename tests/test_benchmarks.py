@@ -56,8 +56,9 @@ def test_fit_gains_is_fit_regulator_dense(bt, run_all):
     solver = DirectSolver(PendulumModel(), Collocation(intervals=20))
     res = [solver.solve(200.0, v) for v in (0.9, -0.9)]
     ref = fit_regulator(res, quadrature="dense")
-    cases = [bt.CaseResult(r.problem.gamma, r.problem.qdot0, r.cost, r.ok, r.t_switch, r)
-             for r in res]
+    cases = [
+        bt.CaseResult(r.problem.gamma, r.problem.qdot0, r.cost, r.ok, r.t_switch, r) for r in res
+    ]
     got = run_all.fit_gains(cases)
     want = np.array([ref.gains.K1, ref.gains.D1, ref.gains.K2, ref.gains.D2])
     # the same quadrature of the same interpolant: agreement to rounding of the normal equations

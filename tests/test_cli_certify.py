@@ -38,14 +38,20 @@ PAPER_EXPECTATIONS = textwrap.dedent(
 
 def _experiment(certificates: str, top: str = "") -> str:
     """A small experiment config (two γ, ±0.9, a coarse mesh) with a certificates section."""
-    return textwrap.dedent(
-        """\
+    return (
+        textwrap.dedent(
+            """\
         name: certify-small
         ocp: {intervals: 30}
         sweep: {gamma: [0, 700], qdot0: [0.9, -0.9]}
         fits: [{name: table2, qdot0: [0.9, -0.9]}]
         executor: {kind: serial}
-        """) + top + "certificates:\n" + textwrap.indent("fit: table2\n" + certificates, "  ")
+        """
+        )
+        + top
+        + "certificates:\n"
+        + textwrap.indent("fit: table2\n" + certificates, "  ")
+    )
 
 
 @pytest.fixture(autouse=True)
@@ -71,8 +77,14 @@ def test_gains_json_has_the_documented_keys(capsys):
     code, out, _ = _run(capsys, "--gains", "108.76", "9.902", "58.118", "5.865", "--json")
     assert code == 0  # "not certified" is an answer, not an error
     data = _strict(out)
-    assert set(data) >= {"quadratic", "cqlf_exact", "parameter_dependent", "piecewise_quadratic",
-                         "state_dependent_exact", "arbitrary_switching_exact"}
+    assert set(data) >= {
+        "quadratic",
+        "cqlf_exact",
+        "parameter_dependent",
+        "piecewise_quadratic",
+        "state_dependent_exact",
+        "arbitrary_switching_exact",
+    }
     assert data["quadratic"]["certified"] is False and data["quadratic"]["tmin"] > 1.0  # 1.463
     assert data["cqlf_exact"] is False  # gamma = 700 has no CQLF (Shorten–Narendra)
     pd = data["parameter_dependent"]
@@ -90,8 +102,7 @@ def test_gains_json_counterexample_and_unbounded_rate(capsys):
     assert data["parameter_dependent"]["certified"] is True  # pdlstab's sense, nu = 0
     assert data["arbitrary_switching_exact"]["verdict"] == "unstable"
     assert data["arbitrary_switching_exact"]["growth"] > 5.0  # 6.399 per rotation
-    code, out, _ = _run(capsys, "--gains", "100.8", "3.4", "57.9", "0.9", "--rate", "inf",
-                        "--json")
+    code, out, _ = _run(capsys, "--gains", "100.8", "3.4", "57.9", "0.9", "--rate", "inf", "--json")
     pd = _strict(out)["parameter_dependent"]
     # nu = inf is quadratic stability: covers switching, and fails here like the quadratic LMI
     assert pd["rate_bound"] == "inf" and pd["covers_switching"] is True and not pd["certified"]
@@ -100,8 +111,14 @@ def test_gains_json_counterexample_and_unbounded_rate(capsys):
 def test_gains_text_output(capsys):
     code, out, _ = _run(capsys, "--gains", "115.088", "10.36", "76.86", "18.67")
     assert code == 0
-    for name in ("quadratic", "cqlf_exact", "parameter_dependent", "piecewise_quadratic",
-                 "state_dependent_exact", "arbitrary_switching_exact"):
+    for name in (
+        "quadratic",
+        "cqlf_exact",
+        "parameter_dependent",
+        "piecewise_quadratic",
+        "state_dependent_exact",
+        "arbitrary_switching_exact",
+    ):
         assert name in out
     assert "does not cover switching" in out
 
@@ -134,8 +151,12 @@ def test_config_with_the_paper_expectations_passes(tmp_path, capsys):
 @pytest.mark.slow
 def test_config_with_a_false_expectation_exits_1(tmp_path, capsys):
     cfg = tmp_path / "wrong.yaml"
-    cfg.write_text(_experiment(PAPER_GAINS + "paper_expectations:\n  - {certificate: "
-                               "quadratic, certified: true, where: \"gamma <= 700\"}\n"))
+    cfg.write_text(
+        _experiment(
+            PAPER_GAINS + "paper_expectations:\n  - {certificate: "
+            'quadratic, certified: true, where: "gamma <= 700"}\n'
+        )
+    )
     code, out, _ = _run(capsys, str(cfg))
     assert code == 1
     assert "FAILED" in out and "700.0: got False" in out
@@ -144,9 +165,13 @@ def test_config_with_a_false_expectation_exits_1(tmp_path, capsys):
 @pytest.mark.slow
 def test_config_rate_bound_and_override(tmp_path, capsys):
     cfg = tmp_path / "rate.yaml"
-    cfg.write_text(_experiment("rate_bound: 3.0\n" + PAPER_GAINS + "paper_expectations:\n"
-                               "  - {certificate: parameter_dependent, certified: false,\n"
-                               "     where: \"gamma == 700\"}\n"))
+    cfg.write_text(
+        _experiment(
+            "rate_bound: 3.0\n" + PAPER_GAINS + "paper_expectations:\n"
+            "  - {certificate: parameter_dependent, certified: false,\n"
+            '     where: "gamma == 700"}\n'
+        )
+    )
     code, _, _ = _run(capsys, str(cfg))
     assert code == 0  # at nu = 3 1/s the gamma = 700 certificate fails (tmin = +1.46)
     code, _, _ = _run(capsys, str(cfg), "--rate", "0")
@@ -169,8 +194,9 @@ def test_paper_experiment_config_passes(capsys):
 
 def test_experiment_config_failing_expectation(tmp_path, capsys):
     cfg = tmp_path / "experiment.yaml"
-    cfg.write_text(textwrap.dedent(
-        f"""\
+    cfg.write_text(
+        textwrap.dedent(
+            f"""\
         extends: {PAPER}
         name: wrong-claim
         ocp: {{intervals: 30}}
@@ -180,7 +206,9 @@ def test_experiment_config_failing_expectation(tmp_path, capsys):
           fit: table2
           expectations:
             - {{certificate: quadratic, certified: true}}
-        """))
+        """
+        )
+    )
     code, out, _ = _run(capsys, str(cfg))
     assert code == 1  # gamma = 700 is not quadratically stable
     assert "SOME EXPECTATIONS FAILED" in out
@@ -195,19 +223,27 @@ def test_experiment_config_failing_expectation(tmp_path, capsys):
         (["--gains", "110", "1", "60", "1", "--rate", "nan"], None, "--rate must be >= 0"),
         ([], None, "exactly one"),
         (["CFG", "--gains", "110", "1", "60", "1"], _experiment(PAPER_GAINS), "exactly one"),
-        (["CFG"], _experiment("").replace("certificates:\n  fit: table2\n", ""),
-         "no 'certificates' section"),
-        (["CFG"], _experiment("").replace("fit: table2", "fit: nope"),
-         "unknown fit group 'nope'"),
+        (
+            ["CFG"],
+            _experiment("").replace("certificates:\n  fit: table2\n", ""),
+            "no 'certificates' section",
+        ),
+        (["CFG"], _experiment("").replace("fit: table2", "fit: nope"), "unknown fit group 'nope'"),
         (["CFG"], _experiment("colour: blue\n"), r"certificates\.colour: unknown key"),
         (["CFG"], _experiment("rate_bound: -1\n"), r"certificates\.rate_bound"),
-        (["CFG"], _experiment("paper_gains: {\"paper 0\": [1, 2, 3]}\n"),
-         r"certificates\.paper_gains"),
+        (
+            ["CFG"],
+            _experiment('paper_gains: {"paper 0": [1, 2, 3]}\n'),
+            r"certificates\.paper_gains",
+        ),
         (["CFG"], _experiment("", top="model: {m: -1}\n"), "m must be > 0"),
         (["CFG"], "gain_sets: [\n", "not valid YAML|line"),
         # a bare list of gain sets is not an experiment config
-        (["CFG"], "gain_sets:\n  0: [110.0682, 25.096, 110.0682, 25.096]\n",
-         "gain_sets: unknown key"),
+        (
+            ["CFG"],
+            "gain_sets:\n  0: [110.0682, 25.096, 110.0682, 25.096]\n",
+            "gain_sets: unknown key",
+        ),
         (["MISSING"], None, "cannot read config"),
     ],
 )
@@ -215,8 +251,10 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, content, match
     cfg = tmp_path / "cfg.yaml"
     if content is not None:
         cfg.write_text(content)
-    argv = [str(cfg) if a == "CFG" else str(tmp_path / "missing.yaml") if a == "MISSING" else a
-            for a in argv]
+    argv = [
+        str(cfg) if a == "CFG" else str(tmp_path / "missing.yaml") if a == "MISSING" else a
+        for a in argv
+    ]
     code, out, err = _run(capsys, *argv)
     assert code == 2 and out == ""
     assert err.startswith("ankle certify: error: ") and err.count("\n") == 1

@@ -26,8 +26,9 @@ def _call(capsys, argv):
 def test_packaged_configs_are_the_yaml_files_of_the_package():
     from importlib.resources import files
 
-    assert set(packaged_configs()) == {p.name[:-5] for p in files("experiments").iterdir()
-                                       if p.name.endswith(".yaml")}
+    assert set(packaged_configs()) == {
+        p.name[:-5] for p in files("experiments").iterdir() if p.name.endswith(".yaml")
+    }
     assert set(PACKAGED) <= set(packaged_configs())
 
 
@@ -83,8 +84,11 @@ def test_configs_command_lists_names_and_descriptions(capsys, tmp_path, monkeypa
         assert len(row.split(maxsplit=1)[1]) > 10, row  # a real description, not blank
         assert str(path) in out
     # paper.yaml has a description key: its first sentence is shown, "eq. 8" does not end it
-    assert next(line for line in lines if line.startswith("paper ")).split(maxsplit=1)[1] \
+    assert (
+        next(line for line in lines if line.startswith("paper "))
+        .split(maxsplit=1)[1]
         .startswith("J2 (eq. 8) for gamma")
+    )
 
 
 def test_description_falls_back_to_the_first_comment(tmp_path):
@@ -97,8 +101,9 @@ def test_description_falls_back_to_the_first_comment(tmp_path):
 
 # -- provenance ---------------------------------------------------------------------------------
 def _git(cwd, *args):
-    return subprocess.run(["git", "-C", str(cwd), *args], capture_output=True, text=True,
-                          check=True).stdout.strip()
+    return subprocess.run(
+        ["git", "-C", str(cwd), *args], capture_output=True, text=True, check=True
+    ).stdout.strip()
 
 
 def test_provenance_ignores_the_repository_of_the_working_directory(tmp_path, monkeypatch):

@@ -23,8 +23,11 @@ class FakeSolver:
     def solve(self, gamma, qdot0, delta=0.0):
         if gamma == 0.0:
             return lqr_result(MODEL, qdot0, delta=delta)
-        return empty_result(J2Problem(gamma=gamma, qdot0=qdot0), SolveStatus.SOLVER_FAILED,
-                            "IPOPT: maximum iterations")
+        return empty_result(
+            J2Problem(gamma=gamma, qdot0=qdot0),
+            SolveStatus.SOLVER_FAILED,
+            "IPOPT: maximum iterations",
+        )
 
 
 def run_cli(capsys, *argv):
@@ -38,8 +41,18 @@ def run_cli(capsys, *argv):
 
 # -- simulate ----------------------------------------------------------------------------------
 def test_simulate_json(capsys):
-    code, out, _ = run_cli(capsys, "simulate", "--gains", "108.76", "9.902", "58.118", "5.865",
-                           "--qdot0", "0.9", "--json")
+    code, out, _ = run_cli(
+        capsys,
+        "simulate",
+        "--gains",
+        "108.76",
+        "9.902",
+        "58.118",
+        "5.865",
+        "--qdot0",
+        "0.9",
+        "--json",
+    )
     assert code == 0
     data = json.loads(out)
     for key in ("peak_torque", "peak_power", "settling_time", "tipped", "cost"):
@@ -50,20 +63,35 @@ def test_simulate_json(capsys):
 
 
 def test_simulate_options_and_text(capsys):
-    code, out, _ = run_cli(capsys, "simulate", "--lqr", "--qdot0", "0.9", "--saturate",
-                           "--nonlinear", "--noise", "0.01", "--noise-rate", "200",
-                           "--horizon", "2", "--json")
+    code, out, _ = run_cli(
+        capsys,
+        "simulate",
+        "--lqr",
+        "--qdot0",
+        "0.9",
+        "--saturate",
+        "--nonlinear",
+        "--noise",
+        "0.01",
+        "--noise-rate",
+        "200",
+        "--horizon",
+        "2",
+        "--json",
+    )
     assert code == 0 and json.loads(out)["seed"] == 0
     code, out, _ = run_cli(capsys, "simulate", "--lqr", "--qdot0", "0.9")
     assert code == 0 and "tipped" in out and "yes" in out  # LQR x_cop leaves the toe at 0.9
-    code, out, _ = run_cli(capsys, "simulate", "--paper-gains", "700", "--pulse", "500", "0.01",
-                           "--json")
+    code, out, _ = run_cli(
+        capsys, "simulate", "--paper-gains", "700", "--pulse", "500", "0.01", "--json"
+    )
     assert code == 0 and json.loads(out)["pulse"]["force"] == 500.0
 
 
 def test_simulate_bad_input(capsys):
-    code, _, err = run_cli(capsys, "simulate", "--gains", "10", "9.9", "58", "5.9",
-                           "--qdot0", "0.9")
+    code, _, err = run_cli(
+        capsys, "simulate", "--gains", "10", "9.9", "58", "5.9", "--qdot0", "0.9"
+    )
     assert code == 2 and "K1 = 10" in err and err.count("\n") == 1  # one line
     code, _, err = run_cli(capsys, "simulate", "--lqr")
     assert code == 2 and "no impact" in err
@@ -76,8 +104,9 @@ def test_simulate_bad_input(capsys):
 # -- fit ---------------------------------------------------------------------------------------
 def test_fit_json_with_a_solver(capsys, monkeypatch):
     monkeypatch.setattr(fit_cmd, "make_solver", lambda model: FakeSolver())
-    code, out, _ = run_cli(capsys, "fit", "--gamma", "0", "--qdot0", "0.9", "--qdot0", "-0.9",
-                           "--json")
+    code, out, _ = run_cli(
+        capsys, "fit", "--gamma", "0", "--qdot0", "0.9", "--qdot0", "-0.9", "--json"
+    )
     assert code == 0
     data = json.loads(out)
     for key in ("K1", "D1", "K2", "D2", "rms_residual"):
@@ -106,8 +135,9 @@ def test_fit_errors(capsys, monkeypatch):
 
 
 def test_fit_with_the_direct_solver(capsys):
-    code, out, _ = run_cli(capsys, "fit", "--gamma", "400", "--qdot0", "0.9", "--qdot0",
-                           "-0.9", "--json")
+    code, out, _ = run_cli(
+        capsys, "fit", "--gamma", "400", "--qdot0", "0.9", "--qdot0", "-0.9", "--json"
+    )
     assert code == 0
     data = json.loads(out)
     # Table II, gamma = 400, with the issue's tolerances
@@ -125,15 +155,34 @@ def test_simulate_capture_bound(capsys, side, factor):
     (-omega d2/l, omega d1/l) is simulated; one just outside it is not capturable at t = 0:
     exit 1 and a sentence, not a table of zeros."""
     qdot0 = factor * MODEL.capture_bounds()[side]
-    code, out, _ = run_cli(capsys, "simulate", "--paper-gains", "700", "--qdot0", repr(qdot0),
-                           "--saturate", "--horizon", "3")
+    code, out, _ = run_cli(
+        capsys,
+        "simulate",
+        "--paper-gains",
+        "700",
+        "--qdot0",
+        repr(qdot0),
+        "--saturate",
+        "--horizon",
+        "3",
+    )
     if factor < 1:
         assert code == 0 and "peak torque" in out and "not capturable" not in out
     else:
         assert code == 1 and "initial state not capturable" in out
         assert "peak torque" not in out and len(out.splitlines()) == 1
-    code, out, _ = run_cli(capsys, "simulate", "--paper-gains", "700", "--qdot0", repr(qdot0),
-                           "--saturate", "--horizon", "3", "--json")
+    code, out, _ = run_cli(
+        capsys,
+        "simulate",
+        "--paper-gains",
+        "700",
+        "--qdot0",
+        repr(qdot0),
+        "--saturate",
+        "--horizon",
+        "3",
+        "--json",
+    )
     data = json.loads(out)
     assert data["capturable"] is (factor < 1)
     if factor > 1:
@@ -146,8 +195,19 @@ def test_simulate_series_out(capsys, tmp_path):
     import numpy as np
 
     npz, csv_path = tmp_path / "s.npz", tmp_path / "s.csv"
-    code, out, err = run_cli(capsys, "simulate", "--lqr", "--qdot0", "0.5", "--horizon", "3",
-                             "--out", str(npz), "--json", "--series")
+    code, out, err = run_cli(
+        capsys,
+        "simulate",
+        "--lqr",
+        "--qdot0",
+        "0.5",
+        "--horizon",
+        "3",
+        "--out",
+        str(npz),
+        "--json",
+        "--series",
+    )
     assert code == 0, err
     s = np.load(npz)
     np.testing.assert_array_equal(s["qdot_measured"], s["qdot"])
@@ -156,8 +216,19 @@ def test_simulate_series_out(capsys, tmp_path):
     np.testing.assert_array_equal(s["x_cop"], s["u"] / MODEL.mg)
     series = json.loads(out)["series"]
     assert len(series["t"]) == s["t"].size and series["units"]["power"] == "W"
-    code, _, _ = run_cli(capsys, "simulate", "--lqr", "--qdot0", "0.5", "--horizon", "3",
-                         "--out", str(csv_path), "--plot", str(tmp_path / "s.svg"))
+    code, _, _ = run_cli(
+        capsys,
+        "simulate",
+        "--lqr",
+        "--qdot0",
+        "0.5",
+        "--horizon",
+        "3",
+        "--out",
+        str(csv_path),
+        "--plot",
+        str(tmp_path / "s.svg"),
+    )
     assert code == 0
     lines = csv_path.read_text(encoding="utf-8").splitlines()
     header = next(i for i, line in enumerate(lines) if not line.startswith("#"))

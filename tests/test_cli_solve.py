@@ -22,8 +22,15 @@ def test_json_keys(capsys, model):
     code, out, _ = _run(capsys, "solve", "--gamma", "0", "--qdot0", "0.9", "--json")
     assert code == 0
     data = json.loads(out)
-    for key in ("status", "cost", "cost_terms", "peak_torque", "peak_power", "iterations",
-                "solve_time_s"):
+    for key in (
+        "status",
+        "cost",
+        "cost_terms",
+        "peak_torque",
+        "peak_power",
+        "iterations",
+        "solve_time_s",
+    ):
         assert key in data, key
     assert set(data["cost_terms"]) >= {"cop", "com", "power"}
     assert data["status"] == "optimal"
@@ -42,8 +49,9 @@ def test_unrecoverable_is_an_answer(capsys):
 
 
 def test_cross_check(capsys):
-    code, out, _ = _run(capsys, "solve", "--gamma", "300", "--qdot0", "0.9", "--cross-check",
-                        "--json")
+    code, out, _ = _run(
+        capsys, "solve", "--gamma", "300", "--qdot0", "0.9", "--cross-check", "--json"
+    )
     data = json.loads(out)
     assert code == 0 and data["cross_check"]["agree"] is True, data["cross_check"]
 
@@ -78,8 +86,20 @@ def test_lqr_trajectory_to_npz_csv_json(capsys, model, tmp_path):
     import numpy as np
 
     npz, csv_path, png = tmp_path / "t.npz", tmp_path / "t.csv", tmp_path / "t.png"
-    code, out, err = _run(capsys, "solve", "--gamma", "0", "--qdot0", "0.5", "--out", str(npz),
-                          "--plot", str(png), "--json", "--series")
+    code, out, err = _run(
+        capsys,
+        "solve",
+        "--gamma",
+        "0",
+        "--qdot0",
+        "0.5",
+        "--out",
+        str(npz),
+        "--plot",
+        str(png),
+        "--json",
+        "--series",
+    )
     assert code == 0, err
     data = json.loads(out)
     saved = np.load(npz)
@@ -108,8 +128,9 @@ def test_lqr_trajectory_to_npz_csv_json(capsys, model, tmp_path):
 def test_no_trajectory_no_file(capsys, tmp_path):
     """An unrecoverable impact has no trajectory: nothing is written, and stderr says so."""
     out_file = tmp_path / "t.npz"
-    code, out, err = _run(capsys, "solve", "--gamma", "0", "--qdot0", "-0.9", "--box",
-                          "--out", str(out_file))
+    code, out, err = _run(
+        capsys, "solve", "--gamma", "0", "--qdot0", "-0.9", "--box", "--out", str(out_file)
+    )
     assert code == 1 and "status       unrecoverable" in out
     assert "no trajectory written" in err and not out_file.exists()
 

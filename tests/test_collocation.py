@@ -49,8 +49,7 @@ def test_gamma_zero_with_delta(solver, model, delta):
 def test_every_sweep_solve_passes_its_gates(paper_sweep):
     for key, r in paper_sweep.items():
         assert r.status is SolveStatus.OPTIMAL, (key, r.message)
-        assert {g.name for g in r.gates} == {"reintegration", "cost", "hamiltonian",
-                                             "refinement"}
+        assert {g.name for g in r.gates} == {"reintegration", "cost", "hamiltonian", "refinement"}
         assert all(g.passed for g in r.gates)
 
 
@@ -131,8 +130,9 @@ def test_nonlinear_small_impact_matches_linear(model, solver):
     assert a.cost == pytest.approx(b.cost, rel=1e-4)
     big = nl.solve(300.0, 0.9)
     assert big.ok, big.message
-    assert big.cost != pytest.approx(paper_cost := solver.solve(300.0, 0.9).cost, rel=1e-6), \
+    assert big.cost != pytest.approx(paper_cost := solver.solve(300.0, 0.9).cost, rel=1e-6), (
         paper_cost
+    )
 
 
 class TestBox:
@@ -197,8 +197,16 @@ def test_coarse_mesh_is_flagged(model):
     """A coarse uniform mesh whose cost is only seen at the collocation points: IPOPT finds a
     spurious optimum with torque spikes where qdot ≈ 0 and a *lower* discrete cost than the
     true optimum. The gates must say so."""
-    coarse = DirectSolver(model, Collocation(degree=3, intervals=20, phase_split=False,
-                                             cost_quadrature="collocation", max_refinements=0))
+    coarse = DirectSolver(
+        model,
+        Collocation(
+            degree=3,
+            intervals=20,
+            phase_split=False,
+            cost_quadrature="collocation",
+            max_refinements=0,
+        ),
+    )
     r = coarse.solve(300.0, 0.9)
     assert r.status is SolveStatus.INACCURATE
     assert "quality gate failed" in r.message
@@ -224,16 +232,26 @@ def test_result_is_frozen(paper_sweep):
     with pytest.raises(dataclasses.FrozenInstanceError):
         r.cost = 0.0  # type: ignore[misc]
     s = r.summary()
-    for key in ("status", "cost", "cost_terms", "peak_torque", "peak_power", "iterations",
-                "solve_time_s"):
+    for key in (
+        "status",
+        "cost",
+        "cost_terms",
+        "peak_torque",
+        "peak_power",
+        "iterations",
+        "solve_time_s",
+    ):
         assert key in s
 
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [({"gamma": -1.0, "qdot0": 0.9}, "gamma"), ({"gamma": 0.0, "qdot0": float("nan")}, "qdot0"),
-     ({"gamma": 0.0, "qdot0": 0.9, "delta": -1.0}, "delta"),
-     ({"gamma": "a", "qdot0": 0.9}, "gamma")],
+    [
+        ({"gamma": -1.0, "qdot0": 0.9}, "gamma"),
+        ({"gamma": 0.0, "qdot0": float("nan")}, "qdot0"),
+        ({"gamma": 0.0, "qdot0": 0.9, "delta": -1.0}, "delta"),
+        ({"gamma": "a", "qdot0": 0.9}, "gamma"),
+    ],
 )
 def test_solve_bad_input(solver, kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -242,9 +260,16 @@ def test_solve_bad_input(solver, kwargs, match):
 
 @pytest.mark.parametrize(
     "kwargs, match",
-    [({"degree": 0}, "degree"), ({"scheme": "euler"}, "scheme"), ({"horizon": 0.0}, "horizon"),
-     ({"intervals": 1}, "intervals"), ({"grading": 0.5}, "grading"), ({"tol": -1.0}, "tol"),
-     ({"switch_share": 1.0}, "switch_share"), ({"cost_quadrature": "x"}, "cost_quadrature")],
+    [
+        ({"degree": 0}, "degree"),
+        ({"scheme": "euler"}, "scheme"),
+        ({"horizon": 0.0}, "horizon"),
+        ({"intervals": 1}, "intervals"),
+        ({"grading": 0.5}, "grading"),
+        ({"tol": -1.0}, "tol"),
+        ({"switch_share": 1.0}, "switch_share"),
+        ({"cost_quadrature": "x"}, "cost_quadrature"),
+    ],
 )
 def test_method_bad_input(kwargs, match):
     with pytest.raises(ValueError, match=match):

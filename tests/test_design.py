@@ -110,8 +110,7 @@ def test_x_cop_bound_holds_along_the_simulated_trajectory(model):
     start = PAPER_TABLE_II[100]
     pre = simulate(model, start, qdot0=-0.5, gamma=100)
     assert pre.metrics.min_x_cop < -model.d2  # the start leaves the heel
-    d = design_gains(model, start, gamma=100, qdot0=[0.5, -0.5], constraints=foot,
-                     certify=False)
+    d = design_gains(model, start, gamma=100, qdot0=[0.5, -0.5], constraints=foot, certify=False)
     assert d.status is DesignStatus.OPTIMAL, d.message
     for v in (0.5, -0.5):
         run = simulate(model, d.gains, qdot0=v, gamma=100, output_rate=10_000.0)
@@ -128,8 +127,9 @@ def test_power_and_torque_bounds_hold(model):
     p_free = d0.impacts[0].peak_power
     t_free = d0.impacts[0].peak_torque
     c = DesignConstraints(max_power=0.9 * p_free, max_torque=0.95 * t_free)
-    d = design_gains(model, PAPER_TABLE_II[700], gamma=700, qdot0=[0.5], constraints=c,
-                     certify=False)
+    d = design_gains(
+        model, PAPER_TABLE_II[700], gamma=700, qdot0=[0.5], constraints=c, certify=False
+    )
     assert d.status is DesignStatus.OPTIMAL, d.message
     run = simulate(model, d.gains, qdot0=0.5, gamma=700, output_rate=10_000.0)
     # on a 0.1 ms grid the peak can only be underestimated by ~1e-7 relative
@@ -139,8 +139,9 @@ def test_power_and_torque_bounds_hold(model):
 
 
 def test_saturated_design_beats_start_and_matches_simulation(model):
-    d = design_gains(model, PAPER_TABLE_II[700], gamma=700, qdot0=[0.5, -0.5], saturate=True,
-                     certify=False)
+    d = design_gains(
+        model, PAPER_TABLE_II[700], gamma=700, qdot0=[0.5, -0.5], saturate=True, certify=False
+    )
     assert d.status is DesignStatus.OPTIMAL, d.message
     assert d.cost <= d.initial_cost
     # the clip is smoothed by 1e-3 N·m in the transcription only; measured 3e-8
@@ -149,8 +150,9 @@ def test_saturated_design_beats_start_and_matches_simulation(model):
 
 
 def test_nonlinear_design(model):
-    d = design_gains(model, PAPER_TABLE_II[700], gamma=700, qdot0=[0.9], nonlinear=True,
-                     certify=False)
+    d = design_gains(
+        model, PAPER_TABLE_II[700], gamma=700, qdot0=[0.9], nonlinear=True, certify=False
+    )
     assert d.status is DesignStatus.OPTIMAL, d.message
     assert d.cost <= d.initial_cost
     lin = design_gains(model, PAPER_TABLE_II[700], gamma=700, qdot0=[0.9], certify=False)
@@ -162,8 +164,9 @@ def test_nonlinear_design(model):
 def test_failed_optimiser_returns_the_start(model):
     """The floor: an optimiser that stops after one iteration cannot return worse gains."""
     start = PAPER_TABLE_II[700]
-    d = design_gains(model, start, gamma=700, qdot0=[0.9], certify=False,
-                     method=DesignMethod(max_iter=1))
+    d = design_gains(
+        model, start, gamma=700, qdot0=[0.9], certify=False, method=DesignMethod(max_iter=1)
+    )
     assert d.status is DesignStatus.INITIAL_KEPT
     assert d.gains == start
     assert d.cost == d.initial_cost
@@ -173,8 +176,9 @@ def test_failed_optimiser_returns_the_start(model):
 @pytest.mark.slow
 def test_weights_change_the_design(model):
     a = design_gains(model, PAPER_TABLE_II[700], gamma=700, qdot0=[0.3, 0.9], certify=False)
-    b = design_gains(model, PAPER_TABLE_II[700], gamma=700, qdot0=[0.3, 0.9],
-                     weights=[9.0, 1.0], certify=False)
+    b = design_gains(
+        model, PAPER_TABLE_II[700], gamma=700, qdot0=[0.3, 0.9], weights=[9.0, 1.0], certify=False
+    )
     assert a.ok and b.ok
     assert b.gains.as_tuple() != pytest.approx(a.gains.as_tuple(), rel=1e-3)
     assert [i.weight for i in b.impacts] == [9.0, 1.0]
@@ -228,8 +232,12 @@ def test_bad_constraints(kwargs, match):
 
 @pytest.mark.parametrize(
     ("kwargs", "match"),
-    [({"steps1": 2}, "steps1"), ({"max_step": 10.0}, "max_step"), ({"backoff": 0.7}, "backoff"),
-     ({"smoothing": -1.0}, "smoothing")],
+    [
+        ({"steps1": 2}, "steps1"),
+        ({"max_step": 10.0}, "max_step"),
+        ({"backoff": 0.7}, "backoff"),
+        ({"smoothing": -1.0}, "smoothing"),
+    ],
 )
 def test_bad_method(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -253,8 +261,7 @@ def test_cli_design_json(capsys, model):
     code, out, err = run_cli(capsys, "design", "--gamma", "700", "--qdot0", "0.9", "--json")
     assert code == 0, err
     data = json.loads(out)
-    for key in ("K1", "D1", "K2", "D2", "cost", "regression_cost", "optimal_cost",
-                "certificates"):
+    for key in ("K1", "D1", "K2", "D2", "cost", "regression_cost", "optimal_cost", "certificates"):
         assert key in data
     assert data["optimal_cost"] <= data["cost"] <= data["regression_cost"]
     # the printed gains are the library's: the same cost by an independent run
@@ -288,9 +295,12 @@ def test_cli_design_bad_input(capsys, argv, match):
 def _config(enabled: bool | None):
     from experiments.config import parse_config
 
-    data = {"name": "d", "sweep": {"gamma": [0, 700], "qdot0": [0.9, -0.9]},
-            "fits": [{"name": "table2", "qdot0": [0.9, -0.9]}],
-            "executor": {"kind": "serial", "workers": 1}}
+    data = {
+        "name": "d",
+        "sweep": {"gamma": [0, 700], "qdot0": [0.9, -0.9]},
+        "fits": [{"name": "table2", "qdot0": [0.9, -0.9]}],
+        "executor": {"kind": "serial", "workers": 1},
+    }
     if enabled is not None:
         data["design"] = {"enabled": enabled}
     return parse_config(data)
@@ -304,8 +314,13 @@ def test_design_config_switch():
     with pytest.raises((ConfigError, ValueError), match="bogus"):
         from experiments.config import parse_config
 
-        parse_config({"name": "d", "sweep": {"gamma": [0], "qdot0": [0.9]},
-                      "design": {"enabled": True, "bogus": 1}})
+        parse_config(
+            {
+                "name": "d",
+                "sweep": {"gamma": [0], "qdot0": [0.9]},
+                "design": {"enabled": True, "bogus": 1},
+            }
+        )
     # the paper run does not pay for the study; the small config does
     root = Path(__file__).resolve().parents[1] / "experiments"
     assert load_config(root / "paper.yaml").design is None
@@ -336,8 +351,9 @@ def test_run_writes_the_design_section(tmp_path):
 def test_run_without_the_switch_has_no_design_section(tmp_path):
     from experiments.pipeline import run_experiment
 
-    cfg = _config(None).model_copy(update={"sweep": _config(None).sweep.model_copy(
-        update={"gamma": [0.0]})})
+    cfg = _config(None).model_copy(
+        update={"sweep": _config(None).sweep.model_copy(update={"gamma": [0.0]})}
+    )
     run_experiment(cfg, str(tmp_path / "run"), progress=False, log=lambda s: None)
     assert not (tmp_path / "run" / "design.json").exists()
     assert "Closed-loop-optimal" not in (tmp_path / "run" / "report.md").read_text()

@@ -24,8 +24,7 @@ from stability._dwell import T_MIN
 
 #: two stable spirals whose switching can diverge (Liberzon, "Switching in Systems and
 #: Control", 2003, section 2.1.3): no common quadratic Lyapunov function
-SPIRALS = SwitchedLoop(np.array([[-0.1, -1.0], [2.0, -0.1]]),
-                       np.array([[-0.1, -2.0], [1.0, -0.1]]))
+SPIRALS = SwitchedLoop(np.array([[-0.1, -1.0], [2.0, -0.1]]), np.array([[-0.1, -2.0], [1.0, -0.1]]))
 LOOP_700 = SwitchedLoop.of(PAPER_TABLE_II[700])
 
 
@@ -62,8 +61,7 @@ def test_certificate_is_verified_and_the_bound_below_is_not_claimed(which, lmi, 
     assert cert.t_refuted > 0 and cert.dwell > cert.t_refuted
     assert cert.dwell - cert.t_refuted <= 1e-3 * cert.dwell  # the bisection's stated width
     # independently of the solver: the numpy check of the returned P1, P2 at the dwell
-    margin, _ = verify_dwell(cert.A1, cert.A2, cert.matrices["P1"], cert.matrices["P2"],
-                             cert.dwell)
+    margin, _ = verify_dwell(cert.A1, cert.A2, cert.matrices["P1"], cert.matrices["P2"], cert.dwell)
     assert margin == pytest.approx(cert.margin, rel=1e-12) and margin > cert.margin_tol
     # below the bound the LMI is not feasible; above it, it stays feasible (monotone in T)
     assert not lmi.check(loop, cert.t_refuted)
@@ -131,15 +129,18 @@ def test_certificate_round_trips_through_json(cert_700):
     np.testing.assert_array_equal(back.matrices["P1"], cert_700.matrices["P1"])
 
 
-@pytest.mark.parametrize(("call", "match"), [
-    (lambda m: m.check(LOOP_700, 0.0), "T must be a finite dwell > 0"),
-    (lambda m: m.check(LOOP_700, math.inf), "T must be a finite dwell > 0"),
-    (lambda m: m.certify(LOOP_700, t_min=1.0, t_max=0.5), "need 0 < t_min < t_max"),
-    (lambda m: m.certify(LOOP_700, rtol=2.0), "rtol must be in"),
-    (lambda m: m.certify("gains"), "must be a SwitchedLoop"),
-    (lambda m: DwellTimeLMI(kappa=1.0), "kappa must be > 1"),
-    (lambda m: DwellTimeLMI(margin_tol=-1.0), "margin_tol must be"),
-])
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda m: m.check(LOOP_700, 0.0), "T must be a finite dwell > 0"),
+        (lambda m: m.check(LOOP_700, math.inf), "T must be a finite dwell > 0"),
+        (lambda m: m.certify(LOOP_700, t_min=1.0, t_max=0.5), "need 0 < t_min < t_max"),
+        (lambda m: m.certify(LOOP_700, rtol=2.0), "rtol must be in"),
+        (lambda m: m.certify("gains"), "must be a SwitchedLoop"),
+        (lambda m: DwellTimeLMI(kappa=1.0), "kappa must be > 1"),
+        (lambda m: DwellTimeLMI(margin_tol=-1.0), "margin_tol must be"),
+    ],
+)
 def test_bad_input(call, match, lmi):
     with pytest.raises(ValueError, match=match):
         call(lmi)

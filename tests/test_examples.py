@@ -24,8 +24,14 @@ def _run(script: str, *argv: str, cwd: Path) -> subprocess.CompletedProcess:
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     env["MPLBACKEND"] = "Agg"
-    return subprocess.run([sys.executable, str(EXAMPLES / script), *argv], capture_output=True,
-                          text=True, cwd=cwd, env=env, timeout=600)
+    return subprocess.run(
+        [sys.executable, str(EXAMPLES / script), *argv],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+        timeout=600,
+    )
 
 
 def test_every_example_is_tested_and_documented():
@@ -72,10 +78,13 @@ def test_gamma_sweep(tmp_path):
     assert J == sorted(J) and power[-1] < power[0]
 
 
-@pytest.mark.parametrize("gains, verdict", [
-    ([], "stable"),  # the paper's gains at gamma = 700: stable under the sign rule
-    (["100", "10", "50", "5"], "not stabilizing"),  # K2 < mgl: phase 2 alone diverges
-])
+@pytest.mark.parametrize(
+    "gains, verdict",
+    [
+        ([], "stable"),  # the paper's gains at gamma = 700: stable under the sign rule
+        (["100", "10", "50", "5"], "not stabilizing"),  # K2 < mgl: phase 2 alone diverges
+    ],
+)
 def test_certify_your_gains(gains, verdict, tmp_path):
     p = _run("certify_your_gains.py", *gains, cwd=tmp_path)
     assert p.returncode == 0, p.stderr

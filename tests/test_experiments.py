@@ -76,8 +76,16 @@ class TestConfig:
         ],
     )
     def test_errors_name_key_value_and_line(self, tmp_path, snippet, line, words):
-        text = (SMALL.replace("    executor: {kind: serial}\n", "")
-                .replace("    ocp: {intervals: 30}\n", "")) + "    " + snippet + "\n"
+        text = (
+            (
+                SMALL.replace("    executor: {kind: serial}\n", "").replace(
+                    "    ocp: {intervals: 30}\n", ""
+                )
+            )
+            + "    "
+            + snippet
+            + "\n"
+        )
         p = _write(tmp_path, "c.yaml", text)
         with pytest.raises(ConfigError) as err:
             load_config(p)
@@ -87,8 +95,11 @@ class TestConfig:
             assert w in msg, msg
 
     def test_bad_sweep_values(self, tmp_path):
-        p = _write(tmp_path, "c.yaml", SMALL.replace(
-            "qdot0: [0.9, -0.9]", "qdot0: [0.9, -0.9]\n      delta: [-1.5]", 1))
+        p = _write(
+            tmp_path,
+            "c.yaml",
+            SMALL.replace("qdot0: [0.9, -0.9]", "qdot0: [0.9, -0.9]\n      delta: [-1.5]", 1),
+        )
         with pytest.raises(ConfigError, match=r"line 7: sweep.delta: delta must be > -1"):
             load_config(p)
         p = _write(tmp_path, "e.yaml", SMALL.replace("gamma: [0, 300, 700]", "gamma: []"))
@@ -97,17 +108,30 @@ class TestConfig:
 
     def test_fit_group_must_be_in_the_sweep(self):
         with pytest.raises(ConfigError, match="fit group 'x' uses qdot0"):
-            parse_config({"name": "a", "sweep": {"gamma": [0], "qdot0": [0.9]},
-                          "fits": [{"name": "x", "qdot0": [0.5]}]})
+            parse_config(
+                {
+                    "name": "a",
+                    "sweep": {"gamma": [0], "qdot0": [0.9]},
+                    "fits": [{"name": "x", "qdot0": [0.5]}],
+                }
+            )
 
     def test_box_fit_beyond_capture_bound(self):
         with pytest.raises(ConfigError, match="capture bound"):
-            parse_config({"name": "a", "ocp": {"box": True},
-                          "sweep": {"gamma": [0], "qdot0": [0.9, -0.9]},
-                          "fits": [{"name": "pm", "qdot0": [0.9, -0.9]}]})
+            parse_config(
+                {
+                    "name": "a",
+                    "ocp": {"box": True},
+                    "sweep": {"gamma": [0], "qdot0": [0.9, -0.9]},
+                    "fits": [{"name": "pm", "qdot0": [0.9, -0.9]}],
+                }
+            )
 
     def test_extends(self, tmp_path):
-        child = _write(tmp_path, "child.yaml", f"""
+        child = _write(
+            tmp_path,
+            "child.yaml",
+            f"""
             extends: {PAPER}
             name: child
             ocp: {{intervals: 30}}
@@ -116,7 +140,8 @@ class TestConfig:
               qdot0: [0.9, -0.9]
             fits:
               - {{name: table2, qdot0: [0.9, -0.9]}}
-        """)
+        """,
+        )
         cfg = load_config(child)
         assert cfg.name == "child" and cfg.ocp.intervals == 30
         assert cfg.ocp.degree == 5  # inherited, merged key by key
@@ -171,14 +196,23 @@ class TestStore:
 
 def _ankle(*args: str, **kw) -> subprocess.Popen:
     env = dict(os.environ, CI="1")
-    return subprocess.Popen([sys.executable, "-m", "experiments.cli", *args], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+    return subprocess.Popen(
+        [sys.executable, "-m", "experiments.cli", *args],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
 
 
 @pytest.mark.slow
 def test_resume_after_sigkill_gives_identical_results(tmp_path):
-    cfg = _write(tmp_path, "c.yaml", SMALL.replace("gamma: [0, 300, 700]",
-                                                   "gamma: [0, 100, 200, 300, 400, 500, 600, 700]"))
+    cfg = _write(
+        tmp_path,
+        "c.yaml",
+        SMALL.replace("gamma: [0, 300, 700]", "gamma: [0, 100, 200, 300, 400, 500, 600, 700]"),
+    )
     ref = tmp_path / "ref"
     p = _ankle("run", str(cfg), "--out", str(ref), "--no-figures", "--quiet")
     out, err = p.communicate(timeout=300)
@@ -206,14 +240,21 @@ def test_resume_after_sigkill_gives_identical_results(tmp_path):
 @pytest.mark.slow
 def test_dask_executor_matches_process_pool(tmp_path):
     distributed = pytest.importorskip("distributed")
-    cfg = load_config(_write(tmp_path, "c.yaml", SMALL.replace("{kind: serial}",
-                                                               "{kind: process, workers: 2}")))
+    cfg = load_config(
+        _write(tmp_path, "c.yaml", SMALL.replace("{kind: serial}", "{kind: process, workers: 2}"))
+    )
     pool = RunStore.create(tmp_path / "pool", cfg)
     run_sweep(cfg, pool, progress=False)
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as cluster:
-        dcfg = cfg.model_copy(update={"executor": cfg.executor.model_copy(
-            update={"kind": "dask", "address": cluster.scheduler_address})})
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None
+    ) as cluster:
+        dcfg = cfg.model_copy(
+            update={
+                "executor": cfg.executor.model_copy(
+                    update={"kind": "dask", "address": cluster.scheduler_address}
+                )
+            }
+        )
         dstore = RunStore.create(tmp_path / "dask", dcfg)
         run_sweep(dcfg, dstore, progress=False)
     assert [_untimed(r) for r in pool.rows()] == [_untimed(r) for r in dstore.rows()]
@@ -263,14 +304,33 @@ def paper_run(tmp_path_factory):
 def test_paper_config_end_to_end(paper_run):
     code, stdout, stderr, out = paper_run
     assert stdout.strip() == str(out), stderr  # --quiet: the path and nothing else
-    for name in ("config.yaml", "provenance.json", "results.csv", "fits.json",
-                 "certificates.json", "closed_loop.npz", "lqr.npz", "report.md"):
+    for name in (
+        "config.yaml",
+        "provenance.json",
+        "results.csv",
+        "fits.json",
+        "certificates.json",
+        "closed_loop.npz",
+        "lqr.npz",
+        "report.md",
+    ):
         assert (out / name).is_file(), name
     with open(out / "results.csv") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 48
-    for col in ("gamma", "qdot0", "delta", "status", "cost", "peak_torque", "peak_power", "K1",
-                "D1", "K2", "D2"):
+    for col in (
+        "gamma",
+        "qdot0",
+        "delta",
+        "status",
+        "cost",
+        "peak_torque",
+        "peak_power",
+        "K1",
+        "D1",
+        "K2",
+        "D2",
+    ):
         assert col in rows[0], col
     assert all(r["status"] == "optimal" for r in rows)
     for fig in ("fig3", "fig4", "fig5", "fig6", "fig7", "fig8", "fig9", "fig10", "fig11"):
@@ -284,8 +344,9 @@ def test_paper_config_end_to_end(paper_run):
     # the paper config's expectations hold (they are checked in CI too), so the run exits 0
     certs = RunStore.open(out).read_json("certificates.json")
     assert certs["passed"] is True and code == 0, stdout
-    table = {f["gamma"]: f for f in RunStore.open(out).read_json("fits.json")
-             if f["group"] == "table2"}
+    table = {
+        f["gamma"]: f for f in RunStore.open(out).read_json("fits.json") if f["group"] == "table2"
+    }
     # Table II, gamma = 400, at the report's acceptance tolerances against the paper
     from experiments.report import TABLE_II_TOLERANCE
     from fitting import PAPER_TABLE_II
@@ -315,8 +376,9 @@ def test_report_rebuilds_from_a_stored_run(paper_run, tmp_path, monkeypatch):
 
     assert main(["report", str(copy)]) == 0
     # the same report, but for the directory it names
-    assert (copy / "report.md").read_text() == \
-        (out / "report.md").read_text().replace(str(out), str(copy))
+    assert (copy / "report.md").read_text() == (out / "report.md").read_text().replace(
+        str(out), str(copy)
+    )
     assert (copy / "figures" / "fig4.png").is_file()
 
 
@@ -324,7 +386,11 @@ def test_report_rebuilds_from_a_stored_run(paper_run, tmp_path, monkeypatch):
 def test_model_parameter_axis(tmp_path):
     """A sweep over a model parameter: one chain per value, the value in results.csv, and a
     heavier body needs more torque for the same impact (K, D of (6) scale with m)."""
-    cfg = load_config(_write(tmp_path, "m.yaml", """
+    cfg = load_config(
+        _write(
+            tmp_path,
+            "m.yaml",
+            """
         name: mass
         ocp: {intervals: 30}
         sweep:
@@ -334,7 +400,9 @@ def test_model_parameter_axis(tmp_path):
         fits:
           - {name: one, qdot0: [0.9]}
         executor: {kind: serial}
-    """))
+    """,
+        )
+    )
     assert len(plan(cfg)) == 2
     store = RunStore.create(tmp_path / "run", cfg)
     assert run_sweep(cfg, store, progress=False)["failed"] == 0
@@ -371,16 +439,25 @@ def test_more_bad_sweeps(tmp_path, sweep, words):
 
 def test_closed_loop_impact_must_be_nonzero():
     with pytest.raises(ConfigError, match=r"closed_loop\.qdot0"):
-        parse_config({"name": "a", "sweep": {"gamma": [0], "qdot0": [0.9]},
-                      "fits": [{"name": "f", "qdot0": [0.9]}],
-                      "closed_loop": {"fit": "f", "qdot0": 0.0}})
+        parse_config(
+            {
+                "name": "a",
+                "sweep": {"gamma": [0], "qdot0": [0.9]},
+                "fits": [{"name": "f", "qdot0": [0.9]}],
+                "closed_loop": {"fit": "f", "qdot0": 0.0},
+            }
+        )
 
 
 @pytest.mark.slow
 def test_box_config_with_closed_loop_and_model_axis(tmp_path):
     """Torque limits and a model axis together: the closed loop saturates like the optimum
     (its reference), and the studies use the first model point of the sweep."""
-    cfg = load_config(_write(tmp_path, "b.yaml", """
+    cfg = load_config(
+        _write(
+            tmp_path,
+            "b.yaml",
+            """
         name: box
         ocp: {intervals: 30, box: true}
         sweep:
@@ -392,7 +469,9 @@ def test_box_config_with_closed_loop_and_model_axis(tmp_path):
         certificates: {fit: pm}
         closed_loop: {fit: pm, qdot0: 0.9, horizon: 5.0, recovery: false}
         executor: {kind: serial}
-    """))
+    """,
+        )
+    )
     store = RunStore.create(tmp_path / "run", cfg)
     assert run_sweep(cfg, store, progress=False)["failed"] == 0
     analyse(store)

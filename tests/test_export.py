@@ -29,25 +29,44 @@ G400 = PAPER_TABLE_II[400]
 G100 = PAPER_TABLE_II[100]
 
 CONFIG = {
-    "name": "export", "sweep": {"gamma": [100, 700], "qdot0": [0.9, -0.9, 0.5]},
-    "fits": [{"name": "table2", "qdot0": [0.9, -0.9]}, {"name": "+0.9", "qdot0": [0.9]},
-             {"name": "+0.5", "qdot0": [0.5]}],
+    "name": "export",
+    "sweep": {"gamma": [100, 700], "qdot0": [0.9, -0.9, 0.5]},
+    "fits": [
+        {"name": "table2", "qdot0": [0.9, -0.9]},
+        {"name": "+0.9", "qdot0": [0.9]},
+        {"name": "+0.5", "qdot0": [0.5]},
+    ],
     "executor": {"kind": "serial"},
 }
 
 
 def _fit(group: str, gamma: float, qdot0: tuple[float, ...], g) -> FitRecord:
-    return FitRecord(group=group, gamma=gamma, delta=0.0, model=(), qdot0=qdot0,
-                     method="least squares", status="ok", message="", gains=Gains(*g.as_tuple()))
+    return FitRecord(
+        group=group,
+        gamma=gamma,
+        delta=0.0,
+        model=(),
+        qdot0=qdot0,
+        method="least squares",
+        status="ok",
+        message="",
+        gains=Gains(*g.as_tuple()),
+    )
 
 
 @pytest.fixture
 def run_dir(tmp_path: Path) -> Path:
     """A run directory holding only a config and fits (the paper's printed gains as fits)."""
     store = RunStore.create(tmp_path / "run", parse_config(CONFIG))
-    write_fits(store, [_fit("table2", 100, (0.9, -0.9), G100),
-                       _fit("table2", 700, (0.9, -0.9), G700),
-                       _fit("+0.9", 700, (0.9,), G700), _fit("+0.5", 700, (0.5,), G400)])
+    write_fits(
+        store,
+        [
+            _fit("table2", 100, (0.9, -0.9), G100),
+            _fit("table2", 700, (0.9, -0.9), G700),
+            _fit("+0.9", 700, (0.9,), G700),
+            _fit("+0.5", 700, (0.5,), G400),
+        ],
+    )
     return store.root
 
 
@@ -57,13 +76,19 @@ def _load_verdicts(reg: Regulator) -> dict[str, CertificateVerdict]:
 
 def test_regulator_document_round_trips(tmp_path):
     sched = GainSchedule((0.5, 0.7, 0.9), (G100, G400, G700))
-    verdicts = (CertificateVerdict("quadratic", False, "not certified", -0.03, "tmin > 0"),
-                CertificateVerdict("dwell_time", True, "certified", 1e-5, "T", value=0.12),
-                CertificateVerdict("state_dependent_exact", None, "not decided"))
+    verdicts = (
+        CertificateVerdict("quadratic", False, "not certified", -0.03, "tmin > 0"),
+        CertificateVerdict("dwell_time", True, "certified", 1e-5, "T", value=0.12),
+        CertificateVerdict("state_dependent_exact", None, "not decided"),
+    )
     reg = Regulator.from_model(
-        G700, PendulumModel(m=17.0), rule=SwitchingRule(0.02, 0.15), schedule=sched,
+        G700,
+        PendulumModel(m=17.0),
+        rule=SwitchingRule(0.02, 0.15),
+        schedule=sched,
         design=DesignPoint(gamma=700.0, delta=0.0, qdot0=(0.9, -0.9), source="test"),
-        certificates=verdicts)
+        certificates=verdicts,
+    )
     for name in ("reg.yaml", "reg.json"):
         back = Regulator.load(reg.save(tmp_path / name))
         assert back.gains == reg.gains and back.rule == reg.rule
@@ -85,9 +110,26 @@ def test_regulator_document_round_trips(tmp_path):
 @pytest.mark.parametrize("fmt", ["yaml", "json"])
 def test_export_of_gains_from_the_command_line(tmp_path, capsys, fmt):
     out = tmp_path / f"reg.{fmt}"
-    rc = main(["export", "--gains", *map(str, G700.as_tuple()), "--gamma", "700", "--qdot0",
-               "0.9", "-0.9", "--hysteresis", "0.02", "--dwell", "0.2", "--format", fmt,
-               "--out", str(out)])
+    rc = main(
+        [
+            "export",
+            "--gains",
+            *map(str, G700.as_tuple()),
+            "--gamma",
+            "700",
+            "--qdot0",
+            "0.9",
+            "-0.9",
+            "--hysteresis",
+            "0.02",
+            "--dwell",
+            "0.2",
+            "--format",
+            fmt,
+            "--out",
+            str(out),
+        ]
+    )
     assert rc == 0 and "wrote" in capsys.readouterr().out
     doc = (json.loads if fmt == "json" else yaml.safe_load)(out.read_text())
     assert doc["units"]["K1"] == "N*m/rad" and doc["switching"]["dwell"] == 0.2
@@ -129,8 +171,11 @@ def test_export_of_a_run_reads_its_stored_certificates(run_dir, tmp_path, monkey
     from experiments.records import write_certificates
 
     store = RunStore.open(run_dir)
-    cfg = store.config.model_copy(update={"certificates": parse_config(
-        {**CONFIG, "certificates": {"fit": "table2"}}).certificates})
+    cfg = store.config.model_copy(
+        update={
+            "certificates": parse_config({**CONFIG, "certificates": {"fit": "table2"}}).certificates
+        }
+    )
     record, _ = certify_config(cfg, {700.0: Gains(*G700.as_tuple())})
     write_certificates(store, record)
 
@@ -147,33 +192,42 @@ def test_export_of_a_run_reads_its_stored_certificates(run_dir, tmp_path, monkey
     assert v["state_dependent_exact"].certified is True and "dwell_time" in v
 
 
-@pytest.mark.parametrize(("argv", "match"), [
-    (["--gains", "1", "2", "3", "4"], "phase 1"),  # not stabilising: K1 < mgl
-    ([], "give either a RUN_DIR or --gains"),
-    (["--gains", "108.76", "9.902", "58.118", "5.865", "--hysteresis", "-1"],
-     "hysteresis must be >= 0"),
-    (["--gains", "108.76", "9.902", "58.118", "5.865", "--schedule"], "--schedule needs a RUN"),
-    (["RUN", "--gains", "108.76", "9.902", "58.118", "5.865"], "exactly one"),
-    (["RUN"], "--gamma is needed"),
-    (["RUN", "--gamma", "300"], "--gamma must be one of the fitted"),
-    (["RUN", "--qdot0", "0.9", "--gamma", "100"], "go with --gains"),
-    (["NOWHERE"], "is not a run directory"),
-    (["--gains", "108.76", "9.902", "58.118", "5.865", "--out", "NOWHERE/x.yaml"],
-     "does not exist"),
-])
+@pytest.mark.parametrize(
+    ("argv", "match"),
+    [
+        (["--gains", "1", "2", "3", "4"], "phase 1"),  # not stabilising: K1 < mgl
+        ([], "give either a RUN_DIR or --gains"),
+        (
+            ["--gains", "108.76", "9.902", "58.118", "5.865", "--hysteresis", "-1"],
+            "hysteresis must be >= 0",
+        ),
+        (["--gains", "108.76", "9.902", "58.118", "5.865", "--schedule"], "--schedule needs a RUN"),
+        (["RUN", "--gains", "108.76", "9.902", "58.118", "5.865"], "exactly one"),
+        (["RUN"], "--gamma is needed"),
+        (["RUN", "--gamma", "300"], "--gamma must be one of the fitted"),
+        (["RUN", "--qdot0", "0.9", "--gamma", "100"], "go with --gains"),
+        (["NOWHERE"], "is not a run directory"),
+        (
+            ["--gains", "108.76", "9.902", "58.118", "5.865", "--out", "NOWHERE/x.yaml"],
+            "does not exist",
+        ),
+    ],
+)
 def test_export_bad_input_is_one_line_and_exit_2(argv, match, run_dir, tmp_path, capsys):
-    argv = [str(run_dir) if a == "RUN" else a.replace("NOWHERE", str(tmp_path / "x"))
-            for a in argv]
+    argv = [str(run_dir) if a == "RUN" else a.replace("NOWHERE", str(tmp_path / "x")) for a in argv]
     assert main(["export", *argv]) == 2
     err = capsys.readouterr().err
     assert match in err and err.count("\n") == 1
 
 
-@pytest.mark.parametrize(("text", "match"), [
-    ("format: something-else\n", "format must be 'ankle-regulator/1'"),
-    (f"format: {EXPORT_FORMAT}\ngains: {{K1: 1.0}}\n", "missing or malformed"),
-    ("[unclosed\n", "not YAML or JSON"),
-])
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("format: something-else\n", "format must be 'ankle-regulator/1'"),
+        (f"format: {EXPORT_FORMAT}\ngains: {{K1: 1.0}}\n", "missing or malformed"),
+        ("[unclosed\n", "not YAML or JSON"),
+    ],
+)
 def test_load_refuses_what_is_not_a_regulator(tmp_path, text, match):
     p = tmp_path / "bad.yaml"
     p.write_text(text)
@@ -184,8 +238,22 @@ def test_load_refuses_what_is_not_a_regulator(tmp_path, text, match):
 @pytest.mark.slow
 def test_export_of_a_run_with_its_schedule(run_dir, tmp_path):
     out = tmp_path / "reg.json"
-    assert main(["export", str(run_dir), "--gamma", "700", "--schedule", "--dwell", "0.2",
-                 "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "export",
+                str(run_dir),
+                "--gamma",
+                "700",
+                "--schedule",
+                "--dwell",
+                "0.2",
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     reg = Regulator.load(out)
     s = reg.schedule
     assert s.qdot0 == (0.5, 0.9) and s.gains == (G400, G700) and s.symmetric

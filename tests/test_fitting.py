@@ -71,8 +71,10 @@ def test_mesh_independence_on_data_outside_the_model_class():
         dict(scheme="radau", degree=6, n_intervals=37, grading=1.15),
         dict(scheme="legendre", degree=3, n_intervals=300, grading=0.99),
     ]
-    fits = [fit_regulator(synthetic_result(MODEL, G700, 0.9, torque=nonlinear_torque, **m))
-            for m in meshes]
+    fits = [
+        fit_regulator(synthetic_result(MODEL, G700, 0.9, torque=nonlinear_torque, **m))
+        for m in meshes
+    ]
     ref = np.array(fits[0].gains.as_tuple())
     for f in fits[1:]:
         # same integral, different exact-enough quadratures: agree far below the 1e-3 demanded
@@ -80,16 +82,15 @@ def test_mesh_independence_on_data_outside_the_model_class():
     assert fits[0].phase1.r_squared < 0.9999  # really not an exact fit
     # What the integral avoids: an unweighted fit over the nodes depends on the mesh.
     res = synthetic_result(MODEL, G700, 0.9, torque=nonlinear_torque, **meshes[1])
-    naive = fit_regulator(
-        type(res)(**{**res.__dict__, "quad_w": np.ones_like(res.quad_w)})
-    )
+    naive = fit_regulator(type(res)(**{**res.__dict__, "quad_w": np.ones_like(res.quad_w)}))
     assert np.max(rel(naive.gains.as_tuple(), ref)) > 1e-2  # mesh-dependent by percents
 
 
 def test_horizon_independence():
     f5 = fit_regulator(synthetic_result(MODEL, G700, 0.9, torque=nonlinear_torque, horizon=5.0))
-    f10 = fit_regulator(synthetic_result(MODEL, G700, 0.9, torque=nonlinear_torque,
-                                         horizon=10.0, n_intervals=200))
+    f10 = fit_regulator(
+        synthetic_result(MODEL, G700, 0.9, torque=nonlinear_torque, horizon=10.0, n_intervals=200)
+    )
     # the 5..10 s tail carries |x|² ~ 1e-5 of the signal: well below the 1e-3 asked of the fit
     assert np.max(rel(f5.gains.as_tuple(), f10.gains.as_tuple())) < 1e-3
     # the integral of the squared residual is horizon independent, its RMS over time is not
@@ -107,8 +108,9 @@ def test_radau_node_on_the_switch_goes_to_phase_one():
     res = lqr_result(MODEL, 0.9, scheme="radau")
     at = np.isclose(res.quad_t, res.t_switch, rtol=0, atol=1e-12)
     assert at.sum() == 1  # the right end point of the last phase-1 interval
-    w1, w2 = _phase_weights(res.quad_t, res.quad_w, res.quad_x[:, 1], 1.0, res.t_switch,
-                            res.horizon)
+    w1, w2 = _phase_weights(
+        res.quad_t, res.quad_w, res.quad_x[:, 1], 1.0, res.t_switch, res.horizon
+    )
     # phase 1 integrates 1 to exactly t_switch; phase 2 the rest (rounding, 1e-12)
     assert w1.sum() == pytest.approx(res.t_switch, abs=1e-12)
     assert w2.sum() == pytest.approx(res.horizon - res.t_switch, abs=1e-12)
@@ -136,8 +138,7 @@ def test_collocation_rule_is_exact_for_polynomials():
 # -- several trajectories ----------------------------------------------------------------------
 def test_mirror_pair_equals_single_trajectory():
     plus = synthetic_result(MODEL, G700, 0.9, torque=nonlinear_torque)
-    minus = synthetic_result(MODEL, G700, -0.9,
-                             torque=lambda q, qd: -nonlinear_torque(-q, -qd))
+    minus = synthetic_result(MODEL, G700, -0.9, torque=lambda q, qd: -nonlinear_torque(-q, -qd))
     both = fit_regulator([plus, minus])
     one = fit_regulator(plus)
     # mirror images duplicate each regression row: identical normal equations (rounding)
@@ -236,7 +237,8 @@ def direct():
     ("gamma", "gain"),
     [
         pytest.param(g, k, marks=_D2_700 if (g, k) == (700, "D2") else ())
-        for g in (0, 100, 400, 700) for k in ("K1", "D1", "K2", "D2")
+        for g in (0, 100, 400, 700)
+        for k in ("K1", "D1", "K2", "D2")
     ],
 )
 def test_table_ii(direct, gamma, gain):
@@ -255,8 +257,10 @@ def test_table_ii_gamma0_is_lqr(direct):
 def test_solver_mesh_and_horizon_independence(direct):
     c = direct.collocation
     base = fit_regulator(direct(400.0, 0.9)).gains.as_tuple()
-    for method in (c.Collocation(horizon=10.0, intervals=40),
-                   c.Collocation(scheme="legendre", degree=4, intervals=50, grading=10.0)):
+    for method in (
+        c.Collocation(horizon=10.0, intervals=40),
+        c.Collocation(scheme="legendre", degree=4, intervals=50, grading=10.0),
+    ):
         res = c.DirectSolver(PendulumModel(), method).solve(gamma=400.0, qdot0=0.9)
         assert res.ok, res.message
         # mesh and horizon independence asked of the fit: 1e-3 relative
@@ -299,16 +303,23 @@ def test_a_fit_that_does_not_stabilise_is_flagged():
 
 
 def test_good_fits_are_ok():
-    for fit in (fit_regulator(lqr_result(MODEL, 0.9)),
-                fit_regulator(synthetic_result(MODEL, G700, 0.9, horizon=10.0))):
+    for fit in (
+        fit_regulator(lqr_result(MODEL, 0.9)),
+        fit_regulator(synthetic_result(MODEL, G700, 0.9, horizon=10.0)),
+    ):
         assert fit.status is FitStatus.OK and fit.ok and fit.reason == ""
         assert fit.summary()["status"] == "ok"
 
 
 @pytest.mark.parametrize(
     ("rms", "success", "expect"),
-    [(0.5, True, "ok"), (2.0, True, "diverged"), (math.nan, True, "diverged"),
-     (math.inf, True, "diverged"), (0.01, False, "diverged")],
+    [
+        (0.5, True, "ok"),
+        (2.0, True, "diverged"),
+        (math.nan, True, "diverged"),
+        (math.inf, True, "diverged"),
+        (0.01, False, "diverged"),
+    ],
 )
 def test_fit_status_of_a_stabilising_law(rms, success, expect):
     # G700 is stabilising: the status is decided by the closed-loop mismatch and the optimiser
@@ -331,7 +342,8 @@ class _SolverOf:
 
 @pytest.mark.parametrize("json_out", [False, True])
 def test_ankle_fit_warns_and_exits_1_on_a_law_that_does_not_stabilise(
-        capsys, monkeypatch, json_out):
+    capsys, monkeypatch, json_out
+):
     import experiments.commands.fit as fit_cmd
     from experiments.cli import main
 
@@ -342,8 +354,9 @@ def test_ankle_fit_warns_and_exits_1_on_a_law_that_does_not_stabilise(
     assert "warning: the fitted law is not_stabilizing" in err and "K2 > mgl" in err
     if json_out:
         assert json.loads(out)["status"] == "not_stabilizing"
-    monkeypatch.setattr(fit_cmd, "make_solver",
-                        lambda model: _SolverOf(lambda v: lqr_result(MODEL, v)))
+    monkeypatch.setattr(
+        fit_cmd, "make_solver", lambda model: _SolverOf(lambda v: lqr_result(MODEL, v))
+    )
     assert main(["fit", "--gamma", "0", "--qdot0", "0.9"]) == 0
     assert "warning" not in capsys.readouterr().err
 

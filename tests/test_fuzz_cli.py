@@ -101,8 +101,10 @@ NUMBER_CASES = [
     ([*SIM, "--delay", "30"], ["--delay", "at most the horizon"]),
     ([*SIM, "--noise", "-1"], ["--noise", ">= 0"]),
     ([*SIM, "--noise", "0.01", "--noise-rate", "1e308"], ["--noise-rate", "1e+308"]),
-    ([*SIM, "--noise", "0.01", "--noise-rate", "1e5", "--horizon", "1000"],
-     ["--noise-rate times --horizon"]),
+    (
+        [*SIM, "--noise", "0.01", "--noise-rate", "1e5", "--horizon", "1000"],
+        ["--noise-rate times --horizon"],
+    ),
     ([*SIM, "--noise-rate", "0"], ["--noise-rate", "> 0"]),
     ([*SIM, "--pulse", "1e308", "0.1"], ["--pulse FORCE", "1e+308"]),
     ([*SIM, "--pulse", "100", "0"], ["--pulse DURATION", "got 0"]),
@@ -110,8 +112,10 @@ NUMBER_CASES = [
     ([*SIM, "--seed", "-1"], ["--seed", "got -1"]),
     ([*SIM, "--gamma", "-inf"], ["--gamma", "-inf"]),
     (["simulate", "--gains", "inf", "25", "110", "25", "--qdot0", "0.5"], ["--gains K1", "inf"]),
-    (["simulate", "--gains", "110", "25", "1e308", "25", "--qdot0", "0.5"],
-     ["--gains K2", "1e+308"]),
+    (
+        ["simulate", "--gains", "110", "25", "1e308", "25", "--qdot0", "0.5"],
+        ["--gains K2", "1e+308"],
+    ),
     (["simulate", "--gains", "110", "25", "110", "--qdot0", "0.5"], ["--gains", "expected 4"]),
     (["simulate", "--paper-gains", "1e308", "--qdot0", "0.5"], ["--paper-gains", "one of"]),
     (["simulate", "--paper-gains", "200", "--qdot0", "0.5"], ["--paper-gains", "200"]),
@@ -146,8 +150,9 @@ OUT_CASES = [
 
 
 @pytest.mark.parametrize("command", [SOLVE, SIM], ids=["solve", "simulate"])
-@pytest.mark.parametrize("option, value, words", OUT_CASES,
-                         ids=[f"{o} {v[:20]!r}" for o, v, _ in OUT_CASES])
+@pytest.mark.parametrize(
+    "option, value, words", OUT_CASES, ids=[f"{o} {v[:20]!r}" for o, v, _ in OUT_CASES]
+)
 def test_bad_output_files(sandbox, capsys, command, option, value, words):
     before = _files(sandbox)
     _assert_one_line_error(*_call(capsys, [*command, option, value]), words)
@@ -160,8 +165,9 @@ def test_unwritable_directory(sandbox, capsys):
     locked.mkdir()
     locked.chmod(0o500)
     try:
-        _assert_one_line_error(*_call(capsys, [*SIM, "--out", str(locked / "x.npz")]),
-                               ["--out", "not writable"])
+        _assert_one_line_error(
+            *_call(capsys, [*SIM, "--out", str(locked / "x.npz")]), ["--out", "not writable"]
+        )
     finally:
         locked.chmod(0o700)
 
@@ -181,36 +187,52 @@ YAML_CASES = [
     (GOOD + "ocp: {degree: 3}\n", ["line 7", "duplicate key 'ocp'", "first at line 2"]),
     (GOOD + "sweep: {gamma: [1], qdot0: [0.5]}\n", ["line 7", "duplicate key 'sweep'"]),
     ("name: a\nname: b\n" + GOOD.split("\n", 1)[1], ["line 2", "duplicate key 'name'"]),
-    (GOOD + "x: &a [1, 1, 1, 1, 1, 1, 1, 1, 1]\ny: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]\n"
-     "z: [*b, *b, *b, *b, *b, *b, *b, *b, *b]\n", [":7:4:", "anchor &a is not allowed"]),
+    (
+        GOOD + "x: &a [1, 1, 1, 1, 1, 1, 1, 1, 1]\ny: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]\n"
+        "z: [*b, *b, *b, *b, *b, *b, *b, *b, *b]\n",
+        [":7:4:", "anchor &a is not allowed"],
+    ),
     (GOOD.replace("gamma: [0]", "gamma: *g"), [":4:10:", "alias *g"]),
     (GOOD + "? [1, 2]\n: 3\n", ["line 7", "key must be a plain value", "list"]),
     (GOOD + "{a: 1}: 3\n", ["line 7", "key must be a plain value", "mapping"]),
     (GOOD.replace("qdot0: [0.9]", "qdot0: [0.9"), [":6:", "not valid YAML"]),
     (GOOD + "ocp: {degree: 3\n", [":8:", "not valid YAML"]),
     ("name: a\n\tsweep: 1\n", [":2:1:", "not valid YAML"]),
-    (GOOD.encode() + b"description: caf\xe9\n", ["line 7", "not UTF-8", "byte 0xe9",
-                                                 f"byte offset {len(GOOD) + 16}"]),
-    (GOOD + "description: \"\x01\"\n", [":7:15:", "U+0001"]),
-    (GOOD.replace("ocp: {intervals: 30}", "ocp: {intervls: 30}"),
-     ["line 2", "ocp.intervls", "unknown key", "did you mean 'intervals'"]),
+    (
+        GOOD.encode() + b"description: caf\xe9\n",
+        ["line 7", "not UTF-8", "byte 0xe9", f"byte offset {len(GOOD) + 16}"],
+    ),
+    (GOOD + 'description: "\x01"\n', [":7:15:", "U+0001"]),
+    (
+        GOOD.replace("ocp: {intervals: 30}", "ocp: {intervls: 30}"),
+        ["line 2", "ocp.intervls", "unknown key", "did you mean 'intervals'"],
+    ),
     (GOOD + "executer: {kind: serial}\n", ["line 7", "did you mean 'executor'"]),
-    (GOOD + "fits:\n  - {name: f, qdot0: [0.9], methd: time}\n",
-     ["line 8", "fits.0.methd", "did you mean 'method'"]),
-    (GOOD + "fits:\n  - {name: f, qdot0: [0.9]}\n  - {name: g, qdot0: [0.5]}\n",
-     ["line 9", "fits.1.qdot0", "fit group 'g' uses qdot0 [0.5]"]),
-    (GOOD + "fits:\n  - {name: f, qdot0: [0.9]}\ncertificates: {fit: h}\n",
-     ["line 9", "certificates.fit", "unknown fit group 'h'"]),
-    (GOOD + "fits:\n  - {name: f, qdot0: [0.9]}\n  - {name: f, qdot0: [0.9]}\n",
-     ["line 9", "fits.1.name", "'f' is given twice"]),
+    (
+        GOOD + "fits:\n  - {name: f, qdot0: [0.9], methd: time}\n",
+        ["line 8", "fits.0.methd", "did you mean 'method'"],
+    ),
+    (
+        GOOD + "fits:\n  - {name: f, qdot0: [0.9]}\n  - {name: g, qdot0: [0.5]}\n",
+        ["line 9", "fits.1.qdot0", "fit group 'g' uses qdot0 [0.5]"],
+    ),
+    (
+        GOOD + "fits:\n  - {name: f, qdot0: [0.9]}\ncertificates: {fit: h}\n",
+        ["line 9", "certificates.fit", "unknown fit group 'h'"],
+    ),
+    (
+        GOOD + "fits:\n  - {name: f, qdot0: [0.9]}\n  - {name: f, qdot0: [0.9]}\n",
+        ["line 9", "fits.1.name", "'f' is given twice"],
+    ),
     (GOOD + "extends: nothere.yaml\n", ["line 7", "extends 'nothere.yaml'", "No such file"]),
     ("[1, 2]\n", ["a config must be a mapping"]),
     (GOOD + "x: " + "[" * 5000 + "]" * 5000 + "\n", ["nested too deeply"]),
 ]
 
 
-@pytest.mark.parametrize("text, words", YAML_CASES,
-                         ids=[f"yaml{i}" for i in range(len(YAML_CASES))])
+@pytest.mark.parametrize(
+    "text, words", YAML_CASES, ids=[f"yaml{i}" for i in range(len(YAML_CASES))]
+)
 def test_bad_yaml(sandbox, capsys, text, words):
     path = sandbox / "c.yaml"
     if isinstance(text, bytes):
@@ -235,9 +257,13 @@ def test_alias_bomb_is_refused_quickly(sandbox, capsys):
     assert time.perf_counter() - t0 < 60
 
 
-@pytest.mark.parametrize("target, words", [("missing.yaml", ["cannot read config",
-                                                               "No such file"]),
-                                           ("adir.npz", ["cannot read config", "directory"])])
+@pytest.mark.parametrize(
+    "target, words",
+    [
+        ("missing.yaml", ["cannot read config", "No such file"]),
+        ("adir.npz", ["cannot read config", "directory"]),
+    ],
+)
 def test_unreadable_config(sandbox, capsys, target, words):
     before = _files(sandbox)
     _assert_one_line_error(*_call(capsys, ["run", target, "--quiet"]), words)
@@ -266,8 +292,12 @@ def test_help_lists_every_command_and_exit_codes(capsys):
     assert code == 0
     for name in COMMANDS:
         assert f"    {name} " in out, name
-    for line in ("0    done", "1    an answer that is not an optimum", "2    bad input",
-                 "130  interrupted"):
+    for line in (
+        "0    done",
+        "1    an answer that is not an optimum",
+        "2    bad input",
+        "130  interrupted",
+    ):
         assert line in out
 
 
@@ -292,8 +322,9 @@ def test_paper_gains_choices_match_table_ii():
 
 
 def _git(*args: str) -> str:
-    return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True,
-                          check=True).stdout.strip()
+    return subprocess.run(
+        ["git", "-C", str(ROOT), *args], capture_output=True, text=True, check=True
+    ).stdout.strip()
 
 
 def test_version(capsys):
@@ -337,10 +368,16 @@ def _commands() -> tuple[str, ...]:
     return COMMANDS
 
 
-@pytest.mark.parametrize("argv", [["--help"], ["--version"],
-                                  *([c, "--help"] for c in _commands()),
-                                  ["solve", "--gamma", "-inf", "--qdot0", "1"],
-                                  ["simulate", "--lqr", "--qdot0", "1e308"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--help"],
+        ["--version"],
+        *([c, "--help"] for c in _commands()),
+        ["solve", "--gamma", "-inf", "--qdot0", "1"],
+        ["simulate", "--lqr", "--qdot0", "1e308"],
+    ],
+)
 def test_help_and_bad_input_import_nothing_heavy(argv, tmp_path):
     """Help and argument errors must not wait for CasADi, SciPy or cvxpy (a check of what is
     imported, not of how long it takes: benchmarks time it)."""
@@ -353,27 +390,37 @@ def test_help_and_bad_input_import_nothing_heavy(argv, tmp_path):
             rc = exc.code
         print("RC", rc, sorted(m for m in {HEAVY!r} if m in sys.modules), file=sys.stderr)
     """)
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       env=_env(), cwd=tmp_path, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env=_env(),
+        cwd=tmp_path,
+        timeout=120,
+    )
     last = p.stderr.strip().splitlines()[-1]
     assert last.endswith("[]"), p.stderr
     assert last.startswith("RC 0" if argv[-1] in ("--help", "--version") else "RC 2"), p.stderr
 
 
 def test_python_dash_m(tmp_path):
-    p = subprocess.run(_ankle("--version"), capture_output=True, text=True, env=_env(),
-                       cwd=tmp_path, timeout=120)
+    p = subprocess.run(
+        _ankle("--version"), capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=120
+    )
     assert p.returncode == 0 and p.stdout.startswith("ankle-compliance "), p
-    p = subprocess.run(_ankle(), capture_output=True, text=True, env=_env(), cwd=tmp_path,
-                       timeout=120)
+    p = subprocess.run(
+        _ankle(), capture_output=True, text=True, env=_env(), cwd=tmp_path, timeout=120
+    )
     assert p.returncode == EXIT_BAD_INPUT and p.stderr.startswith("usage: ankle"), p
 
 
-def _interrupt(argv: list[str], cwd: Path, after: float,
-               again: float | None = None) -> subprocess.CompletedProcess:
+def _interrupt(
+    argv: list[str], cwd: Path, after: float, again: float | None = None
+) -> subprocess.CompletedProcess:
     """Run ``argv``, send SIGINT after ``after`` s (and a second one ``again`` s later)."""
-    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=_env(), cwd=cwd)
+    proc = subprocess.Popen(
+        argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=cwd
+    )
     try:
         time.sleep(after)
         assert proc.poll() is None, "finished before it could be interrupted"
@@ -394,8 +441,22 @@ def _interrupt(argv: list[str], cwd: Path, after: float,
 def test_ctrl_c_during_a_solve(tmp_path):
     # the quality gates re-solve on a doubled mesh: several CasADi calls of a second or so each,
     # well over the few seconds waited, and each ends soon enough for the interrupt to be raised
-    p = _interrupt(_ankle("solve", "--gamma", "300", "--qdot0", "0.9", "--intervals", "300",
-                          "--cross-check", "--out", "traj.npz"), tmp_path, after=3.0)
+    p = _interrupt(
+        _ankle(
+            "solve",
+            "--gamma",
+            "300",
+            "--qdot0",
+            "0.9",
+            "--intervals",
+            "300",
+            "--cross-check",
+            "--out",
+            "traj.npz",
+        ),
+        tmp_path,
+        after=3.0,
+    )
     assert p.returncode == EXIT_INTERRUPTED, p
     assert p.stderr == "ankle solve: interrupted\n", p.stderr
     assert p.stdout == "" and list(tmp_path.iterdir()) == []
@@ -403,8 +464,14 @@ def test_ctrl_c_during_a_solve(tmp_path):
 
 @pytest.mark.slow
 def test_second_ctrl_c_ends_a_long_solve_at_once(tmp_path):
-    p = _interrupt(_ankle("solve", "--gamma", "300", "--qdot0", "0.9", "--intervals", "2000",
-                          "--out", "traj.npz"), tmp_path, after=4.0, again=1.0)
+    p = _interrupt(
+        _ankle(
+            "solve", "--gamma", "300", "--qdot0", "0.9", "--intervals", "2000", "--out", "traj.npz"
+        ),
+        tmp_path,
+        after=4.0,
+        again=1.0,
+    )
     # the first Ctrl-C, held back inside CasADi, gives the second the system's default action
     # (a shell reports 130); if the first was raised at once, the usual line and 130
     assert p.returncode in (-signal.SIGINT, EXIT_INTERRUPTED), p
@@ -414,16 +481,19 @@ def test_second_ctrl_c_ends_a_long_solve_at_once(tmp_path):
 
 @pytest.mark.slow
 def test_ctrl_c_during_a_run(tmp_path):
-    (tmp_path / "c.yaml").write_text(textwrap.dedent("""\
+    (tmp_path / "c.yaml").write_text(
+        textwrap.dedent("""\
         name: ctrlc
         ocp: {intervals: 50}
         sweep:
           gamma: {start: 0, stop: 700, step: 10}
           qdot0: [0.9, -0.9, 0.5]
         executor: {kind: serial}
-    """))
-    p = _interrupt(_ankle("run", "c.yaml", "--out", "run", "--quiet", "--no-figures"),
-                   tmp_path, after=6.0)
+    """)
+    )
+    p = _interrupt(
+        _ankle("run", "c.yaml", "--out", "run", "--quiet", "--no-figures"), tmp_path, after=6.0
+    )
     assert p.returncode == EXIT_INTERRUPTED, p
     assert "Traceback" not in p.stderr and "CasADi" not in p.stderr, p.stderr
     assert p.stderr.count("\n") == 1 and p.stderr.startswith("ankle run: interrupted"), p.stderr
@@ -432,9 +502,13 @@ def test_ctrl_c_during_a_run(tmp_path):
 @pytest.mark.slow
 def test_broken_pipe_is_quiet(tmp_path):
     # several hundred kB of JSON: far more than a pipe holds, so the write must fail
-    proc = subprocess.Popen(_ankle("simulate", "--lqr", "--qdot0", "0.5", "--json", "--series"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=_env(),
-                            cwd=tmp_path)
+    proc = subprocess.Popen(
+        _ankle("simulate", "--lqr", "--qdot0", "0.5", "--json", "--series"),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        env=_env(),
+        cwd=tmp_path,
+    )
     head = proc.stdout.read(16)
     proc.stdout.close()
     err = proc.stderr.read().decode()
@@ -457,11 +531,17 @@ def test_broken_pipe_in_process(capsys, monkeypatch):
     assert code == EXIT_BROKEN_PIPE and out == "" and err == ""
 
 
-@pytest.mark.parametrize("message, line", [
-    ((), "ankle solve: interrupted\n"),
-    (("saved 3 of 8 cases; resume with: ankle run c.yaml --resume",),
-     "ankle solve: interrupted: saved 3 of 8 cases; resume with: ankle run c.yaml --resume\n"),
-])
+@pytest.mark.parametrize(
+    "message, line",
+    [
+        ((), "ankle solve: interrupted\n"),
+        (
+            ("saved 3 of 8 cases; resume with: ankle run c.yaml --resume",),
+            "ankle solve: interrupted: saved 3 of 8 cases; "
+            "resume with: ankle run c.yaml --resume\n",
+        ),
+    ],
+)
 def test_interrupt_messages(capsys, monkeypatch, message, line):
     """A command may raise KeyboardInterrupt(message) to say what was kept; the dispatcher
     prints it on its one line."""
@@ -491,8 +571,7 @@ def test_a_command_that_reports_its_own_interrupt(capsys, monkeypatch):
 
 def test_json_output_is_strict(capsys):
     """No NaN or Infinity tokens: a failed solve's numbers are "nan" (ocp.to_jsonable)."""
-    code, out, _ = _call(capsys, ["solve", "--gamma", "0", "--qdot0", "-0.9", "--box",
-                                  "--json"])
+    code, out, _ = _call(capsys, ["solve", "--gamma", "0", "--qdot0", "-0.9", "--box", "--json"])
     assert code == 1  # unrecoverable: an answer, not an optimum
     data = json.loads(out, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
     assert data["status"] == "unrecoverable" and data["cost"] == "nan"

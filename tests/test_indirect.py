@@ -82,8 +82,9 @@ def test_lyapunov_split_of_the_cost(model):
         return (F @ x / model.mg) ** 2 if which == "cop" else delta * (model.l * x[0]) ** 2
 
     for which in ("cop", "com"):
-        ref, _ = scipy.integrate.quad(integrand, 0.0, 30.0, args=(which,), limit=400,
-                                      epsabs=0, epsrel=1e-12)
+        ref, _ = scipy.integrate.quad(
+            integrand, 0.0, 30.0, args=(which,), limit=400, epsabs=0, epsrel=1e-12
+        )
         # adaptive quadrature to 1e-12 vs the BVP's cost states plus the Lyapunov terminal
         # split: 1e-8 relative as for the total
         assert getattr(res.cost_terms, which) == pytest.approx(ref, rel=1e-8), which
@@ -358,8 +359,10 @@ class TestCrossCheck:
 
         def coarse(t):
             t = np.atleast_1d(t)
-            return (np.column_stack([np.interp(t, tc, xc[:, i]) for i in range(2)]),
-                    np.interp(t, tc, uc))
+            return (
+                np.column_stack([np.interp(t, tc, xc[:, i]) for i in range(2)]),
+                np.interp(t, tc, uc),
+            )
 
         cc = cross_check(_as_direct(d, t=tc, x=xc, u=uc, costates=lc, interpolant=coarse))
         assert cc.indirect.ok  # the coarse seed is good enough for solve_bvp
@@ -409,8 +412,11 @@ def test_box_switch_indirect_cost_does_not_move_with_tol(box_worst):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="on an active torque limit direct and indirect costs "
-                   "differ by ~4e-7 (README, independent checks); not yet resolved")
+@pytest.mark.xfail(
+    strict=True,
+    reason="on an active torque limit direct and indirect costs "
+    "differ by ~4e-7 (README, independent checks); not yet resolved",
+)
 def test_box_switch_cross_check_agrees_as_without_box(box_worst):
     """With an active limit the two methods should agree as they do without it."""
     cc = cross_check(box_worst)

@@ -38,8 +38,9 @@ def test_closed_form_matches_riccati(model, delta):
     np.testing.assert_allclose(g.P, P, rtol=1e-9)
     np.testing.assert_allclose([g.K, g.D], F, rtol=1e-9)
     # eq. (7): D/I = 2 xi sqrt((K - mgl)/I)
-    assert g.D / model.I == pytest.approx(2 * g.xi * math.sqrt((g.K - model.mgl) / model.I),
-                                          rel=1e-12)
+    assert g.D / model.I == pytest.approx(
+        2 * g.xi * math.sqrt((g.K - model.mgl) / model.I), rel=1e-12
+    )
 
 
 def test_capture_bound(model):
@@ -75,8 +76,17 @@ def test_dynamics_linear_vs_nonlinear(model):
 
 @pytest.mark.parametrize(
     "field, value",
-    [("m", 0.0), ("m", -1.0), ("l", -0.3), ("I_c", float("nan")), ("d1", 0.0), ("d2", -0.01),
-     ("g", float("inf")), ("K_p", -1.0), ("D_p", "abc")],
+    [
+        ("m", 0.0),
+        ("m", -1.0),
+        ("l", -0.3),
+        ("I_c", float("nan")),
+        ("d1", 0.0),
+        ("d2", -0.01),
+        ("g", float("inf")),
+        ("K_p", -1.0),
+        ("D_p", "abc"),
+    ],
 )
 def test_invalid_parameters_name_the_field(field, value):
     # anchored: "m" alone would match any message containing "must"
@@ -99,8 +109,10 @@ def test_with_params(model):
         model.with_params(m=-1.0)
 
 
-@pytest.mark.parametrize(("delta", "q0", "qdot0"),
-                         [(0.0, 0.0, 0.9), (0.0, 0.05, -0.3), (0.5, 0.0, 0.9), (2.0, -0.1, 0.4)])
+@pytest.mark.parametrize(
+    ("delta", "q0", "qdot0"),
+    [(0.0, 0.0, 0.9), (0.0, 0.05, -0.3), (0.5, 0.0, 0.9), (2.0, -0.1, 0.4)],
+)
 def test_lqr_trajectory_is_the_matrix_exponential(model, delta, q0, qdot0):
     """delta = 0 is the defective (critically damped) case, delta > 0 the diagonalisable one."""
     g = model.lqr(delta)
@@ -119,8 +131,13 @@ def test_lqr_trajectory_solves_the_closed_loop(model):
     g = model.lqr(0.0)
     t = np.linspace(0.0, 2.0, 21)
     ivp = scipy.integrate.solve_ivp(
-        lambda _t, x: model.dynamics(x, g.K * x[0] + g.D * x[1]), (0.0, 2.0), [0.0, 0.9],
-        t_eval=t, rtol=1e-12, atol=1e-14)
+        lambda _t, x: model.dynamics(x, g.K * x[0] + g.D * x[1]),
+        (0.0, 2.0),
+        [0.0, 0.9],
+        t_eval=t,
+        rtol=1e-12,
+        atol=1e-14,
+    )
     # DOP45 at rtol 1e-12 on a signal of size 1: 1e-10 absolute
     np.testing.assert_allclose(g.trajectory(t, 0.9)[0], ivp.y.T, rtol=0, atol=1e-10)
 
@@ -147,5 +164,4 @@ def test_symbolic_closed_form_is_the_numeric_one(model):
         g = model.lqr(delta)
         got = np.asarray(f(delta)).ravel()
         # the same formulas; CasADi folds and reorders constant operations, so a few ulp
-        np.testing.assert_allclose(got, [g.K, g.D, g.P[0, 0], g.P[0, 1], g.P[1, 1]],
-                                   rtol=1e-14)
+        np.testing.assert_allclose(got, [g.K, g.D, g.P[0, 0], g.P[0, 1], g.P[1, 1]], rtol=1e-14)

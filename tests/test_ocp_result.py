@@ -38,8 +38,16 @@ from ocp.result import empty_result
 # --------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def results(solver, box_solver, model) -> dict[str, OCPResult]:
-    coarse = DirectSolver(model, Collocation(degree=3, intervals=20, phase_split=False,
-                                             cost_quadrature="collocation", max_refinements=0))
+    coarse = DirectSolver(
+        model,
+        Collocation(
+            degree=3,
+            intervals=20,
+            phase_split=False,
+            cost_quadrature="collocation",
+            max_refinements=0,
+        ),
+    )
     out = {
         "direct": solver.solve(300.0, 0.9),
         "direct_box": box_solver.solve(0.0, 0.9),
@@ -48,15 +56,17 @@ def results(solver, box_solver, model) -> dict[str, OCPResult]:
         "direct_zero_impact": solver.solve(100.0, 0.0),
         "indirect": solve_indirect(J2Problem(gamma=100.0, qdot0=0.9)),
         "indirect_box": solve_indirect(J2Problem(gamma=0.0, qdot0=0.9, box=True)),
-        "indirect_not_converged": solve_indirect(J2Problem(gamma=300.0, qdot0=0.9),
-                                                 max_nodes=10),
+        "indirect_not_converged": solve_indirect(J2Problem(gamma=300.0, qdot0=0.9), max_nodes=10),
     }
     expected = {
-        "direct": SolveStatus.OPTIMAL, "direct_box": SolveStatus.OPTIMAL,
+        "direct": SolveStatus.OPTIMAL,
+        "direct_box": SolveStatus.OPTIMAL,
         "direct_inaccurate": SolveStatus.INACCURATE,
         "direct_unrecoverable": SolveStatus.UNRECOVERABLE,
-        "direct_zero_impact": SolveStatus.OPTIMAL, "indirect": SolveStatus.OPTIMAL,
-        "indirect_box": SolveStatus.OPTIMAL, "indirect_not_converged": SolveStatus.NOT_CONVERGED,
+        "direct_zero_impact": SolveStatus.OPTIMAL,
+        "indirect": SolveStatus.OPTIMAL,
+        "indirect_box": SolveStatus.OPTIMAL,
+        "indirect_not_converged": SolveStatus.NOT_CONVERGED,
     }
     for name, res in out.items():  # the library must hold what its names say
         assert res.status is expected[name], (name, res.message)
@@ -66,8 +76,16 @@ def results(solver, box_solver, model) -> dict[str, OCPResult]:
 
 #: the library above takes ~10 s to solve; every test that uses it is marked slow
 slow = pytest.mark.slow
-CASES = ["direct", "direct_box", "direct_inaccurate", "direct_unrecoverable",
-         "direct_zero_impact", "indirect", "indirect_box", "indirect_not_converged"]
+CASES = [
+    "direct",
+    "direct_box",
+    "direct_inaccurate",
+    "direct_unrecoverable",
+    "direct_zero_impact",
+    "indirect",
+    "indirect_box",
+    "indirect_not_converged",
+]
 
 
 def _same_float(a: float, b: float) -> bool:
@@ -88,8 +106,9 @@ def assert_identical(a: OCPResult, b: OCPResult) -> None:
         elif f.name == "cost_terms":
             assert all(_same_float(getattr(va, k), getattr(vb, k)) for k in ("cop", "com", "power"))
         elif f.name == "gates":
-            assert [(g.name, g.tol, g.detail) for g in va] == \
-                [(g.name, g.tol, g.detail) for g in vb]
+            assert [(g.name, g.tol, g.detail) for g in va] == [
+                (g.name, g.tol, g.detail) for g in vb
+            ]
             assert all(_same_float(x.value, y.value) for x, y in zip(va, vb, strict=True))
             assert [g.passed for g in va] == [g.passed for g in vb]
         else:
@@ -182,8 +201,11 @@ def test_arbitrary_interpolant_is_refused(results):
 
 @pytest.mark.parametrize(
     ("meta", "arrays", "match"),
-    [({"format": "other"}, {}, "format"), ([1, 2], {}, "format"),
-     ({"format": "ocp-result/1"}, {}, "arrays of the payload lack")],
+    [
+        ({"format": "other"}, {}, "format"),
+        ([1, 2], {}, "format"),
+        ({"format": "ocp-result/1"}, {}, "arrays of the payload lack"),
+    ],
 )
 def test_payload_bad_input(meta, arrays, match):
     with pytest.raises(ValueError, match=match):
@@ -202,8 +224,13 @@ def test_one_status_for_no_convergence():
     assert SolveStatus.SOLVER_FAILED is SolveStatus.NOT_CONVERGED
     assert SolveStatus("solver_failed") is SolveStatus.NOT_CONVERGED  # stores written before
     assert SolveStatus("error") is SolveStatus.ERROR
-    assert [s.value for s in SolveStatus] == ["optimal", "inaccurate", "not_converged",
-                                              "unrecoverable", "error"]
+    assert [s.value for s in SolveStatus] == [
+        "optimal",
+        "inaccurate",
+        "not_converged",
+        "unrecoverable",
+        "error",
+    ]
     with pytest.raises(ValueError):
         SolveStatus("failed")
 
@@ -212,12 +239,25 @@ def test_one_status_for_no_convergence():
 # JSON encoding of non-finite numbers
 # --------------------------------------------------------------------------------------------
 def test_non_finite_encoding():
-    obj = {"a": math.nan, "b": [math.inf, -math.inf, 1.5], "c": np.float64("nan"),
-           "d": np.array([[1.0, np.inf]]), "e": (np.int32(3), np.bool_(True)), "f": None,
-           "g": "nan is a word here"}
+    obj = {
+        "a": math.nan,
+        "b": [math.inf, -math.inf, 1.5],
+        "c": np.float64("nan"),
+        "d": np.array([[1.0, np.inf]]),
+        "e": (np.int32(3), np.bool_(True)),
+        "f": None,
+        "g": "nan is a word here",
+    }
     enc = to_jsonable(obj)
-    assert enc == {"a": "nan", "b": ["inf", "-inf", 1.5], "c": "nan", "d": [[1.0, "inf"]],
-                   "e": [3, True], "f": None, "g": "nan is a word here"}
+    assert enc == {
+        "a": "nan",
+        "b": ["inf", "-inf", 1.5],
+        "c": "nan",
+        "d": [[1.0, "inf"]],
+        "e": [3, True],
+        "f": None,
+        "g": "nan is a word here",
+    }
     dec = from_jsonable(json.loads(json.dumps(enc, allow_nan=False)))
     assert math.isnan(dec["a"]) and math.isnan(dec["c"])
     assert dec["b"] == [math.inf, -math.inf, 1.5] and dec["d"] == [[1.0, math.inf]]
@@ -262,8 +302,10 @@ def test_direct_solver_takes_a_problem(solver, model):
 
 @pytest.mark.parametrize(
     ("problem", "match"),
-    [(J2Problem(gamma=0.0, qdot0=0.5, box=True), "problem.box"),
-     (J2Problem(gamma=0.0, qdot0=0.5, nonlinear=True), "problem.nonlinear")],
+    [
+        (J2Problem(gamma=0.0, qdot0=0.5, box=True), "problem.box"),
+        (J2Problem(gamma=0.0, qdot0=0.5, nonlinear=True), "problem.nonlinear"),
+    ],
 )
 def test_direct_solver_refuses_a_foreign_problem(solver, problem, match):
     with pytest.raises(ValueError, match=match):
@@ -287,9 +329,15 @@ def test_indirect_solver_uses_its_method():
 
 @pytest.mark.parametrize(
     ("kwargs", "match"),
-    [({"horizon": -1.0}, "horizon"), ({"tol": 1.0}, "tol"), ({"max_nodes": 5}, "max_nodes"),
-     ({"max_nodes": 10.5}, "max_nodes"), ({"dense_points": 1}, "dense_points"),
-     ({"min_gap": 0.0}, "min_gap"), ({"step_tol": math.nan}, "step_tol")],
+    [
+        ({"horizon": -1.0}, "horizon"),
+        ({"tol": 1.0}, "tol"),
+        ({"max_nodes": 5}, "max_nodes"),
+        ({"max_nodes": 10.5}, "max_nodes"),
+        ({"dense_points": 1}, "dense_points"),
+        ({"min_gap": 0.0}, "min_gap"),
+        ({"step_tol": math.nan}, "step_tol"),
+    ],
 )
 def test_pontryagin_settings_bad_input(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -319,6 +367,8 @@ def test_reference_results_pickle(model):
     from fitting import SwitchedGains
     from fitting.testing import lqr_result, synthetic_result
 
-    for res in (lqr_result(model, 0.9), synthetic_result(model, SwitchedGains.from_lqr(model),
-                                                        -0.5)):
+    for res in (
+        lqr_result(model, 0.9),
+        synthetic_result(model, SwitchedGains.from_lqr(model), -0.5),
+    ):
         assert_identical(res, pickle.loads(pickle.dumps(res)))

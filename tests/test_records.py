@@ -35,8 +35,12 @@ from experiments.store import RunStore
 from experiments.sweep import plan
 from ocp import to_jsonable
 
-BASE = {"name": "records", "sweep": {"gamma": [0, 700], "qdot0": [0.9, -0.9]},
-        "fits": [{"name": "pm", "qdot0": [0.9, -0.9]}], "executor": {"kind": "serial"}}
+BASE = {
+    "name": "records",
+    "sweep": {"gamma": [0, 700], "qdot0": [0.9, -0.9]},
+    "fits": [{"name": "pm", "qdot0": [0.9, -0.9]}],
+    "executor": {"kind": "serial"},
+}
 
 
 def _store(tmp_path, config: dict | None = None) -> RunStore:
@@ -46,8 +50,7 @@ def _store(tmp_path, config: dict | None = None) -> RunStore:
 def _same(a, b) -> bool:
     """Equality with NaN equal to NaN (dataclass ``==`` says NaN != NaN)."""
     if dataclasses.is_dataclass(a) and type(a) is type(b):
-        return all(_same(getattr(a, f.name), getattr(b, f.name))
-                   for f in dataclasses.fields(a))
+        return all(_same(getattr(a, f.name), getattr(b, f.name)) for f in dataclasses.fields(a))
     if isinstance(a, float) and isinstance(b, float):
         return a == b or (math.isnan(a) and math.isnan(b))
     if isinstance(a, tuple | list) and isinstance(b, tuple | list):
@@ -72,19 +75,40 @@ def test_number_encoding_round_trips(x):
 
 
 def _phase(k: float) -> PhaseRecord:
-    return PhaseRecord(K=k, D=2.0, rms_residual=1e-6, ise=math.inf, r_squared=math.nan,
-                       t_span=(0.0, 0.25), duration=0.25, n_nodes=360)
+    return PhaseRecord(
+        K=k,
+        D=2.0,
+        rms_residual=1e-6,
+        ise=math.inf,
+        r_squared=math.nan,
+        t_span=(0.0, 0.25),
+        duration=0.25,
+        n_nodes=360,
+    )
 
 
 def test_fit_records_round_trip_through_strict_json(tmp_path):
     store = _store(tmp_path)
-    ok = FitRecord(group="pm", gamma=700.0, delta=0.0, model=(("m", 16.5),), qdot0=(0.9, -0.9),
-                   method="torque", status="ok", message="linear least squares",
-                   gains=Gains(108.7, 11.2, 58.1, 6.8), rms_residual=1e-3,
-                   trajectory_rms=math.nan, quadrature="collocation", t_switch=(0.2, 0.2),
-                   phase1=_phase(108.7), phase2=_phase(58.1))
-    failed = FitRecord.failed("pm", 0.0, 0.0, (), (0.9, -0.9), "time",
-                              "no optimal trajectory: g0_v+0p9_d0: not computed")
+    ok = FitRecord(
+        group="pm",
+        gamma=700.0,
+        delta=0.0,
+        model=(("m", 16.5),),
+        qdot0=(0.9, -0.9),
+        method="torque",
+        status="ok",
+        message="linear least squares",
+        gains=Gains(108.7, 11.2, 58.1, 6.8),
+        rms_residual=1e-3,
+        trajectory_rms=math.nan,
+        quadrature="collocation",
+        t_switch=(0.2, 0.2),
+        phase1=_phase(108.7),
+        phase2=_phase(58.1),
+    )
+    failed = FitRecord.failed(
+        "pm", 0.0, 0.0, (), (0.9, -0.9), "time", "no optimal trajectory: g0_v+0p9_d0: not computed"
+    )
     write_fits(store, [ok, failed])
     text = (store.root / "fits.json").read_text()
     _strict(text)  # NaN and inf are strings, not the non-standard tokens
@@ -99,7 +123,8 @@ def test_certificate_records_keep_everything_the_certifier_reports(tmp_path):
     sweep = certify_gain_sets(
         # Table II at γ = 700, and a pair of modes that is not stabilizing (K1 < m g l)
         {700.0: [108.76, 9.902, 58.118, 5.865], 1.0: [50.0, 10.0, 60.0, 5.0]},
-        expectations=[{"certificate": "quadratic", "certified": False}])
+        expectations=[{"certificate": "quadratic", "certified": False}],
+    )
     fitted = CertificateSet.from_sweep(sweep)
     # lossless: the record writes back exactly the certifier's JSON summary
     assert to_jsonable(fitted.to_json()) == sweep.summary()
@@ -152,9 +177,18 @@ def test_records_of_another_layout_are_refused_by_file_name(tmp_path):
 
 
 def test_study_selection_is_the_first_point_of_the_sweep():
-    cfg = parse_config({**BASE, "model": {"l": 0.5},
-                        "sweep": {"gamma": [700, 0], "qdot0": [-0.9, 0.9], "delta": [0.5, 0.0],
-                                  "model": {"m": [18.0, 16.5]}}})
+    cfg = parse_config(
+        {
+            **BASE,
+            "model": {"l": 0.5},
+            "sweep": {
+                "gamma": [700, 0],
+                "qdot0": [-0.9, 0.9],
+                "delta": [0.5, 0.0],
+                "model": {"m": [18.0, 16.5]},
+            },
+        }
+    )
     study = StudySelection.of(cfg)
     assert study.model == model_points(cfg)[0] == (("l", 0.5), ("m", 18.0))
     assert study.delta == 0.5 and study.gammas == (0.0, 700.0) and study.impact == 0.9
@@ -166,13 +200,15 @@ def test_study_selection_is_the_first_point_of_the_sweep():
     assert StudySelection.of(parse_config(BASE)).describe() == "δ = 0"
 
 
-@pytest.mark.parametrize(("extra", "group", "impact"), [
-    ({}, "pm", 0.9),  # the only group on more than one impact
-    ({"closed_loop": {"fit": "one", "qdot0": -0.9}}, "one", -0.9),
-    ({"certificates": {"fit": "one"}, "closed_loop": {"fit": "pm", "qdot0": 0.9}}, "one", 0.9),
-])
+@pytest.mark.parametrize(
+    ("extra", "group", "impact"),
+    [
+        ({}, "pm", 0.9),  # the only group on more than one impact
+        ({"closed_loop": {"fit": "one", "qdot0": -0.9}}, "one", -0.9),
+        ({"certificates": {"fit": "one"}, "closed_loop": {"fit": "pm", "qdot0": 0.9}}, "one", 0.9),
+    ],
+)
 def test_study_selection_fit_group_and_impact(extra, group, impact):
-    cfg = parse_config({**BASE, "fits": [*BASE["fits"], {"name": "one", "qdot0": [-0.9]}],
-                        **extra})
+    cfg = parse_config({**BASE, "fits": [*BASE["fits"], {"name": "one", "qdot0": [-0.9]}], **extra})
     study = StudySelection.of(cfg)
     assert (study.fit_group, study.impact) == (group, impact)

@@ -33,10 +33,19 @@ def test_sign_rule_is_eq_14(mode, y):
     assert SwitchingRule().decide(mode, y) == (1 if y > 0 else 2)
 
 
-@pytest.mark.parametrize(("mode", "y", "expected"), [
-    (1, 0.0, 1), (1, -0.049, 1), (1, -0.05, 2), (1, -0.2, 2),
-    (2, 0.0, 2), (2, 0.05, 2), (2, 0.051, 1), (2, -0.2, 2),
-])
+@pytest.mark.parametrize(
+    ("mode", "y", "expected"),
+    [
+        (1, 0.0, 1),
+        (1, -0.049, 1),
+        (1, -0.05, 2),
+        (1, -0.2, 2),
+        (2, 0.0, 2),
+        (2, 0.05, 2),
+        (2, 0.051, 1),
+        (2, -0.2, 2),
+    ],
+)
 def test_hysteresis_band_keeps_the_phase(mode, y, expected):
     assert SwitchingRule(hysteresis=0.05).decide(mode, y) == expected
 
@@ -48,10 +57,15 @@ def test_dwell_bars_a_switch_until_it_has_elapsed():
     assert rule.decide(1, -1.0, t=0.0) == 2  # no switch yet: t_switch = -inf
 
 
-@pytest.mark.parametrize(("kwargs", "match"), [
-    ({"hysteresis": -0.1}, "hysteresis must be >= 0"), ({"dwell": -1.0}, "dwell must be >= 0"),
-    ({"hysteresis": math.nan}, "hysteresis must be finite"), ({"dwell": math.inf}, "dwell"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"hysteresis": -0.1}, "hysteresis must be >= 0"),
+        ({"dwell": -1.0}, "dwell must be >= 0"),
+        ({"hysteresis": math.nan}, "hysteresis must be finite"),
+        ({"dwell": math.inf}, "dwell"),
+    ],
+)
 def test_rule_bad_input(kwargs, match):
     with pytest.raises(ValueError, match=match):
         SwitchingRule(**kwargs)
@@ -101,13 +115,16 @@ def test_dwell_needs_a_clock():
     assert changes.size >= 2 and np.all(np.diff(changes) >= 10)
 
 
-@pytest.mark.parametrize(("kwargs", "match"), [
-    ({"gains": (1, 2, 3, 4)}, "gains must be a SwitchedGains"),
-    ({"u_min": 5.0, "u_max": 1.0}, "u_min must be < u_max"),
-    ({"dt": 0.0}, "dt must be > 0"),
-    ({"rule": 0.1}, "rule must be a SwitchingRule"),
-    ({"schedule": [1]}, "schedule must be a GainSchedule"),
-])
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"gains": (1, 2, 3, 4)}, "gains must be a SwitchedGains"),
+        ({"u_min": 5.0, "u_max": 1.0}, "u_min must be < u_max"),
+        ({"dt": 0.0}, "dt must be > 0"),
+        ({"rule": 0.1}, "rule must be a SwitchingRule"),
+        ({"schedule": [1]}, "schedule must be a GainSchedule"),
+    ],
+)
 def test_regulator_bad_input(kwargs, match):
     args = {"gains": G700, **kwargs}
     with pytest.raises(ValueError, match=match):
@@ -136,14 +153,26 @@ def test_regulator_follows_the_closed_form_switches():
 # -- one rule in the simulation and in the regulator ----------------------------------------------
 @pytest.mark.parametrize(("H", "dwell"), [(0.0, 0.0), (0.02, 0.0), (0.0, 0.03), (0.01, 0.02)])
 def test_simulation_switches_like_the_regulator(H, dwell):
-    loop = ClosedLoop(MODEL, G700, noise=0.02, noise_rate=200.0, horizon=2.0, hysteresis=H,
-                      dwell=dwell, gamma=700.0)
+    loop = ClosedLoop(
+        MODEL,
+        G700,
+        noise=0.02,
+        noise_rate=200.0,
+        horizon=2.0,
+        hysteresis=H,
+        dwell=dwell,
+        gamma=700.0,
+    )
     run = loop.simulate(0.9, seed=3)
     assert run.rule == SwitchingRule(H, dwell)
     reg = Regulator(G700, rule=SwitchingRule(H, dwell))
     reg.reset(qdot0=0.9)
-    phases = np.array([(reg.step(float(t), float(x[0]), float(y)), reg.mode)[1]
-                       for t, x, y in zip(run.t, run.x, run.qdot_measured, strict=True)])
+    phases = np.array(
+        [
+            (reg.step(float(t), float(x[0]), float(y)), reg.mode)[1]
+            for t, x, y in zip(run.t, run.x, run.qdot_measured, strict=True)
+        ]
+    )
     # the simulation switches at the crossing itself (an event), the replay at the first output
     # sample on the far side: they may differ only at the samples of the switching instants,
     # which appear twice (before/after) and sit on the threshold to the integrator's tolerance
@@ -155,8 +184,9 @@ def test_simulation_switches_like_the_regulator(H, dwell):
     # the torque the simulation applied is the regulator's law on the measured signals
     K = np.where(run.phase == 1, G700.K1, G700.K2)
     D = np.where(run.phase == 1, G700.D1, G700.D2)
-    np.testing.assert_allclose(run.u, K * run.x[:, 0] + D * run.qdot_measured, rtol=1e-12,
-                               atol=1e-12)
+    np.testing.assert_allclose(
+        run.u, K * run.x[:, 0] + D * run.qdot_measured, rtol=1e-12, atol=1e-12
+    )
 
 
 def test_hysteresis_without_noise_keeps_the_single_switch_and_moves_it():
@@ -176,8 +206,17 @@ def test_hysteresis_reduces_switching_under_noise():
     """The paper's closed loop (q̇0 = 0.9, Table II gains at γ = 700) with velocity noise."""
     counts, costs = {}, {}
     for H in (0.0, 0.01, 0.03):
-        run = simulate(MODEL, G700, qdot0=0.9, horizon=3.0, gamma=700.0, noise=0.01,
-                       noise_rate=200.0, seed=0, hysteresis=H)
+        run = simulate(
+            MODEL,
+            G700,
+            qdot0=0.9,
+            horizon=3.0,
+            gamma=700.0,
+            noise=0.01,
+            noise_rate=200.0,
+            seed=0,
+            hysteresis=H,
+        )
         counts[H], costs[H] = run.metrics.n_switches, run.metrics.cost
         assert run.status.value == "completed"
     assert counts[0.0] > counts[0.01] > counts[0.03] >= 1
@@ -222,16 +261,23 @@ def test_switching_study_of_a_run_and_its_report_section(tmp_path):
     from experiments.store import RunStore
     from experiments.switching import read_switching, switching_section, write_switching_study
 
-    cfg = parse_config({
-        "name": "switching", "sweep": {"gamma": [700], "qdot0": [0.9, -0.9]},
-        "fits": [{"name": "table2", "qdot0": [0.9, -0.9]}],
-        "closed_loop": {"fit": "table2", "qdot0": 0.9, "horizon": 10.0, "recovery": False},
-        "executor": {"kind": "serial"}})
+    cfg = parse_config(
+        {
+            "name": "switching",
+            "sweep": {"gamma": [700], "qdot0": [0.9, -0.9]},
+            "fits": [{"name": "table2", "qdot0": [0.9, -0.9]}],
+            "closed_loop": {"fit": "table2", "qdot0": 0.9, "horizon": 10.0, "recovery": False},
+            "executor": {"kind": "serial"},
+        }
+    )
     store = RunStore.create(tmp_path / "run", cfg)
     assert switching_section(store)[2].startswith("*switching.json is missing")
     sim = simulate(MODEL, G700, qdot0=0.9, horizon=10.0, gamma=700.0)
-    write_closed_loop(store, {}, [ClosedLoopRecord.from_simulation(
-        sim, gamma=700.0, saturated=False, nonlinear=False)])
+    write_closed_loop(
+        store,
+        {},
+        [ClosedLoopRecord.from_simulation(sim, gamma=700.0, saturated=False, nonlinear=False)],
+    )
     study = write_switching_study(store)
     assert read_switching(store) == study
     by_rule = {(r.hysteresis, r.dwell): r for r in study.rows}
@@ -253,10 +299,13 @@ def _sched(values, knots=(0.3, 0.5, 0.7, 0.9)) -> GainSchedule:
     return GainSchedule(knots, [SwitchedGains(*v) for v in values])
 
 
-@pytest.mark.parametrize("values", [
-    [(110, 12, 80, 20), (111, 11, 70, 15), (112, 10, 60, 8), (113, 9, 58, 6)],  # monotone
-    [(110, 12, 80, 20), (120, 9, 70, 25), (105, 10, 75, 8), (106, 10, 58, 9)],  # not monotone
-])
+@pytest.mark.parametrize(
+    "values",
+    [
+        [(110, 12, 80, 20), (111, 11, 70, 15), (112, 10, 60, 8), (113, 9, 58, 6)],  # monotone
+        [(110, 12, 80, 20), (120, 9, 70, 25), (105, 10, 75, 8), (106, 10, 58, 9)],  # not monotone
+    ],
+)
 def test_pchip_schedule_stays_between_the_knot_values(values):
     s = _sched(values)
     x = np.linspace(*s.range, 801)
@@ -310,11 +359,17 @@ def test_schedule_from_mirror_fits():
     assert signed.gains_at(-0.9) == G100 and signed.gains_at(0.9) == G700
 
 
-@pytest.mark.parametrize(("knots", "n", "match"), [
-    ((0.5,), 1, "at least 2 knots"), ((0.5, 0.5), 2, "strictly increasing"),
-    ((0.9, 0.5), 2, "strictly increasing"), ((0.0, 0.5), 2, "must be > 0"),
-    ((0.5, math.nan), 2, "finite"), ((0.5, 0.9), 3, "one per knot"),
-])
+@pytest.mark.parametrize(
+    ("knots", "n", "match"),
+    [
+        ((0.5,), 1, "at least 2 knots"),
+        ((0.5, 0.5), 2, "strictly increasing"),
+        ((0.9, 0.5), 2, "strictly increasing"),
+        ((0.0, 0.5), 2, "must be > 0"),
+        ((0.5, math.nan), 2, "finite"),
+        ((0.5, 0.9), 3, "one per knot"),
+    ],
+)
 def test_schedule_bad_input(knots, n, match):
     with pytest.raises(ValueError, match=match):
         GainSchedule(knots, [G700] * n)
@@ -334,4 +389,5 @@ def test_fit_schedule_reproduces_table_ii_at_its_impact(solver):
     # a knot is exactly the per-impact fit
     direct = fit_regulator(solver.solve(400.0, 0.5))
     assert s.gains_at(0.5).as_tuple() == pytest.approx(
-        (direct.K1, direct.D1, direct.K2, direct.D2), rel=1e-6)  # IPOPT tolerance, warm start
+        (direct.K1, direct.D1, direct.K2, direct.D2), rel=1e-6
+    )  # IPOPT tolerance, warm start

@@ -26,12 +26,16 @@ TINY = {
     "description": "a reduced paper config for the report tests",
     "ocp": {"intervals": 30},
     "sweep": {"gamma": [0, 700], "qdot0": [0.9, -0.9]},
-    "fits": [{"name": "table2", "qdot0": [0.9, -0.9]}, {"name": "+0.9", "qdot0": [0.9]},
-             {"name": "-0.9", "qdot0": [-0.9]}],
-    "certificates": {"fit": "table2", "paper_gains": {"paper 0": PAPER_0,
-                                                      "paper 700": PAPER_700},
-                     "expectations": [{"certificate": "parameter_dependent",
-                                       "certified": True}]},
+    "fits": [
+        {"name": "table2", "qdot0": [0.9, -0.9]},
+        {"name": "+0.9", "qdot0": [0.9]},
+        {"name": "-0.9", "qdot0": [-0.9]},
+    ],
+    "certificates": {
+        "fit": "table2",
+        "paper_gains": {"paper 0": PAPER_0, "paper 700": PAPER_700},
+        "expectations": [{"certificate": "parameter_dependent", "certified": True}],
+    },
     "lqr_figure": {"qdot0": [0.2, 0.5]},
     "closed_loop": {"fit": "table2", "qdot0": 0.9, "horizon": 10.0, "recovery": True},
     "figures": list(FIGURES),
@@ -109,8 +113,9 @@ def test_report_of_a_complete_run(run, no_solver):
     text = path.read_text()
     # Table II with the paper's values, deviations and verdicts
     assert "## Table II" in text
-    row700 = next(line for line in text.splitlines() if line.startswith("| 700 |")
-                  and "58.1180" in line)
+    row700 = next(
+        line for line in text.splitlines() if line.startswith("| 700 |") and "58.1180" in line
+    )
     for v in ("108.7600", "9.9020", "58.1180", "5.8650"):
         assert v in row700
     assert re.search(r"[+−]\d+\.\d\d % [✓✗]", row700)
@@ -123,8 +128,14 @@ def test_report_of_a_complete_run(run, no_solver):
     assert "Expectations:" in text and "parameter_dependent: certified = True" in text
     assert "does not cover switching" in text
     # the other sections and the embedded figures
-    for heading in ("## Provenance", "## Cases", "## Optimal J2", "## Closed loop",
-                    "## Largest recoverable impact", "## Figures"):
+    for heading in (
+        "## Provenance",
+        "## Cases",
+        "## Optimal J2",
+        "## Closed loop",
+        "## Largest recoverable impact",
+        "## Figures",
+    ):
         assert heading in text
     assert "![Fig. 4](figures/fig4.png)" in text
     assert "![Fig. 11](figures/fig11.png)" in text
@@ -185,10 +196,18 @@ def test_make_figures_subset_and_bad_name(run):
         make_figures(run, ["fig99"])
 
 
-@pytest.mark.parametrize(("value", "spec", "expected"), [
-    (None, ".3f", "—"), (float("nan"), ".3f", "—"), ("nan", ".3f", "—"), ("inf", "g", "∞"),
-    (-1e-9, ".3f", "0.000"), (-2.5, ".1f", "−2.5"), (3, "g", "3"),
-])
+@pytest.mark.parametrize(
+    ("value", "spec", "expected"),
+    [
+        (None, ".3f", "—"),
+        (float("nan"), ".3f", "—"),
+        ("nan", ".3f", "—"),
+        ("inf", "g", "∞"),
+        (-1e-9, ".3f", "0.000"),
+        (-2.5, ".1f", "−2.5"),
+        (3, "g", "3"),
+    ],
+)
 def test_fmt(value, spec, expected):
     assert fmt(value, spec) == expected
 
@@ -252,28 +271,43 @@ def test_swept_model_parameter_reaches_the_report(tmp_path, masses):
 
 @pytest.mark.slow
 def test_closed_loop_wording_follows_the_saturation_it_ran_with(tmp_path):
-    config = {"name": "box", "ocp": {"intervals": 30, "box": True},
-              "sweep": {"gamma": [0, 300], "qdot0": [0.9, -0.5]},
-              "fits": [{"name": "pm", "qdot0": [0.9, -0.5]}],
-              "closed_loop": {"fit": "pm", "qdot0": 0.9, "horizon": 5.0, "recovery": False},
-              "executor": {"kind": "serial"}}
+    config = {
+        "name": "box",
+        "ocp": {"intervals": 30, "box": True},
+        "sweep": {"gamma": [0, 300], "qdot0": [0.9, -0.5]},
+        "fits": [{"name": "pm", "qdot0": [0.9, -0.5]}],
+        "closed_loop": {"fit": "pm", "qdot0": 0.9, "horizon": 5.0, "recovery": False},
+        "executor": {"kind": "serial"},
+    }
     store = _solved(tmp_path, config)
     text = _section(build_report(store, log=lambda s: None).read_text(), "## Closed loop")
     assert "no saturation" not in text
     assert "torque saturated to [−m g d2, m g d1]" in text
 
 
-@pytest.mark.parametrize(("figures", "fits", "header"), [
-    (["fig4", "fig8", "fig9"], [{"name": "pm", "qdot0": [0.9, -0.9]}],
-     "Figs. 4, 8, 9 and Table II."),
-    (["fig10"], [{"name": "one", "qdot0": [0.9]}], "Fig. 10."),
-    ([], [], "no figure and no Table II requested."),
-])
+@pytest.mark.parametrize(
+    ("figures", "fits", "header"),
+    [
+        (
+            ["fig4", "fig8", "fig9"],
+            [{"name": "pm", "qdot0": [0.9, -0.9]}],
+            "Figs. 4, 8, 9 and Table II.",
+        ),
+        (["fig10"], [{"name": "one", "qdot0": [0.9]}], "Fig. 10."),
+        ([], [], "no figure and no Table II requested."),
+    ],
+)
 def test_report_of_a_run_with_no_case_yet(tmp_path, no_solver, figures, fits, header):
     """An interrupted run: nothing committed, no analysis; the report says so and what the
     config asked for."""
-    cfg = parse_config({"name": "empty", "sweep": {"gamma": [0, 700], "qdot0": [0.9, -0.9]},
-                        "fits": fits, "figures": figures})
+    cfg = parse_config(
+        {
+            "name": "empty",
+            "sweep": {"gamma": [0, 700], "qdot0": [0.9, -0.9]},
+            "fits": fits,
+            "figures": figures,
+        }
+    )
     store = RunStore.create(tmp_path / "run", cfg)
     text = build_report(store, log=lambda s: None).read_text()
     assert header in text.splitlines()[2]

@@ -12,12 +12,36 @@ pytest.importorskip("mujoco")
 
 
 def test_validate_json(capsys):
-    rc = main(["validate", "--controller", "regulator", "--gains", "108.76", "9.902", "58.118",
-               "5.865", "--impulse", "2", "--rigid", "--duration", "1", "--json"])
+    rc = main(
+        [
+            "validate",
+            "--controller",
+            "regulator",
+            "--gains",
+            "108.76",
+            "9.902",
+            "58.118",
+            "5.865",
+            "--impulse",
+            "2",
+            "--rigid",
+            "--duration",
+            "1",
+            "--json",
+        ]
+    )
     out = json.loads(capsys.readouterr().out)
     assert rc == 0
-    for key in ("survived", "peak_torque", "peak_power", "max_cop", "equivalent_qdot0",
-                "switches", "reason", "elastic"):
+    for key in (
+        "survived",
+        "peak_torque",
+        "peak_power",
+        "max_cop",
+        "equivalent_qdot0",
+        "switches",
+        "reason",
+        "elastic",
+    ):
         assert key in out
     assert out["survived"] is True and out["elastic"] is False
     assert out["switches"] >= 1
@@ -35,10 +59,11 @@ def test_validate_text_and_a_fall_exits_0(capsys):
     [
         (["--controller", "lqr", "--impulse", "0"], "impulse must be nonzero"),
         (["--controller", "lqr", "--impulse", "1", "--noise", "-1"], "noise must be >= 0"),
-        (["--controller", "lqr", "--impulse", "1", "--gains", "1", "2", "3", "4"],
-         "--gains applies to --controller regulator only"),
-        (["--controller", "regulator", "--impulse", "1", "--gamma", "-5"],
-         "gamma must be >= 0"),
+        (
+            ["--controller", "lqr", "--impulse", "1", "--gains", "1", "2", "3", "4"],
+            "--gains applies to --controller regulator only",
+        ),
+        (["--controller", "regulator", "--impulse", "1", "--gamma", "-5"], "gamma must be >= 0"),
         (["--controller", "pid", "--impulse", "1"], "invalid choice"),
         (["--controller", "lqr"], "required: --impulse"),
     ],
@@ -61,12 +86,18 @@ NUMBER_CASES = [
     ([*VAL, "--impulse", "1e308"], ["--impulse", "1e+308", "<= 80"]),
     ([*VAL, "--impulse", "-1e-300"], ["--impulse", "-1e-300", "1e-05 <="]),
     ([*VAL, "--impulse", "x"], ["--impulse", "not a number: 'x'"]),
-    (["validate", "--controller", "regulator", "--impulse", "1", "--gamma", "-inf"],
-     ["--gamma", "-inf", ">= 0"]),
-    (["validate", "--controller", "optimal", "--impulse", "1", "--gamma", "1e308"],
-     ["--gamma", "1e+308", "<= 1e+06"]),
-    (["validate", "--controller", "regulator", "--impulse", "1", "--gamma", "nan"],
-     ["--gamma", "nan"]),
+    (
+        ["validate", "--controller", "regulator", "--impulse", "1", "--gamma", "-inf"],
+        ["--gamma", "-inf", ">= 0"],
+    ),
+    (
+        ["validate", "--controller", "optimal", "--impulse", "1", "--gamma", "1e308"],
+        ["--gamma", "1e+308", "<= 1e+06"],
+    ),
+    (
+        ["validate", "--controller", "regulator", "--impulse", "1", "--gamma", "nan"],
+        ["--gamma", "nan"],
+    ),
     ([*VAL[:4], "inf", *VAL[5:], "--impulse", "1"], ["--gains K1", "inf"]),
     ([*VAL, "--impulse", "1", "--duration", "1e308"], ["--duration", "1e+308", "<= 1000"]),
     ([*VAL, "--impulse", "1", "--duration", "0"], ["--duration", ">= 0.001"]),
@@ -80,13 +111,16 @@ NUMBER_CASES = [
     ([*VAL, "--impulse", "1", "--hysteresis", "-0.1"], ["--hysteresis", "-0.1", ">= 0"]),
     ([*VAL, "--impulse", "1", "--hysteresis", "nan"], ["--hysteresis", "nan"]),
     ([*VAL, "--impulse", "1", "--dwell", "inf"], ["--dwell", "inf", "<= 5"]),
-    (["validate", "--controller", "lqr", "--impulse", "1", "--hysteresis", "0.1"],
-     ["--hysteresis and --dwell apply to --controller regulator only"]),
+    (
+        ["validate", "--controller", "lqr", "--impulse", "1", "--hysteresis", "0.1"],
+        ["--hysteresis and --dwell apply to --controller regulator only"],
+    ),
 ]
 
 
-@pytest.mark.parametrize(("argv", "words"), NUMBER_CASES,
-                         ids=[" ".join(a[-2:]) for a, _ in NUMBER_CASES])
+@pytest.mark.parametrize(
+    ("argv", "words"), NUMBER_CASES, ids=[" ".join(a[-2:]) for a, _ in NUMBER_CASES]
+)
 def test_validate_numbers_out_of_range_are_one_line_exit_2(capsys, argv, words):
     """Non-finite and absurd numbers are refused before MuJoCo runs: one line on stderr that
     names the option, the value and the allowed range; exit 2; nothing on stdout."""
@@ -105,8 +139,19 @@ def test_validate_numbers_out_of_range_are_one_line_exit_2(capsys, argv, words):
 def test_validate_hysteresis_on_the_command_line(capsys):
     """--hysteresis reaches the regulator: under the same seeded noise it switches less than
     the sign rule (which chatters once |qdot| is below the noise), and the JSON says which rule."""
-    base = [*VAL, "--impulse", "4", "--rigid", "--duration", "2", "--noise", "0.02",
-            "--seed", "1", "--json"]
+    base = [
+        *VAL,
+        "--impulse",
+        "4",
+        "--rigid",
+        "--duration",
+        "2",
+        "--noise",
+        "0.02",
+        "--seed",
+        "1",
+        "--json",
+    ]
     outs = []
     for extra in ([], ["--hysteresis", "0.1", "--dwell", "0.01"]):
         assert main([*base, *extra]) == 0

@@ -31,13 +31,17 @@ MISS = 100 * TOL
 
 
 def _controller(name: str):
-    return (sim.LQRController(SPEC.model) if name == "lqr"
-            else sim.RegulatorController(PAPER_TABLE_II[700]))
+    return (
+        sim.LQRController(SPEC.model)
+        if name == "lqr"
+        else sim.RegulatorController(PAPER_TABLE_II[700])
+    )
 
 
 def _run(name: str, spec: sim.RobotSpec, elastic: bool = True) -> sim.ValidationResult:
-    return sim.validate(_controller(name), impulse=IMPULSE, elastic=elastic, duration=DURATION,
-                        spec=spec)
+    return sim.validate(
+        _controller(name), impulse=IMPULSE, elastic=elastic, duration=DURATION, spec=spec
+    )
 
 
 @pytest.fixture(scope="module")

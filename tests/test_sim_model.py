@@ -184,12 +184,14 @@ def test_missing_mujoco_cli_exits_2_with_one_line(tmp_path):
         "from experiments.cli import main\n"
         "sys.exit(main(['validate', '--controller', 'lqr', '--impulse', '1']))\n"
     )
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                       cwd=tmp_path, check=False)
+    p = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, check=False
+    )
     assert p.returncode == 2
     assert p.stdout == ""
     assert p.stderr.strip().splitlines() == [
-        'ankle validate: error: MuJoCo is not installed: pip install -e ".[sim]"']
+        'ankle validate: error: MuJoCo is not installed: pip install -e ".[sim]"'
+    ]
 
 
 @pytest.mark.parametrize("elastic", [False, True])

@@ -46,8 +46,10 @@ class TestBisect:
         assert b["bracketed"] and b["lo"] == 0.0 and b["hi"] <= 1e-3
         assert b["hi_reason"] == "fell"
 
-    @pytest.mark.parametrize("hi, tol, word", [(0.0, 1e-3, "hi"), (math.inf, 1e-3, "hi"),
-                                               (1.0, 0.0, "tol"), (1.0, math.nan, "tol")])
+    @pytest.mark.parametrize(
+        "hi, tol, word",
+        [(0.0, 1e-3, "hi"), (math.inf, 1e-3, "hi"), (1.0, 0.0, "tol"), (1.0, math.nan, "tol")],
+    )
     def test_bad_input(self, hi, tol, word):
         with pytest.raises(ValueError, match=word):
             bisect_impact(lambda v: (True, ""), hi, tol=tol)
@@ -89,8 +91,16 @@ def test_pendulum_onset_matches_the_linear_closed_form(model, direction):
 # ---------------------------------------------------------------------------------------------
 # Monte Carlo draw
 # ---------------------------------------------------------------------------------------------
-MC = {"seed": 7, "mass": 0.1, "com_height": 0.1, "inertia": 0.1, "spring": 0.2,
-      "friction": [0.6, 1.2], "delay": 0.005, "noise": 0.01}
+MC = {
+    "seed": 7,
+    "mass": 0.1,
+    "com_height": 0.1,
+    "inertia": 0.1,
+    "spring": 0.2,
+    "friction": [0.6, 1.2],
+    "delay": 0.005,
+    "noise": 0.01,
+}
 
 
 def test_monte_carlo_sample_is_a_function_of_seed_and_index(model):
@@ -147,15 +157,21 @@ def _line_of(path: Path, needle: str) -> int:
     return next(i for i, ln in enumerate(path.read_text().splitlines(), 1) if needle in ln)
 
 
-@pytest.mark.parametrize("old, new, words", [
-    ("samples: 20", "samples: 0", ["validation.monte_carlo.samples", "greater than or equal"]),
-    ("friction: [0.6, 1.2]", "friction: [1.2, 0.6]", ["validation.monte_carlo.friction",
-                                                      "0 < low <= high"]),
-    ("duration: 5.0", "duration: -1", ["validation.duration", "greater than 0"]),
-    ("cop_margin: 0.0005", "cop_marign: 0.0005", ["cop_marign", "unknown key"]),
-    ("qdot0: [0.1, 0.3]", "qdot0: [0.1, 0.0]", ["validation.cross_check.qdot0", "nonzero"]),
-    ("power_qdot0: 0.5", "power_qdot0: .nan", ["validation.power_qdot0", "finite"]),
-])
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ("samples: 20", "samples: 0", ["validation.monte_carlo.samples", "greater than or equal"]),
+        (
+            "friction: [0.6, 1.2]",
+            "friction: [1.2, 0.6]",
+            ["validation.monte_carlo.friction", "0 < low <= high"],
+        ),
+        ("duration: 5.0", "duration: -1", ["validation.duration", "greater than 0"]),
+        ("cop_margin: 0.0005", "cop_marign: 0.0005", ["cop_marign", "unknown key"]),
+        ("qdot0: [0.1, 0.3]", "qdot0: [0.1, 0.0]", ["validation.cross_check.qdot0", "nonzero"]),
+        ("power_qdot0: 0.5", "power_qdot0: .nan", ["validation.power_qdot0", "finite"]),
+    ],
+)
 def test_bad_values_name_the_key_and_the_yaml_line(tmp_path, old, new, words):
     p = _variant(tmp_path, old, new)
     with pytest.raises(ConfigError) as exc:
@@ -167,10 +183,13 @@ def test_bad_values_name_the_key_and_the_yaml_line(tmp_path, old, new, words):
     assert f"line {_line_of(p, new)}" in msg
 
 
-@pytest.mark.parametrize("old, new, words", [
-    ("  fit: table2\n  gammas", "  fit: nope\n  gammas", ["validation.fit", "nope"]),
-    ("gammas: [100, 400, 700]", "gammas: [100, 300]", ["validation.gammas", "300"]),
-])
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ("  fit: table2\n  gammas", "  fit: nope\n  gammas", ["validation.fit", "nope"]),
+        ("gammas: [100, 400, 700]", "gammas: [100, 300]", ["validation.gammas", "300"]),
+    ],
+)
 def test_bad_references(tmp_path, old, new, words):
     p = _variant(tmp_path, old, new)
     with pytest.raises(ConfigError) as exc:
@@ -219,17 +238,27 @@ def _controllers(model: PendulumModel) -> dict[str, dict]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, saturate, elastic", [
-    ("LQR", False, False),
-    ("(14) γ=400", True, True),
-])
+@pytest.mark.parametrize(
+    "name, saturate, elastic",
+    [
+        ("LQR", False, False),
+        ("(14) γ=400", True, True),
+    ],
+)
 def test_survivable_impact_is_bracketed_by_fresh_runs(model, name, saturate, elastic):
     _sim()
     from sim.study import _run, recovery
 
     ctrl = _controllers(model)[name]
-    job = _job(kind="recovery", controller=ctrl, direction=1, saturate=saturate,
-               elastic=elastic, tol=0.02, max_expansions=4)
+    job = _job(
+        kind="recovery",
+        controller=ctrl,
+        direction=1,
+        saturate=saturate,
+        elastic=elastic,
+        tol=0.02,
+        max_expansions=4,
+    )
     r = recovery(job)
     assert r["bracketed"] and r["lo"] > 0 and r["hi"] - r["lo"] <= 0.02
     low, _ = _run(job, ctrl, r["lo"], elastic=elastic, saturate=saturate)
@@ -259,20 +288,56 @@ def test_report_section_aggregates_the_stored_files(tmp_path):
 
     store = _store(tmp_path)
     base = {"status": "ok", "message": "ran to end", "qdot0": 0.5}
-    store.write_json(f"{VALIDATION_DIR}/power/lqr_g0_rigid.json", {
-        **base, "controller": "LQR", "kind": "lqr", "gamma": 0.0, "elastic": False,
-        "peak_power_link": 8.0, "peak_power_motor": 8.0, "pendulum_peak_power": 10.0})
-    store.write_json(f"{VALIDATION_DIR}/power/regulator_g400_rigid.json", {
-        **base, "controller": "(14) γ=400", "kind": "regulator", "gamma": 400.0,
-        "elastic": False, "peak_power_link": 2.0, "peak_power_motor": 2.0,
-        "pendulum_peak_power": 5.0})
+    store.write_json(
+        f"{VALIDATION_DIR}/power/lqr_g0_rigid.json",
+        {
+            **base,
+            "controller": "LQR",
+            "kind": "lqr",
+            "gamma": 0.0,
+            "elastic": False,
+            "peak_power_link": 8.0,
+            "peak_power_motor": 8.0,
+            "pendulum_peak_power": 10.0,
+        },
+    )
+    store.write_json(
+        f"{VALIDATION_DIR}/power/regulator_g400_rigid.json",
+        {
+            **base,
+            "controller": "(14) γ=400",
+            "kind": "regulator",
+            "gamma": 400.0,
+            "elastic": False,
+            "peak_power_link": 2.0,
+            "peak_power_motor": 2.0,
+            "pendulum_peak_power": 5.0,
+        },
+    )
     runs = [[True, False], [True, True], [False, True], [True, True]]
     for i, (a, b) in enumerate(runs):
-        store.write_json(f"{VALIDATION_DIR}/mc/sample_{i:06d}.json", {"index": i, "runs": [
-            {"controller": "LQR", "status": "ok", "survived": a, "peak_power_link": 1.0 + i,
-             "peak_power_motor": 2.0 + i},
-            {"controller": "(14) γ=400", "status": "ok", "survived": b,
-             "peak_power_link": 0.5, "peak_power_motor": 0.5}]})
+        store.write_json(
+            f"{VALIDATION_DIR}/mc/sample_{i:06d}.json",
+            {
+                "index": i,
+                "runs": [
+                    {
+                        "controller": "LQR",
+                        "status": "ok",
+                        "survived": a,
+                        "peak_power_link": 1.0 + i,
+                        "peak_power_motor": 2.0 + i,
+                    },
+                    {
+                        "controller": "(14) γ=400",
+                        "status": "ok",
+                        "survived": b,
+                        "peak_power_link": 0.5,
+                        "peak_power_motor": 0.5,
+                    },
+                ],
+            },
+        )
     s = summarize(store)
     by = {r["controller"]: r for r in s["power"]}
     assert by["(14) γ=400"]["peak_power_link_reduction"] == pytest.approx(0.75)
@@ -300,8 +365,9 @@ class TestFootCop:
         """At rest with no torque the CoP is the mass-weighted mean of the CoM positions."""
         from sim.study import foot_cop
 
-        cop = foot_cop(model, np.zeros((1, 2)), np.zeros(1), foot_mass=1.5, foot_com_x=0.03,
-                       ankle_height=0.08)
+        cop = foot_cop(
+            model, np.zeros((1, 2)), np.zeros(1), foot_mass=1.5, foot_com_x=0.03, ankle_height=0.08
+        )
         assert cop[0] == pytest.approx(1.5 * 0.03 / (1.5 + model.m), rel=1e-14)
 
     def test_ankle_height_moves_the_cop_with_the_body_acceleration(self, model):
@@ -311,8 +377,9 @@ class TestFootCop:
 
         u, h = np.array([10.0]), 0.08
         cop = foot_cop(model, np.array([[0.0, 0.0]]), u, ankle_height=h)
-        assert cop[0] == pytest.approx(u[0] * (1 + h * model.m * model.l / model.I) / model.mg,
-                                       rel=1e-12)
+        assert cop[0] == pytest.approx(
+            u[0] * (1 + h * model.m * model.l / model.I) / model.mg, rel=1e-12
+        )
 
 
 SMALL_MC = """
@@ -381,8 +448,15 @@ def test_mujoco_follows_the_pendulum_while_the_foot_is_flat(model, qdot0):
     _sim()
     from sim.study import cross_validate
 
-    r = cross_validate(_job(kind="xval", controller=_controllers(model)["LQR"], qdot0=qdot0,
-                            elastic=False, duration=2.0))
+    r = cross_validate(
+        _job(
+            kind="xval",
+            controller=_controllers(model)["LQR"],
+            qdot0=qdot0,
+            elastic=False,
+            duration=2.0,
+        )
+    )
     assert r["status"] == "ok" and r["survived"]
     assert r["foot_lift"] < 1e-3  # the foot stays flat (its rest tilt in the soft contact)
     # 2 % of the peak angle: the 1 kHz zero-order hold delays D·q̇ by half a period (≈ 0.4 %
@@ -401,8 +475,12 @@ def test_regulator_returns_upright(model, gamma):
     from fitting import PAPER_TABLE_II
 
     g = PAPER_TABLE_II[gamma]
-    res = sim.validate(sim.RegulatorController(g), impulse=model.qdot0_to_impulse(0.3),
-                       elastic=False, duration=30.0)
+    res = sim.validate(
+        sim.RegulatorController(g),
+        impulse=model.qdot0_to_impulse(0.3),
+        elastic=False,
+        duration=30.0,
+    )
     s = res.series
     assert res.survived and s["phase"][-1] == 2
     # phase 2's slowest pole, Re λ of s² + (D2/I) s + (K2 - m g l)/I, is below -0.9 1/s for

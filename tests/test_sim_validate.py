@@ -35,8 +35,9 @@ def runs():
     out = {}
     for name in ("lqr", "regulator"):
         for elastic in (False, True):
-            out[name, elastic] = sim.validate(_controller(name), impulse=SMALL, elastic=elastic,
-                                              duration=3.0)
+            out[name, elastic] = sim.validate(
+                _controller(name), impulse=SMALL, elastic=elastic, duration=3.0
+            )
     return out
 
 
@@ -57,20 +58,24 @@ def test_small_impact_follows_the_pendulum(runs, name, elastic):
     assert res.survived and not res.diverged
     S = res.series
     pend = ClosedLoop(MODEL, _gains(name), nonlinear=True, horizon=3.0).simulate(
-        0.0, pulse=Pulse(SMALL / SPEC.pulse_duration, SPEC.pulse_duration))
+        0.0, pulse=Pulse(SMALL / SPEC.pulse_duration, SPEC.pulse_duration)
+    )
     q_pend = pend.state_at(S["t"])[:, 0]
     peak = np.abs(q_pend).max()
     dev = np.abs(S["q"] - q_pend).max() / peak
-    lag = 0.5 * SPEC.control_dt + (sim.torque_loop_gains(SPEC).lag - 0.5 * SPEC.control_dt
-                                   if elastic else 0.0)
-    estimate = (SPEC.rotor_inertia / MODEL.I
-                + lag * np.abs(S["qdot"]).max() / peak
-                + np.abs(S["foot_angle"] - S["foot_angle"][0]).max() / peak)
+    lag = 0.5 * SPEC.control_dt + (
+        sim.torque_loop_gains(SPEC).lag - 0.5 * SPEC.control_dt if elastic else 0.0
+    )
+    estimate = (
+        SPEC.rotor_inertia / MODEL.I
+        + lag * np.abs(S["qdot"]).max() / peak
+        + np.abs(S["foot_angle"] - S["foot_angle"][0]).max() / peak
+    )
     assert dev < 2 * estimate, f"max |q - q_pendulum| = {dev:.3%} of the peak"
     # and the comparison discriminates: the two laws differ by far more than the tolerance
-    other = ClosedLoop(MODEL, _gains("regulator" if name == "lqr" else "lqr"), nonlinear=True,
-                       horizon=3.0).simulate(0.0, pulse=Pulse(SMALL / SPEC.pulse_duration,
-                                                              SPEC.pulse_duration))
+    other = ClosedLoop(
+        MODEL, _gains("regulator" if name == "lqr" else "lqr"), nonlinear=True, horizon=3.0
+    ).simulate(0.0, pulse=Pulse(SMALL / SPEC.pulse_duration, SPEC.pulse_duration))
     assert np.abs(S["q"] - other.state_at(S["t"])[:, 0]).max() / peak > 10 * estimate
 
 
@@ -83,7 +88,8 @@ def test_equivalent_qdot0_is_the_pendulum_s(runs):
 def test_lqr_settles_like_the_pendulum(runs):
     """Settling (2 % band of the peaks) agrees with the pendulum's to the 1 kHz sampling."""
     pend = ClosedLoop(MODEL, _gains("lqr"), nonlinear=True, horizon=3.0).simulate(
-        0.0, pulse=Pulse(SMALL / SPEC.pulse_duration, SPEC.pulse_duration))
+        0.0, pulse=Pulse(SMALL / SPEC.pulse_duration, SPEC.pulse_duration)
+    )
     for elastic in (False, True):
         res = runs["lqr", elastic]
         assert res.reason == "settled"
@@ -193,8 +199,9 @@ def test_contact_cop_obeys_the_foot_moment_balance(runs, elastic):
     qdd = np.gradient(S["qdot"], SPEC.control_dt)
     x_f = 0.5 * (MODEL.d1 - MODEL.d2)
     N = (MODEL.m + SPEC.foot_mass) * MODEL.g
-    pred = (S["tau_link"] - SPEC.ankle_height * MODEL.m * MODEL.l * qdd
-            + SPEC.foot_mass * MODEL.g * x_f) / N
+    pred = (
+        S["tau_link"] - SPEC.ankle_height * MODEL.m * MODEL.l * qdd + SPEC.foot_mass * MODEL.g * x_f
+    ) / N
     err = np.abs(S["cop"] - pred)[sel].max()
     simple = np.abs(S["cop"] - S["tau_link"] / MODEL.mg)[sel].max()
     assert err < 5e-4
@@ -204,8 +211,9 @@ def test_contact_cop_obeys_the_foot_moment_balance(runs, elastic):
 # -- switches: noise and delay ------------------------------------------------------------------
 def test_noise_multiplies_switches():
     quiet = sim.validate(sim.RegulatorController(G700), impulse=4.0, elastic=False, duration=3.0)
-    noisy = sim.validate(sim.RegulatorController(G700), impulse=4.0, elastic=False, duration=3.0,
-                         noise=0.02, seed=1)
+    noisy = sim.validate(
+        sim.RegulatorController(G700), impulse=4.0, elastic=False, duration=3.0, noise=0.02, seed=1
+    )
     assert noisy.survived
     # once |qdot| is below the noise, every sample has a random sign: hundreds of switches
     assert noisy.switches > quiet.switches + 100
@@ -217,8 +225,9 @@ def test_delay_postpones_the_switch_by_the_delay():
     """The switch is decided on the delayed measurement: it comes `delay` after the true
     velocity's zero crossing, to the sample."""
     delay = 0.02
-    res = sim.validate(sim.RegulatorController(G700), impulse=4.0, elastic=False, duration=1.0,
-                       delay=delay)
+    res = sim.validate(
+        sim.RegulatorController(G700), impulse=4.0, elastic=False, duration=1.0, delay=delay
+    )
     S = res.series
     k_cross = int(np.flatnonzero(S["qdot"] < 0)[0])
     k_switch = int(np.flatnonzero(S["phase"] == 2)[0])
@@ -249,14 +258,22 @@ class _SignRule:
         return K * q + D * qdot
 
 
-@pytest.mark.parametrize(("impulse", "noise", "delay"),
-                         [(4.0, 0.0, 0.0), (-3.0, 0.02, 0.0), (4.0, 0.01, 0.015)],
-                         ids=["quiet", "noisy-backward", "noisy-delayed"])
+@pytest.mark.parametrize(
+    ("impulse", "noise", "delay"),
+    [(4.0, 0.0, 0.0), (-3.0, 0.02, 0.0), (4.0, 0.01, 0.015)],
+    ids=["quiet", "noisy-backward", "noisy-delayed"],
+)
 def test_regulator_is_the_sign_rule(impulse, noise, delay):
     """With no hysteresis and no dwell, the wrapped fitting.Regulator switches and pushes
     exactly as the sign rule of (14): the same series to the bit, noise and delay included."""
-    kw = {"impulse": impulse, "elastic": False, "duration": 1.5, "noise": noise,
-          "delay": delay, "seed": 5}
+    kw = {
+        "impulse": impulse,
+        "elastic": False,
+        "duration": 1.5,
+        "noise": noise,
+        "delay": delay,
+        "seed": 5,
+    }
     ref = sim.validate(_SignRule(G700), **kw)
     ctrl = sim.RegulatorController(G700)
     res = sim.validate(ctrl, **kw)
@@ -282,8 +299,16 @@ def test_hysteresis_cuts_noise_switches():
 def test_dwell_bounds_the_switch_rate():
     """No two switches closer than the dwell: at most duration / dwell + 1 of them."""
     dwell = 0.2
-    res = sim.validate("regulator", gains=G700, impulse=4.0, elastic=False, duration=3.0,
-                       noise=0.02, seed=1, dwell=dwell)
+    res = sim.validate(
+        "regulator",
+        gains=G700,
+        impulse=4.0,
+        elastic=False,
+        duration=3.0,
+        noise=0.02,
+        seed=1,
+        dwell=dwell,
+    )
     S = res.series
     t_sw = S["t"][np.flatnonzero(np.diff(S["phase"]) != 0) + 1]
     assert len(t_sw) == res.switches >= 1
@@ -401,8 +426,17 @@ def test_optimal_by_name_solves_j2_at_the_equivalent_impact():
 def test_result_is_json_safe_and_pickles(runs):
     res = runs["regulator", True]
     d = res.to_dict()
-    for key in ("survived", "peak_torque", "peak_power", "max_cop", "equivalent_qdot0",
-                "switches", "reason", "settling_time", "foot_lift"):
+    for key in (
+        "survived",
+        "peak_torque",
+        "peak_power",
+        "max_cop",
+        "equivalent_qdot0",
+        "switches",
+        "reason",
+        "settling_time",
+        "foot_lift",
+    ):
         assert key in d
     assert d["peak_torque"] == res.peak_torque_motor
     json.dumps(d, allow_nan=False)
@@ -477,8 +511,13 @@ def test_a_diverged_simulation_is_reported_not_survived(tmp_path, monkeypatch):
     void. Two steps per period, so that the second sees the first's blow-up; with one, the next
     period's fall check sees the foot spun off first (not survived either)."""
     monkeypatch.chdir(tmp_path)  # MuJoCo writes its warnings to MUJOCO_LOG.TXT in the cwd
-    res = sim.validate(_Huge(), impulse=1.0, elastic=False, duration=0.5,
-                       spec=SPEC.with_(timestep=SPEC.timestep / 2))
+    res = sim.validate(
+        _Huge(),
+        impulse=1.0,
+        elastic=False,
+        duration=0.5,
+        spec=SPEC.with_(timestep=SPEC.timestep / 2),
+    )
     assert res.diverged and not res.survived
     assert "diverged" in res.reason and "reset the state" in res.reason
     one = sim.validate(_Huge(), impulse=1.0, elastic=False, duration=0.5)
@@ -490,7 +529,16 @@ def test_regulator_controller_pickles_with_its_rule():
     c = pickle.loads(pickle.dumps(sim.RegulatorController(G700, hysteresis=0.1, dwell=0.01)))
     assert c._step.__self__ is c.regulator  # the copy steps its own regulator
     res = sim.validate(c, impulse=4.0, elastic=False, duration=1.0, noise=0.02, seed=1)
-    ref = sim.validate("regulator", gains=G700, hysteresis=0.1, dwell=0.01, impulse=4.0,
-                       elastic=False, duration=1.0, noise=0.02, seed=1)
+    ref = sim.validate(
+        "regulator",
+        gains=G700,
+        hysteresis=0.1,
+        dwell=0.01,
+        impulse=4.0,
+        elastic=False,
+        duration=1.0,
+        noise=0.02,
+        seed=1,
+    )
     assert res.switches == ref.switches == c.switches
     np.testing.assert_array_equal(res.series["phase"], ref.series["phase"])

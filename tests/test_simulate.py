@@ -187,8 +187,10 @@ def test_gap_is_zero_for_the_lqr_anchor_and_positive_when_detuned():
 
 @settings(max_examples=15, deadline=None)
 @given(
-    k1=st.floats(60.0, 300.0), d1=st.floats(2.0, 60.0),
-    k2=st.floats(60.0, 300.0), d2=st.floats(2.0, 60.0),
+    k1=st.floats(60.0, 300.0),
+    d1=st.floats(2.0, 60.0),
+    k2=st.floats(60.0, 300.0),
+    d2=st.floats(2.0, 60.0),
 )
 def test_gap_never_negative(k1, d1, k2, d2):
     ref = lqr_result(MODEL, 0.7)
@@ -347,10 +349,12 @@ def test_saturated_recovery_does_not_depend_on_the_capture_shortcut(direction):
     lo, hi = MODEL.capture_bounds()
     found = {}
     for name, g in (("LQR", LQR_GAINS), ("700", G700)):
-        with_shortcut = largest_recoverable_impact(MODEL, g, direction=direction, saturate=True,
-                                                   tol=1e-3)
-        found[name] = largest_recoverable_impact(MODEL, g, direction=direction, saturate=True,
-                                                 tol=1e-3, capture_exit=False)
+        with_shortcut = largest_recoverable_impact(
+            MODEL, g, direction=direction, saturate=True, tol=1e-3
+        )
+        found[name] = largest_recoverable_impact(
+            MODEL, g, direction=direction, saturate=True, tol=1e-3, capture_exit=False
+        )
         # the shortcut only stops runs that fall anyway: the same bisection verdicts
         assert with_shortcut == found[name]
     # the saturated LQR recovers the whole capture interval (bisection tolerance 1e-3) ...
@@ -376,9 +380,14 @@ def test_bad_inputs():
     with pytest.raises(ValueError, match="K1 must be finite"):
         SwitchedGains(math.nan, 1.0, 1.0, 1.0)
     with pytest.raises(ValueError, match="gamma = 0 here, 700 in the reference"):
-        simulate(MODEL, G700, qdot0=0.9, reference=lqr_result(MODEL, 0.9).__class__(
-            **{**lqr_result(MODEL, 0.9).__dict__,
-               "problem": J2Problem(gamma=700.0, qdot0=0.9)}))
+        simulate(
+            MODEL,
+            G700,
+            qdot0=0.9,
+            reference=lqr_result(MODEL, 0.9).__class__(
+                **{**lqr_result(MODEL, 0.9).__dict__, "problem": J2Problem(gamma=700.0, qdot0=0.9)}
+            ),
+        )
     bad = empty_result(J2Problem(gamma=0.0, qdot0=0.9), SolveStatus.SOLVER_FAILED, "x")
     with pytest.raises(ValueError, match="no optimal trajectory"):
         simulate(MODEL, G700, qdot0=0.9, reference=bad)

@@ -84,6 +84,7 @@ def counterexample(certifier) -> CertificationReport:
 
 # -- helpers independent of the package -------------------------------------------------------
 
+
 def lyapunov_on_grid(A1, A2, P0, P1, nu, n=2001):
     """Worst ``lambda_min(P(p))`` and ``lambda_max(A(p)ᵀP(p) + P(p)A(p) ± nu P1)`` over a dense
     grid of the polytope parameter ``p`` in [0, 1]: the conditions themselves, pointwise, without
@@ -120,9 +121,16 @@ def _simulate_paper_law(A1, A2, qdot0=0.9, t_end=40.0, max_events=6):
     while t < t_end and len(rests) < max_events:
         A = (A1, A2)[mode]
         rest.terminal, rest.direction = True, (-1.0 if mode == 0 else 1.0)
-        sol = scipy.integrate.solve_ivp(lambda _t, y, A=A: A @ y, (t, t_end), x,
-                                        method="DOP853", rtol=1e-11, atol=1e-15,
-                                        events=(rest, decayed), dense_output=True)
+        sol = scipy.integrate.solve_ivp(
+            lambda _t, y, A=A: A @ y,
+            (t, t_end),
+            x,
+            method="DOP853",
+            rtol=1e-11,
+            atol=1e-15,
+            events=(rest, decayed),
+            dense_output=True,
+        )
         segments.append((sol, mode))
         if sol.status != 1 or sol.t_events[1].size:
             return rests, sol.y[:, -1], segments
@@ -136,6 +144,7 @@ def _simulate_worst_law(A1, A2, x0, n_switch=13):
     """The worst-case law for two clockwise-rotating modes, from its definition: at each state use
     the mode with the larger radial/angular rate ratio; it switches where A1 x ∥ A2 x. scipy's
     DOP853 with an event on (A1 x) × (A2 x) = 0. Returns the states at the switches."""
+
     def ratio(A, x):
         v = A @ x
         return (x @ v) / (-_cross(x, v))
@@ -153,11 +162,19 @@ def _simulate_worst_law(A1, A2, x0, n_switch=13):
             return A @ y
 
         if switches:  # step just past the switching line so the event does not fire at once
-            nudge = scipy.integrate.solve_ivp(f, (t, t + 1e-6), x, method="DOP853", rtol=1e-13,
-                                              atol=1e-16 * np.abs(x).max())
+            nudge = scipy.integrate.solve_ivp(
+                f, (t, t + 1e-6), x, method="DOP853", rtol=1e-13, atol=1e-16 * np.abs(x).max()
+            )
             t, x = nudge.t[-1], nudge.y[:, -1]
-        sol = scipy.integrate.solve_ivp(f, (t, t + 100.0), x, method="DOP853", rtol=1e-12,
-                                        atol=1e-14 * np.abs(x).max(), events=collinear)
+        sol = scipy.integrate.solve_ivp(
+            f,
+            (t, t + 100.0),
+            x,
+            method="DOP853",
+            rtol=1e-12,
+            atol=1e-14 * np.abs(x).max(),
+            events=collinear,
+        )
         assert sol.status == 1, "the worst-case trajectory must reach the next switching line"
         t, x = sol.t_events[0][-1], sol.y_events[0][-1]
         switches.append(x.copy())
@@ -166,6 +183,7 @@ def _simulate_worst_law(A1, A2, x0, n_switch=13):
 
 
 # -- the modes --------------------------------------------------------------------------------
+
 
 def test_modes_are_A_plus_B_F(table2):
     m = PendulumModel()
@@ -179,6 +197,7 @@ def test_modes_are_A_plus_B_F(table2):
 
 
 # -- 1 and 2: quadratic stability vs Shorten–Narendra ------------------------------------------
+
 
 def test_quadratic_reproduces_paper_claim(reports):
     for gamma, r in reports.items():
@@ -267,6 +286,7 @@ def test_only_status_optimal_is_accepted(table2, monkeypatch, raw):
 
 # -- 3: parameter-dependent Lyapunov functions -------------------------------------------------
 
+
 def test_parameter_dependent_certifies_table2_but_not_switching(reports):
     for r in reports.values():
         p = r.parameter_dependent
@@ -313,6 +333,7 @@ def test_rate_bound_shrinks_the_certificate(certifier, table2):
 
 # -- 4: piecewise quadratic --------------------------------------------------------------------
 
+
 def test_piecewise_quadratic_certifies_table2_and_decreases_along_the_law(reports):
     for r in reports.values():
         w = r.piecewise_quadratic
@@ -333,6 +354,7 @@ def test_piecewise_quadratic_certifies_table2_and_decreases_along_the_law(report
 
 
 # -- 5a: state-dependent law, exact return map -------------------------------------------------
+
 
 def test_state_dependent_exact_agrees_with_simulation(reports, counterexample):
     for r in [*reports.values(), counterexample]:
@@ -369,6 +391,7 @@ def test_state_dependent_closed_form_of_a_single_mode():
 
 
 # -- 5b: arbitrary switching, worst case -------------------------------------------------------
+
 
 def test_arbitrary_switching_table2_is_stable_and_confirmed(reports):
     for r in reports.values():
@@ -442,6 +465,7 @@ def test_no_sector_law_beats_the_worst_case(reports, counterexample, cuts, first
 
 # -- the counter-example to the paper's pdlstab claim ------------------------------------------
 
+
 def test_pdlstab_counterexample(counterexample):
     r = counterexample
     p, a = r.parameter_dependent, r.arbitrary_switching_exact
@@ -471,10 +495,15 @@ def test_pdlstab_counterexample(counterexample):
 
 # -- not stabilizing, bad input ----------------------------------------------------------------
 
+
 @pytest.mark.parametrize(
     ("gains", "word"),
-    [((50.0, 10.0, 60.0, 5.0), "K1"), ((110.0, 10.0, 60.0, 0.0), "D2"),
-     ((110.0, -1.0, 60.0, 5.0), "D1"), ((110.0, 10.0, 55.0, 5.0), "K2")],
+    [
+        ((50.0, 10.0, 60.0, 5.0), "K1"),
+        ((110.0, 10.0, 60.0, 0.0), "D2"),
+        ((110.0, -1.0, 60.0, 5.0), "D1"),
+        ((110.0, 10.0, 55.0, 5.0), "K2"),
+    ],
 )
 def test_modes_not_stable_on_their_own(certifier, gains, word):
     r = certifier.certify(gains)
@@ -521,6 +550,7 @@ def test_bad_input_raises(certifier):
 
 
 # -- serialisation -----------------------------------------------------------------------------
+
 
 def _assert_same(a, b):
     if isinstance(a, np.ndarray):
@@ -578,15 +608,22 @@ def test_certificate_records_solver_and_versions(reports):
 
 # -- sweeps, DPP, expectations ----------------------------------------------------------------
 
+
 def test_lmis_are_built_once_and_reused(table2):
     certifier = Certifier()
-    problems = [certifier.quadratic.problem, certifier.parameter_dependent.problem,
-                certifier.piecewise_quadratic.problem]
+    problems = [
+        certifier.quadratic.problem,
+        certifier.parameter_dependent.problem,
+        certifier.piecewise_quadratic.problem,
+    ]
     assert all(p.is_dpp() for p in problems)
     sweep = certify_gain_sets(table2, certifier=certifier, expectations=PAPER_EXPECTATIONS)
     assert sweep.passed  # the paper's claims hold on the four given rows
-    assert [certifier.quadratic.problem, certifier.parameter_dependent.problem,
-            certifier.piecewise_quadratic.problem] == problems  # same objects: compiled once
+    assert [
+        certifier.quadratic.problem,
+        certifier.parameter_dependent.problem,
+        certifier.piecewise_quadratic.problem,
+    ] == problems  # same objects: compiled once
     last = certifier.loop(table2[700])
     scale = max(np.linalg.norm(last.A1, 2), np.linalg.norm(last.A2, 2))
     # the parameter now holds the last gain set (time-scaled): same arithmetic, exact
@@ -594,15 +631,23 @@ def test_lmis_are_built_once_and_reused(table2):
 
 
 def test_expectations(table2, certifier):
-    sweep = certify_gain_sets(table2, certifier=certifier, expectations=[
-        *PAPER_EXPECTATIONS,
-        {"certificate": "cqlf_exact", "certified": True, "where": "gamma >= 100 and gamma < 700"},
-        {"certificate": "piecewise_quadratic", "certified": True},
-        {"certificate": "state_dependent_exact", "verdict": "stable"},
-        {"certificate": "arbitrary_switching_exact", "verdict": "stable", "where": "all"},
-        {"certificate": "quadratic", "certified": True},  # false at 700
-        {"certificate": "quadratic", "certified": True, "where": "gamma > 800"},  # vacuous
-    ])
+    sweep = certify_gain_sets(
+        table2,
+        certifier=certifier,
+        expectations=[
+            *PAPER_EXPECTATIONS,
+            {
+                "certificate": "cqlf_exact",
+                "certified": True,
+                "where": "gamma >= 100 and gamma < 700",
+            },
+            {"certificate": "piecewise_quadratic", "certified": True},
+            {"certificate": "state_dependent_exact", "verdict": "stable"},
+            {"certificate": "arbitrary_switching_exact", "verdict": "stable", "where": "all"},
+            {"certificate": "quadratic", "certified": True},  # false at 700
+            {"certificate": "quadratic", "certified": True, "where": "gamma > 800"},  # vacuous
+        ],
+    )
     passed = [o.passed for o in sweep.outcomes]
     assert passed == [True] * 7 + [False, False]
     assert sweep.outcomes[7].failures[0].startswith("700: got False")
@@ -641,13 +686,16 @@ def test_bad_gain_sets_raise(certifier):
     with pytest.raises(ValueError, match="gain set 300: K1 must be finite"):
         certify_gain_sets({300: (math.nan, 1, 2, 3)}, certifier=certifier)
     with pytest.raises(ValueError, match="has no numeric gamma"):
-        certify_gain_sets({"fast": TABLE_II[100]}, certifier=certifier,
-                          expectations=[{"certificate": "quadratic", "certified": True,
-                                         "where": "gamma <= 600"}])
+        certify_gain_sets(
+            {"fast": TABLE_II[100]},
+            certifier=certifier,
+            expectations=[{"certificate": "quadratic", "certified": True, "where": "gamma <= 600"}],
+        )
 
 
-@pytest.mark.parametrize(("gains", "rate_bound"),
-                         [(PDL_COUNTEREXAMPLE, 0.0), (TABLE_II[100], 0.0), (TABLE_II[100], 0.5)])
+@pytest.mark.parametrize(
+    ("gains", "rate_bound"), [(PDL_COUNTEREXAMPLE, 0.0), (TABLE_II[100], 0.0), (TABLE_II[100], 0.5)]
+)
 def test_verify_parameter_dependent_is_sound_against_a_dense_grid(certifier, gains, rate_bound):
     # Candidates around a solver's answer, from tiny to large perturbations: whenever the
     # check accepts one (margin > 0), the conditions hold at every p of a dense grid. Both
@@ -685,6 +733,7 @@ def test_verify_parameter_dependent_rejects_a_candidate_good_only_at_the_vertice
 
 # -- property tests on random Hurwitz pairs ----------------------------------------------------
 
+
 @st.composite
 def hurwitz(draw):
     """A real 2x2 Hurwitz matrix with trace t in [-6, -0.1] and det d in [0.05, 9].
@@ -717,16 +766,18 @@ def test_shorten_narendra_agrees_with_the_lmi(A1, A2):
 
 
 @settings(max_examples=60, deadline=None)
-@given(A1=hurwitz(), A2=hurwitz(), T=st.tuples(*[st.floats(-2.0, 2.0)] * 4),
-       s=st.floats(0.1, 10.0))
+@given(A1=hurwitz(), A2=hurwitz(), T=st.tuples(*[st.floats(-2.0, 2.0)] * 4), s=st.floats(0.1, 10.0))
 def test_shorten_narendra_invariances(A1, A2, T, s):
     T = np.array(T).reshape(2, 2)
     assume(abs(np.linalg.det(T)) >= 0.1)  # keep the similarity well conditioned
     base = shorten_narendra(SwitchedLoop(A1, A2))
     assume(abs(base.margin) >= 1e-6)  # roundoff of the transformed products (~1e-12 .. 1e-9)
     Ti = np.linalg.inv(T)
-    for other in (SwitchedLoop(A2, A1), SwitchedLoop(s * A1, A2),
-                  SwitchedLoop(Ti @ A1 @ T, Ti @ A2 @ T)):
+    for other in (
+        SwitchedLoop(A2, A1),
+        SwitchedLoop(s * A1, A2),
+        SwitchedLoop(Ti @ A1 @ T, Ti @ A2 @ T),
+    ):
         assert shorten_narendra(other).exists == base.exists  # exact verdicts
 
 
@@ -759,8 +810,9 @@ def test_nearly_identical_critically_damped_modes_are_stable():
     """The γ = 0 fit: two modes equal to 4e-9 and critically damped (ξ = 1). The worst case
     barely rotates and cannot be simulated; the verdict rests on the exact CQLF test instead of
     being 'not decided'."""
-    loop = SwitchedLoop.from_gains(110.06820046239241, 25.09645893840832,
-                                   110.06820001689773, 25.096458998154862)
+    loop = SwitchedLoop.from_gains(
+        110.06820046239241, 25.09645893840832, 110.06820001689773, 25.096458998154862
+    )
     res = arbitrary_switching_exact(loop)
     assert res.verdict is Verdict.STABLE and res.certified and res.verified
     assert "Shorten" in res.reason
@@ -768,14 +820,24 @@ def test_nearly_identical_critically_damped_modes_are_stable():
 
 @pytest.mark.parametrize(
     ("label", "gamma"),
-    [("paper 700", 700.0), ("700", 700.0), (400, 400.0), (12.5, 12.5), ("(14), gamma 1e2", 100.0),
-     ("LQR", None), ("", None), (True, None), (("a", 1), None)],
+    [
+        ("paper 700", 700.0),
+        ("700", 700.0),
+        (400, 400.0),
+        (12.5, 12.5),
+        ("(14), gamma 1e2", 100.0),
+        ("LQR", None),
+        ("", None),
+        (True, None),
+        (("a", 1), None),
+    ],
 )
 def test_gamma_of_label(label, gamma):
     assert gamma_of_label(label) == gamma
 
 
 # -- gains of fitting as inputs; one source for the modes -------------------------------------
+
 
 def test_switched_gains_are_accepted_everywhere_a_loop_is(certifier):
     from fitting import SwitchedGains
@@ -789,10 +851,14 @@ def test_switched_gains_are_accepted_everywhere_a_loop_is(certifier):
     assert np.array_equal(g.closed_loop_matrices(PendulumModel())[1], ref.A2)
     assert QuadraticStabilityLMI().solve(g).certified
     assert shorten_narendra(g).exists == shorten_narendra(ref).exists
-    assert certify(g).quadratic.margin == pytest.approx(certify(*TABLE_II[100]).quadratic.margin,
-                                                        rel=1e-9)  # same LMI, same solver
-    sweep = certify_gain_sets({100: g, 700: SwitchedGains(*TABLE_II[700])},
-                              expectations=PAPER_EXPECTATIONS[:2], certifier=certifier)
+    assert certify(g).quadratic.margin == pytest.approx(
+        certify(*TABLE_II[100]).quadratic.margin, rel=1e-9
+    )  # same LMI, same solver
+    sweep = certify_gain_sets(
+        {100: g, 700: SwitchedGains(*TABLE_II[700])},
+        expectations=PAPER_EXPECTATIONS[:2],
+        certifier=certifier,
+    )
     assert sweep.passed
     with pytest.raises(ValueError, match="loop must be a SwitchedLoop or gains with K1"):
         shorten_narendra((1.0, 2.0, 3.0, 4.0))
@@ -814,6 +880,7 @@ def test_sign_conditions_agree_with_the_eigenvalues(K, D):
 
 # -- the log growth of a sector, in closed form --------------------------------------------------
 
+
 def test_sector_log_growth_agrees_with_quadrature_where_it_is_smooth():
     from stability._planar import _log_growth, _qf
 
@@ -828,8 +895,9 @@ def test_sector_log_growth_agrees_with_quadrature_where_it_is_smooth():
         r = _qf(R, np.linspace(a, b, 2001))
         if r.min() <= 0.05 * np.abs(r).max():
             continue  # R > 0 on the sector, away from zero: quad is reliable there
-        ref, _ = scipy.integrate.quad(lambda t, N=N, R=R: _qf(N, t) / _qf(R, t), a, b,
-                                      epsabs=1e-14, epsrel=1e-13, limit=500)
+        ref, _ = scipy.integrate.quad(
+            lambda t, N=N, R=R: _qf(N, t) / _qf(R, t), a, b, epsabs=1e-14, epsrel=1e-13, limit=500
+        )
         # closed form vs adaptive quadrature: rounding of the decomposition (1e-11)
         assert _log_growth(N, R, a, b) == pytest.approx(ref, rel=1e-11, abs=1e-11)
         checked += 1
@@ -839,19 +907,34 @@ def test_sector_log_growth_near_a_non_rotating_ray():
     from stability._planar import _angular, _log_growth, _qf, _radial
 
     # mode 1 of the gamma = 0 fit: critically damped, clockwise rotation nearly stops on one ray
-    loop = SwitchedLoop.from_gains(110.06820046237081, 25.096458938408983,
-                                   110.06820001689907, 25.096458998155597)
+    loop = SwitchedLoop.from_gains(
+        110.06820046237081, 25.096458938408983, 110.06820001689907, 25.096458998155597
+    )
     N, R = _radial(loop.A1), -_angular(loop.A1)
     lam, vecs = np.linalg.eigh(R)
     t0 = math.atan2(vecs[1, 0], vecs[0, 0]) % math.pi  # where xᵀRx is smallest: lambda_min
     assert 0 < lam[0] < 1e-6 * lam[1]  # the near-pole
     # reference: quadrature on pieces that shrink geometrically towards the near-pole
-    pts = sorted({0.0, math.pi, *(t0 + s * d for d in np.geomspace(1e-12, 1.0, 60)
-                                  for s in (-1.0, 1.0) if 0.0 < t0 + s * d < math.pi)})
+    pts = sorted(
+        {
+            0.0,
+            math.pi,
+            *(
+                t0 + s * d
+                for d in np.geomspace(1e-12, 1.0, 60)
+                for s in (-1.0, 1.0)
+                if 0.0 < t0 + s * d < math.pi
+            ),
+        }
+    )
     # (near the pole xᵀRx = 1.2e-8 is evaluated from entries of size 20: rounding of 2e-7
     # relative in the integrand, which is as far as quadrature can be asked to go)
-    ref = sum(scipy.integrate.quad(lambda t: _qf(N, t) / _qf(R, t), a, b, epsabs=0.0,
-                                   epsrel=1e-6, limit=200)[0] for a, b in itertools.pairwise(pts))
+    ref = sum(
+        scipy.integrate.quad(
+            lambda t: _qf(N, t) / _qf(R, t), a, b, epsabs=0.0, epsrel=1e-6, limit=200
+        )[0]
+        for a, b in itertools.pairwise(pts)
+    )
     halves = _log_growth(N, R, 0.0, math.pi / 2) + _log_growth(N, R, math.pi / 2, math.pi)
     # the near-pole makes the integral ~ -3e4; they agree to the integrand's rounding (1e-6)
     assert halves == pytest.approx(ref, rel=1e-6)
@@ -860,8 +943,9 @@ def test_sector_log_growth_near_a_non_rotating_ray():
 def test_the_gamma0_fit_is_analysed_without_integration_warnings():
     import warnings
 
-    loop = SwitchedLoop.from_gains(110.06820046237081, 25.096458938408983,
-                                   110.06820001689907, 25.096458998155597)
+    loop = SwitchedLoop.from_gains(
+        110.06820046237081, 25.096458938408983, 110.06820001689907, 25.096458998155597
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # scipy's IntegrationWarning included
         res = arbitrary_switching_exact(loop)

@@ -71,8 +71,9 @@ def _report(root: Path, capsys) -> tuple[int, str]:
 def solved(tmp_path_factory) -> Path:
     """A complete run directory of the small config (no figures)."""
     root = tmp_path_factory.mktemp("store") / "run"
-    summary = run_experiment(parse_config(SMALL), str(root), progress=False, figures=False,
-                             log=_quiet)
+    summary = run_experiment(
+        parse_config(SMALL), str(root), progress=False, figures=False, log=_quiet
+    )
     assert summary.cases["failed"] == 0
     return root
 
@@ -86,8 +87,15 @@ def run(solved: Path, tmp_path: Path) -> Path:
 
 def _resume(root: Path, **kw) -> dict:
     lines: list[str] = []
-    summary = run_experiment(parse_config(SMALL), str(root), resume=True, progress=False,
-                             figures=False, log=lines.append, **kw)
+    summary = run_experiment(
+        parse_config(SMALL),
+        str(root),
+        resume=True,
+        progress=False,
+        figures=False,
+        log=lines.append,
+        **kw,
+    )
     return {"counts": summary.cases, "log": lines}
 
 
@@ -149,8 +157,9 @@ CORRUPTIONS = {
 
 
 @pytest.mark.parametrize("kind", list(CORRUPTIONS))
-def test_corrupt_case_is_named_refused_by_report_and_recomputed_on_resume(run, solved, kind,
-                                                                          capsys):
+def test_corrupt_case_is_named_refused_by_report_and_recomputed_on_resume(
+    run, solved, kind, capsys
+):
     corrupt, words = CORRUPTIONS[kind]
     victim = run / "cases" / "g700_v+0p9_d0.npz"
     corrupt(victim, run / "cases" / "g0_v+0p9_d0.npz")
@@ -167,8 +176,9 @@ def test_corrupt_case_is_named_refused_by_report_and_recomputed_on_resume(run, s
     assert got["counts"]["solved"] == 1 and got["counts"]["skipped"] == 3
     assert any("recomputing" in x and str(victim) in x for x in got["log"]), got["log"]
     assert _csv(run) == _csv(solved)
-    assert json.loads((run / "fits.json").read_text()) == \
-        json.loads((solved / "fits.json").read_text())
+    assert json.loads((run / "fits.json").read_text()) == json.loads(
+        (solved / "fits.json").read_text()
+    )
     assert _report(run, capsys)[0] == 0
 
 
@@ -202,8 +212,7 @@ def test_torn_manifest_line_is_reported_and_its_case_recomputed(run, solved, cap
 # ---------------------------------------------------------------------------------------------
 # analysis files: garbage and staleness
 # ---------------------------------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["fits.json", "provenance.json", "derived.json",
-                                  "results.csv"])
+@pytest.mark.parametrize("name", ["fits.json", "provenance.json", "derived.json", "results.csv"])
 def test_garbage_or_edited_analysis_file_is_named(run, name, capsys):
     (run / name).write_text('{"K1": 110.5, oops')
     code, err = _report(run, capsys)
@@ -300,13 +309,19 @@ def test_config_is_written_before_cases_dir_and_renames_are_flushed(tmp_path, mo
     cfg = parse_config(SMALL)
     with RunStore.create(root, cfg) as store:
         assert (root / "cases").is_dir()
-        row = {"case_id": "g0_v+0p9_d0", "gamma": 0.0, "qdot0": 0.9, "delta": 0.0,
-               "status": "error", "message": "x"}
+        row = {
+            "case_id": "g0_v+0p9_d0",
+            "gamma": 0.0,
+            "qdot0": 0.9,
+            "delta": 0.0,
+            "status": "error",
+            "message": "x",
+        }
         store.commit_case("g0_v+0p9_d0", row, {})
     # every rename is followed by a flush of the directory it renamed in
     for i, (what, where) in enumerate(events):
         if what == "replace":
-            assert events[i + 1] == ("fsync_dir", where), events[i:i + 2]
+            assert events[i + 1] == ("fsync_dir", where), events[i : i + 2]
     assert ("replace", str(root / "cases")) in events
 
 
@@ -352,25 +367,36 @@ def test_retry_failed_needs_resume(tmp_path, capsys):
     assert "--retry-failed needs --resume" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("key, value", [
-    ("horizon", ".inf"), ("horizon", ".nan"), ("grading", ".inf"), ("tol", ".inf"),
-])
+@pytest.mark.parametrize(
+    "key, value",
+    [
+        ("horizon", ".inf"),
+        ("horizon", ".nan"),
+        ("grading", ".inf"),
+        ("tol", ".inf"),
+    ],
+)
 def test_settings_that_fail_every_case_are_config_errors(tmp_path, key, value):
     p = tmp_path / "c.yaml"
-    p.write_text(textwrap.dedent(f"""\
+    p.write_text(
+        textwrap.dedent(f"""\
         name: bad
         ocp: {{{key}: {value}}}
         sweep: {{gamma: [0], qdot0: [0.9]}}
-    """))
+    """)
+    )
     with pytest.raises(ConfigError, match=rf"line 2: ocp\.{key}: .*finite"):
         load_config(p)
 
 
-@pytest.mark.parametrize("part", [
-    {"closed_loop": {"fit": "pm", "horizon": float("inf")}},
-    {"closed_loop": {"fit": "pm", "recovery_tol": float("nan")}},
-    {"certificates": {"fit": "pm", "rate_bound": float("inf")}},
-])
+@pytest.mark.parametrize(
+    "part",
+    [
+        {"closed_loop": {"fit": "pm", "horizon": float("inf")}},
+        {"closed_loop": {"fit": "pm", "recovery_tol": float("nan")}},
+        {"certificates": {"fit": "pm", "rate_bound": float("inf")}},
+    ],
+)
 def test_non_finite_study_settings_are_config_errors(part):
     with pytest.raises(ConfigError, match="finite"):
         parse_config({**SMALL, **part})
@@ -378,8 +404,13 @@ def test_non_finite_study_settings_are_config_errors(part):
 
 def test_executor_is_not_part_of_the_config_hash(run):
     cfg = parse_config(SMALL)
-    dask = cfg.model_copy(update={"executor": cfg.executor.model_copy(
-        update={"kind": "dask", "address": "tcp://10.0.0.1:8786", "workers": 7})})
+    dask = cfg.model_copy(
+        update={
+            "executor": cfg.executor.model_copy(
+                update={"kind": "dask", "address": "tcp://10.0.0.1:8786", "workers": 7}
+            )
+        }
+    )
     assert dask.digest() == cfg.digest()
     other = parse_config({**SMALL, "ocp": {"intervals": 31}})
     assert other.digest() != cfg.digest()
@@ -391,9 +422,14 @@ def test_executor_is_not_part_of_the_config_hash(run):
 # huge sweeps and Dask addresses
 # ---------------------------------------------------------------------------------------------
 def test_huge_sweep_is_refused_unless_forced(tmp_path, capsys, monkeypatch):
-    big = {**SMALL, "sweep": {"gamma": {"start": 0, "stop": 999, "step": 1},
-                              "qdot0": {"start": 0.5, "stop": 0.9, "step": 0.002}},
-           "fits": [{"name": "pm", "qdot0": [0.9]}]}
+    big = {
+        **SMALL,
+        "sweep": {
+            "gamma": {"start": 0, "stop": 999, "step": 1},
+            "qdot0": {"start": 0.5, "stop": 0.9, "step": 0.002},
+        },
+        "fits": [{"name": "pm", "qdot0": [0.9]}],
+    }
     cfg = parse_config(big)
     n = count_cases(cfg)
     assert n == 1000 * 201 > MAX_CASES
@@ -409,14 +445,17 @@ def test_huge_sweep_is_refused_unless_forced(tmp_path, capsys, monkeypatch):
     assert "more than 100,000" in err and len(err.strip().splitlines()) == 1, err
 
 
-@pytest.mark.parametrize("address, words", [
-    ("", "--address must not be empty"),
-    ("127.0.0.1:abc", "--address '127.0.0.1:abc': the port 'abc' is not a number"),
-    ("tcp://127.0.0.1:99999", "is not a number in 1..65535"),
-    ("tcp://:8786", "no host"),
-    ("foo://127.0.0.1:8786", "unknown scheme 'foo'"),
-    ("tls://127.0.0.1:8786", "needs certificates"),
-])
+@pytest.mark.parametrize(
+    "address, words",
+    [
+        ("", "--address must not be empty"),
+        ("127.0.0.1:abc", "--address '127.0.0.1:abc': the port 'abc' is not a number"),
+        ("tcp://127.0.0.1:99999", "is not a number in 1..65535"),
+        ("tcp://:8786", "no host"),
+        ("foo://127.0.0.1:8786", "unknown scheme 'foo'"),
+        ("tls://127.0.0.1:8786", "needs certificates"),
+    ],
+)
 def test_bad_dask_addresses_are_refused(address, words, tmp_path, capsys):
     with pytest.raises(ValueError, match=words.replace("(", r"\(").replace(".", r"\.")):
         check_address(address)
@@ -429,8 +468,9 @@ def test_bad_dask_addresses_are_refused(address, words, tmp_path, capsys):
     assert not (tmp_path / "r").exists()  # refused before anything was written
 
 
-@pytest.mark.parametrize("address", ["tcp://127.0.0.1:8786", "127.0.0.1:8786",
-                                     "tcp://[::1]:8786", "inproc://a/b"])
+@pytest.mark.parametrize(
+    "address", ["tcp://127.0.0.1:8786", "127.0.0.1:8786", "tcp://[::1]:8786", "inproc://a/b"]
+)
 def test_good_dask_addresses_pass_the_check(address):
     assert check_address(address) == address
 
@@ -448,8 +488,16 @@ def test_unreachable_scheduler_is_one_line_after_the_timeout(tmp_path, capsys):
     cfg.write_text(json.dumps(SMALL))
     capsys.readouterr()
     t0 = time.monotonic()
-    code = main(["run", str(cfg), "--out", str(tmp_path / "r"), "--address",
-                 f"tcp://127.0.0.1:{_free_port()}"])
+    code = main(
+        [
+            "run",
+            str(cfg),
+            "--out",
+            str(tmp_path / "r"),
+            "--address",
+            f"tcp://127.0.0.1:{_free_port()}",
+        ]
+    )
     elapsed = time.monotonic() - t0
     err = capsys.readouterr().err
     assert code == 2 and "--address" in err and "no Dask scheduler answered" in err, err
@@ -476,9 +524,12 @@ def test_dask_cluster_without_workers_is_reported(tmp_path, monkeypatch):
 
     monkeypatch.setattr(sw, "DASK_NO_WORKER_GRACE", 2.0)  # the default 10 s is for real use
     cfg = parse_config(SMALL)
-    with distributed.LocalCluster(n_workers=0, host="127.0.0.1", dashboard_address=None,
-                                  processes=True) as cluster, \
-            RunStore.create(tmp_path / "r", cfg) as store:
+    with (
+        distributed.LocalCluster(
+            n_workers=0, host="127.0.0.1", dashboard_address=None, processes=True
+        ) as cluster,
+        RunStore.create(tmp_path / "r", cfg) as store,
+    ):
         with pytest.raises(SweepError, match="no worker"):
             run_sweep(cfg, store, progress=False, address=cluster.scheduler_address)
 
@@ -486,14 +537,22 @@ def test_dask_cluster_without_workers_is_reported(tmp_path, monkeypatch):
 # ---------------------------------------------------------------------------------------------
 # Ctrl-C
 # ---------------------------------------------------------------------------------------------
-EIGHT = {**SMALL, "sweep": {"gamma": [100.0 * i for i in range(8)], "qdot0": [0.9, -0.9]},
-         "fits": [{"name": "pm", "qdot0": [0.9, -0.9]}]}
+EIGHT = {
+    **SMALL,
+    "sweep": {"gamma": [100.0 * i for i in range(8)], "qdot0": [0.9, -0.9]},
+    "fits": [{"name": "pm", "qdot0": [0.9, -0.9]}],
+}
 
 
 def _ankle(*args: str) -> subprocess.Popen:
     env = dict(os.environ, CI="1")
-    return subprocess.Popen([sys.executable, "-m", "experiments.cli", *args], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [sys.executable, "-m", "experiments.cli", *args],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 @pytest.mark.slow

@@ -5,8 +5,18 @@ without importing the command modules (which pull in CasADi, SciPy and cvxpy). A
 an entry here is still listed, at the price of importing its module.
 """
 
-COMMANDS = ("solve", "fit", "simulate", "certify", "run", "report", "validate", "export", "design",
-            "configs")
+COMMANDS = (
+    "solve",
+    "fit",
+    "simulate",
+    "certify",
+    "run",
+    "report",
+    "validate",
+    "export",
+    "design",
+    "configs",
+)
 
 SUMMARIES = {
     "solve": "solve J2 (eq. 8) for one impact",

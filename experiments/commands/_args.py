@@ -67,8 +67,16 @@ def _num(x: float) -> str:
     return f"{x:g}"
 
 
-def bounded(option: str, value: float, lo: float | None = None, hi: float | None = None, *,
-            lo_open: bool = False, unit: str = "", why: str = "") -> float:
+def bounded(
+    option: str,
+    value: float,
+    lo: float | None = None,
+    hi: float | None = None,
+    *,
+    lo_open: bool = False,
+    unit: str = "",
+    why: str = "",
+) -> float:
     """Return ``value`` if it is finite and in the range, else raise ``ValueError`` naming
     ``option`` (``--gamma``), the range and the value."""
     parts = []
@@ -76,33 +84,48 @@ def bounded(option: str, value: float, lo: float | None = None, hi: float | None
         parts.append(f"{'>' if lo_open else '>='} {_num(lo)}")
     if hi is not None:
         parts.append(f"<= {_num(hi)}")
-    ok = math.isfinite(value) and (lo is None or (value > lo if lo_open else value >= lo)) \
+    ok = (
+        math.isfinite(value)
+        and (lo is None or (value > lo if lo_open else value >= lo))
         and (hi is None or value <= hi)
+    )
     if not ok:
         allowed = " and ".join(parts) if parts else "finite"
-        raise ValueError(f"{option} must be {allowed}{' ' + unit if unit else ''}"
-                         f"{f' ({why})' if why else ''}, got {_num(value)}")
+        raise ValueError(
+            f"{option} must be {allowed}{' ' + unit if unit else ''}"
+            f"{f' ({why})' if why else ''}, got {_num(value)}"
+        )
     return float(value)
 
 
-def magnitude(option: str, value: float, lo: float, hi: float, *, unit: str = "",
-              why: str = "") -> float:
+def magnitude(
+    option: str, value: float, lo: float, hi: float, *, unit: str = "", why: str = ""
+) -> float:
     """Return ``value`` if ``lo <= |value| <= hi``, else raise ``ValueError`` naming ``option``."""
     if not (math.isfinite(value) and lo <= abs(value) <= hi):
-        raise ValueError(f"{option} must satisfy {_num(lo)} <= |{option.lstrip('-')}| <= "
-                         f"{_num(hi)}{' ' + unit if unit else ''}{f' ({why})' if why else ''}, "
-                         f"got {_num(value)}")
+        raise ValueError(
+            f"{option} must satisfy {_num(lo)} <= |{option.lstrip('-')}| <= "
+            f"{_num(hi)}{' ' + unit if unit else ''}{f' ({why})' if why else ''}, "
+            f"got {_num(value)}"
+        )
     return float(value)
 
 
 def check_gamma(value: float) -> float:
-    return bounded("--gamma", value, 0.0, GAMMA_MAX,
-                   why="the power weight of J2; the paper uses 0 to 700")
+    return bounded(
+        "--gamma", value, 0.0, GAMMA_MAX, why="the power weight of J2; the paper uses 0 to 700"
+    )
 
 
 def check_delta(value: float) -> float:
-    return bounded("--delta", value, -1.0, 1e6, lo_open=True,
-                   why="eq. 4 has no stabilising solution for delta <= -1")
+    return bounded(
+        "--delta",
+        value,
+        -1.0,
+        1e6,
+        lo_open=True,
+        why="eq. 4 has no stabilising solution for delta <= -1",
+    )
 
 
 def check_qdot0(value: float, *, zero_ok: bool = False) -> float:
@@ -111,8 +134,14 @@ def check_qdot0(value: float, *, zero_ok: bool = False) -> float:
         return 0.0
     if value == 0.0:
         raise ValueError("--qdot0 must be nonzero: its sign defines the phases of (14)")
-    return magnitude("--qdot0", value, QDOT0_MIN, QDOT0_MAX, unit="rad/s",
-                     why="the forward capture bound of Table I is 1.48 rad/s")
+    return magnitude(
+        "--qdot0",
+        value,
+        QDOT0_MIN,
+        QDOT0_MAX,
+        unit="rad/s",
+        why="the forward capture bound of Table I is 1.48 rad/s",
+    )
 
 
 # -- output files ------------------------------------------------------------------------------
@@ -146,8 +175,7 @@ def output_path(option: str, text: str | None, suffixes: tuple[str, ...]) -> Pat
         raise ValueError(f"{option} {text!r}: {exc.strerror}") from None
     if len(os.fsencode(path.name)) > name_max:
         raise ValueError(f"{option} {text!r}: file name too long (more than {name_max} bytes)")
-    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists()
-                                                     and not os.access(path, os.W_OK)):
+    if not os.access(parent, os.W_OK | os.X_OK) or (path.exists() and not os.access(path, os.W_OK)):
         raise ValueError(f"{option} {text!r}: not writable")
     return path
 

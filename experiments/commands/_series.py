@@ -18,8 +18,16 @@ PLOT_SUFFIXES = (".png", ".pdf", ".svg")
 
 #: unit of each column (SI), written into the CSV header and the npz metadata
 UNITS = {
-    "t": "s", "q": "rad", "qdot": "rad/s", "u": "N·m", "x_cop": "m", "power": "W",
-    "lambda_q": "-", "lambda_qdot": "-", "phase": "-", "qdot_measured": "rad/s",
+    "t": "s",
+    "q": "rad",
+    "qdot": "rad/s",
+    "u": "N·m",
+    "x_cop": "m",
+    "power": "W",
+    "lambda_q": "-",
+    "lambda_qdot": "-",
+    "phase": "-",
+    "qdot_measured": "rad/s",
 }
 
 
@@ -64,8 +72,9 @@ def write_series(path: Path, series: Mapping[str, Any], meta: Mapping[str, Any])
     write_atomically(path, write_csv, binary=False)
 
 
-def plot_series(path: Path, series: Mapping[str, Any], *, title: str,
-                foot: tuple[float, float] | None = None) -> None:
+def plot_series(
+    path: Path, series: Mapping[str, Any], *, title: str, foot: tuple[float, float] | None = None
+) -> None:
     """Angle, velocity, torque and x_cop against time, four panels, to ``path``."""
     import matplotlib
 

@@ -49,14 +49,28 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="stability certificates of the switched regulator (eq. 15)",
         description=__doc__.splitlines()[0],
     )
-    p.add_argument("config", nargs="?", metavar="CONFIG",
-                   help="experiment config with a certificates section: a YAML file, or "
-                        "the name of a packaged one ('ankle configs')")
-    p.add_argument("--gains", nargs=4, type=float, metavar=("K1", "D1", "K2", "D2"),
-                   help="gains of the two modes [N·m/rad, N·m·s/rad]")
-    p.add_argument("--rate", type=float, default=None, metavar="NU",
-                   help="bound on |dp/dt| for the parameter-dependent certificate [1/s] "
-                        "(default 0: frozen parameter; 'inf': quadratic stability)")
+    p.add_argument(
+        "config",
+        nargs="?",
+        metavar="CONFIG",
+        help="experiment config with a certificates section: a YAML file, or "
+        "the name of a packaged one ('ankle configs')",
+    )
+    p.add_argument(
+        "--gains",
+        nargs=4,
+        type=float,
+        metavar=("K1", "D1", "K2", "D2"),
+        help="gains of the two modes [N·m/rad, N·m·s/rad]",
+    )
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=None,
+        metavar="NU",
+        help="bound on |dp/dt| for the parameter-dependent certificate [1/s] "
+        "(default 0: frozen parameter; 'inf': quadratic stability)",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
     p.set_defaults(func=run)
     return p
@@ -73,19 +87,32 @@ def _print_report(report: CertificationReport, indent: str = "") -> None:
     q, p = s["quadratic"], s["parameter_dependent"]
     lines = [
         ("quadratic", f"{q['status']:<20} tmin = {_fmt(q['tmin'])}, margin = {_fmt(q['margin'])}"),
-        ("cqlf_exact", f"{'exists' if s['cqlf_exact'] else 'does not exist':<20} "
-                       f"(Shorten–Narendra margin {_fmt(s['cqlf_exact_margin'])})"),
-        ("parameter_dependent",
-         f"{p['status']:<20} nu = {_fmt(p['rate_bound'])}, covers switching: "
-         f"{p['covers_switching']}, margin = {_fmt(p['margin'])}"),
-        ("piecewise_quadratic", f"{s['piecewise_quadratic']['status']:<20} "
-                                f"margin = {_fmt(s['piecewise_quadratic']['margin'])}"),
-        ("state_dependent_exact", f"{s['state_dependent_exact']['verdict']:<20} growth per cycle "
-                                  f"= {_fmt(s['state_dependent_exact']['growth'])}"),
-        ("arbitrary_switching_exact",
-         f"{s['arbitrary_switching_exact']['verdict']:<20} growth per rotation = "
-         f"{_fmt(s['arbitrary_switching_exact']['growth'])} "
-         f"({s['arbitrary_switching_exact']['direction']})"),
+        (
+            "cqlf_exact",
+            f"{'exists' if s['cqlf_exact'] else 'does not exist':<20} "
+            f"(Shorten–Narendra margin {_fmt(s['cqlf_exact_margin'])})",
+        ),
+        (
+            "parameter_dependent",
+            f"{p['status']:<20} nu = {_fmt(p['rate_bound'])}, covers switching: "
+            f"{p['covers_switching']}, margin = {_fmt(p['margin'])}",
+        ),
+        (
+            "piecewise_quadratic",
+            f"{s['piecewise_quadratic']['status']:<20} "
+            f"margin = {_fmt(s['piecewise_quadratic']['margin'])}",
+        ),
+        (
+            "state_dependent_exact",
+            f"{s['state_dependent_exact']['verdict']:<20} growth per cycle "
+            f"= {_fmt(s['state_dependent_exact']['growth'])}",
+        ),
+        (
+            "arbitrary_switching_exact",
+            f"{s['arbitrary_switching_exact']['verdict']:<20} growth per rotation = "
+            f"{_fmt(s['arbitrary_switching_exact']['growth'])} "
+            f"({s['arbitrary_switching_exact']['direction']})",
+        ),
     ]
     from stability.certificate import CERTIFICATE_NAMES
 
@@ -120,9 +147,14 @@ def run(args: argparse.Namespace) -> int:
 def _print_sweep(sweep: SweepReport, title: str) -> None:
     """Every gain set's certificates, then the outcome of each expectation."""
     for label, report in sweep.reports.items():
-        print(title.format(label) + ": " + " ".join(
-            f"{n}={_fmt(g)}" for n, g in zip(("K1", "D1", "K2", "D2"), report.loop.gains,
-                                             strict=True)))
+        print(
+            title.format(label)
+            + ": "
+            + " ".join(
+                f"{n}={_fmt(g)}"
+                for n, g in zip(("K1", "D1", "K2", "D2"), report.loop.gains, strict=True)
+            )
+        )
         _print_report(report, indent="  ")
     for o in sweep.outcomes:
         print(o.message)
@@ -147,20 +179,26 @@ def _run_config(args: argparse.Namespace) -> int:
     if cfg.certificates is None:
         raise ValueError(f"{args.config}: the config has no 'certificates' section")
     if args.rate is not None:
-        cfg = cfg.model_copy(update={"certificates": cfg.certificates.model_copy(
-            update={"rate_bound": args.rate})})
+        cfg = cfg.model_copy(
+            update={"certificates": cfg.certificates.model_copy(update={"rate_bound": args.rate})}
+        )
     fits = fitted_gains(cfg, cfg.certificates.fit)
     gains = {f.gamma: f.gains for f in fits if f.ok and f.gains is not None}
     failed_fits = [f for f in fits if not f.ok]
     record, reports = certify_config(cfg, gains)
     passed = record.passed and not failed_fits
     if args.json:
-        out = {**record.to_json(), "fit_failures": [f.to_json() for f in failed_fits],
-               "passed": passed}
+        out = {
+            **record.to_json(),
+            "fit_failures": [f.to_json() for f in failed_fits],
+            "passed": passed,
+        }
         print(json_text(out))
         return EXIT_OK if passed else EXIT_EXPECTATION_FAILED
-    for title, key in (("fitted gains (fit group "
-                        f"{cfg.certificates.fit!r})", "fitted"), ("paper's gains", "paper")):
+    for title, key in (
+        (f"fitted gains (fit group {cfg.certificates.fit!r})", "fitted"),
+        ("paper's gains", "paper"),
+    ):
         sweep = reports.get(key)
         if sweep is None:
             continue

@@ -13,8 +13,11 @@ __all__ = ["register", "run"]
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``configs`` parser to the ``ankle`` dispatcher."""
-    p = sub.add_parser("configs", help="list the packaged experiment configs ('ankle run NAME')",
-                       description=__doc__.splitlines()[0])
+    p = sub.add_parser(
+        "configs",
+        help="list the packaged experiment configs ('ankle run NAME')",
+        description=__doc__.splitlines()[0],
+    )
     p.add_argument("--path", action="store_true", help="also print the file of each config")
     p.set_defaults(func=run)
 

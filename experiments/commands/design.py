@@ -27,20 +27,35 @@ def register(subparsers) -> None:
         "than the fit, and certified.",
     )
     p.add_argument("--gamma", type=float, required=True, help="power weight gamma >= 0")
-    p.add_argument("--qdot0", type=float, action="append", required=True,
-                   help="impact [rad/s], nonzero; repeat for a set of impacts")
-    p.add_argument("--weights", type=float, nargs="+", action="extend",
-                   help="weight of each impact's J2 (default 1 each)")
+    p.add_argument(
+        "--qdot0",
+        type=float,
+        action="append",
+        required=True,
+        help="impact [rad/s], nonzero; repeat for a set of impacts",
+    )
+    p.add_argument(
+        "--weights",
+        type=float,
+        nargs="+",
+        action="extend",
+        help="weight of each impact's J2 (default 1 each)",
+    )
     p.add_argument("--delta", type=float, default=0.0, help="x_com weight delta > -1 (default 0)")
-    p.add_argument("--saturate", action="store_true",
-                   help="clip the torque to the foot (11); optimal_cost is then the box J2*")
+    p.add_argument(
+        "--saturate",
+        action="store_true",
+        help="clip the torque to the foot (11); optimal_cost is then the box J2*",
+    )
     p.add_argument("--nonlinear", action="store_true", help="sin q gravity (eq. 1)")
-    p.add_argument("--max-cop", metavar="X",
-                   help="bound |x_cop| <= X [m], or 'foot' for -d2 <= x_cop <= d1")
+    p.add_argument(
+        "--max-cop", metavar="X", help="bound |x_cop| <= X [m], or 'foot' for -d2 <= x_cop <= d1"
+    )
     p.add_argument("--max-power", type=float, metavar="P", help="bound |qdot u| <= P [W]")
     p.add_argument("--max-torque", type=float, metavar="T", help="bound |u| <= T [N·m]")
-    p.add_argument("--band", action="store_true",
-                   help="add the sensitivity bands of the regression fit")
+    p.add_argument(
+        "--band", action="store_true", help="add the sensitivity bands of the regression fit"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -57,8 +72,9 @@ def _constraints(args: argparse.Namespace, model: PendulumModel) -> DesignConstr
             try:
                 x = float(args.max_cop)
             except ValueError:
-                raise ValueError(f"--max-cop must be a number [m] or 'foot', got "
-                                 f"{args.max_cop!r}") from None
+                raise ValueError(
+                    f"--max-cop must be a number [m] or 'foot', got {args.max_cop!r}"
+                ) from None
             x = check_finite("--max-cop", x)
             if x <= 0:
                 raise ValueError(f"--max-cop must be > 0 m, got {x:g}")
@@ -81,14 +97,18 @@ def run(args: argparse.Namespace) -> int:
     model = PendulumModel()
     constraints = _constraints(args, model)
     try:
-        qdot0, weights = check_impacts(model, args.qdot0, weights=args.weights,
-                                       saturate=args.saturate, constraints=constraints)
+        qdot0, weights = check_impacts(
+            model, args.qdot0, weights=args.weights, saturate=args.saturate, constraints=constraints
+        )
     except ValueError as exc:
         raise ValueError(f"--qdot0/--weights: {exc}") from None
     solver = make_solver(model) if not args.nonlinear else _nonlinear_solver(model)
     if solver is None:
-        print("ankle design: error: the direct solver ocp.collocation.DirectSolver is not "
-              "available in this installation", file=sys.stderr)
+        print(
+            "ankle design: error: the direct solver ocp.collocation.DirectSolver is not "
+            "available in this installation",
+            file=sys.stderr,
+        )
         return EXIT_SOLVER
     results = _solve_all(solver, gamma, qdot0, args.delta)
     if results is None:
@@ -102,9 +122,18 @@ def run(args: argparse.Namespace) -> int:
         optimal = _solve_all(box, gamma, qdot0, args.delta)
         if optimal is None:
             return EXIT_SOLVER
-    d = design_gains(model, fit.gains, gamma=gamma, qdot0=qdot0, weights=weights,
-                     delta=args.delta, saturate=args.saturate, nonlinear=args.nonlinear,
-                     constraints=constraints, optimal_costs=[r.cost for r in optimal])
+    d = design_gains(
+        model,
+        fit.gains,
+        gamma=gamma,
+        qdot0=qdot0,
+        weights=weights,
+        delta=args.delta,
+        saturate=args.saturate,
+        nonlinear=args.nonlinear,
+        constraints=constraints,
+        optimal_costs=[r.cost for r in optimal],
+    )
     out = d.summary()
     if args.band:
         from fitting import sensitivity_bands
@@ -132,24 +161,34 @@ def _solve_all(solver, gamma, qdot0, delta):
     results = [solver.solve(gamma=gamma, qdot0=float(v), delta=delta) for v in qdot0]
     for v, r in zip(qdot0, results, strict=True):
         if not r.ok:
-            print(f"ankle design: error: no optimal trajectory for qdot0 = {v:g}: "
-                  f"{r.status.value}: {r.message}", file=sys.stderr)
+            print(
+                f"ankle design: error: no optimal trajectory for qdot0 = {v:g}: "
+                f"{r.status.value}: {r.message}",
+                file=sys.stderr,
+            )
             return None
     return results
 
 
 def _print(d, out: dict) -> None:
-    print(f"closed-loop design of (14): gamma = {d.gamma:g}, delta = {d.delta:g}, "
-          f"qdot0 = {', '.join(f'{i.qdot0:g}' for i in d.impacts)}"
-          f"{', saturated' if d.saturate else ''}{', nonlinear' if d.nonlinear else ''}")
+    print(
+        f"closed-loop design of (14): gamma = {d.gamma:g}, delta = {d.delta:g}, "
+        f"qdot0 = {', '.join(f'{i.qdot0:g}' for i in d.impacts)}"
+        f"{', saturated' if d.saturate else ''}{', nonlinear' if d.nonlinear else ''}"
+    )
     print(f"{'':<12} {'K1':>9} {'D1':>9} {'K2':>9} {'D2':>9} {'cost':>12} {'vs J2*':>9}")
     for name, g, c in (("regression", d.initial, d.initial_cost), ("designed", d.gains, d.cost)):
         gap = c / d.optimal_cost - 1.0
-        print(f"{name:<12} " + " ".join(f"{v:9.4f}" for v in g.as_tuple())
-              + f" {c:12.8g} {100 * gap:+8.3f}%")
+        print(
+            f"{name:<12} "
+            + " ".join(f"{v:9.4f}" for v in g.as_tuple())
+            + f" {c:12.8g} {100 * gap:+8.3f}%"
+        )
     print(f"J2* (sum over impacts) {d.optimal_cost:.8g}; status {d.status.value}: {d.message}")
     if "certificates" in out:
         print("certificates: " + ", ".join(f"{k} {v}" for k, v in out["certificates"].items()))
     if "bands" in out:
-        print("bands of the regression: " + ", ".join(
-            f"{k} [{lo:.4g}, {hi:.4g}]" for k, (lo, hi) in out["bands"].items()))
+        print(
+            "bands of the regression: "
+            + ", ".join(f"{k} [{lo:.4g}, {hi:.4g}]" for k, (lo, hi) in out["bands"].items())
+        )

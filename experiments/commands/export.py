@@ -41,26 +41,63 @@ __all__ = ["build_regulator", "register", "run"]
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add the ``export`` parser to the ``ankle`` dispatcher."""
     p = subparsers.add_parser(
-        "export", help="write the regulator (14) with its rule, model and verdicts for a robot",
-        description=__doc__.splitlines()[0])
+        "export",
+        help="write the regulator (14) with its rule, model and verdicts for a robot",
+        description=__doc__.splitlines()[0],
+    )
     p.add_argument("run_dir", nargs="?", metavar="RUN_DIR", help="a run directory of ankle run")
-    p.add_argument("--gains", nargs=4, type=float, metavar=("K1", "D1", "K2", "D2"),
-                   help="gains of (14) [N·m/rad, N·m·s/rad]")
-    p.add_argument("--gamma", type=float, default=None,
-                   help="γ of J2 the gains are for (picks the fit of a run)")
+    p.add_argument(
+        "--gains",
+        nargs=4,
+        type=float,
+        metavar=("K1", "D1", "K2", "D2"),
+        help="gains of (14) [N·m/rad, N·m·s/rad]",
+    )
+    p.add_argument(
+        "--gamma",
+        type=float,
+        default=None,
+        help="γ of J2 the gains are for (picks the fit of a run)",
+    )
     p.add_argument("--delta", type=float, default=None, help="δ of J2 (with --gains; default 0)")
-    p.add_argument("--qdot0", type=float, nargs="+", default=None, metavar="V",
-                   help="impacts the gains were designed for [rad/s] (with --gains)")
-    p.add_argument("--schedule", action="store_true",
-                   help="add the gain schedule over the run's single-impact fits (RUN_DIR)")
-    p.add_argument("--hysteresis", type=float, default=0.0, metavar="H",
-                   help="switch when qdot crosses -H / +H [rad/s] (default 0)")
-    p.add_argument("--dwell", type=float, default=0.0, metavar="T",
-                   help="minimum time between switches [s] (default 0)")
-    p.add_argument("--no-saturation", action="store_true",
-                   help="no torque clipping (default: the foot, [-m g d2, m g d1])")
-    p.add_argument("--format", choices=("yaml", "json"), default=None,
-                   help="default: from the suffix of --out, else yaml")
+    p.add_argument(
+        "--qdot0",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="V",
+        help="impacts the gains were designed for [rad/s] (with --gains)",
+    )
+    p.add_argument(
+        "--schedule",
+        action="store_true",
+        help="add the gain schedule over the run's single-impact fits (RUN_DIR)",
+    )
+    p.add_argument(
+        "--hysteresis",
+        type=float,
+        default=0.0,
+        metavar="H",
+        help="switch when qdot crosses -H / +H [rad/s] (default 0)",
+    )
+    p.add_argument(
+        "--dwell",
+        type=float,
+        default=0.0,
+        metavar="T",
+        help="minimum time between switches [s] (default 0)",
+    )
+    p.add_argument(
+        "--no-saturation",
+        action="store_true",
+        help="no torque clipping (default: the foot, [-m g d2, m g d1])",
+    )
+    p.add_argument(
+        "--format",
+        choices=("yaml", "json"),
+        default=None,
+        help="default: from the suffix of --out, else yaml",
+    )
     p.add_argument("--out", metavar="FILE", help="write here instead of printing")
     p.set_defaults(func=run)
     return p
@@ -75,13 +112,22 @@ def _verdicts(checks: dict, cqlf: bool | None, cqlf_margin: float) -> list:
         certified = c.certified
         if certified is None and c.verdict is not None:
             certified = {"stable": True, "unstable": False}.get(c.verdict)
-        out.append(CertificateVerdict(name=name, certified=certified, status=c.status,
-                                      margin=c.margin, detail=c.reason))
+        out.append(
+            CertificateVerdict(
+                name=name, certified=certified, status=c.status, margin=c.margin, detail=c.reason
+            )
+        )
     if cqlf is not None:
-        out.append(CertificateVerdict(
-            name="cqlf_exact", certified=cqlf, status="certified" if cqlf else "not certified",
-            margin=cqlf_margin, detail="Shorten–Narendra: a common quadratic Lyapunov function "
-            + ("exists" if cqlf else "does not exist")))
+        out.append(
+            CertificateVerdict(
+                name="cqlf_exact",
+                certified=cqlf,
+                status="certified" if cqlf else "not certified",
+                margin=cqlf_margin,
+                detail="Shorten–Narendra: a common quadratic Lyapunov function "
+                + ("exists" if cqlf else "does not exist"),
+            )
+        )
     return out
 
 
@@ -91,8 +137,10 @@ def _computed_verdicts(gains, model) -> list:
     from stability import Certifier
 
     rec = GainSetRecord.from_json("export", Certifier(model=model).certify(gains).summary())
-    return [*_verdicts(rec.checks(), rec.cqlf_exact, rec.cqlf_exact_margin),
-            *_dwell_verdicts(gains, model)]
+    return [
+        *_verdicts(rec.checks(), rec.cqlf_exact, rec.cqlf_exact_margin),
+        *_dwell_verdicts(gains, model),
+    ]
 
 
 def _dwell_verdicts(gains, model) -> list:
@@ -100,8 +148,16 @@ def _dwell_verdicts(gains, model) -> list:
     from stability import dwell_time_certificate
 
     c = dwell_time_certificate(gains, model=model)
-    return [CertificateVerdict(name="dwell_time", certified=c.certified, status=c.status.value,
-                               margin=c.margin, detail=c.reason, value=c.dwell)]
+    return [
+        CertificateVerdict(
+            name="dwell_time",
+            certified=c.certified,
+            status=c.status.value,
+            margin=c.margin,
+            detail=c.reason,
+            value=c.dwell,
+        )
+    ]
 
 
 def _rule_verdict(rule, verdicts: list):
@@ -113,16 +169,23 @@ def _rule_verdict(rule, verdicts: list):
     quad, dwell = by.get("quadratic"), by.get("dwell_time")
     if quad is not None and quad.certified:
         return CertificateVerdict(
-            name="switching_rule", certified=True, status="certified", margin=quad.margin,
+            name="switching_rule",
+            certified=True,
+            status="certified",
+            margin=quad.margin,
             detail="a common quadratic Lyapunov function covers any switching, so this rule "
-                   f"({rule.describe()}) too")
+            f"({rule.describe()}) too",
+        )
     t_cert = math.inf if dwell is None or not dwell.certified else dwell.value
     ok = rule.dwell >= t_cert
     return CertificateVerdict(
-        name="switching_rule", certified=ok, status="certified" if ok else "not certified",
+        name="switching_rule",
+        certified=ok,
+        status="certified" if ok else "not certified",
         margin=rule.dwell - t_cert if math.isfinite(t_cert) else -math.inf,
         detail=f"the rule's dwell {rule.dwell:g} s {'>=' if ok else '<'} the certified dwell "
-               f"{t_cert:g} s (linear loop, no saturation; margin in s)")
+        f"{t_cert:g} s (linear loop, no saturation; margin in s)",
+    )
 
 
 def _schedule(fits: list, *, symmetric: bool, gamma: float):
@@ -130,8 +193,10 @@ def _schedule(fits: list, *, symmetric: bool, gamma: float):
 
     knots = sorted({abs(f.qdot0[0]) if symmetric else f.qdot0[0] for f in fits})
     if len(knots) < 2:
-        raise ValueError(f"--schedule needs single-impact fits at >= 2 impacts at gamma "
-                         f"{gamma:g}, the run has {knots}")
+        raise ValueError(
+            f"--schedule needs single-impact fits at >= 2 impacts at gamma "
+            f"{gamma:g}, the run has {knots}"
+        )
     return GainSchedule.from_fits(fits, symmetric=symmetric)
 
 
@@ -145,16 +210,22 @@ def _family_verdicts(schedule, model) -> list:
     n_quad = sum(fam.quadratic)
     return [
         CertificateVerdict(
-            name="schedule_members", certified=math.isfinite(fam.max_dwell),
+            name="schedule_members",
+            certified=math.isfinite(fam.max_dwell),
             status="certified" if math.isfinite(fam.max_dwell) else "not certified",
-            margin=math.nan, value=fam.max_dwell,
+            margin=math.nan,
+            value=fam.max_dwell,
             detail=f"{len(fam.gain_sets)} scheduled gain sets on [{lo:g}, {hi:g}] rad/s: "
-                   f"{n_quad} with a common quadratic Lyapunov function, each with a certified "
-                   f"dwell, the largest {fam.max_dwell:.4g} s (value)"),
+            f"{n_quad} with a common quadratic Lyapunov function, each with a certified "
+            f"dwell, the largest {fam.max_dwell:.4g} s (value)",
+        ),
         CertificateVerdict(
-            name="schedule_box", certified=fam.box_certified,
+            name="schedule_box",
+            certified=fam.box_certified,
             status="certified" if fam.box_certified else "not certified",
-            margin=fam.box_margin, detail=fam.box_reason),
+            margin=fam.box_margin,
+            detail=fam.box_reason,
+        ),
     ]
 
 
@@ -182,31 +253,54 @@ def _from_run(args: argparse.Namespace) -> dict[str, Any]:
         gamma = args.gamma
     fit = next((f for f in mine if f.gamma == gamma), None)
     if fit is None:
-        raise ValueError(f"--gamma must be one of the fitted {gammas} of group {group!r}, "
-                         f"got {gamma:g}")
+        raise ValueError(
+            f"--gamma must be one of the fitted {gammas} of group {group!r}, got {gamma:g}"
+        )
     gains = SwitchedGains(*fit.gains.as_list())
     model = study.plant()
     verdicts = None
     certs = read_certificates(store)
     if certs is not None and certs.fitted is not None:
         for g in certs.fitted.gain_sets:
-            if g.gamma == gamma and g.gains is not None and all(
-                    math.isclose(a, b, rel_tol=1e-12) for a, b in
-                    zip(g.gains.as_list(), gains.as_tuple(), strict=True)):
-                verdicts = [*_verdicts(g.checks(), g.cqlf_exact, g.cqlf_exact_margin),
-                            *_dwell_verdicts(gains, model)]
+            if (
+                g.gamma == gamma
+                and g.gains is not None
+                and all(
+                    math.isclose(a, b, rel_tol=1e-12)
+                    for a, b in zip(g.gains.as_list(), gains.as_tuple(), strict=True)
+                )
+            ):
+                verdicts = [
+                    *_verdicts(g.checks(), g.cqlf_exact, g.cqlf_exact_margin),
+                    *_dwell_verdicts(gains, model),
+                ]
     if verdicts is None:
         verdicts = _computed_verdicts(gains, model)
     schedule = None
     if args.schedule:
         schedule = _schedule(
-            [f for f in fits if study.selects(f) and f.ok and len(f.qdot0) == 1
-             and f.gamma == gamma], symmetric=not store.config.ocp.box, gamma=gamma)
+            [
+                f
+                for f in fits
+                if study.selects(f) and f.ok and len(f.qdot0) == 1 and f.gamma == gamma
+            ],
+            symmetric=not store.config.ocp.box,
+            gamma=gamma,
+        )
         verdicts += _family_verdicts(schedule, model)
-    design = DesignPoint(gamma=gamma, delta=fit.delta, qdot0=fit.qdot0,
-                         source=f"run {Path(args.run_dir).resolve()}, fit group {group!r}")
-    return {"gains": gains, "model": model, "design": design, "certificates": verdicts,
-            "schedule": schedule}
+    design = DesignPoint(
+        gamma=gamma,
+        delta=fit.delta,
+        qdot0=fit.qdot0,
+        source=f"run {Path(args.run_dir).resolve()}, fit group {group!r}",
+    )
+    return {
+        "gains": gains,
+        "model": model,
+        "design": design,
+        "certificates": verdicts,
+        "schedule": schedule,
+    }
 
 
 def _from_gains(args: argparse.Namespace) -> dict[str, Any]:
@@ -222,10 +316,16 @@ def _from_gains(args: argparse.Namespace) -> dict[str, Any]:
     if gamma < 0:
         raise ValueError(f"--gamma must be >= 0, got {gamma:g}")
     qdot0 = tuple(check_finite("qdot0", v) for v in args.qdot0 or ())
-    design = DesignPoint(gamma=gamma, delta=check_delta(args.delta or 0.0), qdot0=qdot0,
-                         source="command line")
-    return {"gains": gains, "model": model, "design": design,
-            "certificates": _computed_verdicts(gains, model), "schedule": None}
+    design = DesignPoint(
+        gamma=gamma, delta=check_delta(args.delta or 0.0), qdot0=qdot0, source="command line"
+    )
+    return {
+        "gains": gains,
+        "model": model,
+        "design": design,
+        "certificates": _computed_verdicts(gains, model),
+        "schedule": None,
+    }
 
 
 def build_regulator(args: argparse.Namespace):
@@ -240,8 +340,7 @@ def build_regulator(args: argparse.Namespace):
     parts = _from_run(args) if args.run_dir is not None else _from_gains(args)
     gains, model = parts.pop("gains"), parts.pop("model")
     parts["certificates"].append(_rule_verdict(rule, parts["certificates"]))
-    return Regulator.from_model(gains, model, saturate=not args.no_saturation, rule=rule,
-                                **parts)
+    return Regulator.from_model(gains, model, saturate=not args.no_saturation, rule=rule, **parts)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -258,6 +357,8 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.write(text)
         return 0
     out.write_text(text, encoding="utf-8")
-    print(f"wrote {out} ({fmt}): gains {', '.join(f'{v:.6g}' for v in reg.gains.as_tuple())}, "
-          f"switching {reg.rule.describe()}")
+    print(
+        f"wrote {out} ({fmt}): gains {', '.join(f'{v:.6g}' for v in reg.gains.as_tuple())}, "
+        f"switching {reg.rule.describe()}"
+    )
     return 0

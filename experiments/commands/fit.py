@@ -25,16 +25,32 @@ def register(subparsers) -> None:
         "least squares in time (Table II fits --qdot0 0.9 --qdot0 -0.9).",
     )
     p.add_argument("--gamma", type=real, required=True, help="power weight gamma >= 0")
-    p.add_argument("--qdot0", type=real, action="append", required=True,
-                   help="initial velocity [rad/s], nonzero; repeat to fit several together")
+    p.add_argument(
+        "--qdot0",
+        type=real,
+        action="append",
+        required=True,
+        help="initial velocity [rad/s], nonzero; repeat to fit several together",
+    )
     p.add_argument("--delta", type=real, default=0.0, help="x_com weight delta > -1 (default 0)")
-    p.add_argument("--method", choices=("torque", "trajectory"), default="torque",
-                   help="least squares on the torque (default) or closed-loop trajectory matching")
-    p.add_argument("--quadrature", choices=("collocation", "dense"), default="collocation",
-                   help="integrate with the collocation quadrature (default) or a dense rule")
-    p.add_argument("--band", action="store_true",
-                   help="add the sensitivity bands of the gains (nodal sampling, switch window, "
-                   "horizon, pooled impacts)")
+    p.add_argument(
+        "--method",
+        choices=("torque", "trajectory"),
+        default="torque",
+        help="least squares on the torque (default) or closed-loop trajectory matching",
+    )
+    p.add_argument(
+        "--quadrature",
+        choices=("collocation", "dense"),
+        default="collocation",
+        help="integrate with the collocation quadrature (default) or a dense rule",
+    )
+    p.add_argument(
+        "--band",
+        action="store_true",
+        help="add the sensitivity bands of the gains (nodal sampling, switch window, "
+        "horizon, pooled impacts)",
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)
 
@@ -64,14 +80,20 @@ def run(args: argparse.Namespace) -> int:
     model = PendulumModel()
     solver = make_solver(model)
     if solver is None:
-        print("ankle fit: error: the direct solver ocp.collocation.DirectSolver is not available "
-              "in this installation", file=sys.stderr)
+        print(
+            "ankle fit: error: the direct solver ocp.collocation.DirectSolver is not available "
+            "in this installation",
+            file=sys.stderr,
+        )
         return EXIT_SOLVER
     results = [solver.solve(gamma=args.gamma, qdot0=v, delta=args.delta) for v in args.qdot0]
     for v, r in zip(args.qdot0, results, strict=True):
         if not r.ok:
-            print(f"ankle fit: error: no optimal trajectory for qdot0 = {v:g}: "
-                  f"{r.status.value}: {r.message}", file=sys.stderr)
+            print(
+                f"ankle fit: error: no optimal trajectory for qdot0 = {v:g}: "
+                f"{r.status.value}: {r.message}",
+                file=sys.stderr,
+            )
             return EXIT_SOLVER
     fitter = fit_regulator if args.method == "torque" else fit_trajectory
     fit = fitter(results, quadrature=args.quadrature)
@@ -86,20 +108,30 @@ def run(args: argparse.Namespace) -> int:
             out["bands"] = bands.summary()["bands"]
         print(json.dumps(jsonable(out), allow_nan=False))
         return _check_fit(fit)
-    print(f"fit of (14) to u* of J2: gamma = {fit.gamma:g}, delta = {fit.delta:g}, "
-          f"qdot0 = {', '.join(f'{v:g}' for v in fit.qdot0)} ({fit.method}, {fit.quadrature})")
-    print(f"{'phase':<6} {'K [N·m/rad]':>12} {'D [N·m·s/rad]':>14} {'rms [N·m]':>10} {'R2':>8} "
-          f"{'span [s]':>16}")
+    print(
+        f"fit of (14) to u* of J2: gamma = {fit.gamma:g}, delta = {fit.delta:g}, "
+        f"qdot0 = {', '.join(f'{v:g}' for v in fit.qdot0)} ({fit.method}, {fit.quadrature})"
+    )
+    print(
+        f"{'phase':<6} {'K [N·m/rad]':>12} {'D [N·m·s/rad]':>14} {'rms [N·m]':>10} {'R2':>8} "
+        f"{'span [s]':>16}"
+    )
     for p in (fit.phase1, fit.phase2):
-        print(f"{p.phase:<6} {p.K:12.4f} {p.D:14.4f} {p.rms_residual:10.4f} {p.r_squared:8.5f} "
-              f"{p.t_span[0]:7.3f}..{p.t_span[1]:<7.3f}")
-    print(f"torque rms residual {fit.rms_residual:.4g} N·m; closed-loop state mismatch "
-          f"{fit.trajectory_rms:.3g} (relative)")
+        print(
+            f"{p.phase:<6} {p.K:12.4f} {p.D:14.4f} {p.rms_residual:10.4f} {p.r_squared:8.5f} "
+            f"{p.t_span[0]:7.3f}..{p.t_span[1]:<7.3f}"
+        )
+    print(
+        f"torque rms residual {fit.rms_residual:.4g} N·m; closed-loop state mismatch "
+        f"{fit.trajectory_rms:.3g} (relative)"
+    )
     if bands is not None:
         for b in bands.bands.values():
-            print(f"band {b.name}: [{b.low:.4g}, {b.high:.4g}], closed-loop cost at the ends "
-                  f"{100 * b.cost_low:+.3f}% / {100 * b.cost_high:+.3f}%"
-                  f"{' (harmless)' if b.harmless else ''}")
+            print(
+                f"band {b.name}: [{b.low:.4g}, {b.high:.4g}], closed-loop cost at the ends "
+                f"{100 * b.cost_low:+.3f}% / {100 * b.cost_high:+.3f}%"
+                f"{' (harmless)' if b.harmless else ''}"
+            )
     return _check_fit(fit)
 
 
@@ -107,6 +139,7 @@ def _check_fit(fit) -> int:
     """Exit code of a fit: a law that does not stabilise or track is not a result."""
     if fit.ok:
         return 0
-    print(f"ankle fit: warning: the fitted law is {fit.status.value}: {fit.reason}",
-          file=sys.stderr)
+    print(
+        f"ankle fit: warning: the fitted law is {fit.status.value}: {fit.reason}", file=sys.stderr
+    )
     return EXIT_SOLVER

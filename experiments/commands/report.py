@@ -6,9 +6,11 @@ import argparse
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("report", help="rebuild the figures and report of a stored run",
-                       description="Rebuild figures/ and report.md from a run directory "
-                                   "without solving anything.")
+    p = sub.add_parser(
+        "report",
+        help="rebuild the figures and report of a stored run",
+        description="Rebuild figures/ and report.md from a run directory without solving anything.",
+    )
     p.add_argument("run_dir", help="a directory written by 'ankle run'")
     p.set_defaults(func=run)
 
