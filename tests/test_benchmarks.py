@@ -33,6 +33,7 @@ def run_all(bt):
     return _load("run_all")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("gamma, qdot0", [(0.0, 0.9), (300.0, -0.8)])
 def test_opti_transcription_is_ours(bt, gamma, qdot0):
     """The hand-written Opti is the same NLP as DirectSolver: same J and switch time."""
@@ -48,6 +49,7 @@ def test_opti_transcription_is_ours(bt, gamma, qdot0):
     assert abs(opti.t_switch - ours.t_switch) < 1e-6  # s; ts is a smooth function of the NLP
 
 
+@pytest.mark.slow
 def test_fit_gains_is_fit_regulator_dense(bt, run_all):
     """The benchmark's gain fit on any trajectory equals fitting.fit_regulator(dense)."""
     from fitting import fit_regulator

@@ -192,6 +192,7 @@ def test_paper_experiment_config_passes(capsys):
     assert data["fit_failures"] == []
 
 
+@pytest.mark.slow
 def test_experiment_config_failing_expectation(tmp_path, capsys):
     cfg = tmp_path / "experiment.yaml"
     cfg.write_text(

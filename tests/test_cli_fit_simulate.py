@@ -134,6 +134,7 @@ def test_fit_errors(capsys, monkeypatch):
     assert code == 1 and "not available" in err
 
 
+@pytest.mark.slow
 def test_fit_with_the_direct_solver(capsys):
     code, out, _ = run_cli(
         capsys, "fit", "--gamma", "400", "--qdot0", "0.9", "--qdot0", "-0.9", "--json"

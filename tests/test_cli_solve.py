@@ -18,6 +18,7 @@ def _run(capsys, *argv):
     return code, out, err
 
 
+@pytest.mark.slow
 def test_json_keys(capsys, model):
     code, out, _ = _run(capsys, "solve", "--gamma", "0", "--qdot0", "0.9", "--json")
     assert code == 0
@@ -48,6 +49,7 @@ def test_unrecoverable_is_an_answer(capsys):
     assert "capture bound" in data["message"]
 
 
+@pytest.mark.slow
 def test_cross_check(capsys):
     code, out, _ = _run(
         capsys, "solve", "--gamma", "300", "--qdot0", "0.9", "--cross-check", "--json"
@@ -56,6 +58,7 @@ def test_cross_check(capsys):
     assert code == 0 and data["cross_check"]["agree"] is True, data["cross_check"]
 
 
+@pytest.mark.slow
 def test_text_output(capsys):
     code, out, _ = _run(capsys, "solve", "--gamma", "100", "--qdot0", "0.5")
     assert code == 0 and "status       optimal" in out and "peak power" in out
@@ -80,6 +83,7 @@ def test_bad_arguments(capsys, argv, words):
 
 
 # -- trajectories out --------------------------------------------------------------------------
+@pytest.mark.slow
 def test_lqr_trajectory_to_npz_csv_json(capsys, model, tmp_path):
     """gamma = 0 is J1, whose optimal control is the LQR feedback u = K q + D qdot (eq. 6): the
     written trajectory must satisfy it, and the three formats must carry the same numbers."""
@@ -135,6 +139,7 @@ def test_no_trajectory_no_file(capsys, tmp_path):
     assert "no trajectory written" in err and not out_file.exists()
 
 
+@pytest.mark.slow
 def test_warns_when_x_cop_leaves_the_foot(capsys, model):
     """The unconstrained LQR at qdot0 = 0.9 needs x_cop = D qdot0 / mg beyond the toe d1
     (its largest admissible impact is lqr.max_qdot0 = 0.74 rad/s)."""

@@ -15,6 +15,7 @@ from ocp import Collocation, DirectSolver, J2Problem, SolveStatus, solve_j2
 GAMMAS = list(range(0, 701, 100))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("qdot0", [0.9, -0.5])
 def test_gamma_zero_is_the_lqr(solver, model, qdot0):
     res = solver.solve(0.0, qdot0)
@@ -136,6 +137,7 @@ def test_nonlinear_small_impact_matches_linear(model, solver):
 
 
 class TestBox:
+    @pytest.mark.slow
     def test_saturates_at_the_toe(self, box_solver, model):
         r = box_solver.solve(0.0, 0.9)
         assert r.status is SolveStatus.OPTIMAL, r.message
@@ -162,6 +164,7 @@ class TestBox:
         assert cc.indirect.ok, cc.message
         assert cc.cost_rel_diff <= 1e-6 and cc.control_max_diff <= 1e-3, cc.message
 
+    @pytest.mark.slow
     @pytest.mark.parametrize("gamma, qdot0", [(100.0, 1.2), (0.0, 0.9)])
     def test_reported_control_is_admissible(self, box_solver, model, gamma, qdot0):
         r = box_solver.solve(gamma, qdot0)
@@ -173,6 +176,7 @@ class TestBox:
             assert arr.max() <= model.u_max * (1 + 1e-7) and arr.min() >= model.u_min * (1 + 1e-7)
         assert r.peak_torque <= model.u_max * (1 + 1e-7)
 
+    @pytest.mark.slow
     def test_inactive_box_changes_nothing(self, box_solver, solver):
         a, b = box_solver.solve(300.0, 0.9), solver.solve(300.0, 0.9)
         assert a.ok and b.ok
@@ -187,6 +191,7 @@ class TestBox:
         with pytest.raises(ValueError, match="no trajectory"):
             r(0.1)
 
+    @pytest.mark.slow
     def test_capture_bound_is_sharp(self, box_solver, model):
         lo, hi = model.capture_bounds()
         assert box_solver.solve(0.0, 1.01 * hi).status is SolveStatus.UNRECOVERABLE
@@ -214,6 +219,7 @@ def test_coarse_mesh_is_flagged(model):
     assert {"reintegration", "cost", "hamiltonian"} <= failed
 
 
+@pytest.mark.slow
 def test_refinement_fixes_a_coarse_mesh(model, paper_sweep):
     coarse = DirectSolver(model, Collocation(degree=4, intervals=12, max_refinements=6))
     r = coarse.solve(300.0, 0.9)

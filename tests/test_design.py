@@ -122,6 +122,7 @@ def test_x_cop_bound_holds_along_the_simulated_trajectory(model):
     assert min(i.min_x_cop for i in d.impacts) < -model.d2 * (1 - 2e-3)
 
 
+@pytest.mark.slow
 def test_power_and_torque_bounds_hold(model):
     d0 = design_gains(model, PAPER_TABLE_II[700], gamma=700, qdot0=[0.5], certify=False)
     p_free = d0.impacts[0].peak_power
@@ -138,6 +139,7 @@ def test_power_and_torque_bounds_hold(model):
     assert d.cost >= d0.cost  # a constraint cannot lower the optimum
 
 
+@pytest.mark.slow
 def test_saturated_design_beats_start_and_matches_simulation(model):
     d = design_gains(
         model, PAPER_TABLE_II[700], gamma=700, qdot0=[0.5, -0.5], saturate=True, certify=False
@@ -149,6 +151,7 @@ def test_saturated_design_beats_start_and_matches_simulation(model):
     assert min(i.min_x_cop for i in d.impacts) >= -model.d2 * (1 + 1e-9)
 
 
+@pytest.mark.slow
 def test_nonlinear_design(model):
     d = design_gains(
         model, PAPER_TABLE_II[700], gamma=700, qdot0=[0.9], nonlinear=True, certify=False

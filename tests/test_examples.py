@@ -78,6 +78,7 @@ def test_gamma_sweep(tmp_path):
     assert J == sorted(J) and power[-1] < power[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "gains, verdict",
     [
@@ -94,11 +95,13 @@ def test_certify_your_gains(gains, verdict, tmp_path):
     assert line.rsplit(": ", 1)[1] == verdict, p.stdout
 
 
+@pytest.mark.slow
 def test_certify_your_gains_refuses_three_gains(tmp_path):
     p = _run("certify_your_gains.py", "1", "2", "3", cwd=tmp_path)
     assert p.returncode == 2 and "four gains" in p.stderr
 
 
+@pytest.mark.slow
 def test_robot_regulator(tmp_path):
     from fitting import Regulator
 

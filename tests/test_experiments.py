@@ -167,6 +167,7 @@ class TestStore:
         with pytest.raises(RunExistsError, match="another config"):
             RunStore.create(tmp_path / "run", other, resume=True)
 
+    @pytest.mark.slow
     def test_failed_case_is_recorded_and_the_rest_complete(self, tmp_path, monkeypatch):
         from ocp import collocation
 

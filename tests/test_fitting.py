@@ -233,6 +233,7 @@ def direct():
     return solve
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("gamma", "gain"),
     [

@@ -125,6 +125,7 @@ NUMBER_CASES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("argv, words", NUMBER_CASES, ids=[" ".join(a) for a, _ in NUMBER_CASES])
 def test_bad_numbers(sandbox, capsys, argv, words):
     before = _files(sandbox)

@@ -91,6 +91,7 @@ def test_lyapunov_split_of_the_cost(model):
     assert res.cost_terms.power == 0.0  # γ = 0: exactly no power term
 
 
+@pytest.mark.slow
 @settings(max_examples=8, deadline=None)
 @given(qdot0=st.floats(min_value=-1.5, max_value=1.5).filter(lambda v: abs(v) > 1e-3))
 def test_gamma_zero_any_impact(qdot0):
@@ -100,6 +101,7 @@ def test_gamma_zero_any_impact(qdot0):
     assert res.cost == pytest.approx(PendulumModel().lqr().cost(qdot0), rel=1e-8)
 
 
+@pytest.mark.slow
 def test_gamma_zero_from_a_foreign_seed(model, sweep):
     """Seeded with the γ = 300 solution, the solve must still land on the LQR."""
     res = solve_indirect(J2Problem(gamma=0.0, qdot0=QDOT0), seed=sweep[300])
@@ -209,6 +211,7 @@ def test_seeded_and_unseeded_paths_agree(sweep):
     assert res.cost == pytest.approx(sweep[300].cost, rel=1e-9)
 
 
+@pytest.mark.slow
 def test_nonlinear_small_difference():
     lin = solve_indirect(J2Problem(gamma=300.0, qdot0=QDOT0))
     nl = solve_indirect(J2Problem(gamma=300.0, qdot0=QDOT0, nonlinear=True))
@@ -264,6 +267,7 @@ def test_docstring_examples():
 # torque limits (eq. 11)
 # --------------------------------------------------------------------------------------------
 class TestBox:
+    @pytest.mark.slow
     def test_saturates_at_the_toe(self, model):
         """γ = 0, qdot0 = 0.9: u = mg d1 until the LQR law falls back inside the box, then the
         LQR. Semi-analytic: on [0, τ] the dynamics are linear with constant u; τ solves
@@ -302,6 +306,7 @@ class TestBox:
         # the control, kink included, to 1e-8 of mg d1 (measured 1e-12)
         assert np.max(np.abs(u - u_ref)) <= 1e-8 * model.u_max
 
+    @pytest.mark.slow
     def test_heel_limit_with_power_term(self, model):
         res = solve_indirect(J2Problem(gamma=300.0, qdot0=-0.5, box=True))
         assert res.ok, res.message

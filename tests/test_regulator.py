@@ -202,6 +202,7 @@ def test_hysteresis_without_noise_keeps_the_single_switch_and_moves_it():
     assert hyst.metrics.cost == pytest.approx(plain.metrics.cost, rel=0.05)
 
 
+@pytest.mark.slow
 def test_hysteresis_reduces_switching_under_noise():
     """The paper's closed loop (q̇0 = 0.9, Table II gains at γ = 700) with velocity noise."""
     counts, costs = {}, {}

@@ -177,6 +177,7 @@ def test_missing_mujoco_raises_the_one_line_message(monkeypatch):
     assert isinstance(info.value, ImportError)
 
 
+@pytest.mark.slow
 def test_missing_mujoco_cli_exits_2_with_one_line(tmp_path):
     # a fresh interpreter in which `import mujoco` fails
     code = (

@@ -127,6 +127,7 @@ def test_monte_carlo_draw_spans_the_box():
 # ---------------------------------------------------------------------------------------------
 # Executors
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", ["serial", "process"])
 def test_map_jobs_runs_every_job_once(kind):
     jobs = [{"i": i} for i in range(7)]
@@ -283,6 +284,7 @@ def test_report_section_says_when_the_stage_did_not_run(tmp_path):
     assert "validation/ is missing" in text and 'pip install -e ".[sim]"' in text
 
 
+@pytest.mark.slow
 def test_report_section_aggregates_the_stored_files(tmp_path):
     from experiments.validation import VALIDATION_DIR, report_section, summarize
 

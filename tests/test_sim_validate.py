@@ -136,6 +136,7 @@ def test_rigid_link_torque_is_the_command(runs):
     np.testing.assert_array_equal(S["tau_motor"], S["tau_cmd"])
 
 
+@pytest.mark.slow
 def test_stiff_series_spring_approaches_the_rigid_ankle():
     """K_p -> 1e5: the elastic run converges to the rigid one.
 

@@ -272,6 +272,7 @@ def test_pulse_from_rest_starts_in_phase_one():
     assert run.metrics.n_switches == 1
 
 
+@pytest.mark.slow
 def test_noise_is_seeded_and_switches_near_zero_velocity():
     loop = ClosedLoop(MODEL, G700, noise=0.02, noise_rate=200.0, horizon=3.0)
     a, b = loop.simulate(0.9, seed=7), loop.simulate(0.9, seed=7)
@@ -297,6 +298,7 @@ def test_noise_chattering_hits_max_switches():
     assert not run.metrics.recovered
 
 
+@pytest.mark.slow
 def test_delay_waits_for_the_measurement():
     run = simulate(MODEL, G700, qdot0=0.9, delay=0.02, horizon=10.0)
     early = run.t < 0.02
@@ -328,6 +330,7 @@ def test_recovery_scales_linearly_without_saturation():
     assert largest_recoverable_impact(MODEL, G700, tol=1e-4) == pytest.approx(expected, abs=2e-4)
 
 
+@pytest.mark.slow
 def test_recovery_table():
     table = recoverable_impact_table(MODEL, {"LQR": LQR_GAINS, "700": G700}, tol=2e-3)
     lqr, reg, open_loop = table.rows

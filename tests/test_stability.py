@@ -199,6 +199,7 @@ def test_modes_are_A_plus_B_F(table2):
 # -- 1 and 2: quadratic stability vs Shorten–Narendra ------------------------------------------
 
 
+@pytest.mark.slow
 def test_quadratic_reproduces_paper_claim(reports):
     for gamma, r in reports.items():
         q = r.quadratic
