@@ -114,19 +114,7 @@ class OCPConfig(_Strict):
         # where each would fail with the same "building the solver failed"
         from ocp import Collocation
 
-        keys = (
-            "scheme",
-            "degree",
-            "intervals",
-            "horizon",
-            "grading",
-            "switch_share",
-            "tol",
-            "max_iter",
-            "max_refinements",
-            "check_refinement",
-        )
-        Collocation(**{k: getattr(self, k) for k in keys})
+        Collocation.from_settings(self.model_dump())
         return self
 
 

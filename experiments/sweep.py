@@ -133,19 +133,7 @@ def solver_for(model: dict, ocp: dict):
     if key not in _SOLVERS:
         from ocp import Collocation, DirectSolver, PendulumModel
 
-        method_keys = (
-            "scheme",
-            "degree",
-            "intervals",
-            "horizon",
-            "grading",
-            "switch_share",
-            "tol",
-            "max_iter",
-            "max_refinements",
-            "check_refinement",
-        )
-        method = Collocation(**{k: ocp[k] for k in method_keys})
+        method = Collocation.from_settings(ocp)
         _SOLVERS[key] = DirectSolver(
             PendulumModel().with_params(**model), method, box=ocp["box"], nonlinear=ocp["nonlinear"]
         )

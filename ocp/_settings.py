@@ -4,8 +4,9 @@ indirect Pontryagin BVP, and the thresholds of their quality gates."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Literal
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
+from typing import Any, Literal
 
 import numpy as np
 
@@ -123,6 +124,16 @@ class Collocation:
             raise ValueError(f"tol must be > 0, got {t}")
         if not isinstance(self.gates, GateTolerances):
             raise ValueError("gates must be a GateTolerances")
+
+    @classmethod
+    def from_settings(cls, settings: Mapping[str, Any]) -> Collocation:
+        """The method from a mapping of settings (an experiment config's ``ocp`` section).
+
+        Keys that are not fields of the method (``box``, ``nonlinear``: the problem's, not the
+        method's) are ignored; missing ones take their defaults.
+        """
+        names = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in settings.items() if k in names})
 
     def describe(self) -> str:
         split = "split at qdot=0" if self.phase_split else "no phase split"

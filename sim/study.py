@@ -128,18 +128,6 @@ _SOLVERS: dict[str, Any] = {}
 _OPTIMA: dict[str, dict[float, Any]] = {}
 #: the survivable-impact bisection starts at this share of the capture bound
 _START_SHARE = 0.95
-_METHOD_KEYS = (
-    "scheme",
-    "degree",
-    "intervals",
-    "horizon",
-    "grading",
-    "switch_share",
-    "tol",
-    "max_iter",
-    "max_refinements",
-    "check_refinement",
-)
 
 
 def _solver(model: dict, ocp: dict, box: bool):
@@ -148,7 +136,7 @@ def _solver(model: dict, ocp: dict, box: bool):
     if key not in _SOLVERS:
         from ocp import Collocation, DirectSolver
 
-        method = Collocation(**{k: ocp[k] for k in _METHOD_KEYS if k in ocp})
+        method = Collocation.from_settings(ocp)
         _SOLVERS[key] = DirectSolver(
             PendulumModel().with_params(**model),
             method,
