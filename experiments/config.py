@@ -200,15 +200,15 @@ class CertificatesConfig(_Strict):
     @field_validator("paper_gains")
     @classmethod
     def _paper_gains(cls, v: dict[str, list[float]]) -> dict[str, list[float]]:
+        from stability import gamma_of_label  # the one reading of a label's gamma
+
         for label, gains in v.items():
             if len(gains) != 4:
                 raise ValueError(f"gain set {label!r} must be [K1, D1, K2, D2], got {gains}")
-            try:
-                float(label.split()[-1])
-            except (ValueError, IndexError):
+            if gamma_of_label(label) is None:
                 raise ValueError(
                     f"gain set label {label!r} must end with its gamma, e.g. 'paper 700'"
-                ) from None
+                )
         return v
 
 

@@ -10,16 +10,11 @@ from pathlib import Path
 import pytest
 
 from experiments import cli
+from fitting import PAPER_TABLE_II
 
 #: the printed rows of Table II, as an experiment config lists them
-PAPER_GAINS = textwrap.dedent(
-    """\
-      paper_gains:
-        "paper 0":   [110.0682, 25.096, 110.0682, 25.096]
-        "paper 100": [115.088, 10.36, 76.86, 18.67]
-        "paper 400": [110.51, 9.94, 61.25, 9.222]
-        "paper 700": [108.76, 9.902, 58.118, 5.865]
-    """
+PAPER_GAINS = "  paper_gains:\n" + "".join(
+    f'    "paper {g:g}": {list(v.as_tuple())}\n' for g, v in sorted(PAPER_TABLE_II.items())
 )
 #: the paper's stability claims and what the exact tests add, on its printed gains
 PAPER_EXPECTATIONS = textwrap.dedent(

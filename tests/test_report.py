@@ -17,9 +17,10 @@ from experiments.config import FIGURES, parse_config
 from experiments.figures import FigureDataError, fig10, make_figures
 from experiments.report import TABLE_II_TOLERANCE, build_report, fmt
 from experiments.store import RunStore
+from fitting import PAPER_TABLE_II
 
-PAPER_0 = [110.0682, 25.096, 110.0682, 25.096]
-PAPER_700 = [108.76, 9.902, 58.118, 5.865]
+PAPER_0 = list(PAPER_TABLE_II[0].as_tuple())
+PAPER_700 = list(PAPER_TABLE_II[700].as_tuple())
 
 TINY = {
     "name": "tiny",
