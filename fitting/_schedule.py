@@ -13,7 +13,7 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -228,7 +228,13 @@ class ScheduleFit:
 
 
 def fit_schedule(
-    solver: Any, qdot0: Sequence[float], *, gamma: float, delta: float = 0.0, symmetric: bool = True
+    solver: Any,
+    qdot0: Sequence[float],
+    *,
+    gamma: float,
+    delta: float = 0.0,
+    symmetric: bool = True,
+    synthesis: Literal["regression", "closed_loop"] = "regression",
 ) -> ScheduleFit:
     """Fit (14) on single impacts at each ``qdot0`` and schedule the gains (PCHIP).
 
@@ -242,22 +248,40 @@ def fit_schedule(
         Weights of J2.
     symmetric : bool
         Schedule in ``|qdot0|`` (plant without box constraints).
+    synthesis : {"regression", "closed_loop"}
+        The gains at each knot: the regression fit to u* (:func:`fitting.fit_regulator`), or
+        the closed-loop-optimal gains of that impact (:func:`fitting.design_from_optima`,
+        started from the regression fit and never worse than it on the closed-loop J2).
 
     Returns
     -------
     ScheduleFit
+        ``fits`` holds the :class:`RegulatorFit` or :class:`DesignResult` of each knot.
     """
+    from fitting._design import design_from_optima
     from fitting._fit import fit_regulator
 
-    fits, prev = [], None
+    if synthesis not in ("regression", "closed_loop"):
+        raise ValueError(f"synthesis must be 'regression' or 'closed_loop', got {synthesis!r}")
+    fits, knots, prev = [], [], None
     for v in sorted(qdot0):
         res = solver.solve(gamma, v, delta, warm_start=prev)
         if not res.ok:
             return ScheduleFit(None, tuple(fits), f"J2 at qdot0 = {v:g}: {res.status.value}")
         prev = res
-        fit = fit_regulator(res)
+        fit = fit_regulator(res) if synthesis == "regression" else design_from_optima([res])
         if not fit.ok:
-            return ScheduleFit(None, (*fits, fit), f"fit at qdot0 = {v:g}: {fit.status.value}")
+            return ScheduleFit(
+                None, (*fits, fit), f"{synthesis} at qdot0 = {v:g}: {fit.status.value}"
+            )
         fits.append(fit)
-    schedule = GainSchedule.from_fits(fits, symmetric=symmetric)
-    return ScheduleFit(schedule, tuple(fits), f"{len(fits)} impacts fitted")
+        knots.append(v)
+    if synthesis == "regression":
+        schedule = GainSchedule.from_fits(fits, symmetric=symmetric)
+    else:
+        schedule = GainSchedule(
+            qdot0=tuple(abs(v) if symmetric else v for v in knots),
+            gains=tuple(f.gains for f in fits),
+            symmetric=symmetric,
+        )
+    return ScheduleFit(schedule, tuple(fits), f"{len(fits)} impacts, {synthesis} gains")

@@ -392,3 +392,22 @@ def test_fit_schedule_reproduces_table_ii_at_its_impact(solver):
     assert s.gains_at(0.5).as_tuple() == pytest.approx(
         (direct.K1, direct.D1, direct.K2, direct.D2), rel=1e-6
     )  # IPOPT tolerance, warm start
+
+
+@pytest.mark.slow
+def test_closed_loop_schedule_is_never_worse_than_the_regression_one(solver):
+    from fitting import fit_schedule
+
+    reg = fit_schedule(solver, [0.5, 0.9], gamma=400.0)
+    cl = fit_schedule(solver, [0.5, 0.9], gamma=400.0, synthesis="closed_loop")
+    assert reg.ok and cl.ok, (reg.message, cl.message)
+    for v, design in zip((0.5, 0.9), cl.fits, strict=True):
+        # the design starts from this knot's regression fit and keeps the better of the two on
+        # the closed-loop J2 measured by the independent simulation
+        assert design.initial.as_tuple() == pytest.approx(
+            reg.schedule.gains_at(v).as_tuple(), rel=1e-9
+        )  # the same regression fit, recomputed
+        assert design.cost <= design.initial_cost
+        assert cl.schedule.gains_at(v).as_tuple() == design.gains.as_tuple()
+    with pytest.raises(ValueError, match="synthesis"):
+        fit_schedule(solver, [0.5, 0.9], gamma=400.0, synthesis="nodal")
