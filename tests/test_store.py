@@ -565,7 +565,7 @@ def test_ctrl_c_saves_says_how_to_resume_and_resume_is_identical(tmp_path, kind)
     stdout, stderr = p.communicate(timeout=300)
     assert p.returncode == 0, stderr
     assert stderr == ""  # --quiet: no progress, no log lines
-    assert "run directory" in stdout
+    assert stdout == f"{ref}\n"  # --quiet: the run directory's path, nothing else
     # interrupt before any case, after a few, and late in the sweep
     for n_cases in (0, 3, 12):
         out = tmp_path / f"int{n_cases}"
