@@ -13,8 +13,8 @@ from experiments import cli
 from fitting import PAPER_TABLE_II
 
 #: the printed rows of Table II, as an experiment config lists them
-PAPER_GAINS = "  paper_gains:\n" + "".join(
-    f'    "paper {g:g}": {list(v.as_tuple())}\n' for g, v in sorted(PAPER_TABLE_II.items())
+PAPER_GAINS = "paper_gains:\n" + "".join(
+    f'  "paper {g:g}": {list(v.as_tuple())}\n' for g, v in sorted(PAPER_TABLE_II.items())
 )
 #: the paper's stability claims and what the exact tests add, on its printed gains
 PAPER_EXPECTATIONS = textwrap.dedent(
