@@ -1,4 +1,4 @@
-"""Speed of the direct J2 solver (issue 2 targets), with baselines run in the same process.
+"""Speed of the direct J2 solver (build, warm, cold, sweep), with baselines run in one process.
 
 Run: ``python benchmarks/bench_ocp.py [--repeat N]`` (from the repository root)
 
