@@ -39,6 +39,7 @@ import casadi as ca
 import numpy as np
 
 from ocp import Collocation, DirectSolver, J2Problem, PendulumModel, solve_indirect
+from ocp._mesh import _lagrange_coeffs  # the transcription's own Lagrange basis
 
 GAMMAS: list[float] = [float(g) for g in range(0, 701, 100)]
 #: experiments/paper.yaml, sweep.qdot0
@@ -93,20 +94,6 @@ class SweepRun:
     cases: list[CaseResult] = field(default_factory=list)
 
 
-def _lagrange(nodes: np.ndarray) -> np.ndarray:
-    """Power-basis coefficients (highest power first) of the Lagrange polynomials."""
-    n = nodes.size
-    out = np.empty((n, n))
-    for r in range(n):
-        p = np.poly1d([1.0])
-        for s in range(n):
-            if s != r:
-                p *= np.poly1d([1.0, -nodes[s]]) / (nodes[r] - nodes[s])
-        c = p.coeffs
-        out[r] = np.r_[np.zeros(n - c.size), c]
-    return out
-
-
 @dataclass(frozen=True)
 class Table:
     """Radau table on [0, 1]: state nodes ``tau`` (0 and the d points), derivative matrix ``C``,
@@ -125,10 +112,10 @@ class Table:
     def radau(cls, d: int) -> Table:
         pts = np.asarray(ca.collocation_points(d, "radau"), dtype=float)
         tau = np.r_[0.0, pts]
-        sc = _lagrange(tau)
+        sc = _lagrange_coeffs(tau)
         C = np.array([np.polyder(np.poly1d(sc[r]))(pts) for r in range(d + 1)])
         gq, gw = np.polynomial.legendre.leggauss(2 * d)
-        cc = _lagrange(pts)
+        cc = _lagrange_coeffs(pts)
         B = np.array([np.polyint(np.poly1d(cc[j]))(1.0) for j in range(d)])  # Radau weights
         return cls(d, tau, C, sc, cc, 0.5 * (gq + 1.0), 0.5 * gw, B)
 
