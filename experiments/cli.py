@@ -23,6 +23,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -226,7 +227,7 @@ def _main(argv: list[str], command: str | None) -> int:
                     "e.g. 'ankle solve --gamma 300 --qdot0 0.9'"
                 )
             args = parser.parse_args(argv)
-            with _Interrupts():
+            with _Interrupts(command):
                 code = int(args.func(args) or 0)
             sys.stdout.flush()  # a closed pipe shows here, not at interpreter exit
             return code
@@ -256,13 +257,24 @@ class _Interrupts:
     and raised by a short timer as soon as Python code runs again (the current NLP finishes
     first; its iterations are bounded by ``max_iter``). A second Ctrl-C in the meantime ends
     the process at once (killed by SIGINT, which a shell reports as 130).
+
+    Python's own SIGINT handler runs only between bytecodes: during a long CasADi call that never
+    checks for signals (building a large NLP), every Ctrl-C is merely counted at the C level and
+    two of them reach Python as one. A watcher thread therefore reads the signals from a wakeup
+    file descriptor as they arrive; a second Ctrl-C that Python has not handled within
+    ``GRACE_S`` ends the process with the usual line and 130.
     """
 
     PERIOD_S = 0.05
+    GRACE_S = 0.3
 
-    def __init__(self) -> None:
+    def __init__(self, command: str | None = None) -> None:
+        self.command = command
         self.pending = False
         self.active = False
+        self.received = 0  # SIGINTs seen by the watcher
+        self.handled = 0  # SIGINTs that reached the Python handler
+        self._wake: tuple[int, int] | None = None
 
     def __enter__(self) -> _Interrupts:
         self.active = threading.current_thread() is threading.main_thread() and hasattr(
@@ -271,6 +283,7 @@ class _Interrupts:
         if self.active:
             self._old_int = signal.signal(signal.SIGINT, self._on_sigint)
             self._old_alarm = signal.signal(signal.SIGALRM, self._on_alarm)
+            self._start_watcher()
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:
@@ -278,6 +291,7 @@ class _Interrupts:
             signal.setitimer(signal.ITIMER_REAL, 0)
             signal.signal(signal.SIGALRM, self._old_alarm)
             signal.signal(signal.SIGINT, self._old_int)
+            self._stop_watcher()
         if self.pending and exc_type is None:
             self.pending = False
             raise KeyboardInterrupt
@@ -285,13 +299,65 @@ class _Interrupts:
 
     @staticmethod
     def _in_casadi(frame) -> bool:
-        """Whether the innermost Python frame is CasADi's wrapper calling into its C++ code."""
+        """Whether the innermost Python frame is CasADi's wrapper calling into its C++ code.
+
+        Frames of these handlers are skipped: a SIGALRM can be handled at the first bytecode
+        of a handler that CasADi itself called (through ``PyErr_CheckSignals``), and an
+        exception raised there would reach IPOPT, which swallows it.
+        """
+        while frame is not None and frame.f_code in _HANDLER_CODES:
+            frame = frame.f_back
         mod = sys.modules.get("casadi")
         if frame is None or mod is None or not getattr(mod, "__file__", None):
             return False
         return frame.f_code.co_filename.startswith(os.path.dirname(mod.__file__))
 
+    def _start_watcher(self) -> None:
+        r, w = os.pipe()
+        os.set_blocking(w, False)
+        try:
+            self._old_wake = signal.set_wakeup_fd(w, warn_on_full_buffer=False)
+        except ValueError:  # not the main thread of the main interpreter
+            os.close(r)
+            os.close(w)
+            return
+        self._wake = (r, w)
+        self._watcher = threading.Thread(target=self._watch, args=(r,), daemon=True)
+        self._watcher.start()
+
+    def _stop_watcher(self) -> None:
+        if self._wake is None:
+            return
+        r, w = self._wake
+        signal.set_wakeup_fd(self._old_wake)
+        os.write(w, bytes([_WATCH_STOP]))
+        self._watcher.join(timeout=1.0)
+        os.close(w)
+        os.close(r)
+        self._wake = None
+
+    def _watch(self, fd: int) -> None:
+        """Count the SIGINTs as they arrive; end the process on an unhandled second one."""
+        while True:
+            data = os.read(fd, 256)
+            if not data or _WATCH_STOP in data:
+                return
+            self.received += data.count(bytes([signal.SIGINT]))
+            sweep = sys.modules.get("experiments.sweep")
+            if self.received - self.handled < 2 or getattr(sweep, "_ACTIVE_INTERRUPT", None):
+                continue  # one Ctrl-C, or a sweep, which holds and commits on its own
+            deadline = time.monotonic() + self.GRACE_S
+            while time.monotonic() < deadline and self.received - self.handled >= 2:
+                time.sleep(0.01)
+            if self.received - self.handled >= 2:
+                name = f"ankle {self.command}" if self.command else "ankle"
+                try:
+                    print(f"{name}: interrupted", file=sys.stderr, flush=True)
+                finally:
+                    os._exit(EXIT_INTERRUPTED)
+
     def _on_sigint(self, signum, frame) -> None:
+        self.handled = self.received if self._wake is not None else self.handled + 1
         if self._in_casadi(frame):
             self.pending = True
             # A second Ctrl-C must work even where CasADi holds the interpreter without
@@ -309,6 +375,14 @@ class _Interrupts:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGINT, self._on_sigint)
         raise KeyboardInterrupt
+
+
+#: byte written to the watcher's pipe to end it (signal numbers are below 65)
+_WATCH_STOP = 0xFF
+
+_HANDLER_CODES = frozenset(
+    f.__code__ for f in (_Interrupts._on_sigint, _Interrupts._on_alarm, _Interrupts._in_casadi)
+)
 
 
 def _silence_stdout() -> None:

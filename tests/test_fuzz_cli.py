@@ -480,6 +480,45 @@ def test_second_ctrl_c_ends_a_long_solve_at_once(tmp_path):
     assert p.stdout == "" and list(tmp_path.iterdir()) == []
 
 
+_LONG_NATIVE_CALL = textwrap.dedent("""\
+    import casadi as ca
+    from experiments.cli import _Interrupts
+
+    A = ca.DM.ones(1500, 1500)
+    print("ready", flush=True)
+    with _Interrupts("demo"):
+        ca.mtimes(A, A)  # one C++ call of seconds that never checks for signals
+        print("finished", flush=True)
+""")
+
+
+def test_two_ctrl_c_inside_one_long_native_call_end_it(tmp_path):
+    # Python runs its SIGINT handler only between bytecodes, so both Ctrl-C arrive while the
+    # product runs and would reach Python as one, after it; the watcher must end it during it.
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _LONG_NATIVE_CALL],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+        cwd=tmp_path,
+    )
+    try:
+        assert proc.stdout.readline() == "ready\n"
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == EXIT_INTERRUPTED, (out, err)
+    assert err == "ankle demo: interrupted\n"
+    assert "finished" not in out  # ended inside the product, not after it
+
+
 @pytest.mark.slow
 def test_ctrl_c_during_a_run(tmp_path):
     (tmp_path / "c.yaml").write_text(
