@@ -31,6 +31,7 @@ from matplotlib.colors import BoundaryNorm, ListedColormap, Normalize
 from matplotlib.figure import Figure
 
 from experiments.config import FitGroup
+from experiments.progress import OnProgress, no_progress
 from experiments.records import (
     ClosedLoopRecord,
     FitRecord,
@@ -995,7 +996,11 @@ class FigureOutcome:
 
 
 def make_figures(
-    store: RunStore, names: Iterable[str] | None = None, *, log: Log | None = None
+    store: RunStore,
+    names: Iterable[str] | None = None,
+    *,
+    log: Log | None = None,
+    on_progress: OnProgress = no_progress,
 ) -> dict[str, FigureOutcome]:
     """Write ``figures/<name>.png`` and ``.pdf`` for every requested figure.
 
@@ -1007,6 +1012,9 @@ def make_figures(
         Figures to draw; default ``store.config.figures``.
     log : callable, optional
         Receives one line per skipped figure or missing curve (default: this module's logger).
+    on_progress : callable, optional
+        ``on_progress("figures", done, total)`` before the first figure and after each one
+        (see :mod:`experiments.progress`).
 
     Returns
     -------
@@ -1025,12 +1033,14 @@ def make_figures(
         raise ValueError(f"unknown figure name(s) {unknown}; allowed: {list(FIGURE_FUNCTIONS)}")
     out_dir = store.root / "figures"
     outcomes: dict[str, FigureOutcome] = {}
-    for name in names:
+    on_progress("figures", 0, len(names))
+    for i, name in enumerate(names, 1):
         try:
             fig = FIGURE_FUNCTIONS[name](store, log=log)
         except FigureDataError as exc:
             log(f"{name}: skipped: {exc}")
             outcomes[name] = FigureOutcome(name, skipped=str(exc))
+            on_progress("figures", i, len(names))
             continue
         out_dir.mkdir(parents=True, exist_ok=True)
         paths = []
@@ -1041,4 +1051,5 @@ def make_figures(
         # a pyplot-free Figure holds no global reference: clearing it releases its artists
         fig.clear()
         outcomes[name] = FigureOutcome(name, tuple(paths))
+        on_progress("figures", i, len(names))
     return outcomes

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any
 from experiments.config import ExperimentConfig, FitGroup
 from experiments.design_report import design_section
 from experiments.figures import FigureOutcome, make_figures
+from experiments.progress import OnProgress, no_progress
 from experiments.records import (
     CertificateSet,
     FitRecord,
@@ -783,7 +784,12 @@ def _figures(store: RunStore, outcomes: dict[str, FigureOutcome]) -> list[str]:
 # ---------------------------------------------------------------------------------------------
 # Entry point
 # ---------------------------------------------------------------------------------------------
-def build_report(store: RunStore, *, log: Callable[[str], None] = print) -> Path:
+def build_report(
+    store: RunStore,
+    *,
+    log: Callable[[str], None] = print,
+    on_progress: OnProgress = no_progress,
+) -> Path:
     """Draw the figures and write ``report.md`` from the stored results.
 
     Parameters
@@ -792,7 +798,10 @@ def build_report(store: RunStore, *, log: Callable[[str], None] = print) -> Path
         The run directory (``RunStore.open(dir)``). Only ``figures/`` and ``report.md`` are
         written; nothing is solved, fitted, certified or simulated.
     log : callable
-        Receives progress lines and notes about missing data.
+        Receives one line per phase (figures, report) with its elapsed time, and notes about
+        missing data.
+    on_progress : callable, optional
+        Receives the count of figures drawn (see :mod:`experiments.progress`).
 
     Returns
     -------
@@ -808,7 +817,7 @@ def build_report(store: RunStore, *, log: Callable[[str], None] = print) -> Path
     """
     study = StudySelection.of(store.config)
     t0 = time.perf_counter()
-    outcomes = make_figures(store, log=log)
+    outcomes = make_figures(store, log=log, on_progress=on_progress)
     log(
         f"figures: {sum(o.written for o in outcomes.values())} of {len(outcomes)} written to "
         f"{store.root / 'figures'} ({time.perf_counter() - t0:.1f} s)"

@@ -144,6 +144,25 @@ def check_qdot0(value: float, *, zero_ok: bool = False) -> float:
     )
 
 
+# -- verbosity ---------------------------------------------------------------------------------
+def add_quiet(parser: argparse.ArgumentParser, answer: str) -> argparse.Action:
+    """Add ``--quiet`` to a long command: no progress bars and no phase lines on stderr, and
+    stdout only ``answer`` (errors and warnings still go to stderr)."""
+    return parser.add_argument(
+        "--quiet",
+        action="store_true",
+        help=f"no progress bars and no phase lines; stdout is only {answer} (errors and "
+        "warnings still go to stderr)",
+    )
+
+
+def console(args: argparse.Namespace):
+    """The :class:`experiments.progress.Console` of a command's ``--quiet``."""
+    from experiments.progress import Console
+
+    return Console(quiet=getattr(args, "quiet", False))
+
+
 # -- output files ------------------------------------------------------------------------------
 def output_path(option: str, text: str | None, suffixes: tuple[str, ...]) -> Path | None:
     """Check, before any work is done, that ``text`` names a new or regular file with one of
