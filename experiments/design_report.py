@@ -13,6 +13,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
+from experiments.progress import OnProgress, no_progress
 from experiments.store import RunStore
 
 __all__ = ["analyse_design", "design_section"]
@@ -26,8 +27,14 @@ def _enabled(store: RunStore) -> bool:
     return bool(d is not None and d.enabled)
 
 
-def analyse_design(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> None:
-    """Compute the design study from the stored optimal trajectories into ``design.json``."""
+def analyse_design(
+    store: RunStore,
+    *,
+    log: Callable[[str], None] = lambda s: None,
+    on_progress: OnProgress = no_progress,
+) -> None:
+    """Compute the design study from the stored optimal trajectories into ``design.json``
+    (``on_progress("design", done, total)`` counts the γ)."""
     if not _enabled(store):
         return
     import time
@@ -52,6 +59,7 @@ def analyse_design(store: RunStore, *, log: Callable[[str], None] = lambda s: No
     done = store.completed()
     rows, band = [], None
     for gamma in study.gammas:
+        on_progress("design", len(rows), len(study.gammas))
         ids = [study.case_id(gamma, v) for v in group.qdot0]
         res = [stored_result(store, i) for i in ids if i in done]
         if len(res) != len(ids) or not all(r.ok for r in res):
@@ -82,6 +90,7 @@ def analyse_design(store: RunStore, *, log: Callable[[str], None] = lambda s: No
                 if paper is None
                 else dict(zip(("K1", "D1", "K2", "D2"), paper.as_tuple(), strict=True))
             )
+    on_progress("design", len(rows), len(study.gammas))
     store.write_json(
         _FILE, {"fit_group": group.name, "qdot0": list(group.qdot0), "rows": rows, "bands": band}
     )

@@ -9,12 +9,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
+from functools import partial
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from experiments.config import ExperimentConfig, FitGroup
 from experiments.design_report import analyse_design
+from experiments.progress import OnProgress, no_progress
 from experiments.records import (
     CertificateSet,
     CertificatesRecord,
@@ -84,18 +86,25 @@ def stored_result(store: RunStore, cid: str):
     return empty_result(problem, SolveStatus(row["status"]), row["message"])
 
 
-def fit_groups(store: RunStore) -> list[FitRecord]:
-    """Fit (14) for every fit group, model point, δ and γ of the sweep, from the stored cases."""
+def fit_groups(store: RunStore, *, on_progress: OnProgress = no_progress) -> list[FitRecord]:
+    """Fit (14) for every fit group, model point, δ and γ of the sweep, from the stored cases
+    (``on_progress("fits", done, total)`` counts them)."""
     cfg = store.config
     done = store.completed()
     gammas = sorted(set(cfg.sweep.gamma))
-    return [
-        _fit_stored(store, done, group, model, delta, gamma)
+    keys = [
+        (group, model, delta, gamma)
         for group in cfg.fits
         for model in model_points(cfg)
         for delta in cfg.sweep.delta
         for gamma in gammas
     ]
+    fits: list[FitRecord] = []
+    for key in keys:
+        on_progress("fits", len(fits), len(keys))
+        fits.append(_fit_stored(store, done, *key))
+    on_progress("fits", len(fits), len(keys))
+    return fits
 
 
 def _fit_stored(
@@ -149,7 +158,7 @@ def _gains_by_gamma(
 
 
 def certify_config(
-    cfg: ExperimentConfig, gains: Mapping[float, Gains]
+    cfg: ExperimentConfig, gains: Mapping[float, Gains], *, on_progress: OnProgress = no_progress
 ) -> tuple[CertificatesRecord, dict[str, SweepReport]]:
     """Certificates of the fitted gains and of the paper's gains, with the expectations.
 
@@ -159,6 +168,9 @@ def certify_config(
         A config with a ``certificates`` section.
     gains : mapping of float to Gains
         The fitted gains per γ (of the model point of :class:`StudySelection`).
+    on_progress : callable, optional
+        Counts the gain sets certified, as the phases ``"certificates fitted"`` and
+        ``"certificates paper"``.
 
     Returns
     -------
@@ -192,6 +204,7 @@ def certify_config(
             rate_bound=c.rate_bound,
             model=model,
             expectations=[e.model_dump(exclude_none=True) for e in c.expectations],
+            on_progress=partial(on_progress, "certificates fitted"),
         )
     }
     if c.paper_gains:
@@ -200,6 +213,7 @@ def certify_config(
             rate_bound=c.rate_bound,
             model=model,
             expectations=[e.model_dump(exclude_none=True) for e in c.paper_expectations],
+            on_progress=partial(on_progress, "certificates paper"),
         )
     sets = {k: CertificateSet.from_sweep(r) for k, r in reports.items()}
     record = CertificatesRecord(
@@ -211,11 +225,14 @@ def certify_config(
     return record, reports
 
 
-def fitted_gains(cfg: ExperimentConfig, group: str) -> list[FitRecord]:
+def fitted_gains(
+    cfg: ExperimentConfig, group: str, *, on_progress: OnProgress = no_progress
+) -> list[FitRecord]:
     """Solve the cases of one fit group in this process and fit (14), one record per γ.
 
     Used by ``ankle certify CONFIG``, which certifies every gain set of a config without a run
     directory, at the model point and δ of :class:`StudySelection` (as the run's certificates).
+    ``on_progress("solves", done, total)`` counts the solves, one continuation in γ at a time.
     """
     from experiments.sweep import solver_for
 
@@ -223,7 +240,12 @@ def fitted_gains(cfg: ExperimentConfig, group: str) -> list[FitRecord]:
     study = StudySelection.of(cfg)
     solver = solver_for(study.overrides, cfg.ocp.model_dump())
     gammas = list(study.gammas)
-    per_v = {v: solver.sweep(gammas, [v], study.delta) for v in g.qdot0}
+    per_v: dict[float, list] = {}
+    total = len(gammas) * len(g.qdot0)
+    for v in g.qdot0:
+        on_progress("solves", len(gammas) * len(per_v), total)
+        per_v[v] = solver.sweep(gammas, [v], study.delta)
+    on_progress("solves", total, total)
     records = []
     for i, gamma in enumerate(gammas):
         results = [per_v[v][i] for v in g.qdot0]
@@ -248,7 +270,10 @@ def fitted_gains(cfg: ExperimentConfig, group: str) -> list[FitRecord]:
 
 
 def _closed_loop(
-    store: RunStore, fits: list[FitRecord], study: StudySelection
+    store: RunStore,
+    fits: list[FitRecord],
+    study: StudySelection,
+    on_progress: OnProgress = no_progress,
 ) -> tuple[dict[str, np.ndarray], list[ClosedLoopRecord]]:
     """Figs. 10 and 11: the plant under the fitted regulator, one simulation per γ."""
     from fitting import SwitchedGains, simulate
@@ -261,7 +286,9 @@ def _closed_loop(
     done = store.completed()
     arrays: dict[str, np.ndarray] = {}
     records = []
-    for gamma, g in sorted(_gains_by_gamma(fits, cl.fit, study).items()):
+    todo = sorted(_gains_by_gamma(fits, cl.fit, study).items())
+    for gamma, g in todo:
+        on_progress("closed loop", len(records), len(todo))
         ref = None
         cid = study.case_id(gamma, cl.qdot0)
         # the optimum is a reference (a lower bound of the cost) only for the same plant
@@ -287,10 +314,16 @@ def _closed_loop(
         arrays[f"{rec.key}_x"] = sim.x
         arrays[f"{rec.key}_u"] = sim.u
         records.append(rec)
+    on_progress("closed loop", len(records), len(todo))
     return arrays, records
 
 
-def _recovery(cfg: ExperimentConfig, fits: list[FitRecord], study: StudySelection) -> dict | None:
+def _recovery(
+    cfg: ExperimentConfig,
+    fits: list[FitRecord],
+    study: StudySelection,
+    on_progress: OnProgress = no_progress,
+) -> dict | None:
     from fitting import SwitchedGains, recoverable_impact_table
 
     cl = cfg.closed_loop
@@ -302,7 +335,11 @@ def _recovery(cfg: ExperimentConfig, fits: list[FitRecord], study: StudySelectio
         if gamma > 0:
             controllers[f"(14), gamma={gamma:g}"] = SwitchedGains(*g.as_list())
     table = recoverable_impact_table(
-        model, controllers, tol=cl.recovery_tol, nonlinear=cl.nonlinear
+        model,
+        controllers,
+        tol=cl.recovery_tol,
+        nonlinear=cl.nonlinear,
+        on_progress=partial(on_progress, "recoverable impact"),
     )
     return table.as_dict()
 
@@ -341,8 +378,16 @@ def _annotate_rows(store: RunStore, fits: list[FitRecord]) -> None:
     store.write_table(rows, [f"model.{k}" for k in store.config.sweep.model])
 
 
-def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> dict:
+def analyse(
+    store: RunStore,
+    *,
+    log: Callable[[str], None] = lambda s: None,
+    on_progress: OnProgress = no_progress,
+) -> dict:
     """Fits, certificates, closed loop, recovery and Fig. 3 data, written into the store.
+
+    ``log`` receives one line per phase with its elapsed time; ``on_progress`` the counts of
+    the phases (see :mod:`experiments.progress`).
 
     Returns
     -------
@@ -353,14 +398,16 @@ def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> 
     cfg = store.config
     study = StudySelection.of(cfg)
     t0 = time.perf_counter()
-    fits = fit_groups(store)
+    fits = fit_groups(store, on_progress=on_progress)
     write_fits(store, fits)
     log(f"fits: {sum(f.ok for f in fits)}/{len(fits)} ok ({time.perf_counter() - t0:.1f} s)")
     _annotate_rows(store, fits)
     result: dict[str, Any] = {"expectations_passed": None}
     if cfg.certificates is not None:
         t0 = time.perf_counter()
-        certs, _ = certify_config(cfg, _gains_by_gamma(fits, cfg.certificates.fit, study))
+        certs, _ = certify_config(
+            cfg, _gains_by_gamma(fits, cfg.certificates.fit, study), on_progress=on_progress
+        )
         write_certificates(store, certs)
         result["expectations_passed"] = passed = certs.expectations_passed
         verdict = (
@@ -371,14 +418,14 @@ def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> 
         log(f"certificates: {verdict} ({time.perf_counter() - t0:.1f} s)")
     if cfg.closed_loop is not None:
         t0 = time.perf_counter()
-        arrays, sims = _closed_loop(store, fits, study)
+        arrays, sims = _closed_loop(store, fits, study, on_progress)
         write_closed_loop(store, arrays, sims)
         write_switching_study(store)
-        rec = _recovery(cfg, fits, study)
+        rec = _recovery(cfg, fits, study, on_progress)
         if rec is not None:
             store.write_json("recovery.json", rec)
         log(f"closed loop and recoverable impact ({time.perf_counter() - t0:.1f} s)")
-    analyse_design(store, log=log)
+    analyse_design(store, log=log, on_progress=on_progress)
     lqr = _lqr_figure(cfg)
     if lqr:
         store.write_arrays("lqr.npz", lqr, meta={"qdot0": cfg.lqr_figure.qdot0})
@@ -397,11 +444,13 @@ def run_experiment(
     retry_failed: bool = False,
     force: bool = False,
     log: Callable[[str], None] = print,
+    on_progress: OnProgress = no_progress,
 ) -> RunSummary:
     """Run an experiment into ``out`` (see :mod:`experiments.store` for what it writes).
 
     The run directory is locked for the whole run; ``retry_failed`` and ``force`` are passed
-    to :func:`experiments.sweep.run_sweep`.
+    to :func:`experiments.sweep.run_sweep`. ``progress`` is the sweep's bar; ``on_progress``
+    receives the counts of the phases after the sweep (see :mod:`experiments.progress`).
     """
     t0 = time.perf_counter()
     with RunStore.create(out, config, resume=resume) as store:
@@ -424,16 +473,18 @@ def run_experiment(
         # the record of what the analysis read goes first, and is written again only once
         # every analysis file is: an interrupted analysis leaves files with no record
         store.forget_derived()
-        result = analyse(store, log=log)
+        result = analyse(store, log=log, on_progress=on_progress)
         store.record_derived()
         if config.validation is not None:
             from experiments.validation import run_validation
 
-            run_validation(store, workers=workers, address=address, log=log)
+            run_validation(
+                store, workers=workers, address=address, log=log, on_progress=on_progress
+            )
         if figures:
             from experiments.report import build_report
 
-            build_report(store, log=log)
+            build_report(store, log=log, on_progress=on_progress)
         failed = tuple(r["case_id"] for r in store.rows() if r["status"] != "optimal")
     return RunSummary(
         out=str(store.root),

@@ -17,12 +17,14 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from functools import partial
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from experiments.progress import OnProgress, no_progress
 from experiments.store import RunStore
 from ocp.model import PendulumModel
 
@@ -257,7 +259,9 @@ def _done(store: RunStore, job: dict) -> bool:
     return all(_path(store, k).is_file() for k in (job.get("keys") or [job["key"]]))
 
 
-def _pendulum_recovery(cfg, gains: dict[float, list[float]]) -> dict:
+def _pendulum_recovery(
+    cfg, gains: dict[float, list[float]], on_progress: OnProgress = no_progress
+) -> dict:
     """:func:`fitting.recoverable_impact_table` of the same feedback controllers, ``sin q``."""
     from fitting import SwitchedGains, recoverable_impact_table
     from sim.study import controller_specs
@@ -267,7 +271,11 @@ def _pendulum_recovery(cfg, gains: dict[float, list[float]]) -> dict:
     ctrls = controller_specs(model, gains, val.gammas, (), cfg.sweep.delta[0])
     tol = val.recovery.tol if val.recovery is not None else 1e-2
     table = recoverable_impact_table(
-        model, {c["name"]: SwitchedGains(*c["gains"]) for c in ctrls}, tol=tol, nonlinear=True
+        model,
+        {c["name"]: SwitchedGains(*c["gains"]) for c in ctrls},
+        tol=tol,
+        nonlinear=True,
+        on_progress=partial(on_progress, "pendulum recovery"),
     )
     return table.as_dict()
 
@@ -278,11 +286,13 @@ def run_validation(
     workers: int | None = None,
     address: str | None = None,
     log: Callable[[str], None] = print,
+    on_progress: OnProgress = no_progress,
 ) -> dict:
     """Run the ``validation`` section of the store's config into ``validation/``.
 
     Jobs already committed are skipped (``--resume``). The regulator's gains come from the
-    store's ``fits.json``, so the run must have been analysed first.
+    store's ``fits.json``, so the run must have been analysed first. ``on_progress`` counts
+    the MuJoCo jobs as they finish, as the phase ``"validation jobs"``.
 
     Returns
     -------
@@ -341,13 +351,19 @@ def run_validation(
 
     jobs = plan_jobs(cfg, gains)
     todo = [j for j in jobs if not _done(store, j)]
-    errors = 0
+    errors = done = 0
+    on_progress("validation jobs", done, len(todo))
     for results in map_jobs(run_job, todo, cfg.executor, workers=workers, address=address):
+        done += 1
+        on_progress("validation jobs", done, len(todo))
         for key, payload in results:
             errors += payload.get("status") == "error"
             store.write_json(f"{VALIDATION_DIR}/{key}.json", payload)
     if not _path(store, "pendulum_recovery").is_file():
-        store.write_json(f"{VALIDATION_DIR}/pendulum_recovery.json", _pendulum_recovery(cfg, gains))
+        store.write_json(
+            f"{VALIDATION_DIR}/pendulum_recovery.json",
+            _pendulum_recovery(cfg, gains, on_progress),
+        )
     if val.render and not _path(store, "render").is_file():
         note = render_impacts(store, jobs)
         store.write_json(f"{VALIDATION_DIR}/render.json", note)

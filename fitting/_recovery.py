@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
 from fitting._gains import SwitchedGains
@@ -153,6 +153,7 @@ def recoverable_impact_table(
     *,
     tol: float = 1e-3,
     include_open_loop: bool = True,
+    on_progress: Callable[[int, int], None] | None = None,
     **options,
 ) -> RecoveryTable:
     """:func:`largest_recoverable_impact` for each controller, both directions, ± saturation.
@@ -168,6 +169,9 @@ def recoverable_impact_table(
         Add the open-loop optimum with the torque box: its recoverable set is the capture interval
         (analytic, :meth:`PendulumModel.capture_bounds`), the same with or without "saturation"
         since the box is part of that problem.
+    on_progress : callable, optional
+        Called as ``on_progress(done, total)`` with the number of controllers bisected, before
+        the first and after each (a progress bar's hook).
     **options
         Passed to :class:`ClosedLoop`.
 
@@ -179,6 +183,8 @@ def recoverable_impact_table(
         raise ValueError("controllers must be a non-empty mapping of name -> SwitchedGains")
     rows = []
     for name, g in controllers.items():
+        if on_progress is not None:
+            on_progress(len(rows), len(controllers))
         vals = [
             direction
             * largest_recoverable_impact(
@@ -188,6 +194,8 @@ def recoverable_impact_table(
             for direction in (1, -1)
         ]
         rows.append(RecoveryRow(str(name), *vals))
+    if on_progress is not None:
+        on_progress(len(rows), len(controllers))
     lo, hi = model.capture_bounds()
     if include_open_loop:
         rows.append(RecoveryRow("open-loop optimum (box): capture", hi, lo, hi, lo))

@@ -11,7 +11,7 @@ import json
 import math
 import operator
 import re
-from collections.abc import Hashable, Mapping, Sequence
+from collections.abc import Callable, Hashable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -651,6 +651,7 @@ def certify_gain_sets(
     expectations: Sequence[Mapping[str, Any] | Expectation] = (),
     model: PendulumModel | None = None,
     certifier: Certifier | None = None,
+    on_progress: Callable[[int, int], None] | None = None,
 ) -> SweepReport:
     """Certify every gain set of a sweep and check the stated expectations.
 
@@ -670,6 +671,9 @@ def certify_gain_sets(
         Plant (Table I by default); ignored if ``certifier`` is given.
     certifier : Certifier, optional
         Reuse an existing certifier (and its compiled LMIs).
+    on_progress : callable, optional
+        Called as ``on_progress(done, total)`` before the first gain set is certified and after
+        each one (a progress bar's hook).
 
     Returns
     -------
@@ -704,6 +708,12 @@ def certify_gain_sets(
     for e in parsed:  # reject where-clauses that cannot be evaluated before solving anything
         for label in loops:
             e.selects(label)
-    reports = {label: certifier.certify(loop, nu) for label, loop in loops.items()}
+    reports = {}
+    for label, loop in loops.items():
+        if on_progress is not None:
+            on_progress(len(reports), len(loops))
+        reports[label] = certifier.certify(loop, nu)
+    if on_progress is not None:
+        on_progress(len(reports), len(loops))
     outcomes = tuple(_check(e, reports) for e in parsed)
     return SweepReport(reports=reports, outcomes=outcomes, rate_bound=nu)

@@ -9,6 +9,8 @@ import sys
 import time
 from pathlib import Path
 
+from experiments.commands._args import console
+
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as a shell reports it
 
 
@@ -17,7 +19,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         "run",
         help="run an experiment config (sweep, fits, certificates, figures, report)",
         description="Run an experiment config into a run directory (see experiments.store). "
-        "Ctrl-C stops it within about a second and keeps every case solved so far.",
+        "Ctrl-C stops it within about a second and keeps every case solved so far. On a "
+        "terminal each phase (cases, fits, certificates, closed loop, validation jobs, "
+        "figures) shows a bar with its count; stderr gets one line per phase with its "
+        "elapsed time (ANKLE_PROGRESS=1 or 0 forces the bars on or off).",
     )
     p.add_argument(
         "config",
@@ -53,7 +58,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     verbosity.add_argument(
         "--quiet",
         action="store_true",
-        help="no progress bar and no log lines; stdout is only the run "
+        help="no progress bars and no phase lines; stdout is only the run "
         "directory's path (errors and warnings still go to stderr)",
     )
     verbosity.add_argument(
@@ -153,23 +158,22 @@ def run(args: argparse.Namespace) -> int:
         else Path("runs") / f"{cfg.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
 
-    def log(msg: str) -> None:
-        if not args.quiet:
-            print(msg, file=sys.stderr)
-
+    con = console(args)
     try:
-        summary = run_experiment(
-            cfg,
-            str(out),
-            resume=args.resume,
-            workers=args.workers,
-            address=args.address or None,
-            progress=None if not args.quiet else False,
-            figures=not args.no_figures,
-            retry_failed=args.retry_failed,
-            force=args.force,
-            log=log,
-        )
+        with con:
+            summary = run_experiment(
+                cfg,
+                str(out),
+                resume=args.resume,
+                workers=args.workers,
+                address=args.address or None,
+                progress=con.bars,
+                figures=not args.no_figures,
+                retry_failed=args.retry_failed,
+                force=args.force,
+                log=con.log,
+                on_progress=con,
+            )
     except RunExistsError as exc:
         raise ValueError(str(exc)) from None
     except KeyboardInterrupt as exc:
