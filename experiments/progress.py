@@ -18,10 +18,10 @@ from __future__ import annotations
 
 import os
 import sys
-from collections.abc import Callable
-from typing import IO, Any
+from collections.abc import Callable, Iterable, Iterator
+from typing import IO, Any, TypeVar
 
-__all__ = ["ENV_VAR", "Console", "OnProgress", "bars_enabled", "no_progress"]
+__all__ = ["ENV_VAR", "Console", "OnProgress", "bars_enabled", "counted", "no_progress"]
 
 #: environment variable that forces the bars on (``1``) or off (``0``)
 ENV_VAR = "ANKLE_PROGRESS"
@@ -29,12 +29,33 @@ ENV_VAR = "ANKLE_PROGRESS"
 #: ``on_progress(phase, done, total)``
 OnProgress = Callable[[str, int, int], None]
 
+T = TypeVar("T")
+
 _ON = ("1", "true", "yes", "on")
 _OFF = ("0", "false", "no", "off")
 
 
 def no_progress(phase: str, done: int, total: int) -> None:
     """The default ``on_progress``: report nothing."""
+
+
+def counted(items: Iterable[T], phase: str, on_progress: OnProgress) -> Iterator[T]:
+    """Yield ``items``, reporting ``on_progress(phase, done, total)`` before the first and
+    after each one.
+
+    Examples
+    --------
+    >>> seen = []
+    >>> [x * x for x in counted([1, 2], "squares", lambda *a: seen.append(a))]
+    [1, 4]
+    >>> seen
+    [('squares', 0, 2), ('squares', 1, 2), ('squares', 2, 2)]
+    """
+    items = list(items)
+    for i, item in enumerate(items):
+        on_progress(phase, i, len(items))
+        yield item
+    on_progress(phase, len(items), len(items))
 
 
 def bars_enabled(stream: IO[str] | None = None) -> bool:

@@ -3,7 +3,7 @@
 Usage::
 
     ankle certify --gains K1 D1 K2 D2 [--rate NU] [--json]
-    ankle certify CONFIG [--rate NU] [--json]
+    ankle certify CONFIG [--rate NU] [--json] [--quiet]
 
 With ``--gains`` every certificate of :mod:`stability` is computed for one gain set of eq. (14).
 ``--json`` prints one object with the keys ``quadratic`` (``certified``, ``tmin``), ``cqlf_exact``
@@ -20,7 +20,10 @@ cases are solved and fitted here, at the model point and δ of the run's studies
 ``paper_gains`` (a label such as ``"paper 700"`` gives γ = 700, its last word). ``--json`` prints
 what a run writes to ``certificates.json``, with ``fit_failures`` (the fits that failed) added.
 
-The LMIs are compiled once; the exit code is 1 if any expectation fails or a fit failed.
+The LMIs are compiled once; the exit code is 1 if any expectation fails or a fit failed. On a
+terminal the solves and the gain sets certified are counted by bars; stderr gets one line per
+phase with its elapsed time. ``--quiet`` prints neither, and of the text only the last line (the
+verdict): ``all expectations hold`` or ``SOME EXPECTATIONS FAILED``.
 ``--rate`` overrides ``certificates.rate_bound``. Invalid values (non-finite gains, a negative
 rate, an invalid config) raise ``ValueError``, which the dispatcher reports on one line with
 exit code 2.
@@ -31,7 +34,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import time
 from typing import TYPE_CHECKING, Any
+
+from experiments.commands._args import add_quiet, console
 
 if TYPE_CHECKING:
     from stability.certificate import CertificationReport, SweepReport
@@ -72,6 +78,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "(default 0: frozen parameter; 'inf': quadratic stability)",
     )
     p.add_argument("--json", action="store_true", help="print JSON instead of text")
+    add_quiet(p, "the verdict of CONFIG's expectations (or the JSON)")
     p.set_defaults(func=run)
     return p
 
@@ -182,10 +189,19 @@ def _run_config(args: argparse.Namespace) -> int:
         cfg = cfg.model_copy(
             update={"certificates": cfg.certificates.model_copy(update={"rate_bound": args.rate})}
         )
-    fits = fitted_gains(cfg, cfg.certificates.fit)
-    gains = {f.gamma: f.gains for f in fits if f.ok and f.gains is not None}
-    failed_fits = [f for f in fits if not f.ok]
-    record, reports = certify_config(cfg, gains)
+    with console(args) as con:
+        t0 = time.perf_counter()
+        fits = fitted_gains(cfg, cfg.certificates.fit, on_progress=con)
+        gains = {f.gamma: f.gains for f in fits if f.ok and f.gains is not None}
+        failed_fits = [f for f in fits if not f.ok]
+        con.log(
+            f"solves and fits: {len(gains)}/{len(fits)} gain sets fitted "
+            f"({time.perf_counter() - t0:.1f} s)"
+        )
+        t0 = time.perf_counter()
+        record, reports = certify_config(cfg, gains, on_progress=con)
+        n = sum(len(r.reports) for r in reports.values())
+        con.log(f"certificates: {n} gain sets ({time.perf_counter() - t0:.1f} s)")
     passed = record.passed and not failed_fits
     if args.json:
         out = {
@@ -194,6 +210,10 @@ def _run_config(args: argparse.Namespace) -> int:
             "passed": passed,
         }
         print(json_text(out))
+        return EXIT_OK if passed else EXIT_EXPECTATION_FAILED
+    verdict = "all expectations hold" if passed else "SOME EXPECTATIONS FAILED"
+    if args.quiet:
+        print(verdict)
         return EXIT_OK if passed else EXIT_EXPECTATION_FAILED
     for title, key in (
         (f"fitted gains (fit group {cfg.certificates.fit!r})", "fitted"),
@@ -208,5 +228,5 @@ def _run_config(args: argparse.Namespace) -> int:
         print(f"fit failed at gamma {f.gamma:g}: {f.message}")
     if record.message:
         print(record.message)
-    print("all expectations hold" if passed else "SOME EXPECTATIONS FAILED")
+    print(verdict)
     return EXIT_OK if passed else EXIT_EXPECTATION_FAILED

@@ -5,10 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from typing import TYPE_CHECKING
 
+from experiments.commands._args import add_quiet, console
 from experiments.commands._series import jsonable
-from experiments.commands.fit import make_solver
+from experiments.commands.fit import make_solver, solve_counted
 
 if TYPE_CHECKING:
     from fitting import DesignConstraints
@@ -57,6 +59,7 @@ def register(subparsers) -> None:
         "--band", action="store_true", help="add the sensitivity bands of the regression fit"
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_quiet(p, "the design (the table, or the JSON)")
     p.set_defaults(func=run)
 
 
@@ -110,35 +113,40 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return EXIT_SOLVER
-    results = _solve_all(solver, gamma, qdot0, args.delta)
-    if results is None:
-        return EXIT_SOLVER
-    fit = fit_regulator(results)
-    optimal = results
-    if args.saturate:
-        from ocp.collocation import Collocation, DirectSolver
-
-        box = DirectSolver(model, Collocation(), box=True, nonlinear=args.nonlinear)
-        optimal = _solve_all(box, gamma, qdot0, args.delta)
-        if optimal is None:
+    with console(args) as con:
+        results = _solve_all(solver, gamma, qdot0, args.delta, con)
+        if results is None:
             return EXIT_SOLVER
-    d = design_gains(
-        model,
-        fit.gains,
-        gamma=gamma,
-        qdot0=qdot0,
-        weights=weights,
-        delta=args.delta,
-        saturate=args.saturate,
-        nonlinear=args.nonlinear,
-        constraints=constraints,
-        optimal_costs=[r.cost for r in optimal],
-    )
-    out = d.summary()
-    if args.band:
-        from fitting import sensitivity_bands
+        fit = fit_regulator(results)
+        optimal = results
+        if args.saturate:
+            from ocp.collocation import Collocation, DirectSolver
 
-        out["bands"] = sensitivity_bands(results).summary()["bands"]
+            box = DirectSolver(model, Collocation(), box=True, nonlinear=args.nonlinear)
+            optimal = _solve_all(box, gamma, qdot0, args.delta, con, "box solves")
+            if optimal is None:
+                return EXIT_SOLVER
+        t0 = time.perf_counter()
+        d = design_gains(
+            model,
+            fit.gains,
+            gamma=gamma,
+            qdot0=qdot0,
+            weights=weights,
+            delta=args.delta,
+            saturate=args.saturate,
+            nonlinear=args.nonlinear,
+            constraints=constraints,
+            optimal_costs=[r.cost for r in optimal],
+        )
+        con.log(f"design: {d.status.value} ({time.perf_counter() - t0:.1f} s)")
+        out = d.summary()
+        if args.band:
+            from fitting import sensitivity_bands
+
+            t0 = time.perf_counter()
+            out["bands"] = sensitivity_bands(results).summary()["bands"]
+            con.log(f"bands: {len(out['bands'])} ({time.perf_counter() - t0:.1f} s)")
     if args.json:
         print(json.dumps(jsonable(out), allow_nan=False))
     else:
@@ -157,8 +165,8 @@ def _nonlinear_solver(model: PendulumModel):
     return DirectSolver(model, Collocation(), nonlinear=True)
 
 
-def _solve_all(solver, gamma, qdot0, delta):
-    results = [solver.solve(gamma=gamma, qdot0=float(v), delta=delta) for v in qdot0]
+def _solve_all(solver, gamma, qdot0, delta, con, phase: str = "solves"):
+    results = solve_counted(solver, gamma, qdot0, delta, con, phase)
     for v, r in zip(qdot0, results, strict=True):
         if not r.ok:
             print(

@@ -5,9 +5,17 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from typing import TYPE_CHECKING
 
-from experiments.commands._args import check_delta, check_gamma, check_qdot0, real
+from experiments.commands._args import (
+    add_quiet,
+    check_delta,
+    check_gamma,
+    check_qdot0,
+    console,
+    real,
+)
 from experiments.commands._series import jsonable
 
 if TYPE_CHECKING:
@@ -52,6 +60,7 @@ def register(subparsers) -> None:
         "horizon, pooled impacts)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_quiet(p, "the fit (the table, or the JSON)")
     p.set_defaults(func=run)
 
 
@@ -62,6 +71,23 @@ def make_solver(model: PendulumModel):
     except ImportError:
         return None
     return DirectSolver(model, Collocation())
+
+
+def solve_counted(solver, gamma: float, qdot0s, delta: float, con, phase: str = "solves") -> list:
+    """Solve J2 for each impact, counted by ``con`` (a :class:`experiments.progress.Console`),
+    and log one line with the number of optimal solves and the elapsed time."""
+    from experiments.progress import counted
+
+    t0 = time.perf_counter()
+    results = [
+        solver.solve(gamma=gamma, qdot0=float(v), delta=delta)
+        for v in counted(qdot0s, phase, con)
+    ]
+    con.log(
+        f"{phase}: {sum(r.ok for r in results)} of {len(results)} optimal "
+        f"({time.perf_counter() - t0:.1f} s)"
+    )
+    return results
 
 
 def _validate(args: argparse.Namespace) -> None:
@@ -86,7 +112,17 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return EXIT_SOLVER
-    results = [solver.solve(gamma=args.gamma, qdot0=v, delta=args.delta) for v in args.qdot0]
+    with console(args) as con:
+        results = solve_counted(solver, args.gamma, args.qdot0, args.delta, con)
+        fitter = fit_regulator if args.method == "torque" else fit_trajectory
+        fit = fitter(results, quadrature=args.quadrature) if all(r.ok for r in results) else None
+        bands = None
+        if fit is not None and getattr(args, "band", False):
+            from fitting import sensitivity_bands
+
+            t0 = time.perf_counter()
+            bands = sensitivity_bands(results)
+            con.log(f"bands: {len(bands.bands)} ({time.perf_counter() - t0:.1f} s)")
     for v, r in zip(args.qdot0, results, strict=True):
         if not r.ok:
             print(
@@ -95,13 +131,7 @@ def run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             return EXIT_SOLVER
-    fitter = fit_regulator if args.method == "torque" else fit_trajectory
-    fit = fitter(results, quadrature=args.quadrature)
-    bands = None
-    if getattr(args, "band", False):
-        from fitting import sensitivity_bands
-
-        bands = sensitivity_bands(results)
+    assert fit is not None  # every solve is optimal
     if args.json:
         out = fit.summary()
         if bands is not None:
