@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, fields
 from typing import Any
 
@@ -20,6 +20,8 @@ __all__ = ["Series", "ValidationResult", "validate"]
 
 #: settling band: |q| and |qdot| within this fraction of their own peaks (as fitting.ClosedLoop)
 SETTLING_BAND = 0.02
+#: control periods between two calls of ``validate``'s ``on_progress`` (half a second at 1 kHz)
+PROGRESS_PERIODS = 500
 
 SERIES_NAMES = (
     "t",
@@ -258,6 +260,7 @@ def validate(
     gains: SwitchedGains | tuple[float, float, float, float] | None = None,
     hysteresis: float | None = None,
     dwell: float | None = None,
+    on_progress: Callable[[int, int], None] | None = None,
 ) -> ValidationResult:
     """Push the MuJoCo robot at its CoM height and run a controller on its joint sensors.
 
@@ -292,6 +295,9 @@ def validate(
         Passed to :func:`sim.make_controller` with a controller given by name (``hysteresis``
         [rad/s] and ``dwell`` [s]: the switching rule of the ``regulator``, default the sign of
         the measured velocity).
+    on_progress : callable, optional
+        Called as ``on_progress(done, total)`` with the control periods run, every
+        :data:`PROGRESS_PERIODS` periods and at the end of the run (a progress bar's hook).
 
     Returns
     -------
@@ -356,7 +362,10 @@ def validate(
         q_zero=q_zero,
         elastic=bool(elastic),
         saturate=bool(saturate),
+        on_progress=on_progress,
     )
+    if on_progress is not None:
+        on_progress(n, n)  # a fall ends the run early: it is over all the same
     diverged, fell_reason = _stop_reason(mujoco, spec, d, stop, duration)
     S = _assemble_series(records, k_end, spec.control_dt, q_zero)
     return _result(
@@ -451,7 +460,7 @@ def _torque_loop_constants(spec: RobotSpec, elastic: bool) -> tuple[float, float
     return loop.kp, loop.kd, spec.K_p, spec.D_p
 
 
-def _run_periods(
+def _run_periods(  # noqa: C901 - the control loop stays in one frame: it is the cost of a run
     mujoco,
     spec: RobotSpec,
     comp,
@@ -465,6 +474,7 @@ def _run_periods(
     q_zero: float,
     elastic: bool,
     saturate: bool,
+    on_progress: Callable[[int, int], None] | None = None,
 ) -> tuple[tuple[list[float], ...], int, tuple | None]:
     """The control loop: ``n`` periods from the onset of the pulse, or up to a stop.
 
@@ -505,6 +515,8 @@ def _run_periods(
     xfrc[link_id, 0] = force
     for k in range(n):
         t = k * dt
+        if on_progress is not None and k % PROGRESS_PERIODS == 0:
+            on_progress(k, n)
         if k == n_pulse:
             xfrc[link_id, 0] = 0.0
         # the state as Python floats: one copy each, and float arithmetic from here on

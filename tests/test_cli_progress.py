@@ -377,3 +377,30 @@ def test_fit_with_forced_bars_counts_the_solves(capsys, monkeypatch):
     monkeypatch.setenv(ENV_VAR, "1")
     code, _, err = _call(capsys, FIT)
     assert code == 0 and re.search(r"\rsolves [01]/2 ", err), err
+
+
+VALIDATE = ["validate", "--controller", "lqr", "--impulse", "3", "--duration", "2"]
+
+
+def test_validate_quiet_keeps_the_answer_and_nothing_else(capsys):
+    pytest.importorskip("mujoco")
+    code, loud, err = _call(capsys, VALIDATE)
+    assert code == 0 and "\r" not in err
+    assert re.fullmatch(r"simulation: 2 s of robot time " + ELAPSED + "\n", err), err
+    code, quiet, err = _call(capsys, [*VALIDATE, "--quiet"])
+    assert code == 0 and err == "" and quiet == loud
+
+
+def test_validate_with_forced_bars_counts_the_control_periods(capsys, monkeypatch):
+    pytest.importorskip("mujoco")
+    monkeypatch.setenv(ENV_VAR, "1")
+    code, _, err = _call(capsys, VALIDATE)
+    # 2 s at the 1 kHz control rate of the default robot
+    assert code == 0 and re.search(r"\rcontrol periods \d+/2000 ", err), err
+
+
+def test_an_unknown_forcing_value_is_bad_input(capsys, monkeypatch):
+    pytest.importorskip("mujoco")
+    monkeypatch.setenv(ENV_VAR, "maybe")
+    code, out, err = _call(capsys, VALIDATE)
+    assert code == 2 and out == "" and err.count("\n") == 1 and ENV_VAR in err, err

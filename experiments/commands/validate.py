@@ -5,12 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
+from functools import partial
 
 from experiments.commands._args import (
     GAIN_MAX,
     SIM_HORIZON_MAX,
+    add_quiet,
     bounded,
     check_gamma,
+    console,
     integer,
     magnitude,
     real,
@@ -35,7 +39,8 @@ def register(subparsers) -> None:
         "MuJoCo model of the COMAN lower body standing on a foot with real contact, under the "
         "LQR, the switched regulator (14) or the optimal torque u*(t) replayed open loop, with "
         "the controller at 1 kHz on the joint sensors. Exit 0 whenever the run completes, fallen "
-        "or not (read 'survived'); 2 on bad input or without MuJoCo.",
+        "or not (read 'survived'); 2 on bad input or without MuJoCo. On a terminal a bar "
+        "counts the control periods; stderr gets one line with the elapsed time.",
     )
     p.add_argument(
         "--controller",
@@ -107,6 +112,7 @@ def register(subparsers) -> None:
         help="regulator: minimum time between two switches [s] (default 0)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    add_quiet(p, "the result (the text, or the JSON)")
     p.set_defaults(func=run)
 
 
@@ -162,24 +168,29 @@ def run(args: argparse.Namespace) -> int:
         if args.controller != "regulator"
         else {"hysteresis": args.hysteresis, "dwell": args.dwell}
     )
+    con = console(args)
+    t0 = time.perf_counter()
     try:
-        res = sim.validate(
-            args.controller,
-            impulse=args.impulse,
-            elastic=args.elastic,
-            saturate=args.saturate,
-            noise=args.noise,
-            delay=args.delay,
-            duration=args.duration,
-            seed=args.seed,
-            record=False,
-            gamma=args.gamma,
-            gains=None if args.gains is None else tuple(args.gains),
-            **rule,
-        )
+        with con:
+            res = sim.validate(
+                args.controller,
+                impulse=args.impulse,
+                elastic=args.elastic,
+                saturate=args.saturate,
+                noise=args.noise,
+                delay=args.delay,
+                duration=args.duration,
+                seed=args.seed,
+                record=False,
+                gamma=args.gamma,
+                gains=None if args.gains is None else tuple(args.gains),
+                on_progress=partial(con, "control periods"),
+                **rule,
+            )
     except sim.MissingExtra as exc:
         print(f"ankle validate: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    con.log(f"simulation: {res.duration:g} s of robot time ({time.perf_counter() - t0:.1f} s)")
     out = res.to_dict()
     if args.controller == "regulator":
         out["hysteresis"], out["dwell"] = args.hysteresis, args.dwell
