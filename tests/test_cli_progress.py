@@ -404,3 +404,50 @@ def test_an_unknown_forcing_value_is_bad_input(capsys, monkeypatch):
     monkeypatch.setenv(ENV_VAR, "maybe")
     code, out, err = _call(capsys, VALIDATE)
     assert code == 2 and out == "" and err.count("\n") == 1 and ENV_VAR in err, err
+
+
+@pytest.mark.slow
+def test_run_validation_counts_the_jobs_it_runs(tmp_path):
+    """Every MuJoCo job is counted as it finishes; a resume counts only the jobs it runs."""
+    pytest.importorskip("mujoco")
+    from experiments.pipeline import analyse
+    from experiments.store import RunStore
+    from experiments.sweep import run_sweep
+    from experiments.validation import run_validation
+
+    cfg = parse_config(
+        yaml.safe_load(
+            textwrap.dedent(
+                """\
+                name: mc
+                ocp: {intervals: 30}
+                sweep: {gamma: [0, 400], qdot0: [0.9, -0.9]}
+                fits: [{name: t2, qdot0: [0.9, -0.9]}]
+                validation:
+                  fit: t2
+                  gammas: [400]
+                  optimal_gammas: []
+                  duration: 1.0
+                  cross_check: null
+                  recovery: null
+                  monte_carlo: {samples: 2, seed: 11, qdot0: 0.4, chunk: 1}
+                executor: {kind: serial}
+                """
+            )
+        )
+    )
+    store = RunStore.create(tmp_path / "run", cfg)
+    run_sweep(cfg, store, progress=False)
+    analyse(store)
+    seen: list[tuple[str, int, int]] = []
+    first = run_validation(store, log=lambda s: None, on_progress=lambda *a: seen.append(a))
+    jobs = [(d, t) for p, d, t in seen if p == "validation jobs"]
+    assert jobs == [(i, first["run"]) for i in range(first["run"] + 1)] and first["run"] > 0
+    # the pendulum's recovery table: the LQR and (14) at the one γ of the study
+    assert [(d, t) for p, d, t in seen if p == "pendulum recovery"] == [(0, 2), (1, 2), (2, 2)]
+    (store.root / "validation" / "mc" / "sample_000001.json").unlink()
+    seen.clear()
+    run_validation(
+        RunStore.open(store.root), log=lambda s: None, on_progress=lambda *a: seen.append(a)
+    )
+    assert [(d, t) for p, d, t in seen if p == "validation jobs"] == [(0, 1), (1, 1)]
