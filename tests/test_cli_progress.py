@@ -21,6 +21,8 @@ from pathlib import Path
 
 import pytest
 import yaml
+from hypothesis import given
+from hypothesis import strategies as st
 
 from experiments.cli import main
 from experiments.config import parse_config
@@ -185,6 +187,36 @@ def test_console_off_a_terminal_writes_lines_only(quiet):
         con.log(f"fit {item}")
     con.close()
     assert out.getvalue() == ("" if quiet else "fit 0\nfit 1\nfit 2\n")
+
+
+_events = st.lists(
+    st.one_of(
+        st.tuples(st.sampled_from(["fits", "figures"]), st.integers(0, 5), st.integers(0, 5)),
+        st.text(alphabet="abc: ()0.s", min_size=1, max_size=12),
+    ),
+    max_size=20,
+)
+
+
+@given(events=_events, tty=st.booleans())
+def test_off_a_terminal_only_the_lines_are_written(events, tty):
+    """Whatever the sequence of counts and lines: without bars the output is exactly the lines;
+    with bars, every line still ends up whole on its own line."""
+    out = _Terminal() if tty else io.StringIO()
+    with Console(stream=out) as con:
+        for e in events:
+            if isinstance(e, tuple):
+                con(*e)
+            else:
+                con.log(e)
+    lines = [e for e in events if isinstance(e, str)]
+    text = out.getvalue()
+    if not tty:
+        assert text == "".join(x + "\n" for x in lines)
+    else:
+        # a bar is cleared by a carriage return before each line
+        visible = [chunk.split("\r")[-1] for chunk in text.split("\n")[:-1]]
+        assert visible == lines, repr(text)
 
 
 def test_quiet_wins_over_forcing(monkeypatch):

@@ -12,6 +12,10 @@ import argparse
 import math
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from experiments.progress import Console
 
 #: largest power weight: beyond ~1e6 the direct solve no longer passes its own quality gates
 #: at Table I (0..700 in the paper)
@@ -156,8 +160,14 @@ def add_quiet(parser: argparse.ArgumentParser, answer: str) -> argparse.Action:
     )
 
 
-def console(args: argparse.Namespace):
-    """The :class:`experiments.progress.Console` of a command's ``--quiet``."""
+def console(args: argparse.Namespace) -> Console:
+    """The :class:`experiments.progress.Console` of a command's ``--quiet``.
+
+    Raises
+    ------
+    ValueError
+        If ``ANKLE_PROGRESS`` is set to something else than 1 or 0.
+    """
     from experiments.progress import Console
 
     return Console(quiet=getattr(args, "quiet", False))
