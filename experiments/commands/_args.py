@@ -12,6 +12,10 @@ import argparse
 import math
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from experiments.progress import Console
 
 #: largest power weight: beyond ~1e6 the direct solve no longer passes its own quality gates
 #: at Table I (0..700 in the paper)
@@ -142,6 +146,31 @@ def check_qdot0(value: float, *, zero_ok: bool = False) -> float:
         unit="rad/s",
         why="the forward capture bound of Table I is 1.48 rad/s",
     )
+
+
+# -- verbosity ---------------------------------------------------------------------------------
+def add_quiet(parser: argparse.ArgumentParser, answer: str) -> argparse.Action:
+    """Add ``--quiet`` to a long command: no progress bars and no phase lines on stderr, and
+    stdout only ``answer`` (errors and warnings still go to stderr)."""
+    return parser.add_argument(
+        "--quiet",
+        action="store_true",
+        help=f"no progress bars and no phase lines; stdout is only {answer} (errors and "
+        "warnings still go to stderr)",
+    )
+
+
+def console(args: argparse.Namespace) -> Console:
+    """The :class:`experiments.progress.Console` of a command's ``--quiet``.
+
+    Raises
+    ------
+    ValueError
+        If ``ANKLE_PROGRESS`` is set to something else than 1 or 0.
+    """
+    from experiments.progress import Console
+
+    return Console(quiet=getattr(args, "quiet", False))
 
 
 # -- output files ------------------------------------------------------------------------------
