@@ -76,8 +76,7 @@ def bars_enabled(stream: IO[str] | None = None) -> bool:
         return False
     if value:
         raise ValueError(
-            f"{ENV_VAR} must be 1 (draw progress bars) or 0 (never), got "
-            f"{os.environ[ENV_VAR]!r}"
+            f"{ENV_VAR} must be 1 (draw progress bars) or 0 (never), got {os.environ[ENV_VAR]!r}"
         )
     stream = sys.stderr if stream is None else stream
     isatty = getattr(stream, "isatty", None)

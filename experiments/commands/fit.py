@@ -80,8 +80,7 @@ def solve_counted(solver, gamma: float, qdot0s, delta: float, con, phase: str = 
 
     t0 = time.perf_counter()
     results = [
-        solver.solve(gamma=gamma, qdot0=float(v), delta=delta)
-        for v in counted(qdot0s, phase, con)
+        solver.solve(gamma=gamma, qdot0=float(v), delta=delta) for v in counted(qdot0s, phase, con)
     ]
     con.log(
         f"{phase}: {sum(r.ok for r in results)} of {len(results)} optimal "
