@@ -1,74 +1,97 @@
-"""Speed of the direct J2 solver (build, warm, cold, sweep), with baselines run in one process.
+"""Speed of the direct J2 solver against a hand-written CasADi Opti of the same NLP, one process.
 
-Run: ``python benchmarks/bench_ocp.py [--repeat N]`` (from the repository root)
+Run: ``python benchmarks/bench_ocp.py [--repeat N] [--pool]`` (from the repository root)
 
-Prints
-- the build time of the parametric NLP (target < 1 s) against rebuilding it for every solve;
-- the median warm-started solve (IPOPT alone and with every quality gate; target < 20 ms)
-  against a cold solve from the LQR guess;
-- the paper's 48-solve sweep (γ = 0…700 step 100, q̇0 = ±0.5, ±0.8, ±0.9), construction
-  included (target < 3 s), against the same sweep with one NLP build per solve.
+Prints CPU-time medians (``time.process_time``) of
+- the build of the parametric NLP (ours: ``DirectSolver``; the Opti: ``OptiTranscription`` of
+  ``bench_tools``, the same transcription written directly in ``casadi.Opti``);
+- a cold solve from the LQR guess and a warm-started solve from a neighbouring γ; ours with
+  every quality gate (re-integration, cost, Hamiltonian, refinement), the Opti without any;
+- the paper's 48-solve sweep (γ = 0…700 step 100, q̇0 = ±0.9, ±0.8, ±0.5), build included,
+  warm-started continuation in γ, serial;
+and the ratio ours / Opti of each. ``--pool`` adds the sweep through the sweep engine on two
+worker processes (wall time, worker start included).
 """
 
 from __future__ import annotations
 
 import argparse
 import statistics
+import sys
 import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_tools, when run as a script
+
+from bench_tools import GAMMAS, QDOT0, OptiTranscription
 
 from ocp import Collocation, DirectSolver, PendulumModel, SolveStatus
 
-GAMMAS = list(range(0, 701, 100))
-QDOT0 = [0.9, -0.9, 0.8, -0.8, 0.5, -0.5]
+
+def _cpu(fn) -> tuple[float, object]:
+    t0 = time.process_time()
+    out = fn()
+    return time.process_time() - t0, out
 
 
-def _sweep(solver: DirectSolver) -> list:
-    return solver.sweep(GAMMAS, QDOT0)
-
-
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=3, help="repetitions of each timing")
-    args = ap.parse_args()
-    model, method = PendulumModel(), Collocation()
-
-    builds = []
-    for _ in range(args.repeat):
-        t0 = time.perf_counter()
-        solver = DirectSolver(model, method)
-        builds.append(time.perf_counter() - t0)
-    build = statistics.median(builds)
-
-    # warm-started solves: neighbouring γ, as in a sweep
-    solver.solve(300.0, 0.9)  # first solve also builds the refinement-gate mesh
-    prev = solver.solve(300.0, 0.9)
-    warm_total, warm_ipopt, cold_total = [], [], []
-    for k in range(10 * args.repeat):
-        g = 300.0 + 10.0 * (k % 10 + 1)
-        t0 = time.perf_counter()
-        r = solver.solve(g, 0.9, warm_start=prev)
-        warm_total.append(time.perf_counter() - t0)
-        warm_ipopt.append(r.stats.solve_time_s)
+def _bench_ours(model, method, repeat: int) -> dict[str, float]:
+    med = statistics.median
+    builds = [_cpu(lambda: DirectSolver(model, method))[0] for _ in range(repeat)]
+    solver = DirectSolver(model, method)
+    prev = solver.solve(300.0, 0.9)  # also builds the refinement-gate mesh
+    assert prev.status is SolveStatus.OPTIMAL, prev.message
+    cold, warm, warm_ipopt = [], [], []
+    for k in range(3 * repeat):
+        t, r = _cpu(lambda k=k: solver.solve(300.0 + k, 0.9))
         assert r.status is SolveStatus.OPTIMAL, r.message
-    for k in range(args.repeat):
-        t0 = time.perf_counter()
-        r = solver.solve(300.0 + k, 0.9)
-        cold_total.append(time.perf_counter() - t0)
-
-    sweeps, naive = [], []
-    for _ in range(args.repeat):
-        t0 = time.perf_counter()
-        res = _sweep(DirectSolver(model, method))
-        sweeps.append(time.perf_counter() - t0)
+        cold.append(t)
+    for k in range(10 * repeat):
+        t, r = _cpu(lambda k=k: solver.solve(300.0 + 10.0 * (k % 10 + 1), 0.9, warm_start=prev))
+        assert r.status is SolveStatus.OPTIMAL, r.message
+        warm.append(t)
+        warm_ipopt.append(r.stats.solve_time_s)
+    sweeps = []
+    for _ in range(repeat):
+        t, res = _cpu(lambda: DirectSolver(model, method).sweep(GAMMAS, QDOT0))
         assert all(r.ok for r in res), [r.message for r in res if not r.ok]
-    # baseline: a fresh build for every case (what a script calling solve_j2 in a loop does)
-    # (one q̇0 of the six, scaled by 6: the full baseline takes minutes)
-    t0 = time.perf_counter()
-    for g in GAMMAS:
-        DirectSolver(model, method).solve(g, QDOT0[0])
-    naive.append((time.perf_counter() - t0) * len(QDOT0))
+        sweeps.append(t)
+    return {
+        "build": med(builds),
+        "cold": med(cold),
+        "warm": med(warm),
+        "warm_ipopt": med(warm_ipopt),
+        "sweep": med(sweeps),
+        "iters_warm": float(r.stats.iterations),
+    }
 
-    # the same sweep through the sweep engine on a 2-process pool (spawn and imports included)
+
+def _bench_opti(model, N: int, repeat: int) -> dict[str, float]:
+    med = statistics.median
+    builds = [_cpu(lambda: OptiTranscription(model, N))[0] for _ in range(repeat)]
+    opti = OptiTranscription(model, N)
+    opti.solve(300.0, 0.9)
+    cold, warm = [], []
+    for k in range(3 * repeat):
+        opti.prev = opti.first = None  # from the LQR guess and its duals
+        t, r = _cpu(lambda k=k: opti.solve(300.0 + k, 0.9))
+        assert r.ok, r.status
+        cold.append(t)
+    opti.solve(300.0, 0.9)
+    base = opti.prev  # each warm solve starts from the γ = 300 solution, as ours does
+    for k in range(10 * repeat):
+        opti.prev = base
+        t, r = _cpu(lambda k=k: opti.solve(300.0 + 10.0 * (k % 10 + 1), 0.9))
+        assert r.ok, r.status
+        warm.append(t)
+    sweeps = []
+    for _ in range(repeat):
+        t, res = _cpu(lambda: OptiTranscription(model, N).sweep(GAMMAS, QDOT0))
+        assert all(r.ok for r in res), [r.status for r in res if not r.ok]
+        sweeps.append(t)
+    return {"build": med(builds), "cold": med(cold), "warm": med(warm), "sweep": med(sweeps)}
+
+
+def _pooled(repeat: int) -> float:
     import tempfile
 
     from experiments.config import parse_config
@@ -82,33 +105,43 @@ def main() -> None:
             "executor": {"kind": "process", "workers": 2},
         }
     )
-    pooled = []
-    for _ in range(args.repeat):
+    walls = []
+    for _ in range(repeat):
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
             run_sweep(cfg, RunStore.create(f"{tmp}/run", cfg), progress=False)
-            pooled.append(time.perf_counter() - t0)
+            walls.append(time.perf_counter() - t0)
+    return statistics.median(walls)
 
-    med = statistics.median
-    print(f"mesh: {method.describe()}")
-    print(f"build parametric NLP      {1e3 * build:8.1f} ms   (target < 1000 ms)")
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=3, help="repetitions of each timing")
+    ap.add_argument("--pool", action="store_true", help="also the 2-process sweep engine")
+    args = ap.parse_args()
+    if args.repeat < 1:
+        ap.error(f"--repeat must be >= 1, got {args.repeat}")
+    model, method = PendulumModel(), Collocation()
+    ours = _bench_ours(model, method, args.repeat)
+    opti = _bench_opti(model, method.intervals, args.repeat)
+
+    print(f"mesh: {method.describe()}; CPU-time medians; ours with every gate, the Opti none")
+    print(f"{'':28s}{'ours':>10s}{'Opti':>10s}{'ours/Opti':>11s}")
+    rows = [
+        ("build parametric NLP [ms]", "build", 1e3),
+        ("cold solve [ms]", "cold", 1e3),
+        ("warm solve [ms]", "warm", 1e3),
+        ("48-case sweep incl build [s]", "sweep", 1.0),
+    ]
+    for label, key, f in rows:
+        a, b = ours[key] * f, opti[key] * f
+        print(f"{label:28s}{a:10.2f}{b:10.2f}{a / b:10.2f}x")
     print(
-        f"warm solve, IPOPT only    {1e3 * med(warm_ipopt):8.1f} ms   (median of {len(warm_ipopt)})"
+        f"  ours warm: IPOPT call {1e3 * ours['warm_ipopt']:.2f} ms (wall) of "
+        f"{1e3 * ours['warm']:.2f} ms, {ours['iters_warm']:.0f} iterations"
     )
-    print(f"warm solve, with gates    {1e3 * med(warm_total):8.1f} ms   (target < 20 ms)")
-    print(
-        f"cold solve, with gates    {1e3 * med(cold_total):8.1f} ms   "
-        f"ratio cold/warm {med(cold_total) / med(warm_total):5.1f}x"
-    )
-    print(f"48-solve sweep incl build {med(sweeps):8.2f} s    (target < 3 s)")
-    print(
-        f"  on 2 worker processes   {med(pooled):8.2f} s    (sweep engine, worker start "
-        f"included; ratio {med(sweeps) / med(pooled):4.2f}x)"
-    )
-    print(
-        f"  rebuild per solve       {naive[0]:8.2f} s    (extrapolated from 8 solves) "
-        f"ratio naive/sweep {naive[0] / med(sweeps):5.1f}x"
-    )
+    if args.pool:
+        print(f"48-case sweep, sweep engine on 2 processes: {_pooled(args.repeat):.2f} s (wall)")
 
 
 if __name__ == "__main__":
