@@ -46,14 +46,16 @@ def split_intervals(edges: np.ndarray, which: np.ndarray) -> np.ndarray:
     return np.sort(np.r_[edges, mids])
 
 
-def lqr_P_symbolic(m: PendulumModel, delta) -> ca.SX:
+def lqr_P_symbolic(m: PendulumModel, delta) -> ca.MX:
     """Riccati matrix of J1 from the closed form (6), as a CasADi expression of delta."""
     _, _, P11, P12, P22 = lqr_closed_form(m, delta, sqrt=ca.sqrt)
     return ca.vertcat(ca.horzcat(P11, P12), ca.horzcat(P12, P22))
 
 
-def _triplets(shape: tuple[int, int], rows: list, cols: list, vals: list) -> ca.DM:
-    return ca.DM(ca.Sparsity.triplet(shape[0], shape[1], rows, cols), vals)
+def _triplets(shape: tuple[int, int], rows, cols, vals) -> ca.DM:
+    """Sparse matrix from index arrays (flattened in C order: that order is the entries')."""
+    rows, cols = np.ravel(rows).tolist(), np.ravel(cols).tolist()
+    return ca.DM(ca.Sparsity.triplet(shape[0], shape[1], rows, cols), np.ravel(vals))
 
 
 class Transcription:
@@ -86,13 +88,14 @@ class Transcription:
         self.tab = CollocationTable.make(method.scheme, method.degree)
         self._layout(*(edges if edges is not None else initial_mesh(method)))
         z, X, V, h = self._variables()
-        p = ca.SX.sym("p", 3)  # gamma, delta, cost scale
+        p = ca.MX.sym("p", 3)  # gamma, delta, cost scale
         g = self._defects(X, V, h)
         J = self._cost(X, V, h, gamma=p[0], delta=p[1])
         self.lbg = np.zeros(g.shape[0])
         self.ubg = np.zeros(g.shape[0])
         self.nlp = {"x": z, "p": p, "f": p[2] * J, "g": g}
         self._solvers: dict[bool, ca.Function] = {}
+        self._hess: ca.Function | None = None
         self.ng = g.shape[0]
         if eager:  # every sweep needs the warm-start solver; the cold one is built on demand
             self._solver(warm=True)
@@ -136,7 +139,7 @@ class Transcription:
         """``z`` and its views ``X`` (2 x n_nodes), ``V`` (1 x N d); interval lengths ``h``."""
         N, N1, n_nodes, d = self.N, self.N1, self.n_nodes, self.d
         nX, nV = 2 * n_nodes, N * d
-        z = ca.SX.sym("z", nX + nV + 1)
+        z = ca.MX.sym("z", nX + nV + 1)
         X = ca.reshape(z[:nX], 2, n_nodes)
         V = z[nX : nX + nV].T  # 1 x (N d): x_cop at the collocation points, in [m]
         ts = z[-1]
@@ -153,42 +156,31 @@ class Transcription:
         h = ca.vertcat(h1, h2).T  # 1 x N
         return z, X, V, h
 
-    def _defects(self, X, V, h) -> ca.SX:
+    def _defects(self, X, V, h) -> ca.MX:
         """Collocation equations (and, for Gauss-Legendre, interval continuity)."""
         N, d, n_nodes, tab, m = self.N, self.d, self.n_nodes, self.tab, self.model
         hcol = ca.repmat(h, d, 1)  # d x N -> column-major flatten gives k-major order
         hcol = ca.reshape(hcol, 1, N * d)
         # sparse differentiation matrix: (X @ M)[:, k*d + j] = sum_r C[r, j] X[:, start_k + r]
-        rows, cols, vals = [], [], []
-        for k in range(N):
-            for j in range(d):
-                for r in range(d + 1):
-                    rows.append(self.start_idx[k] + r)
-                    cols.append(k * d + j)
-                    vals.append(tab.C[r, j])
-        M = _triplets((n_nodes, N * d), rows, cols, vals)
+        k, j, r = np.meshgrid(np.arange(N), np.arange(d), np.arange(d + 1), indexing="ij")
+        M = _triplets((n_nodes, N * d), self.start_idx[k] + r, k * d + j, tab.C[r, j])
         Xc = X[:, self.col_idx.ravel()]
         grav = ca.sin(Xc[0, :]) if self.nonlinear else Xc[0, :]
         f = ca.vertcat(Xc[1, :], (m.mgl * grav - m.mg * V) / m.I)
         g_col = ca.mtimes(X, M) - f * ca.repmat(hcol, 2, 1)
         g_parts = [ca.reshape(g_col, -1, 1)]
         if self.method.scheme != "radau":
-            rows, cols, vals = [], [], []
-            for k in range(N):
-                for r in range(d + 1):
-                    rows.append(self.start_idx[k] + r)
-                    cols.append(k)
-                    vals.append(tab.E[r])
-                nxt = self.start_idx[k + 1] if k + 1 < N else n_nodes - 1
-                rows.append(nxt)
-                cols.append(k)
-                vals.append(-1.0)
+            k, r = np.meshgrid(np.arange(N), np.arange(d + 1), indexing="ij")
+            nxt = np.r_[self.start_idx[1:], n_nodes - 1]  # each interval's end node
+            rows = np.c_[self.start_idx[k] + r, nxt]
+            cols = np.c_[k, np.arange(N)]
+            vals = np.c_[tab.E[r], -np.ones(N)]
             Ec = _triplets((n_nodes, N), rows, cols, vals)
             g_parts.append(ca.reshape(ca.mtimes(X, Ec), -1, 1))
         self.n_col_eq = 2 * N * d
         return ca.vertcat(*g_parts)
 
-    def _cost(self, X, V, h, *, gamma, delta) -> ca.SX:
+    def _cost(self, X, V, h, *, gamma, delta) -> ca.MX:
         """(8) in x_cop units, ``v² + δ (l q)² + γ (qdot v)²``, plus the LQR cost-to-go."""
         N, d, n_nodes, tab, m = self.N, self.d, self.n_nodes, self.tab, self.model
         if self.method.cost_quadrature == "exact":
@@ -204,18 +196,10 @@ class Transcription:
         nq = gq.size
         Sq = tab.state_basis(gq)  # (nq, d+1)
         Cq = tab.control_basis(gq)  # (nq, d)
-        rows, cols, vals = [], [], []
-        rows_v, cols_v, vals_v = [], [], []
-        for k in range(N):
-            for i in range(nq):
-                for r in range(d + 1):
-                    rows.append(self.start_idx[k] + r)
-                    cols.append(k * nq + i)
-                    vals.append(Sq[i, r])
-                for j in range(d):
-                    rows_v.append(k * d + j)
-                    cols_v.append(k * nq + i)
-                    vals_v.append(Cq[i, j])
+        k, i, r = np.meshgrid(np.arange(N), np.arange(nq), np.arange(d + 1), indexing="ij")
+        rows, cols, vals = self.start_idx[k] + r, k * nq + i, Sq[i, r]
+        k, i, j = np.meshgrid(np.arange(N), np.arange(nq), np.arange(d), indexing="ij")
+        rows_v, cols_v, vals_v = k * d + j, k * nq + i, Cq[i, j]
         MXq = _triplets((n_nodes, N * nq), rows, cols, vals)
         MVq = _triplets((N * d, N * nq), rows_v, cols_v, vals_v)
         Xq = ca.mtimes(X, MXq)
@@ -260,9 +244,40 @@ class Transcription:
                     mu_init=1e-7,
                 )
             self._solvers[warm] = ca.nlpsol(
-                "j2", "ipopt", self.nlp, {"ipopt": opts, "print_time": False}
+                "j2",
+                "ipopt",
+                self.nlp,
+                {"ipopt": opts, "print_time": False, "hess_lag": self.hess_lag()},
             )
         return self._solvers[warm]
+
+    def hess_lag(self) -> ca.Function:
+        """``triu`` of the Hessian of the Lagrangian ``σ f + λᵀ g`` in IPOPT's signature.
+
+        Every interval length is linear in the switching time ``ts``, so its row of the Hessian
+        is dense. CasADi's default builds the Hessian by star colouring of the whole pattern,
+        quadratic in the size with a dense row (seconds at N = 400). Here the Hessian in the
+        other variables ``y`` is built with ``ts`` held as a parameter (banded pattern, cheap
+        colouring), and the ``ts`` row from one gradient: the same derivatives, built in time
+        linear in N.
+        """
+        if self._hess is None:
+            z, p, f, g = (self.nlp[k] for k in ("x", "p", "f", "g"))
+            y, ts = ca.MX.sym("y", z.shape[0] - 1), ca.MX.sym("ts")
+            sigma, lam = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
+            L = ca.substitute(sigma * f + ca.dot(lam, g), z, ca.vertcat(y, ts))
+            L_ts = ca.gradient(L, ts)
+            H_ty = ca.jacobian(L_ts, y)
+            H = ca.blockcat([[ca.hessian(L, y)[0], H_ty.T], [H_ty, ca.jacobian(L_ts, ts)]])
+            split = ca.Function("hess_l_split", [y, ts, p, sigma, lam], [ca.triu(H)])
+            self._hess = ca.Function(
+                "nlp_hess_l",
+                [z, p, sigma, lam],
+                [split(z[:-1], z[-1], p, sigma, lam)],
+                ["x", "p", "lam_f", "lam_g"],
+                ["triu_hess_gamma_x_x"],
+            )
+        return self._hess
 
     def bounds(self, qdot0: float) -> tuple[np.ndarray, np.ndarray]:
         nz = self.nX + self.nV + 1
