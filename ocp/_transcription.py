@@ -11,6 +11,7 @@ import time
 
 import casadi as ca
 import numpy as np
+import scipy.linalg as sla
 
 from ocp._interpolants import PiecewisePolynomial
 from ocp._mesh import CollocationTable, graded_mesh
@@ -96,6 +97,7 @@ class Transcription:
         self.nlp = {"x": z, "p": p, "f": p[2] * J, "g": g}
         self._solvers: dict[bool, ca.Function] = {}
         self._hess: ca.Function | None = None
+        self._newton: KKTNewton | None = None
         self.ng = g.shape[0]
         if eager:  # every sweep needs the warm-start solver; the cold one is built on demand
             self._solver(warm=True)
@@ -279,6 +281,12 @@ class Transcription:
             )
         return self._hess
 
+    def newton(self) -> KKTNewton:
+        """Newton's method on this NLP's KKT conditions with the bounds left out (built once)."""
+        if self._newton is None:
+            self._newton = KKTNewton(self)
+        return self._newton
+
     def bounds(self, qdot0: float) -> tuple[np.ndarray, np.ndarray]:
         nz = self.nX + self.nV + 1
         lb = np.full(nz, -np.inf)
@@ -333,6 +341,95 @@ class Transcription:
         _, u = traj(tc)
         X = np.array(X, dtype=float)  # x(0) itself is imposed by the bounds
         return self.pack(X, np.asarray(u) / self.model.mg, ts)
+
+
+class KKTNewton:
+    """Newton steps on the KKT conditions of a :class:`Transcription` with its fixed variables
+    held and its inequality bounds left out (``∇f + Jᵀλ = 0``, ``g = 0`` in the free variables).
+
+    The KKT matrix is ordered by time (each node's variables, then the defects of its
+    collocation point), which makes it banded, bordered by the dense row and column of the
+    switching time ``ts``; it is solved by a banded LU with partial pivoting (LAPACK ``gbsv``)
+    and the Schur complement of the border. Its cost is linear in N.
+
+    Parameters
+    ----------
+    tr : Transcription
+        The NLP.
+    """
+
+    def __init__(self, tr: Transcription):
+        z, p, f, g = (tr.nlp[k] for k in ("x", "p", "f", "g"))
+        lb, ub = tr.bounds(1.0)  # which variables are fixed does not depend on qdot0
+        free = np.flatnonzero(lb != ub)
+        self.free, self.n_free, self.ng = free, free.size, g.shape[0]
+        lam = ca.MX.sym("lam_g", self.ng)
+        Jg = ca.jacobian(g, z)
+        r_L = (ca.gradient(f, z) + ca.mtimes(Jg.T, lam))[free]
+        Ht = tr.hess_lag()(z, p, 1.0, lam)
+        H = (Ht + ca.triu(Ht, False).T)[free, free]  # triu(H, False): strictly upper
+        Jf = Jg[:, free]
+        K = ca.blockcat([[H, Jf.T], [Jf, ca.MX(self.ng, self.ng)]])
+        self._kkt = ca.Function("kkt", [z, p, lam], [K.nz[:], -ca.vertcat(r_L, g)])
+        self._residual = ca.Function(
+            "kkt_residual", [z, p, lam], [f, ca.norm_inf(r_L), ca.norm_inf(g)]
+        )
+        # time-ordered permutation of the unknowns (free variables, then multipliers)
+        key_z = np.empty(z.shape[0])
+        key_z[: tr.nX] = np.repeat(np.arange(tr.n_nodes), 2)
+        key_z[tr.nX : tr.nX + tr.nV] = tr.col_idx.ravel()
+        key_z[-1] = np.inf  # ts: the border
+        key_g = np.empty(self.ng)
+        key_g[: tr.n_col_eq] = np.repeat(tr.col_idx.ravel(), 2) + 0.5
+        if self.ng > tr.n_col_eq:  # Gauss-Legendre continuity, at each interval's end node
+            key_g[tr.n_col_eq :] = np.repeat(np.r_[tr.start_idx[1:], tr.n_nodes - 1], 2) - 0.25
+        order = np.argsort(np.r_[key_z[free], key_g], kind="stable")
+        n = order.size
+        pos = np.empty(n, int)
+        pos[order] = np.arange(n)
+        rows, cols = (pos[np.asarray(a, int)] for a in K.sparsity().get_triplet())
+        self.order, self.n = order, n
+        # the border: ts when it is free (then it is the last unknown in the time order)
+        nb = 1 if np.isinf(key_z[free]).any() else 0
+        nm = n - nb
+        band = (rows < nm) & (cols < nm)
+        self.l = self.u = int(np.max(np.abs(rows[band] - cols[band]))) if band.any() else 0
+        self._band = (band, self.u + rows[band] - cols[band], cols[band])
+        self._border = (cols == nm) & (rows < nm), rows[(cols == nm) & (rows < nm)]
+        self._corner = (rows == nm) & (cols == nm)
+        self.nb, self.nm = nb, nm
+
+    def residual(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[float, float, float]:
+        """``f``, ``max |∇f + Jᵀλ|`` over the free variables and ``max |g|`` at ``(z, λ)``."""
+        f, r_L, r_g = self._residual(z, p, lam)
+        return float(f), float(r_L), float(r_g)
+
+    def step(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One Newton step from ``(z, λ)``: the new ``z`` and ``λ``."""
+        K_nz, rhs = self._kkt(z, p, lam)
+        K_nz = np.asarray(K_nz).ravel()
+        b = np.asarray(rhs).ravel()[self.order]
+        band, r, c = self._band
+        ab = np.zeros((self.l + self.u + 1, self.nm))
+        ab[r, c] = K_nz[band]
+        if self.nb:
+            # bordered: K = [[B, k], [kᵀ, κ]] (symmetric)
+            sel, rows = self._border
+            k = np.zeros(self.nm)
+            k[rows] = K_nz[sel]
+            kappa = float(K_nz[self._corner].sum())
+            Y = sla.solve_banded(
+                (self.l, self.u), ab, np.c_[b[:-1], k], overwrite_ab=True, check_finite=False
+            )
+            dt = (b[-1] - k @ Y[:, 0]) / (kappa - k @ Y[:, 1])
+            x = np.r_[Y[:, 0] - Y[:, 1] * dt, dt]
+        else:
+            x = sla.solve_banded((self.l, self.u), ab, b, overwrite_ab=True, check_finite=False)
+        dx = np.empty(self.n)
+        dx[self.order] = x
+        z = np.array(z, dtype=float)
+        z[self.free] += dx[: self.n_free]
+        return z, lam + dx[self.n_free :]
 
 
 def mesh_key(edges: tuple[np.ndarray, np.ndarray]) -> bytes:

@@ -65,6 +65,8 @@ _LQR_DUALS_GAMMA = 100.0
 #: re-solves that move a mesh edge onto a saturation switch, and how close is on it [s]
 _KINK_ROUNDS = 3
 _KINK_TOL = 1e-9
+#: Newton steps on the refined KKT system before the refinement gate falls back to IPOPT
+_NEWTON_STEPS = 4
 
 
 class DirectSolver:
@@ -618,31 +620,61 @@ class DirectSolver:
         return replace(res, stats=replace(stats, check_time_s=time.perf_counter() - t_chk))
 
     def _refinement_gate(self, problem: J2Problem, res_stub: OCPResult, J: float) -> Gate:
-        """Re-solve with every interval bisected, started from this solution (primal, dual)."""
+        """J on a mesh with every interval bisected, from this solution (primal, dual)."""
+        tr2, J2, detail = self._refined_cost(problem, res_stub, newton=not self.box)
+        tol = self.method.gates.refinement
+        if J2 is None:
+            return Gate("refinement", math.inf, tol, f"refined solve (N={tr2.N}): {detail}")
+        return Gate(
+            "refinement",
+            abs(J2 - J) / J,
+            tol,
+            f"|J(N={tr2.N}) - J(N={tr2.N // 2})| / J ({detail})",
+        )
+
+    def _refined_cost(
+        self, problem: J2Problem, res_stub: OCPResult, *, newton: bool
+    ) -> tuple[Transcription, float | None, str]:
+        """The optimal J of the NLP on the mesh with every interval bisected.
+
+        Started from the interpolated solution and multipliers. With ``newton``, by Newton's
+        method on the refined NLP's KKT conditions (bounds left out): accepted only if it
+        converges to IPOPT's tolerance on the unscaled residuals within a few steps and the
+        point it converges to satisfies every bound strictly, so that it is the KKT point
+        IPOPT would find (inactive bounds, zero bound multipliers). Otherwise, and without
+        ``newton``, by a warm-started IPOPT solve. Returns the refined transcription, J (None
+        if no solve converged) and how J was found (or why not).
+        """
         warm = self._own(res_stub)
         tr2 = self._transcription(
             tuple(split_intervals(e, np.ones(e.size - 1, bool)) for e in (warm.edges1, warm.edges2))
         )
-        tol = self.method.gates.refinement
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
         z0, kw = self._initial_point(tr2, problem, res_stub, scale)
         lbx, ubx = tr2.bounds(problem.qdot0)
+        z0 = np.clip(z0, lbx, ubx)
+        p = np.array([problem.gamma, problem.delta, scale])
+        if newton and "lam_g0" in kw:
+            kkt = tr2.newton()
+            z, lam = z0, kw["lam_g0"]
+            tol = self.method.tol
+            for k in range(_NEWTON_STEPS + 1):
+                f, r_L, r_g = kkt.residual(z, p, lam)
+                if not (math.isfinite(f) and math.isfinite(r_L) and math.isfinite(r_g)):
+                    break
+                if max(r_L, r_g) <= tol:
+                    inside = (z > lbx) & (z < ubx)
+                    if np.all(inside[kkt.free]):
+                        return tr2, f / scale, f"Newton on the refined KKT system, {k} steps"
+                    break
+                if k < _NEWTON_STEPS:
+                    z, lam = kkt.step(z, p, lam)
         solver = tr2._solver(warm=bool(kw))
-        r = solver(
-            x0=np.clip(z0, lbx, ubx),
-            p=[problem.gamma, problem.delta, scale],
-            lbx=lbx,
-            ubx=ubx,
-            lbg=tr2.lbg,
-            ubg=tr2.ubg,
-            **kw,
-        )
+        r = solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=tr2.lbg, ubg=tr2.ubg, **kw)
         raw = str(solver.stats().get("return_status"))
         if raw != "Solve_Succeeded":
-            return Gate("refinement", math.inf, tol, f"refined solve (N={tr2.N}): {raw}")
-        J2 = float(r["f"]) / scale
-        return Gate("refinement", abs(J2 - J) / J, tol, f"|J(N={tr2.N}) - J(N={tr2.N // 2})| / J")
-
+            return tr2, None, raw
+        return tr2, float(r["f"]) / scale, "refined IPOPT solve"
 
 def solve_j2(
     problem: J2Problem, method: Collocation | None = None, *, warm_start: OCPResult | None = None
