@@ -1,7 +1,7 @@
 """Quality gates of a direct-collocation solution and the verdict they give.
 
 The re-integration, cost and Hamiltonian gates are computed here from the solution alone; the
-mesh-refinement gate needs a second solve and is run by the solver.
+mesh-refinement gate needs the NLP of a refined mesh and is run by the solver.
 """
 
 from __future__ import annotations
@@ -56,48 +56,33 @@ def local_gates(
         (None if the re-integration failed).
     """
     m = tr.model
-    gamma, delta = problem.gamma, problem.delta
+    delta = problem.delta
     nonlinear = tr.nonlinear
-    mgl, I, mg, l = m.mgl, m.I, m.mg, m.l
+    mgl, I = m.mgl, m.I
     # The open-loop pendulum is unstable (eigenvalue omega), so one re-integration over the
     # horizon would amplify any control error by exp(omega T) ~ 1e9. Instead every interval
     # is re-integrated from its own collocation start state, all intervals at once as one
     # ODE in the local time s in [0, 1] (the controls are smooth polynomials there): this
     # measures the local defect of the transcription, and the cost along it, without that
-    # amplification.
-    N, d = tr.N, tr.d
-    h = np.diff(sol.edges)
-    ucoef = sol.ucoef  # (N, d) highest power first
-
-    def rhs(s, y):
-        q, qd = y[:N], y[N : 2 * N]
-        u = ucoef[:, 0].copy()
-        for c in range(1, d):
-            u = u * s + ucoef[:, c]
-        grav = np.sin(q) if nonlinear else q
-        v = u / mg
-        return np.concatenate(
-            [
-                h * qd,
-                h * (mgl * grav - u) / I,
-                h * (v * v + delta * (l * q) ** 2 + gamma * (qd * v) ** 2),
-            ]
-        )
-
+    # amplification. The linear plant has its exact solution in closed form (polynomial
+    # control); the nonlinear one is integrated by solve_ivp.
     starts = X[tr.start_idx]
-    y0 = np.concatenate([starts[:, 0], starts[:, 1], np.zeros(N)])
     s_eval = tr.tab.tau[1:]
     if s_eval[-1] < 1.0:
         s_eval = np.r_[s_eval, 1.0]
-    ivp = solve_ivp(rhs, (0.0, 1.0), y0, method="DOP853", rtol=1e-12, atol=1e-14, t_eval=s_eval)
-    if not ivp.success:
-        return [Gate("reintegration", math.inf, tol.reintegration, ivp.message)], None
+    if nonlinear:
+        out = _reintegrate_ivp(tr, problem, sol, starts, s_eval)
+        if isinstance(out, str):
+            return [Gate("reintegration", math.inf, tol.reintegration, out)], None
+        yq, yqd, J_k = out
+        how = "solve_ivp"
+    else:
+        yq, yqd, J_k = reintegrate_linear(tr, problem, sol, starts, s_eval)
+        how = "exact solution"
     # reference values: collocation points, then the interval ends
     ref_q = X[tr.col_idx, 0]  # (N, d)
     ref_qd = X[tr.col_idx, 1]
     ends = np.r_[tr.start_idx[1:], tr.n_nodes - 1]
-    yq = ivp.y[:N]  # (N, len(s_eval))
-    yqd = ivp.y[N : 2 * N]
     if tr.method.scheme == "legendre":
         ref_q = np.c_[ref_q, X[ends, 0]]
         ref_qd = np.c_[ref_qd, X[ends, 1]]
@@ -108,7 +93,6 @@ def local_gates(
     )
     err = float(err_k.max())
     xT = X[-1]
-    J_k = ivp.y[2 * N :, -1]
     J_ivp = float(J_k.sum()) + float(xT @ m.lqr(delta).P @ xT)
     # where the error is: state defect and cost discrepancy of each interval
     defect = err_k / tol.reintegration + np.abs(J_k - J_int) / (J * tol.cost)
@@ -117,7 +101,7 @@ def local_gates(
             "reintegration",
             float(err),
             tol.reintegration,
-            "max local defect: solve_ivp of each interval from its start node",
+            f"max local defect: {how} of each interval from its start node",
         ),
         Gate(
             "cost",
@@ -140,6 +124,111 @@ def local_gates(
         )
     )
     return gates, defect
+
+
+def _reintegrate_ivp(tr, problem, sol, starts, s_eval):
+    """Every interval from its start state by DOP853 in the local time: states at ``s_eval``
+    ``(N, len(s_eval))`` each and the cost per interval, or solve_ivp's message on failure."""
+    m, N, d = tr.model, tr.N, tr.d
+    gamma, delta = problem.gamma, problem.delta
+    mgl, I, mg, l = m.mgl, m.I, m.mg, m.l
+    h = np.diff(sol.edges)
+    ucoef = sol.ucoef  # (N, d) highest power first
+
+    def rhs(s, y):
+        q, qd = y[:N], y[N : 2 * N]
+        u = ucoef[:, 0].copy()
+        for c in range(1, d):
+            u = u * s + ucoef[:, c]
+        grav = np.sin(q) if tr.nonlinear else q
+        v = u / mg
+        return np.concatenate(
+            [
+                h * qd,
+                h * (mgl * grav - u) / I,
+                h * (v * v + delta * (l * q) ** 2 + gamma * (qd * v) ** 2),
+            ]
+        )
+
+    y0 = np.concatenate([starts[:, 0], starts[:, 1], np.zeros(N)])
+    ivp = solve_ivp(rhs, (0.0, 1.0), y0, method="DOP853", rtol=1e-12, atol=1e-14, t_eval=s_eval)
+    if not ivp.success:
+        return str(ivp.message)
+    return ivp.y[:N], ivp.y[N : 2 * N], ivp.y[2 * N :, -1]
+
+
+def _phi(z: np.ndarray, kmax: int) -> np.ndarray:
+    """``φ_k(z) = Σ_n z^n / (n + k)!`` for ``k = 0..kmax``: shape ``(kmax + 1, *z.shape)``.
+
+    Taylor series where ``|z| <= 2`` (40 terms: truncation below 1e-30), else the recurrence
+    ``φ_{k+1} = (φ_k - 1/k!) / z`` from ``φ_0 = exp(z)``, stable for ``|z| > 1``.
+    """
+    out = np.empty((kmax + 1, *z.shape))
+    small = np.abs(z) <= 2.0
+    zs = np.where(small, z, 0.0)
+    zb = np.where(small, 1.0, z)
+    for k in range(kmax + 1):
+        # Horner on Σ_n z^n / (n+k)!
+        acc = np.full(z.shape, 1.0 / math.factorial(40 + k))
+        for n in range(39, -1, -1):
+            acc = acc * zs + 1.0 / math.factorial(n + k)
+        out[k] = acc
+    rec = np.exp(zb)
+    big = np.empty_like(out)
+    big[0] = rec
+    for k in range(kmax):
+        rec = (rec - 1.0 / math.factorial(k)) / zb
+        big[k + 1] = rec
+    return np.where(small, out, big)
+
+
+def reintegrate_linear(
+    tr: Transcription,
+    problem: J2Problem,
+    sol: PiecewisePolynomial,
+    starts: np.ndarray,
+    s_eval: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Exact solution of the linear plant on every interval from its start state, under the
+    interval's control polynomial, and the running cost along it.
+
+    In the eigenbasis ``w± = (ω q ± qdot) / (2ω)`` of ``A = [[0, 1], [ω², 0]]``
+    (``ω² = m g l / I``), with ``μ± = ±ω h`` and ``u(s) = Σ_j a_j s^j`` in the local time
+    ``s ∈ [0, 1]``: ``w±(s) = e^{μ± s} w±(0) ∓ h/(2ωI) Σ_j a_j j! s^{j+1} φ_{j+1}(μ± s)``.
+    The cost is integrated by a Gauss-Legendre rule of ``2d + 2`` points per interval: exact
+    for the polynomial part of the integrand (degree ``4d - 2``), and the rest is analytic.
+
+    Returns
+    -------
+    q, qdot : numpy.ndarray
+        ``(N, len(s_eval))`` states at the local times ``s_eval``.
+    J_k : numpy.ndarray
+        ``(N,)`` cost of each interval.
+    """
+    m, d = tr.model, tr.d
+    omega = math.sqrt(m.mgl / m.I)
+    h = np.diff(sol.edges)
+    a = sol.ucoef[:, ::-1]  # (N, d) lowest power first
+    gq, gw = np.polynomial.legendre.leggauss(2 * d + 2)
+    gq, gw = 0.5 * (gq + 1.0), 0.5 * gw
+    s = np.r_[s_eval, gq]  # (ns,)
+    fact = np.array([math.factorial(j) for j in range(d)])
+    spow = s[None, :] ** (np.arange(d)[:, None] + 1)  # (d, ns): s^{j+1}
+    w0p = (omega * starts[:, 0] + starts[:, 1]) / (2 * omega)
+    w0m = (omega * starts[:, 0] - starts[:, 1]) / (2 * omega)
+    w = []
+    for sign, w0 in ((1.0, w0p), (-1.0, w0m)):
+        z = sign * omega * h[:, None] * s[None, :]  # (N, ns)
+        phi = _phi(z, d)  # (d+1, N, ns)
+        forced = np.einsum("kj,j,js,jks->ks", a, fact, spow, phi[1:])
+        w.append(phi[0] * w0[:, None] - sign * h[:, None] / (2 * omega * m.I) * forced)
+    q = w[0] + w[1]
+    qd = omega * (w[0] - w[1])
+    u = np.einsum("kj,js->ks", a, s[None, :] ** np.arange(d)[:, None])
+    ne = s_eval.size
+    v = u[:, ne:] / m.mg
+    run = v**2 + problem.delta * (m.l * q[:, ne:]) ** 2 + problem.gamma * (qd[:, ne:] * v) ** 2
+    return q[:, :ne], qd[:, :ne], h * (run @ gw)
 
 
 def verdict(raw: str, gates: list[Gate]) -> tuple[SolveStatus, str]:
