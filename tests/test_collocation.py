@@ -296,3 +296,44 @@ def test_other_bad_input(solver, model):
 def test_problem_flags_must_be_bool(model):
     with pytest.raises(ValueError, match="box must be True or False"):
         J2Problem(gamma=0.0, qdot0=0.9, box="no", model=model)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("degree, intervals", [(3, 16), (5, 10), (3, 30)])
+def test_refinement_estimate_catches_a_coarse_mesh_like_the_resolve(model, degree, intervals):
+    """Newton on the refined KKT system finds the J of the refined NLP that a warm IPOPT
+    re-solve finds, and so flags the same too-coarse meshes."""
+    coarse = DirectSolver(model, Collocation(degree=degree, intervals=intervals, max_refinements=0))
+    r = coarse.solve(300.0, 0.9)
+    _, J_newton, how = coarse._refined_cost(r.problem, r, newton=True)
+    _, J_ipopt, _ = coarse._refined_cost(r.problem, r, newton=False)
+    assert "Newton" in how  # the estimate itself, not its IPOPT fallback
+    # both are the refined NLP's optimum to IPOPT's tol 1e-10 on the J_LQR-scaled problem
+    assert J_newton == pytest.approx(J_ipopt, rel=1e-9)
+    assert abs(J_newton - r.cost) / r.cost > coarse.method.gates.refinement
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"degree": 3, "intervals": 12, "phase_split": False, "max_refinements": 0},
+        {"scheme": "legendre", "degree": 4, "intervals": 10, "max_refinements": 0},
+    ],
+)
+def test_closed_form_reintegration_is_solve_ivp(model, kwargs):
+    """The exact per-interval solution of the linear plant and its Gauss-rule cost against
+    DOP853 on the same intervals, for good and for bad (gate-failing) solutions."""
+    from ocp._direct_gates import _reintegrate_ivp, reintegrate_linear
+
+    s = DirectSolver(model, Collocation(**kwargs))
+    for gamma, qdot0 in [(300.0, 0.9), (0.0, -0.5)]:
+        r = s.solve(gamma, qdot0)
+        tr = s._transcription((r.warm.edges1, r.warm.edges2))
+        starts = r.x[tr.start_idx]
+        s_eval = np.r_[tr.tab.tau[1:], 1.0] if tr.tab.tau[-1] < 1.0 else tr.tab.tau[1:]
+        exact = reintegrate_linear(tr, r.problem, r.interpolant, starts, s_eval)
+        ivp = _reintegrate_ivp(tr, r.problem, r.interpolant, starts, s_eval)
+        for a, b in zip(exact, ivp, strict=True):
+            # DOP853 at rtol 1e-12 / atol 1e-14 over one local unit of time: ~1e-12 of the
+            # peak; the phi-function closed form is accurate to round-off
+            assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(b))
