@@ -136,6 +136,9 @@ class Transcription:
             pos[self.start_idx[1:]] = starts[1:]
         pos[self.switch_node], node_phase[self.switch_node] = 1.0, 0
         self.node_pos, self.node_phase = pos, node_phase
+        self.non_collocation_nodes = np.setdiff1d(np.arange(n_nodes), self.col_idx.ravel())
+        #: where a solution is sampled for its peak torque and power, with the nodes [s]
+        self.dense_grid = np.linspace(0, self.method.horizon, 4001)
 
     def _variables(self):
         """``z`` and its views ``X`` (2 x n_nodes), ``V`` (1 x N d); interval lengths ``h``."""
@@ -343,6 +346,31 @@ class Transcription:
         return self.pack(X, np.asarray(u) / self.model.mg, ts)
 
 
+class Buffered:
+    """A CasADi Function called through preallocated numpy buffers (no DM conversion).
+
+    Converting a sparse output to numpy costs ~0.1 µs per nonzero, more than the evaluation
+    of the KKT functions themselves; with ``Function.buffer`` the outputs are written straight
+    into numpy arrays. The arrays returned are reused by the next call.
+    """
+
+    def __init__(self, f: ca.Function):
+        self.f = f
+        self._buf, self._eval = f.buffer()
+        self._args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self._res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        for i, a in enumerate(self._args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self._res):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for dst, a in zip(self._args, args, strict=True):
+            dst[:] = a  # densely stored inputs: nonzeros are the entries
+        self._eval()
+        return self._res
+
+
 class KKTNewton:
     """Newton steps on the KKT conditions of a :class:`Transcription` with its fixed variables
     held and its inequality bounds left out (``∇f + Jᵀλ = 0``, ``g = 0`` in the free variables).
@@ -370,9 +398,10 @@ class KKTNewton:
         H = (Ht + ca.triu(Ht, False).T)[free, free]  # triu(H, False): strictly upper
         Jf = Jg[:, free]
         K = ca.blockcat([[H, Jf.T], [Jf, ca.MX(self.ng, self.ng)]])
-        self._kkt = ca.Function("kkt", [z, p, lam], [K.nz[:], -ca.vertcat(r_L, g)])
-        self._residual = ca.Function(
-            "kkt_residual", [z, p, lam], [f, ca.norm_inf(r_L), ca.norm_inf(g)]
+        K = ca.tril(K)  # symmetric: the lower triangle is the matrix
+        self._kkt = Buffered(ca.Function("kkt", [z, p, lam], [K.nz[:], -ca.vertcat(r_L, g), f]))
+        self._residual = Buffered(
+            ca.Function("kkt_residual", [z, p, lam], [f, ca.norm_inf(r_L), ca.norm_inf(g)])
         )
         # time-ordered permutation of the unknowns (free variables, then multipliers)
         key_z = np.empty(z.shape[0])
@@ -388,6 +417,10 @@ class KKTNewton:
         pos = np.empty(n, int)
         pos[order] = np.arange(n)
         rows, cols = (pos[np.asarray(a, int)] for a in K.sparsity().get_triplet())
+        # the lower triangle before permutation; both triangles of the permuted matrix
+        sym = rows != cols
+        self._mirror = np.r_[np.arange(rows.size), np.flatnonzero(sym)]
+        rows, cols = np.r_[rows, cols[sym]], np.r_[cols, rows[sym]]
         self.order, self.n = order, n
         # the border: ts when it is free (then it is the last unknown in the time order)
         nb = 1 if np.isinf(key_z[free]).any() else 0
@@ -402,13 +435,18 @@ class KKTNewton:
     def residual(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[float, float, float]:
         """``f``, ``max |∇f + Jᵀλ|`` over the free variables and ``max |g|`` at ``(z, λ)``."""
         f, r_L, r_g = self._residual(z, p, lam)
-        return float(f), float(r_L), float(r_g)
+        return float(f[0]), float(r_L[0]), float(r_g[0])
 
-    def step(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """One Newton step from ``(z, λ)``: the new ``z`` and ``λ``."""
-        K_nz, rhs = self._kkt(z, p, lam)
-        K_nz = np.asarray(K_nz).ravel()
-        b = np.asarray(rhs).ravel()[self.order]
+    def step(
+        self, z: np.ndarray, p, lam: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float]]:
+        """One Newton step from ``(z, λ)``: the new ``z`` and ``λ``, and
+        :meth:`residual` at the old point (computed on the way)."""
+        K_nz, rhs, f = self._kkt(z, p, lam)
+        nf = self.n_free
+        before = (float(f[0]), float(np.max(np.abs(rhs[:nf]))), float(np.max(np.abs(rhs[nf:]))))
+        K_nz = K_nz[self._mirror]
+        b = rhs[self.order]
         band, r, c = self._band
         ab = np.zeros((self.l + self.u + 1, self.nm))
         ab[r, c] = K_nz[band]
@@ -428,8 +466,8 @@ class KKTNewton:
         dx = np.empty(self.n)
         dx[self.order] = x
         z = np.array(z, dtype=float)
-        z[self.free] += dx[: self.n_free]
-        return z, lam + dx[self.n_free :]
+        z[self.free] += dx[:nf]
+        return z, lam + dx[nf:], before
 
 
 def mesh_key(edges: tuple[np.ndarray, np.ndarray]) -> bytes:

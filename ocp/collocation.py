@@ -535,13 +535,14 @@ class DirectSolver:
         tq = (edges[:-1, None] + h[:, None] * tr.quad_tau[None, :]).ravel()
         wq = (h[:, None] * tr.quad_wts[None, :]).ravel()
         # state-grid arrays: for Radau the grid is node 0 plus the collocation points
-        _, u_nodes = sol(t_nodes)
+        missing = tr.non_collocation_nodes
+        u_nodes = np.empty(tr.n_nodes)
         u_nodes[col] = u_col  # exact values where they are defined
         lam_nodes = np.full((tr.n_nodes, 2), np.nan)
         lam_nodes[col] = lam_c
-        # extrapolate costates to the nodes that are not collocation points
-        missing = np.setdiff1d(np.arange(tr.n_nodes), col)
+        # extrapolate the control and the costates to the nodes that are not collocation points
         if missing.size:
+            u_nodes[missing] = sol(t_nodes[missing])[1]
             k, tau = sol.locate(t_nodes[missing])
             basis = tr.tab.control_basis(tau)
             lam_nodes[missing] = np.einsum("nj,nji->ni", basis, lam_c.reshape(N, d, 2)[k])
@@ -575,7 +576,7 @@ class DirectSolver:
             )
             gates.extend(more)
         # dense evaluation for peaks (the torque peak is at t = 0 or at the switch)
-        td = np.unique(np.r_[t_nodes, np.linspace(0, tr.method.horizon, 4001)])
+        td = np.r_[t_nodes, tr.dense_grid]  # repeated times do not change a maximum
         xd, ud = sol(td)
         peak_torque = float(max(np.max(np.abs(ud)), np.max(np.abs(u_col))))
         peak_power = float(max(np.max(np.abs(xd[:, 1] * ud)), np.max(np.abs(xc[:, 1] * u_col))))
@@ -610,7 +611,7 @@ class DirectSolver:
             quad_t=tq,
             quad_w=wq,
             quad_x=xq,
-            quad_u=sol(tq)[1],
+            quad_u=uq if sol.u_limits is None else np.clip(uq, *sol.u_limits),
             gates=tuple(gates),
             stats=stats,
             method="direct",
@@ -655,26 +656,39 @@ class DirectSolver:
         z0 = np.clip(z0, lbx, ubx)
         p = np.array([problem.gamma, problem.delta, scale])
         if newton and "lam_g0" in kw:
-            kkt = tr2.newton()
-            z, lam = z0, kw["lam_g0"]
-            tol = self.method.tol
-            for k in range(_NEWTON_STEPS + 1):
-                f, r_L, r_g = kkt.residual(z, p, lam)
-                if not (math.isfinite(f) and math.isfinite(r_L) and math.isfinite(r_g)):
-                    break
-                if max(r_L, r_g) <= tol:
-                    inside = (z > lbx) & (z < ubx)
-                    if np.all(inside[kkt.free]):
-                        return tr2, f / scale, f"Newton on the refined KKT system, {k} steps"
-                    break
-                if k < _NEWTON_STEPS:
-                    z, lam = kkt.step(z, p, lam)
+            J2, how = self._newton_cost(tr2, z0, kw["lam_g0"], p, lbx, ubx)
+            if J2 is not None:
+                return tr2, J2 / scale, how
         solver = tr2._solver(warm=bool(kw))
         r = solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=tr2.lbg, ubg=tr2.ubg, **kw)
         raw = str(solver.stats().get("return_status"))
         if raw != "Solve_Succeeded":
             return tr2, None, raw
         return tr2, float(r["f"]) / scale, "refined IPOPT solve"
+
+    def _newton_cost(
+        self, tr: Transcription, z: np.ndarray, lam: np.ndarray, p, lbx, ubx
+    ) -> tuple[float | None, str]:
+        """The scaled optimal cost of ``tr``'s NLP by Newton's method on its KKT conditions
+        from ``(z, lam)``, or None if it does not converge within ``_NEWTON_STEPS`` steps to
+        a point strictly inside every bound."""
+        kkt = tr.newton()
+        z_next, lam_next, res = kkt.step(z, p, lam)  # res: the residual at the start
+        for k in range(_NEWTON_STEPS + 1):
+            f, r_L, r_g = res
+            if not (math.isfinite(f) and math.isfinite(r_L) and math.isfinite(r_g)):
+                return None, "Newton diverged"
+            if max(r_L, r_g) <= self.method.tol:  # IPOPT's tol, on the unscaled residuals
+                if np.all(((z > lbx) & (z < ubx))[kkt.free]):
+                    return f, f"Newton on the refined KKT system, {k} steps"
+                return None, "a bound is active"
+            if k == _NEWTON_STEPS:
+                break
+            if k > 0:
+                z_next, lam_next, _ = kkt.step(z, p, lam)
+            z, lam = z_next, lam_next
+            res = kkt.residual(z, p, lam)
+        return None, f"Newton did not converge in {_NEWTON_STEPS} steps"
 
 def solve_j2(
     problem: J2Problem, method: Collocation | None = None, *, warm_start: OCPResult | None = None
