@@ -427,9 +427,13 @@ class KKTNewton:
         nm = n - nb
         band = (rows < nm) & (cols < nm)
         self.l = self.u = int(np.max(np.abs(rows[band] - cols[band]))) if band.any() else 0
-        self._band = (band, self.u + rows[band] - cols[band], cols[band])
-        self._border = (cols == nm) & (rows < nm), rows[(cols == nm) & (rows < nm)]
-        self._corner = (rows == nm) & (cols == nm)
+        # gathers from the lower-triangle nonzeros into LAPACK's band storage, the border
+        # column and the corner
+        self._band_src = self._mirror[band]
+        self._band_dst = (self.u + rows[band] - cols[band]) * nm + cols[band]
+        border = (cols == nm) & (rows < nm)
+        self._border_src, self._border_dst = self._mirror[border], rows[border]
+        self._corner_src = self._mirror[(rows == nm) & (cols == nm)]
         self.nb, self.nm = nb, nm
 
     def residual(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[float, float, float]:
@@ -445,17 +449,14 @@ class KKTNewton:
         K_nz, rhs, f = self._kkt(z, p, lam)
         nf = self.n_free
         before = (float(f[0]), float(np.max(np.abs(rhs[:nf]))), float(np.max(np.abs(rhs[nf:]))))
-        K_nz = K_nz[self._mirror]
         b = rhs[self.order]
-        band, r, c = self._band
         ab = np.zeros((self.l + self.u + 1, self.nm))
-        ab[r, c] = K_nz[band]
+        ab.flat[self._band_dst] = K_nz[self._band_src]
         if self.nb:
             # bordered: K = [[B, k], [kᵀ, κ]] (symmetric)
-            sel, rows = self._border
             k = np.zeros(self.nm)
-            k[rows] = K_nz[sel]
-            kappa = float(K_nz[self._corner].sum())
+            k[self._border_dst] = K_nz[self._border_src]
+            kappa = float(K_nz[self._corner_src].sum())
             Y = sla.solve_banded(
                 (self.l, self.u), ab, np.c_[b[:-1], k], overwrite_ab=True, check_finite=False
             )
