@@ -6,6 +6,7 @@ mesh-refinement gate needs the NLP of a refined mesh and is run by the solver.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -157,29 +158,43 @@ def _reintegrate_ivp(tr, problem, sol, starts, s_eval):
     return ivp.y[:N], ivp.y[N : 2 * N], ivp.y[2 * N :, -1]
 
 
+@functools.cache
+def _gauss01(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre nodes and weights on [0, 1]."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    return 0.5 * (x + 1.0), 0.5 * w
+
+
+#: 1/k! for the phi-functions
+_INV_FACT = np.array([1.0 / math.factorial(k) for k in range(64)])
+#: Taylor terms of phi_kmax where |z| <= 2: the truncation 2^25 (kmax + 25)! < 1e-25
+_PHI_TERMS = 25
+
+
 def _phi(z: np.ndarray, kmax: int) -> np.ndarray:
     """``φ_k(z) = Σ_n z^n / (n + k)!`` for ``k = 0..kmax``: shape ``(kmax + 1, *z.shape)``.
 
-    Taylor series where ``|z| <= 2`` (40 terms: truncation below 1e-30), else the recurrence
-    ``φ_{k+1} = (φ_k - 1/k!) / z`` from ``φ_0 = exp(z)``, stable for ``|z| > 1``.
+    Where ``|z| <= 2``: ``φ_kmax`` by its Taylor series, then ``φ_k = z φ_{k+1} + 1/k!``
+    downwards (stable there). Elsewhere ``φ_{k+1} = (φ_k - 1/k!) / z`` upwards from
+    ``φ_0 = exp(z)`` (stable for ``|z| > 1``).
     """
     out = np.empty((kmax + 1, *z.shape))
     small = np.abs(z) <= 2.0
     zs = np.where(small, z, 0.0)
-    zb = np.where(small, 1.0, z)
-    for k in range(kmax + 1):
-        # Horner on Σ_n z^n / (n+k)!
-        acc = np.full(z.shape, 1.0 / math.factorial(40 + k))
-        for n in range(39, -1, -1):
-            acc = acc * zs + 1.0 / math.factorial(n + k)
-        out[k] = acc
-    rec = np.exp(zb)
-    big = np.empty_like(out)
-    big[0] = rec
-    for k in range(kmax):
-        rec = (rec - 1.0 / math.factorial(k)) / zb
-        big[k + 1] = rec
-    return np.where(small, out, big)
+    acc = np.full(z.shape, _INV_FACT[kmax + _PHI_TERMS])
+    for n in range(_PHI_TERMS - 1, -1, -1):  # Horner
+        acc = acc * zs + _INV_FACT[n + kmax]
+    out[kmax] = acc
+    for k in range(kmax - 1, -1, -1):
+        out[k] = zs * out[k + 1] + _INV_FACT[k]
+    if not small.all():
+        zb = z[~small]
+        rec = np.exp(zb)
+        out[0][~small] = rec
+        for k in range(kmax):
+            rec = (rec - _INV_FACT[k]) / zb
+            out[k + 1][~small] = rec
+    return out
 
 
 def reintegrate_linear(
@@ -209,10 +224,9 @@ def reintegrate_linear(
     omega = math.sqrt(m.mgl / m.I)
     h = np.diff(sol.edges)
     a = sol.ucoef[:, ::-1]  # (N, d) lowest power first
-    gq, gw = np.polynomial.legendre.leggauss(2 * d + 2)
-    gq, gw = 0.5 * (gq + 1.0), 0.5 * gw
+    gq, gw = _gauss01(2 * d + 2)
     s = np.r_[s_eval, gq]  # (ns,)
-    fact = np.array([math.factorial(j) for j in range(d)])
+    fact = 1.0 / _INV_FACT[:d]  # j!
     spow = s[None, :] ** (np.arange(d)[:, None] + 1)  # (d, ns): s^{j+1}
     w0p = (omega * starts[:, 0] + starts[:, 1]) / (2 * omega)
     w0m = (omega * starts[:, 0] - starts[:, 1]) / (2 * omega)

@@ -337,3 +337,23 @@ def test_closed_form_reintegration_is_solve_ivp(model, kwargs):
             # DOP853 at rtol 1e-12 / atol 1e-14 over one local unit of time: ~1e-12 of the
             # peak; the phi-function closed form is accurate to round-off
             assert np.max(np.abs(a - b)) <= 1e-10 * np.max(np.abs(b))
+
+
+def test_phi_functions_against_their_integral():
+    """φ_k(z) = ∫₀¹ e^{(1-θ) z} θ^{k-1} dθ / (k-1)!, on both sides of the |z| = 2 switch
+    between the Taylor and the exp-recurrence branches."""
+    from scipy.integrate import quad
+
+    from ocp._direct_gates import _phi
+
+    z = np.r_[np.linspace(-12.0, 12.0, 49), 1e-9, -1e-12, 0.0, 1.999, 2.001, -2.001]
+    P = _phi(z, 5)
+    for i, zz in enumerate(z):
+        assert P[0, i] == pytest.approx(math.exp(zz), rel=1e-14)  # a few ulp
+        for k in range(1, 6):
+            def integrand(t, zz=zz, k=k):
+                return math.exp((1 - t) * zz) * t ** (k - 1)
+
+            ref = quad(integrand, 0, 1, epsabs=0, epsrel=1e-13)[0] / math.factorial(k - 1)
+            # quad's own 1e-13; the recurrences lose at most a few digits beyond round-off
+            assert P[k, i] == pytest.approx(ref, rel=1e-12)
