@@ -9,8 +9,10 @@ Prints CPU-time medians (``time.process_time``) of
   every quality gate (re-integration, cost, Hamiltonian, refinement), the Opti without any;
 - the paper's 48-solve sweep (γ = 0…700 step 100, q̇0 = ±0.9, ±0.8, ±0.5), build included,
   warm-started continuation in γ, serial;
-and the ratio ours / Opti of each. ``--pool`` adds the sweep through the sweep engine on two
-worker processes (wall time, worker start included).
+and the ratio ours / Opti of each. The Opti's build excludes its ``nlpsol`` (CasADi creates
+it at the first solve: in its cold solve and its sweep). ``--scaling`` adds our build at
+N = 50…1600 (the NLP, its Hessian and the warm IPOPT instance); ``--pool`` the sweep through
+the sweep engine on two worker processes (wall time, worker start included).
 """
 
 from __future__ import annotations
@@ -118,6 +120,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3, help="repetitions of each timing")
     ap.add_argument("--pool", action="store_true", help="also the 2-process sweep engine")
+    ap.add_argument("--scaling", action="store_true", help="also our build at N = 50..1600")
     args = ap.parse_args()
     if args.repeat < 1:
         ap.error(f"--repeat must be >= 1, got {args.repeat}")
@@ -140,6 +143,13 @@ def main() -> None:
         f"  ours warm: IPOPT call {1e3 * ours['warm_ipopt']:.2f} ms (wall) of "
         f"{1e3 * ours['warm']:.2f} ms, {ours['iters_warm']:.0f} iterations"
     )
+    if args.scaling:
+        import resource
+
+        for N in (50, 100, 200, 400, 800, 1600):
+            t, _ = _cpu(lambda N=N: DirectSolver(model, Collocation(intervals=N)))
+            rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+            print(f"build N={N:5d}: {t:7.3f} s CPU   (peak RSS of the process {rss:.0f} MB)")
     if args.pool:
         print(f"48-case sweep, sweep engine on 2 processes: {_pooled(args.repeat):.2f} s (wall)")
 
