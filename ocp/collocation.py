@@ -12,17 +12,20 @@ is quartic), so results do not depend on T once the state has decayed.
 
 Controls are the collocation-point values of ``v = u / (m g)`` (= x_cop, well scaled); states
 are Lagrange polynomials on the Radau (default) or Gauss-Legendre points. The NLP is built once
-per (model, mesh, constraints) as a vectorised expression with γ, δ and the cost scale as
+per (model, mesh, constraints) as a vectorised MX expression with γ, δ and the cost scale as
 parameters, and reused: every solve only sets numbers.
 
 Quality gates
 -------------
 Each result carries the IPOPT status and four checks, and is ``OPTIMAL`` only if all pass:
-re-integration of the control interpolant with ``solve_ivp`` (DOP853, tight tolerances)
-reproduces the collocation states; the cost recomputed along that re-integration matches;
-the Hamiltonian built from the costates recovered from the collocation multipliers is constant
-(zero: autonomous infinite-horizon problem); a solve on a mesh with twice the intervals does not
-move J. When a gate fails the solver refines the mesh and tries again (``max_refinements``);
+re-integration of each interval under its control polynomial (exact solution of the linear
+plant; ``solve_ivp``, DOP853 at tight tolerances, for the nonlinear one) reproduces the
+collocation states; the cost recomputed along that re-integration matches; the Hamiltonian
+built from the costates recovered from the collocation multipliers is constant (zero:
+autonomous infinite-horizon problem); the optimum of the NLP on a mesh with twice the
+intervals does not move J (found by Newton's method on that NLP's KKT system from the
+interpolated solution, or by a warm IPOPT solve when Newton does not converge strictly inside
+the bounds, and always with the torque limits). When a gate fails the solver refines the mesh and tries again (``max_refinements``);
 if it still fails the status is ``INACCURATE`` and the message names the gate and its value.
 """
 
