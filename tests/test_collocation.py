@@ -298,11 +298,19 @@ def test_problem_flags_must_be_bool(model):
         J2Problem(gamma=0.0, qdot0=0.9, box="no", model=model)  # type: ignore[arg-type]
 
 
-@pytest.mark.parametrize("degree, intervals", [(3, 16), (5, 10), (3, 30)])
-def test_refinement_estimate_catches_a_coarse_mesh_like_the_resolve(model, degree, intervals):
+@pytest.mark.parametrize(
+    "degree, intervals, nonlinear", [(3, 16, False), (5, 10, False), (3, 30, False), (3, 16, True)]
+)
+def test_refinement_estimate_catches_a_coarse_mesh_like_the_resolve(
+    model, degree, intervals, nonlinear
+):
     """Newton on the refined KKT system finds the J of the refined NLP that a warm IPOPT
     re-solve finds, and so flags the same too-coarse meshes."""
-    coarse = DirectSolver(model, Collocation(degree=degree, intervals=intervals, max_refinements=0))
+    coarse = DirectSolver(
+        model,
+        Collocation(degree=degree, intervals=intervals, max_refinements=0),
+        nonlinear=nonlinear,
+    )
     r = coarse.solve(300.0, 0.9)
     _, J_newton, how = coarse._refined_cost(r.problem, r, newton=True)
     _, J_ipopt, _ = coarse._refined_cost(r.problem, r, newton=False)
