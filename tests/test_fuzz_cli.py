@@ -440,8 +440,9 @@ def _interrupt(
 
 @pytest.mark.slow
 def test_ctrl_c_during_a_solve(tmp_path):
-    # the quality gates re-solve on a doubled mesh: several CasADi calls of a second or so each,
-    # well over the few seconds waited, and each ends soon enough for the interrupt to be raised
+    # a cold solve on 1000 intervals, its gates and the cross-check: several CasADi calls of a
+    # second or so each, well over the few seconds waited, and each ends soon enough for the
+    # interrupt to be raised
     p = _interrupt(
         _ankle(
             "solve",
@@ -450,7 +451,7 @@ def test_ctrl_c_during_a_solve(tmp_path):
             "--qdot0",
             "0.9",
             "--intervals",
-            "300",
+            "1000",
             "--cross-check",
             "--out",
             "traj.npz",
