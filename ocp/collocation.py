@@ -25,8 +25,9 @@ built from the costates recovered from the collocation multipliers is constant (
 autonomous infinite-horizon problem); the optimum of the NLP on a mesh with twice the
 intervals does not move J (found by Newton's method on that NLP's KKT system from the
 interpolated solution, or by a warm IPOPT solve when Newton does not converge strictly inside
-the bounds, and always with the torque limits). When a gate fails the solver refines the mesh and tries again (``max_refinements``);
-if it still fails the status is ``INACCURATE`` and the message names the gate and its value.
+the bounds, and always with the torque limits). When a gate fails the solver refines the mesh
+and tries again (``max_refinements``); if it still fails the status is ``INACCURATE`` and the
+message names the gate and its value.
 """
 
 from __future__ import annotations
