@@ -11,6 +11,7 @@ import time
 
 import casadi as ca
 import numpy as np
+import scipy.linalg as sla
 
 from ocp._interpolants import PiecewisePolynomial
 from ocp._mesh import CollocationTable, graded_mesh
@@ -46,14 +47,16 @@ def split_intervals(edges: np.ndarray, which: np.ndarray) -> np.ndarray:
     return np.sort(np.r_[edges, mids])
 
 
-def lqr_P_symbolic(m: PendulumModel, delta) -> ca.SX:
+def lqr_P_symbolic(m: PendulumModel, delta) -> ca.MX:
     """Riccati matrix of J1 from the closed form (6), as a CasADi expression of delta."""
     _, _, P11, P12, P22 = lqr_closed_form(m, delta, sqrt=ca.sqrt)
     return ca.vertcat(ca.horzcat(P11, P12), ca.horzcat(P12, P22))
 
 
-def _triplets(shape: tuple[int, int], rows: list, cols: list, vals: list) -> ca.DM:
-    return ca.DM(ca.Sparsity.triplet(shape[0], shape[1], rows, cols), vals)
+def _triplets(shape: tuple[int, int], rows, cols, vals) -> ca.DM:
+    """Sparse matrix from index arrays (flattened in C order: that order is the entries')."""
+    rows, cols = np.ravel(rows).tolist(), np.ravel(cols).tolist()
+    return ca.DM(ca.Sparsity.triplet(shape[0], shape[1], rows, cols), np.ravel(vals))
 
 
 class Transcription:
@@ -86,13 +89,15 @@ class Transcription:
         self.tab = CollocationTable.make(method.scheme, method.degree)
         self._layout(*(edges if edges is not None else initial_mesh(method)))
         z, X, V, h = self._variables()
-        p = ca.SX.sym("p", 3)  # gamma, delta, cost scale
+        p = ca.MX.sym("p", 3)  # gamma, delta, cost scale
         g = self._defects(X, V, h)
         J = self._cost(X, V, h, gamma=p[0], delta=p[1])
         self.lbg = np.zeros(g.shape[0])
         self.ubg = np.zeros(g.shape[0])
         self.nlp = {"x": z, "p": p, "f": p[2] * J, "g": g}
         self._solvers: dict[bool, ca.Function] = {}
+        self._hess: ca.Function | None = None
+        self._newton: KKTNewton | None = None
         self.ng = g.shape[0]
         if eager:  # every sweep needs the warm-start solver; the cold one is built on demand
             self._solver(warm=True)
@@ -131,12 +136,15 @@ class Transcription:
             pos[self.start_idx[1:]] = starts[1:]
         pos[self.switch_node], node_phase[self.switch_node] = 1.0, 0
         self.node_pos, self.node_phase = pos, node_phase
+        self.non_collocation_nodes = np.setdiff1d(np.arange(n_nodes), self.col_idx.ravel())
+        #: where a solution is sampled for its peak torque and power, with the nodes [s]
+        self.dense_grid = np.linspace(0, self.method.horizon, 4001)
 
     def _variables(self):
         """``z`` and its views ``X`` (2 x n_nodes), ``V`` (1 x N d); interval lengths ``h``."""
         N, N1, n_nodes, d = self.N, self.N1, self.n_nodes, self.d
         nX, nV = 2 * n_nodes, N * d
-        z = ca.SX.sym("z", nX + nV + 1)
+        z = ca.MX.sym("z", nX + nV + 1)
         X = ca.reshape(z[:nX], 2, n_nodes)
         V = z[nX : nX + nV].T  # 1 x (N d): x_cop at the collocation points, in [m]
         ts = z[-1]
@@ -153,42 +161,31 @@ class Transcription:
         h = ca.vertcat(h1, h2).T  # 1 x N
         return z, X, V, h
 
-    def _defects(self, X, V, h) -> ca.SX:
+    def _defects(self, X, V, h) -> ca.MX:
         """Collocation equations (and, for Gauss-Legendre, interval continuity)."""
         N, d, n_nodes, tab, m = self.N, self.d, self.n_nodes, self.tab, self.model
         hcol = ca.repmat(h, d, 1)  # d x N -> column-major flatten gives k-major order
         hcol = ca.reshape(hcol, 1, N * d)
         # sparse differentiation matrix: (X @ M)[:, k*d + j] = sum_r C[r, j] X[:, start_k + r]
-        rows, cols, vals = [], [], []
-        for k in range(N):
-            for j in range(d):
-                for r in range(d + 1):
-                    rows.append(self.start_idx[k] + r)
-                    cols.append(k * d + j)
-                    vals.append(tab.C[r, j])
-        M = _triplets((n_nodes, N * d), rows, cols, vals)
+        k, j, r = np.meshgrid(np.arange(N), np.arange(d), np.arange(d + 1), indexing="ij")
+        M = _triplets((n_nodes, N * d), self.start_idx[k] + r, k * d + j, tab.C[r, j])
         Xc = X[:, self.col_idx.ravel()]
         grav = ca.sin(Xc[0, :]) if self.nonlinear else Xc[0, :]
         f = ca.vertcat(Xc[1, :], (m.mgl * grav - m.mg * V) / m.I)
         g_col = ca.mtimes(X, M) - f * ca.repmat(hcol, 2, 1)
         g_parts = [ca.reshape(g_col, -1, 1)]
         if self.method.scheme != "radau":
-            rows, cols, vals = [], [], []
-            for k in range(N):
-                for r in range(d + 1):
-                    rows.append(self.start_idx[k] + r)
-                    cols.append(k)
-                    vals.append(tab.E[r])
-                nxt = self.start_idx[k + 1] if k + 1 < N else n_nodes - 1
-                rows.append(nxt)
-                cols.append(k)
-                vals.append(-1.0)
+            k, r = np.meshgrid(np.arange(N), np.arange(d + 1), indexing="ij")
+            nxt = np.r_[self.start_idx[1:], n_nodes - 1]  # each interval's end node
+            rows = np.c_[self.start_idx[k] + r, nxt]
+            cols = np.c_[k, np.arange(N)]
+            vals = np.c_[tab.E[r], -np.ones(N)]
             Ec = _triplets((n_nodes, N), rows, cols, vals)
             g_parts.append(ca.reshape(ca.mtimes(X, Ec), -1, 1))
         self.n_col_eq = 2 * N * d
         return ca.vertcat(*g_parts)
 
-    def _cost(self, X, V, h, *, gamma, delta) -> ca.SX:
+    def _cost(self, X, V, h, *, gamma, delta) -> ca.MX:
         """(8) in x_cop units, ``v² + δ (l q)² + γ (qdot v)²``, plus the LQR cost-to-go."""
         N, d, n_nodes, tab, m = self.N, self.d, self.n_nodes, self.tab, self.model
         if self.method.cost_quadrature == "exact":
@@ -204,18 +201,10 @@ class Transcription:
         nq = gq.size
         Sq = tab.state_basis(gq)  # (nq, d+1)
         Cq = tab.control_basis(gq)  # (nq, d)
-        rows, cols, vals = [], [], []
-        rows_v, cols_v, vals_v = [], [], []
-        for k in range(N):
-            for i in range(nq):
-                for r in range(d + 1):
-                    rows.append(self.start_idx[k] + r)
-                    cols.append(k * nq + i)
-                    vals.append(Sq[i, r])
-                for j in range(d):
-                    rows_v.append(k * d + j)
-                    cols_v.append(k * nq + i)
-                    vals_v.append(Cq[i, j])
+        k, i, r = np.meshgrid(np.arange(N), np.arange(nq), np.arange(d + 1), indexing="ij")
+        rows, cols, vals = self.start_idx[k] + r, k * nq + i, Sq[i, r]
+        k, i, j = np.meshgrid(np.arange(N), np.arange(nq), np.arange(d), indexing="ij")
+        rows_v, cols_v, vals_v = k * d + j, k * nq + i, Cq[i, j]
         MXq = _triplets((n_nodes, N * nq), rows, cols, vals)
         MVq = _triplets((N * d, N * nq), rows_v, cols_v, vals_v)
         Xq = ca.mtimes(X, MXq)
@@ -260,9 +249,46 @@ class Transcription:
                     mu_init=1e-7,
                 )
             self._solvers[warm] = ca.nlpsol(
-                "j2", "ipopt", self.nlp, {"ipopt": opts, "print_time": False}
+                "j2",
+                "ipopt",
+                self.nlp,
+                {"ipopt": opts, "print_time": False, "hess_lag": self.hess_lag()},
             )
         return self._solvers[warm]
+
+    def hess_lag(self) -> ca.Function:
+        """``triu`` of the Hessian of the Lagrangian ``σ f + λᵀ g`` in IPOPT's signature.
+
+        Every interval length is linear in the switching time ``ts``, so its row of the Hessian
+        is dense. CasADi's default builds the Hessian by star colouring of the whole pattern,
+        quadratic in the size with a dense row (seconds at N = 400). Here the Hessian in the
+        other variables ``y`` is built with ``ts`` held as a parameter (banded pattern, cheap
+        colouring), and the ``ts`` row from one gradient: the same derivatives, built in time
+        linear in N.
+        """
+        if self._hess is None:
+            z, p, f, g = (self.nlp[k] for k in ("x", "p", "f", "g"))
+            y, ts = ca.MX.sym("y", z.shape[0] - 1), ca.MX.sym("ts")
+            sigma, lam = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.shape[0])
+            L = ca.substitute(sigma * f + ca.dot(lam, g), z, ca.vertcat(y, ts))
+            L_ts = ca.gradient(L, ts)
+            H_ty = ca.jacobian(L_ts, y)
+            H = ca.blockcat([[ca.hessian(L, y)[0], H_ty.T], [H_ty, ca.jacobian(L_ts, ts)]])
+            split = ca.Function("hess_l_split", [y, ts, p, sigma, lam], [ca.triu(H)])
+            self._hess = ca.Function(
+                "nlp_hess_l",
+                [z, p, sigma, lam],
+                [split(z[:-1], z[-1], p, sigma, lam)],
+                ["x", "p", "lam_f", "lam_g"],
+                ["triu_hess_gamma_x_x"],
+            )
+        return self._hess
+
+    def newton(self) -> KKTNewton:
+        """Newton's method on this NLP's KKT conditions with the bounds left out (built once)."""
+        if self._newton is None:
+            self._newton = KKTNewton(self)
+        return self._newton
 
     def bounds(self, qdot0: float) -> tuple[np.ndarray, np.ndarray]:
         nz = self.nX + self.nV + 1
@@ -318,6 +344,131 @@ class Transcription:
         _, u = traj(tc)
         X = np.array(X, dtype=float)  # x(0) itself is imposed by the bounds
         return self.pack(X, np.asarray(u) / self.model.mg, ts)
+
+
+class Buffered:
+    """A CasADi Function called through preallocated numpy buffers (no DM conversion).
+
+    Converting a sparse output to numpy costs ~0.1 µs per nonzero, more than the evaluation
+    of the KKT functions themselves; with ``Function.buffer`` the outputs are written straight
+    into numpy arrays. The arrays returned are reused by the next call.
+    """
+
+    def __init__(self, f: ca.Function):
+        self.f = f
+        self._buf, self._eval = f.buffer()
+        self._args = [np.zeros(f.nnz_in(i)) for i in range(f.n_in())]
+        self._res = [np.zeros(f.nnz_out(i)) for i in range(f.n_out())]
+        for i, a in enumerate(self._args):
+            self._buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self._res):
+            self._buf.set_res(i, memoryview(r))
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        for dst, a in zip(self._args, args, strict=True):
+            dst[:] = a  # densely stored inputs: nonzeros are the entries
+        self._eval()
+        return self._res
+
+
+class KKTNewton:
+    """Newton steps on the KKT conditions of a :class:`Transcription` with its fixed variables
+    held and its inequality bounds left out (``∇f + Jᵀλ = 0``, ``g = 0`` in the free variables).
+
+    The KKT matrix is ordered by time (each node's variables, then the defects of its
+    collocation point), which makes it banded, bordered by the dense row and column of the
+    switching time ``ts``; it is solved by a banded LU with partial pivoting (LAPACK ``gbsv``)
+    and the Schur complement of the border. Its cost is linear in N.
+
+    Parameters
+    ----------
+    tr : Transcription
+        The NLP.
+    """
+
+    def __init__(self, tr: Transcription):
+        z, p, f, g = (tr.nlp[k] for k in ("x", "p", "f", "g"))
+        lb, ub = tr.bounds(1.0)  # which variables are fixed does not depend on qdot0
+        free = np.flatnonzero(lb != ub)
+        self.free, self.n_free, self.ng = free, free.size, g.shape[0]
+        lam = ca.MX.sym("lam_g", self.ng)
+        Jg = ca.jacobian(g, z)
+        r_L = (ca.gradient(f, z) + ca.mtimes(Jg.T, lam))[free]
+        Ht = tr.hess_lag()(z, p, 1.0, lam)
+        H = (Ht + ca.triu(Ht, False).T)[free, free]  # triu(H, False): strictly upper
+        Jf = Jg[:, free]
+        K = ca.blockcat([[H, Jf.T], [Jf, ca.MX(self.ng, self.ng)]])
+        K = ca.tril(K)  # symmetric: the lower triangle is the matrix
+        self._kkt = Buffered(ca.Function("kkt", [z, p, lam], [K.nz[:], -ca.vertcat(r_L, g), f]))
+        self._residual = Buffered(
+            ca.Function("kkt_residual", [z, p, lam], [f, ca.norm_inf(r_L), ca.norm_inf(g)])
+        )
+        # time-ordered permutation of the unknowns (free variables, then multipliers)
+        key_z = np.empty(z.shape[0])
+        key_z[: tr.nX] = np.repeat(np.arange(tr.n_nodes), 2)
+        key_z[tr.nX : tr.nX + tr.nV] = tr.col_idx.ravel()
+        key_z[-1] = np.inf  # ts: the border
+        key_g = np.empty(self.ng)
+        key_g[: tr.n_col_eq] = np.repeat(tr.col_idx.ravel(), 2) + 0.5
+        if self.ng > tr.n_col_eq:  # Gauss-Legendre continuity, at each interval's end node
+            key_g[tr.n_col_eq :] = np.repeat(np.r_[tr.start_idx[1:], tr.n_nodes - 1], 2) - 0.25
+        order = np.argsort(np.r_[key_z[free], key_g], kind="stable")
+        n = order.size
+        pos = np.empty(n, int)
+        pos[order] = np.arange(n)
+        rows, cols = (pos[np.asarray(a, int)] for a in K.sparsity().get_triplet())
+        # the lower triangle before permutation; both triangles of the permuted matrix
+        sym = rows != cols
+        self._mirror = np.r_[np.arange(rows.size), np.flatnonzero(sym)]
+        rows, cols = np.r_[rows, cols[sym]], np.r_[cols, rows[sym]]
+        self.order, self.n = order, n
+        # the border: ts when it is free (then it is the last unknown in the time order)
+        nb = 1 if np.isinf(key_z[free]).any() else 0
+        nm = n - nb
+        band = (rows < nm) & (cols < nm)
+        self.l = self.u = int(np.max(np.abs(rows[band] - cols[band]))) if band.any() else 0
+        # gathers from the lower-triangle nonzeros into LAPACK's band storage, the border
+        # column and the corner
+        self._band_src = self._mirror[band]
+        self._band_dst = (self.u + rows[band] - cols[band]) * nm + cols[band]
+        border = (cols == nm) & (rows < nm)
+        self._border_src, self._border_dst = self._mirror[border], rows[border]
+        self._corner_src = self._mirror[(rows == nm) & (cols == nm)]
+        self.nb, self.nm = nb, nm
+
+    def residual(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[float, float, float]:
+        """``f``, ``max |∇f + Jᵀλ|`` over the free variables and ``max |g|`` at ``(z, λ)``."""
+        f, r_L, r_g = self._residual(z, p, lam)
+        return float(f[0]), float(r_L[0]), float(r_g[0])
+
+    def step(
+        self, z: np.ndarray, p, lam: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float]]:
+        """One Newton step from ``(z, λ)``: the new ``z`` and ``λ``, and
+        :meth:`residual` at the old point (computed on the way)."""
+        K_nz, rhs, f = self._kkt(z, p, lam)
+        nf = self.n_free
+        before = (float(f[0]), float(np.max(np.abs(rhs[:nf]))), float(np.max(np.abs(rhs[nf:]))))
+        b = rhs[self.order]
+        ab = np.zeros((self.l + self.u + 1, self.nm))
+        ab.flat[self._band_dst] = K_nz[self._band_src]
+        if self.nb:
+            # bordered: K = [[B, k], [kᵀ, κ]] (symmetric)
+            k = np.zeros(self.nm)
+            k[self._border_dst] = K_nz[self._border_src]
+            kappa = float(K_nz[self._corner_src].sum())
+            Y = sla.solve_banded(
+                (self.l, self.u), ab, np.c_[b[:-1], k], overwrite_ab=True, check_finite=False
+            )
+            dt = (b[-1] - k @ Y[:, 0]) / (kappa - k @ Y[:, 1])
+            x = np.r_[Y[:, 0] - Y[:, 1] * dt, dt]
+        else:
+            x = sla.solve_banded((self.l, self.u), ab, b, overwrite_ab=True, check_finite=False)
+        dx = np.empty(self.n)
+        dx[self.order] = x
+        z = np.array(z, dtype=float)
+        z[self.free] += dx[:nf]
+        return z, lam + dx[nf:], before
 
 
 def mesh_key(edges: tuple[np.ndarray, np.ndarray]) -> bytes:

@@ -12,18 +12,22 @@ is quartic), so results do not depend on T once the state has decayed.
 
 Controls are the collocation-point values of ``v = u / (m g)`` (= x_cop, well scaled); states
 are Lagrange polynomials on the Radau (default) or Gauss-Legendre points. The NLP is built once
-per (model, mesh, constraints) as a vectorised expression with γ, δ and the cost scale as
+per (model, mesh, constraints) as a vectorised MX expression with γ, δ and the cost scale as
 parameters, and reused: every solve only sets numbers.
 
 Quality gates
 -------------
 Each result carries the IPOPT status and four checks, and is ``OPTIMAL`` only if all pass:
-re-integration of the control interpolant with ``solve_ivp`` (DOP853, tight tolerances)
-reproduces the collocation states; the cost recomputed along that re-integration matches;
-the Hamiltonian built from the costates recovered from the collocation multipliers is constant
-(zero: autonomous infinite-horizon problem); a solve on a mesh with twice the intervals does not
-move J. When a gate fails the solver refines the mesh and tries again (``max_refinements``);
-if it still fails the status is ``INACCURATE`` and the message names the gate and its value.
+re-integration of each interval under its control polynomial (exact solution of the linear
+plant; ``solve_ivp``, DOP853 at tight tolerances, for the nonlinear one) reproduces the
+collocation states; the cost recomputed along that re-integration matches; the Hamiltonian
+built from the costates recovered from the collocation multipliers is constant (zero:
+autonomous infinite-horizon problem); the optimum of the NLP on a mesh with twice the
+intervals does not move J (found by Newton's method on that NLP's KKT system from the
+interpolated solution, or by a warm IPOPT solve when Newton does not converge strictly inside
+the bounds, and always with the torque limits). When a gate fails the solver refines the mesh
+and tries again (``max_refinements``); if it still fails the status is ``INACCURATE`` and the
+message names the gate and its value.
 """
 
 from __future__ import annotations
@@ -65,6 +69,8 @@ _LQR_DUALS_GAMMA = 100.0
 #: re-solves that move a mesh edge onto a saturation switch, and how close is on it [s]
 _KINK_ROUNDS = 3
 _KINK_TOL = 1e-9
+#: Newton steps on the refined KKT system before the refinement gate falls back to IPOPT
+_NEWTON_STEPS = 4
 
 
 class DirectSolver:
@@ -533,13 +539,14 @@ class DirectSolver:
         tq = (edges[:-1, None] + h[:, None] * tr.quad_tau[None, :]).ravel()
         wq = (h[:, None] * tr.quad_wts[None, :]).ravel()
         # state-grid arrays: for Radau the grid is node 0 plus the collocation points
-        _, u_nodes = sol(t_nodes)
+        missing = tr.non_collocation_nodes
+        u_nodes = np.empty(tr.n_nodes)
         u_nodes[col] = u_col  # exact values where they are defined
         lam_nodes = np.full((tr.n_nodes, 2), np.nan)
         lam_nodes[col] = lam_c
-        # extrapolate costates to the nodes that are not collocation points
-        missing = np.setdiff1d(np.arange(tr.n_nodes), col)
+        # extrapolate the control and the costates to the nodes that are not collocation points
         if missing.size:
+            u_nodes[missing] = sol(t_nodes[missing])[1]
             k, tau = sol.locate(t_nodes[missing])
             basis = tr.tab.control_basis(tau)
             lam_nodes[missing] = np.einsum("nj,nji->ni", basis, lam_c.reshape(N, d, 2)[k])
@@ -573,7 +580,7 @@ class DirectSolver:
             )
             gates.extend(more)
         # dense evaluation for peaks (the torque peak is at t = 0 or at the switch)
-        td = np.unique(np.r_[t_nodes, np.linspace(0, tr.method.horizon, 4001)])
+        td = np.r_[t_nodes, tr.dense_grid]  # repeated times do not change a maximum
         xd, ud = sol(td)
         peak_torque = float(max(np.max(np.abs(ud)), np.max(np.abs(u_col))))
         peak_power = float(max(np.max(np.abs(xd[:, 1] * ud)), np.max(np.abs(xc[:, 1] * u_col))))
@@ -608,7 +615,7 @@ class DirectSolver:
             quad_t=tq,
             quad_w=wq,
             quad_x=xq,
-            quad_u=sol(tq)[1],
+            quad_u=uq if sol.u_limits is None else np.clip(uq, *sol.u_limits),
             gates=tuple(gates),
             stats=stats,
             method="direct",
@@ -618,31 +625,74 @@ class DirectSolver:
         return replace(res, stats=replace(stats, check_time_s=time.perf_counter() - t_chk))
 
     def _refinement_gate(self, problem: J2Problem, res_stub: OCPResult, J: float) -> Gate:
-        """Re-solve with every interval bisected, started from this solution (primal, dual)."""
+        """J on a mesh with every interval bisected, from this solution (primal, dual)."""
+        tr2, J2, detail = self._refined_cost(problem, res_stub, newton=not self.box)
+        tol = self.method.gates.refinement
+        if J2 is None:
+            return Gate("refinement", math.inf, tol, f"refined solve (N={tr2.N}): {detail}")
+        return Gate(
+            "refinement",
+            abs(J2 - J) / J,
+            tol,
+            f"|J(N={tr2.N}) - J(N={tr2.N // 2})| / J ({detail})",
+        )
+
+    def _refined_cost(
+        self, problem: J2Problem, res_stub: OCPResult, *, newton: bool
+    ) -> tuple[Transcription, float | None, str]:
+        """The optimal J of the NLP on the mesh with every interval bisected.
+
+        Started from the interpolated solution and multipliers. With ``newton``, by Newton's
+        method on the refined NLP's KKT conditions (bounds left out): accepted only if it
+        converges to IPOPT's tolerance on the unscaled residuals within a few steps and the
+        point it converges to satisfies every bound strictly, so that it is the KKT point
+        IPOPT would find (inactive bounds, zero bound multipliers). Otherwise, and without
+        ``newton``, by a warm-started IPOPT solve. Returns the refined transcription, J (None
+        if no solve converged) and how J was found (or why not).
+        """
         warm = self._own(res_stub)
         tr2 = self._transcription(
             tuple(split_intervals(e, np.ones(e.size - 1, bool)) for e in (warm.edges1, warm.edges2))
         )
-        tol = self.method.gates.refinement
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
         z0, kw = self._initial_point(tr2, problem, res_stub, scale)
         lbx, ubx = tr2.bounds(problem.qdot0)
+        z0 = np.clip(z0, lbx, ubx)
+        p = np.array([problem.gamma, problem.delta, scale])
+        if newton and "lam_g0" in kw:
+            J2, how = self._newton_cost(tr2, z0, kw["lam_g0"], p, lbx, ubx)
+            if J2 is not None:
+                return tr2, J2 / scale, how
         solver = tr2._solver(warm=bool(kw))
-        r = solver(
-            x0=np.clip(z0, lbx, ubx),
-            p=[problem.gamma, problem.delta, scale],
-            lbx=lbx,
-            ubx=ubx,
-            lbg=tr2.lbg,
-            ubg=tr2.ubg,
-            **kw,
-        )
+        r = solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=tr2.lbg, ubg=tr2.ubg, **kw)
         raw = str(solver.stats().get("return_status"))
         if raw != "Solve_Succeeded":
-            return Gate("refinement", math.inf, tol, f"refined solve (N={tr2.N}): {raw}")
-        J2 = float(r["f"]) / scale
-        return Gate("refinement", abs(J2 - J) / J, tol, f"|J(N={tr2.N}) - J(N={tr2.N // 2})| / J")
+            return tr2, None, raw
+        return tr2, float(r["f"]) / scale, "refined IPOPT solve"
 
+    def _newton_cost(
+        self, tr: Transcription, z: np.ndarray, lam: np.ndarray, p, lbx, ubx
+    ) -> tuple[float | None, str]:
+        """The scaled optimal cost of ``tr``'s NLP by Newton's method on its KKT conditions
+        from ``(z, lam)``, or None if it does not converge within ``_NEWTON_STEPS`` steps to
+        a point strictly inside every bound."""
+        kkt = tr.newton()
+        z_next, lam_next, res = kkt.step(z, p, lam)  # res: the residual at the start
+        for k in range(_NEWTON_STEPS + 1):
+            f, r_L, r_g = res
+            if not (math.isfinite(f) and math.isfinite(r_L) and math.isfinite(r_g)):
+                return None, "Newton diverged"
+            if max(r_L, r_g) <= self.method.tol:  # IPOPT's tol, on the unscaled residuals
+                if np.all(((z > lbx) & (z < ubx))[kkt.free]):
+                    return f, f"Newton on the refined KKT system, {k} steps"
+                return None, "a bound is active"
+            if k == _NEWTON_STEPS:
+                break
+            if k > 0:
+                z_next, lam_next, _ = kkt.step(z, p, lam)
+            z, lam = z_next, lam_next
+            res = kkt.residual(z, p, lam)
+        return None, f"Newton did not converge in {_NEWTON_STEPS} steps"
 
 def solve_j2(
     problem: J2Problem, method: Collocation | None = None, *, warm_start: OCPResult | None = None
