@@ -694,6 +694,7 @@ class DirectSolver:
             res = kkt.residual(z, p, lam)
         return None, f"Newton did not converge in {_NEWTON_STEPS} steps"
 
+
 def solve_j2(
     problem: J2Problem, method: Collocation | None = None, *, warm_start: OCPResult | None = None
 ) -> OCPResult:

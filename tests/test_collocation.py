@@ -359,6 +359,7 @@ def test_phi_functions_against_their_integral():
     for i, zz in enumerate(z):
         assert P[0, i] == pytest.approx(math.exp(zz), rel=1e-14)  # a few ulp
         for k in range(1, 6):
+
             def integrand(t, zz=zz, k=k):
                 return math.exp((1 - t) * zz) * t ** (k - 1)
 

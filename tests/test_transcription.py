@@ -40,4 +40,3 @@ def test_hess_lag_is_the_hessian_of_the_lagrangian(model, kwargs, box, nonlinear
         # the same sums of the same products in a different order: round-off only
         assert np.max(np.abs(a - b)) <= 1e-12 * max(1.0, np.max(np.abs(b)))
         assert np.count_nonzero(b) > 0
-
