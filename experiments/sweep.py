@@ -40,6 +40,7 @@ from experiments.store import RunStore, encode_case
 __all__ = [
     "MAX_CASES",
     "Chain",
+    "SimilarChain",
     "SweepError",
     "SweepInterrupted",
     "case_id",
@@ -49,6 +50,8 @@ __all__ = [
     "plan",
     "run_chain",
     "run_sweep",
+    "similarity_enabled",
+    "worker_count",
 ]
 
 logger = logging.getLogger(__name__)
@@ -97,8 +100,75 @@ class Chain:
         }
 
 
-def plan(config: ExperimentConfig) -> list[Chain]:
-    """The chains of a config, longest first."""
+@dataclass(frozen=True)
+class SimilarChain:
+    """Cases of one model and δ answered by one continuation chain at a reference impact.
+
+    Without box constraints and with the linear model, ``x -> r x`` maps the solution of
+    ``(γ r², qdot_ref)`` exactly onto that of ``(γ, r qdot_ref)`` (see :mod:`ocp._similarity`):
+    the chain solves the distinct ``γ r²`` at ``qdot_ref`` in increasing order, each
+    warm-started from the previous one, and derives every case from its reference.
+    """
+
+    model: tuple[tuple[str, float], ...]
+    delta: float
+    qdot_ref: float
+    #: ``(γ_ref, ((γ, qdot0), ...))`` in increasing ``γ_ref``
+    targets: tuple[tuple[float, tuple[tuple[float, float], ...]], ...]
+    ocp: tuple[tuple[str, Any], ...]
+
+    @property
+    def case_ids(self) -> list[str]:
+        m = dict(self.model)
+        return [case_id(g, v, self.delta, m) for _, cases in self.targets for g, v in cases]
+
+    @property
+    def solves(self) -> int:
+        """Solves the chain needs (one per distinct reference γ)."""
+        return len(self.targets)
+
+    def spec(self) -> dict:
+        """A plain, picklable description for the worker."""
+        return {
+            "kind": "similarity",
+            "model": dict(self.model),
+            "delta": self.delta,
+            "qdot_ref": self.qdot_ref,
+            "targets": [[g_ref, [list(c) for c in cases]] for g_ref, cases in self.targets],
+            "ocp": dict(self.ocp),
+        }
+
+
+def similarity_enabled(config: ExperimentConfig) -> bool:
+    """Whether the sweep of ``config`` derives cases by similarity: ``executor.similarity``
+    and a problem for which the map is exact (linear model, no box)."""
+    return bool(config.executor.similarity and not config.ocp.box and not config.ocp.nonlinear)
+
+
+def _similar_chain(chains: list[Chain]) -> SimilarChain | Chain:
+    """The chains of one model and δ as one :class:`SimilarChain` (or the single chain when
+    nothing would be saved). The reference impact is the largest ``|qdot0|`` (so every
+    reference γ is at most the largest γ of the sweep)."""
+    from ocp._similarity import reference_gamma
+
+    qdot_ref = max(abs(c.qdot0) for c in chains)
+    by_ref: dict[float, list[tuple[float, float]]] = {}
+    for c in chains:
+        for g in c.gammas:
+            by_ref.setdefault(reference_gamma(g, c.qdot0, qdot_ref), []).append((g, c.qdot0))
+    if len(chains) == 1 and chains[0].qdot0 == qdot_ref:
+        return chains[0]
+    c0 = chains[0]
+    targets = tuple((g, tuple(by_ref[g])) for g in sorted(by_ref))
+    return SimilarChain(c0.model, c0.delta, qdot_ref, targets, c0.ocp)
+
+
+def plan(config: ExperimentConfig) -> list[Chain | SimilarChain]:
+    """The chains of a config, longest first.
+
+    With :func:`similarity_enabled`, the chains of one model and δ are merged into one
+    :class:`SimilarChain`.
+    """
     sw = config.sweep
     names = list(sw.model)
     model_grid = [
@@ -107,7 +177,7 @@ def plan(config: ExperimentConfig) -> list[Chain]:
     ] or [{}]
     ocp = tuple(sorted(config.ocp.model_dump().items()))
     gammas = tuple(sorted(set(sw.gamma)))
-    chains = []
+    chains: list[Chain] = []
     for overrides in model_grid:
         model = dict(config.model)
         model.update(overrides)
@@ -118,7 +188,17 @@ def plan(config: ExperimentConfig) -> list[Chain]:
     if len(set(ids)) != len(ids):
         dup = sorted({i for i in ids if ids.count(i) > 1})
         raise ValueError(f"the sweep has repeated cases {dup[:5]}: remove duplicate axis values")
-    return chains
+    if not similarity_enabled(config):
+        return chains
+    groups: dict[tuple, list[Chain]] = {}
+    for c in chains:
+        groups.setdefault((c.model, c.delta), []).append(c)
+    merged = [_similar_chain(g) for g in groups.values()]
+    return sorted(merged, key=_solves, reverse=True)
+
+
+def _solves(chain: Chain | SimilarChain) -> int:
+    return chain.solves if isinstance(chain, SimilarChain) else len(chain.gammas)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -218,6 +298,9 @@ def run_chain(spec: dict, skip: tuple[str, ...] = ()) -> Iterator[tuple[str, dic
     tuple
         ``(case_id, row, arrays)`` of every case not in ``skip``, in increasing γ.
     """
+    if spec.get("kind") == "similarity":
+        yield from _run_similar_chain(spec, skip)
+        return
     model, ocp, delta, qdot0 = spec["model"], spec["ocp"], spec["delta"], spec["qdot0"]
     prev = None
     try:
@@ -247,6 +330,74 @@ def run_chain(spec: dict, skip: tuple[str, ...] = ()) -> Iterator[tuple[str, dic
             prev = res
         if cid not in skip:
             yield _case_payload(res, cid, model)
+
+
+def _run_similar_chain(spec: dict, skip: tuple[str, ...]) -> Iterator[tuple[str, dict, dict]]:
+    """:func:`run_chain` of a :meth:`SimilarChain.spec`: solve each reference γ at the
+    reference impact, derive its cases by the similarity map.
+
+    A reference that is not optimal is not used: its cases are solved directly (warm-started
+    from the last optimal reference), so the reduction never turns a case that a direct solve
+    answers into a failure.
+    """
+    model, ocp, delta, qref = spec["model"], spec["ocp"], spec["delta"], spec["qdot_ref"]
+    try:
+        with _native():
+            solver = solver_for(model, ocp)
+    except Exception as exc:  # a bad model in a sweep axis: every case of the chain fails
+        msg = f"building the solver failed: {type(exc).__name__}: {exc}"
+        for _, cases in spec["targets"]:
+            for g, v in cases:
+                cid = case_id(g, v, delta, model)
+                if cid not in skip:
+                    yield cid, _error_row(cid, g, v, delta, model, msg), {}
+        return
+    prev = None
+    for g_ref, cases in spec["targets"]:
+        try:
+            with _native():
+                ref = solver.solve(g_ref, qref, delta, warm_start=prev)
+        except Exception:
+            ref = None  # each case is then solved directly, and reports its own error
+        _check_user_stop(ref)
+        if ref is not None and ref.ok:
+            prev = ref
+        else:
+            ref = None
+        for g, v in cases:
+            cid = case_id(g, v, delta, model)
+            if cid not in skip:
+                yield _similar_case(solver, ref, prev, (g, v, delta), cid, model)
+
+
+def _check_user_stop(res) -> None:
+    if res is not None and _USER_STOP in (res.message or ""):
+        # IPOPT stopped by an interrupt that reached it: no answer, never a failed case
+        raise KeyboardInterrupt
+
+
+def _similar_case(solver, ref, prev, case: tuple[float, float, float], cid: str, model: dict):
+    """One case of a similarity chain: mapped from the optimal reference ``ref``, or solved
+    directly from ``prev`` without one; ``(case_id, row, arrays)``."""
+    from ocp._similarity import scale_result
+
+    g, v, delta = case
+    try:
+        if ref is None:
+            with _native():
+                res = solver.solve(g, v, delta, warm_start=prev)
+            _check_user_stop(res)
+        elif (g, v) == (ref.problem.gamma, ref.problem.qdot0):
+            res = ref  # the reference is a case of the sweep
+        else:
+            ref_id = case_id(ref.problem.gamma, ref.problem.qdot0, delta, model)
+            res = scale_result(ref, solver.problem(g, v, delta), source=f"case {ref_id}")
+    except KeyboardInterrupt:
+        raise
+    except Exception as exc:
+        msg = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"
+        return cid, _error_row(cid, g, v, delta, model, msg), {}
+    return _case_payload(res, cid, model)
 
 
 def _encoded_chain(spec: dict, skip: tuple[str, ...]) -> Iterator[tuple[str, str, bytes]]:
@@ -312,6 +463,51 @@ def estimate_seconds(config: ExperimentConfig, cases: int, workers: int) -> floa
     """A rough wall-clock estimate of ``cases`` cases on ``workers`` cores."""
     per_case = SECONDS_PER_INTERVAL_DEGREE * config.ocp.intervals * config.ocp.degree
     return STARTUP_SECONDS + cases * per_case / max(workers, 1)
+
+
+#: a process pool pays for itself only when each worker gets more than this many solves:
+#: starting the forkserver and a worker, importing the solver modules there and building its
+#: solver cost about as much (measured on the 2-core machine of benchmarks/bench_sweep.py,
+#: 50 intervals of degree 5; see benchmarks/RESULTS.md)
+POOL_BREAK_EVEN_SOLVES = 12
+
+
+def _job_solves(spec: dict) -> int:
+    """Solves a chain spec runs (every one of its γ, committed or not: continuation)."""
+    return len(spec["targets"]) if spec.get("kind") == "similarity" else len(spec["gammas"])
+
+
+def worker_count(solves: list[int], workers: int) -> int:
+    """How many worker processes a sweep of chains with these solve counts should use.
+
+    A chain runs on one worker, so more workers than chains do nothing, and the sweep takes at
+    least as long as its longest chain. The pool is used only where it is expected to win:
+    each extra worker must take more than :data:`POOL_BREAK_EVEN_SOLVES` solves off the
+    longest worker's share, else the sweep runs in this process.
+
+    Parameters
+    ----------
+    solves : list of int
+        Solves of each chain.
+    workers : int
+        The most workers allowed (``executor.workers``).
+
+    Returns
+    -------
+    int
+        1 (run in this process) up to ``min(workers, len(solves))``.
+    """
+    total = sum(solves)
+    if total == 0:
+        return 1
+    longest = max(solves)
+    best, best_time = 1, float(total)
+    for n in range(2, min(workers, len(solves)) + 1):
+        # a longest-first greedy assignment finishes after about max(longest, total / n)
+        span = max(longest, total / n) + POOL_BREAK_EVEN_SOLVES
+        if span < best_time:
+            best, best_time = n, span
+    return best
 
 
 def _duration(s: float) -> str:
@@ -717,8 +913,6 @@ def run_sweep(
     ex = config.executor
     n_workers = workers or ex.workers
     kind = "dask" if address else ex.kind
-    if kind == "process" and n_workers == 1:
-        kind = "serial"
     total = count_cases(config)
     if total > MAX_CASES and not force:
         raise ValueError(
@@ -730,11 +924,17 @@ def run_sweep(
     planned = {i for c in chains for i in c.case_ids}
     done = _reusable_cases(store, planned, retry_failed, log)
     jobs, todo = _pending_jobs(chains, done)
+    if kind == "process":
+        n_workers = worker_count([_job_solves(j[0]) for j in jobs], n_workers)
+        if n_workers == 1:
+            kind = "serial"
     if todo:
         n = 1 if kind == "serial" else min(n_workers, len(jobs))
+        solves = sum(_job_solves(j[0]) for j in jobs)
+        derived = f" ({solves} solves, the rest by similarity)" if solves < todo else ""
         log(
-            f"sweep: {todo} of {total} cases to solve, about "
-            f"{_duration(estimate_seconds(config, todo, n))} on {n} worker(s)"
+            f"sweep: {todo} of {total} cases to solve{derived}, about "
+            f"{_duration(estimate_seconds(config, min(solves, todo), n))} on {n} worker(s)"
         )
     enabled = (
         progress

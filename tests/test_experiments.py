@@ -62,7 +62,13 @@ class TestConfig:
         cfg = load_config(PAPER)
         assert cfg.sweep.gamma == [100.0 * i for i in range(8)]
         assert sorted(cfg.sweep.qdot0) == [-0.9, -0.8, -0.5, 0.5, 0.8, 0.9]
-        assert len(plan(cfg)) == 6 and all(len(c.gammas) == 8 for c in plan(cfg))
+        # by similarity one chain at |q̇0| = 0.9: 8 + 7 + 7 distinct γ r² (γ = 0 is shared)
+        (chain,) = plan(cfg)
+        assert len(chain.case_ids) == 48 and chain.solves == 22
+        direct = cfg.model_copy(
+            update={"executor": cfg.executor.model_copy(update={"similarity": False})}
+        )
+        assert len(plan(direct)) == 6 and all(len(c.gammas) == 8 for c in plan(direct))
 
     @pytest.mark.parametrize(
         "snippet, line, words",
