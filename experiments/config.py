@@ -241,8 +241,10 @@ class ClosedLoopConfig(_Strict):
 class ExecutorConfig(_Strict):
     """Where and how the cases run: a local process pool (default) or a Dask cluster.
 
-    ``workers`` is an upper bound: a sweep with little work or a single chain runs in this
-    process (see :func:`experiments.sweep.worker_count`). ``similarity`` (default on) derives
+    With ``pool: auto`` (default), ``workers`` is an upper bound: a sweep with little work or
+    a single chain runs in this process (see :func:`experiments.sweep.worker_count`);
+    ``pool: always`` starts ``min(workers, chains)`` processes whatever the work (``workers:
+    1`` is always this process). ``similarity`` (default on) derives
     the cases of a linear, unconstrained sweep from one continuation chain per model and δ by
     the exact map ``J(γ, r q̇0) = r² J(γ r², q̇0)`` (see :mod:`ocp._similarity`); the numbers
     are those of direct solves to solver tolerance, so it is not part of the config hash.
@@ -251,6 +253,7 @@ class ExecutorConfig(_Strict):
     kind: Literal["process", "serial", "dask"] = "process"
     workers: int = Field(2, ge=1)
     address: str | None = None
+    pool: Literal["auto", "always"] = "auto"
     similarity: bool = True
 
     @model_validator(mode="after")

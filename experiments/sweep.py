@@ -465,11 +465,12 @@ def estimate_seconds(config: ExperimentConfig, cases: int, workers: int) -> floa
     return STARTUP_SECONDS + cases * per_case / max(workers, 1)
 
 
-#: a process pool pays for itself only when each worker gets more than this many solves:
-#: starting the forkserver and a worker, importing the solver modules there and building its
-#: solver cost about as much (measured on the 2-core machine of benchmarks/bench_sweep.py,
-#: 50 intervals of degree 5; see benchmarks/RESULTS.md)
-POOL_BREAK_EVEN_SOLVES = 12
+#: a process pool pays for itself only when it takes more than this many solves off the
+#: longest worker's share: starting the forkserver and the workers, importing the solver
+#: modules there and building a solver in each cost 1.3-1.5 s on the shared 2-core machine of
+#: benchmarks/bench_sweep.py, about 30 warm solves of 50 ms (50 intervals of degree 5); the
+#: paper's six chains of 8 direct solves ran 1.09x slower on 2 workers than serially
+POOL_BREAK_EVEN_SOLVES = 30
 
 
 def _job_solves(spec: dict) -> int:
@@ -924,10 +925,10 @@ def run_sweep(
     planned = {i for c in chains for i in c.case_ids}
     done = _reusable_cases(store, planned, retry_failed, log)
     jobs, todo = _pending_jobs(chains, done)
-    if kind == "process":
+    if kind == "process" and ex.pool == "auto":
         n_workers = worker_count([_job_solves(j[0]) for j in jobs], n_workers)
-        if n_workers == 1:
-            kind = "serial"
+    if kind == "process" and n_workers == 1:
+        kind = "serial"
     if todo:
         n = 1 if kind == "serial" else min(n_workers, len(jobs))
         solves = sum(_job_solves(j[0]) for j in jobs)

@@ -248,7 +248,11 @@ def test_resume_after_sigkill_gives_identical_results(tmp_path):
 def test_dask_executor_matches_process_pool(tmp_path):
     distributed = pytest.importorskip("distributed")
     cfg = load_config(
-        _write(tmp_path, "c.yaml", SMALL.replace("{kind: serial}", "{kind: process, workers: 2}"))
+        _write(
+            tmp_path,
+            "c.yaml",
+            SMALL.replace("{kind: serial}", "{kind: process, workers: 2, pool: always}"),
+        )
     )
     pool = RunStore.create(tmp_path / "pool", cfg)
     run_sweep(cfg, pool, progress=False)

@@ -201,7 +201,8 @@ def test_sweep_resume_derives_only_the_missing_cases(tmp_path):
         ([], 2, 1),  # nothing to do
         ([48], 2, 1),  # one chain: a second worker has nothing to take
         ([3] * 6, 2, 1),  # the pool costs more than the work
-        ([8] * 6, 2, 2),  # the paper's 48 direct solves
+        ([8] * 6, 2, 1),  # the paper's 48 direct solves: the pool costs more than it saves
+        ([40] * 6, 2, 2),
         ([300] * 10, 2, 2),
         ([300] * 10, 8, 8),
         ([300, 5, 5], 4, 1),  # the longest chain dominates: a pool saves < break-even

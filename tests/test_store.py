@@ -559,7 +559,9 @@ def _ankle(*args: str) -> subprocess.Popen:
 @pytest.mark.parametrize("kind", ["serial", "process"])
 def test_ctrl_c_saves_says_how_to_resume_and_resume_is_identical(tmp_path, kind):
     cfg = tmp_path / "c.yaml"
-    cfg.write_text(json.dumps({**EIGHT, "executor": {"kind": kind, "workers": 2}}))
+    # pool: always, as the work is too small for the automatic choice to start one
+    executor = {"kind": kind, "workers": 2, "pool": "always"}
+    cfg.write_text(json.dumps({**EIGHT, "executor": executor}))
     ref = tmp_path / "ref"
     p = _ankle("run", str(cfg), "--out", str(ref), "--no-figures", "--quiet")
     stdout, stderr = p.communicate(timeout=300)
