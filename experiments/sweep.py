@@ -569,7 +569,7 @@ def _mp_context():
     inherit a parent's threads or CasADi state (plain ``fork`` could; ``spawn`` re-imports
     everything in every worker)."""
     ctx = get_context("forkserver")
-    ctx.set_forkserver_preload(["experiments.sweep", "ocp"])
+    ctx.set_forkserver_preload(["experiments.sweep", "ocp.collocation", "ocp._similarity"])
     return ctx
 
 

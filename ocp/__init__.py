@@ -18,22 +18,65 @@ to_jsonable, from_jsonable
     The project's JSON encoding of NaN and ±inf (the strings "nan", "inf", "-inf").
 """
 
-from ocp._json import from_jsonable, to_jsonable
-from ocp._settings import PontryaginBVP
-from ocp.collocation import Collocation, DirectSolver, GateTolerances, solve_j2
-from ocp.indirect import CrossCheck, IndirectSolver, cross_check, solve_indirect
-from ocp.model import LQRGains, PendulumModel
-from ocp.result import (
-    CostTerms,
-    DirectWarmStart,
-    Gate,
-    IndirectWarmStart,
-    J2Problem,
-    OCPResult,
-    OCPSolver,
-    SolveStats,
-    SolveStatus,
-)
+import importlib
+from typing import TYPE_CHECKING
+
+# The solvers need CasADi and most of SciPy (optimize, integrate), heavy imports: the
+# submodules load on first use, so that the plant model and the result types (what a config,
+# the store and the report read) are cheap to import.
+_SUBMODULE = {
+    **dict.fromkeys(("from_jsonable", "to_jsonable"), "_json"),
+    "PontryaginBVP": "_settings",
+    **dict.fromkeys(("Collocation", "DirectSolver", "GateTolerances", "solve_j2"), "collocation"),
+    **dict.fromkeys(("CrossCheck", "IndirectSolver", "cross_check", "solve_indirect"), "indirect"),
+    **dict.fromkeys(("LQRGains", "PendulumModel"), "model"),
+    **dict.fromkeys(
+        (
+            "CostTerms",
+            "DirectWarmStart",
+            "Gate",
+            "IndirectWarmStart",
+            "J2Problem",
+            "OCPResult",
+            "OCPSolver",
+            "SolveStats",
+            "SolveStatus",
+        ),
+        "result",
+    ),
+}
+
+
+def __getattr__(name: str):
+    sub = _SUBMODULE.get(name)
+    if sub is None:
+        raise AttributeError(f"module 'ocp' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"ocp.{sub}"), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)
+
+
+if TYPE_CHECKING:  # the eager imports, for type checkers and IDEs
+    from ocp._json import from_jsonable, to_jsonable
+    from ocp._settings import PontryaginBVP
+    from ocp.collocation import Collocation, DirectSolver, GateTolerances, solve_j2
+    from ocp.indirect import CrossCheck, IndirectSolver, cross_check, solve_indirect
+    from ocp.model import LQRGains, PendulumModel
+    from ocp.result import (
+        CostTerms,
+        DirectWarmStart,
+        Gate,
+        IndirectWarmStart,
+        J2Problem,
+        OCPResult,
+        OCPSolver,
+        SolveStats,
+        SolveStatus,
+    )
 
 __all__ = [
     "Collocation",

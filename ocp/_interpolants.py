@@ -12,9 +12,10 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-from scipy.interpolate import PPoly
 
 if TYPE_CHECKING:
+    from scipy.interpolate import PPoly
+
     from ocp.model import PendulumModel
     from ocp.result import J2Problem
 
@@ -232,6 +233,8 @@ class BVPSolution:
     def from_payload(
         cls, meta: dict, arrays: dict[str, np.ndarray], problem: J2Problem
     ) -> BVPSolution:
+        from scipy.interpolate import PPoly  # only a BVP result needs it (a heavy import)
+
         spline = PPoly.construct_fast(arrays["c"], arrays["x"], meta["extrapolate"], meta["axis"])
         return cls(
             spline=spline,
