@@ -319,3 +319,46 @@ def test_report_of_a_run_with_no_case_yet(tmp_path, no_solver, figures, fits, he
     if fits:
         assert "fits.json is missing" in text
     assert text.count(" not drawn: ") == len(figures)
+
+
+@pytest.mark.slow
+def test_figures_drawn_beside_a_helper_process_are_the_same_files(run, tmp_path):
+    """Half of the figures drawn in a helper process: the same PNG bytes, the same outcomes,
+    in the requested order."""
+    from experiments._background import Background
+
+    here = make_figures(run)
+    png = {n: (run.root / "figures" / f"{n}.png").read_bytes() for n in here}
+    other = tmp_path / "other"
+    shutil.copytree(run.root, other)
+    shutil.rmtree(other / "figures")
+    store = RunStore.open(other)
+    with Background(True) as bg:
+        assert bg.enabled  # the test machine has two cores
+        there = make_figures(store, background=bg)
+    assert list(there) == list(here)
+    assert [o.written for o in there.values()] == [o.written for o in here.values()]
+    for n in here:
+        assert (other / "figures" / f"{n}.png").read_bytes() == png[n], n
+
+
+@pytest.mark.slow
+def test_analysis_with_a_helper_process_writes_the_same_recovery_table(run, tmp_path):
+    from experiments._background import Background
+    from experiments.pipeline import analyse
+
+    before = (run.root / "recovery.json").read_text()
+    with Background(True) as bg:
+        analyse(run, background=bg)
+    assert (run.root / "recovery.json").read_text() == before
+
+
+def test_background_disabled_runs_in_this_process_and_keeps_errors():
+    from experiments._background import Background
+
+    bg = Background(False)
+    assert bg.submit(pow, 2, 10).result() == 1024
+    with pytest.raises(ZeroDivisionError):
+        bg.submit(divmod, 1, 0).result()
+    with Background(True) as bg, pytest.raises(ZeroDivisionError):
+        bg.submit(divmod, 1, 0).result()  # an error in the helper reaches the caller
