@@ -211,3 +211,37 @@ def test_sweep_resume_derives_only_the_missing_cases(tmp_path):
 )
 def test_worker_count(solves, workers, expected):
     assert worker_count(solves, workers) == expected
+
+
+def test_a_failed_reference_falls_back_to_direct_solves(monkeypatch):
+    """A reference that is not optimal is not mapped: its cases are solved directly, and the
+    chain goes on from the last optimal reference."""
+    from dataclasses import replace
+
+    import experiments.sweep as sweep
+
+    real = sweep.solver_for
+
+    class Flaky:
+        def __init__(self, inner):
+            self.inner = inner
+
+        def __getattr__(self, name):
+            return getattr(self.inner, name)
+
+        def solve(self, gamma, qdot0=None, delta=0.0, *, warm_start=None):
+            res = self.inner.solve(gamma, qdot0, delta, warm_start=warm_start)
+            if (res.problem.gamma, res.problem.qdot0) == (100.0, 0.6):  # a reference only
+                res = replace(res, status=SolveStatus.INACCURATE, message="forced")
+            return res
+
+    monkeypatch.setattr(sweep, "solver_for", lambda model, ocp: Flaky(real(model, ocp)))
+    (chain,) = [c for c in plan(_cfg()) if c.delta == 0.0]
+    got = {row["case_id"]: row for _, row, _ in sweep.run_chain(chain.spec())}
+    assert len(got) == 9
+    # γ_ref = 100 at 0.6 is the image of γ = 400 at ±0.3: both solved directly, optimal
+    for v in ("+0p3", "-0p3"):
+        row = got[f"g400_v{v}_d0"]
+        assert row["status"] == "optimal" and "similarity" not in row["message"]
+    # the others of the chain are still derived
+    assert "obtained by similarity" in got["g200_v+0p3_d0"]["message"]
