@@ -44,7 +44,7 @@ class ProcessWatch:
     A worker's CPU is read at the last poll before it exits (up to one poll interval lost).
     """
 
-    def __init__(self, interval: float = 0.1):
+    def __init__(self, interval: float = 0.5):
         self.interval = interval
         self.seen: dict[int, tuple[str, float, float]] = {}  # pid -> (name, peak MB, cpu s)
         self._stop = threading.Event()
@@ -141,13 +141,18 @@ def timed_sweep(cfg, root: Path) -> dict:
 
 
 def _row(label: str, r: dict, ref: dict | None = None) -> str:
-    per = 1e3 * r["wall"] / r["cases"]
+    """One line; the ratios are per case against ``ref`` (wall, CPU)."""
+    per = 1e3 * r["cpu"] / r["cases"]
     workers = ", ".join(f"{mb:.0f}" for mb in r["worker_mb"][:3]) or "-"
-    ratio = f"{(ref['wall'] / ref['cases']) / (r['wall'] / r['cases']):6.1f}×" if ref else "     "
+    ratio = ""
+    if ref:
+        rw = (ref["wall"] / ref["cases"]) / (r["wall"] / r["cases"])
+        rc = (ref["cpu"] / ref["cases"]) / (r["cpu"] / r["cases"])
+        ratio = f"  {rw:.1f}x wall, {rc:.1f}x CPU per case vs direct"
     return (
-        f"{label:<40} {r['cases']:>6} cases {r['wall']:8.1f} s wall {r['cpu']:8.1f} s CPU "
-        f"{per:7.1f} ms/case {ratio}  peak RSS driver {r['driver_mb']:.0f} MB, "
-        f"children {workers} MB"
+        f"{label:<40} {r['cases']:>6} cases {r['wall']:7.1f} s wall {r['cpu']:7.1f} s CPU "
+        f"({per:5.1f} ms CPU/case); peak RSS driver {r['driver_mb']:.0f} MB, "
+        f"children {workers} MB{ratio}"
     )
 
 
@@ -186,9 +191,10 @@ def main() -> None:
             print(f"pool / serial wall on the dense grid: {pool['wall'] / sim['wall']:.2f}")
         n_all = len(GAMMAS) * len(QDOT0) * len(deltas)
         direct_s = n_all * direct["wall"] / direct["cases"]
+        direct_c = n_all * direct["cpu"] / direct["cases"]
         print(
-            f"direct solves extrapolated to the dense grid: {direct_s:.0f} s serial "
-            "(per-case time of the subset)"
+            f"direct solves extrapolated to the dense grid: {direct_s:.0f} s wall, "
+            f"{direct_c:.0f} s CPU serial (per-case times of the subset)"
         )
 
         print("\nbreak-even of the pool (paper chains: 8 γ = 0…700, direct, N = 50)")

@@ -203,7 +203,9 @@ def encode_case(row: dict, arrays: dict[str, np.ndarray]) -> bytes:
     buf = io.BytesIO()
     payload = dict(arrays)
     payload["meta"] = np.array(_dumps(row))
-    np.savez_compressed(buf, **payload)
+    # stored, not deflated: the arrays are float64 trajectories that deflate by ~15 % only,
+    # at ~10x the time of writing them (the cost of a case derived by similarity)
+    np.savez(buf, **payload)
     return buf.getvalue()
 
 
