@@ -145,22 +145,22 @@ def similarity_enabled(config: ExperimentConfig) -> bool:
     return bool(config.executor.similarity and not config.ocp.box and not config.ocp.nonlinear)
 
 
-def _similar_chain(chains: list[Chain]) -> SimilarChain | Chain:
-    """The chains of one model and δ as one :class:`SimilarChain` (or the single chain when
-    nothing would be saved). The reference impact is the largest ``|qdot0|`` (so every
-    reference γ is at most the largest γ of the sweep)."""
+def _similar_chain(chains: list[Chain]) -> list[Chain | SimilarChain]:
+    """The chains of one model and δ as one :class:`SimilarChain`, or unchanged when that
+    would save no solve. The reference impact is the ``qdot0`` of largest magnitude (the
+    positive one of a pair), so every reference γ is at most the largest γ of the sweep."""
     from ocp._similarity import reference_gamma
 
-    qdot_ref = max(abs(c.qdot0) for c in chains)
+    qdot_ref = max((c.qdot0 for c in chains), key=lambda v: (abs(v), v))
     by_ref: dict[float, list[tuple[float, float]]] = {}
     for c in chains:
         for g in c.gammas:
             by_ref.setdefault(reference_gamma(g, c.qdot0, qdot_ref), []).append((g, c.qdot0))
-    if len(chains) == 1 and chains[0].qdot0 == qdot_ref:
-        return chains[0]
+    if len(by_ref) == sum(len(c.gammas) for c in chains):
+        return list(chains)
     c0 = chains[0]
     targets = tuple((g, tuple(by_ref[g])) for g in sorted(by_ref))
-    return SimilarChain(c0.model, c0.delta, qdot_ref, targets, c0.ocp)
+    return [SimilarChain(c0.model, c0.delta, qdot_ref, targets, c0.ocp)]
 
 
 def plan(config: ExperimentConfig) -> list[Chain | SimilarChain]:
@@ -193,7 +193,7 @@ def plan(config: ExperimentConfig) -> list[Chain | SimilarChain]:
     groups: dict[tuple, list[Chain]] = {}
     for c in chains:
         groups.setdefault((c.model, c.delta), []).append(c)
-    merged = [_similar_chain(g) for g in groups.values()]
+    merged = [c for g in groups.values() for c in _similar_chain(g)]
     return sorted(merged, key=_solves, reverse=True)
 
 

@@ -245,3 +245,23 @@ def test_a_failed_reference_falls_back_to_direct_solves(monkeypatch):
         assert row["status"] == "optimal" and "similarity" not in row["message"]
     # the others of the chain are still derived
     assert "obtained by similarity" in got["g200_v+0p3_d0"]["message"]
+
+
+@pytest.mark.parametrize(
+    "qdot0s, merged",
+    [
+        ([-0.9], False),  # one impact: nothing to derive
+        ([0.9, -0.9], True),  # the mirror image
+        ([-0.5, -0.9], True),  # the reference keeps its sign (-0.9)
+    ],
+)
+def test_plan_merges_only_when_it_saves_solves(qdot0s, merged):
+    cfg = parse_config(
+        {"name": "q", "ocp": {"intervals": 12}, "sweep": {"gamma": [0, 100], "qdot0": qdot0s}}
+    )
+    chains = plan(cfg)
+    assert any(isinstance(c, SimilarChain) for c in chains) is merged
+    if merged:
+        assert chains[0].qdot_ref == max(qdot0s, key=lambda v: (abs(v), v))
+    else:
+        assert [c.qdot0 for c in chains] == qdot0s
