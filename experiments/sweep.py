@@ -467,10 +467,11 @@ def estimate_seconds(config: ExperimentConfig, cases: int, workers: int) -> floa
 
 #: a process pool pays for itself only when it takes more than this many solves off the
 #: longest worker's share: starting the forkserver and the workers, importing the solver
-#: modules there and building a solver in each cost 1.3-1.5 s on the shared 2-core machine of
-#: benchmarks/bench_sweep.py, about 30 warm solves of 50 ms (50 intervals of degree 5); the
-#: paper's six chains of 8 direct solves ran 1.09x slower on 2 workers than serially
-POOL_BREAK_EVEN_SOLVES = 30
+#: modules there and building a solver in each cost as much as about 60 solves (50 intervals
+#: of degree 5) on the shared 2-core machine of benchmarks/bench_sweep.py, where the paper's
+#: six chains of 8 direct solves took 1.8x longer on 2 workers than serially and the dense
+#: sweep's ten chains of 401 solves 0.47x (see benchmarks/RESULTS.md)
+POOL_BREAK_EVEN_SOLVES = 60
 
 
 def _job_solves(spec: dict) -> int:
