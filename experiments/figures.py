@@ -30,7 +30,6 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.colors import BoundaryNorm, ListedColormap, Normalize
 from matplotlib.figure import Figure
 
-from experiments._background import Background
 from experiments.config import FitGroup
 from experiments.records import (
     ClosedLoopRecord,
@@ -995,18 +994,8 @@ class FigureOutcome:
         return self.skipped is None
 
 
-def _draw_in_process(root: str, names: list[str]) -> tuple[dict[str, FigureOutcome], list[str]]:
-    """:func:`make_figures` of the run in ``root`` in a helper process, with its log lines."""
-    lines: list[str] = []
-    return make_figures(RunStore.open(root), names, log=lines.append), lines
-
-
 def make_figures(
-    store: RunStore,
-    names: Iterable[str] | None = None,
-    *,
-    log: Log | None = None,
-    background: Background | None = None,
+    store: RunStore, names: Iterable[str] | None = None, *, log: Log | None = None
 ) -> dict[str, FigureOutcome]:
     """Write ``figures/<name>.png`` and ``.pdf`` for every requested figure.
 
@@ -1018,8 +1007,6 @@ def make_figures(
         Figures to draw; default ``store.config.figures``.
     log : callable, optional
         Receives one line per skipped figure or missing curve (default: this module's logger).
-    background : Background, optional
-        A helper process that draws every other figure meanwhile (the files are the same).
 
     Returns
     -------
@@ -1038,14 +1025,6 @@ def make_figures(
         raise ValueError(f"unknown figure name(s) {unknown}; allowed: {list(FIGURE_FUNCTIONS)}")
     out_dir = store.root / "figures"
     outcomes: dict[str, FigureOutcome] = {}
-    if background is not None and background.enabled and len(names) > 1:
-        there = background.submit(_draw_in_process, str(store.root), names[1::2])
-        outcomes.update(make_figures(store, names[0::2], log=log))
-        drawn, lines = there.result()
-        for line in lines:
-            log(line)
-        outcomes.update(drawn)
-        return {n: outcomes[n] for n in names}
     for name in names:
         try:
             fig = FIGURE_FUNCTIONS[name](store, log=log)

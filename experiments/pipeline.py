@@ -13,7 +13,6 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from experiments._background import Background
 from experiments.config import ExperimentConfig, FitGroup
 from experiments.design_report import analyse_design
 from experiments.records import (
@@ -342,19 +341,8 @@ def _annotate_rows(store: RunStore, fits: list[FitRecord]) -> None:
     store.write_table(rows, [f"model.{k}" for k in store.config.sweep.model])
 
 
-def analyse(
-    store: RunStore,
-    *,
-    log: Callable[[str], None] = lambda s: None,
-    background: Background | None = None,
-) -> dict:
+def analyse(store: RunStore, *, log: Callable[[str], None] = lambda s: None) -> dict:
     """Fits, certificates, closed loop, recovery and Fig. 3 data, written into the store.
-
-    Parameters
-    ----------
-    background : Background, optional
-        A helper process: the recoverable-impact table is computed there while this process
-        certifies and simulates (the same numbers; default: everything in this process).
 
     Returns
     -------
@@ -369,8 +357,6 @@ def analyse(
     write_fits(store, fits)
     log(f"fits: {sum(f.ok for f in fits)}/{len(fits)} ok ({time.perf_counter() - t0:.1f} s)")
     _annotate_rows(store, fits)
-    # the recovery table needs only the fits: started first, it runs beside the rest
-    recovery = (background or Background(False)).submit(_recovery, cfg, fits, study)
     result: dict[str, Any] = {"expectations_passed": None}
     if cfg.certificates is not None:
         t0 = time.perf_counter()
@@ -388,7 +374,7 @@ def analyse(
         arrays, sims = _closed_loop(store, fits, study)
         write_closed_loop(store, arrays, sims)
         write_switching_study(store)
-        rec = recovery.result()
+        rec = _recovery(cfg, fits, study)
         if rec is not None:
             store.write_json("recovery.json", rec)
         log(f"closed loop and recoverable impact ({time.perf_counter() - t0:.1f} s)")
@@ -418,9 +404,7 @@ def run_experiment(
     to :func:`experiments.sweep.run_sweep`.
     """
     t0 = time.perf_counter()
-    # a second process for the analysis and the figures, where the executor may use one
-    helper = config.executor.kind != "serial" and (workers or config.executor.workers) > 1
-    with Background(helper) as background, RunStore.create(out, config, resume=resume) as store:
+    with RunStore.create(out, config, resume=resume) as store:
         for p in store.cleaned:
             log(f"removed {p} (left by an interrupted write)")
         counts = run_sweep(
@@ -440,7 +424,7 @@ def run_experiment(
         # the record of what the analysis read goes first, and is written again only once
         # every analysis file is: an interrupted analysis leaves files with no record
         store.forget_derived()
-        result = analyse(store, log=log, background=background)
+        result = analyse(store, log=log)
         store.record_derived()
         if config.validation is not None:
             from experiments.validation import run_validation
@@ -449,7 +433,7 @@ def run_experiment(
         if figures:
             from experiments.report import build_report
 
-            build_report(store, log=log, background=background)
+            build_report(store, log=log)
         failed = tuple(r["case_id"] for r in store.rows() if r["status"] != "optimal")
     return RunSummary(
         out=str(store.root),

@@ -17,7 +17,6 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from experiments._background import Background
 from experiments.config import ExperimentConfig, FitGroup
 from experiments.design_report import design_section
 from experiments.figures import FigureOutcome, make_figures
@@ -784,9 +783,7 @@ def _figures(store: RunStore, outcomes: dict[str, FigureOutcome]) -> list[str]:
 # ---------------------------------------------------------------------------------------------
 # Entry point
 # ---------------------------------------------------------------------------------------------
-def build_report(
-    store: RunStore, *, log: Callable[[str], None] = print, background: Background | None = None
-) -> Path:
+def build_report(store: RunStore, *, log: Callable[[str], None] = print) -> Path:
     """Draw the figures and write ``report.md`` from the stored results.
 
     Parameters
@@ -796,8 +793,6 @@ def build_report(
         written; nothing is solved, fitted, certified or simulated.
     log : callable
         Receives progress lines and notes about missing data.
-    background : Background, optional
-        A helper process that draws half of the figures (see :func:`make_figures`).
 
     Returns
     -------
@@ -813,7 +808,7 @@ def build_report(
     """
     study = StudySelection.of(store.config)
     t0 = time.perf_counter()
-    outcomes = make_figures(store, log=log, background=background)
+    outcomes = make_figures(store, log=log)
     log(
         f"figures: {sum(o.written for o in outcomes.values())} of {len(outcomes)} written to "
         f"{store.root / 'figures'} ({time.perf_counter() - t0:.1f} s)"
