@@ -252,6 +252,10 @@ class Transcription:
             opts = dict(
                 _IPOPT_COMMON, tol=self.method.tol, max_iter=self.method.max_iter, acceptable_iter=0
             )
+            if self.box:
+                # IPOPT widens every bound by 1e-8 (relative) by default: on a saturated arc
+                # the limits (11) would hold only to 1e-8 m of x_cop, and J come out too low
+                opts["bound_relax_factor"] = 0.0
             if warm:
                 opts.update(
                     warm_start_init_point="yes",

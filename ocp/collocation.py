@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import OrderedDict
 from dataclasses import replace
 
 import numpy as np
@@ -65,6 +66,8 @@ _LQR_DUALS_GAMMA = 100.0
 #: re-solves that move a mesh edge onto a saturation switch, and how close is on it [s]
 _KINK_ROUNDS = 3
 _KINK_TOL = 1e-9
+#: transcriptions a solver keeps: the base mesh, a box solve's kink meshes and their bisections
+_CACHE_SIZE = 8
 
 
 class DirectSolver:
@@ -106,7 +109,10 @@ class DirectSolver:
         if not isinstance(self.method, Collocation):
             raise ValueError(f"method must be a Collocation, got {type(self.method).__name__}")
         self.box, self.nonlinear = bool(box), bool(nonlinear)
-        self._tr: dict[bytes, Transcription] = {}
+        #: the NLPs of the meshes met so far, most recently used last (at most ``cache_size``)
+        self._tr: OrderedDict[bytes, Transcription] = OrderedDict()
+        self.cache_size = _CACHE_SIZE
+        self._base_key = mesh_key(initial_mesh(self.method))
         #: identifies this solver's transcriptions in the warm starts it writes
         self.signature = repr((self.model, self.method, self.box, self.nonlinear))
         self._base = self._transcription(initial_mesh(self.method), eager=True)
@@ -117,16 +123,26 @@ class DirectSolver:
     ) -> Transcription:
         """The NLP of a mesh, built on first use and cached."""
         key = mesh_key(edges)
-        if key not in self._tr:
-            self._tr[key] = Transcription(
-                self.model,
-                self.method,
-                box=self.box,
-                nonlinear=self.nonlinear,
-                edges=edges,
-                eager=eager,
-            )
-        return self._tr[key]
+        tr = self._tr.get(key)
+        if tr is not None:
+            self._tr.move_to_end(key)
+            return tr
+        tr = Transcription(
+            self.model,
+            self.method,
+            box=self.box,
+            nonlinear=self.nonlinear,
+            edges=edges,
+            eager=eager,
+        )
+        self._tr[key] = tr
+        # Least recently used out: with the box every saturation switch gives a mesh of its
+        # own, and a compiled NLP with its IPOPT instances is several MB. The base mesh stays
+        # (it is also held as ``_base``), so a sweep never rebuilds it.
+        while len(self._tr) > self.cache_size:
+            old = next(k for k in self._tr if k != self._base_key)
+            del self._tr[old]
+        return tr
 
     def _own(self, warm: OCPResult | None) -> DirectWarmStart | None:
         """The warm-start data of ``warm`` if it comes from a solver like this one."""
@@ -230,7 +246,7 @@ class DirectSolver:
                     refinements=level,
                     refinement_gate=False,
                 )
-            res = self._with_refinement_gate(res)
+            res = self._with_refinement_gate(self._polish_active_set(res))
         while res.status is SolveStatus.INACCURATE and level < self.method.max_refinements:
             # refine where the local defect is large, keep the rest of the mesh
             level += 1
@@ -251,6 +267,61 @@ class DirectSolver:
         status, message = verdict(res.stats.solver_status, gates)
         stats = replace(res.stats, check_time_s=res.stats.check_time_s + time.perf_counter() - t0)
         return replace(res, status=status, message=message, gates=tuple(gates), stats=stats)
+
+    def _polish_active_set(self, res: OCPResult) -> OCPResult:
+        """Re-solve with the controls that sit on a torque limit fixed exactly on it.
+
+        An interior-point solution keeps every active bound a barrier distance away
+        (``z (v - limit) ≈ mu``, ``mu`` down to 1e-11 on the scaled cost), so the cost of a
+        saturated arc is too high by about the number of active points times ``mu``. With the
+        active set fixed the limits hold exactly and the rest of the NLP is re-solved, warm
+        started, in a step or two; if the multipliers of the fixed controls do not push
+        outward the active set was wrong and the first solution is kept.
+        """
+        if res.status is SolveStatus.NOT_CONVERGED or self._own(res) is None:
+            return res
+        warm = self._own(res)
+        tr = self._transcription((warm.edges1, warm.edges2))
+        m = self.model
+        sl = slice(tr.nX, tr.nX + tr.nV)
+        v, lv = warm.z[sl], warm.lam_x[sl]
+        # on the limit to 1e-7 m of x_cop with a multiplier pushing outward (CasADi's sign
+        # convention: lam_x < 0 on an active lower bound, > 0 on an upper one)
+        lo = (np.abs(v + m.d2) < 1e-7) & (lv < 0)
+        hi = (np.abs(v - m.d1) < 1e-7) & (lv > 0)
+        if not (lo.any() or hi.any()):
+            return res
+        problem = res.problem
+        lbx, ubx = tr.bounds(problem.qdot0)
+        vals = np.where(lo, -m.d2, m.d1)
+        z0 = np.array(warm.z)
+        z0[sl] = np.where(lo | hi, vals, v)
+        lbx[sl] = np.where(lo | hi, vals, lbx[sl])
+        ubx[sl] = np.where(lo | hi, vals, ubx[sl])
+        solver = tr._solver(warm=True)
+        t0 = time.perf_counter()
+        sol = solver(
+            x0=np.clip(z0, lbx, ubx),
+            p=[problem.gamma, problem.delta, warm.scale],
+            lbx=lbx,
+            ubx=ubx,
+            lbg=tr.lbg,
+            ubg=tr.ubg,
+            lam_g0=warm.lam_g,
+            lam_x0=warm.lam_x,
+        )
+        raw = str(solver.stats().get("return_status", "unknown"))
+        lam_x = np.asarray(sol["lam_x"]).ravel()
+        if raw != "Solve_Succeeded" or np.any(lam_x[sl][lo] > 0) or np.any(lam_x[sl][hi] < 0):
+            return res
+        stats = replace(
+            res.stats,
+            iterations=res.stats.iterations + int(solver.stats().get("iter_count", 0)),
+            solve_time_s=res.stats.solve_time_s + time.perf_counter() - t0,
+        )
+        z = np.asarray(sol["x"]).ravel()
+        lam_g = np.asarray(sol["lam_g"]).ravel()
+        return self._assemble(tr, problem, z, lam_g, lam_x, warm.scale, raw, stats)
 
     def _mesh_at_kinks(self, res: OCPResult) -> tuple[np.ndarray, np.ndarray] | None:
         """The mesh with an edge at every saturation switch of ``res``, or None if it has one.

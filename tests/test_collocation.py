@@ -142,12 +142,13 @@ class TestBox:
         r = box_solver.solve(0.0, 0.9)
         assert r.status is SolveStatus.OPTIMAL, r.message
         # LQR would need D*0.9 = 22.6 N·m > mg d1 = 18.6 N·m: u(0) sits on the bound (eq. 11)
-        # at the first collocation point to IPOPT's bound accuracy (~1e-8 of x_cop)
-        assert r.u[1] == pytest.approx(model.u_max, rel=1e-6)
-        # u(0) is extrapolated from the Radau points of the first interval (t = 0 is not one):
-        # the extrapolation amplifies that 1e-8 by the Lagrange basis' size at τ = 0
+        # at the first collocation point, exactly (the active set is fixed on the limit)
+        assert r.u[1] == pytest.approx(model.u_max, rel=1e-15)
+        # u(0) is extrapolated from the Radau points of the first interval (t = 0 is not one);
+        # its last point is the switch edge, placed from the costates a few µs late, where u
+        # has left the limit by ~5e-4 N·m: the extrapolation carries a fifth of that to t = 0
         assert r.u[0] == pytest.approx(model.u_max, rel=2e-5)
-        assert np.max(r.x_cop) <= model.d1 * (1 + 1e-6)  # IPOPT bound tolerance
+        assert np.max(r.x_cop) <= model.d1
         assert r.cost > model.lqr().cost(0.9)  # a constrained optimum costs more
 
     @pytest.mark.slow  # ~4 s each: kink-aligned direct solve plus a multi-arc BVP
@@ -170,11 +171,11 @@ class TestBox:
         r = box_solver.solve(gamma, qdot0)
         assert r.ok, r.message
         _, u = r(np.linspace(0.0, r.horizon, 20001))
-        # IPOPT lets bounds relax by 1e-8 (bound_relax_factor): the peak may exceed the limit
-        # by that much, never by the ~1e-4 a raw polynomial overshoot between nodes would give
+        # the bounds are not relaxed (bound_relax_factor 0) and the evaluated control is
+        # projected on them: never the ~1e-4 a raw polynomial overshoot between nodes gives
         for arr in (u, r.quad_u, r.u):
-            assert arr.max() <= model.u_max * (1 + 1e-7) and arr.min() >= model.u_min * (1 + 1e-7)
-        assert r.peak_torque <= model.u_max * (1 + 1e-7)
+            assert arr.max() <= model.u_max and arr.min() >= model.u_min
+        assert r.peak_torque <= model.u_max
 
     @pytest.mark.slow
     def test_inactive_box_changes_nothing(self, box_solver, solver):

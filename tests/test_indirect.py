@@ -417,17 +417,60 @@ def test_box_switch_indirect_cost_does_not_move_with_tol(box_worst):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="on an active torque limit direct and indirect costs "
-    "differ by ~4e-7 (README, independent checks); not yet resolved",
-)
 def test_box_switch_cross_check_agrees_as_without_box(box_worst):
-    """With an active limit the two methods should agree as they do without it."""
+    """With an active limit the two methods agree as they do without it."""
     cc = cross_check(box_worst)
     assert cc.indirect.ok, cc.message
     # 1e-9: without the box the sweep agrees to 1.5e-11; two orders of margin
     assert cc.cost_rel_diff <= 1e-9, cc.message
+
+
+def _saturate_then_lqr(model: PendulumModel, qdot0: float, delta: float, limit: float):
+    """γ = 0 with one active limit from t = 0: u = limit on [0, τ], then the J1 law, which
+    stays inside the box from there on. τ is where the J1 law meets the limit (u* is
+    continuous, eq. 12 with λ = 2 P x after τ); J = ∫₀^τ (v² + δ (l q)²) dt + x(τ)ᵀ P x(τ)."""
+    g = model.lqr(delta)
+
+    def arc(tau):
+        def f(t, y):
+            qd = model.A @ y[:2] + model.B[:, 0] * limit
+            return [qd[0], qd[1], (limit / model.mg) ** 2 + delta * (model.l * y[0]) ** 2]
+
+        s = scipy.integrate.solve_ivp(
+            f, (0.0, tau), [0.0, qdot0, 0.0], method="DOP853", rtol=1e-13, atol=1e-16
+        )
+        return s.y[:2, -1], s.y[2, -1]
+
+    tau = scipy.optimize.brentq(
+        lambda s: g.K * arc(s)[0][0] + g.D * arc(s)[0][1] - limit, 1e-3, 2.0, xtol=1e-15
+    )
+    x, c = arc(tau)
+    # the J1 law from x(τ) must not saturate again, or this is not the optimum
+    _, u_after = g.trajectory(np.linspace(0.0, 5.0, 5001), x[1], q0=x[0])
+    assert np.all((u_after >= model.u_min) & (u_after <= model.u_max))
+    return tau, c + x @ g.P @ x
+
+
+@pytest.mark.slow
+def test_box_switch_costs_meet_the_semi_analytic_optimum(box_worst, model):
+    """Both methods against the saturate-then-LQR optimum of γ = 0 (an independent anchor):
+    the direct cost used to be 4.2e-7 below it, the cost of a limit relaxed by 1e-8 m of x_cop
+    (IPOPT's default bound relaxation), and with exact limits it was still ~1e-9 above it, the
+    barrier's complementarity over the ~120 active points."""
+    p = box_worst.problem
+    tau, J = _saturate_then_lqr(model, p.qdot0, p.delta, model.u_min)
+    # 2e-10: twice IPOPT's tolerance on the scaled cost (J1 = 1, and J ≈ 1.3 J1 here); the
+    # two failure modes above are 4e-7 and 1e-9
+    assert box_worst.cost == pytest.approx(J, rel=2e-10)
+    ind = solve_indirect(p, horizon=box_worst.horizon, seed=box_worst)
+    assert ind.ok, ind.message
+    # the BVP's arc split sits on τ: 1e-10 as for the toe (measured 3e-12)
+    assert ind.cost == pytest.approx(J, rel=1e-10)
+    # the limits hold exactly at the collocation points (every Radau node but t = 0 is one)
+    assert box_worst.u[1:].min() >= model.u_min and box_worst.u[1:].max() <= model.u_max
+    e = box_worst.interpolant.edges
+    # the direct solver's saturation edge is the switch τ to the accuracy of its costates
+    assert np.min(np.abs(e - tau)) <= 1e-6
 
 
 # --------------------------------------------------------------------------------------------
