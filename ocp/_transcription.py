@@ -2,7 +2,9 @@
 
 Decision variables ``z = (X, V, ts)``: the states at every node (``X``, 2 per node, node-major),
 ``x_cop`` at the collocation points (``V`` [m]) and the switching time ``ts``. Parameters
-``p = (γ, δ, s)``, ``s`` the cost scale (``1 / J1``), so that a sweep only sets numbers.
+``p = (γ, δ, s)``, ``s`` the cost scale (``1 / J1``), so that a sweep only sets numbers, followed
+by the normalised interval widths, so that meshes with the same number of intervals in each phase
+share one compiled NLP.
 """
 
 from __future__ import annotations
@@ -17,7 +19,13 @@ from ocp._mesh import CollocationTable, graded_mesh
 from ocp._settings import Collocation
 from ocp.model import PendulumModel, lqr_closed_form
 
-__all__ = ["Transcription", "initial_mesh", "piecewise_solution", "split_intervals"]
+__all__ = [
+    "MeshSolver",
+    "Transcription",
+    "initial_mesh",
+    "piecewise_solution",
+    "split_intervals",
+]
 
 _IPOPT_COMMON = {
     "print_level": 0,
@@ -91,7 +99,7 @@ class Transcription:
         J = self._cost(X, V, h, gamma=p[0], delta=p[1])
         self.lbg = np.zeros(g.shape[0])
         self.ubg = np.zeros(g.shape[0])
-        self.nlp = {"x": z, "p": p, "f": p[2] * J, "g": g}
+        self.nlp = {"x": z, "p": ca.vertcat(p, self.p_mesh), "f": p[2] * J, "g": g}
         self._solvers: dict[bool, ca.Function] = {}
         self.ng = g.shape[0]
         if eager:  # every sweep needs the warm-start solver; the cold one is built on demand
@@ -148,8 +156,12 @@ class Transcription:
         else:
             L1, L2 = T * method.switch_share, T * (1 - method.switch_share)
         self.fixed_split = None if method.phase_split else T * method.switch_share
-        h1 = ca.DM(self.dtau[:N1]) * L1
-        h2 = ca.DM(self.dtau[N1:]) * L2
+        # The normalised widths are parameters, not constants: every mesh with the same
+        # (N, N1) has the same NLP, so moving an edge onto a saturation switch sets numbers
+        # instead of compiling a new solver (see ``_solver`` and ``MeshSolver``).
+        self.p_mesh = ca.SX.sym("dtau", N)
+        h1 = self.p_mesh[:N1] * L1
+        h2 = self.p_mesh[N1:] * L2
         h = ca.vertcat(h1, h2).T  # 1 x N
         return z, X, V, h
 
@@ -247,7 +259,7 @@ class Transcription:
             f"T={m.horizon:g}s ({split})"
         )
 
-    def _solver(self, *, warm: bool) -> ca.Function:
+    def _solver(self, *, warm: bool) -> MeshSolver:
         if warm not in self._solvers:
             opts = dict(
                 _IPOPT_COMMON, tol=self.method.tol, max_iter=self.method.max_iter, acceptable_iter=0
@@ -266,7 +278,12 @@ class Transcription:
             self._solvers[warm] = ca.nlpsol(
                 "j2", "ipopt", self.nlp, {"ipopt": opts, "print_time": False}
             )
-        return self._solvers[warm]
+        return MeshSolver(self._solvers[warm], self.dtau)
+
+    @property
+    def structure(self) -> tuple[int, int]:
+        """``(N, N1)``: transcriptions with equal structure share one compiled NLP."""
+        return self.N, self.N1
 
     def bounds(self, qdot0: float) -> tuple[np.ndarray, np.ndarray]:
         nz = self.nX + self.nV + 1
@@ -322,6 +339,20 @@ class Transcription:
         _, u = traj(tc)
         X = np.array(X, dtype=float)  # x(0) itself is imposed by the bounds
         return self.pack(X, np.asarray(u) / self.model.mg, ts)
+
+
+class MeshSolver:
+    """A compiled NLP bound to one mesh: called like the CasADi solver with ``p = (γ, δ, s)``,
+    it appends the mesh's normalised interval widths to the parameters."""
+
+    def __init__(self, solver: ca.Function, dtau: np.ndarray):
+        self.solver, self.dtau = solver, np.asarray(dtau, dtype=float)
+
+    def __call__(self, *, p, **kwargs) -> dict:
+        return self.solver(p=np.r_[np.ravel(np.asarray(p, dtype=float)), self.dtau], **kwargs)
+
+    def stats(self) -> dict:
+        return self.solver.stats()
 
 
 def mesh_key(edges: tuple[np.ndarray, np.ndarray]) -> bytes:

@@ -113,6 +113,10 @@ class DirectSolver:
         self._tr: OrderedDict[bytes, Transcription] = OrderedDict()
         self.cache_size = _CACHE_SIZE
         self._base_key = mesh_key(initial_mesh(self.method))
+        #: compiled solvers by mesh structure (N, N1), shared by the meshes of that structure
+        self._nlps: OrderedDict[tuple[int, int], dict] = OrderedDict()
+        e1, e2 = initial_mesh(self.method)
+        self._base_structure = (e1.size + e2.size - 2, e1.size - 1)
         #: identifies this solver's transcriptions in the warm starts it writes
         self.signature = repr((self.model, self.method, self.box, self.nonlinear))
         self._base = self._transcription(initial_mesh(self.method), eager=True)
@@ -135,13 +139,20 @@ class DirectSolver:
             edges=edges,
             eager=eager,
         )
+        # Meshes of one structure differ only in the width parameters: they share the
+        # compiled IPOPT solvers (the expensive part, ~1 s and several MB each).
+        shared = self._nlps.get(tr.structure)
+        if shared is None:
+            self._nlps[tr.structure] = tr._solvers
+        else:
+            tr._solvers = shared
+            self._nlps.move_to_end(tr.structure)
         self._tr[key] = tr
         # Least recently used out: with the box every saturation switch gives a mesh of its
-        # own, and a compiled NLP with its IPOPT instances is several MB. The base mesh stays
-        # (it is also held as ``_base``), so a sweep never rebuilds it.
-        while len(self._tr) > self.cache_size:
-            old = next(k for k in self._tr if k != self._base_key)
-            del self._tr[old]
+        # own. The base mesh stays (it is also held as ``_base``), so a sweep never rebuilds it.
+        for cache, pinned in ((self._tr, self._base_key), (self._nlps, self._base_structure)):
+            while len(cache) > self.cache_size:
+                del cache[next(k for k in cache if k != pinned)]
         return tr
 
     def _own(self, warm: OCPResult | None) -> DirectWarmStart | None:

@@ -321,7 +321,37 @@ def test_transcription_cache_is_bounded(model, monkeypatch):
     for qdot0 in np.linspace(0.8, 1.15, 6):  # all on the toe limit, each switch elsewhere
         s.solve(0.0, float(qdot0))
         assert len(s._tr) <= s.cache_size and s._base_key in s._tr
+        assert len(s._nlps) <= s.cache_size  # the compiled solvers, shared per (N, N1)
     assert len(set(built)) > 2 * s.cache_size  # meshes were built and evicted
     again = s.solve(0.0, 0.9)
     # the same NLP rebuilt from the same numbers: IPOPT is deterministic, round-off only
     assert again.cost == pytest.approx(first.cost, rel=1e-12)
+
+
+def test_meshes_of_one_structure_share_a_compiled_nlp(model):
+    """The interval widths are NLP parameters: a mesh solved on the solver compiled for another
+    mesh with as many intervals per phase gives what its own compiled solver gives."""
+    from ocp._transcription import Transcription, initial_mesh
+
+    method = Collocation(intervals=12, degree=3)
+    e1, e2 = initial_mesh(method)
+    e2m = e2.copy()
+    e2m[3] = 0.5 * (e2[3] + e2[4])  # one edge moved, as onto a saturation switch
+    moved = (e1, e2m)
+    kw = dict(box=True, nonlinear=False, eager=False)
+    own = Transcription(model, method, edges=moved, **kw)
+    borrowed = Transcription(model, method, edges=moved, **kw)
+    borrowed._solvers = Transcription(model, method, edges=(e1, e2), **kw)._solvers
+    scale = 1.0 / model.lqr().cost(0.9)
+
+    def cost(tr):
+        traj = DirectSolver(model, method, box=True)._lqr_guess(J2Problem(0.0, 0.9, box=True))
+        lbx, ubx = tr.bounds(0.9)
+        z0 = np.clip(tr.guess_from(*traj), lbx, ubx)
+        solver = tr._solver(warm=False)
+        r = solver(x0=z0, p=[0.0, 0.0, scale], lbx=lbx, ubx=ubx, lbg=tr.lbg, ubg=tr.ubg)
+        assert solver.stats()["return_status"] == "Solve_Succeeded"
+        return float(r["f"])
+
+    # the same NLP from the same start: equal up to IPOPT's round-off
+    assert cost(borrowed) == pytest.approx(cost(own), rel=1e-12)
