@@ -28,6 +28,7 @@ if it still fails the status is ``INACCURATE`` and the message names the gate an
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections import OrderedDict
@@ -113,8 +114,9 @@ class DirectSolver:
         self._tr: OrderedDict[bytes, Transcription] = OrderedDict()
         self.cache_size = _CACHE_SIZE
         self._base_key = mesh_key(initial_mesh(self.method))
-        #: compiled solvers by mesh structure (N, N1), shared by the meshes of that structure
-        self._nlps: OrderedDict[tuple[int, int], dict] = OrderedDict()
+        #: a transcription per mesh structure (N, N1), whose NLP and compiled solvers the
+        #: meshes of that structure share
+        self._nlps: OrderedDict[tuple[int, int], Transcription] = OrderedDict()
         e1, e2 = initial_mesh(self.method)
         self._base_structure = (e1.size + e2.size - 2, e1.size - 1)
         #: identifies this solver's transcriptions in the warm starts it writes
@@ -131,22 +133,27 @@ class DirectSolver:
         if tr is not None:
             self._tr.move_to_end(key)
             return tr
-        tr = Transcription(
-            self.model,
-            self.method,
-            box=self.box,
-            nonlinear=self.nonlinear,
-            edges=edges,
-            eager=eager,
-        )
-        # Meshes of one structure differ only in the width parameters: they share the
-        # compiled IPOPT solvers (the expensive part, ~1 s and several MB each).
-        shared = self._nlps.get(tr.structure)
-        if shared is None:
-            self._nlps[tr.structure] = tr._solvers
+        e1, e2 = (np.asarray(e, dtype=float) for e in edges)
+        structure = (e1.size + e2.size - 2, e1.size - 1)
+        template = self._nlps.get(structure)
+        if template is None:
+            tr = Transcription(
+                self.model,
+                self.method,
+                box=self.box,
+                nonlinear=self.nonlinear,
+                edges=(e1, e2),
+                eager=eager,
+            )
+            self._nlps[structure] = tr
         else:
-            tr._solvers = shared
-            self._nlps.move_to_end(tr.structure)
+            # Meshes of one structure differ only in the width parameters: the new mesh
+            # shares the template's NLP and compiled IPOPT solvers (the expensive part,
+            # ~1 s and several MB each) and gets its own layout (node times, widths).
+            tr = copy.copy(template)
+            tr._layout(e1, e2)
+            tr.build_time = 0.0
+            self._nlps.move_to_end(structure)
         self._tr[key] = tr
         # Least recently used out: with the box every saturation switch gives a mesh of its
         # own. The base mesh stays (it is also held as ``_base``), so a sweep never rebuilds it.
