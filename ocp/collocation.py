@@ -269,8 +269,18 @@ class DirectSolver:
             # refine where the local defect is large, keep the rest of the mesh
             level += 1
             tr = self._transcription(self._refine_where_needed(res))
-            res = self._solve_on(tr, problem, res, refinements=level)
+            res = self._resolve(tr, problem, res, level)
         return res
+
+    def _resolve(
+        self, tr: Transcription, problem: J2Problem, warm: OCPResult, level: int
+    ) -> OCPResult:
+        """A solve on a refined mesh; with the box, the active set is fixed on the limits
+        before the refinement gate."""
+        if not self.box:
+            return self._solve_on(tr, problem, warm, refinements=level)
+        res = self._solve_on(tr, problem, warm, refinements=level, refinement_gate=False)
+        return self._with_refinement_gate(self._polish_active_set(res))
 
     def _with_refinement_gate(self, res: OCPResult) -> OCPResult:
         """Add the mesh-refinement gate to a result whose other gates passed."""

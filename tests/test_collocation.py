@@ -347,3 +347,14 @@ def test_meshes_of_one_structure_share_a_compiled_nlp(model):
 
     # the same NLP from the same start: equal up to IPOPT's round-off
     assert cost(borrowed) == pytest.approx(cost(own), rel=1e-12)
+
+
+def test_refined_box_solve_keeps_the_limits_exact(model):
+    """A coarse mesh fails its gates and is refined; the final solve also has its active
+    controls fixed on the limit, exactly, not a barrier distance inside it."""
+    method = Collocation(intervals=16, degree=4, max_refinements=8)
+    r = DirectSolver(model, method, box=True).solve(0.0, 0.9)
+    assert r.ok, r.message
+    assert r.stats.n_intervals > 2 * 16  # refined beyond the switch edges
+    u_col = r.u[1:]  # every Radau node but t = 0 is a collocation point
+    assert u_col.max() <= model.u_max and np.any(u_col == model.u_max)
