@@ -67,8 +67,11 @@ _LQR_DUALS_GAMMA = 100.0
 #: re-solves that move a mesh edge onto a saturation switch, and how close is on it [s]
 _KINK_ROUNDS = 3
 _KINK_TOL = 1e-9
-#: transcriptions a solver keeps: the base mesh, a box solve's kink meshes and their bisections
-_CACHE_SIZE = 8
+#: compiled NLPs a solver keeps, one per mesh structure (N, N1): a boxed sweep meets ~10
+#: (switch edges in either phase and their bisections); each is a few tens of MB
+_CACHE_SIZE = 16
+#: meshes (layouts sharing those NLPs, a few kB each) a solver keeps
+_MESH_CACHE_SIZE = 64
 
 
 class DirectSolver:
@@ -110,9 +113,9 @@ class DirectSolver:
         if not isinstance(self.method, Collocation):
             raise ValueError(f"method must be a Collocation, got {type(self.method).__name__}")
         self.box, self.nonlinear = bool(box), bool(nonlinear)
-        #: the NLPs of the meshes met so far, most recently used last (at most ``cache_size``)
+        #: the meshes met so far, most recently used last (at most ``mesh_cache_size``)
         self._tr: OrderedDict[bytes, Transcription] = OrderedDict()
-        self.cache_size = _CACHE_SIZE
+        self.cache_size, self.mesh_cache_size = _CACHE_SIZE, _MESH_CACHE_SIZE
         self._base_key = mesh_key(initial_mesh(self.method))
         #: a transcription per mesh structure (N, N1), whose NLP and compiled solvers the
         #: meshes of that structure share
@@ -157,9 +160,14 @@ class DirectSolver:
         self._tr[key] = tr
         # Least recently used out: with the box every saturation switch gives a mesh of its
         # own. The base mesh stays (it is also held as ``_base``), so a sweep never rebuilds it.
-        for cache, pinned in ((self._tr, self._base_key), (self._nlps, self._base_structure)):
-            while len(cache) > self.cache_size:
-                del cache[next(k for k in cache if k != pinned)]
+        while len(self._nlps) > self.cache_size:
+            old = next(k for k in self._nlps if k != self._base_structure)
+            del self._nlps[old]
+            # its meshes hold its compiled solvers: they go with it, or memory would not be bounded
+            for k in [k for k, t in self._tr.items() if t.structure == old and k != self._base_key]:
+                del self._tr[k]
+        while len(self._tr) > self.mesh_cache_size:
+            del self._tr[next(k for k in self._tr if k != self._base_key)]
         return tr
 
     def _own(self, warm: OCPResult | None) -> DirectWarmStart | None:

@@ -301,20 +301,23 @@ def test_problem_flags_must_be_bool(model):
 
 def test_transcription_cache_is_bounded(model):
     """Every saturation switch of a boxed solve is a mesh of its own: over many solves with
-    different switches the solver keeps at most ``cache_size`` NLPs, the base mesh among them,
-    and a mesh that was evicted is rebuilt to the same answer."""
+    different switches the solver keeps at most ``cache_size`` compiled NLPs and
+    ``mesh_cache_size`` meshes, the base mesh among them, and a mesh that was evicted is
+    rebuilt to the same answer."""
     method = Collocation(intervals=12, degree=3, check_refinement=False, max_refinements=0)
     s = DirectSolver(model, method, box=True)
-    s.cache_size = 3
+    s.cache_size, s.mesh_cache_size = 3, 5
     first = s.solve(0.0, 0.9)
     assert first.stats.solver_status == "Solve_Succeeded", first.message
     seen = set(s._tr)
     for qdot0 in np.linspace(0.8, 1.15, 6):  # all on the toe limit, each switch elsewhere
         s.solve(0.0, float(qdot0))
         seen |= set(s._tr)
-        assert len(s._tr) <= s.cache_size and s._base_key in s._tr
-        assert len(s._nlps) <= s.cache_size  # the compiled solvers, shared per (N, N1)
-    assert len(seen) > 2 * s.cache_size  # meshes were built and evicted
+        assert len(s._tr) <= s.mesh_cache_size and s._base_key in s._tr
+        # the compiled solvers still reachable, from the structures and from the meshes
+        alive = {id(t._solvers) for t in (*s._tr.values(), *s._nlps.values())}
+        assert len(alive) <= s.cache_size
+    assert len(seen) > 2 * s.mesh_cache_size  # meshes were built and evicted
     again = s.solve(0.0, 0.9)
     # the same NLP rebuilt from the same numbers: IPOPT is deterministic, round-off only
     assert again.cost == pytest.approx(first.cost, rel=1e-12)
