@@ -88,6 +88,14 @@ class DirectSolver:
     nonlinear : bool
         Use the ``sin q`` dynamics (1).
 
+    Attributes
+    ----------
+    cache_size : int
+        Compiled NLPs kept, one per mesh structure (intervals per phase), least recently used
+        out; meshes of one structure share it, their widths being parameters.
+    mesh_cache_size : int
+        Meshes kept (each a layout on one of those NLPs).
+
     Examples
     --------
     >>> solver = DirectSolver(PendulumModel(), Collocation())
