@@ -166,8 +166,10 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="repetitions of the break-even runs")
     args = ap.parse_args()
     deltas = DELTAS[: args.deltas]
-    print(f"CPU cores: {os.cpu_count()}; dense grid {len(GAMMAS)} γ × {len(QDOT0)} q̇0 × "
-          f"{len(deltas)} δ = {len(GAMMAS) * len(QDOT0) * len(deltas)} cases, N = 50, d = 5")
+    print(
+        f"CPU cores: {os.cpu_count()}; dense grid {len(GAMMAS)} γ × {len(QDOT0)} q̇0 × "
+        f"{len(deltas)} δ = {len(GAMMAS) * len(QDOT0) * len(deltas)} cases, N = 50, d = 5"
+    )
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
         root = Path(tmp)
         sub_q = QDOT0[: args.direct_qdot0]
@@ -203,13 +205,14 @@ def main() -> None:
         for k in (2, 4, 6):
             walls = {}
             for kind, workers in (("serial", 1), ("process", 2)):
-                cfg = _config(paper_g, paper_q[:k], [0.0], similarity=False, kind=kind,
-                              workers=workers)
+                cfg = _config(
+                    paper_g, paper_q[:k], [0.0], similarity=False, kind=kind, workers=workers
+                )
                 if kind == "process":
                     # force the pool, whatever worker_count would choose
                     import experiments.sweep as sweep
 
-                    old, sweep.POOL_BREAK_EVEN_SOLVES = sweep.POOL_BREAK_EVEN_SOLVES, -10**9
+                    old, sweep.POOL_BREAK_EVEN_SOLVES = sweep.POOL_BREAK_EVEN_SOLVES, -(10**9)
                 try:
                     walls[kind] = statistics.median(
                         timed_sweep(cfg, root)["wall"] for _ in range(args.repeat)

@@ -32,8 +32,10 @@ message names the gate and its value.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
+from collections import OrderedDict
 from dataclasses import replace
 
 import numpy as np
@@ -72,6 +74,12 @@ _KINK_TOL = 1e-9
 #: Newton steps on the refined KKT system before the refinement gate falls back to IPOPT
 _NEWTON_STEPS = 4
 
+#: compiled NLPs a solver keeps, one per mesh structure (N, N1): a boxed sweep meets ~10
+#: (switch edges in either phase and their bisections); each is a few tens of MB
+_CACHE_SIZE = 16
+#: meshes (layouts sharing those NLPs, a few kB each) a solver keeps
+_MESH_CACHE_SIZE = 64
+
 
 class DirectSolver:
     """J2 by direct collocation: build once per (model, method, constraints), solve many times.
@@ -86,6 +94,14 @@ class DirectSolver:
         Impose the torque limits (11).
     nonlinear : bool
         Use the ``sin q`` dynamics (1).
+
+    Attributes
+    ----------
+    cache_size : int
+        Compiled NLPs kept, one per mesh structure (intervals per phase), least recently used
+        out; meshes of one structure share it, their widths being parameters.
+    mesh_cache_size : int
+        Meshes kept (each a layout on one of those NLPs).
 
     Examples
     --------
@@ -112,7 +128,15 @@ class DirectSolver:
         if not isinstance(self.method, Collocation):
             raise ValueError(f"method must be a Collocation, got {type(self.method).__name__}")
         self.box, self.nonlinear = bool(box), bool(nonlinear)
-        self._tr: dict[bytes, Transcription] = {}
+        #: the meshes met so far, most recently used last (at most ``mesh_cache_size``)
+        self._tr: OrderedDict[bytes, Transcription] = OrderedDict()
+        self.cache_size, self.mesh_cache_size = _CACHE_SIZE, _MESH_CACHE_SIZE
+        self._base_key = mesh_key(initial_mesh(self.method))
+        #: a transcription per mesh structure (N, N1), whose NLP and compiled solvers the
+        #: meshes of that structure share
+        self._nlps: OrderedDict[tuple[int, int], Transcription] = OrderedDict()
+        e1, e2 = initial_mesh(self.method)
+        self._base_structure = (e1.size + e2.size - 2, e1.size - 1)
         #: identifies this solver's transcriptions in the warm starts it writes
         self.signature = repr((self.model, self.method, self.box, self.nonlinear))
         self._base = self._transcription(initial_mesh(self.method), eager=True)
@@ -123,16 +147,43 @@ class DirectSolver:
     ) -> Transcription:
         """The NLP of a mesh, built on first use and cached."""
         key = mesh_key(edges)
-        if key not in self._tr:
-            self._tr[key] = Transcription(
+        tr = self._tr.get(key)
+        if tr is not None:
+            self._tr.move_to_end(key)
+            return tr
+        e1, e2 = (np.asarray(e, dtype=float) for e in edges)
+        structure = (e1.size + e2.size - 2, e1.size - 1)
+        template = self._nlps.get(structure)
+        if template is None:
+            tr = Transcription(
                 self.model,
                 self.method,
                 box=self.box,
                 nonlinear=self.nonlinear,
-                edges=edges,
+                edges=(e1, e2),
                 eager=eager,
             )
-        return self._tr[key]
+            self._nlps[structure] = tr
+        else:
+            # Meshes of one structure differ only in the width parameters: the new mesh
+            # shares the template's NLP and compiled IPOPT solvers (the expensive part,
+            # ~1 s and several MB each) and gets its own layout (node times, widths).
+            tr = copy.copy(template)
+            tr._layout(e1, e2)
+            tr.build_time = 0.0
+            self._nlps.move_to_end(structure)
+        self._tr[key] = tr
+        # Least recently used out: with the box every saturation switch gives a mesh of its
+        # own. The base mesh stays (it is also held as ``_base``), so a sweep never rebuilds it.
+        while len(self._nlps) > self.cache_size:
+            old = next(k for k in self._nlps if k != self._base_structure)
+            del self._nlps[old]
+            # its meshes hold its compiled solvers: they go with it, or memory would not be bounded
+            for k in [k for k, t in self._tr.items() if t.structure == old and k != self._base_key]:
+                del self._tr[k]
+        while len(self._tr) > self.mesh_cache_size:
+            del self._tr[next(k for k in self._tr if k != self._base_key)]
+        return tr
 
     def _own(self, warm: OCPResult | None) -> DirectWarmStart | None:
         """The warm-start data of ``warm`` if it comes from a solver like this one."""
@@ -236,13 +287,23 @@ class DirectSolver:
                     refinements=level,
                     refinement_gate=False,
                 )
-            res = self._with_refinement_gate(res)
+            res = self._with_refinement_gate(self._polish_active_set(res))
         while res.status is SolveStatus.INACCURATE and level < self.method.max_refinements:
             # refine where the local defect is large, keep the rest of the mesh
             level += 1
             tr = self._transcription(self._refine_where_needed(res))
-            res = self._solve_on(tr, problem, res, refinements=level)
+            res = self._resolve(tr, problem, res, level)
         return res
+
+    def _resolve(
+        self, tr: Transcription, problem: J2Problem, warm: OCPResult, level: int
+    ) -> OCPResult:
+        """A solve on a refined mesh; with the box, the active set is fixed on the limits
+        before the refinement gate."""
+        if not self.box:
+            return self._solve_on(tr, problem, warm, refinements=level)
+        res = self._solve_on(tr, problem, warm, refinements=level, refinement_gate=False)
+        return self._with_refinement_gate(self._polish_active_set(res))
 
     def _with_refinement_gate(self, res: OCPResult) -> OCPResult:
         """Add the mesh-refinement gate to a result whose other gates passed."""
@@ -257,6 +318,61 @@ class DirectSolver:
         status, message = verdict(res.stats.solver_status, gates)
         stats = replace(res.stats, check_time_s=res.stats.check_time_s + time.perf_counter() - t0)
         return replace(res, status=status, message=message, gates=tuple(gates), stats=stats)
+
+    def _polish_active_set(self, res: OCPResult) -> OCPResult:
+        """Re-solve with the controls that sit on a torque limit fixed exactly on it.
+
+        An interior-point solution keeps every active bound a barrier distance away
+        (``z (v - limit) ≈ mu``, ``mu`` down to 1e-11 on the scaled cost), so the cost of a
+        saturated arc is too high by about the number of active points times ``mu``. With the
+        active set fixed the limits hold exactly and the rest of the NLP is re-solved, warm
+        started, in a step or two; if the multipliers of the fixed controls do not push
+        outward the active set was wrong and the first solution is kept.
+        """
+        if res.status is SolveStatus.NOT_CONVERGED or self._own(res) is None:
+            return res
+        warm = self._own(res)
+        tr = self._transcription((warm.edges1, warm.edges2))
+        m = self.model
+        sl = slice(tr.nX, tr.nX + tr.nV)
+        v, lv = warm.z[sl], warm.lam_x[sl]
+        # on the limit to 1e-7 m of x_cop with a multiplier pushing outward (CasADi's sign
+        # convention: lam_x < 0 on an active lower bound, > 0 on an upper one)
+        lo = (np.abs(v + m.d2) < 1e-7) & (lv < 0)
+        hi = (np.abs(v - m.d1) < 1e-7) & (lv > 0)
+        if not (lo.any() or hi.any()):
+            return res
+        problem = res.problem
+        lbx, ubx = tr.bounds(problem.qdot0)
+        vals = np.where(lo, -m.d2, m.d1)
+        z0 = np.array(warm.z)
+        z0[sl] = np.where(lo | hi, vals, v)
+        lbx[sl] = np.where(lo | hi, vals, lbx[sl])
+        ubx[sl] = np.where(lo | hi, vals, ubx[sl])
+        solver = tr._solver(warm=True)
+        t0 = time.perf_counter()
+        sol = solver(
+            x0=np.clip(z0, lbx, ubx),
+            p=[problem.gamma, problem.delta, warm.scale],
+            lbx=lbx,
+            ubx=ubx,
+            lbg=tr.lbg,
+            ubg=tr.ubg,
+            lam_g0=warm.lam_g,
+            lam_x0=warm.lam_x,
+        )
+        raw = str(solver.stats().get("return_status", "unknown"))
+        lam_x = np.asarray(sol["lam_x"]).ravel()
+        if raw != "Solve_Succeeded" or np.any(lam_x[sl][lo] > 0) or np.any(lam_x[sl][hi] < 0):
+            return res
+        stats = replace(
+            res.stats,
+            iterations=res.stats.iterations + int(solver.stats().get("iter_count", 0)),
+            solve_time_s=res.stats.solve_time_s + time.perf_counter() - t0,
+        )
+        z = np.asarray(sol["x"]).ravel()
+        lam_g = np.asarray(sol["lam_g"]).ravel()
+        return self._assemble(tr, problem, z, lam_g, lam_x, warm.scale, raw, stats)
 
     def _mesh_at_kinks(self, res: OCPResult) -> tuple[np.ndarray, np.ndarray] | None:
         """The mesh with an edge at every saturation switch of ``res``, or None if it has one.
@@ -676,7 +792,8 @@ class DirectSolver:
         """The scaled optimal cost of ``tr``'s NLP by Newton's method on its KKT conditions
         from ``(z, lam)``, or None if it does not converge within ``_NEWTON_STEPS`` steps to
         a point strictly inside every bound."""
-        kkt = tr.newton()
+        kkt = tr.newton()  # shared by the meshes of one structure: the widths are parameters
+        p = np.r_[np.ravel(p), tr.dtau]
         z_next, lam_next, res = kkt.step(z, p, lam)  # res: the residual at the start
         for k in range(_NEWTON_STEPS + 1):
             f, r_L, r_g = res

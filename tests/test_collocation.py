@@ -142,12 +142,13 @@ class TestBox:
         r = box_solver.solve(0.0, 0.9)
         assert r.status is SolveStatus.OPTIMAL, r.message
         # LQR would need D*0.9 = 22.6 N·m > mg d1 = 18.6 N·m: u(0) sits on the bound (eq. 11)
-        # at the first collocation point to IPOPT's bound accuracy (~1e-8 of x_cop)
-        assert r.u[1] == pytest.approx(model.u_max, rel=1e-6)
-        # u(0) is extrapolated from the Radau points of the first interval (t = 0 is not one):
-        # the extrapolation amplifies that 1e-8 by the Lagrange basis' size at τ = 0
+        # at the first collocation point, exactly (the active set is fixed on the limit)
+        assert r.u[1] == pytest.approx(model.u_max, rel=1e-15)
+        # u(0) is extrapolated from the Radau points of the first interval (t = 0 is not one);
+        # its last point is the switch edge, placed from the costates a few µs late, where u
+        # has left the limit by ~5e-4 N·m: the extrapolation carries a fifth of that to t = 0
         assert r.u[0] == pytest.approx(model.u_max, rel=2e-5)
-        assert np.max(r.x_cop) <= model.d1 * (1 + 1e-6)  # IPOPT bound tolerance
+        assert np.max(r.x_cop) <= model.d1
         assert r.cost > model.lqr().cost(0.9)  # a constrained optimum costs more
 
     @pytest.mark.slow  # ~4 s each: kink-aligned direct solve plus a multi-arc BVP
@@ -170,11 +171,11 @@ class TestBox:
         r = box_solver.solve(gamma, qdot0)
         assert r.ok, r.message
         _, u = r(np.linspace(0.0, r.horizon, 20001))
-        # IPOPT lets bounds relax by 1e-8 (bound_relax_factor): the peak may exceed the limit
-        # by that much, never by the ~1e-4 a raw polynomial overshoot between nodes would give
+        # the bounds are not relaxed (bound_relax_factor 0) and the evaluated control is
+        # projected on them: never the ~1e-4 a raw polynomial overshoot between nodes gives
         for arr in (u, r.quad_u, r.u):
-            assert arr.max() <= model.u_max * (1 + 1e-7) and arr.min() >= model.u_min * (1 + 1e-7)
-        assert r.peak_torque <= model.u_max * (1 + 1e-7)
+            assert arr.max() <= model.u_max and arr.min() >= model.u_min
+        assert r.peak_torque <= model.u_max
 
     @pytest.mark.slow
     def test_inactive_box_changes_nothing(self, box_solver, solver):
@@ -366,3 +367,67 @@ def test_phi_functions_against_their_integral():
             ref = quad(integrand, 0, 1, epsabs=0, epsrel=1e-13)[0] / math.factorial(k - 1)
             # quad's own 1e-13; the recurrences lose at most a few digits beyond round-off
             assert P[k, i] == pytest.approx(ref, rel=1e-12)
+
+
+def test_transcription_cache_is_bounded(model):
+    """Every saturation switch of a boxed solve is a mesh of its own: over many solves with
+    different switches the solver keeps at most ``cache_size`` compiled NLPs and
+    ``mesh_cache_size`` meshes, the base mesh among them, and a mesh that was evicted is
+    rebuilt to the same answer."""
+    method = Collocation(intervals=12, degree=3, check_refinement=False, max_refinements=0)
+    s = DirectSolver(model, method, box=True)
+    s.cache_size, s.mesh_cache_size = 3, 5
+    first = s.solve(0.0, 0.9)
+    assert first.stats.solver_status == "Solve_Succeeded", first.message
+    seen = set(s._tr)
+    for qdot0 in np.linspace(0.8, 1.15, 6):  # all on the toe limit, each switch elsewhere
+        s.solve(0.0, float(qdot0))
+        seen |= set(s._tr)
+        assert len(s._tr) <= s.mesh_cache_size and s._base_key in s._tr
+        # the compiled solvers still reachable, from the structures and from the meshes
+        alive = {id(t._solvers) for t in (*s._tr.values(), *s._nlps.values())}
+        assert len(alive) <= s.cache_size
+    assert len(seen) > 2 * s.mesh_cache_size  # meshes were built and evicted
+    again = s.solve(0.0, 0.9)
+    # the same NLP rebuilt from the same numbers: IPOPT is deterministic, round-off only
+    assert again.cost == pytest.approx(first.cost, rel=1e-12)
+
+
+def test_meshes_of_one_structure_share_a_compiled_nlp(model):
+    """The interval widths are NLP parameters: a mesh solved on the solver compiled for another
+    mesh with as many intervals per phase gives what its own compiled solver gives."""
+    from ocp._transcription import Transcription, initial_mesh
+
+    method = Collocation(intervals=12, degree=3)
+    e1, e2 = initial_mesh(method)
+    e2m = e2.copy()
+    e2m[3] = 0.5 * (e2[3] + e2[4])  # one edge moved, as onto a saturation switch
+    moved = (e1, e2m)
+    kw = dict(box=True, nonlinear=False, eager=False)
+    own = Transcription(model, method, edges=moved, **kw)
+    borrowed = Transcription(model, method, edges=moved, **kw)
+    borrowed._solvers = Transcription(model, method, edges=(e1, e2), **kw)._solvers
+    scale = 1.0 / model.lqr().cost(0.9)
+
+    def cost(tr):
+        traj = DirectSolver(model, method, box=True)._lqr_guess(J2Problem(0.0, 0.9, box=True))
+        lbx, ubx = tr.bounds(0.9)
+        z0 = np.clip(tr.guess_from(*traj), lbx, ubx)
+        solver = tr._solver(warm=False)
+        r = solver(x0=z0, p=[0.0, 0.0, scale], lbx=lbx, ubx=ubx, lbg=tr.lbg, ubg=tr.ubg)
+        assert solver.stats()["return_status"] == "Solve_Succeeded"
+        return float(r["f"])
+
+    # the same NLP from the same start: equal up to IPOPT's round-off
+    assert cost(borrowed) == pytest.approx(cost(own), rel=1e-12)
+
+
+def test_refined_box_solve_keeps_the_limits_exact(model):
+    """A coarse mesh fails its gates and is refined; the final solve also has its active
+    controls fixed on the limit, exactly, not a barrier distance inside it."""
+    method = Collocation(intervals=16, degree=4, max_refinements=8)
+    r = DirectSolver(model, method, box=True).solve(0.0, 0.9)
+    assert r.ok, r.message
+    assert r.stats.n_intervals > 2 * 16  # refined beyond the switch edges
+    u_col = r.u[1:]  # every Radau node but t = 0 is a collocation point
+    assert u_col.max() <= model.u_max and np.any(u_col == model.u_max)
