@@ -185,7 +185,9 @@ class TestStore:
             return real(self, gamma, qdot0, delta, **kw)
 
         monkeypatch.setattr(collocation.DirectSolver, "solve", flaky)
-        cfg = load_config(_write(tmp_path, "c.yaml", SMALL))
+        # every case solved directly (by similarity the -0.9 cases are mapped, not solved)
+        text = SMALL.replace("{kind: serial}", "{kind: serial, similarity: false}")
+        cfg = load_config(_write(tmp_path, "c.yaml", text))
         store = RunStore.create(tmp_path / "run", cfg)
         counts = run_sweep(cfg, store, progress=False)
         assert counts == {"total": 6, "skipped": 0, "solved": 6, "failed": 1}
