@@ -300,7 +300,8 @@ def main(argv=None) -> int:
         "the NLP is assembled lazily inside the first solve, so it is in the sweep time). "
         f"Reference: ours on N = 200 (every gate passed). A ratio counts only where "
         f"max |ΔJ|/J <= {bt.MATCH_TOL:g}; `ours` runs every quality gate (re-integration, "
-        "cost, Hamiltonian, and a re-solve on 2N intervals), the baselines none.",
+        "cost, Hamiltonian, and J of the NLP on 2N intervals, by Newton on its KKT "
+        "system), the baselines none.",
         "",
         tab,
         "",

@@ -69,7 +69,9 @@ class Collocation:
     max_iter : int
         IPOPT iteration limit.
     check_refinement : bool
-        Run the mesh-refinement gate (one extra warm-started solve on twice the intervals).
+        Run the mesh-refinement gate: J of the NLP on twice the intervals, by Newton on its
+        KKT conditions from this solution (a warm-started IPOPT solve where Newton does not
+        converge inside the bounds, or with the box).
     max_refinements : int
         How many times a failing solve is repeated on a mesh with twice the intervals.
     cost_quadrature : {"exact", "collocation"}
