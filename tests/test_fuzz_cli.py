@@ -416,13 +416,20 @@ def test_python_dash_m(tmp_path):
 
 
 def _interrupt(
-    argv: list[str], cwd: Path, after: float, again: float | None = None
+    argv: list[str],
+    cwd: Path,
+    after: float,
+    again: float | None = None,
+    ready: str | None = None,
 ) -> subprocess.CompletedProcess:
-    """Run ``argv``, send SIGINT after ``after`` s (and a second one ``again`` s later)."""
+    """Run ``argv``, send SIGINT after ``after`` s (and a second one ``again`` s later); with
+    ``ready``, the wait starts once the process has printed that line (not part of stdout)."""
     proc = subprocess.Popen(
         argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env(), cwd=cwd
     )
     try:
+        if ready is not None:
+            assert proc.stdout.readline() == ready + "\n"
         time.sleep(after)
         assert proc.poll() is None, "finished before it could be interrupted"
         proc.send_signal(signal.SIGINT)
@@ -496,28 +503,12 @@ _LONG_NATIVE_CALL = textwrap.dedent("""\
 def test_two_ctrl_c_inside_one_long_native_call_end_it(tmp_path):
     # Python runs its SIGINT handler only between bytecodes, so both Ctrl-C arrive while the
     # product runs and would reach Python as one, after it; the watcher must end it during it.
-    proc = subprocess.Popen(
-        [sys.executable, "-c", _LONG_NATIVE_CALL],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=_env(),
-        cwd=tmp_path,
+    p = _interrupt(
+        [sys.executable, "-c", _LONG_NATIVE_CALL], tmp_path, after=0.3, again=0.2, ready="ready"
     )
-    try:
-        assert proc.stdout.readline() == "ready\n"
-        time.sleep(0.3)
-        proc.send_signal(signal.SIGINT)
-        time.sleep(0.2)
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == EXIT_INTERRUPTED, (out, err)
-    assert err == "ankle demo: interrupted\n"
-    assert "finished" not in out  # ended inside the product, not after it
+    assert p.returncode == EXIT_INTERRUPTED, p
+    assert p.stderr == "ankle demo: interrupted\n"
+    assert "finished" not in p.stdout  # ended inside the product, not after it
 
 
 @pytest.mark.slow
@@ -527,11 +518,13 @@ def test_ctrl_c_during_a_run(tmp_path):
         name: ctrlc
         ocp: {intervals: 50}
         sweep:
-          gamma: {start: 0, stop: 700, step: 10}
+          gamma: {start: 0, stop: 700, step: 2}
           qdot0: [0.9, -0.9, 0.5]
         executor: {kind: serial}
     """)
     )
+    # ~700 distinct solves (the rest by similarity): well over the 6 s waited (at step 10 the
+    # whole run took under 6 s here and the interrupt came after the answer)
     p = _interrupt(
         _ankle("run", "c.yaml", "--out", "run", "--quiet", "--no-figures"), tmp_path, after=6.0
     )
