@@ -33,13 +33,14 @@ import statistics
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import casadi as ca
 import numpy as np
 
 from ocp import Collocation, DirectSolver, J2Problem, PendulumModel, solve_indirect
 from ocp._mesh import _lagrange_coeffs  # the transcription's own Lagrange basis
+from ocp._transcription import initial_mesh  # and its own mesh
 
 GAMMAS: list[float] = [float(g) for g in range(0, 701, 100)]
 #: experiments/paper.yaml, sweep.qdot0
@@ -126,25 +127,9 @@ class Table:
         return np.vander(np.atleast_1d(s), self.d) @ self.cc.T
 
 
-def graded(n: int, ratio: float, dense_at: str, ramp: float = 1.0) -> np.ndarray:
-    """``n + 1`` points on [0, 1], widths growing geometrically to ``ratio`` over the first
-    ``ramp`` share of the intervals (the mesh of ``Collocation(grading=ratio)``)."""
-    n_ramp = max(2, round(ramp * n))
-    if n == 1 or ratio == 1.0:
-        w = np.ones(n)
-    else:
-        w = np.minimum(ratio ** (np.arange(n) / (min(n_ramp, n) - 1)), ratio)
-    if dense_at == "end":
-        w = w[::-1]
-    e = np.r_[0.0, np.cumsum(w)]
-    return e / e[-1]
-
-
 def phase_meshes(N: int, method: Collocation | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The two normalised phase meshes of our transcription with ``N`` intervals."""
-    m = method or Collocation()
-    N1 = max(1, min(N - 1, round(m.switch_share * N)))
-    return (graded(N1, m.grading, "end"), graded(N - N1, m.grading, "start", ramp=0.5))
+    return initial_mesh(replace(method or Collocation(), intervals=N))
 
 
 def lqr_trajectory(model: PendulumModel, qdot0: float):

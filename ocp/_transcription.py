@@ -270,7 +270,11 @@ class Transcription:
                 self.nlp,
                 {"ipopt": opts, "print_time": False, "hess_lag": self.hess_lag()},
             )
-        return MeshSolver(self._solvers[warm], self.dtau)
+        return MeshSolver(self._solvers[warm], self)
+
+    def nlp_params(self, p) -> np.ndarray:
+        """The NLP's parameter vector: ``p = (γ, δ, s)`` and this mesh's normalised widths."""
+        return np.r_[np.ravel(np.asarray(p, dtype=float)), self.dtau]
 
     @property
     def structure(self) -> tuple[int, int]:
@@ -496,11 +500,11 @@ class MeshSolver:
     """A compiled NLP bound to one mesh: called like the CasADi solver with ``p = (γ, δ, s)``,
     it appends the mesh's normalised interval widths to the parameters."""
 
-    def __init__(self, solver: ca.Function, dtau: np.ndarray):
-        self.solver, self.dtau = solver, np.asarray(dtau, dtype=float)
+    def __init__(self, solver: ca.Function, tr: Transcription):
+        self.solver, self.tr = solver, tr
 
     def __call__(self, *, p, **kwargs) -> dict:
-        return self.solver(p=np.r_[np.ravel(np.asarray(p, dtype=float)), self.dtau], **kwargs)
+        return self.solver(p=self.tr.nlp_params(p), **kwargs)
 
     def stats(self) -> dict:
         return self.solver.stats()

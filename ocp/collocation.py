@@ -793,7 +793,7 @@ class DirectSolver:
         from ``(z, lam)``, or None if it does not converge within ``_NEWTON_STEPS`` steps to
         a point strictly inside every bound."""
         kkt = tr.newton()  # shared by the meshes of one structure: the widths are parameters
-        p = np.r_[np.ravel(p), tr.dtau]
+        p = tr.nlp_params(p)
         z_next, lam_next, res = kkt.step(z, p, lam)  # res: the residual at the start
         for k in range(_NEWTON_STEPS + 1):
             f, r_L, r_g = res

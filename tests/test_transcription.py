@@ -30,8 +30,7 @@ def test_hess_lag_is_the_hessian_of_the_lagrangian(model, kwargs, box, nonlinear
     for _ in range(3):
         args = [
             rng.normal(size=z.shape[0]) * 0.1,
-            # γ, δ, the cost scale, then the mesh's normalised interval widths
-            np.r_[rng.uniform(0, 700), rng.uniform(0, 2), rng.uniform(0.5, 50), tr.dtau],
+            tr.nlp_params([rng.uniform(0, 700), rng.uniform(0, 2), rng.uniform(0.5, 50)]),
             rng.uniform(0.5, 2.0),
             rng.normal(size=g.shape[0]),
         ]
