@@ -273,7 +273,7 @@ class _Interrupts:
         self.pending = False
         self.active = False
         self.received = 0  # SIGINTs seen by the watcher
-        self.handled = 0  # SIGINTs that reached the Python handler
+        self.handled = 0  # of those, how many the Python handler has seen
         self._wake: tuple[int, int] | None = None
 
     def __enter__(self) -> _Interrupts:
@@ -357,7 +357,7 @@ class _Interrupts:
                     os._exit(EXIT_INTERRUPTED)
 
     def _on_sigint(self, signum, frame) -> None:
-        self.handled = self.received if self._wake is not None else self.handled + 1
+        self.handled = self.received  # every SIGINT the watcher has counted so far
         if self._in_casadi(frame):
             self.pending = True
             # A second Ctrl-C must work even where CasADi holds the interpreter without
