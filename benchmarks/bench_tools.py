@@ -595,14 +595,16 @@ class RockitStandard(_OptiWarm):
 # ours and solve_bvp as tools
 # ---------------------------------------------------------------------------------------------
 class Ours:
-    """:class:`ocp.DirectSolver` with every gate, continuation in γ per q̇0."""
+    """:class:`ocp.DirectSolver` with every gate, continuation in γ; with ``similarity`` (its
+    default) the cases that the exact similarity map answers are derived, not solved."""
 
-    def __init__(self, model: PendulumModel, N: int):
+    def __init__(self, model: PendulumModel, N: int, *, similarity: bool = True):
         self.solver = DirectSolver(model, Collocation(intervals=N))
+        self.similarity = similarity
         self.results: list = []
 
     def sweep(self, gammas, qdot0s) -> list[CaseResult]:
-        self.results = self.solver.sweep(gammas, qdot0s)
+        self.results = self.solver.sweep(gammas, qdot0s, similarity=self.similarity)
         return [
             CaseResult(
                 r.problem.gamma, r.problem.qdot0, r.cost, r.ok, r.t_switch, r, r.status.value
@@ -643,6 +645,7 @@ def tool_factories(
 ) -> dict[str, tuple[Callable, bool]]:
     tools: dict[str, tuple[Callable, bool]] = {
         "ours": (lambda m: Ours(m, N), True),
+        "ours-each": (lambda m: Ours(m, N, similarity=False), True),
         "opti": (lambda m: OptiTranscription(m, N), True),
     }
     if with_rockit:
@@ -706,13 +709,18 @@ def compare(
 
 def table(runs: dict[str, list[SweepRun]], ref: dict, matched: dict[str, bool]) -> str:
     """The Markdown table: medians over the repetitions, CPU time (wall in parentheses); the
-    ratio is (build + sweep) CPU of the tool over that of ours (< 1: faster than ours)."""
+    ratios are (build + sweep) CPU of the tool over that of ours (< 1: faster than ours), as
+    shipped (cases derived by similarity) and, where it ran, with every case solved."""
     med = statistics.median
-    base = med(r.build_cpu + r.sweep_cpu for r in runs["ours"])
+
+    def total(name: str) -> float:
+        return med(r.build_cpu + r.sweep_cpu for r in runs[name])
+
+    bases = [b for b in ("ours", "ours-each") if b in runs]
+    head = " | ".join(f"time ratio to {b}" for b in bases)
     lines = [
-        "| tool | build s | sweep s (median) | per-solve ms | max \\|ΔJ\\|/J | "
-        "time ratio to ours |",
-        "|---|---|---|---|---|---|",
+        f"| tool | build s | sweep s (median) | per-case ms | max \\|ΔJ\\|/J | {head} |",
+        "|---|---|---|---|---|" + "---|" * len(bases),
     ]
     for name, rs in runs.items():
         n = len(rs[0].cases)
@@ -721,18 +729,20 @@ def table(runs: dict[str, list[SweepRun]], ref: dict, matched: dict[str, bool]) 
         err = max(max_rel_error(r.cases, ref) for r in rs)
         fails = sum(not c.ok for r in rs for c in r.cases)
         agrees = err <= MATCH_TOL
-        if name == "ours":
-            ratio = "1"
-        elif agrees and matched[name]:
-            ratio = f"{(b + s) / base:.2f}"
-        elif agrees:
-            ratio = f"{(b + s) / base:.2f} (not the same transcription)"
-        else:
-            ratio = "— (J does not agree)"
+        ratios = []
+        for base in bases:
+            if name == base:
+                ratios.append("1")
+            elif agrees and matched[name]:
+                ratios.append(f"{(b + s) / total(base):.2f}")
+            elif agrees:
+                ratios.append(f"{(b + s) / total(base):.2f} (not the same transcription)")
+            else:
+                ratios.append("— (J does not agree)")
         err_s = f"{err:.1e}" if math.isfinite(err) else f"{fails} failed"
         lines.append(
             f"| {name} | {b:.3f} ({bw:.3f}) | {s:.3f} ({sw:.3f}) | "
-            f"{1e3 * s / n:.1f} | {err_s} | {ratio} |"
+            f"{1e3 * s / n:.1f} | {err_s} | {' | '.join(ratios)} |"
         )
     return "\n".join(lines)
 

@@ -433,10 +433,32 @@ class DirectSolver:
                 e2 = e
         return (e1, e2) if moved else None
 
-    def sweep(self, gammas, qdot0s, delta: float = 0.0) -> list[OCPResult]:
-        """Solve a grid, ordered for continuation: for each q̇0, γ increasing, each solve
-        warm-started from the previous one. Returns results in the order of the grid
-        (q̇0 outer, γ inner)."""
+    def sweep(
+        self, gammas, qdot0s, delta: float = 0.0, *, similarity: bool = True
+    ) -> list[OCPResult]:
+        """Solve a grid of (γ, q̇0) at one δ, ordered for continuation.
+
+        Parameters
+        ----------
+        gammas, qdot0s : sequence of float
+            The grid.
+        delta : float
+            x_com weight.
+        similarity : bool
+            Where the exact map ``J(γ, r q̇0) = r² J(γ r², q̇0)`` holds (linear model, no box),
+            solve only the distinct ``γ r²`` at the impact of largest magnitude, in increasing
+            order, each warm-started from the previous one, and derive every case from its
+            reference (:func:`ocp._similarity.scale_result`; the message says so). A reference
+            that is not optimal is not used: its cases are solved directly. ``False``: every
+            case is solved, for each q̇0 with γ increasing, warm-started from the previous γ.
+
+        Returns
+        -------
+        list of OCPResult
+            In the order of the grid (q̇0 outer, γ inner).
+        """
+        if similarity and not self.box and not self.nonlinear:
+            return self._similar_sweep(list(gammas), list(qdot0s), delta)
         out = []
         for v in qdot0s:
             prev = None
@@ -449,6 +471,33 @@ class DirectSolver:
             (v, g): i for i, (v, g) in enumerate((v, g) for v in qdot0s for g in sorted(gammas))
         }
         return [out[order[(v, g)]] for v in qdot0s for g in gammas]
+
+    def _similar_sweep(self, gammas: list, qdot0s: list, delta: float) -> list[OCPResult]:
+        from ocp._similarity import reference_gamma, scale_result, similarity_applies
+
+        cases = [(float(g), float(v)) for v in qdot0s for g in gammas]
+        mapped = [c for c in cases if similarity_applies(self.problem(c[0], c[1], delta))]
+        if not mapped:
+            return [self.solve(g, v, delta) for g, v in cases]
+        # the positive impact of largest magnitude: every reference γ is at most the largest γ
+        qref = max((v for _, v in mapped), key=lambda v: (abs(v), v))
+        by_ref: dict[float, list[tuple[float, float]]] = {}
+        for g, v in mapped:
+            by_ref.setdefault(reference_gamma(g, v, qref), []).append((g, v))
+        done: dict[tuple[float, float], OCPResult] = {}
+        prev = None
+        for g_ref in sorted(by_ref):
+            ref = self.solve(g_ref, qref, delta, warm_start=prev)
+            if ref.ok:
+                prev = ref
+            for g, v in by_ref[g_ref]:
+                if (g, v) == (g_ref, qref):
+                    done[(g, v)] = ref
+                elif ref.ok:
+                    done[(g, v)] = scale_result(ref, self.problem(g, v, delta))
+                else:  # never turn a case a direct solve answers into a failure
+                    done[(g, v)] = self.solve(g, v, delta, warm_start=prev)
+        return [done[c] if c in done else self.solve(c[0], c[1], delta) for c in cases]
 
     # -- internals ---------------------------------------------------------------------------
     def _trivial(self, problem: J2Problem) -> OCPResult:

@@ -120,9 +120,10 @@ def test_quick_mode(bt, run_all, tmp_path):
     assert run_all.main(["--out", str(tmp_path), "--quick"]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     errors = summary["errors"]
-    tools = ["ours", "opti", "bvp"] + (["rockit", "rockit-std"] if summary["rockit"] else [])
+    tools = ["ours", "ours-each", "opti", "bvp"]
+    tools += ["rockit", "rockit-std"] if summary["rockit"] else []
     assert sorted(errors) == sorted(tools)
-    for tool in ("ours", "opti", "rockit", "bvp"):
+    for tool in ("ours", "ours-each", "opti", "rockit", "bvp"):
         if tool in errors:
             # matched transcriptions and the indirect solve: the reference's own accuracy
             # (our refinement gate, 1e-7) bounds the disagreement; MATCH_TOL = 1e-6 is stated

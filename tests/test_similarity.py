@@ -265,3 +265,35 @@ def test_plan_merges_only_when_it_saves_solves(qdot0s, merged):
         assert chains[0].qdot_ref == max(qdot0s, key=lambda v: (abs(v), v))
     else:
         assert [c.qdot0 for c in chains] == qdot0s
+
+
+@pytest.mark.parametrize("delta", [0.0, 0.3])
+def test_solver_sweep_by_similarity_matches_every_case_solved(solver, delta):
+    gammas, qdot0s = [0.0, 100.0, 400.0], [0.6, -0.6, 0.3, 0.0]
+    fast = solver.sweep(gammas, qdot0s, delta)
+    full = solver.sweep(gammas, qdot0s, delta, similarity=False)
+    assert [(r.problem.gamma, r.problem.qdot0) for r in fast] == [
+        (g, v) for v in qdot0s for g in gammas
+    ]
+    for a, b in zip(fast, full, strict=True):
+        assert a.status is b.status is SolveStatus.OPTIMAL
+        # the same NLP in scaled variables, both solved to IPOPT's tol = 1e-10 (see above)
+        assert a.cost == pytest.approx(b.cost, rel=1e-9)
+        # (qdot0 = 0 never switches: nan for both)
+        assert a.t_switch == pytest.approx(b.t_switch, abs=1e-8, nan_ok=True)
+    # qdot_ref = 0.6 is solved at each γ; ±0.3 at γ = 400 maps to γ_ref = 100, a solve of the
+    # chain; qdot0 = 0 has nothing to map (x stays 0)
+    derived = ["obtained by similarity" in r.message for r in fast]
+    assert sum(derived) == len(gammas) * 2
+    assert not any(derived[: len(gammas)]) and not any(derived[-len(gammas) :])
+
+
+def test_solver_sweep_solves_each_case_where_the_map_does_not_hold():
+    box = DirectSolver(PendulumModel(), METHOD, box=True)
+    res = box.sweep([0.0, 100.0], [0.3, -0.3])
+    assert not any("similarity" in r.message for r in res)
+    for r in res:  # each case is its own solve (warm-started along γ)
+        cold = box.solve(r.problem.gamma, r.problem.qdot0)
+        assert r.status is cold.status
+        # both pass the refinement gate (tol 1e-7 relative) on meshes of one family
+        assert r.cost == pytest.approx(cold.cost, rel=1e-7)
