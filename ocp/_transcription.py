@@ -9,11 +9,15 @@ share one compiled NLP.
 
 from __future__ import annotations
 
+import math
 import time
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+import qdldl
 import scipy.linalg as sla
+import scipy.sparse as sps
 
 from ocp._interpolants import PiecewisePolynomial
 from ocp._mesh import CollocationTable, graded_mesh
@@ -396,14 +400,76 @@ class Buffered:
         return self._res
 
 
+#: static regularisation ``ε`` of the LDLᵀ factorisation of the KKT matrix (``K - ε I``); the
+#: NLP is scaled (J1 = 1), its KKT entries are O(1e-3..1e4), so an absolute value serves
+_LDL_EPS = 1e-8
+#: iterative-refinement sweeps against the exact KKT matrix, and the normwise backward error
+#: ``|r| / (| |K| |x| | + |b|)`` (max norms) a solve must reach: ~100 units of round-off
+_REFINE_SWEEPS = 6
+_BACKWARD_TOL = 1e-14
+
+
+def _csc(n: int, rows: np.ndarray, cols: np.ndarray, src: np.ndarray):
+    """CSC pattern ``(indptr, indices)`` of the entries ``(rows, cols)`` and, in CSC order, the
+    index each stored value is gathered from."""
+    order = np.lexsort((rows, cols))
+    indptr = np.r_[0, np.cumsum(np.bincount(cols, minlength=n))]
+    return indptr, rows[order], src[order]
+
+
+@dataclass(frozen=True)
+class NewtonOutcome:
+    """What :meth:`KKTNewton.solve` found.
+
+    Attributes
+    ----------
+    converged : bool
+        The unscaled KKT residuals reached the tolerance at a point strictly inside every bound
+        (and, when asked, with the second-order and convergence-rate tests passed).
+    z, lam : numpy.ndarray
+        The last point and its constraint multipliers.
+    f : float
+        The (scaled) objective there.
+    steps : int
+        Newton steps taken.
+    reason : str
+        Why it stopped.
+    lam_fixed : numpy.ndarray
+        Multipliers of the fixed variables (``lbx = ubx``), CasADi's sign convention
+        (``∇f + Jᵀλ + λ_x = 0``); the bound multipliers of the free variables are zero.
+    inertia : tuple of int or None
+        ``(positive, negative, zero)`` pivots of the regularised KKT matrix at ``z`` (None if
+        not computed).
+    """
+
+    converged: bool
+    z: np.ndarray
+    lam: np.ndarray
+    f: float
+    steps: int
+    reason: str
+    lam_fixed: np.ndarray
+    inertia: tuple[int, int, int] | None = None
+
+
 class KKTNewton:
     """Newton steps on the KKT conditions of a :class:`Transcription` with its fixed variables
     held and its inequality bounds left out (``∇f + Jᵀλ = 0``, ``g = 0`` in the free variables).
 
-    The KKT matrix is ordered by time (each node's variables, then the defects of its
-    collocation point), which makes it banded, bordered by the dense row and column of the
-    switching time ``ts``; it is solved by a banded LU with partial pivoting (LAPACK ``gbsv``)
-    and the Schur complement of the border. Its cost is linear in N.
+    The KKT matrix ``K = [[H, Jᵀ], [J, 0]]`` is factorised by a sparse LDLᵀ without pivoting
+    (QDLDL, fill-reducing AMD order, the symbolic analysis done once per structure) of the
+    regularised ``K_ε = K - ε I``, and each solve is refined iteratively against the exact
+    ``K`` until its backward error is at round-off level. ``K_ε`` always has a factorisation
+    with nonzero pivots when ``H - εI + JᵀJ/ε`` is positive definite, and the signs of its
+    pivots are its inertia (Sylvester): ``(n_free, m, 0)`` holds exactly when
+    ``H - εI + JᵀJ/ε ≻ 0`` (Haynsworth, on the ``-εI`` block), which implies ``zᵀHz > ε|z|²``
+    on the null space of ``J`` — second-order sufficiency, a strict local minimum.
+
+    Where that factorisation breaks down (a zero pivot) or its refinement stalls, the step is
+    solved by the robust fallback: ordered by time (each node's variables, then the defects
+    of its collocation point) the matrix is banded, bordered by the dense row and column of
+    the switching time ``ts``, and a banded LU with partial pivoting (LAPACK ``gbsv``) with
+    the Schur complement of the border solves it.
 
     Parameters
     ----------
@@ -416,9 +482,11 @@ class KKTNewton:
         lb, ub = tr.bounds(1.0)  # which variables are fixed does not depend on qdot0
         free = np.flatnonzero(lb != ub)
         self.free, self.n_free, self.ng = free, free.size, g.shape[0]
+        self.fixed = np.flatnonzero(lb == ub)
         lam = ca.MX.sym("lam_g", self.ng)
         Jg = ca.jacobian(g, z)
-        r_L = (ca.gradient(f, z) + ca.mtimes(Jg.T, lam))[free]
+        grad_L = ca.gradient(f, z) + ca.mtimes(Jg.T, lam)
+        r_L = grad_L[free]
         Ht = tr.hess_lag()(z, p, 1.0, lam)
         H = (Ht + ca.triu(Ht, False).T)[free, free]  # triu(H, False): strictly upper
         Jf = Jg[:, free]
@@ -426,8 +494,38 @@ class KKTNewton:
         K = ca.tril(K)  # symmetric: the lower triangle is the matrix
         self._kkt = Buffered(ca.Function("kkt", [z, p, lam], [K.nz[:], -ca.vertcat(r_L, g), f]))
         self._residual = Buffered(
-            ca.Function("kkt_residual", [z, p, lam], [f, ca.norm_inf(r_L), ca.norm_inf(g)])
+            ca.Function(
+                "kkt_residual",
+                [z, p, lam],
+                [f, ca.norm_inf(r_L), ca.norm_inf(g), grad_L[self.fixed]],
+            )
         )
+        n = self.n_free + self.ng
+        self.n = n
+        rows, cols = (np.asarray(a, int) for a in K.sparsity().get_triplet())  # rows >= cols
+        nnz = rows.size
+        # the full symmetric matrix (for the refinement's products) and its upper triangle with
+        # every diagonal entry stored (QDLDL's input); index nnz gathers a zero
+        off = np.flatnonzero(rows != cols)
+        self._full_ptr, self._full_idx, self._full_src = _csc(
+            n, np.r_[rows, cols[off]], np.r_[cols, rows[off]], np.r_[np.arange(nnz), off]
+        )
+        missing = np.setdiff1d(np.arange(n), rows[rows == cols])
+        src = np.r_[np.arange(nnz), np.full(missing.size, nnz)]
+        self._up_ptr, self._up_idx, self._up_src = _csc(
+            n, np.r_[cols, missing], np.r_[rows, missing], src
+        )
+        self._up_diag = np.flatnonzero(
+            self._up_idx == np.repeat(np.arange(n), np.diff(self._up_ptr))
+        )
+        self._ldl = None  # qdldl.Solver, built at the first factorisation (symbolic analysis)
+        self._ldl_ok = False  # the last factorisation succeeded
+        self.fallbacks = 0  # solves that needed the banded LU
+        self._banded_setup(tr, z, rows, cols)
+
+    def _banded_setup(self, tr: Transcription, z, rows, cols) -> None:
+        """Index maps of the banded fallback."""
+        free = self.free
         # time-ordered permutation of the unknowns (free variables, then multipliers)
         key_z = np.empty(z.shape[0])
         key_z[: tr.nX] = np.repeat(np.arange(tr.n_nodes), 2)
@@ -441,12 +539,12 @@ class KKTNewton:
         n = order.size
         pos = np.empty(n, int)
         pos[order] = np.arange(n)
-        rows, cols = (pos[np.asarray(a, int)] for a in K.sparsity().get_triplet())
+        rows, cols = pos[rows], pos[cols]
         # the lower triangle before permutation; both triangles of the permuted matrix
         sym = rows != cols
         self._mirror = np.r_[np.arange(rows.size), np.flatnonzero(sym)]
         rows, cols = np.r_[rows, cols[sym]], np.r_[cols, rows[sym]]
-        self.order, self.n = order, n
+        self.order = order
         # the border: ts when it is free (then it is the last unknown in the time order)
         nb = 1 if np.isinf(key_z[free]).any() else 0
         nm = n - nb
@@ -461,19 +559,46 @@ class KKTNewton:
         self._corner_src = self._mirror[(rows == nm) & (cols == nm)]
         self.nb, self.nm = nb, nm
 
-    def residual(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[float, float, float]:
-        """``f``, ``max |∇f + Jᵀλ|`` over the free variables and ``max |g|`` at ``(z, λ)``."""
-        f, r_L, r_g = self._residual(z, p, lam)
-        return float(f[0]), float(r_L[0]), float(r_g[0])
+    # -- linear algebra ----------------------------------------------------------------------
+    def _factor(self, K_nz: np.ndarray) -> bool:
+        """LDLᵀ of ``K_ε`` (see the class notes); False on a zero pivot."""
+        ext = np.r_[K_nz, 0.0]
+        data = ext[self._up_src]
+        data[self._up_diag] -= _LDL_EPS
+        A = sps.csc_matrix((data, self._up_idx, self._up_ptr), shape=(self.n, self.n))
+        try:
+            if self._ldl is None:
+                self._ldl = qdldl.Solver(A, upper=True)
+            else:
+                self._ldl.update(A, upper=True)
+        except RuntimeError:  # a zero pivot: the solver state is not usable any more
+            self._ldl, self._ldl_ok = None, False
+            return False
+        self._ldl_ok = True
+        return True
 
-    def step(
-        self, z: np.ndarray, p, lam: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float]]:
-        """One Newton step from ``(z, λ)``: the new ``z`` and ``λ``, and
-        :meth:`residual` at the old point (computed on the way)."""
-        K_nz, rhs, f = self._kkt(z, p, lam)
-        nf = self.n_free
-        before = (float(f[0]), float(np.max(np.abs(rhs[:nf]))), float(np.max(np.abs(rhs[nf:]))))
+    def _solve_ldl(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
+        """``K x = rhs`` by the regularised LDLᵀ and iterative refinement (None if the
+        factorisation fails or the backward error does not reach round-off level)."""
+        if not self._factor(K_nz):
+            return None
+        vals = K_nz[self._full_src]
+        A = sps.csc_matrix((vals, self._full_idx, self._full_ptr), shape=(self.n, self.n))
+        absA = sps.csc_matrix((np.abs(vals), self._full_idx, self._full_ptr), shape=A.shape)
+        x = self._ldl.solve(rhs)
+        b_max = float(np.max(np.abs(rhs)))
+        for _ in range(_REFINE_SWEEPS):
+            if not np.all(np.isfinite(x)):
+                return None
+            r = rhs - A @ x
+            scale = float(np.max(absA @ np.abs(x))) + b_max
+            if float(np.max(np.abs(r))) <= _BACKWARD_TOL * scale:
+                return x
+            x = x + self._ldl.solve(r)
+        return None
+
+    def _solve_banded(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        """``K x = rhs`` by the bordered banded LU with partial pivoting."""
         b = rhs[self.order]
         ab = np.zeros((self.l + self.u + 1, self.nm))
         ab.flat[self._band_dst] = K_nz[self._band_src]
@@ -491,9 +616,127 @@ class KKTNewton:
             x = sla.solve_banded((self.l, self.u), ab, b, overwrite_ab=True, check_finite=False)
         dx = np.empty(self.n)
         dx[self.order] = x
+        return dx
+
+    def solve_kkt(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        """Solve ``K x = rhs`` for the KKT matrix given by its lower-triangle nonzeros."""
+        x = self._solve_ldl(K_nz, rhs)
+        if x is None:
+            self.fallbacks += 1
+            x = self._solve_banded(K_nz, rhs)
+        return x
+
+    def inertia(self) -> tuple[int, int, int] | None:
+        """``(positive, negative, zero)`` pivots of the last LDLᵀ of ``K_ε`` (None if the last
+        factorisation failed): its inertia (see the class notes)."""
+        if not self._ldl_ok:
+            return None
+        D = self._ldl.factors()[1]
+        return int(np.sum(D > 0)), int(np.sum(D < 0)), int(np.sum(D == 0))
+
+    # -- Newton --------------------------------------------------------------------------------
+    def residual(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[float, float, float]:
+        """``f``, ``max |∇f + Jᵀλ|`` over the free variables and ``max |g|`` at ``(z, λ)``."""
+        f, r_L, r_g, _ = self._residual(z, p, lam)
+        return float(f[0]), float(r_L[0]), float(r_g[0])
+
+    def step(
+        self, z: np.ndarray, p, lam: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float]]:
+        """One Newton step from ``(z, λ)``: the new ``z`` and ``λ``, and
+        :meth:`residual` at the old point (computed on the way)."""
+        K_nz, rhs, f = self._kkt(z, p, lam)
+        nf = self.n_free
+        before = (float(f[0]), float(np.max(np.abs(rhs[:nf]))), float(np.max(np.abs(rhs[nf:]))))
+        dx = self.solve_kkt(K_nz, rhs)
         z = np.array(z, dtype=float)
         z[self.free] += dx[:nf]
         return z, lam + dx[nf:], before
+
+    def _second_order(
+        self, K_nz: np.ndarray, rhs: np.ndarray, last: float
+    ) -> tuple[str | None, tuple[int, int, int] | None]:
+        """Why a converged point fails the strict tests (None if it passes), and the inertia."""
+        dx = self._solve_ldl(K_nz, rhs)
+        inertia = self.inertia()
+        if dx is None or inertia is None:
+            return "the KKT matrix has no LDLᵀ factorisation", None
+        if inertia != (self.n_free, self.ng, 0):
+            return f"KKT inertia {inertia}, not ({self.n_free}, {self.ng}, 0)", inertia
+        if not float(np.max(np.abs(dx))) <= 0.5 * last:
+            return "the Newton steps did not shrink", inertia
+        return None, inertia
+
+    def solve(
+        self,
+        z: np.ndarray,
+        p,
+        lam: np.ndarray,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+        *,
+        tol: float,
+        max_steps: int,
+        strict: bool = False,
+    ) -> NewtonOutcome:
+        """Newton's method from ``(z, λ)`` until the KKT residuals reach ``tol``.
+
+        Converged means: ``max(|∇f + Jᵀλ|, |g|) <= tol`` (unscaled, IPOPT's test) at a point
+        strictly inside every bound of the free variables, so that the bound multipliers are
+        zero and it is a KKT point of the NLP with its inequalities. With ``strict`` also: at
+        least one step taken, every step shorter than half the one before, including the
+        step the converged point would take next (quadratic convergence seen), and the
+        inertia of the KKT matrix there ``(n_free, m, 0)`` (a strict local minimum).
+
+        Parameters
+        ----------
+        z, p, lam : numpy.ndarray
+            Start (variables, NLP parameters with the mesh widths, constraint multipliers).
+        lbx, ubx : numpy.ndarray
+            The bounds.
+        tol : float
+            Residual tolerance.
+        max_steps : int
+            Step limit.
+        strict : bool
+            Apply the second-order and convergence-rate tests.
+        """
+        nf, free = self.n_free, self.free
+        z = np.array(z, dtype=float)
+        lam = np.array(lam, dtype=float)
+        last = math.inf  # length (max norm) of the last step
+        k = 0
+        while True:
+            # the residual alone first (a tenth of the cost of the KKT matrix)
+            f_, r_L, r_g, r_fix = self._residual(z, p, lam)
+            f, res = float(f_[0]), max(float(r_L[0]), float(r_g[0]))
+
+            def out(ok: bool, why: str, inertia=None, z=z, lam=lam, f=f, k=k, r_fix=r_fix):
+                return NewtonOutcome(ok, z, lam, f, k, why, -np.array(r_fix), inertia)
+
+            if not (math.isfinite(f) and math.isfinite(res)):
+                return out(False, "Newton diverged")
+            converged = res <= tol and (k > 0 or not strict)
+            if converged:
+                if not np.all((z[free] > lbx[free]) & (z[free] < ubx[free])):
+                    return out(False, "a bound is active")
+                if not strict:
+                    return out(True, f"Newton, {k} steps")
+            elif k == max_steps:
+                return out(False, f"Newton did not converge in {max_steps} steps")
+            K_nz, rhs, _ = self._kkt(z, p, lam)
+            if converged:
+                why, inertia = self._second_order(K_nz, rhs, last)
+                return out(why is None, why or f"Newton, {k} steps", inertia)
+            dx = self.solve_kkt(K_nz, rhs)
+            step = float(np.max(np.abs(dx)))
+            if strict and k > 0 and not step <= 0.5 * last:
+                return out(False, "the Newton steps did not shrink")
+            last = step
+            z = z.copy()
+            z[free] += dx[:nf]
+            lam = lam + dx[nf:]
+            k += 1
 
 
 class MeshSolver:

@@ -793,23 +793,12 @@ class DirectSolver:
         from ``(z, lam)``, or None if it does not converge within ``_NEWTON_STEPS`` steps to
         a point strictly inside every bound."""
         kkt = tr.newton()  # shared by the meshes of one structure: the widths are parameters
-        p = tr.nlp_params(p)
-        z_next, lam_next, res = kkt.step(z, p, lam)  # res: the residual at the start
-        for k in range(_NEWTON_STEPS + 1):
-            f, r_L, r_g = res
-            if not (math.isfinite(f) and math.isfinite(r_L) and math.isfinite(r_g)):
-                return None, "Newton diverged"
-            if max(r_L, r_g) <= self.method.tol:  # IPOPT's tol, on the unscaled residuals
-                if np.all(((z > lbx) & (z < ubx))[kkt.free]):
-                    return f, f"Newton on the refined KKT system, {k} steps"
-                return None, "a bound is active"
-            if k == _NEWTON_STEPS:
-                break
-            if k > 0:
-                z_next, lam_next, _ = kkt.step(z, p, lam)
-            z, lam = z_next, lam_next
-            res = kkt.residual(z, p, lam)
-        return None, f"Newton did not converge in {_NEWTON_STEPS} steps"
+        out = kkt.solve(
+            z, tr.nlp_params(p), lam, lbx, ubx, tol=self.method.tol, max_steps=_NEWTON_STEPS
+        )
+        if not out.converged:
+            return None, out.reason
+        return out.f, f"Newton on the refined KKT system, {out.steps} steps"
 
 
 def solve_j2(
