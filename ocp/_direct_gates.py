@@ -18,7 +18,12 @@ from ocp._settings import GateTolerances
 from ocp._transcription import Transcription
 from ocp.result import Gate, J2Problem, SolveStatus
 
-__all__ = ["first_crossing", "local_gates", "verdict"]
+__all__ = ["CONVERGED", "NEWTON_STATUS", "first_crossing", "local_gates", "verdict"]
+
+#: ``solver_status`` of a point found by the Newton fast path (not an IPOPT status)
+NEWTON_STATUS = "Newton_Converged"
+#: the solver statuses that mean converged
+CONVERGED = frozenset({"Solve_Succeeded", NEWTON_STATUS})
 
 
 def local_gates(
@@ -246,8 +251,9 @@ def reintegrate_linear(
 
 
 def verdict(raw: str, gates: list[Gate]) -> tuple[SolveStatus, str]:
-    """Status and message from IPOPT's return status and the gates."""
-    if raw != "Solve_Succeeded":
+    """Status and message from the solver's status (IPOPT's, or the Newton fast path's) and
+    the gates."""
+    if raw not in CONVERGED:
         return SolveStatus.NOT_CONVERGED, f"IPOPT did not converge: {raw}"
     failed = [g for g in gates if not g.passed]
     if failed:

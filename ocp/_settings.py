@@ -80,6 +80,12 @@ class Collocation:
         transcription, which large γ can exploit (kept to demonstrate the quality gates).
     gates : GateTolerances
         Thresholds of the quality gates.
+    newton_fast_path : bool
+        Without torque limits, on the two-phase mesh: solve from a start with multipliers
+        (a neighbouring solution, or the LQR's near γ = 0) by Newton's method on the NLP's
+        KKT conditions, accepted only if it converges quadratically to IPOPT's ``tol`` strictly
+        inside every bound with the KKT inertia of a strict local minimum; otherwise IPOPT
+        solves from the same start.
     """
 
     scheme: Literal["radau", "legendre"] = "radau"
@@ -95,6 +101,7 @@ class Collocation:
     max_refinements: int = 4
     cost_quadrature: Literal["exact", "collocation"] = "exact"
     gates: GateTolerances = field(default_factory=GateTolerances)
+    newton_fast_path: bool = True
 
     def __post_init__(self) -> None:
         if self.cost_quadrature not in ("exact", "collocation"):
@@ -126,6 +133,9 @@ class Collocation:
             raise ValueError(f"tol must be > 0, got {t}")
         if not isinstance(self.gates, GateTolerances):
             raise ValueError("gates must be a GateTolerances")
+        for name in ("newton_fast_path",):
+            if not isinstance(getattr(self, name), bool | np.bool_):
+                raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
 
     @classmethod
     def from_settings(cls, settings: Mapping[str, Any]) -> Collocation:

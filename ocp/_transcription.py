@@ -518,6 +518,16 @@ class KKTNewton:
         self._up_diag = np.flatnonzero(
             self._up_idx == np.repeat(np.arange(n), np.diff(self._up_ptr))
         )
+        # matrices built once: each factorisation and product only rewrites their values
+        # (scipy's constructor checks cost more than QDLDL's numeric factorisation)
+        self._ext = np.zeros(nnz + 1)  # the nonzeros and a zero
+        self._up = sps.csc_matrix(
+            (np.zeros(self._up_src.size), self._up_idx, self._up_ptr), shape=(n, n)
+        )
+        self._full = sps.csc_matrix(
+            (np.zeros(self._full_src.size), self._full_idx, self._full_ptr), shape=(n, n)
+        )
+        self._full_abs = self._full.copy()
         self._ldl = None  # qdldl.Solver, built at the first factorisation (symbolic analysis)
         self._ldl_ok = False  # the last factorisation succeeded
         self.fallbacks = 0  # solves that needed the banded LU
@@ -562,10 +572,10 @@ class KKTNewton:
     # -- linear algebra ----------------------------------------------------------------------
     def _factor(self, K_nz: np.ndarray) -> bool:
         """LDLᵀ of ``K_ε`` (see the class notes); False on a zero pivot."""
-        ext = np.r_[K_nz, 0.0]
-        data = ext[self._up_src]
-        data[self._up_diag] -= _LDL_EPS
-        A = sps.csc_matrix((data, self._up_idx, self._up_ptr), shape=(self.n, self.n))
+        A = self._up
+        self._ext[:-1] = K_nz
+        np.take(self._ext, self._up_src, out=A.data)
+        A.data[self._up_diag] -= _LDL_EPS
         try:
             if self._ldl is None:
                 self._ldl = qdldl.Solver(A, upper=True)
@@ -582,19 +592,21 @@ class KKTNewton:
         factorisation fails or the backward error does not reach round-off level)."""
         if not self._factor(K_nz):
             return None
-        vals = K_nz[self._full_src]
-        A = sps.csc_matrix((vals, self._full_idx, self._full_ptr), shape=(self.n, self.n))
-        absA = sps.csc_matrix((np.abs(vals), self._full_idx, self._full_ptr), shape=A.shape)
+        A = self._full
+        np.take(K_nz, self._full_src, out=A.data)
         x = self._ldl.solve(rhs)
-        b_max = float(np.max(np.abs(rhs)))
+        if not np.all(np.isfinite(x)):
+            return None
+        # the backward error's scale | |K| |x| | + |b| (max norms), from the first solution
+        np.abs(A.data, out=self._full_abs.data)
+        scale = float(np.max(self._full_abs @ np.abs(x))) + float(np.max(np.abs(rhs)))
         for _ in range(_REFINE_SWEEPS):
-            if not np.all(np.isfinite(x)):
-                return None
             r = rhs - A @ x
-            scale = float(np.max(absA @ np.abs(x))) + b_max
             if float(np.max(np.abs(r))) <= _BACKWARD_TOL * scale:
                 return x
             x = x + self._ldl.solve(r)
+            if not np.all(np.isfinite(x)):
+                return None
         return None
 
     def _solve_banded(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray:

@@ -41,10 +41,11 @@ from dataclasses import replace
 import numpy as np
 from scipy.optimize import brentq
 
-from ocp._direct_gates import first_crossing, local_gates, verdict
+from ocp._direct_gates import CONVERGED, NEWTON_STATUS, first_crossing, local_gates, verdict
 from ocp._interpolants import PiecewisePolynomial, ZeroSolution
 from ocp._settings import Collocation, GateTolerances
 from ocp._transcription import (
+    NewtonOutcome,
     Transcription,
     initial_mesh,
     mesh_key,
@@ -73,6 +74,8 @@ _KINK_ROUNDS = 3
 _KINK_TOL = 1e-9
 #: Newton steps on the refined KKT system before the refinement gate falls back to IPOPT
 _NEWTON_STEPS = 4
+#: Newton steps of the fast path (a warm start from a neighbour converges in 2-4)
+_FAST_STEPS = 6
 
 #: compiled NLPs a solver keeps, one per mesh structure (N, N1): a boxed sweep meets ~10
 #: (switch edges in either phase and their bisections); each is a few tens of MB
@@ -609,16 +612,24 @@ class DirectSolver:
         z0, kw = self._initial_point(tr, problem, warm, scale)
         use_warm = bool(kw)
         z0 = np.clip(z0, lbx, ubx)
-        solver = tr._solver(warm=use_warm)
         t0 = time.perf_counter()
-        sol = solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=tr.lbg, ubg=tr.ubg, **kw)
+        fast = self._fast_path(tr, z0, kw, p, lbx, ubx)
+        if fast is not None and fast.converged:
+            z, lam_g = fast.z, fast.lam
+            lam_x = np.zeros(z.size)  # every bound of a free variable is inactive
+            lam_x[tr.newton().fixed] = fast.lam_fixed
+            raw, iters, used = NEWTON_STATUS, fast.steps, "newton"
+        else:
+            solver = tr._solver(warm=use_warm)
+            sol = solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=tr.lbg, ubg=tr.ubg, **kw)
+            st = solver.stats()
+            raw = str(st.get("return_status", "unknown"))
+            iters = int(st.get("iter_count", -1))
+            z = np.asarray(sol["x"]).ravel()
+            lam_g = np.asarray(sol["lam_g"]).ravel()
+            lam_x = np.asarray(sol["lam_x"]).ravel()
+            used = "ipopt"
         solve_time = time.perf_counter() - t0
-        st = solver.stats()
-        raw = str(st.get("return_status", "unknown"))
-        iters = int(st.get("iter_count", -1))
-        z = np.asarray(sol["x"]).ravel()
-        lam_g = np.asarray(sol["lam_g"]).ravel()
-        lam_x = np.asarray(sol["lam_x"]).ravel()
         stats = SolveStats(
             iterations=iters,
             build_time_s=tr.build_time,
@@ -631,9 +642,36 @@ class DirectSolver:
             horizon=tr.method.horizon,
             warm_started=use_warm,
             refinements=refinements,
+            solver=used,
+            fast_path="" if fast is None else ("accepted" if fast.converged else fast.reason),
         )
         res = self._assemble(tr, problem, z, lam_g, lam_x, scale, raw, stats)
         return self._with_refinement_gate(res) if refinement_gate else res
+
+    def _fast_path(
+        self, tr: Transcription, z0: np.ndarray, kw: dict, p: np.ndarray, lbx, ubx
+    ) -> NewtonOutcome | None:
+        """Newton's method on the NLP's KKT conditions from a primal-dual start (None where
+        the fast path does not apply: torque limits, a fixed mesh, no multipliers, or off).
+
+        Accepted (``converged``) only if the unscaled residuals reach IPOPT's ``tol`` strictly
+        inside every bound (bound multipliers zero: a KKT point of the NLP with its
+        inequalities), the steps shrink (quadratic convergence) and the KKT inertia is that
+        of a strict local minimum; see :meth:`KKTNewton.solve`.
+        """
+        method = tr.method
+        if self.box or not (method.newton_fast_path and method.phase_split) or "lam_g0" not in kw:
+            return None
+        return tr.newton().solve(
+            z0,
+            tr.nlp_params(p),
+            kw["lam_g0"],
+            lbx,
+            ubx,
+            tol=method.tol,
+            max_steps=_FAST_STEPS,
+            strict=True,
+        )
 
     def _assemble(
         self, tr: Transcription, problem: J2Problem, z, lam_g, lam_x, scale, raw, stats: SolveStats
@@ -668,7 +706,7 @@ class DirectSolver:
             lam_nodes[missing] = np.einsum("nj,nji->ni", basis, lam_c.reshape(N, d, 2)[k])
 
         gates: list[Gate] = []
-        converged = raw == "Solve_Succeeded"
+        converged = raw in CONVERGED
         gamma, delta = problem.gamma, problem.delta
         run_c = problem.running_cost(xc[:, 0], xc[:, 1], u_col)
         xq, uq = sol.raw(tq)  # J and the gates are those of the transcription

@@ -165,7 +165,8 @@ class SolveStats:
     build_time_s, solve_time_s, check_time_s : float
         Wall times of building the problem, solving it and running the quality gates [s].
     solver_status : str
-        The solver's own status (IPOPT's ``return_status``, solve_bvp's status and message).
+        The solver's own status (IPOPT's ``return_status``, solve_bvp's status and message;
+        ``"Newton_Converged"`` when the direct solver's Newton fast path produced the point).
     mesh : str
         Description of the final mesh.
     n_intervals, degree : int
@@ -182,6 +183,12 @@ class SolveStats:
         0, solve_bvp refines its mesh inside one solve, see ``n_intervals``).
     continuation_steps : int
         Converged steps of a continuation in γ behind the result (indirect; 0 for direct).
+    solver : str
+        Which solver produced the point: ``"ipopt"`` or ``"newton"`` (direct; then
+        ``iterations`` counts Newton steps), ``""`` where not recorded.
+    fast_path : str
+        The direct solver's Newton fast path: ``""`` not tried, ``"accepted"``, or why it
+        refused the point (IPOPT then solved from the same start).
     """
 
     iterations: int = 0
@@ -197,6 +204,8 @@ class SolveStats:
     warm_started: bool = False
     refinements: int = 0
     continuation_steps: int = 0
+    solver: str = ""
+    fast_path: str = ""
 
 
 @dataclass(frozen=True, eq=False)
