@@ -140,8 +140,10 @@ class DirectSolver:
         self._nlps: OrderedDict[tuple[int, int], Transcription] = OrderedDict()
         e1, e2 = initial_mesh(self.method)
         self._base_structure = (e1.size + e2.size - 2, e1.size - 1)
-        #: identifies this solver's transcriptions in the warm starts it writes
-        self.signature = repr((self.model, self.method, self.box, self.nonlinear))
+        #: identifies this solver's transcriptions in the warm starts it writes (the fast path
+        #: does not change the NLP: solvers with and without it share warm starts)
+        transcribed = replace(self.method, newton_fast_path=True)
+        self.signature = repr((self.model, transcribed, self.box, self.nonlinear))
         self._base = self._transcription(initial_mesh(self.method), eager=True)
         self.build_time = self._base.build_time
 

@@ -48,8 +48,10 @@ def results(solver, box_solver, model) -> dict[str, OCPResult]:
             max_refinements=0,
         ),
     )
+    direct = solver.solve(300.0, 0.9)
     out = {
-        "direct": solver.solve(300.0, 0.9),
+        "direct": direct,
+        "direct_newton": solver.solve(310.0, 0.9, warm_start=direct),
         "direct_box": box_solver.solve(0.0, 0.9),
         "direct_inaccurate": coarse.solve(300.0, 0.9),
         "direct_unrecoverable": box_solver.solve(0.0, -0.9),
@@ -60,6 +62,7 @@ def results(solver, box_solver, model) -> dict[str, OCPResult]:
     }
     expected = {
         "direct": SolveStatus.OPTIMAL,
+        "direct_newton": SolveStatus.OPTIMAL,
         "direct_box": SolveStatus.OPTIMAL,
         "direct_inaccurate": SolveStatus.INACCURATE,
         "direct_unrecoverable": SolveStatus.UNRECOVERABLE,
@@ -71,6 +74,7 @@ def results(solver, box_solver, model) -> dict[str, OCPResult]:
     for name, res in out.items():  # the library must hold what its names say
         assert res.status is expected[name], (name, res.message)
     assert "arcs" in out["indirect_box"].stats.mesh  # the multi-arc interpolant is covered
+    assert out["direct_newton"].stats.solver == "newton"  # the fast path's stats are covered
     return out
 
 
@@ -78,6 +82,7 @@ def results(solver, box_solver, model) -> dict[str, OCPResult]:
 slow = pytest.mark.slow
 CASES = [
     "direct",
+    "direct_newton",
     "direct_box",
     "direct_inaccurate",
     "direct_unrecoverable",

@@ -1,0 +1,184 @@
+"""The Newton fast path and the KKT linear algebra behind it (and the refinement gate): the
+LDLᵀ solve and its inertia against dense linear algebra, the fast path against IPOPT from the
+same start, its refusals, and its switch."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ocp import Collocation, DirectSolver, SolveStatus
+from ocp._direct_gates import NEWTON_STATUS
+from ocp._transcription import _LDL_EPS, Transcription
+
+
+@pytest.fixture(scope="module")
+def ipopt_only(model):
+    """The default method with the fast path off: IPOPT solves every point."""
+    return DirectSolver(model, Collocation(newton_fast_path=False))
+
+
+@pytest.fixture(scope="module")
+def small(model):
+    """A small transcription (dense linear algebra is cheap) and its IPOPT solution."""
+    method = Collocation(intervals=6, degree=3, max_refinements=0, newton_fast_path=False)
+    solver = DirectSolver(model, method)
+    res = solver.solve(300.0, 0.9)  # too coarse for the gates, but a KKT point of its NLP
+    assert res.stats.solver_status == "Solve_Succeeded", res.message
+    return solver._base, res
+
+
+def _dense_kkt(kkt, K_nz: np.ndarray) -> np.ndarray:
+    """The symmetric KKT matrix from its lower-triangle nonzeros."""
+    K = np.zeros((kkt.n, kkt.n))
+    A = kkt._full  # its pattern is the matrix's; rewrite the values
+    A.data[:] = K_nz[kkt._full_src]
+    K[:] = A.toarray()
+    return K
+
+
+def _random_point(tr: Transcription, rng: np.random.Generator, res):
+    w = res.warm
+    z = w.z * (1 + 0.3 * rng.normal(size=w.z.size))
+    z[-1] = w.z[-1] * rng.uniform(0.8, 1.2)  # ts inside the horizon
+    lam = w.lam_g * (1 + 0.3 * rng.normal(size=w.lam_g.size))
+    p = tr.nlp_params([rng.uniform(0, 700), rng.uniform(-0.5, 2.0), w.scale])
+    return z, p, lam
+
+
+def test_kkt_solve_matches_dense_linear_algebra(small):
+    tr, res = small
+    kkt = tr.newton()
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        z, p, lam = _random_point(tr, rng, res)
+        K_nz, rhs, _ = kkt._kkt(z, p, lam)
+        K = _dense_kkt(kkt, K_nz)
+        x_ref = np.linalg.solve(K, rhs)
+        x = kkt._solve_ldl(K_nz, rhs)
+        assert x is not None  # the LDLᵀ exists at these points (nonzero pivots)
+        x_band = kkt._solve_banded(K_nz, rhs)
+        # both are backward stable: the difference is round-off times the condition number
+        cond = np.linalg.cond(K)
+        for y in (x, x_band):
+            assert np.max(np.abs(y - x_ref)) <= 1e-13 * cond * np.max(np.abs(x_ref))
+        # and the refined solve's residual is at round-off level (its own acceptance test)
+        assert np.max(np.abs(K @ x - rhs)) <= 1e-13 * np.max(np.abs(K) @ np.abs(x))
+
+
+def test_inertia_is_that_of_the_regularised_matrix(small):
+    """The pivot signs of the LDLᵀ are the inertia of K - εI (Sylvester), at random points
+    (saddles and worse) and at the solution, where it is (n_free, m, 0) as for K itself."""
+    tr, res = small
+    kkt = tr.newton()
+    rng = np.random.default_rng(5)
+    points = [_random_point(tr, rng, res) for _ in range(4)]
+    w = res.warm
+    points.append((w.z, tr.nlp_params([300.0, 0.0, w.scale]), w.lam_g))
+    seen = set()
+    for z, p, lam in points:
+        K_nz, _, _ = kkt._kkt(z, p, lam)
+        assert kkt._factor(K_nz)
+        ev = np.linalg.eigvalsh(_dense_kkt(kkt, K_nz) - _LDL_EPS * np.eye(kkt.n))
+        expected = (int(np.sum(ev > 0)), int(np.sum(ev < 0)), int(np.sum(ev == 0)))
+        assert kkt.inertia() == expected
+        seen.add(expected)
+    assert expected == (kkt.n_free, kkt.ng, 0)  # the solution: a strict local minimum
+    assert len(seen) > 1  # the random points include matrices of other inertia
+
+
+def test_refined_newton_reports_the_fixed_multipliers(solver, ipopt_only):
+    """The bound multipliers of the fixed variables (x(0) and qdot(ts) = 0) are what IPOPT
+    returns at the same KKT point."""
+    prev = ipopt_only.solve(290.0, 0.9)
+    a = solver.solve(300.0, 0.9, warm_start=prev)
+    b = ipopt_only.solve(300.0, 0.9, warm_start=prev)
+    assert a.stats.solver == "newton" and b.stats.solver == "ipopt"
+    fixed = solver._base.newton().fixed
+    la, lb = a.warm.lam_x, b.warm.lam_x
+    # both satisfy ∇f + Jᵀλ + λx = 0 to tol = 1e-10 (scaled) at points 1e-10 apart
+    assert np.max(np.abs(la[fixed] - lb[fixed])) <= 1e-7 * np.max(np.abs(lb[fixed]))
+    free = np.setdiff1d(np.arange(la.size), fixed)
+    assert np.all(la[free] == 0.0)  # no bound of a free variable is active
+
+
+#: (γ of the warm start, γ, q̇0, δ): neighbours of a sweep, both impact directions, δ ≠ 0
+GRID = [
+    (290.0, 300.0, 0.9, 0.0),
+    (80.0, 100.0, 0.9, 0.0),
+    (600.0, 700.0, 0.9, 0.0),
+    (300.0, 310.0, -0.5, 0.0),
+    (200.0, 210.0, 0.8, 1.0),
+    (400.0, 450.0, -0.9, -0.5),
+]
+
+
+@pytest.mark.parametrize("g_prev, gamma, qdot0, delta", GRID)
+def test_fast_path_matches_ipopt(solver, ipopt_only, g_prev, gamma, qdot0, delta):
+    prev = ipopt_only.solve(g_prev, qdot0, delta)
+    assert prev.ok, prev.message
+    a = solver.solve(gamma, qdot0, delta, warm_start=prev)
+    b = ipopt_only.solve(gamma, qdot0, delta, warm_start=prev)
+    assert a.stats.solver == "newton" and a.stats.fast_path == "accepted"
+    assert a.stats.solver_status == NEWTON_STATUS  # not IPOPT's Solve_Succeeded
+    assert b.stats.solver == "ipopt" and b.stats.fast_path == ""
+    assert a.status is b.status is SolveStatus.OPTIMAL, (a.message, b.message)
+    # Both are KKT points of the same NLP to tol = 1e-10 on the scaled problem (J1 = 1), and
+    # IPOPT's barrier bias at its final mu (<= tol) moves J by no more than that
+    assert a.cost == pytest.approx(b.cost, rel=1e-10)
+    assert [(g.name, g.passed) for g in a.gates] == [(g.name, g.passed) for g in b.gates]
+    # the trajectories agree to the same order (states O(1) rad, rad/s)
+    assert np.max(np.abs(a.x - b.x)) <= 1e-8
+    assert a.stats.iterations >= 1
+
+
+def test_fast_path_on_the_nonlinear_plant(model):
+    on = DirectSolver(model, Collocation(), nonlinear=True)
+    off = DirectSolver(model, Collocation(newton_fast_path=False), nonlinear=True)
+    prev = off.solve(290.0, 0.9)
+    a = on.solve(300.0, 0.9, warm_start=prev)
+    b = off.solve(300.0, 0.9, warm_start=prev)
+    assert a.stats.solver == "newton" and b.stats.solver == "ipopt"
+    assert a.status is b.status is SolveStatus.OPTIMAL, (a.message, b.message)
+    assert a.cost == pytest.approx(b.cost, rel=1e-10)  # as in test_fast_path_matches_ipopt
+
+
+@pytest.mark.parametrize(
+    "g_prev, q_prev, gamma, qdot0",
+    [
+        (0.0, 0.9, 700.0, 0.9),  # far in γ: Newton without a line search overshoots
+        (300.0, 0.2, 300.0, 0.9),  # far in q̇0: not converged within the step limit
+    ],
+)
+def test_fast_path_refuses_a_far_start(solver, ipopt_only, g_prev, q_prev, gamma, qdot0):
+    """From far away Newton does not converge quadratically: the fast path refuses and IPOPT
+    solves from the same start, exactly as without the fast path."""
+    prev = ipopt_only.solve(g_prev, q_prev)
+    a = solver.solve(gamma, qdot0, warm_start=prev)
+    b = ipopt_only.solve(gamma, qdot0, warm_start=prev)
+    assert a.stats.solver == "ipopt"
+    assert a.stats.fast_path not in ("", "accepted")  # it was tried, and says why it refused
+    assert a.stats.solver_status == b.stats.solver_status == "Solve_Succeeded"
+    assert a.status is b.status is SolveStatus.OPTIMAL
+    assert a.cost == b.cost  # the same IPOPT run from the same start
+    assert a.stats.iterations == b.stats.iterations
+    assert [(g.name, g.passed) for g in a.gates] == [(g.name, g.passed) for g in b.gates]
+
+
+def test_fast_path_not_tried_where_it_does_not_apply(solver, ipopt_only, box_solver):
+    cold = solver.solve(300.0, 0.9)  # γ > 100 from the LQR: no multipliers to start from
+    assert cold.stats.fast_path == "" and cold.stats.solver == "ipopt"
+    off = ipopt_only.solve(300.0, 0.9, warm_start=cold)
+    assert off.stats.fast_path == "" and off.stats.solver == "ipopt"
+    boxed = box_solver.solve(0.0, 0.9)
+    assert boxed.stats.fast_path == "" and boxed.stats.solver == "ipopt"
+
+
+def test_solvers_with_and_without_the_fast_path_share_warm_starts(solver, ipopt_only):
+    assert solver.signature == ipopt_only.signature  # the same NLP
+
+
+@pytest.mark.parametrize("value", ["yes", 1, None])
+def test_fast_path_switch_bad_input(value):
+    with pytest.raises(ValueError, match="newton_fast_path must be True or False"):
+        Collocation(newton_fast_path=value)
