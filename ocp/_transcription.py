@@ -407,6 +407,10 @@ _LDL_EPS = 1e-8
 #: ``|r| / (| |K| |x| | + |b|)`` (max norms) a solve must reach: ~100 units of round-off
 _REFINE_SWEEPS = 6
 _BACKWARD_TOL = 1e-14
+#: smallest step fraction of the damped Newton iteration
+_MIN_DAMPING = 1.0 / 64
+#: consecutive steps that cut the residual by less than 2x before the damped iteration stops
+_MAX_POOR_STEPS = 2
 
 
 def _csc(n: int, rows: np.ndarray, cols: np.ndarray, src: np.ndarray):
@@ -679,6 +683,24 @@ class KKTNewton:
             return "the Newton steps did not shrink", inertia
         return None, inertia
 
+    def _line_search(self, z, lam, dx, p, res: float | None):
+        """The point along the Newton step ``dx`` (full, or halved until the max-norm KKT
+        residual falls below ``res``; ``res = None``: the full step) and its residual
+        evaluation; ``point`` is None if no step fraction down to ``_MIN_DAMPING`` does."""
+        nf = self.n_free
+        alpha = 1.0
+        while alpha >= _MIN_DAMPING:
+            z_new = z.copy()
+            z_new[self.free] += alpha * dx[:nf]
+            lam_new = lam + alpha * dx[nf:]
+            point = [a.copy() for a in self._residual(z_new, p, lam_new)]
+            if res is None or max(float(point[1][0]), float(point[2][0])) <= (
+                1.0 - 1e-4 * alpha
+            ) * res:
+                return z_new, lam_new, point, alpha
+            alpha *= 0.5
+        return z, lam, None, 0.0
+
     def solve(
         self,
         z: np.ndarray,
@@ -695,10 +717,14 @@ class KKTNewton:
 
         Converged means: ``max(|∇f + Jᵀλ|, |g|) <= tol`` (unscaled, IPOPT's test) at a point
         strictly inside every bound of the free variables, so that the bound multipliers are
-        zero and it is a KKT point of the NLP with its inequalities. With ``strict`` also: at
-        least one step taken, every step shorter than half the one before, including the
-        step the converged point would take next (quadratic convergence seen), and the
-        inertia of the KKT matrix there ``(n_free, m, 0)`` (a strict local minimum).
+        zero and it is a KKT point of the NLP with its inequalities.
+
+        With ``strict`` (the fast path) the steps are damped (halved until the max-norm KKT
+        residual decreases) and the iteration stops as soon as two steps in a row cut the
+        residual by less than half; converged then also requires at least one step, the last
+        one a full Newton step, the step the converged point would take next shorter than
+        half of it (quadratic convergence seen), and the inertia of the KKT matrix there
+        ``(n_free, m, 0)`` (a strict local minimum). Without ``strict``, plain Newton steps.
 
         Parameters
         ----------
@@ -713,18 +739,19 @@ class KKTNewton:
         strict : bool
             Apply the second-order and convergence-rate tests.
         """
-        nf, free = self.n_free, self.free
+        free = self.free
         z = np.array(z, dtype=float)
         lam = np.array(lam, dtype=float)
-        last = math.inf  # length (max norm) of the last step
-        k = 0
+        last = math.inf  # length (max norm) of the last full step
+        k = poor = 0
+        point = self._residual(z, p, lam)  # (f, |r_L|, |g|, ∇L of the fixed variables)
         while True:
-            # the residual alone first (a tenth of the cost of the KKT matrix)
-            f_, r_L, r_g, r_fix = self._residual(z, p, lam)
+            f_, r_L, r_g, r_fix = point
             f, res = float(f_[0]), max(float(r_L[0]), float(r_g[0]))
+            r_fix = np.array(r_fix)
 
             def out(ok: bool, why: str, inertia=None, z=z, lam=lam, f=f, k=k, r_fix=r_fix):
-                return NewtonOutcome(ok, z, lam, f, k, why, -np.array(r_fix), inertia)
+                return NewtonOutcome(ok, z, lam, f, k, why, -r_fix, inertia)
 
             if not (math.isfinite(f) and math.isfinite(res)):
                 return out(False, "Newton diverged")
@@ -741,13 +768,16 @@ class KKTNewton:
                 why, inertia = self._second_order(K_nz, rhs, last)
                 return out(why is None, why or f"Newton, {k} steps", inertia)
             dx = self.solve_kkt(K_nz, rhs)
-            step = float(np.max(np.abs(dx)))
-            if strict and k > 0 and not step <= 0.5 * last:
-                return out(False, "the Newton steps did not shrink")
-            last = step
-            z = z.copy()
-            z[free] += dx[:nf]
-            lam = lam + dx[nf:]
+            z_new, lam_new, point, alpha = self._line_search(z, lam, dx, p, res if strict else None)
+            if point is None:
+                return out(False, "the KKT residual did not decrease along the Newton step")
+            last = float(np.max(np.abs(dx))) if alpha == 1.0 else math.inf
+            if strict:
+                # outside Newton's region of fast convergence: cut the loss, IPOPT takes over
+                poor = poor + 1 if max(float(point[1][0]), float(point[2][0])) > 0.5 * res else 0
+                if poor == _MAX_POOR_STEPS:
+                    return out(False, f"Newton stalled ({poor} steps each cut the residual < 2x)")
+            z, lam = z_new, lam_new
             k += 1
 
 

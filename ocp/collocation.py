@@ -75,7 +75,7 @@ _KINK_TOL = 1e-9
 #: Newton steps on the refined KKT system before the refinement gate falls back to IPOPT
 _NEWTON_STEPS = 4
 #: Newton steps of the fast path (a warm start from a neighbour converges in 2-4)
-_FAST_STEPS = 6
+_FAST_STEPS = 10
 
 #: compiled NLPs a solver keeps, one per mesh structure (N, N1): a boxed sweep meets ~10
 #: (switch edges in either phase and their bisections); each is a few tens of MB

@@ -146,8 +146,8 @@ def test_fast_path_on_the_nonlinear_plant(model):
 @pytest.mark.parametrize(
     "g_prev, q_prev, gamma, qdot0",
     [
-        (0.0, 0.9, 700.0, 0.9),  # far in γ: Newton without a line search overshoots
-        (300.0, 0.2, 300.0, 0.9),  # far in q̇0: not converged within the step limit
+        (0.0, 0.9, 700.0, 0.9),  # far in γ
+        (0.0, 0.9, 100.0, 0.9),  # far relative to γ: the residual stalls near 1e1
     ],
 )
 def test_fast_path_refuses_a_far_start(solver, ipopt_only, g_prev, q_prev, gamma, qdot0):
@@ -163,6 +163,22 @@ def test_fast_path_refuses_a_far_start(solver, ipopt_only, g_prev, q_prev, gamma
     assert a.cost == b.cost  # the same IPOPT run from the same start
     assert a.stats.iterations == b.stats.iterations
     assert [(g.name, g.passed) for g in a.gates] == [(g.name, g.passed) for g in b.gates]
+
+
+def test_paper_sweep_is_ipopts(paper_sweep, ipopt_only):
+    """The paper's sweep (q̇0 = ±0.9, continuation in γ) with the fast path is the sweep
+    without it, and the fast path takes most of its points."""
+    gammas = sorted({g for _, g in paper_sweep})
+    ref = ipopt_only.sweep(gammas, [0.9, -0.9])
+    newton = 0
+    for b in ref:
+        a = paper_sweep[(b.problem.qdot0, b.problem.gamma)]
+        assert a.status is b.status is SolveStatus.OPTIMAL
+        assert a.cost == pytest.approx(b.cost, rel=1e-10)  # as in test_fast_path_matches_ipopt
+        # the switching time: a free variable of the NLP, converged to the same order
+        assert a.t_switch == pytest.approx(b.t_switch, abs=1e-8)
+        newton += a.stats.solver == "newton"
+    assert newton >= len(ref) // 2
 
 
 def test_fast_path_not_tried_where_it_does_not_apply(solver, ipopt_only, box_solver):
