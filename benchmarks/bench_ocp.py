@@ -10,9 +10,11 @@ Prints CPU-time medians (``time.process_time``) of
 - the paper's 48-solve sweep (γ = 0…700 step 100, q̇0 = ±0.9, ±0.8, ±0.5), build included,
   warm-started continuation in γ, serial;
 and the ratio ours / Opti of each. The Opti's build excludes its ``nlpsol`` (CasADi creates
-it at the first solve: in its cold solve and its sweep). ``--scaling`` adds our build at
-N = 50…1600 (the NLP, its Hessian and the warm IPOPT instance); ``--pool`` the sweep through
-the sweep engine on two worker processes (wall time, worker start included).
+it at the first solve: in its cold solve and its sweep). Ours is also timed with its Newton fast
+path off (``Collocation(newton_fast_path=False)``: IPOPT solves every point), and the share of
+the warm solves and of the sweep's solves the fast path produced is printed. ``--scaling`` adds
+our build at N = 50…1600 (the NLP, its Hessian and the warm IPOPT instance); ``--pool`` the
+sweep through the sweep engine on two worker processes (wall time, worker start included).
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import argparse
 import statistics
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench_tools, when run as a script
@@ -42,7 +45,7 @@ def _bench_ours(model, method, repeat: int) -> dict[str, float]:
     solver = DirectSolver(model, method)
     prev = solver.solve(300.0, 0.9)  # also builds the refinement-gate mesh
     assert prev.status is SolveStatus.OPTIMAL, prev.message
-    cold, warm, warm_ipopt = [], [], []
+    cold, warm, warm_solve, warm_newton = [], [], [], 0
     for k in range(3 * repeat):
         t, r = _cpu(lambda k=k: solver.solve(300.0 + k, 0.9))
         assert r.status is SolveStatus.OPTIMAL, r.message
@@ -51,19 +54,23 @@ def _bench_ours(model, method, repeat: int) -> dict[str, float]:
         t, r = _cpu(lambda k=k: solver.solve(300.0 + 10.0 * (k % 10 + 1), 0.9, warm_start=prev))
         assert r.status is SolveStatus.OPTIMAL, r.message
         warm.append(t)
-        warm_ipopt.append(r.stats.solve_time_s)
-    sweeps = []
+        warm_solve.append(r.stats.solve_time_s)
+        warm_newton += r.stats.solver == "newton"
+    sweeps, sweep_newton = [], 0
     for _ in range(repeat):
         t, res = _cpu(lambda: DirectSolver(model, method).sweep(GAMMAS, QDOT0))
         assert all(r.ok for r in res), [r.message for r in res if not r.ok]
         sweeps.append(t)
+        sweep_newton = sum(r.stats.solver == "newton" for r in res)
     return {
         "build": med(builds),
         "cold": med(cold),
         "warm": med(warm),
-        "warm_ipopt": med(warm_ipopt),
+        "warm_solve": med(warm_solve),
         "sweep": med(sweeps),
         "iters_warm": float(r.stats.iterations),
+        "warm_newton": warm_newton / len(warm),
+        "sweep_newton": sweep_newton / len(res),
     }
 
 
@@ -126,10 +133,11 @@ def main() -> None:
         ap.error(f"--repeat must be >= 1, got {args.repeat}")
     model, method = PendulumModel(), Collocation()
     ours = _bench_ours(model, method, args.repeat)
+    ipopt = _bench_ours(model, replace(method, newton_fast_path=False), args.repeat)
     opti = _bench_opti(model, method.intervals, args.repeat)
 
     print(f"mesh: {method.describe()}; CPU-time medians; ours with every gate, the Opti none")
-    print(f"{'':28s}{'ours':>10s}{'Opti':>10s}{'ours/Opti':>11s}")
+    print(f"{'':28s}{'ours':>10s}{'IPOPT only':>11s}{'Opti':>10s}{'ours/Opti':>11s}")
     rows = [
         ("build parametric NLP [ms]", "build", 1e3),
         ("cold solve [ms]", "cold", 1e3),
@@ -137,11 +145,13 @@ def main() -> None:
         ("48-case sweep incl build [s]", "sweep", 1.0),
     ]
     for label, key, f in rows:
-        a, b = ours[key] * f, opti[key] * f
-        print(f"{label:28s}{a:10.2f}{b:10.2f}{a / b:10.2f}x")
+        a, b, c = ours[key] * f, ipopt[key] * f, opti[key] * f
+        print(f"{label:28s}{a:10.2f}{b:11.2f}{c:10.2f}{a / c:10.2f}x")
     print(
-        f"  ours warm: IPOPT call {1e3 * ours['warm_ipopt']:.2f} ms (wall) of "
-        f"{1e3 * ours['warm']:.2f} ms, {ours['iters_warm']:.0f} iterations"
+        f"  ours warm: solve {1e3 * ours['warm_solve']:.2f} ms (wall) of "
+        f"{1e3 * ours['warm']:.2f} ms, {ours['iters_warm']:.0f} iterations; Newton fast path "
+        f"{100 * ours['warm_newton']:.0f}% of the warm solves, "
+        f"{100 * ours['sweep_newton']:.0f}% of the sweep's"
     )
     if args.scaling:
         import resource

@@ -35,6 +35,17 @@ def optimal_torque(model: PendulumModel, gamma: float, qdot: Any, lam2: Any) -> 
     return (model.mg**2 / (2.0 * model.I)) * lam2 / (1.0 + gamma * qdot**2)
 
 
+def _horner(coef: np.ndarray, k: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """``sum_p coef[k, p] tau^(P-1-p)`` (power basis, highest power first) by Horner's rule,
+    without the Vandermonde matrix; ``tau`` broadcasts against ``coef[k, p]``."""
+    c = coef[k]
+    out = c[:, 0].copy()
+    for p in range(1, c.shape[1]):
+        out *= tau
+        out += c[:, p]
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class ZeroSolution:
     """The upright equilibrium: ``x = 0``, ``u = 0`` at every time."""
@@ -109,10 +120,7 @@ class PiecewisePolynomial:
         """States and the control polynomial itself, as the transcription integrates it."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
         k, tau = self.locate(t)
-        d = self.degree
-        x = np.einsum("np,npi->ni", np.vander(tau, d + 1), self.xcoef[k])
-        u = np.einsum("np,np->n", np.vander(tau, d), self.ucoef[k])
-        return x, u
+        return _horner(self.xcoef, k, tau[:, None]), _horner(self.ucoef, k, tau)
 
     def costate(self, t: np.ndarray) -> np.ndarray:
         """Costates at ``t``, shape ``(len(t), 2)``.
@@ -126,7 +134,7 @@ class PiecewisePolynomial:
             raise ValueError("this piecewise polynomial carries no costates")
         t = np.atleast_1d(np.asarray(t, dtype=float))
         k, tau = self.locate(t)
-        return np.einsum("np,npi->ni", np.vander(tau, self.degree), self.lamcoef[k])
+        return _horner(self.lamcoef, k, tau[:, None])
 
     def to_payload(self) -> tuple[dict, dict[str, np.ndarray]]:
         arrays = {"edges": self.edges, "xcoef": self.xcoef, "ucoef": self.ucoef}
