@@ -20,8 +20,9 @@ def ipopt_only(model):
 
 @pytest.fixture(scope="module")
 def small(model):
-    """A small transcription (dense linear algebra is cheap) and its IPOPT solution."""
-    method = Collocation(intervals=6, degree=3, max_refinements=0, newton_fast_path=False)
+    """A small transcription (dense linear algebra is cheap) and its IPOPT solution, with
+    every bound inactive (on coarser meshes a velocity sign bound is active)."""
+    method = Collocation(intervals=10, degree=4, max_refinements=0, newton_fast_path=False)
     solver = DirectSolver(model, method)
     res = solver.solve(300.0, 0.9)  # too coarse for the gates, but a KKT point of its NLP
     assert res.stats.solver_status == "Solve_Succeeded", res.message
@@ -198,3 +199,55 @@ def test_solvers_with_and_without_the_fast_path_share_warm_starts(solver, ipopt_
 def test_fast_path_switch_bad_input(value):
     with pytest.raises(ValueError, match="newton_fast_path must be True or False"):
         Collocation(newton_fast_path=value)
+
+
+def test_strict_newton_refuses_a_maximum(small):
+    """The same KKT point with the cost negated (scale < 0) is a maximum of -J on the
+    constraints: its residuals vanish but its inertia is not that of a minimum."""
+    tr, res = small
+    kkt = tr.newton()
+    w = res.warm
+    lbx, ubx = tr.bounds(0.9)
+    p = tr.nlp_params([300.0, 0.0, w.scale])
+    ok = kkt.solve(w.z, p, w.lam_g, lbx, ubx, tol=tr.method.tol, max_steps=4, strict=True)
+    assert ok.converged and ok.inertia == (kkt.n_free, kkt.ng, 0), ok.reason
+    p_neg = tr.nlp_params([300.0, 0.0, -w.scale])
+    bad = kkt.solve(w.z, p_neg, -w.lam_g, lbx, ubx, tol=tr.method.tol, max_steps=4, strict=True)
+    assert not bad.converged and "inertia" in bad.reason, bad.reason
+    assert bad.inertia is not None and bad.inertia[0] < kkt.n_free
+    # without the strict tests it is accepted: the residual test alone cannot tell
+    loose = kkt.solve(w.z, p_neg, -w.lam_g, lbx, ubx, tol=tr.method.tol, max_steps=4)
+    assert loose.converged
+
+
+def test_failed_ldl_falls_back_to_the_banded_lu(small, monkeypatch):
+    """When the LDLᵀ breaks down (a zero pivot: QDLDL raises) the step comes from the banded
+    LU, and the strict tests refuse the point (no inertia)."""
+    import ocp._transcription as T
+
+    tr, res = small
+    kkt = tr.newton()
+    w = res.warm
+    p = tr.nlp_params([310.0, 0.0, w.scale])
+    K_nz, rhs, _ = kkt._kkt(w.z, p, w.lam_g)
+    ref = kkt.solve_kkt(K_nz, rhs)
+
+    class ZeroPivot:
+        def __init__(self, *args, **kwargs):
+            raise RuntimeError("Input matrix is not quasi-definite")
+
+    monkeypatch.setattr(T.qdldl, "Solver", ZeroPivot)
+    monkeypatch.setattr(kkt, "_ldl", None)  # as after a failure: the next one starts anew
+    before = kkt.fallbacks
+    assert kkt._solve_ldl(K_nz, rhs) is None and kkt.inertia() is None
+    x = kkt.solve_kkt(K_nz, rhs)
+    assert kkt.fallbacks == before + 1
+    # two backward-stable solves of one system (condition number bounds the difference)
+    cond = np.linalg.cond(_dense_kkt(kkt, K_nz))
+    assert np.max(np.abs(x - ref)) <= 1e-13 * cond * np.max(np.abs(ref))
+    lbx, ubx = tr.bounds(0.9)
+    out = kkt.solve(w.z, p, w.lam_g, lbx, ubx, tol=tr.method.tol, max_steps=6, strict=True)
+    assert not out.converged and "LDLᵀ" in out.reason
+    monkeypatch.undo()
+    out = kkt.solve(w.z, p, w.lam_g, lbx, ubx, tol=tr.method.tol, max_steps=6, strict=True)
+    assert out.converged, out.reason  # the solver state recovers after the failure
