@@ -15,6 +15,15 @@ are Lagrange polynomials on the Radau (default) or Gauss-Legendre points. The NL
 per (model, mesh, constraints) as a vectorised MX expression with γ, δ and the cost scale as
 parameters, and reused: every solve only sets numbers.
 
+Solvers
+-------
+IPOPT solves from the LQR guess. From a start with multipliers (a neighbouring solution, the
+LQR's costates near γ = 0) without torque limits, Newton's method on the NLP's KKT system is
+tried first (``Collocation.newton_fast_path``; a sparse LDLᵀ whose pivots give the inertia) and
+its point is kept only if it is IPOPT's answer: KKT residuals at IPOPT's ``tol`` strictly inside
+every bound, quadratic convergence seen, and the inertia of a strict local minimum; otherwise
+IPOPT solves from the same start. ``stats.solver`` says which did.
+
 Quality gates
 -------------
 Each result carries the IPOPT status and four checks, and is ``OPTIMAL`` only if all pass:
