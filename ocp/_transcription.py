@@ -491,12 +491,16 @@ class KKTNewton:
         Jg = ca.jacobian(g, z)
         grad_L = ca.gradient(f, z) + ca.mtimes(Jg.T, lam)
         r_L = grad_L[free]
-        Ht = tr.hess_lag()(z, p, 1.0, lam)
-        H = (Ht + ca.triu(Ht, False).T)[free, free]  # triu(H, False): strictly upper
+        Ht = tr.hess_lag()(z, p, 1.0, lam)[free, free]  # upper triangle
         Jf = Jg[:, free]
-        K = ca.blockcat([[H, Jf.T], [Jf, ca.MX(self.ng, self.ng)]])
-        K = ca.tril(K)  # symmetric: the lower triangle is the matrix
-        self._kkt = Buffered(ca.Function("kkt", [z, p, lam], [K.nz[:], -ca.vertcat(r_L, g), f]))
+        # The matrix is evaluated as its parts (the upper triangle of H and J): a quarter
+        # cheaper than building the symmetric block matrix in the graph. Its nonzeros are
+        # handed out in the order of the lower triangle of K = [[H, Jᵀ], [J, 0]] (CSC).
+        self._kkt_parts = Buffered(
+            ca.Function("kkt", [z, p, lam], [Ht.nz[:], Jf.nz[:], -ca.vertcat(r_L, g), f])
+        )
+        H = Ht + ca.triu(Ht, False).T  # triu(H, False): strictly upper
+        K = ca.tril(ca.blockcat([[H, Jf.T], [Jf, ca.MX(self.ng, self.ng)]]))  # the pattern
         self._residual = Buffered(
             ca.Function(
                 "kkt_residual",
@@ -508,6 +512,15 @@ class KKTNewton:
         self.n = n
         rows, cols = (np.asarray(a, int) for a in K.sparsity().get_triplet())  # rows >= cols
         nnz = rows.size
+        hr, hc = (np.asarray(a, int) for a in Ht.sparsity().get_triplet())  # hr <= hc
+        jr, jc = (np.asarray(a, int) for a in Jf.sparsity().get_triplet())
+        parts = np.r_[hc * n + hr, (self.n_free + jr) * n + jc]  # as lower-triangle entries
+        order = np.argsort(parts)
+        self._from_parts = order[np.searchsorted(parts[order], rows * n + cols)]
+        if parts.size != nnz or not np.array_equal(parts[self._from_parts], rows * n + cols):
+            raise RuntimeError("the KKT matrix's parts do not have its pattern")  # a bug
+        self._parts = np.empty(nnz)
+        self._n_h = hr.size
         # the full symmetric matrix (for the refinement's products) and its upper triangle with
         # every diagonal entry stored (QDLDL's input); index nnz gathers a zero
         off = np.flatnonzero(rows != cols)
@@ -572,6 +585,14 @@ class KKTNewton:
         self._border_src, self._border_dst = self._mirror[border], rows[border]
         self._corner_src = self._mirror[(rows == nm) & (cols == nm)]
         self.nb, self.nm = nb, nm
+
+    def _kkt(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Lower-triangle nonzeros of the KKT matrix (CSC), the Newton right-hand side
+        ``-(∇f + Jᵀλ, g)`` and ``f``, at ``(z, λ)``."""
+        h, j, rhs, f = self._kkt_parts(z, p, lam)
+        self._parts[: self._n_h] = h
+        self._parts[self._n_h :] = j
+        return self._parts[self._from_parts], rhs, f
 
     # -- linear algebra ----------------------------------------------------------------------
     def _factor(self, K_nz: np.ndarray) -> bool:
