@@ -413,6 +413,11 @@ _MIN_DAMPING = 1.0 / 64
 _MAX_POOR_STEPS = 2
 
 
+def _poor_steps(count: int, point, res: float) -> int:
+    """Consecutive steps that cut the KKT residual by less than half, with the last one."""
+    return count + 1 if max(float(point[1][0]), float(point[2][0])) > 0.5 * res else 0
+
+
 def _csc(n: int, rows: np.ndarray, cols: np.ndarray, src: np.ndarray):
     """CSC pattern ``(indptr, indices)`` of the entries ``(rows, cols)`` and, in CSC order, the
     index each stored value is gathered from."""
@@ -765,14 +770,19 @@ class KKTNewton:
         lam = np.array(lam, dtype=float)
         last = math.inf  # length (max norm) of the last full step
         k = poor = 0
-        point = self._residual(z, p, lam)  # (f, |r_L|, |g|, ∇L of the fixed variables)
+        # at the start the KKT matrix is needed anyway (a start is rarely converged): its
+        # right-hand side gives the residual; after a step the residual function does
+        K_nz, rhs, f_ = self._kkt(z, p, lam)
+        start, nf = (K_nz, rhs), self.n_free
+        point = (f_, [np.max(np.abs(rhs[:nf]))], [np.max(np.abs(rhs[nf:]))], None)
         while True:
             f_, r_L, r_g, r_fix = point
             f, res = float(f_[0]), max(float(r_L[0]), float(r_g[0]))
-            r_fix = np.array(r_fix)
 
             def out(ok: bool, why: str, inertia=None, z=z, lam=lam, f=f, k=k, r_fix=r_fix):
-                return NewtonOutcome(ok, z, lam, f, k, why, -r_fix, inertia)
+                if r_fix is None:  # at the start: only evaluated if the start is returned
+                    r_fix = self._residual(z, p, lam)[3]
+                return NewtonOutcome(ok, z, lam, f, k, why, -np.array(r_fix), inertia)
 
             if not (math.isfinite(f) and math.isfinite(res)):
                 return out(False, "Newton diverged")
@@ -784,7 +794,7 @@ class KKTNewton:
                     return out(True, f"Newton, {k} steps")
             elif k == max_steps:
                 return out(False, f"Newton did not converge in {max_steps} steps")
-            K_nz, rhs, _ = self._kkt(z, p, lam)
+            K_nz, rhs = start if k == 0 else self._kkt(z, p, lam)[:2]
             if converged:
                 why, inertia = self._second_order(K_nz, rhs, last)
                 return out(why is None, why or f"Newton, {k} steps", inertia)
@@ -793,11 +803,10 @@ class KKTNewton:
             if point is None:
                 return out(False, "the KKT residual did not decrease along the Newton step")
             last = float(np.max(np.abs(dx))) if alpha == 1.0 else math.inf
-            if strict:
-                # outside Newton's region of fast convergence: cut the loss, IPOPT takes over
-                poor = poor + 1 if max(float(point[1][0]), float(point[2][0])) > 0.5 * res else 0
-                if poor == _MAX_POOR_STEPS:
-                    return out(False, f"Newton stalled ({poor} steps each cut the residual < 2x)")
+            # outside Newton's region of fast convergence: cut the loss, IPOPT takes over
+            poor = _poor_steps(poor, point, res) if strict else 0
+            if poor == _MAX_POOR_STEPS:
+                return out(False, f"Newton stalled ({poor} steps each cut the residual < 2x)")
             z, lam = z_new, lam_new
             k += 1
 
