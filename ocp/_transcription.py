@@ -9,11 +9,15 @@ share one compiled NLP.
 
 from __future__ import annotations
 
+import math
 import time
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+import qdldl
 import scipy.linalg as sla
+import scipy.sparse as sps
 
 from ocp._interpolants import PiecewisePolynomial
 from ocp._mesh import CollocationTable, graded_mesh
@@ -396,14 +400,85 @@ class Buffered:
         return self._res
 
 
+#: static regularisation ``ε`` of the LDLᵀ factorisation of the KKT matrix (``K - ε I``); the
+#: NLP is scaled (J1 = 1), its KKT entries are O(1e-3..1e4), so an absolute value serves
+_LDL_EPS = 1e-8
+#: iterative-refinement sweeps against the exact KKT matrix, and the normwise backward error
+#: ``|r| / (| |K| |x| | + |b|)`` (max norms) a solve must reach: ~100 units of round-off
+_REFINE_SWEEPS = 6
+_BACKWARD_TOL = 1e-14
+#: smallest step fraction of the damped Newton iteration
+_MIN_DAMPING = 1.0 / 64
+#: consecutive steps that cut the residual by less than 2x before the damped iteration stops
+_MAX_POOR_STEPS = 2
+
+
+def _poor_steps(count: int, point, res: float) -> int:
+    """Consecutive steps that cut the KKT residual by less than half, with the last one."""
+    return count + 1 if max(float(point[1][0]), float(point[2][0])) > 0.5 * res else 0
+
+
+def _csc(n: int, rows: np.ndarray, cols: np.ndarray, src: np.ndarray):
+    """CSC pattern ``(indptr, indices)`` of the entries ``(rows, cols)`` and, in CSC order, the
+    index each stored value is gathered from."""
+    order = np.lexsort((rows, cols))
+    indptr = np.r_[0, np.cumsum(np.bincount(cols, minlength=n))]
+    return indptr, rows[order], src[order]
+
+
+@dataclass(frozen=True)
+class NewtonOutcome:
+    """What :meth:`KKTNewton.solve` found.
+
+    Attributes
+    ----------
+    converged : bool
+        The unscaled KKT residuals reached the tolerance at a point strictly inside every bound
+        (and, when asked, with the second-order and convergence-rate tests passed).
+    z, lam : numpy.ndarray
+        The last point and its constraint multipliers.
+    f : float
+        The (scaled) objective there.
+    steps : int
+        Newton steps taken.
+    reason : str
+        Why it stopped.
+    lam_fixed : numpy.ndarray
+        Multipliers of the fixed variables (``lbx = ubx``), CasADi's sign convention
+        (``∇f + Jᵀλ + λ_x = 0``); the bound multipliers of the free variables are zero.
+    inertia : tuple of int or None
+        ``(positive, negative, zero)`` pivots of the regularised KKT matrix at ``z`` (None if
+        not computed).
+    """
+
+    converged: bool
+    z: np.ndarray
+    lam: np.ndarray
+    f: float
+    steps: int
+    reason: str
+    lam_fixed: np.ndarray
+    inertia: tuple[int, int, int] | None = None
+
+
 class KKTNewton:
     """Newton steps on the KKT conditions of a :class:`Transcription` with its fixed variables
     held and its inequality bounds left out (``∇f + Jᵀλ = 0``, ``g = 0`` in the free variables).
 
-    The KKT matrix is ordered by time (each node's variables, then the defects of its
-    collocation point), which makes it banded, bordered by the dense row and column of the
-    switching time ``ts``; it is solved by a banded LU with partial pivoting (LAPACK ``gbsv``)
-    and the Schur complement of the border. Its cost is linear in N.
+    The KKT matrix ``K = [[H, Jᵀ], [J, 0]]`` is factorised by a sparse LDLᵀ without pivoting
+    (QDLDL, fill-reducing AMD order, the symbolic analysis done once per structure) of the
+    regularised ``K_ε = K - ε I``, and each solve is refined iteratively against the exact
+    ``K`` until its backward error is at round-off level. ``K_ε`` always has a factorisation
+    with nonzero pivots when ``H - εI + JᵀJ/ε`` is positive definite, and the signs of its
+    pivots are its inertia (Sylvester): ``(n_free, m, 0)`` holds exactly when
+    ``H - εI + JᵀJ/ε ≻ 0`` (Haynsworth, on the ``-εI`` block), which implies ``zᵀHz > ε|z|²``
+    on the null space of ``J`` — second-order sufficiency, a strict local minimum.
+
+    Where that factorisation breaks down (a zero pivot) or its refinement stalls, the step is
+    solved by the robust fallback: ordered by time (each node's variables, then the defects
+    of its collocation point) the matrix is banded, bordered by the dense row and column of
+    the switching time ``ts``, and a banded LU with partial pivoting (LAPACK ``gbsv``) with
+    the Schur complement of the border solves it.
 
     Parameters
     ----------
@@ -416,18 +491,73 @@ class KKTNewton:
         lb, ub = tr.bounds(1.0)  # which variables are fixed does not depend on qdot0
         free = np.flatnonzero(lb != ub)
         self.free, self.n_free, self.ng = free, free.size, g.shape[0]
+        self.fixed = np.flatnonzero(lb == ub)
         lam = ca.MX.sym("lam_g", self.ng)
         Jg = ca.jacobian(g, z)
-        r_L = (ca.gradient(f, z) + ca.mtimes(Jg.T, lam))[free]
-        Ht = tr.hess_lag()(z, p, 1.0, lam)
-        H = (Ht + ca.triu(Ht, False).T)[free, free]  # triu(H, False): strictly upper
+        grad_L = ca.gradient(f, z) + ca.mtimes(Jg.T, lam)
+        r_L = grad_L[free]
+        Ht = tr.hess_lag()(z, p, 1.0, lam)[free, free]  # upper triangle
         Jf = Jg[:, free]
-        K = ca.blockcat([[H, Jf.T], [Jf, ca.MX(self.ng, self.ng)]])
-        K = ca.tril(K)  # symmetric: the lower triangle is the matrix
-        self._kkt = Buffered(ca.Function("kkt", [z, p, lam], [K.nz[:], -ca.vertcat(r_L, g), f]))
-        self._residual = Buffered(
-            ca.Function("kkt_residual", [z, p, lam], [f, ca.norm_inf(r_L), ca.norm_inf(g)])
+        # The matrix is evaluated as its parts (the upper triangle of H and J): a quarter
+        # cheaper than building the symmetric block matrix in the graph. Its nonzeros are
+        # handed out in the order of the lower triangle of K = [[H, Jᵀ], [J, 0]] (CSC).
+        self._kkt_parts = Buffered(
+            ca.Function("kkt", [z, p, lam], [Ht.nz[:], Jf.nz[:], -ca.vertcat(r_L, g), f])
         )
+        H = Ht + ca.triu(Ht, False).T  # triu(H, False): strictly upper
+        K = ca.tril(ca.blockcat([[H, Jf.T], [Jf, ca.MX(self.ng, self.ng)]]))  # the pattern
+        self._residual = Buffered(
+            ca.Function(
+                "kkt_residual",
+                [z, p, lam],
+                [f, ca.norm_inf(r_L), ca.norm_inf(g), grad_L[self.fixed]],
+            )
+        )
+        n = self.n_free + self.ng
+        self.n = n
+        rows, cols = (np.asarray(a, int) for a in K.sparsity().get_triplet())  # rows >= cols
+        nnz = rows.size
+        hr, hc = (np.asarray(a, int) for a in Ht.sparsity().get_triplet())  # hr <= hc
+        jr, jc = (np.asarray(a, int) for a in Jf.sparsity().get_triplet())
+        parts = np.r_[hc * n + hr, (self.n_free + jr) * n + jc]  # as lower-triangle entries
+        order = np.argsort(parts)
+        self._from_parts = order[np.searchsorted(parts[order], rows * n + cols)]
+        if parts.size != nnz or not np.array_equal(parts[self._from_parts], rows * n + cols):
+            raise RuntimeError("the KKT matrix's parts do not have its pattern")  # a bug
+        self._parts = np.empty(nnz)
+        self._n_h = hr.size
+        # the full symmetric matrix (for the refinement's products) and its upper triangle with
+        # every diagonal entry stored (QDLDL's input); index nnz gathers a zero
+        off = np.flatnonzero(rows != cols)
+        self._full_ptr, self._full_idx, self._full_src = _csc(
+            n, np.r_[rows, cols[off]], np.r_[cols, rows[off]], np.r_[np.arange(nnz), off]
+        )
+        missing = np.setdiff1d(np.arange(n), rows[rows == cols])
+        src = np.r_[np.arange(nnz), np.full(missing.size, nnz)]
+        self._up_ptr, self._up_idx, self._up_src = _csc(
+            n, np.r_[cols, missing], np.r_[rows, missing], src
+        )
+        self._up_diag = np.flatnonzero(
+            self._up_idx == np.repeat(np.arange(n), np.diff(self._up_ptr))
+        )
+        # matrices built once: each factorisation and product only rewrites their values
+        # (scipy's constructor checks cost more than QDLDL's numeric factorisation)
+        self._ext = np.zeros(nnz + 1)  # the nonzeros and a zero
+        self._up = sps.csc_matrix(
+            (np.zeros(self._up_src.size), self._up_idx, self._up_ptr), shape=(n, n)
+        )
+        self._full = sps.csc_matrix(
+            (np.zeros(self._full_src.size), self._full_idx, self._full_ptr), shape=(n, n)
+        )
+        self._full_abs = self._full.copy()
+        self._ldl = None  # qdldl.Solver, built at the first factorisation (symbolic analysis)
+        self._ldl_ok = False  # the last factorisation succeeded
+        self.fallbacks = 0  # solves that needed the banded LU
+        self._banded_setup(tr, z, rows, cols)
+
+    def _banded_setup(self, tr: Transcription, z, rows, cols) -> None:
+        """Index maps of the banded fallback."""
+        free = self.free
         # time-ordered permutation of the unknowns (free variables, then multipliers)
         key_z = np.empty(z.shape[0])
         key_z[: tr.nX] = np.repeat(np.arange(tr.n_nodes), 2)
@@ -441,12 +571,12 @@ class KKTNewton:
         n = order.size
         pos = np.empty(n, int)
         pos[order] = np.arange(n)
-        rows, cols = (pos[np.asarray(a, int)] for a in K.sparsity().get_triplet())
+        rows, cols = pos[rows], pos[cols]
         # the lower triangle before permutation; both triangles of the permuted matrix
         sym = rows != cols
         self._mirror = np.r_[np.arange(rows.size), np.flatnonzero(sym)]
         rows, cols = np.r_[rows, cols[sym]], np.r_[cols, rows[sym]]
-        self.order, self.n = order, n
+        self.order = order
         # the border: ts when it is free (then it is the last unknown in the time order)
         nb = 1 if np.isinf(key_z[free]).any() else 0
         nm = n - nb
@@ -461,19 +591,56 @@ class KKTNewton:
         self._corner_src = self._mirror[(rows == nm) & (cols == nm)]
         self.nb, self.nm = nb, nm
 
-    def residual(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[float, float, float]:
-        """``f``, ``max |∇f + Jᵀλ|`` over the free variables and ``max |g|`` at ``(z, λ)``."""
-        f, r_L, r_g = self._residual(z, p, lam)
-        return float(f[0]), float(r_L[0]), float(r_g[0])
+    def _kkt(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Lower-triangle nonzeros of the KKT matrix (CSC), the Newton right-hand side
+        ``-(∇f + Jᵀλ, g)`` and ``f``, at ``(z, λ)``."""
+        h, j, rhs, f = self._kkt_parts(z, p, lam)
+        self._parts[: self._n_h] = h
+        self._parts[self._n_h :] = j
+        return self._parts[self._from_parts], rhs, f
 
-    def step(
-        self, z: np.ndarray, p, lam: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float]]:
-        """One Newton step from ``(z, λ)``: the new ``z`` and ``λ``, and
-        :meth:`residual` at the old point (computed on the way)."""
-        K_nz, rhs, f = self._kkt(z, p, lam)
-        nf = self.n_free
-        before = (float(f[0]), float(np.max(np.abs(rhs[:nf]))), float(np.max(np.abs(rhs[nf:]))))
+    # -- linear algebra ----------------------------------------------------------------------
+    def _factor(self, K_nz: np.ndarray) -> bool:
+        """LDLᵀ of ``K_ε`` (see the class notes); False on a zero pivot."""
+        A = self._up
+        self._ext[:-1] = K_nz
+        np.take(self._ext, self._up_src, out=A.data)
+        A.data[self._up_diag] -= _LDL_EPS
+        try:
+            if self._ldl is None:
+                self._ldl = qdldl.Solver(A, upper=True)
+            else:
+                self._ldl.update(A, upper=True)
+        except RuntimeError:  # a zero pivot: the solver state is not usable any more
+            self._ldl, self._ldl_ok = None, False
+            return False
+        self._ldl_ok = True
+        return True
+
+    def _solve_ldl(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
+        """``K x = rhs`` by the regularised LDLᵀ and iterative refinement (None if the
+        factorisation fails or the backward error does not reach round-off level)."""
+        if not self._factor(K_nz):
+            return None
+        A = self._full
+        np.take(K_nz, self._full_src, out=A.data)
+        x = self._ldl.solve(rhs)
+        if not np.all(np.isfinite(x)):
+            return None
+        # the backward error's scale | |K| |x| | + |b| (max norms), from the first solution
+        np.abs(A.data, out=self._full_abs.data)
+        scale = float(np.max(self._full_abs @ np.abs(x))) + float(np.max(np.abs(rhs)))
+        for _ in range(_REFINE_SWEEPS):
+            r = rhs - A @ x
+            if float(np.max(np.abs(r))) <= _BACKWARD_TOL * scale:
+                return x
+            x = x + self._ldl.solve(r)
+            if not np.all(np.isfinite(x)):
+                return None
+        return None
+
+    def _solve_banded(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        """``K x = rhs`` by the bordered banded LU with partial pivoting."""
         b = rhs[self.order]
         ab = np.zeros((self.l + self.u + 1, self.nm))
         ab.flat[self._band_dst] = K_nz[self._band_src]
@@ -491,9 +658,157 @@ class KKTNewton:
             x = sla.solve_banded((self.l, self.u), ab, b, overwrite_ab=True, check_finite=False)
         dx = np.empty(self.n)
         dx[self.order] = x
+        return dx
+
+    def solve_kkt(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+        """Solve ``K x = rhs`` for the KKT matrix given by its lower-triangle nonzeros."""
+        x = self._solve_ldl(K_nz, rhs)
+        if x is None:
+            self.fallbacks += 1
+            x = self._solve_banded(K_nz, rhs)
+        return x
+
+    def inertia(self) -> tuple[int, int, int] | None:
+        """``(positive, negative, zero)`` pivots of the last LDLᵀ of ``K_ε`` (None if the last
+        factorisation failed): its inertia (see the class notes)."""
+        if not self._ldl_ok:
+            return None
+        D = self._ldl.factors()[1]
+        return int(np.sum(D > 0)), int(np.sum(D < 0)), int(np.sum(D == 0))
+
+    # -- Newton --------------------------------------------------------------------------------
+    def residual(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[float, float, float]:
+        """``f``, ``max |∇f + Jᵀλ|`` over the free variables and ``max |g|`` at ``(z, λ)``."""
+        f, r_L, r_g, _ = self._residual(z, p, lam)
+        return float(f[0]), float(r_L[0]), float(r_g[0])
+
+    def step(
+        self, z: np.ndarray, p, lam: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, tuple[float, float, float]]:
+        """One Newton step from ``(z, λ)``: the new ``z`` and ``λ``, and
+        :meth:`residual` at the old point (computed on the way)."""
+        K_nz, rhs, f = self._kkt(z, p, lam)
+        nf = self.n_free
+        before = (float(f[0]), float(np.max(np.abs(rhs[:nf]))), float(np.max(np.abs(rhs[nf:]))))
+        dx = self.solve_kkt(K_nz, rhs)
         z = np.array(z, dtype=float)
         z[self.free] += dx[:nf]
         return z, lam + dx[nf:], before
+
+    def _second_order(
+        self, K_nz: np.ndarray, rhs: np.ndarray, last: float
+    ) -> tuple[str | None, tuple[int, int, int] | None]:
+        """Why a converged point fails the strict tests (None if it passes), and the inertia."""
+        dx = self._solve_ldl(K_nz, rhs)
+        inertia = self.inertia()
+        if dx is None or inertia is None:
+            return "the KKT matrix has no LDLᵀ factorisation", None
+        if inertia != (self.n_free, self.ng, 0):
+            return f"KKT inertia {inertia}, not ({self.n_free}, {self.ng}, 0)", inertia
+        if not float(np.max(np.abs(dx))) <= 0.5 * last:
+            return "the Newton steps did not shrink", inertia
+        return None, inertia
+
+    def _line_search(self, z, lam, dx, p, res: float | None):
+        """The point along the Newton step ``dx`` (full, or halved until the max-norm KKT
+        residual falls below ``res``; ``res = None``: the full step) and its residual
+        evaluation; ``point`` is None if no step fraction down to ``_MIN_DAMPING`` does."""
+        nf = self.n_free
+        alpha = 1.0
+        while alpha >= _MIN_DAMPING:
+            z_new = z.copy()
+            z_new[self.free] += alpha * dx[:nf]
+            lam_new = lam + alpha * dx[nf:]
+            point = [a.copy() for a in self._residual(z_new, p, lam_new)]
+            if res is None or max(float(point[1][0]), float(point[2][0])) <= (
+                1.0 - 1e-4 * alpha
+            ) * res:
+                return z_new, lam_new, point, alpha
+            alpha *= 0.5
+        return z, lam, None, 0.0
+
+    def solve(
+        self,
+        z: np.ndarray,
+        p,
+        lam: np.ndarray,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+        *,
+        tol: float,
+        max_steps: int,
+        strict: bool = False,
+    ) -> NewtonOutcome:
+        """Newton's method from ``(z, λ)`` until the KKT residuals reach ``tol``.
+
+        Converged means: ``max(|∇f + Jᵀλ|, |g|) <= tol`` (unscaled, IPOPT's test) at a point
+        strictly inside every bound of the free variables, so that the bound multipliers are
+        zero and it is a KKT point of the NLP with its inequalities.
+
+        With ``strict`` (the fast path) the steps are damped (halved until the max-norm KKT
+        residual decreases) and the iteration stops as soon as two steps in a row cut the
+        residual by less than half; converged then also requires at least one step, the last
+        one a full Newton step, the step the converged point would take next shorter than
+        half of it (quadratic convergence seen), and the inertia of the KKT matrix there
+        ``(n_free, m, 0)`` (a strict local minimum). Without ``strict``, plain Newton steps.
+
+        Parameters
+        ----------
+        z, p, lam : numpy.ndarray
+            Start (variables, NLP parameters with the mesh widths, constraint multipliers).
+        lbx, ubx : numpy.ndarray
+            The bounds.
+        tol : float
+            Residual tolerance.
+        max_steps : int
+            Step limit.
+        strict : bool
+            Apply the second-order and convergence-rate tests.
+        """
+        free = self.free
+        z = np.array(z, dtype=float)
+        lam = np.array(lam, dtype=float)
+        last = math.inf  # length (max norm) of the last full step
+        k = poor = 0
+        # at the start the KKT matrix is needed anyway (a start is rarely converged): its
+        # right-hand side gives the residual; after a step the residual function does
+        K_nz, rhs, f_ = self._kkt(z, p, lam)
+        start, nf = (K_nz, rhs), self.n_free
+        point = (f_, [np.max(np.abs(rhs[:nf]))], [np.max(np.abs(rhs[nf:]))], None)
+        while True:
+            f_, r_L, r_g, r_fix = point
+            f, res = float(f_[0]), max(float(r_L[0]), float(r_g[0]))
+
+            def out(ok: bool, why: str, inertia=None, z=z, lam=lam, f=f, k=k, r_fix=r_fix):
+                if r_fix is None:  # at the start: only evaluated if the start is returned
+                    r_fix = self._residual(z, p, lam)[3]
+                return NewtonOutcome(ok, z, lam, f, k, why, -np.array(r_fix), inertia)
+
+            if not (math.isfinite(f) and math.isfinite(res)):
+                return out(False, "Newton diverged")
+            converged = res <= tol and (k > 0 or not strict)
+            if converged:
+                if not np.all((z[free] > lbx[free]) & (z[free] < ubx[free])):
+                    return out(False, "a bound is active")
+                if not strict:
+                    return out(True, f"Newton, {k} steps")
+            elif k == max_steps:
+                return out(False, f"Newton did not converge in {max_steps} steps")
+            K_nz, rhs = start if k == 0 else self._kkt(z, p, lam)[:2]
+            if converged:
+                why, inertia = self._second_order(K_nz, rhs, last)
+                return out(why is None, why or f"Newton, {k} steps", inertia)
+            dx = self.solve_kkt(K_nz, rhs)
+            z_new, lam_new, point, alpha = self._line_search(z, lam, dx, p, res if strict else None)
+            if point is None:
+                return out(False, "the KKT residual did not decrease along the Newton step")
+            last = float(np.max(np.abs(dx))) if alpha == 1.0 else math.inf
+            # outside Newton's region of fast convergence: cut the loss, IPOPT takes over
+            poor = _poor_steps(poor, point, res) if strict else 0
+            if poor == _MAX_POOR_STEPS:
+                return out(False, f"Newton stalled ({poor} steps each cut the residual < 2x)")
+            z, lam = z_new, lam_new
+            k += 1
 
 
 class MeshSolver:
