@@ -41,6 +41,7 @@ from dataclasses import replace
 import numpy as np
 from scipy.optimize import brentq
 
+from ocp._box import FixedSetKKT, box_free_torque, solve_active_set
 from ocp._direct_gates import first_crossing, local_gates, verdict
 from ocp._interpolants import PiecewisePolynomial, ZeroSolution
 from ocp._settings import Collocation, GateTolerances
@@ -135,6 +136,8 @@ class DirectSolver:
         #: a transcription per mesh structure (N, N1), whose NLP and compiled solvers the
         #: meshes of that structure share
         self._nlps: OrderedDict[tuple[int, int], Transcription] = OrderedDict()
+        #: the box's fixed-active-set KKT systems, one per structure still in ``_nlps``
+        self._kkts: dict[tuple[int, int], FixedSetKKT] = {}
         e1, e2 = initial_mesh(self.method)
         self._base_structure = (e1.size + e2.size - 2, e1.size - 1)
         #: identifies this solver's transcriptions in the warm starts it writes
@@ -270,30 +273,144 @@ class DirectSolver:
         res = self._solve_on(tr, problem, warm_start, refinements=0, refinement_gate=not self.box)
         level = 0
         if self.box:
-            for _ in range(_KINK_ROUNDS):
-                # Where the torque reaches or leaves a limit (11), u* has a kink that a
-                # polynomial inside an interval cannot follow: put a mesh edge exactly there
-                # and re-solve (the refinement gate is run once, on the final mesh).
-                if res.status is SolveStatus.NOT_CONVERGED:
-                    break
-                edges = self._mesh_at_kinks(res)
-                if edges is None:
-                    break
-                level += 1
-                res = self._solve_on(
-                    self._transcription(edges),
-                    problem,
-                    res,
-                    refinements=level,
-                    refinement_gate=False,
-                )
-            res = self._with_refinement_gate(self._polish_active_set(res))
+            res, level = self._on_kinks(res)
+            res = self._with_refinement_gate(res)
         while res.status is SolveStatus.INACCURATE and level < self.method.max_refinements:
             # refine where the local defect is large, keep the rest of the mesh
             level += 1
             tr = self._transcription(self._refine_where_needed(res))
             res = self._resolve(tr, problem, res, level)
         return res
+
+    def _on_kinks(self, res: OCPResult) -> tuple[OCPResult, int]:
+        """The box solution on a mesh with an edge at every saturation switch, its active set
+        fixed exactly on the limits; and how many meshes it took after the first.
+
+        Where the torque reaches or leaves a limit (11), u* has a kink that a polynomial
+        inside an interval cannot follow: a mesh edge is put exactly there and the NLP solved
+        again, up to ``_KINK_ROUNDS`` times (the refinement gate is run once, on the final
+        mesh). Each re-solve is Newton's method on the KKT system with the active set
+        predicted from the previous solution held on the limits, from that solution
+        interpolated; where Newton is not accepted (see :func:`ocp._box.solve_fixed`) the
+        rounds are done by warm IPOPT solves and the active set polished after them.
+        """
+        if res.status is SolveStatus.NOT_CONVERGED:
+            return res, 0
+        cur, level = res, 0
+        for _ in range(_KINK_ROUNDS):
+            edges = self._mesh_at_kinks(cur)
+            if edges is None:
+                break
+            nxt = self._newton_on(self._transcription(edges), cur, level + 1)
+            if nxt is None:
+                return self._on_kinks_by_ipopt(res)
+            cur, level = nxt, level + 1
+        if level == 0:  # the first mesh already had its edges on the switches
+            held = self._active_from_ipopt(res)
+            if held is None:
+                return res, 0
+            nxt = self._newton_on(self._transcription(self._edges_of(res)), res, 0, held=held)
+            if nxt is None:
+                return self._polish_active_set(res), 0
+            cur = nxt
+        return cur, level
+
+    def _on_kinks_by_ipopt(self, res: OCPResult) -> tuple[OCPResult, int]:
+        """:meth:`_on_kinks` by warm IPOPT re-solves, the active set polished after them."""
+        level = 0
+        for _ in range(_KINK_ROUNDS):
+            if res.status is SolveStatus.NOT_CONVERGED:
+                break
+            edges = self._mesh_at_kinks(res)
+            if edges is None:
+                break
+            level += 1
+            res = self._solve_on(
+                self._transcription(edges), res.problem, res, refinements=level,
+                refinement_gate=False,
+            )
+        return self._polish_active_set(res), level
+
+    def _edges_of(self, res: OCPResult) -> tuple[np.ndarray, np.ndarray]:
+        warm = self._own(res)
+        return warm.edges1, warm.edges2
+
+    def _box_kkt(self, tr: Transcription) -> FixedSetKKT:
+        """The fixed-active-set KKT system of ``tr``'s structure, built on first use; kept
+        while the structure's compiled NLP is."""
+        kkt = self._kkts.get(tr.structure)
+        if kkt is None:
+            kkt = self._kkts[tr.structure] = FixedSetKKT(tr)
+            for k in [k for k in self._kkts if k not in self._nlps and k != tr.structure]:
+                del self._kkts[k]
+        return kkt
+
+    def _active_from_ipopt(self, res: OCPResult) -> tuple[np.ndarray, np.ndarray] | None:
+        """The controls of an interior-point solution that sit on a limit (to 1e-7 m of
+        x_cop, IPOPT's barrier distance is far less) with a multiplier pushing outward, as
+        masks over the NLP's variables; None if there are none."""
+        warm = self._own(res)
+        if warm is None:
+            return None
+        tr = self._transcription((warm.edges1, warm.edges2))
+        m = self.model
+        sl = slice(tr.nX, tr.nX + tr.nV)
+        v, lv = warm.z[sl], warm.lam_x[sl]
+        # CasADi's sign convention: lam_x < 0 on an active lower bound, > 0 on an upper one
+        lo, hi = np.zeros(warm.z.size, bool), np.zeros(warm.z.size, bool)
+        lo[sl] = (np.abs(v + m.d2) < 1e-7) & (lv < 0)
+        hi[sl] = (np.abs(v - m.d1) < 1e-7) & (lv > 0)
+        return (lo, hi) if (lo.any() or hi.any()) else None
+
+    def _active_predicted(
+        self, tr: Transcription, prev: OCPResult
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The active set on ``tr`` predicted from a solution on another mesh.
+
+        An interval is on a limit where ``prev``'s unconstrained minimiser of H (eq. 12) at
+        its midpoint is beyond it: the edges are on the switches, so an interval is on a limit
+        or off it throughout (what the prediction misses, :func:`ocp._box.solve_active_set`
+        corrects). Masks over the NLP's variables, lower and upper limit.
+        """
+        m = self.model
+        edges = tr.interval_edges(prev.t_switch)
+        u = box_free_torque(prev, 0.5 * (edges[:-1] + edges[1:]))
+        lo, hi = np.zeros(tr.nX + tr.nV + 1, bool), np.zeros(tr.nX + tr.nV + 1, bool)
+        lo[tr.nX : tr.nX + tr.nV] = np.repeat(u <= m.u_min, tr.d)
+        hi[tr.nX : tr.nX + tr.nV] = np.repeat(u >= m.u_max, tr.d)
+        return lo, hi
+
+    def _newton_on(
+        self,
+        tr: Transcription,
+        prev: OCPResult,
+        level: int,
+        *,
+        held: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> OCPResult | None:
+        """The box NLP on ``tr`` by Newton with an active set held, from ``prev`` (a solution
+        of this or another mesh); None if Newton's point is not accepted."""
+        problem = prev.problem
+        scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
+        z0, kw = self._initial_point(tr, problem, prev, scale)
+        if "lam_g0" not in kw:
+            return None
+        lo, hi = held if held is not None else self._active_predicted(tr, prev)
+        t0 = time.perf_counter()
+        sol = self._newton_box(tr, problem, z0, kw["lam_g0"], scale, lo, hi)
+        if not sol.ok:
+            return None
+        stats = replace(
+            prev.stats,
+            iterations=prev.stats.iterations + sol.steps,
+            solve_time_s=prev.stats.solve_time_s + time.perf_counter() - t0,
+            build_time_s=prev.stats.build_time_s + tr.build_time,
+            mesh=tr.describe(),
+            n_intervals=tr.N,
+            refinements=level,
+        )
+        raw = prev.stats.solver_status  # IPOPT's, of the solve Newton continues
+        return self._assemble(tr, problem, sol.z, sol.lam_g, sol.lam_x, scale, raw, stats)
 
     def _resolve(
         self, tr: Transcription, problem: J2Problem, warm: OCPResult, level: int
@@ -303,7 +420,12 @@ class DirectSolver:
         if not self.box:
             return self._solve_on(tr, problem, warm, refinements=level)
         res = self._solve_on(tr, problem, warm, refinements=level, refinement_gate=False)
-        return self._with_refinement_gate(self._polish_active_set(res))
+        if res.status is not SolveStatus.NOT_CONVERGED:
+            held = self._active_from_ipopt(res)
+            if held is not None:
+                nxt = self._newton_on(tr, res, level, held=held)
+                res = self._polish_active_set(res) if nxt is None else nxt
+        return self._with_refinement_gate(res)
 
     def _with_refinement_gate(self, res: OCPResult) -> OCPResult:
         """Add the mesh-refinement gate to a result whose other gates passed."""
@@ -314,10 +436,92 @@ class DirectSolver:
                 res, message=res.message + "; refinement gate skipped (check_refinement=False)"
             )
         t0 = time.perf_counter()
-        gates = [*res.gates, self._refinement_gate(res.problem, res, res.cost)]
+        gate = (
+            self._box_refinement_gate(res)
+            if self.box
+            else self._refinement_gate(res.problem, res, res.cost)
+        )
+        gates = [*res.gates, gate]
         status, message = verdict(res.stats.solver_status, gates)
         stats = replace(res.stats, check_time_s=res.stats.check_time_s + time.perf_counter() - t0)
         return replace(res, status=status, message=message, gates=tuple(gates), stats=stats)
+
+    def _box_refinement_gate(self, res: OCPResult) -> Gate:
+        """The refinement gate of a box solution: J on the mesh with every interval bisected,
+        by Newton with the active set of ``res`` held (each interval's halves on the limit
+        where the interval is), else by a warm IPOPT solve."""
+        problem, J, m = res.problem, res.cost, self.model
+        tol = self.method.gates.refinement
+        warm = self._own(res)
+        tr2 = self._transcription(
+            tuple(split_intervals(e, np.ones(e.size - 1, bool)) for e in (warm.edges1, warm.edges2))
+        )
+        tr = self._transcription((warm.edges1, warm.edges2))
+        lo, hi = (
+            self._bisected_active_set(tr, tr2, warm.z, b, res.t_switch) for b in (-m.d2, m.d1)
+        )
+        scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
+        z0, kw = self._initial_point(tr2, problem, res, scale)
+        sol = (
+            self._newton_box(tr2, problem, z0, kw["lam_g0"], scale, lo, hi)
+            if "lam_g0" in kw
+            else None
+        )
+        if sol is not None and sol.ok:
+            J2 = sol.f / scale
+            detail = f"Newton on the refined KKT system, active set held, {sol.steps} steps"
+        else:
+            tr2, J2, detail = self._refined_cost(problem, res, newton=False)
+            if J2 is None:
+                return Gate("refinement", math.inf, tol, f"refined solve (N={tr2.N}): {detail}")
+        return Gate(
+            "refinement",
+            abs(J2 - J) / J,
+            tol,
+            f"|J(N={tr2.N}) - J(N={tr2.N // 2})| / J ({detail})",
+        )
+
+    def _newton_box(self, tr, problem, z0, lam0, scale, lo, hi):
+        """:func:`ocp._box.solve_active_set` on ``tr``'s NLP from a start and an active set."""
+        lbx, ubx = tr.bounds(problem.qdot0)
+        box = np.zeros(lbx.size, bool)
+        box[tr.nX : tr.nX + tr.nV] = True
+        return solve_active_set(
+            self._box_kkt(tr),
+            z0,
+            lam0,
+            tr.nlp_params([problem.gamma, problem.delta, scale]),
+            lbx,
+            ubx,
+            lo,
+            hi,
+            box,
+            tol=self.method.tol,
+            max_steps=_NEWTON_STEPS,
+            # a multiplier within IPOPT's tolerance of zero is zero at the accuracy every
+            # other KKT condition is held to (a control on the switch itself has one ~0)
+            sign_tol=self.method.tol,
+        )
+
+    @staticmethod
+    def _bisected_active_set(
+        tr: Transcription, tr2: Transcription, z: np.ndarray, limit: float, ts: float
+    ) -> np.ndarray:
+        """The controls of ``tr2`` (every interval of ``tr`` bisected) held on ``limit``:
+        those at a collocation point of ``tr`` held there, and those between two
+        consecutive points of ``tr`` that are both held."""
+        on = z[tr.nX : tr.nX + tr.nV] == limit
+        tc = tr.node_times(ts)[tr.col_idx.ravel()]
+        tc2 = tr2.node_times(ts)[tr2.col_idx.ravel()]
+        i = np.searchsorted(tc, tc2)
+        hi_i = np.minimum(i, tc.size - 1)
+        lo_i = np.maximum(i - 1, 0)
+        # a point of tr2 on one of tr (to round-off in the node times) takes its side
+        same = np.abs(tc[hi_i] - tc2) <= 1e-12 * tr.method.horizon
+        pts = np.where(same, on[hi_i], on[lo_i] & on[hi_i])
+        out = np.zeros(tr2.nX + tr2.nV + 1, bool)
+        out[tr2.nX : tr2.nX + tr2.nV] = pts
+        return out
 
     def _polish_active_set(self, res: OCPResult) -> OCPResult:
         """Re-solve with the controls that sit on a torque limit fixed exactly on it.
@@ -383,18 +587,15 @@ class DirectSolver:
         """
         warm = self._own(res)
         tr = self._transcription((warm.edges1, warm.edges2))
-        sol: PiecewisePolynomial = res.interpolant
-        m, gamma = self.model, res.problem.gamma
+        m = self.model
         v = warm.z[tr.nX : tr.nX + tr.nV]
         tc = tr.node_times(res.t_switch)[tr.col_idx.ravel()]
         # on the limit to within 1 µm of x_cop: IPOPT keeps interior iterates a little inside
         tol = 1e-6
         side = np.where(np.abs(v - m.d1) < tol, 1, np.where(np.abs(v + m.d2) < tol, -1, 0))
 
-        def u_free(t: float) -> float:
-            x, _ = sol(np.array([t]))
-            lam2 = sol.costate(np.array([t]))[0, 1]
-            return lam2 * m.mg**2 / (2 * m.I * (1 + gamma * x[0, 1] ** 2))
+        def gap(t, limit):
+            return box_free_torque(res, t) - limit
 
         kinks = []
         for i in np.flatnonzero(side[1:] != side[:-1]):
@@ -403,13 +604,13 @@ class DirectSolver:
             # since the costates next to an active limit are only approximately those of (12)
             lo, hi = tc[max(i - 3, 0)], tc[min(i + 4, tc.size - 1)]
             ts_ = np.linspace(lo, hi, 61)
-            f = np.array([u_free(t) - limit for t in ts_])
+            f = gap(ts_, limit)
             roots = np.flatnonzero(f[:-1] * f[1:] < 0)
             if roots.size:
                 mid = 0.5 * (tc[i] + tc[i + 1])
                 j = roots[np.argmin(np.abs(ts_[roots] - mid))]
                 kinks.append(
-                    brentq(lambda t, lim=limit: u_free(t) - lim, ts_[j], ts_[j + 1], xtol=1e-13)
+                    brentq(lambda t, lim=limit: gap(t, lim)[0], ts_[j], ts_[j + 1], xtol=1e-13)
                 )
         if not kinks:
             return None
