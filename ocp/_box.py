@@ -27,6 +27,7 @@ __all__ = [
     "FixedSetKKT",
     "FixedSetSolution",
     "box_free_torque",
+    "corrected_active_set",
     "solve_active_set",
     "solve_fixed",
 ]
@@ -303,7 +304,6 @@ def solve_active_set(
         The last solve; ``steps`` counts the Newton steps of all of them, and ``message``
         says how many corrections the active set needed.
     """
-    box = np.asarray(box, bool)
     lo, hi = np.array(on_lower, bool), np.array(on_upper, bool)
     steps = 0
     for n_upd in range(max_updates + 1):
@@ -314,15 +314,32 @@ def solve_active_set(
         if sol.ok:
             why = f"{steps} Newton steps, {n_upd} active-set corrections"
             return replace(sol, steps=steps, message=why)
-        if not sol.converged:
+        if not sol.converged or n_upd == max_updates:
             break
-        z, lam, lam_x = sol.z, sol.lam_g, sol.lam_x
-        held = lo | hi
-        release = (lo & (lam_x > sign_tol)) | (hi & (-lam_x > sign_tol))
-        add_lo = ~held & (z <= lbx) & (lbx < ubx)
-        add_hi = ~held & (z >= ubx) & (lbx < ubx)
-        if np.any((add_lo | add_hi) & ~box):
+        new = corrected_active_set(sol, lbx, ubx, box, sign_tol=sign_tol)
+        if new is None:
             return replace(sol, steps=steps, message="a bound that is not a torque limit is active")
-        lo = (lo & ~release) | add_lo
-        hi = (hi & ~release) | add_hi
+        z, lam, (lo, hi) = sol.z, sol.lam_g, new
     return replace(sol, steps=steps)
+
+
+def corrected_active_set(
+    sol: FixedSetSolution, lbx: np.ndarray, ubx: np.ndarray, box: np.ndarray, *, sign_tol: float
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """One primal-dual active-set update after a converged :func:`solve_fixed`: the free
+    variables of ``box`` on or beyond a bound are held on it; if there are none, the held
+    variables whose multiplier pulls inward by more than ``sign_tol`` are released. (Both at
+    once can cycle: a multiplier next to a violated bound has the wrong sign until that bound
+    is held.) None if a variable outside ``box`` is on or beyond a bound (no torque limit
+    can fix that)."""
+    box = np.asarray(box, bool)
+    lo, hi, z, lam_x = sol.on_lower, sol.on_upper, sol.z, sol.lam_x
+    held = lo | hi | (lbx == ubx)
+    add_lo = ~held & (z <= lbx)
+    add_hi = ~held & (z >= ubx)
+    if np.any((add_lo | add_hi) & ~box):
+        return None
+    if add_lo.any() or add_hi.any():
+        return lo | add_lo, hi | add_hi
+    release = (lo & (lam_x > sign_tol)) | (hi & (-lam_x > sign_tol))
+    return lo & ~release, hi & ~release

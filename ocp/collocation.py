@@ -41,7 +41,13 @@ from dataclasses import replace
 import numpy as np
 from scipy.optimize import brentq
 
-from ocp._box import FixedSetKKT, box_free_torque, solve_active_set
+from ocp._box import (
+    FixedSetKKT,
+    FixedSetSolution,
+    box_free_torque,
+    corrected_active_set,
+    solve_active_set,
+)
 from ocp._direct_gates import first_crossing, local_gates, verdict
 from ocp._interpolants import PiecewisePolynomial, ZeroSolution
 from ocp._settings import Collocation, GateTolerances
@@ -74,6 +80,8 @@ _KINK_ROUNDS = 3
 _KINK_TOL = 1e-9
 #: Newton steps on the refined KKT system before the refinement gate falls back to IPOPT
 _NEWTON_STEPS = 4
+#: corrections of a predicted active set (box) before Newton gives way to IPOPT
+_ACTIVE_SET_UPDATES = 3
 
 #: compiled NLPs a solver keeps, one per mesh structure (N, N1): a boxed sweep meets ~10
 #: (switch edges in either phase and their bisections); each is a few tens of MB
@@ -296,24 +304,35 @@ class DirectSolver:
         """
         if res.status is SolveStatus.NOT_CONVERGED:
             return res, 0
-        cur, level = res, 0
+        cur, level, last = res, 0, None
         for _ in range(_KINK_ROUNDS):
             edges = self._mesh_at_kinks(cur)
             if edges is None:
                 break
-            nxt = self._newton_on(self._transcription(edges), cur, level + 1)
-            if nxt is None:
+            # An intermediate mesh only places the next edges: its Newton point is taken
+            # once it converges, whether or not its active set is exact (that of the final
+            # mesh is corrected below until it is).
+            tr = self._transcription(edges)
+            out = self._newton_on(tr, cur, level + 1, exact=False, last=last)
+            if out is None:
                 return self._on_kinks_by_ipopt(res)
-            cur, level = nxt, level + 1
-        if level == 0:  # the first mesh already had its edges on the switches
-            held = self._active_from_ipopt(res)
-            if held is None:
-                return res, 0
-            nxt = self._newton_on(self._transcription(self._edges_of(res)), res, 0, held=held)
-            if nxt is None:
-                return self._polish_active_set(res), 0
-            cur = nxt
-        return cur, level
+            (cur, last), level = out, level + 1
+        if last is not None:
+            if last.ok:
+                return cur, level
+            new = corrected_active_set(
+                last, *tr.bounds(res.problem.qdot0), self._box_mask(tr), sign_tol=self.method.tol
+            )
+            out = None if new is None else self._newton_on(tr, cur, level, held=new)
+            if out is None:
+                return self._on_kinks_by_ipopt(res)
+            return out[0], level
+        # the first mesh already had its edges on the switches: polish its active set
+        held = self._active_from_ipopt(res)
+        if held is None:
+            return res, 0
+        out = self._newton_on(self._transcription(self._edges_of(res)), res, 0, held=held)
+        return (self._polish_active_set(res) if out is None else out[0]), 0
 
     def _on_kinks_by_ipopt(self, res: OCPResult) -> tuple[OCPResult, int]:
         """:meth:`_on_kinks` by warm IPOPT re-solves, the active set polished after them."""
@@ -387,18 +406,34 @@ class DirectSolver:
         level: int,
         *,
         held: tuple[np.ndarray, np.ndarray] | None = None,
-    ) -> OCPResult | None:
+        exact: bool = True,
+        last: FixedSetSolution | None = None,
+    ) -> tuple[OCPResult, FixedSetSolution] | None:
         """The box NLP on ``tr`` by Newton with an active set held, from ``prev`` (a solution
-        of this or another mesh); None if Newton's point is not accepted."""
+        of this or another mesh; the same mesh: its own point), the active set ``held`` or
+        predicted from ``prev``. ``last``, Newton's outcome behind ``prev``, gives the start
+        and the active set instead when ``tr`` has the structure of its mesh: the variables
+        are the same, only edges moved (onto the switches, where the multipliers of the
+        controls on them are near zero: correcting its active set first would release them).
+        With ``exact`` the active set is corrected until the point is a KKT point of the box
+        NLP; otherwise a converged point is taken as it is. Returns the result and Newton's
+        outcome, or None if Newton's point is not accepted."""
         problem = prev.problem
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
-        z0, kw = self._initial_point(tr, problem, prev, scale)
+        same = last is not None and last.z.size == tr.nX + tr.nV + 1
+        if same and self._transcription(self._edges_of(prev)).structure == tr.structure:
+            z0, kw = last.z, {"lam_g0": last.lam_g}
+            held = held if held is not None else (last.on_lower, last.on_upper)
+        else:
+            same = False
+        if not same:
+            z0, kw = self._initial_point(tr, problem, prev, scale)
         if "lam_g0" not in kw:
             return None
         lo, hi = held if held is not None else self._active_predicted(tr, prev)
         t0 = time.perf_counter()
-        sol = self._newton_box(tr, problem, z0, kw["lam_g0"], scale, lo, hi)
-        if not sol.ok:
+        sol = self._newton_box(tr, problem, z0, kw["lam_g0"], scale, lo, hi, exact=exact)
+        if not (sol.ok or (sol.converged and not exact)):
             return None
         stats = replace(
             prev.stats,
@@ -410,7 +445,8 @@ class DirectSolver:
             refinements=level,
         )
         raw = prev.stats.solver_status  # IPOPT's, of the solve Newton continues
-        return self._assemble(tr, problem, sol.z, sol.lam_g, sol.lam_x, scale, raw, stats)
+        res = self._assemble(tr, problem, sol.z, sol.lam_g, sol.lam_x, scale, raw, stats)
+        return res, sol
 
     def _resolve(
         self, tr: Transcription, problem: J2Problem, warm: OCPResult, level: int
@@ -423,8 +459,8 @@ class DirectSolver:
         if res.status is not SolveStatus.NOT_CONVERGED:
             held = self._active_from_ipopt(res)
             if held is not None:
-                nxt = self._newton_on(tr, res, level, held=held)
-                res = self._polish_active_set(res) if nxt is None else nxt
+                out = self._newton_on(tr, res, level, held=held)
+                res = self._polish_active_set(res) if out is None else out[0]
         return self._with_refinement_gate(res)
 
     def _with_refinement_gate(self, res: OCPResult) -> OCPResult:
@@ -458,7 +494,7 @@ class DirectSolver:
         )
         tr = self._transcription((warm.edges1, warm.edges2))
         lo, hi = (
-            self._bisected_active_set(tr, tr2, warm.z, b, res.t_switch) for b in (-m.d2, m.d1)
+            self._bisected_active_set(tr, tr2, res, b) for b in (-m.d2, m.d1)
         )
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
         z0, kw = self._initial_point(tr2, problem, res, scale)
@@ -481,11 +517,18 @@ class DirectSolver:
             f"|J(N={tr2.N}) - J(N={tr2.N // 2})| / J ({detail})",
         )
 
-    def _newton_box(self, tr, problem, z0, lam0, scale, lo, hi):
-        """:func:`ocp._box.solve_active_set` on ``tr``'s NLP from a start and an active set."""
-        lbx, ubx = tr.bounds(problem.qdot0)
-        box = np.zeros(lbx.size, bool)
+    def _box_mask(self, tr: Transcription) -> np.ndarray:
+        """The variables with the torque limits (11): the controls."""
+        box = np.zeros(tr.nX + tr.nV + 1, bool)
         box[tr.nX : tr.nX + tr.nV] = True
+        return box
+
+    def _newton_box(
+        self, tr, problem, z0, lam0, scale, lo, hi, *, exact: bool = True
+    ) -> FixedSetSolution:
+        """:func:`ocp._box.solve_active_set` on ``tr``'s NLP from a start and an active set
+        (without ``exact``, no correction of the active set)."""
+        lbx, ubx = tr.bounds(problem.qdot0)
         return solve_active_set(
             self._box_kkt(tr),
             z0,
@@ -495,22 +538,27 @@ class DirectSolver:
             ubx,
             lo,
             hi,
-            box,
+            self._box_mask(tr),
             tol=self.method.tol,
             max_steps=_NEWTON_STEPS,
             # a multiplier within IPOPT's tolerance of zero is zero at the accuracy every
             # other KKT condition is held to (a control on the switch itself has one ~0)
             sign_tol=self.method.tol,
+            max_updates=_ACTIVE_SET_UPDATES if exact else 0,
         )
 
     @staticmethod
     def _bisected_active_set(
-        tr: Transcription, tr2: Transcription, z: np.ndarray, limit: float, ts: float
+        tr: Transcription, tr2: Transcription, res: OCPResult, limit: float
     ) -> np.ndarray:
-        """The controls of ``tr2`` (every interval of ``tr`` bisected) held on ``limit``:
-        those at a collocation point of ``tr`` held there, and those between two
-        consecutive points of ``tr`` that are both held."""
+        """The controls of ``tr2`` (every interval of ``tr`` bisected) predicted on ``limit``
+        from the solution ``res`` on ``tr``: those at a collocation point of ``tr`` held
+        there, those between two consecutive points of ``tr`` that are both held, and those
+        where ``res``'s control polynomial reaches the limit (next to a switch, between a
+        point on the limit and one just inside it)."""
+        z = res.warm.z
         on = z[tr.nX : tr.nX + tr.nV] == limit
+        ts = res.t_switch
         tc = tr.node_times(ts)[tr.col_idx.ravel()]
         tc2 = tr2.node_times(ts)[tr2.col_idx.ravel()]
         i = np.searchsorted(tc, tc2)
@@ -519,6 +567,8 @@ class DirectSolver:
         # a point of tr2 on one of tr (to round-off in the node times) takes its side
         same = np.abs(tc[hi_i] - tc2) <= 1e-12 * tr.method.horizon
         pts = np.where(same, on[hi_i], on[lo_i] & on[hi_i])
+        u = res.interpolant.raw(tc2)[1] / tr.model.mg
+        pts |= (u >= limit) if limit > 0 else (u <= limit)
         out = np.zeros(tr2.nX + tr2.nV + 1, bool)
         out[tr2.nX : tr2.nX + tr2.nV] = pts
         return out
