@@ -83,7 +83,9 @@ class FixedSetKKT:
         order = np.argsort(np.r_[key_z, key_g], kind="stable")
         pos = np.empty(self.n, int)
         pos[order] = np.arange(self.n)
-        rows, cols = (pos[np.asarray(a, int)] for a in K.sparsity().get_triplet())
+        #: (rows, cols) of the lower-triangle nonzeros that :meth:`evaluate` returns
+        self.pattern = tuple(np.asarray(a, int) for a in K.sparsity().get_triplet())
+        rows, cols = (pos[a] for a in self.pattern)
         sym = rows != cols
         # every entry of the permuted matrix, as an index into the lower-triangle nonzeros
         self._src = np.r_[np.arange(rows.size), np.flatnonzero(sym)]
@@ -267,7 +269,10 @@ def solve_fixed(
             break
         rhs = -np.r_[grad, g]
         rhs[:nz][held] = 0.0
-        step = kkt.solve(K_nz, rhs, held)
+        try:
+            step = kkt.solve(K_nz, rhs, held)
+        except (np.linalg.LinAlgError, ValueError):  # singular: no Newton step (LICQ fails)
+            return out(False, False, "singular KKT matrix", np.zeros(nz), f, k)
         z = z + step[:nz]
         lam = lam + step[nz:]
     why = f"Newton did not converge in {max_steps} steps"

@@ -189,6 +189,7 @@ class DirectSolver:
         while len(self._nlps) > self.cache_size:
             old = next(k for k in self._nlps if k != self._base_structure)
             del self._nlps[old]
+            self._kkts.pop(old, None)
             # its meshes hold its compiled solvers: they go with it, or memory would not be bounded
             for k in [k for k, t in self._tr.items() if t.structure == old and k != self._base_key]:
                 del self._tr[k]
@@ -359,9 +360,9 @@ class DirectSolver:
         while the structure's compiled NLP is."""
         kkt = self._kkts.get(tr.structure)
         if kkt is None:
-            kkt = self._kkts[tr.structure] = FixedSetKKT(tr)
-            for k in [k for k in self._kkts if k not in self._nlps and k != tr.structure]:
-                del self._kkts[k]
+            kkt = FixedSetKKT(tr)
+            if tr.structure in self._nlps:  # else its structure was evicted meanwhile
+                self._kkts[tr.structure] = kkt
         return kkt
 
     def _active_from_ipopt(self, res: OCPResult) -> tuple[np.ndarray, np.ndarray] | None:

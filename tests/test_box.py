@@ -1,0 +1,218 @@
+"""The box-constrained direct solve: Newton on the KKT system with the active set held
+(``ocp._box``), checked against dense linear algebra and against IPOPT."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import ocp.collocation as collocation
+from ocp import Collocation, DirectSolver, SolveStatus
+from ocp._box import FixedSetKKT, FixedSetSolution, solve_active_set, solve_fixed
+
+
+def _held_controls(solver: DirectSolver, res):
+    """The result's mesh and its controls exactly on the lower / upper limit (masks over z)."""
+    warm = solver._own(res)
+    tr = solver._transcription((warm.edges1, warm.edges2))
+    m = solver.model
+    v = warm.z[tr.nX : tr.nX + tr.nV]
+    lo, hi = np.zeros(warm.z.size, bool), np.zeros(warm.z.size, bool)
+    lo[tr.nX : tr.nX + tr.nV] = v == -m.d2
+    hi[tr.nX : tr.nX + tr.nV] = v == m.d1
+    return tr, warm, lo, hi
+
+
+@pytest.fixture(scope="module")
+def heel(box_solver):
+    """γ = 0, q̇0 = -0.5: u* on the heel limit from t = 0 through the whole of phase 1."""
+    r = box_solver.solve(0.0, -0.5, 0.5)
+    assert r.ok, r.message
+    return r
+
+
+@pytest.fixture(scope="module")
+def toe(box_solver):
+    """γ = 300, q̇0 = 1.0: an arc on the toe limit between two switches."""
+    r = box_solver.solve(300.0, 1.0, 0.5)
+    assert r.ok, r.message
+    return r
+
+
+class TestFixedSetKKT:
+    @pytest.mark.parametrize("which", ["equalities", "phase 1", "random"])
+    def test_step_solves_the_reduced_kkt_system(self, box_solver, heel, which):
+        """The banded, bordered solve equals the KKT system with the held rows and columns
+        taken out, solved densely. 'phase 1' holds every control before the switch: the
+        banded block alone is then singular (phase 1 is fixed by x(0)), which the border
+        holding the switch velocity must handle."""
+        tr, warm, _, _ = _held_controls(box_solver, heel)
+        kkt = FixedSetKKT(tr)
+        rng = np.random.default_rng(3)
+        lbx, ubx = tr.bounds(heel.problem.qdot0)
+        held = lbx == ubx
+        ctrl = np.arange(tr.nX, tr.nX + tr.nV)
+        if which == "phase 1":
+            held[ctrl[: tr.N1 * tr.d]] = True
+        elif which == "random":
+            held[rng.choice(ctrl, size=tr.nV // 3, replace=False)] = True
+        p = tr.nlp_params([0.0, 0.5, warm.scale])
+        K_nz = kkt.evaluate(warm.z, p, warm.lam_g)
+        K_nz = np.array(K_nz[0])
+        rhs = rng.standard_normal(kkt.n)
+        rhs[: kkt.nz][held] = 0.0
+        x = kkt.solve(K_nz, rhs, held)
+        # dense reference: both triangles from the lower-triangle nonzeros
+        rows, cols = kkt.pattern
+        K = np.zeros((kkt.n, kkt.n))
+        K[rows, cols] = K_nz
+        K[cols, rows] = K_nz
+        keep = np.r_[~held, np.ones(kkt.ng, bool)]
+        A = K[np.ix_(keep, keep)]
+        ref = np.linalg.solve(A, rhs[keep])
+        assert np.all(x[: kkt.nz][held] == 0.0)
+        # both are backward-stable solves of the same system: compare residuals, relative to
+        # |A| |x| (n ~ 1e3 unknowns and u ~ 1e-16 give ~1e-13; 1e-10 leaves pivot growth)
+        scale = np.linalg.norm(A, np.inf) * np.linalg.norm(ref, np.inf)
+        assert np.linalg.norm(A @ x[keep] - rhs[keep], np.inf) <= 1e-10 * scale
+        assert np.linalg.norm(x[keep] - ref, np.inf) <= 1e-6 * np.linalg.norm(ref, np.inf)
+
+
+class TestActiveSet:
+    @pytest.mark.parametrize("case", ["heel", "toe"])
+    def test_newton_with_the_active_set_held_is_ipopts_optimum(self, box_solver, case, request):
+        """The independent check: IPOPT on the same mesh with the same controls fixed on the
+        limits (its interior-point solve of what is left) reaches the same J and the same
+        multipliers of the fixed controls."""
+        res = request.getfixturevalue(case)
+        tr, warm, lo, hi = _held_controls(box_solver, res)
+        assert lo.any() or hi.any()
+        lbx, ubx = tr.bounds(res.problem.qdot0)
+        held = lo | hi
+        lbx[held] = ubx[held] = warm.z[held]
+        prob = res.problem
+        solver = tr._solver(warm=False)
+        z0, _ = box_solver._initial_point(tr, prob, None, warm.scale)
+        out = solver(
+            x0=np.clip(z0, lbx, ubx),
+            p=[prob.gamma, prob.delta, warm.scale],
+            lbx=lbx,
+            ubx=ubx,
+            lbg=tr.lbg,
+            ubg=tr.ubg,
+        )
+        assert solver.stats()["return_status"] == "Solve_Succeeded"
+        # J is stationary at the optimum: IPOPT's 1e-10 KKT tolerance moves it to second order
+        assert float(out["f"]) / warm.scale == pytest.approx(res.cost, rel=1e-10)
+        lam_x = np.asarray(out["lam_x"]).ravel()
+        big = np.abs(warm.lam_x[held]).max()
+        # the multipliers to IPOPT's tolerance relative to the largest (dual residual 1e-10,
+        # amplified by the conditioning of the reduced KKT system)
+        assert np.max(np.abs(lam_x[held] - warm.lam_x[held])) <= 1e-5 * big
+        # and they push outward: CasADi's lam_x < 0 on a lower limit, > 0 on an upper one
+        tol = box_solver.method.tol
+        assert np.all(warm.lam_x[lo] <= tol) and np.all(warm.lam_x[hi] >= -tol)
+
+    def _setup(self, box_solver, res):
+        tr, warm, lo, hi = _held_controls(box_solver, res)
+        prob = res.problem
+        args = (
+            FixedSetKKT(tr),
+            warm.z,
+            warm.lam_g,
+            tr.nlp_params([prob.gamma, prob.delta, warm.scale]),
+            *tr.bounds(prob.qdot0),
+        )
+        return tr, warm, lo, hi, args
+
+    def test_the_exact_active_set_is_accepted(self, box_solver, toe):
+        _, warm, lo, hi, args = self._setup(box_solver, toe)
+        sol = solve_fixed(*args, lo, hi, tol=1e-10, max_steps=4, sign_tol=1e-10)
+        assert sol.ok, sol.message
+        assert sol.steps <= 1  # from its own solution: converged already, or one step
+        assert sol.f / warm.scale == pytest.approx(toe.cost, rel=1e-12)  # round-off in J
+
+    @pytest.mark.parametrize("mistake", ["holds a free control", "frees a held control"])
+    def test_a_wrong_active_set_is_caught_and_corrected(self, box_solver, toe, mistake):
+        """A control held on the limit next to an arc pulls inward (its multiplier has the
+        wrong sign); a control freed inside an arc leaves the box. Either is rejected, and
+        the primal-dual active-set update finds the exact set and the same optimum again."""
+        tr, warm, lo, hi, args = self._setup(box_solver, toe)
+        on = np.flatnonzero(hi)
+        wrong_lo, wrong_hi = lo.copy(), hi.copy()
+        if mistake == "holds a free control":
+            wrong_hi[on.max() + 2] = True  # two points past the end of the arc
+            expect = "pulls inward"
+        else:
+            wrong_hi[on[on.size // 2]] = False  # the middle of the arc
+            expect = "outside the active set"
+        sol = solve_fixed(*args, wrong_lo, wrong_hi, tol=1e-10, max_steps=4, sign_tol=1e-10)
+        assert not sol.ok and sol.converged and expect in sol.message
+        box = np.zeros(warm.z.size, bool)
+        box[tr.nX : tr.nX + tr.nV] = True
+        fixed = solve_active_set(
+            *args, wrong_lo, wrong_hi, box, tol=1e-10, max_steps=4, sign_tol=1e-10
+        )
+        assert fixed.ok, fixed.message
+        assert np.array_equal(fixed.on_upper, hi) and np.array_equal(fixed.on_lower, lo)
+        # the same equality-constrained NLP converged to 1e-10: J to round-off
+        assert fixed.f / warm.scale == pytest.approx(toe.cost, rel=1e-12)
+
+    def test_without_corrections_a_wrong_set_is_reported(self, box_solver, toe):
+        tr, warm, lo, hi, args = self._setup(box_solver, toe)
+        wrong_hi = hi.copy()
+        wrong_hi[np.flatnonzero(hi).max() + 2] = True
+        box = np.zeros(warm.z.size, bool)
+        box[tr.nX : tr.nX + tr.nV] = True
+        sol = solve_active_set(*args, lo, wrong_hi, box, tol=1e-10, max_steps=4, max_updates=0)
+        assert not sol.ok and "pulls inward" in sol.message
+
+    def test_held_on_both_bounds_is_an_error(self, box_solver, toe):
+        *_, hi, args = self._setup(box_solver, toe)
+        with pytest.raises(ValueError, match="both of its bounds"):
+            solve_fixed(*args, hi, hi, tol=1e-10, max_steps=1)
+
+
+def _failing_active_set(*args, **kwargs) -> FixedSetSolution:
+    z = args[1]
+    return FixedSetSolution(False, False, "forced", z, args[2], 0 * z, z < 0, z < 0, np.nan, 0)
+
+
+class TestBoxSolve:
+    @pytest.mark.parametrize(
+        "gamma, qdot0, delta",
+        [(0.0, -0.5, 0.5), (0.0, 1.1, 0.0), (300.0, -0.4, 0.5), (700.0, 1.0, 0.5)],
+    )
+    def test_newton_path_agrees_with_the_ipopt_path(self, model, gamma, qdot0, delta, monkeypatch):
+        """The kink rounds, the active-set polish and the refinement gate by Newton give the
+        J of the IPOPT re-solves they replace (which run when Newton is not accepted)."""
+        method = Collocation()
+        fast = DirectSolver(model, method, box=True).solve(gamma, qdot0, delta)
+        monkeypatch.setattr(collocation, "solve_active_set", _failing_active_set)
+        slow = DirectSolver(model, method, box=True).solve(gamma, qdot0, delta)
+        assert fast.status is SolveStatus.OPTIMAL, fast.message
+        assert slow.status is SolveStatus.OPTIMAL, slow.message
+        assert "Newton" in fast.gates[-1].detail and "IPOPT" in slow.gates[-1].detail
+        # two meshes with edges on the same switches (placed from the two solutions, to
+        # ~1e-9 s) and both solves converged to 1e-10: J is stationary in the edge positions;
+        # far inside the 1e-7 both refinement gates certify
+        assert fast.cost == pytest.approx(slow.cost, rel=1e-9)
+        for r in (fast, slow):
+            u = r.u[1:]  # every Radau node but t = 0 is a collocation point
+            assert u.max() <= model.u_max and u.min() >= model.u_min
+        assert np.any(fast.u[1:] == model.u_max) or np.any(fast.u[1:] == model.u_min)
+
+    def test_kkt_systems_are_bounded_with_the_compiled_nlps(self, model):
+        """One fixed-active-set KKT system per mesh structure, evicted with its NLP."""
+        # a coarse mesh: switch edges and gate-driven refinements give many structures
+        method = Collocation(intervals=12, degree=3, max_refinements=2)
+        s = DirectSolver(model, method, box=True)
+        s.cache_size, s.mesh_cache_size = 3, 5
+        seen = set()
+        for gamma in (0.0, 300.0):
+            for qdot0 in np.linspace(0.8, 1.15, 4):  # all on the toe limit
+                r = s.solve(gamma, float(qdot0))
+                assert r.stats.solver_status == "Solve_Succeeded", r.message
+                seen |= set(s._kkts)
+                assert set(s._kkts) <= set(s._nlps)
+        assert len(seen) > s.cache_size  # systems were built and evicted
