@@ -630,7 +630,8 @@ class DirectSolver:
         return self._assemble(tr, problem, z, lam_g, lam_x, warm.scale, raw, stats)
 
     def _mesh_at_kinks(self, res: OCPResult) -> tuple[np.ndarray, np.ndarray] | None:
-        """The mesh with an edge at every saturation switch of ``res``, or None if it has one.
+        """The solver's first mesh with an edge at every saturation switch of ``res``, or None
+        if the mesh of ``res`` has one at each.
 
         The switch times are the roots of ``u_free(t) - limit``, with the unconstrained
         minimiser ``u_free = λ2 (mg)² / (2 I (1 + γ qdot²))`` of H (eq. 12), which is smooth
@@ -666,15 +667,27 @@ class DirectSolver:
         if not kinks:
             return None
         T, ts = tr.method.horizon, res.t_switch
-        e1, e2 = tr.edges1.copy(), tr.edges2.copy()
-        moved = False
+
+        def place(tk, e1, e2):
+            """The phase's edges, the normalised position of ``tk`` in it, and its time scale."""
+            return (e1, tk / ts, ts) if tk < ts else (e2, (tk - ts) / (T - ts), T - ts)
+
+        def on_edge(tk) -> bool:
+            e, pos, L = place(tk, tr.edges1, tr.edges2)
+            return bool(np.min(np.abs(e - pos)) * L < _KINK_TOL)
+
+        if all(on_edge(tk) for tk in kinks):
+            return None
+        # The edges are put into the solver's first mesh, not into this one: a warm start
+        # from a neighbouring problem brings that problem's switch edges, which would pile up
+        # over a sweep (a new mesh structure, and compiled NLP, at every step).
+        e1, e2 = (e.copy() for e in self._base.edges)
         for tk in kinks:
-            e, pos = (e1, tk / ts) if tk < ts else (e2, (tk - ts) / (T - ts))
+            e, pos, L = place(tk, e1, e2)
             j = int(np.argmin(np.abs(e - pos)))
             width = np.diff(e)[min(j, e.size - 2)]
-            if abs(e[j] - pos) * (T if e is e2 else ts) < _KINK_TOL:
+            if abs(e[j] - pos) * L < _KINK_TOL:
                 continue  # already on an edge
-            moved = True
             if 0 < j < e.size - 1 and abs(e[j] - pos) < 0.25 * width:
                 e[j] = pos  # move a nearby edge rather than create a sliver interval
             else:
@@ -683,7 +696,7 @@ class DirectSolver:
                 e1 = e
             else:
                 e2 = e
-        return (e1, e2) if moved else None
+        return e1, e2
 
     def sweep(self, gammas, qdot0s, delta: float = 0.0) -> list[OCPResult]:
         """Solve a grid, ordered for continuation: for each q̇0, γ increasing, each solve
