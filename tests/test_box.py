@@ -207,11 +207,11 @@ class TestBoxSolve:
         # a coarse mesh: switch edges and gate-driven refinements give many structures
         method = Collocation(intervals=12, degree=3, max_refinements=2)
         s = DirectSolver(model, method, box=True)
-        s.cache_size, s.mesh_cache_size = 3, 5
+        s.cache_size, s.mesh_cache_size = 2, 5
         seen = set()
         for gamma in (0.0, 300.0):
-            for qdot0 in np.linspace(0.8, 1.15, 4):  # all on the toe limit
-                r = s.solve(gamma, float(qdot0))
+            for qdot0 in (-0.5, -0.3, 0.8, 1.0, 1.15):  # on the heel or toe limit
+                r = s.solve(gamma, qdot0)
                 assert r.stats.solver_status == "Solve_Succeeded", r.message
                 seen |= set(s._kkts)
                 assert set(s._kkts) <= set(s._nlps)
