@@ -202,17 +202,23 @@ class TestBoxSolve:
             assert u.max() <= model.u_max and u.min() >= model.u_min
         assert np.any(fast.u[1:] == model.u_max) or np.any(fast.u[1:] == model.u_min)
 
-    def test_kkt_systems_are_bounded_with_the_compiled_nlps(self, model):
+    def test_kkt_systems_are_bounded_with_the_compiled_nlps(self, model, monkeypatch):
         """One fixed-active-set KKT system per mesh structure, evicted with its NLP."""
+        built = []
+
+        class Counted(FixedSetKKT):
+            def __init__(self, tr):
+                super().__init__(tr)
+                built.append(tr.structure)
+
+        monkeypatch.setattr(collocation, "FixedSetKKT", Counted)
         # a coarse mesh: switch edges and gate-driven refinements give many structures
         method = Collocation(intervals=12, degree=3, max_refinements=2)
         s = DirectSolver(model, method, box=True)
         s.cache_size, s.mesh_cache_size = 2, 5
-        seen = set()
         for gamma in (0.0, 300.0):
             for qdot0 in (-0.5, -0.3, 0.8, 1.0, 1.15):  # on the heel or toe limit
                 r = s.solve(gamma, qdot0)
                 assert r.stats.solver_status == "Solve_Succeeded", r.message
-                seen |= set(s._kkts)
                 assert set(s._kkts) <= set(s._nlps)
-        assert len(seen) > s.cache_size  # systems were built and evicted
+        assert len(set(built)) > s.cache_size  # systems were built and evicted
