@@ -70,8 +70,8 @@ class Collocation:
         IPOPT iteration limit.
     check_refinement : bool
         Run the mesh-refinement gate: J of the NLP on twice the intervals, by Newton on its
-        KKT conditions from this solution (a warm-started IPOPT solve where Newton does not
-        converge inside the bounds, or with the box).
+        KKT conditions from this solution (with the box, its active set held), or by a
+        warm-started IPOPT solve where Newton is not accepted.
     max_refinements : int
         How many times a failing solve is repeated on a mesh with twice the intervals.
     cost_quadrature : {"exact", "collocation"}

@@ -24,10 +24,21 @@ collocation states; the cost recomputed along that re-integration matches; the H
 built from the costates recovered from the collocation multipliers is constant (zero:
 autonomous infinite-horizon problem); the optimum of the NLP on a mesh with twice the
 intervals does not move J (found by Newton's method on that NLP's KKT system from the
-interpolated solution, or by a warm IPOPT solve when Newton does not converge strictly inside
-the bounds, and always with the torque limits). When a gate fails the solver refines the mesh
-and tries again (``max_refinements``); if it still fails the status is ``INACCURATE`` and the
-message names the gate and its value.
+interpolated solution, with the torque limits with the active set held; or by a warm IPOPT
+solve when Newton is not accepted). When a gate fails the solver refines the mesh and tries
+again (``max_refinements``); if it still fails the status is ``INACCURATE`` and the message
+names the gate and its value.
+
+Torque limits
+-------------
+With the box (11), u* has a kink wherever it reaches or leaves a limit. IPOPT solves the
+first mesh (with exact bounds); then mesh edges are put on the kinks, the roots of
+``u_free(t) - limit`` from the costates (eq. 12), and the NLP on that mesh is solved by Newton's
+method on its KKT system with the active set held on the limits (:mod:`ocp._box`), the active
+set predicted from the previous solution and corrected by a primal-dual active-set update. A
+Newton point is accepted only if it meets IPOPT's tolerance, every bound that is not held is
+satisfied strictly and every held control's multiplier pushes outward: then it is a KKT point
+of the box NLP with its exact active set. Where it is not, warm IPOPT re-solves do the same.
 """
 
 from __future__ import annotations

@@ -145,8 +145,9 @@ class TestBox:
         # at the first collocation point, exactly (the active set is fixed on the limit)
         assert r.u[1] == pytest.approx(model.u_max, rel=1e-15)
         # u(0) is extrapolated from the Radau points of the first interval (t = 0 is not one);
-        # its last point is the switch edge, placed from the costates a few µs late, where u
-        # has left the limit by ~5e-4 N·m: the extrapolation carries a fifth of that to t = 0
+        # its last point is the switch edge, placed from the costates: an edge a few µs off the
+        # switch leaves u there ~5e-4 N·m off the limit, and the extrapolation carries a fifth
+        # of that to t = 0
         assert r.u[0] == pytest.approx(model.u_max, rel=2e-5)
         assert np.max(r.x_cop) <= model.d1
         assert r.cost > model.lqr().cost(0.9)  # a constrained optimum costs more
