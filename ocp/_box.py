@@ -69,6 +69,8 @@ class FixedSetKKT:
         H = Ht + ca.triu(Ht, False).T  # triu(H, False): strictly upper
         K = ca.tril(ca.blockcat([[H, Jg.T], [Jg, ca.MX(ng, ng)]]))  # symmetric: lower half
         self._kkt = Buffered(ca.Function("kkt_fixed", [z, p, lam], [K.nz[:], grad_L, g, f]))
+        # the residual alone costs a seventh of the matrix: convergence is tested with it
+        self._residual = Buffered(ca.Function("kkt_fixed_residual", [z, p, lam], [grad_L, g, f]))
         self.nz, self.ng, self.n = nz, ng, nz + ng
         self.structure = tr.structure
         # time-ordered permutation of the unknowns (variables, then multipliers); ts last
@@ -110,6 +112,10 @@ class FixedSetKKT:
     def evaluate(self, z: np.ndarray, p: np.ndarray, lam: np.ndarray):
         """``(K_nz, ∇L, g, f)`` at ``(z, λ)`` (arrays reused by the next call: copy to keep)."""
         return self._kkt(z, p, lam)
+
+    def residual(self, z: np.ndarray, p: np.ndarray, lam: np.ndarray):
+        """``(∇L, g, f)`` at ``(z, λ)`` (arrays reused by the next call: copy to keep)."""
+        return self._residual(z, p, lam)
 
     def solve(self, K_nz: np.ndarray, rhs: np.ndarray, fixed: np.ndarray) -> np.ndarray:
         """The solution of ``K Δ = rhs`` with the ``fixed`` variables held (zero step), in
@@ -245,7 +251,7 @@ def solve_fixed(
         return FixedSetSolution(ok, converged, why, z, lam, lam_x, on_lower, on_upper, f, k)
 
     for k in range(max_steps + 1):
-        K_nz, grad, g, f = kkt.evaluate(z, p, lam)
+        grad, g, f = kkt.residual(z, p, lam)
         f = float(f[0])
         r_L = float(np.max(np.abs(grad[free]))) if free.any() else 0.0
         r_g = float(np.max(np.abs(g))) if g.size else 0.0
@@ -269,6 +275,7 @@ def solve_fixed(
             break
         rhs = -np.r_[grad, g]
         rhs[:nz][held] = 0.0
+        K_nz = kkt.evaluate(z, p, lam)[0]
         try:
             step = kkt.solve(K_nz, rhs, held)
         except (np.linalg.LinAlgError, ValueError):  # singular: no Newton step (LICQ fails)
