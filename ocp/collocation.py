@@ -565,9 +565,11 @@ class DirectSolver:
     ) -> np.ndarray:
         """The controls of ``tr2`` (every interval of ``tr`` bisected) predicted on ``limit``
         from the solution ``res`` on ``tr``: those at a collocation point of ``tr`` held
-        there, those between two consecutive points of ``tr`` that are both held, and those
-        where ``res``'s control polynomial reaches the limit (next to a switch, between a
-        point on the limit and one just inside it)."""
+        there, those between two consecutive points of ``tr`` that are both held, those in an
+        interval of ``tr`` held throughout (its first ones follow a point just inside the
+        limit, where an arc starts on the edge), and those where ``res``'s control
+        polynomial reaches the limit (next to a switch, between a point on the limit and one
+        just inside it)."""
         z = res.warm.z
         on = z[tr.nX : tr.nX + tr.nV] == limit
         ts = res.t_switch
@@ -579,6 +581,8 @@ class DirectSolver:
         # a point of tr2 on one of tr (to round-off in the node times) takes its side
         same = np.abs(tc[hi_i] - tc2) <= 1e-12 * tr.method.horizon
         pts = np.where(same, on[hi_i], on[lo_i] & on[hi_i])
+        full = on.reshape(tr.N, tr.d).all(axis=1)
+        pts |= np.repeat(full, 2 * tr2.d)  # interval k of tr is intervals 2k, 2k+1 of tr2
         u = res.interpolant.raw(tc2)[1] / tr.model.mg
         pts |= (u >= limit) if limit > 0 else (u <= limit)
         out = np.zeros(tr2.nX + tr2.nV + 1, bool)
