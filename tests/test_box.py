@@ -222,3 +222,21 @@ class TestBoxSolve:
                 assert r.stats.solver_status == "Solve_Succeeded", r.message
                 assert set(s._kkts) <= set(s._nlps)
         assert len(set(built)) > s.cache_size  # systems were built and evicted
+
+
+def test_a_warm_started_sweep_does_not_pile_up_switch_edges(box_solver, model):
+    """Each solve of a sweep starts on its neighbour's mesh, which has the neighbour's switch
+    edges; its own edges go into the solver's first mesh, so the mesh does not grow along
+    the sweep, and each solve gives the J of a cold solve."""
+    base = box_solver.method.intervals
+    prev = None
+    for gamma in range(0, 701, 100):
+        r = box_solver.solve(float(gamma), -0.5, 0.5, warm_start=prev)
+        assert r.ok, r.message
+        # the heel arc from t = 0 (or from where u* reaches the limit) to where it leaves it:
+        # at most two switch edges on top of the first mesh
+        assert r.stats.n_intervals <= base + 2
+        cold = box_solver.solve(float(gamma), -0.5, 0.5)
+        # the same switches on the same first mesh, both converged to 1e-10 (J stationary)
+        assert r.cost == pytest.approx(cold.cost, rel=1e-9)
+        prev = r
