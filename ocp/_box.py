@@ -19,11 +19,12 @@ import casadi as ca
 import numpy as np
 import scipy.linalg as sla
 
-from ocp._interpolants import optimal_torque
+from ocp._interpolants import PiecewisePolynomial, optimal_torque
 from ocp._transcription import Buffered, Transcription
-from ocp.result import OCPResult
+from ocp.result import DirectWarmStart, J2Problem, OCPResult, SolveStats
 
 __all__ = [
+    "BoxIterate",
     "FixedSetKKT",
     "FixedSetSolution",
     "box_free_torque",
@@ -33,7 +34,25 @@ __all__ = [
 ]
 
 
-def box_free_torque(res: OCPResult, t: np.ndarray) -> np.ndarray:
+@dataclass(frozen=True, eq=False)
+class BoxIterate:
+    """A solution on an intermediate mesh of the box path: what placing the next switch edges
+    and starting the next Newton solve need (the problem, the interpolant with its costates,
+    the switching time, the warm start and the stats so far), without the quality gates and
+    the rest of an :class:`OCPResult`. Never returned to a caller.
+    """
+
+    problem: J2Problem
+    interpolant: PiecewisePolynomial
+    t_switch: float
+    warm: DirectWarmStart
+    stats: SolveStats
+
+    def __call__(self, t: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        return self.interpolant(np.atleast_1d(np.asarray(t, dtype=float)))
+
+
+def box_free_torque(res: OCPResult | BoxIterate, t: np.ndarray) -> np.ndarray:
     """The unconstrained minimiser of H (eq. 12) along a collocation solution, at times ``t``
     [N·m]: smooth across a saturation switch (the costates are), unlike u* itself."""
     t = np.atleast_1d(np.asarray(t, dtype=float))

@@ -53,6 +53,7 @@ import numpy as np
 from scipy.optimize import brentq
 
 from ocp._box import (
+    BoxIterate,
     FixedSetKKT,
     FixedSetSolution,
     box_free_torque,
@@ -325,13 +326,13 @@ class DirectSolver:
             # once it converges, whether or not its active set is exact (that of the final
             # mesh is corrected below until it is).
             tr = self._transcription(edges)
-            out = self._newton_on(tr, cur, level + 1, exact=False, last=last)
+            out = self._newton_on(tr, cur, level + 1, exact=False, last=last, gates=False)
             if out is None:
                 return self._on_kinks_by_ipopt(res)
             (cur, last), level = out, level + 1
         if last is not None:
             if last.ok:
-                return cur, level
+                return self._assemble_iterate(tr, cur.problem, cur.stats, last), level
             new = corrected_active_set(
                 last, *tr.bounds(res.problem.qdot0), self._box_mask(tr), sign_tol=self.method.tol
             )
@@ -420,7 +421,8 @@ class DirectSolver:
         held: tuple[np.ndarray, np.ndarray] | None = None,
         exact: bool = True,
         last: FixedSetSolution | None = None,
-    ) -> tuple[OCPResult, FixedSetSolution] | None:
+        gates: bool = True,
+    ) -> tuple[OCPResult | BoxIterate, FixedSetSolution] | None:
         """The box NLP on ``tr`` by Newton with an active set held, from ``prev`` (a solution
         of this or another mesh; the same mesh: its own point), the active set ``held`` or
         predicted from ``prev``. ``last``, Newton's outcome behind ``prev``, gives the start
@@ -428,8 +430,9 @@ class DirectSolver:
         are the same, only edges moved (onto the switches, where the multipliers of the
         controls on them are near zero: correcting its active set first would release them).
         With ``exact`` the active set is corrected until the point is a KKT point of the box
-        NLP; otherwise a converged point is taken as it is. Returns the result and Newton's
-        outcome, or None if Newton's point is not accepted."""
+        NLP; otherwise a converged point is taken as it is. Returns the result (without
+        ``gates``, a :class:`~ocp._box.BoxIterate` for the next mesh) and Newton's outcome, or
+        None if Newton's point is not accepted."""
         problem = prev.problem
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
         same = last is not None and last.z.size == tr.nX + tr.nV + 1
@@ -456,9 +459,42 @@ class DirectSolver:
             n_intervals=tr.N,
             refinements=level,
         )
-        raw = prev.stats.solver_status  # IPOPT's, of the solve Newton continues
-        res = self._assemble(tr, problem, sol.z, sol.lam_g, sol.lam_x, scale, raw, stats)
-        return res, sol
+        if not gates:
+            X, V, ts = tr.unpack(sol.z)
+            lam_c = self._costates(tr, sol.lam_g, scale)
+            it = BoxIterate(
+                problem=problem,
+                interpolant=piecewise_solution(tr, X, V * self.model.mg, ts, lam_c),
+                t_switch=ts,
+                warm=DirectWarmStart(
+                    signature=self.signature,
+                    edges1=tr.edges1,
+                    edges2=tr.edges2,
+                    z=sol.z,
+                    lam_g=sol.lam_g,
+                    lam_x=sol.lam_x,
+                    scale=scale,
+                    defect=None,
+                ),
+                stats=stats,
+            )
+            return it, sol
+        return self._assemble_iterate(tr, problem, stats, sol), sol
+
+    @staticmethod
+    def _costates(tr: Transcription, lam_g: np.ndarray, scale: float) -> np.ndarray:
+        """Costates at the collocation points from the collocation multipliers, as
+        :meth:`_assemble` recovers them (λ = -ν / (s B))."""
+        nu = lam_g[: tr.n_col_eq].reshape(tr.N * tr.d, 2)
+        return -nu / (scale * np.tile(tr.tab.B, tr.N))[:, None]
+
+    def _assemble_iterate(
+        self, tr: Transcription, problem: J2Problem, stats: SolveStats, sol: FixedSetSolution
+    ) -> OCPResult:
+        """The result, with its gates, of Newton's point ``sol`` on ``tr``."""
+        scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
+        raw = stats.solver_status  # IPOPT's, of the solve Newton continues
+        return self._assemble(tr, problem, sol.z, sol.lam_g, sol.lam_x, scale, raw, stats)
 
     def _resolve(
         self, tr: Transcription, problem: J2Problem, warm: OCPResult, level: int
