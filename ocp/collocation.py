@@ -288,7 +288,8 @@ class DirectSolver:
             raise ValueError(f"warm_start must be an OCPResult, got {type(warm_start).__name__}")
         if problem.qdot0 == 0.0:
             return self._trivial(problem)
-        # start on the mesh where the warm start was solved (a sweep stays on it)
+        # start on the mesh where the warm start was solved (a sweep stays on it; with the box,
+        # the switch edges of the solve then go into the first mesh, see _mesh_at_kinks)
         own = self._own(warm_start)
         tr = self._base if own is None else self._transcription((own.edges1, own.edges2))
         res = self._solve_on(tr, problem, warm_start, refinements=0, refinement_gate=not self.box)
@@ -541,9 +542,7 @@ class DirectSolver:
             tuple(split_intervals(e, np.ones(e.size - 1, bool)) for e in (warm.edges1, warm.edges2))
         )
         tr = self._transcription((warm.edges1, warm.edges2))
-        lo, hi = (
-            self._bisected_active_set(tr, tr2, res, b) for b in (-m.d2, m.d1)
-        )
+        lo, hi = (self._bisected_active_set(tr, tr2, res, b) for b in (-m.d2, m.d1))
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
         z0, kw = self._initial_point(tr2, problem, res, scale)
         sol = (
@@ -572,7 +571,16 @@ class DirectSolver:
         return box
 
     def _newton_box(
-        self, tr, problem, z0, lam0, scale, lo, hi, *, exact: bool = True
+        self,
+        tr: Transcription,
+        problem: J2Problem,
+        z0: np.ndarray,
+        lam0: np.ndarray,
+        scale: float,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        *,
+        exact: bool = True,
     ) -> FixedSetSolution:
         """:func:`ocp._box.solve_active_set` on ``tr``'s NLP from a start and an active set
         (without ``exact``, no correction of the active set)."""
