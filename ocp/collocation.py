@@ -33,10 +33,21 @@ collocation states; the cost recomputed along that re-integration matches; the H
 built from the costates recovered from the collocation multipliers is constant (zero:
 autonomous infinite-horizon problem); the optimum of the NLP on a mesh with twice the
 intervals does not move J (found by Newton's method on that NLP's KKT system from the
-interpolated solution, or by a warm IPOPT solve when Newton does not converge strictly inside
-the bounds, and always with the torque limits). When a gate fails the solver refines the mesh
-and tries again (``max_refinements``); if it still fails the status is ``INACCURATE`` and the
-message names the gate and its value.
+interpolated solution, with the torque limits with the active set held; or by a warm IPOPT
+solve when Newton is not accepted). When a gate fails the solver refines the mesh and tries
+again (``max_refinements``); if it still fails the status is ``INACCURATE`` and the message
+names the gate and its value.
+
+Torque limits
+-------------
+With the box (11), u* has a kink wherever it reaches or leaves a limit. IPOPT solves the
+first mesh (with exact bounds); then mesh edges are put on the kinks, the roots of
+``u_free(t) - limit`` from the costates (eq. 12), and the NLP on that mesh is solved by Newton's
+method on its KKT system with the active set held on the limits (:mod:`ocp._box`), the active
+set predicted from the previous solution and corrected by a primal-dual active-set update. A
+Newton point is accepted only if it meets IPOPT's tolerance, every bound that is not held is
+satisfied strictly and every held control's multiplier pushes outward: then it is a KKT point
+of the box NLP with its exact active set. Where it is not, warm IPOPT re-solves do the same.
 """
 
 from __future__ import annotations
@@ -50,6 +61,14 @@ from dataclasses import replace
 import numpy as np
 from scipy.optimize import brentq
 
+from ocp._box import (
+    BoxIterate,
+    FixedSetKKT,
+    FixedSetSolution,
+    box_free_torque,
+    corrected_active_set,
+    solve_active_set,
+)
 from ocp._direct_gates import CONVERGED, NEWTON_STATUS, first_crossing, local_gates, verdict
 from ocp._interpolants import PiecewisePolynomial, ZeroSolution
 from ocp._settings import Collocation, GateTolerances
@@ -85,6 +104,8 @@ _KINK_TOL = 1e-9
 _NEWTON_STEPS = 4
 #: Newton steps of the fast path (a warm start from a neighbour converges in 2-4)
 _FAST_STEPS = 10
+#: corrections of a predicted active set (box) before Newton gives way to IPOPT
+_ACTIVE_SET_UPDATES = 3
 
 #: compiled NLPs a solver keeps, one per mesh structure (N, N1): a boxed sweep meets ~10
 #: (switch edges in either phase and their bisections); each is a few tens of MB
@@ -147,6 +168,8 @@ class DirectSolver:
         #: a transcription per mesh structure (N, N1), whose NLP and compiled solvers the
         #: meshes of that structure share
         self._nlps: OrderedDict[tuple[int, int], Transcription] = OrderedDict()
+        #: the box's fixed-active-set KKT systems, one per structure still in ``_nlps``
+        self._kkts: dict[tuple[int, int], FixedSetKKT] = {}
         e1, e2 = initial_mesh(self.method)
         self._base_structure = (e1.size + e2.size - 2, e1.size - 1)
         #: identifies this solver's transcriptions in the warm starts it writes (the fast path
@@ -192,6 +215,7 @@ class DirectSolver:
         while len(self._nlps) > self.cache_size:
             old = next(k for k in self._nlps if k != self._base_structure)
             del self._nlps[old]
+            self._kkts.pop(old, None)
             # its meshes hold its compiled solvers: they go with it, or memory would not be bounded
             for k in [k for k, t in self._tr.items() if t.structure == old and k != self._base_key]:
                 del self._tr[k]
@@ -278,36 +302,214 @@ class DirectSolver:
             raise ValueError(f"warm_start must be an OCPResult, got {type(warm_start).__name__}")
         if problem.qdot0 == 0.0:
             return self._trivial(problem)
-        # start on the mesh where the warm start was solved (a sweep stays on it)
+        # start on the mesh where the warm start was solved (a sweep stays on it; with the box,
+        # the switch edges of the solve then go into the first mesh, see _mesh_at_kinks)
         own = self._own(warm_start)
         tr = self._base if own is None else self._transcription((own.edges1, own.edges2))
         res = self._solve_on(tr, problem, warm_start, refinements=0, refinement_gate=not self.box)
         level = 0
         if self.box:
-            for _ in range(_KINK_ROUNDS):
-                # Where the torque reaches or leaves a limit (11), u* has a kink that a
-                # polynomial inside an interval cannot follow: put a mesh edge exactly there
-                # and re-solve (the refinement gate is run once, on the final mesh).
-                if res.status is SolveStatus.NOT_CONVERGED:
-                    break
-                edges = self._mesh_at_kinks(res)
-                if edges is None:
-                    break
-                level += 1
-                res = self._solve_on(
-                    self._transcription(edges),
-                    problem,
-                    res,
-                    refinements=level,
-                    refinement_gate=False,
-                )
-            res = self._with_refinement_gate(self._polish_active_set(res))
+            res, level = self._on_kinks(res)
+            res = self._with_refinement_gate(res)
         while res.status is SolveStatus.INACCURATE and level < self.method.max_refinements:
             # refine where the local defect is large, keep the rest of the mesh
             level += 1
             tr = self._transcription(self._refine_where_needed(res))
             res = self._resolve(tr, problem, res, level)
         return res
+
+    def _on_kinks(self, res: OCPResult) -> tuple[OCPResult, int]:
+        """The box solution on a mesh with an edge at every saturation switch, its active set
+        fixed exactly on the limits; and how many meshes it took after the first.
+
+        Where the torque reaches or leaves a limit (11), u* has a kink that a polynomial
+        inside an interval cannot follow: a mesh edge is put exactly there and the NLP solved
+        again, up to ``_KINK_ROUNDS`` times (the refinement gate is run once, on the final
+        mesh). Each re-solve is Newton's method on the KKT system with the active set
+        predicted from the previous solution held on the limits, from that solution
+        interpolated; where Newton is not accepted (see :func:`ocp._box.solve_fixed`) the
+        rounds are done by warm IPOPT solves and the active set polished after them.
+        """
+        if res.status is SolveStatus.NOT_CONVERGED:
+            return res, 0
+        cur, level, last = res, 0, None
+        for _ in range(_KINK_ROUNDS):
+            edges = self._mesh_at_kinks(cur)
+            if edges is None:
+                break
+            # An intermediate mesh only places the next edges: its Newton point is taken
+            # once it converges, whether or not its active set is exact (that of the final
+            # mesh is corrected below until it is).
+            tr = self._transcription(edges)
+            out = self._newton_on(tr, cur, level + 1, exact=False, last=last, gates=False)
+            if out is None:
+                return self._on_kinks_by_ipopt(res)
+            (cur, last), level = out, level + 1
+        if last is not None:
+            if last.ok:
+                return self._assemble_iterate(tr, cur.problem, cur.stats, last), level
+            new = corrected_active_set(
+                last, *tr.bounds(res.problem.qdot0), self._box_mask(tr), sign_tol=self.method.tol
+            )
+            out = None if new is None else self._newton_on(tr, cur, level, held=new)
+            if out is None:
+                return self._on_kinks_by_ipopt(res)
+            return out[0], level
+        # the first mesh already had its edges on the switches: polish its active set
+        held = self._active_from_ipopt(res)
+        if held is None:
+            return res, 0
+        out = self._newton_on(self._transcription(self._edges_of(res)), res, 0, held=held)
+        return (self._polish_active_set(res) if out is None else out[0]), 0
+
+    def _on_kinks_by_ipopt(self, res: OCPResult) -> tuple[OCPResult, int]:
+        """:meth:`_on_kinks` by warm IPOPT re-solves, the active set polished after them."""
+        level = 0
+        for _ in range(_KINK_ROUNDS):
+            if res.status is SolveStatus.NOT_CONVERGED:
+                break
+            edges = self._mesh_at_kinks(res)
+            if edges is None:
+                break
+            level += 1
+            res = self._solve_on(
+                self._transcription(edges), res.problem, res, refinements=level,
+                refinement_gate=False,
+            )
+        return self._polish_active_set(res), level
+
+    def _edges_of(self, res: OCPResult) -> tuple[np.ndarray, np.ndarray]:
+        warm = self._own(res)
+        return warm.edges1, warm.edges2
+
+    def _box_kkt(self, tr: Transcription) -> FixedSetKKT:
+        """The fixed-active-set KKT system of ``tr``'s structure, built on first use; kept
+        while the structure's compiled NLP is."""
+        kkt = self._kkts.get(tr.structure)
+        if kkt is None:
+            kkt = FixedSetKKT(tr)
+            if tr.structure in self._nlps:  # else its structure was evicted meanwhile
+                self._kkts[tr.structure] = kkt
+        return kkt
+
+    def _active_from_ipopt(self, res: OCPResult) -> tuple[np.ndarray, np.ndarray] | None:
+        """The controls of an interior-point solution that sit on a limit (to 1e-7 m of
+        x_cop, IPOPT's barrier distance is far less) with a multiplier pushing outward, as
+        masks over the NLP's variables; None if there are none."""
+        warm = self._own(res)
+        if warm is None:
+            return None
+        tr = self._transcription((warm.edges1, warm.edges2))
+        m = self.model
+        sl = slice(tr.nX, tr.nX + tr.nV)
+        v, lv = warm.z[sl], warm.lam_x[sl]
+        # CasADi's sign convention: lam_x < 0 on an active lower bound, > 0 on an upper one
+        lo, hi = np.zeros(warm.z.size, bool), np.zeros(warm.z.size, bool)
+        lo[sl] = (np.abs(v + m.d2) < 1e-7) & (lv < 0)
+        hi[sl] = (np.abs(v - m.d1) < 1e-7) & (lv > 0)
+        return (lo, hi) if (lo.any() or hi.any()) else None
+
+    def _active_predicted(
+        self, tr: Transcription, prev: OCPResult
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The active set on ``tr`` predicted from a solution on another mesh.
+
+        An interval is on a limit where ``prev``'s unconstrained minimiser of H (eq. 12) at
+        its midpoint is beyond it: the edges are on the switches, so an interval is on a limit
+        or off it throughout (what the prediction misses, :func:`ocp._box.solve_active_set`
+        corrects). Masks over the NLP's variables, lower and upper limit.
+        """
+        m = self.model
+        edges = tr.interval_edges(prev.t_switch)
+        u = box_free_torque(prev, 0.5 * (edges[:-1] + edges[1:]))
+        lo, hi = np.zeros(tr.nX + tr.nV + 1, bool), np.zeros(tr.nX + tr.nV + 1, bool)
+        lo[tr.nX : tr.nX + tr.nV] = np.repeat(u <= m.u_min, tr.d)
+        hi[tr.nX : tr.nX + tr.nV] = np.repeat(u >= m.u_max, tr.d)
+        return lo, hi
+
+    def _newton_on(
+        self,
+        tr: Transcription,
+        prev: OCPResult,
+        level: int,
+        *,
+        held: tuple[np.ndarray, np.ndarray] | None = None,
+        exact: bool = True,
+        last: FixedSetSolution | None = None,
+        gates: bool = True,
+    ) -> tuple[OCPResult | BoxIterate, FixedSetSolution] | None:
+        """The box NLP on ``tr`` by Newton with an active set held, from ``prev`` (a solution
+        of this or another mesh; the same mesh: its own point), the active set ``held`` or
+        predicted from ``prev``. ``last``, Newton's outcome behind ``prev``, gives the start
+        and the active set instead when ``tr`` has the structure of its mesh: the variables
+        are the same, only edges moved (onto the switches, where the multipliers of the
+        controls on them are near zero: correcting its active set first would release them).
+        With ``exact`` the active set is corrected until the point is a KKT point of the box
+        NLP; otherwise a converged point is taken as it is. Returns the result (without
+        ``gates``, a :class:`~ocp._box.BoxIterate` for the next mesh) and Newton's outcome, or
+        None if Newton's point is not accepted."""
+        problem = prev.problem
+        scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
+        same = last is not None and last.z.size == tr.nX + tr.nV + 1
+        if same and self._transcription(self._edges_of(prev)).structure == tr.structure:
+            z0, kw = last.z, {"lam_g0": last.lam_g}
+            held = held if held is not None else (last.on_lower, last.on_upper)
+        else:
+            same = False
+        if not same:
+            z0, kw = self._initial_point(tr, problem, prev, scale)
+        if "lam_g0" not in kw:
+            return None
+        lo, hi = held if held is not None else self._active_predicted(tr, prev)
+        t0 = time.perf_counter()
+        sol = self._newton_box(tr, problem, z0, kw["lam_g0"], scale, lo, hi, exact=exact)
+        if not (sol.ok or (sol.converged and not exact)):
+            return None
+        stats = replace(
+            prev.stats,
+            iterations=prev.stats.iterations + sol.steps,
+            solve_time_s=prev.stats.solve_time_s + time.perf_counter() - t0,
+            build_time_s=prev.stats.build_time_s + tr.build_time,
+            mesh=tr.describe(),
+            n_intervals=tr.N,
+            refinements=level,
+        )
+        if not gates:
+            X, V, ts = tr.unpack(sol.z)
+            lam_c = self._costates(tr, sol.lam_g, scale)
+            it = BoxIterate(
+                problem=problem,
+                interpolant=piecewise_solution(tr, X, V * self.model.mg, ts, lam_c),
+                t_switch=ts,
+                warm=DirectWarmStart(
+                    signature=self.signature,
+                    edges1=tr.edges1,
+                    edges2=tr.edges2,
+                    z=sol.z,
+                    lam_g=sol.lam_g,
+                    lam_x=sol.lam_x,
+                    scale=scale,
+                    defect=None,
+                ),
+                stats=stats,
+            )
+            return it, sol
+        return self._assemble_iterate(tr, problem, stats, sol), sol
+
+    @staticmethod
+    def _costates(tr: Transcription, lam_g: np.ndarray, scale: float) -> np.ndarray:
+        """Costates at the collocation points from the collocation multipliers, as
+        :meth:`_assemble` recovers them (λ = -ν / (s B))."""
+        nu = lam_g[: tr.n_col_eq].reshape(tr.N * tr.d, 2)
+        return -nu / (scale * np.tile(tr.tab.B, tr.N))[:, None]
+
+    def _assemble_iterate(
+        self, tr: Transcription, problem: J2Problem, stats: SolveStats, sol: FixedSetSolution
+    ) -> OCPResult:
+        """The result, with its gates, of Newton's point ``sol`` on ``tr``."""
+        scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
+        raw = stats.solver_status  # IPOPT's, of the solve Newton continues
+        return self._assemble(tr, problem, sol.z, sol.lam_g, sol.lam_x, scale, raw, stats)
 
     def _resolve(
         self, tr: Transcription, problem: J2Problem, warm: OCPResult, level: int
@@ -317,7 +519,12 @@ class DirectSolver:
         if not self.box:
             return self._solve_on(tr, problem, warm, refinements=level)
         res = self._solve_on(tr, problem, warm, refinements=level, refinement_gate=False)
-        return self._with_refinement_gate(self._polish_active_set(res))
+        if res.status is not SolveStatus.NOT_CONVERGED:
+            held = self._active_from_ipopt(res)
+            if held is not None:
+                out = self._newton_on(tr, res, level, held=held)
+                res = self._polish_active_set(res) if out is None else out[0]
+        return self._with_refinement_gate(res)
 
     def _with_refinement_gate(self, res: OCPResult) -> OCPResult:
         """Add the mesh-refinement gate to a result whose other gates passed."""
@@ -328,10 +535,117 @@ class DirectSolver:
                 res, message=res.message + "; refinement gate skipped (check_refinement=False)"
             )
         t0 = time.perf_counter()
-        gates = [*res.gates, self._refinement_gate(res.problem, res, res.cost)]
+        gate = (
+            self._box_refinement_gate(res)
+            if self.box
+            else self._refinement_gate(res.problem, res, res.cost)
+        )
+        gates = [*res.gates, gate]
         status, message = verdict(res.stats.solver_status, gates)
         stats = replace(res.stats, check_time_s=res.stats.check_time_s + time.perf_counter() - t0)
         return replace(res, status=status, message=message, gates=tuple(gates), stats=stats)
+
+    def _box_refinement_gate(self, res: OCPResult) -> Gate:
+        """The refinement gate of a box solution: J on the mesh with every interval bisected,
+        by Newton with the active set of ``res`` held (each interval's halves on the limit
+        where the interval is), else by a warm IPOPT solve."""
+        problem, J, m = res.problem, res.cost, self.model
+        tol = self.method.gates.refinement
+        warm = self._own(res)
+        tr2 = self._transcription(
+            tuple(split_intervals(e, np.ones(e.size - 1, bool)) for e in (warm.edges1, warm.edges2))
+        )
+        tr = self._transcription((warm.edges1, warm.edges2))
+        lo, hi = (self._bisected_active_set(tr, tr2, res, b) for b in (-m.d2, m.d1))
+        scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
+        z0, kw = self._initial_point(tr2, problem, res, scale)
+        sol = (
+            self._newton_box(tr2, problem, z0, kw["lam_g0"], scale, lo, hi)
+            if "lam_g0" in kw
+            else None
+        )
+        if sol is not None and sol.ok:
+            J2 = sol.f / scale
+            detail = f"Newton on the refined KKT system, active set held, {sol.steps} steps"
+        else:
+            tr2, J2, detail = self._refined_cost(problem, res, newton=False)
+            if J2 is None:
+                return Gate("refinement", math.inf, tol, f"refined solve (N={tr2.N}): {detail}")
+        return Gate(
+            "refinement",
+            abs(J2 - J) / J,
+            tol,
+            f"|J(N={tr2.N}) - J(N={tr2.N // 2})| / J ({detail})",
+        )
+
+    def _box_mask(self, tr: Transcription) -> np.ndarray:
+        """The variables with the torque limits (11): the controls."""
+        box = np.zeros(tr.nX + tr.nV + 1, bool)
+        box[tr.nX : tr.nX + tr.nV] = True
+        return box
+
+    def _newton_box(
+        self,
+        tr: Transcription,
+        problem: J2Problem,
+        z0: np.ndarray,
+        lam0: np.ndarray,
+        scale: float,
+        lo: np.ndarray,
+        hi: np.ndarray,
+        *,
+        exact: bool = True,
+    ) -> FixedSetSolution:
+        """:func:`ocp._box.solve_active_set` on ``tr``'s NLP from a start and an active set
+        (without ``exact``, no correction of the active set)."""
+        lbx, ubx = tr.bounds(problem.qdot0)
+        return solve_active_set(
+            self._box_kkt(tr),
+            z0,
+            lam0,
+            tr.nlp_params([problem.gamma, problem.delta, scale]),
+            lbx,
+            ubx,
+            lo,
+            hi,
+            self._box_mask(tr),
+            tol=self.method.tol,
+            max_steps=_NEWTON_STEPS,
+            # a multiplier within IPOPT's tolerance of zero is zero at the accuracy every
+            # other KKT condition is held to (a control on the switch itself has one ~0)
+            sign_tol=self.method.tol,
+            max_updates=_ACTIVE_SET_UPDATES if exact else 0,
+        )
+
+    @staticmethod
+    def _bisected_active_set(
+        tr: Transcription, tr2: Transcription, res: OCPResult, limit: float
+    ) -> np.ndarray:
+        """The controls of ``tr2`` (every interval of ``tr`` bisected) predicted on ``limit``
+        from the solution ``res`` on ``tr``: those at a collocation point of ``tr`` held
+        there, those between two consecutive points of ``tr`` that are both held, those in an
+        interval of ``tr`` held throughout (its first ones follow a point just inside the
+        limit, where an arc starts on the edge), and those where ``res``'s control
+        polynomial reaches the limit (next to a switch, between a point on the limit and one
+        just inside it)."""
+        z = res.warm.z
+        on = z[tr.nX : tr.nX + tr.nV] == limit
+        ts = res.t_switch
+        tc = tr.node_times(ts)[tr.col_idx.ravel()]
+        tc2 = tr2.node_times(ts)[tr2.col_idx.ravel()]
+        i = np.searchsorted(tc, tc2)
+        hi_i = np.minimum(i, tc.size - 1)
+        lo_i = np.maximum(i - 1, 0)
+        # a point of tr2 on one of tr (to round-off in the node times) takes its side
+        same = np.abs(tc[hi_i] - tc2) <= 1e-12 * tr.method.horizon
+        pts = np.where(same, on[hi_i], on[lo_i] & on[hi_i])
+        full = on.reshape(tr.N, tr.d).all(axis=1)
+        pts |= np.repeat(full, 2 * tr2.d)  # interval k of tr is intervals 2k, 2k+1 of tr2
+        u = res.interpolant.raw(tc2)[1] / tr.model.mg
+        pts |= (u >= limit) if limit > 0 else (u <= limit)
+        out = np.zeros(tr2.nX + tr2.nV + 1, bool)
+        out[tr2.nX : tr2.nX + tr2.nV] = pts
+        return out
 
     def _polish_active_set(self, res: OCPResult) -> OCPResult:
         """Re-solve with the controls that sit on a torque limit fixed exactly on it.
@@ -389,7 +703,8 @@ class DirectSolver:
         return self._assemble(tr, problem, z, lam_g, lam_x, warm.scale, raw, stats)
 
     def _mesh_at_kinks(self, res: OCPResult) -> tuple[np.ndarray, np.ndarray] | None:
-        """The mesh with an edge at every saturation switch of ``res``, or None if it has one.
+        """The solver's first mesh with an edge at every saturation switch of ``res``, or None
+        if the mesh of ``res`` has one at each.
 
         The switch times are the roots of ``u_free(t) - limit``, with the unconstrained
         minimiser ``u_free = λ2 (mg)² / (2 I (1 + γ qdot²))`` of H (eq. 12), which is smooth
@@ -397,18 +712,15 @@ class DirectSolver:
         """
         warm = self._own(res)
         tr = self._transcription((warm.edges1, warm.edges2))
-        sol: PiecewisePolynomial = res.interpolant
-        m, gamma = self.model, res.problem.gamma
+        m = self.model
         v = warm.z[tr.nX : tr.nX + tr.nV]
         tc = tr.node_times(res.t_switch)[tr.col_idx.ravel()]
         # on the limit to within 1 µm of x_cop: IPOPT keeps interior iterates a little inside
         tol = 1e-6
         side = np.where(np.abs(v - m.d1) < tol, 1, np.where(np.abs(v + m.d2) < tol, -1, 0))
 
-        def u_free(t: float) -> float:
-            x, _ = sol(np.array([t]))
-            lam2 = sol.costate(np.array([t]))[0, 1]
-            return lam2 * m.mg**2 / (2 * m.I * (1 + gamma * x[0, 1] ** 2))
+        def gap(t, limit):
+            return box_free_torque(res, t) - limit
 
         kinks = []
         for i in np.flatnonzero(side[1:] != side[:-1]):
@@ -417,26 +729,38 @@ class DirectSolver:
             # since the costates next to an active limit are only approximately those of (12)
             lo, hi = tc[max(i - 3, 0)], tc[min(i + 4, tc.size - 1)]
             ts_ = np.linspace(lo, hi, 61)
-            f = np.array([u_free(t) - limit for t in ts_])
+            f = gap(ts_, limit)
             roots = np.flatnonzero(f[:-1] * f[1:] < 0)
             if roots.size:
                 mid = 0.5 * (tc[i] + tc[i + 1])
                 j = roots[np.argmin(np.abs(ts_[roots] - mid))]
                 kinks.append(
-                    brentq(lambda t, lim=limit: u_free(t) - lim, ts_[j], ts_[j + 1], xtol=1e-13)
+                    brentq(lambda t, lim=limit: gap(t, lim)[0], ts_[j], ts_[j + 1], xtol=1e-13)
                 )
         if not kinks:
             return None
         T, ts = tr.method.horizon, res.t_switch
-        e1, e2 = tr.edges1.copy(), tr.edges2.copy()
-        moved = False
+
+        def place(tk, e1, e2):
+            """The phase's edges, the normalised position of ``tk`` in it, and its time scale."""
+            return (e1, tk / ts, ts) if tk < ts else (e2, (tk - ts) / (T - ts), T - ts)
+
+        def on_edge(tk) -> bool:
+            e, pos, L = place(tk, tr.edges1, tr.edges2)
+            return bool(np.min(np.abs(e - pos)) * L < _KINK_TOL)
+
+        if all(on_edge(tk) for tk in kinks):
+            return None
+        # The edges are put into the solver's first mesh, not into this one: a warm start
+        # from a neighbouring problem brings that problem's switch edges, which would pile up
+        # over a sweep (a new mesh structure, and compiled NLP, at every step).
+        e1, e2 = (e.copy() for e in self._base.edges)
         for tk in kinks:
-            e, pos = (e1, tk / ts) if tk < ts else (e2, (tk - ts) / (T - ts))
+            e, pos, L = place(tk, e1, e2)
             j = int(np.argmin(np.abs(e - pos)))
             width = np.diff(e)[min(j, e.size - 2)]
-            if abs(e[j] - pos) * (T if e is e2 else ts) < _KINK_TOL:
+            if abs(e[j] - pos) * L < _KINK_TOL:
                 continue  # already on an edge
-            moved = True
             if 0 < j < e.size - 1 and abs(e[j] - pos) < 0.25 * width:
                 e[j] = pos  # move a nearby edge rather than create a sliver interval
             else:
@@ -445,7 +769,7 @@ class DirectSolver:
                 e1 = e
             else:
                 e2 = e
-        return (e1, e2) if moved else None
+        return e1, e2
 
     def sweep(
         self, gammas, qdot0s, delta: float = 0.0, *, similarity: bool = True
