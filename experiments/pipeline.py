@@ -339,6 +339,8 @@ def _recovery(
         controllers,
         tol=cl.recovery_tol,
         nonlinear=cl.nonlinear,
+        # the linearised loop in closed form: the bisection's hundreds of runs take no steps
+        method="DOP853" if cl.nonlinear else "exact",
         on_progress=partial(on_progress, "recoverable impact"),
     )
     return table.as_dict()

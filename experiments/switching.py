@@ -139,6 +139,8 @@ def switching_study(store: RunStore) -> SwitchingStudy | None:
             seed=SEED,
             hysteresis=H,
             dwell=dwell,
+            # one segment per noise sample: the closed form of the linearised loop is cheaper
+            method="DOP853" if rec.nonlinear else "exact",
         )
         rows.append(
             SwitchingRow(

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from fitting._exact import integrate_segment
 from fitting._gains import SwitchedGains
 from fitting._regulator import SwitchingRule
 from ocp.model import PendulumModel, check_delta, check_finite
@@ -42,6 +43,8 @@ _FLOOR = 1e-12
 _ATOL_FLOOR = 100.0
 #: a refused switch within this multiple of the floor is at the origin: settling, not sliding
 _ORIGIN = 10.0
+#: how a segment is integrated (see ClosedLoop.method)
+_METHODS = ("DOP853", "exact")
 
 
 class SimStatus(enum.Enum):
@@ -432,6 +435,13 @@ class ClosedLoop:
     dwell : float
         No switch within ``dwell`` of the previous one [s]; a switch due during the dwell
         happens when it ends, if the measurement still calls for it.
+    method : {"DOP853", "exact"}
+        How each segment is integrated. ``"DOP853"``: :func:`scipy.integrate.solve_ivp` at
+        ``rtol``/``atol``. ``"exact"`` (linearised plant without delay only): the closed-form
+        flow of the affine loop on each segment and saturated piece, its events located by
+        Brent's method to rounding and J2 by Gauss-Legendre (see :mod:`fitting._exact`); many
+        times faster, equal to DOP853 within its tolerance. ``atol`` still sets the settling
+        floor.
 
     Raises
     ------
@@ -467,6 +477,7 @@ class ClosedLoop:
     capture_exit: bool = True
     hysteresis: float = 0.0
     dwell: float = 0.0
+    method: str = "DOP853"
     #: the switching rule, shared with :class:`fitting.Regulator`
     rule: SwitchingRule = field(init=False, repr=False, compare=False)
 
@@ -498,6 +509,13 @@ class ClosedLoop:
         object.__setattr__(self, "delta", check_delta(self.delta))
         if int(self.max_switches) != self.max_switches or self.max_switches < 1:
             raise ValueError(f"max_switches must be a positive integer, got {self.max_switches!r}")
+        if self.method not in _METHODS:
+            raise ValueError(f"method must be one of {list(_METHODS)}, got {self.method!r}")
+        if self.method == "exact" and (self.nonlinear or self.delay > 0):
+            raise ValueError(
+                "method 'exact' needs the linearised plant without delay (nonlinear=False, "
+                f"delay=0), got nonlinear={self.nonlinear}, delay={self.delay:g}"
+            )
 
     # -- one run ----------------------------------------------------------------------------
     def simulate(
@@ -634,17 +652,9 @@ class ClosedLoop:
         if not seg.dwelling and self.rule.dwelling(seg.t0, run.t_last):
             seg = self._plan(run)  # the switch at the start of the segment begins a dwell
         events = self._events(run, seg, mode)
-        sol = solve_ivp(
-            self._rhs(mode, seg.meas, seg.force),
-            (seg.t0, seg.t_end),
-            run.z,
-            method="DOP853",
-            rtol=self.rtol,
-            atol=self.atol,
-            dense_output=True,
-            events=events,
-            first_step=min(seg.t_end - seg.t0, run.step) if run.step else None,
-        )
+        sol = self._exact(run, seg, mode, events) if self.method == "exact" else None
+        if sol is None:
+            sol = self._integrate(run, seg, mode, events)
         if sol.status == -1:
             run.stop(SimStatus.FAILED, f"integrator failed at t = {run.t:.4g}: {sol.message}")
             return
@@ -655,6 +665,38 @@ class ClosedLoop:
         self._record(run, seg, mode, sol)
         if sol.status == 1:
             self._classify_stop(run, seg, mode, kinds)
+
+    def _exact(self, run: _Run, seg: _Segment, mode: int, events: list):
+        """The segment in closed form (``None`` where it does not apply: DOP853 then)."""
+        K, D = self.gains.phase_gains(mode)
+        return integrate_segment(
+            self.model,
+            K,
+            D,
+            n_val=seg.n_val,
+            force=seg.force,
+            saturate=self.saturate,
+            gamma=self.gamma,
+            delta=self.delta,
+            t0=seg.t0,
+            t_end=seg.t_end,
+            z0=run.z,
+            events=events,
+        )
+
+    def _integrate(self, run: _Run, seg: _Segment, mode: int, events: list):
+        """The segment by DOP853 (``scipy.integrate.solve_ivp``)."""
+        return solve_ivp(
+            self._rhs(mode, seg.meas, seg.force),
+            (seg.t0, seg.t_end),
+            run.z,
+            method="DOP853",
+            rtol=self.rtol,
+            atol=self.atol,
+            dense_output=True,
+            events=events,
+            first_step=min(seg.t_end - seg.t0, run.step) if run.step else None,
+        )
 
     def _choose_mode(self, run: _Run, seg: _Segment) -> int:
         """Phase in force on the segment; a change at a segment boundary is a switch."""
@@ -689,8 +731,9 @@ class ClosedLoop:
         dt_out = 1.0 / self.output_rate
         grid = np.arange(math.floor(t / dt_out) + 1, math.ceil(t1 / dt_out)) * dt_out
         tt = np.concatenate([[t], grid[(grid > t) & (grid < t1)], [t1]])
-        zz = sol.sol(tt)
-        zz[:, 0], zz[:, -1] = run.z, sol.y[:, -1]
+        # the state rows only: the dense output of the closed form carries no cost
+        zz = sol.sol(tt)[:2]
+        zz[:, 0], zz[:, -1] = run.z[:2], sol.y[:2, -1]
         qm, qdm = self._measure_many(run.hist, tt, zz, seg.n_val)
         u = self._law(mode, qm, qdm)
         run.chunks.append((tt, zz[:2].T, u, np.full(tt.size, mode, dtype=np.int8), qdm))
