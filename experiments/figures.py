@@ -995,12 +995,229 @@ class FigureOutcome:
         return self.skipped is None
 
 
+def _draw(store: RunStore, name: str, log: Log) -> FigureOutcome:
+    """Draw one figure and write its PNG and PDF (a :class:`FigureDataError` skips it)."""
+    try:
+        fig = FIGURE_FUNCTIONS[name](store, log=log)
+    except FigureDataError as exc:
+        log(f"{name}: skipped: {exc}")
+        return FigureOutcome(name, skipped=str(exc))
+    out_dir = store.root / "figures"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for ext in ("png", "pdf"):
+        path = out_dir / f"{name}.{ext}"
+        fig.savefig(path, dpi=_DPI, metadata={"Title": f"{store.config.name}: {name}"})
+        paths.append(path)
+        # the layout of the first format is the figure's: the second keeps it instead of
+        # running the constrained layout again (a third of the second draw's time)
+        fig.set_layout_engine("none")
+    # a pyplot-free Figure holds no global reference: clearing it releases its artists
+    fig.clear()
+    return FigureOutcome(name, tuple(paths))
+
+
+def _check_names(store: RunStore, names: Iterable[str] | None) -> list[str]:
+    names = list(store.config.figures if names is None else names)
+    unknown = [n for n in names if n not in FIGURE_FUNCTIONS]
+    if unknown:
+        raise ValueError(f"unknown figure name(s) {unknown}; allowed: {list(FIGURE_FUNCTIONS)}")
+    return names
+
+
+def _can_fork() -> bool:
+    import multiprocessing
+
+    return "fork" in multiprocessing.get_all_start_methods()
+
+
+class FigureRun:
+    """Figures drawn by this process together with one forked helper process.
+
+    :meth:`start` forks the helper, which starts drawing at once (while this process does
+    other work, e.g. the rest of the analysis); :meth:`finish` joins in and returns the
+    outcomes. Each process takes the next figure not yet taken, so the two share the work
+    whatever each figure costs. The helper sends each outcome, its notes and its warnings
+    back as it finishes; an exception raised while drawing is raised again here, with the
+    figure's name in a note. Without ``fork`` (or with ``parallel=False``, or one figure)
+    everything is drawn by :meth:`finish` in this process.
+
+    Parameters
+    ----------
+    store : RunStore
+        The run directory; everything the figures read must be in it before :meth:`start`.
+    names : iterable of str, optional
+        Figures to draw; default ``store.config.figures``.
+    log : callable, optional
+        Receives one line per skipped figure or missing curve (default: this module's logger).
+    parallel : bool
+        Fork the helper process.
+
+    Raises
+    ------
+    ValueError
+        If a name is not one of ``fig3`` … ``fig11``.
+    """
+
+    def __init__(
+        self,
+        store: RunStore,
+        names: Iterable[str] | None = None,
+        *,
+        log: Log | None = None,
+        parallel: bool = True,
+    ) -> None:
+        import multiprocessing
+
+        self.store = store
+        self.names = _check_names(store, names)
+        self.log = log or _LOG.warning
+        self._parallel = parallel and len(self.names) > 1 and _can_fork()
+        ctx = multiprocessing.get_context("fork" if self._parallel else None)
+        self._next = ctx.Value("i", 0)
+        self._ctx = ctx
+        self._proc = None
+        self._conn = None
+        self._outcomes: dict[str, FigureOutcome] = {}
+        self._helper_done = False
+        self._helper_name: str | None = None
+
+    def _take(self) -> str | None:
+        with self._next.get_lock():
+            i = self._next.value
+            if i >= len(self.names):
+                return None
+            self._next.value = i + 1
+        return self.names[i]
+
+    def start(self) -> FigureRun:
+        """Fork the helper process (nothing happens without ``fork``); returns ``self``."""
+        if self._parallel and self._proc is None:
+            recv, send = self._ctx.Pipe(duplex=False)
+            self._proc = self._ctx.Process(
+                target=self._helper, args=(send,), name="ankle-figures", daemon=True
+            )
+            self._proc.start()
+            send.close()
+            self._conn = recv
+        return self
+
+    def _helper(self, conn) -> None:
+        """The helper process: draw figures until none is left, sending each outcome."""
+        import signal
+        import traceback
+        import warnings
+
+        # Ctrl-C is the parent's to handle: it ends this process when it stops the run
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            while (name := self._take()) is not None:
+                conn.send(("drawing", name))
+                notes: list[str] = []
+                with warnings.catch_warnings(record=True) as caught:
+                    try:
+                        outcome = _draw(self.store, name, notes.append)
+                    except BaseException as exc:  # sent to the parent, which raises it
+                        conn.send(("error", name, _picklable(exc), traceback.format_exc(), notes))
+                        return
+                found = [(str(w.message), w.category) for w in caught]
+                conn.send(("ok", name, outcome, notes, found))
+            conn.send(("done",))
+        finally:
+            conn.close()
+
+    def _receive(self, block: bool) -> None:
+        """Handle the helper's messages (all that are waiting; with ``block``, to its end)."""
+        import warnings
+
+        while self._conn is not None and not self._helper_done:
+            if not block and not self._conn.poll():
+                return
+            try:
+                msg = self._conn.recv()
+            except EOFError:
+                code = self._proc.exitcode if self._proc is not None else None
+                self._helper_done = True
+                raise RuntimeError(
+                    f"the figure helper process ended (exit code {code}) while drawing "
+                    f"{self._helper_name}"
+                ) from None
+            if msg[0] == "drawing":
+                self._helper_name = msg[1]
+            elif msg[0] == "done":
+                self._helper_done = True
+            elif msg[0] == "ok":
+                _, name, outcome, notes, found = msg
+                for line in notes:
+                    self.log(line)
+                for text, category in found:
+                    warnings.warn(text, category, stacklevel=3)
+                self._outcomes[name] = outcome
+            else:
+                _, name, exc, tb, notes = msg
+                for line in notes:
+                    self.log(line)
+                self._helper_done = True
+                exc.add_note(f"while drawing {name} (in the figure helper process):\n{tb}")
+                raise exc
+
+    def finish(self, on_progress: OnProgress = no_progress) -> dict[str, FigureOutcome]:
+        """Draw the figures left, wait for the helper, and return the outcomes.
+
+        ``on_progress("figures", done, total)`` counts the figures written by either process.
+
+        Returns
+        -------
+        dict
+            Name -> :class:`FigureOutcome`, for every requested figure, in the requested order.
+        """
+        total = len(self.names)
+        try:
+            on_progress("figures", len(self._outcomes), total)
+            while (name := self._take()) is not None:
+                try:
+                    self._outcomes[name] = _draw(self.store, name, self.log)
+                except Exception as exc:
+                    exc.add_note(f"while drawing {name}")
+                    raise
+                self._receive(block=False)
+                on_progress("figures", len(self._outcomes), total)
+            self._receive(block=True)
+            on_progress("figures", len(self._outcomes), total)
+        finally:
+            self.cancel()
+        return {n: self._outcomes[n] for n in self.names}
+
+    def cancel(self) -> None:
+        """End the helper process (if running) and release its pipe."""
+        if self._proc is not None:
+            if self._proc.is_alive() and not self._helper_done:
+                self._proc.terminate()
+            self._proc.join()
+            self._proc = None
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+
+def _picklable(exc: BaseException) -> BaseException:
+    """``exc`` if it survives pickling (to cross to the parent), else a RuntimeError of it."""
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
+
+
 def make_figures(
     store: RunStore,
     names: Iterable[str] | None = None,
     *,
     log: Log | None = None,
     on_progress: OnProgress = no_progress,
+    parallel: bool = True,
 ) -> dict[str, FigureOutcome]:
     """Write ``figures/<name>.png`` and ``.pdf`` for every requested figure.
 
@@ -1015,6 +1232,8 @@ def make_figures(
     on_progress : callable, optional
         ``on_progress("figures", done, total)`` before the first figure and after each one
         (see :mod:`experiments.progress`).
+    parallel : bool
+        Share the figures with a forked helper process (see :class:`FigureRun`).
 
     Returns
     -------
@@ -1026,30 +1245,5 @@ def make_figures(
     ValueError
         If a name is not one of ``fig3`` … ``fig11``.
     """
-    log = log or _LOG.warning
-    names = list(store.config.figures if names is None else names)
-    unknown = [n for n in names if n not in FIGURE_FUNCTIONS]
-    if unknown:
-        raise ValueError(f"unknown figure name(s) {unknown}; allowed: {list(FIGURE_FUNCTIONS)}")
-    out_dir = store.root / "figures"
-    outcomes: dict[str, FigureOutcome] = {}
-    on_progress("figures", 0, len(names))
-    for i, name in enumerate(names, 1):
-        try:
-            fig = FIGURE_FUNCTIONS[name](store, log=log)
-        except FigureDataError as exc:
-            log(f"{name}: skipped: {exc}")
-            outcomes[name] = FigureOutcome(name, skipped=str(exc))
-            on_progress("figures", i, len(names))
-            continue
-        out_dir.mkdir(parents=True, exist_ok=True)
-        paths = []
-        for ext in ("png", "pdf"):
-            path = out_dir / f"{name}.{ext}"
-            fig.savefig(path, dpi=_DPI, metadata={"Title": f"{store.config.name}: {name}"})
-            paths.append(path)
-        # a pyplot-free Figure holds no global reference: clearing it releases its artists
-        fig.clear()
-        outcomes[name] = FigureOutcome(name, tuple(paths))
-        on_progress("figures", i, len(names))
-    return outcomes
+    run = FigureRun(store, names, log=log, parallel=parallel)
+    return run.start().finish(on_progress)

@@ -184,7 +184,7 @@ def certify_config(
     ValueError
         If the config has no ``certificates`` section.
     """
-    from stability import certify_gain_sets
+    from stability import Certifier, certify_gain_sets
 
     c = cfg.certificates
     if c is None:
@@ -197,12 +197,13 @@ def certify_config(
             passed=False,
             message=f"no successful fit in group {c.fit!r}: nothing to certify (see fits.json)",
         ), {}
-    model = StudySelection.of(cfg).plant()
+    # one certifier: its LMIs are built once and re-solved for every gain set of both sweeps
+    certifier = Certifier(model=StudySelection.of(cfg).plant())
     reports = {
         "fitted": certify_gain_sets(
             {g: v.as_list() for g, v in gains.items()},
             rate_bound=c.rate_bound,
-            model=model,
+            certifier=certifier,
             expectations=[e.model_dump(exclude_none=True) for e in c.expectations],
             on_progress=partial(on_progress, "certificates fitted"),
         )
@@ -211,7 +212,7 @@ def certify_config(
         reports["paper"] = certify_gain_sets(
             {float(k.split()[-1]): v for k, v in c.paper_gains.items()},
             rate_bound=c.rate_bound,
-            model=model,
+            certifier=certifier,
             expectations=[e.model_dump(exclude_none=True) for e in c.paper_expectations],
             on_progress=partial(on_progress, "certificates paper"),
         )
@@ -385,11 +386,14 @@ def analyse(
     *,
     log: Callable[[str], None] = lambda s: None,
     on_progress: OnProgress = no_progress,
+    figure_data_ready: Callable[[], None] | None = None,
 ) -> dict:
     """Fits, certificates, closed loop, recovery and Fig. 3 data, written into the store.
 
     ``log`` receives one line per phase with its elapsed time; ``on_progress`` the counts of
-    the phases (see :mod:`experiments.progress`).
+    the phases (see :mod:`experiments.progress`). ``figure_data_ready()`` is called as soon
+    as everything the figures read is in the store (fits, closed loop, Fig. 3 data), before
+    the certificates, the switching study and the recovery table.
 
     Returns
     -------
@@ -405,6 +409,17 @@ def analyse(
     log(f"fits: {sum(f.ok for f in fits)}/{len(fits)} ok ({time.perf_counter() - t0:.1f} s)")
     _annotate_rows(store, fits)
     result: dict[str, Any] = {"expectations_passed": None}
+    cl_seconds = 0.0
+    if cfg.closed_loop is not None:
+        t0 = time.perf_counter()
+        arrays, sims = _closed_loop(store, fits, study, on_progress)
+        write_closed_loop(store, arrays, sims)
+        cl_seconds = time.perf_counter() - t0
+    lqr = _lqr_figure(cfg)
+    if lqr:
+        store.write_arrays("lqr.npz", lqr, meta={"qdot0": cfg.lqr_figure.qdot0})
+    if figure_data_ready is not None:
+        figure_data_ready()
     if cfg.certificates is not None:
         t0 = time.perf_counter()
         certs, _ = certify_config(
@@ -420,17 +435,15 @@ def analyse(
         log(f"certificates: {verdict} ({time.perf_counter() - t0:.1f} s)")
     if cfg.closed_loop is not None:
         t0 = time.perf_counter()
-        arrays, sims = _closed_loop(store, fits, study, on_progress)
-        write_closed_loop(store, arrays, sims)
         write_switching_study(store)
         rec = _recovery(cfg, fits, study, on_progress)
         if rec is not None:
             store.write_json("recovery.json", rec)
-        log(f"closed loop and recoverable impact ({time.perf_counter() - t0:.1f} s)")
+        log(
+            "closed loop and recoverable impact "
+            f"({cl_seconds + time.perf_counter() - t0:.1f} s)"
+        )
     analyse_design(store, log=log, on_progress=on_progress)
-    lqr = _lqr_figure(cfg)
-    if lqr:
-        store.write_arrays("lqr.npz", lqr, meta={"qdot0": cfg.lqr_figure.qdot0})
     return result
 
 
@@ -475,18 +488,40 @@ def run_experiment(
         # the record of what the analysis read goes first, and is written again only once
         # every analysis file is: an interrupted analysis leaves files with no record
         store.forget_derived()
-        result = analyse(store, log=log, on_progress=on_progress)
-        store.record_derived()
-        if config.validation is not None:
-            from experiments.validation import run_validation
+        drawing: list = []
 
-            run_validation(
-                store, workers=workers, address=address, log=log, on_progress=on_progress
+        def start_figures() -> None:
+            # a forked helper draws while this process certifies and simulates
+            from experiments.figures import FigureRun
+
+            drawing.append(FigureRun(store, log=log).start())
+
+        try:
+            result = analyse(
+                store,
+                log=log,
+                on_progress=on_progress,
+                figure_data_ready=start_figures if figures else None,
             )
-        if figures:
-            from experiments.report import build_report
+            store.record_derived()
+            if config.validation is not None:
+                from experiments.validation import run_validation
 
-            build_report(store, log=log, on_progress=on_progress)
+                run_validation(
+                    store, workers=workers, address=address, log=log, on_progress=on_progress
+                )
+            if figures:
+                from experiments.report import build_report
+
+                build_report(
+                    store,
+                    log=log,
+                    on_progress=on_progress,
+                    figures=drawing[0] if drawing else None,
+                )
+        finally:
+            for job in drawing:
+                job.cancel()
         failed = tuple(r["case_id"] for r in store.rows() if r["status"] != "optimal")
     return RunSummary(
         out=str(store.root),

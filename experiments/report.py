@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 
 from experiments.config import ExperimentConfig, FitGroup
 from experiments.design_report import design_section
-from experiments.figures import FigureOutcome, make_figures
+from experiments.figures import FigureOutcome, FigureRun, make_figures
 from experiments.progress import OnProgress, no_progress
 from experiments.records import (
     CertificateSet,
@@ -789,6 +789,7 @@ def build_report(
     *,
     log: Callable[[str], None] = print,
     on_progress: OnProgress = no_progress,
+    figures: FigureRun | None = None,
 ) -> Path:
     """Draw the figures and write ``report.md`` from the stored results.
 
@@ -802,6 +803,9 @@ def build_report(
         missing data.
     on_progress : callable, optional
         Receives the count of figures drawn (see :mod:`experiments.progress`).
+    figures : FigureRun, optional
+        The figures, already being drawn by a helper process since the analysis wrote their
+        data (``ankle run``); default: drawn now, shared with a helper process.
 
     Returns
     -------
@@ -817,7 +821,10 @@ def build_report(
     """
     study = StudySelection.of(store.config)
     t0 = time.perf_counter()
-    outcomes = make_figures(store, log=log, on_progress=on_progress)
+    if figures is None:
+        outcomes = make_figures(store, log=log, on_progress=on_progress)
+    else:
+        outcomes = figures.finish(on_progress)
     log(
         f"figures: {sum(o.written for o in outcomes.values())} of {len(outcomes)} written to "
         f"{store.root / 'figures'} ({time.perf_counter() - t0:.1f} s)"
