@@ -203,6 +203,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     script = argv is None
     argv = list(sys.argv[1:] if argv is None else argv)
     command = _command_of(argv)
+    # Every matrix of the toolkit is small (2x2 to a sparse NLP of a few thousand unknowns):
+    # BLAS threads gain nothing there and spin against the run's other processes (its pool
+    # workers, its figure helper). Read when numpy loads, which is after this; a value the
+    # user set is kept.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     try:
         return _main(argv, command)
     finally:
