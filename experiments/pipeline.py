@@ -6,8 +6,9 @@ an uninterrupted one analyse the same numbers, and ``ankle report`` needs no sol
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from functools import partial
 from typing import TYPE_CHECKING, Any
@@ -32,9 +33,10 @@ from experiments.records import (
 )
 from experiments.store import RunStore
 from experiments.sweep import case_id, run_sweep
-from experiments.switching import write_switching_study
+from experiments.switching import dwell_certificate, dwell_inputs, write_switching_study
 
 if TYPE_CHECKING:
+    from experiments._helper import Helper
     from stability import SweepReport
 
 __all__ = [
@@ -387,13 +389,16 @@ def analyse(
     log: Callable[[str], None] = lambda s: None,
     on_progress: OnProgress = no_progress,
     figure_data_ready: Callable[[], None] | None = None,
+    helper: Helper | None = None,
 ) -> dict:
     """Fits, certificates, closed loop, recovery and Fig. 3 data, written into the store.
 
     ``log`` receives one line per phase with its elapsed time; ``on_progress`` the counts of
     the phases (see :mod:`experiments.progress`). ``figure_data_ready()`` is called as soon
     as everything the figures read is in the store (fits, closed loop, Fig. 3 data), before
-    the certificates, the switching study and the recovery table.
+    the certificates, the switching study and the recovery table. With a ``helper``
+    (:class:`experiments._helper.Helper`), the certificates are computed there while this
+    process simulates; the numbers are the same.
 
     Returns
     -------
@@ -420,11 +425,25 @@ def analyse(
         store.write_arrays("lqr.npz", lqr, meta={"qdot0": cfg.lqr_figure.qdot0})
     if figure_data_ready is not None:
         figure_data_ready()
+    # the helper (if any) computes the certificates while this process bisects the recovery
+    dwell_args = dwell_inputs(store) if cfg.closed_loop is not None else None
+    cert_gains = (
+        _gains_by_gamma(fits, cfg.certificates.fit, study) if cfg.certificates else None
+    )
+    t_cert = time.perf_counter()
+    if helper is not None:
+        if dwell_args is not None:
+            helper.submit(dwell_certificate, *dwell_args)
+        if cert_gains is not None:
+            helper.submit(_certificates_record, cfg, cert_gains)
+    t0 = time.perf_counter()
+    rec = _recovery(cfg, fits, study, on_progress) if cfg.closed_loop is not None else None
+    cl_seconds += time.perf_counter() - t0
+    dwell = helper.result() if helper is not None and dwell_args is not None else None
     if cfg.certificates is not None:
-        t0 = time.perf_counter()
-        certs, _ = certify_config(
-            cfg, _gains_by_gamma(fits, cfg.certificates.fit, study), on_progress=on_progress
-        )
+        if helper is None:
+            t_cert = time.perf_counter()
+        certs = _certificates(cfg, cert_gains, helper, on_progress)
         write_certificates(store, certs)
         result["expectations_passed"] = passed = certs.expectations_passed
         verdict = (
@@ -432,11 +451,10 @@ def analyse(
             if passed is None
             else f"expectations {'passed' if passed else 'FAILED'}"
         )
-        log(f"certificates: {verdict} ({time.perf_counter() - t0:.1f} s)")
+        log(f"certificates: {verdict} ({time.perf_counter() - t_cert:.1f} s)")
     if cfg.closed_loop is not None:
         t0 = time.perf_counter()
-        write_switching_study(store)
-        rec = _recovery(cfg, fits, study, on_progress)
+        write_switching_study(store, certificate=dwell)
         if rec is not None:
             store.write_json("recovery.json", rec)
         log(
@@ -445,6 +463,51 @@ def analyse(
         )
     analyse_design(store, log=log, on_progress=on_progress)
     return result
+
+
+def _certificates(
+    cfg: ExperimentConfig,
+    gains: Mapping[float, Gains],
+    helper: Helper | None,
+    on_progress: OnProgress,
+) -> CertificatesRecord:
+    """The record of :func:`certify_config`: computed here, or collected from the helper (which
+    reports no progress: the counts go from none to all)."""
+    if helper is None:
+        return certify_config(cfg, gains, on_progress=on_progress)[0]
+    counts = {
+        "certificates fitted": len(gains),
+        "certificates paper": len(cfg.certificates.paper_gains) if gains else 0,
+    }
+    for phase, n in counts.items():
+        if n:
+            on_progress(phase, 0, n)
+    certs = helper.result()
+    for phase, n in counts.items():
+        if n:
+            on_progress(phase, n, n)
+    return certs
+
+
+def _certificates_record(cfg: ExperimentConfig, gains: Mapping[float, Gains]):
+    """What ``certificates.json`` holds (:func:`certify_config`'s record), as a helper's call."""
+    return certify_config(cfg, gains)[0]
+
+
+@contextlib.contextmanager
+def _helper_for(config: ExperimentConfig) -> Iterator[Helper | None]:
+    """A helper process that imports the certificate stack while the run sweeps (when the
+    config has certificates or a closed-loop study: the dwell-time certificate), ended on exit."""
+    if config.certificates is None and config.closed_loop is None:
+        yield None
+        return
+    from experiments._helper import Helper, warm_certificates
+
+    helper = Helper(warm=warm_certificates)
+    try:
+        yield helper
+    finally:
+        helper.close()
 
 
 def run_experiment(
@@ -468,7 +531,7 @@ def run_experiment(
     receives the counts of the phases after the sweep (see :mod:`experiments.progress`).
     """
     t0 = time.perf_counter()
-    with RunStore.create(out, config, resume=resume) as store:
+    with RunStore.create(out, config, resume=resume) as store, _helper_for(config) as helper:
         for p in store.cleaned:
             log(f"removed {p} (left by an interrupted write)")
         counts = run_sweep(
@@ -502,6 +565,7 @@ def run_experiment(
                 log=log,
                 on_progress=on_progress,
                 figure_data_ready=start_figures if figures else None,
+                helper=helper,
             )
             store.record_derived()
             if config.validation is not None:

@@ -99,26 +99,54 @@ class SwitchingStudy:
         )
 
 
-def switching_study(store: RunStore) -> SwitchingStudy | None:
+def _study_run(store: RunStore):
+    """The stored closed-loop record the study starts from and its plant (or ``None``)."""
+    from experiments.records import StudySelection, read_closed_loop
+
+    got = read_closed_loop(store)
+    if store.config.closed_loop is None or got is None or not got[1]:
+        return None
+    # the largest γ: the least damped phase 2, where noise switches most
+    return max(got[1], key=lambda r: r.gamma), StudySelection.of(store.config).plant()
+
+
+def dwell_inputs(store: RunStore) -> tuple[tuple[float, ...], Any] | None:
+    """``(gains, model)`` of the dwell-time certificate the study uses (``None`` without one):
+    the arguments of :func:`dwell_certificate`, to compute it elsewhere beforehand."""
+    got = _study_run(store)
+    if got is None:
+        return None
+    rec, model = got
+    return tuple(rec.gains.as_list()), model
+
+
+def dwell_certificate(gains: tuple[float, ...], model: Any):
+    """:func:`stability.dwell_time_certificate` of ``(K1, D1, K2, D2)`` on ``model``."""
+    from fitting import SwitchedGains
+    from stability import dwell_time_certificate
+
+    return dwell_time_certificate(SwitchedGains(*gains), model=model)
+
+
+def switching_study(store: RunStore, *, certificate: Any = None) -> SwitchingStudy | None:
     """Simulate the run's closed-loop study with noise under each rule (``None`` without one).
 
     The gains are those of the stored closed-loop simulation at the largest γ (the least
     damped phase 2, where noise switches most); the rules are the sign of q̇, hysteresis bands
     of :data:`BANDS` × :data:`NOISE`, the dwell of the dwell-time certificate, and the widest
     band with that dwell (the rule a robot can run with a stability certificate).
+    ``certificate`` is that certificate if computed beforehand (:func:`dwell_inputs`).
     """
-    from experiments.records import StudySelection, read_closed_loop
+    from experiments.records import StudySelection
     from fitting import SwitchedGains, simulate
-    from stability import dwell_time_certificate
 
     cl = store.config.closed_loop
-    got = read_closed_loop(store)
-    if cl is None or got is None or not got[1]:
+    got = _study_run(store)
+    if cl is None or got is None:
         return None
-    rec = max(got[1], key=lambda r: r.gamma)
-    model = StudySelection.of(store.config).plant()
+    rec, model = got
     gains = SwitchedGains(*rec.gains.as_list())
-    cert = dwell_time_certificate(gains, model=model)
+    cert = dwell_certificate(gains.as_tuple(), model) if certificate is None else certificate
     horizon = min(HORIZON, cl.horizon)
     rules = [(b * NOISE, 0.0) for b in BANDS]
     if cert.certified:
@@ -165,9 +193,9 @@ def switching_study(store: RunStore) -> SwitchingStudy | None:
     )
 
 
-def write_switching_study(store: RunStore) -> SwitchingStudy | None:
+def write_switching_study(store: RunStore, *, certificate: Any = None) -> SwitchingStudy | None:
     """:func:`switching_study`, written to ``switching.json`` (nothing if there is none)."""
-    study = switching_study(store)
+    study = switching_study(store, certificate=certificate)
     if study is not None:
         store.write_json("switching.json", study.to_json())  # the store encodes NaN/inf
     return study

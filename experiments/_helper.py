@@ -1,0 +1,140 @@
+"""One forked helper process that runs calls for ``ankle run`` next to the main process.
+
+Forked when the run starts, the helper imports the certificate stack (cvxpy, Clarabel)
+while the main process sweeps, then certifies while the main process simulates: on a
+2-core machine that work costs no wall time. :class:`Helper` sends each call (a picklable
+function and its arguments) down a pipe and returns its result, or raises its exception
+with a note; where ``fork`` is not available, or after the helper has died, the calls run in
+this process, so the numbers never depend on it.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import signal
+import traceback
+from collections.abc import Callable
+from typing import Any
+
+__all__ = ["Helper", "warm_certificates"]
+
+_LOG = logging.getLogger(__name__)
+
+
+def warm_certificates() -> None:
+    """Import what the certificates use (cvxpy, Clarabel, the LMIs and the dwell-time LMI)."""
+    import stability._dwell
+    import stability.certificate  # noqa: F401 - both imported for their side effect
+
+
+def _picklable(exc: BaseException) -> BaseException:
+    import pickle
+
+    try:
+        pickle.loads(pickle.dumps(exc))
+        return exc
+    except Exception:
+        return RuntimeError(f"{type(exc).__name__}: {exc}")
+
+
+def _serve(conn, warm: Callable[[], None] | None) -> None:
+    """The helper's loop: run each call received, send back its result or exception."""
+    # Ctrl-C is the parent's to handle: it ends this process when it stops the run
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        if warm is not None:
+            warm()
+        while True:
+            try:
+                msg = conn.recv()
+            except EOFError:
+                return
+            if msg is None:
+                return
+            fn, args = msg
+            try:
+                out = ("ok", fn(*args))
+            except BaseException as exc:  # sent to the parent, which raises it
+                out = ("error", _picklable(exc), traceback.format_exc())
+            conn.send(out)
+    finally:
+        conn.close()
+
+
+class Helper:
+    """A forked process that runs calls in the order they are sent (see the module doc).
+
+    Parameters
+    ----------
+    warm : callable, optional
+        Run first in the helper (e.g. :func:`warm_certificates`), while this process goes on.
+    """
+
+    def __init__(self, warm: Callable[[], None] | None = None) -> None:
+        self._proc = None
+        self._conn = None
+        self._pending: list[tuple[Callable, tuple]] = []
+        if "fork" in multiprocessing.get_all_start_methods():
+            ctx = multiprocessing.get_context("fork")
+            mine, theirs = ctx.Pipe(duplex=True)
+            self._proc = ctx.Process(
+                target=_serve, args=(theirs, warm), name="ankle-helper", daemon=True
+            )
+            self._proc.start()
+            theirs.close()
+            self._conn = mine
+
+    @property
+    def alive(self) -> bool:
+        return self._conn is not None
+
+    def submit(self, fn: Callable, *args: Any) -> None:
+        """Send ``fn(*args)`` to the helper (queued here if there is none)."""
+        if self._conn is not None:
+            try:
+                self._conn.send((fn, args))
+                self._pending.append((fn, args))
+                return
+            except (BrokenPipeError, OSError):
+                self._lost()
+        self._pending.append((fn, args))
+
+    def result(self) -> Any:
+        """The result of the oldest call submitted and not yet collected.
+
+        Raises
+        ------
+        Exception
+            What the call raised (with a note that it ran in the helper).
+        """
+        fn, args = self._pending.pop(0)
+        if self._conn is None:
+            return fn(*args)
+        try:
+            msg = self._conn.recv()
+        except (EOFError, OSError):
+            # the helper died (killed, out of memory): this call and the rest run here
+            self._lost()
+            return fn(*args)
+        if msg[0] == "ok":
+            return msg[1]
+        _, exc, tb = msg
+        exc.add_note(f"in {getattr(fn, '__name__', fn)} (run by the helper process):\n{tb}")
+        raise exc
+
+    def _lost(self) -> None:
+        code = self._proc.exitcode if self._proc is not None else None
+        _LOG.warning("the helper process ended (exit code %s); continuing in this one", code)
+        self.close()
+
+    def close(self) -> None:
+        """End the helper (at once: a call still running is abandoned)."""
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+        if self._proc is not None:
+            if self._proc.is_alive():
+                self._proc.terminate()
+            self._proc.join()
+            self._proc = None
