@@ -7,6 +7,7 @@ come from the stored data alone.
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 from pathlib import Path
@@ -319,3 +320,73 @@ def test_report_of_a_run_with_no_case_yet(tmp_path, no_solver, figures, fits, he
     if fits:
         assert "fits.json is missing" in text
     assert text.count(" not drawn: ") == len(figures)
+
+
+# -- figures drawn with a helper process, the analysis with a helper process ---------------------
+def _only_in_a_child(parent: int, action):
+    """A figure function that does ``action()`` in any process but ``parent``, else draws."""
+    import experiments.figures as F
+
+    real = dict(F.FIGURE_FUNCTIONS)
+
+    def make(name):
+        def fig(store, *, log=None):
+            if os.getpid() != parent:
+                action(name)
+            return real[name](store, log=log)
+
+        return fig
+
+    return {n: make(n) for n in real}
+
+
+@pytest.mark.slow
+def test_figures_shared_with_the_helper_are_the_figures_drawn_alone(run, tmp_path):
+    alone = tmp_path / "alone"
+    shutil.copytree(run.root, alone)
+    serial = make_figures(RunStore.open(alone), log=lambda s: None, parallel=False)
+    shared = make_figures(run, log=lambda s: None)
+    assert list(shared) == list(serial) == list(run.config.figures)
+    for name in run.config.figures:
+        png = f"figures/{name}.png"
+        assert (run.root / png).read_bytes() == (alone / png).read_bytes(), name
+        assert _is_pdf(run.root / f"figures/{name}.pdf")
+
+
+@pytest.mark.slow
+def test_an_error_in_the_helper_is_raised_with_the_figure_name(run, monkeypatch):
+    import experiments.figures as F
+
+    def fail(name):
+        raise ZeroDivisionError(f"no data for {name}")
+
+    monkeypatch.setattr(F, "FIGURE_FUNCTIONS", _only_in_a_child(os.getpid(), fail))
+    with pytest.raises(ZeroDivisionError, match="no data for fig") as info:
+        make_figures(run, log=lambda s: None)
+    assert any(re.search(r"while drawing fig\d+ \(in the figure helper", n)
+               for n in info.value.__notes__)  # fmt: skip
+
+
+@pytest.mark.slow
+def test_a_dead_helper_is_reported_with_the_figure_it_was_drawing(run, monkeypatch):
+    import experiments.figures as F
+
+    monkeypatch.setattr(F, "FIGURE_FUNCTIONS", _only_in_a_child(os.getpid(), lambda n: os._exit(9)))
+    with pytest.raises(RuntimeError, match=r"exit code 9\) while drawing fig\d+"):
+        make_figures(run, log=lambda s: None)
+
+
+@pytest.mark.slow
+def test_the_analysis_with_a_helper_writes_the_same_files(run):
+    from experiments._helper import Helper, warm_certificates
+    from experiments.pipeline import analyse
+
+    names = ("certificates.json", "switching.json", "recovery.json", "fits.json")
+    before = {n: (run.root / n).read_bytes() for n in names}
+    helper = Helper(warm=warm_certificates)
+    try:
+        assert analyse(run, helper=helper)["expectations_passed"] is True
+        assert helper.alive  # the calls ran there
+    finally:
+        helper.close()
+    assert {n: (run.root / n).read_bytes() for n in names} == before
