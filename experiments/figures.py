@@ -1012,8 +1012,9 @@ def _draw(store: RunStore, name: str, log: Log) -> FigureOutcome:
         # the layout of the first format is the figure's: the second keeps it instead of
         # running the constrained layout again (a third of the second draw's time)
         fig.set_layout_engine("none")
-    # a pyplot-free Figure holds no global reference: clearing it releases its artists
-    fig.clear()
+    # a pyplot-free Figure holds no global reference: dropping it releases its artists (no
+    # fig.clear(), which rebuilds every axis only to throw it away)
+    del fig
     return FigureOutcome(name, tuple(paths))
 
 

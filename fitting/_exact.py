@@ -53,7 +53,7 @@ def _flow_factors(s: float, d: float, tau: np.ndarray) -> tuple[np.ndarray, np.n
         r = math.sqrt(d)
         x = r * tau
         big = x > 20.0
-        if np.any(big):
+        if big.any():
             ep, em = np.exp((s + r) * tau), np.exp((s - r) * tau)
             C = np.where(big, 0.5 * (ep + em), e * np.cosh(np.where(big, 0.0, x)))
             S = np.where(big, 0.5 * (ep - em) / r, e * np.sinh(np.where(big, 0.0, x)) / r)
@@ -217,12 +217,16 @@ class _Loop:
             return [(-3, lambda t, z: self.u_law(z) - hi, -1.0)]
         return [(-3, lambda t, z: self.u_law(z) - lo, 1.0)]
 
-    def cost(self, p: _Piece, grid: np.ndarray) -> float:
-        """J2's integral (eq. 8) over ``grid``, Gauss-Legendre on each interval."""
+    def cost(self, p: _Piece, grid: np.ndarray, end: float | None = None) -> float:
+        """J2's integral (eq. 8) over ``grid`` (cut at ``end`` if given), Gauss-Legendre on
+        each interval."""
+        if end is not None:
+            grid = grid[grid < end]
+            grid = np.append(grid, end) if grid.size else grid
         if grid.size < 2:
             return 0.0
         m = self.model
-        h = np.diff(grid)
+        h = grid[1:] - grid[:-1]
         mid = 0.5 * (grid[:-1] + grid[1:])
         z = p.state((mid[:, None] + 0.5 * h[:, None] * _GL_X[None, :]).ravel())
         u = self.u_law(z) if p.u_sat is None else np.full(z.shape[1], p.u_sat)
@@ -237,10 +241,11 @@ def _with_cost(z: np.ndarray) -> np.ndarray:
 
 
 def _first_crossing(
-    p: _Piece, grid: np.ndarray, fns: list[tuple[int, Callable, float]]
+    p: _Piece, grid: np.ndarray, zg: np.ndarray, fns: list[tuple[int, Callable, float]]
 ) -> tuple[float, int] | None:
-    """The first zero crossing of any function on the grid: (time, index), or ``None``."""
-    z3 = _with_cost(p.state(grid))
+    """The first zero crossing of any function on the grid (states ``zg``): (time, index),
+    or ``None``."""
+    z3 = _with_cost(zg)
     first_k, found = grid.size, []
     for i, fn, direction in fns:
         g = np.asarray(fn(grid, z3), dtype=float)
@@ -331,15 +336,15 @@ def integrate_segment(
         rho = abs(p.s) + math.sqrt(abs(p.d))
         n_int = max(_MIN_INTERVALS, math.ceil((t_end - t_a) * rho * _PER_RATE))
         grid = np.linspace(t_a, t_end, n_int + 1)
-        crossing = _first_crossing(p, grid, user + loop.edges(regime))
+        zg = p.state(grid)
+        crossing = _first_crossing(p, grid, zg, user + loop.edges(regime))
         if crossing is None:
             j2 += loop.cost(p, grid)
             dense.pieces.append(p)
-            t_a, z_a = t_end, np.append(p.state(grid[-1:])[:, 0], j2)
+            t_a, z_a = t_end, np.append(zg[:, -1], j2)
             break
         t_hit, i = crossing
-        sub = grid[grid < t_hit]
-        j2 += loop.cost(p, np.append(sub, t_hit) if sub.size else sub)
+        j2 += loop.cost(p, grid, end=t_hit)
         p = _Piece(p.t0, t_hit, p.s, p.d, p.N, p.zp, p.w0, p.u_sat)
         dense.pieces.append(p)
         t_a, z_a = t_hit, np.append(p.state(np.array([t_hit]))[:, 0], j2)
