@@ -110,6 +110,16 @@ def _study_run(store: RunStore):
     return max(got[1], key=lambda r: r.gamma), StudySelection.of(store.config).plant()
 
 
+@dataclass(frozen=True)
+class CertifiedDwell:
+    """What the study takes from the dwell-time certificate (plain data: it crosses from a
+    helper process without importing the LMI stack)."""
+
+    certified: bool
+    #: the certified dwell time [s] (inf if none up to the search limit)
+    dwell: float
+
+
 def dwell_inputs(store: RunStore) -> tuple[tuple[float, ...], Any] | None:
     """``(gains, model)`` of the dwell-time certificate the study uses (``None`` without one):
     the arguments of :func:`dwell_certificate`, to compute it elsewhere beforehand."""
@@ -120,15 +130,18 @@ def dwell_inputs(store: RunStore) -> tuple[tuple[float, ...], Any] | None:
     return tuple(rec.gains.as_list()), model
 
 
-def dwell_certificate(gains: tuple[float, ...], model: Any):
+def dwell_certificate(gains: tuple[float, ...], model: Any) -> CertifiedDwell:
     """:func:`stability.dwell_time_certificate` of ``(K1, D1, K2, D2)`` on ``model``."""
     from fitting import SwitchedGains
     from stability import dwell_time_certificate
 
-    return dwell_time_certificate(SwitchedGains(*gains), model=model)
+    cert = dwell_time_certificate(SwitchedGains(*gains), model=model)
+    return CertifiedDwell(certified=bool(cert.certified), dwell=float(cert.dwell))
 
 
-def switching_study(store: RunStore, *, certificate: Any = None) -> SwitchingStudy | None:
+def switching_study(
+    store: RunStore, *, certificate: CertifiedDwell | None = None
+) -> SwitchingStudy | None:
     """Simulate the run's closed-loop study with noise under each rule (``None`` without one).
 
     The gains are those of the stored closed-loop simulation at the largest γ (the least
@@ -193,7 +206,9 @@ def switching_study(store: RunStore, *, certificate: Any = None) -> SwitchingStu
     )
 
 
-def write_switching_study(store: RunStore, *, certificate: Any = None) -> SwitchingStudy | None:
+def write_switching_study(
+    store: RunStore, *, certificate: CertifiedDwell | None = None
+) -> SwitchingStudy | None:
     """:func:`switching_study`, written to ``switching.json`` (nothing if there is none)."""
     study = switching_study(store, certificate=certificate)
     if study is not None:

@@ -26,7 +26,15 @@ from typing import TYPE_CHECKING
 # matrices and sign conditions of ``stability._core`` are cheap to import (``fitting`` does).
 _SUBMODULE = {
     **dict.fromkeys(
-        ("Certificate", "GainsLike", "Status", "SwitchedLoop", "Verdict", "software_versions"),
+        (
+            "Certificate",
+            "GainsLike",
+            "Status",
+            "SwitchedLoop",
+            "Verdict",
+            "gamma_of_label",
+            "software_versions",
+        ),
         "_core",
     ),
     **dict.fromkeys(
@@ -78,7 +86,6 @@ _SUBMODULE = {
             "SweepReport",
             "certify",
             "certify_gain_sets",
-            "gamma_of_label",
         ),
         "certificate",
     ),
@@ -105,6 +112,7 @@ if TYPE_CHECKING:  # the eager imports, for type checkers and IDEs
         Status,
         SwitchedLoop,
         Verdict,
+        gamma_of_label,
         software_versions,
     )
     from stability._dwell import (
@@ -146,7 +154,6 @@ if TYPE_CHECKING:  # the eager imports, for type checkers and IDEs
         SweepReport,
         certify,
         certify_gain_sets,
-        gamma_of_label,
     )
 
 

@@ -13,7 +13,7 @@ import json
 import math
 import platform
 import typing
-from collections.abc import Mapping
+from collections.abc import Hashable, Mapping
 from dataclasses import dataclass, field, fields
 from importlib import metadata
 from typing import Any, ClassVar
@@ -444,3 +444,27 @@ class Certificate:
     def from_json(cls, text: str) -> Certificate:
         """Inverse of :meth:`to_json`."""
         return cls.from_dict(json.loads(text))
+
+
+def gamma_of_label(label: Hashable) -> float | None:
+    """The gamma a gain-set key stands for, or None if it names none.
+
+    A number is its own gamma; a string is a number (``"700"``) or ends with one after a space
+    (``"paper 700"``, the labels of an experiment config's ``paper_gains``). Here, not in
+    :mod:`stability.certificate`, so that reading a config does not import cvxpy.
+
+    Examples
+    --------
+    >>> gamma_of_label("paper 700"), gamma_of_label(400), gamma_of_label("LQR")
+    (700.0, 400.0, None)
+    """
+    if isinstance(label, bool):
+        return None
+    if isinstance(label, int | float):
+        return float(label)
+    if isinstance(label, str) and label.split():
+        try:
+            return float(label.split()[-1])
+        except ValueError:
+            return None
+    return None

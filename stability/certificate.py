@@ -16,7 +16,15 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ocp.model import PendulumModel
-from stability._core import Certificate, GainsLike, Status, SwitchedLoop, Verdict, _encode
+from stability._core import (
+    Certificate,
+    GainsLike,
+    Status,
+    SwitchedLoop,
+    Verdict,
+    _encode,
+    gamma_of_label,
+)
 from stability._lmi import (
     DEFAULT_KAPPA,
     DEFAULT_MARGIN_TOL,
@@ -385,29 +393,6 @@ _OPS = {
 }
 _CLAUSE = re.compile(r"^\s*gamma\s*(<=|>=|==|!=|<|>)\s*(\S+)\s*$")
 _EXPECTATION_KEYS = ("certificate", "certified", "verdict", "where")
-
-
-def gamma_of_label(label: Hashable) -> float | None:
-    """The gamma a gain-set key stands for, or None if it names none.
-
-    A number is its own gamma; a string is a number (``"700"``) or ends with one after a space
-    (``"paper 700"``, the labels of an experiment config's ``paper_gains``).
-
-    Examples
-    --------
-    >>> gamma_of_label("paper 700"), gamma_of_label(400), gamma_of_label("LQR")
-    (700.0, 400.0, None)
-    """
-    if isinstance(label, bool):
-        return None
-    if isinstance(label, int | float):
-        return float(label)
-    if isinstance(label, str) and label.split():
-        try:
-            return float(label.split()[-1])
-        except ValueError:
-            return None
-    return None
 
 
 @dataclass(frozen=True)
