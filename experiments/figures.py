@@ -1218,7 +1218,7 @@ def make_figures(
     *,
     log: Log | None = None,
     on_progress: OnProgress = no_progress,
-    parallel: bool = True,
+    parallel: bool = False,
 ) -> dict[str, FigureOutcome]:
     """Write ``figures/<name>.png`` and ``.pdf`` for every requested figure.
 
@@ -1234,7 +1234,8 @@ def make_figures(
         ``on_progress("figures", done, total)`` before the first figure and after each one
         (see :mod:`experiments.progress`).
     parallel : bool
-        Share the figures with a forked helper process (see :class:`FigureRun`).
+        Share the figures with a forked helper process (see :class:`FigureRun`; what
+        ``ankle run`` and ``ankle report`` do).
 
     Returns
     -------

@@ -822,7 +822,7 @@ def build_report(
     study = StudySelection.of(store.config)
     t0 = time.perf_counter()
     if figures is None:
-        outcomes = make_figures(store, log=log, on_progress=on_progress)
+        outcomes = make_figures(store, log=log, on_progress=on_progress, parallel=True)
     else:
         outcomes = figures.finish(on_progress)
     log(

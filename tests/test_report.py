@@ -344,8 +344,8 @@ def _only_in_a_child(parent: int, action):
 def test_figures_shared_with_the_helper_are_the_figures_drawn_alone(run, tmp_path):
     alone = tmp_path / "alone"
     shutil.copytree(run.root, alone)
-    serial = make_figures(RunStore.open(alone), log=lambda s: None, parallel=False)
-    shared = make_figures(run, log=lambda s: None)
+    serial = make_figures(RunStore.open(alone), log=lambda s: None)
+    shared = make_figures(run, log=lambda s: None, parallel=True)
     assert list(shared) == list(serial) == list(run.config.figures)
     for name in run.config.figures:
         png = f"figures/{name}.png"
@@ -362,7 +362,7 @@ def test_an_error_in_the_helper_is_raised_with_the_figure_name(run, monkeypatch)
 
     monkeypatch.setattr(F, "FIGURE_FUNCTIONS", _only_in_a_child(os.getpid(), fail))
     with pytest.raises(ZeroDivisionError, match="no data for fig") as info:
-        make_figures(run, log=lambda s: None)
+        make_figures(run, log=lambda s: None, parallel=True)
     assert any(re.search(r"while drawing fig\d+ \(in the figure helper", n)
                for n in info.value.__notes__)  # fmt: skip
 
@@ -373,7 +373,7 @@ def test_a_dead_helper_is_reported_with_the_figure_it_was_drawing(run, monkeypat
 
     monkeypatch.setattr(F, "FIGURE_FUNCTIONS", _only_in_a_child(os.getpid(), lambda n: os._exit(9)))
     with pytest.raises(RuntimeError, match=r"exit code 9\) while drawing fig\d+"):
-        make_figures(run, log=lambda s: None)
+        make_figures(run, log=lambda s: None, parallel=True)
 
 
 @pytest.mark.slow
