@@ -6,8 +6,9 @@ an uninterrupted one analyse the same numbers, and ``ankle report`` needs no sol
 
 from __future__ import annotations
 
+import contextlib
 import time
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from functools import partial
 from typing import TYPE_CHECKING, Any
@@ -32,9 +33,10 @@ from experiments.records import (
 )
 from experiments.store import RunStore
 from experiments.sweep import case_id, run_sweep
-from experiments.switching import write_switching_study
+from experiments.switching import dwell_certificate, dwell_inputs, write_switching_study
 
 if TYPE_CHECKING:
+    from experiments._helper import Helper
     from stability import SweepReport
 
 __all__ = [
@@ -339,6 +341,8 @@ def _recovery(
         controllers,
         tol=cl.recovery_tol,
         nonlinear=cl.nonlinear,
+        # the linearised loop in closed form: the bisection's hundreds of runs take no steps
+        method="DOP853" if cl.nonlinear else "exact",
         on_progress=partial(on_progress, "recoverable impact"),
     )
     return table.as_dict()
@@ -383,11 +387,17 @@ def analyse(
     *,
     log: Callable[[str], None] = lambda s: None,
     on_progress: OnProgress = no_progress,
+    figure_data_ready: Callable[[], None] | None = None,
+    helper: Helper | None = None,
 ) -> dict:
     """Fits, certificates, closed loop, recovery and Fig. 3 data, written into the store.
 
     ``log`` receives one line per phase with its elapsed time; ``on_progress`` the counts of
-    the phases (see :mod:`experiments.progress`).
+    the phases (see :mod:`experiments.progress`). ``figure_data_ready()`` is called as soon
+    as everything the figures read is in the store (fits, closed loop, Fig. 3 data), before
+    the certificates, the switching study and the recovery table. With a ``helper``
+    (:class:`experiments._helper.Helper`), the certificates are computed there while this
+    process simulates; the numbers are the same.
 
     Returns
     -------
@@ -403,11 +413,36 @@ def analyse(
     log(f"fits: {sum(f.ok for f in fits)}/{len(fits)} ok ({time.perf_counter() - t0:.1f} s)")
     _annotate_rows(store, fits)
     result: dict[str, Any] = {"expectations_passed": None}
-    if cfg.certificates is not None:
+    cl_seconds = 0.0
+    if cfg.closed_loop is not None:
         t0 = time.perf_counter()
-        certs, _ = certify_config(
-            cfg, _gains_by_gamma(fits, cfg.certificates.fit, study), on_progress=on_progress
-        )
+        arrays, sims = _closed_loop(store, fits, study, on_progress)
+        write_closed_loop(store, arrays, sims)
+        cl_seconds = time.perf_counter() - t0
+    lqr = _lqr_figure(cfg)
+    if lqr:
+        store.write_arrays("lqr.npz", lqr, meta={"qdot0": cfg.lqr_figure.qdot0})
+    if figure_data_ready is not None:
+        figure_data_ready()
+    # the helper (if any) computes the certificates while this process bisects the recovery
+    dwell_args = dwell_inputs(store) if cfg.closed_loop is not None else None
+    cert_gains = (
+        _gains_by_gamma(fits, cfg.certificates.fit, study) if cfg.certificates else None
+    )
+    t_cert = time.perf_counter()
+    if helper is not None:
+        if dwell_args is not None:
+            helper.submit(dwell_certificate, *dwell_args)
+        if cert_gains is not None:
+            helper.submit(_certificates_record, cfg, cert_gains)
+    t0 = time.perf_counter()
+    rec = _recovery(cfg, fits, study, on_progress) if cfg.closed_loop is not None else None
+    cl_seconds += time.perf_counter() - t0
+    dwell = helper.result() if helper is not None and dwell_args is not None else None
+    if cfg.certificates is not None:
+        if helper is None:
+            t_cert = time.perf_counter()
+        certs = _certificates(cfg, cert_gains, helper, on_progress)
         write_certificates(store, certs)
         result["expectations_passed"] = passed = certs.expectations_passed
         verdict = (
@@ -415,21 +450,63 @@ def analyse(
             if passed is None
             else f"expectations {'passed' if passed else 'FAILED'}"
         )
-        log(f"certificates: {verdict} ({time.perf_counter() - t0:.1f} s)")
+        log(f"certificates: {verdict} ({time.perf_counter() - t_cert:.1f} s)")
     if cfg.closed_loop is not None:
         t0 = time.perf_counter()
-        arrays, sims = _closed_loop(store, fits, study, on_progress)
-        write_closed_loop(store, arrays, sims)
-        write_switching_study(store)
-        rec = _recovery(cfg, fits, study, on_progress)
+        write_switching_study(store, certificate=dwell)
         if rec is not None:
             store.write_json("recovery.json", rec)
-        log(f"closed loop and recoverable impact ({time.perf_counter() - t0:.1f} s)")
+        log(
+            "closed loop and recoverable impact "
+            f"({cl_seconds + time.perf_counter() - t0:.1f} s)"
+        )
     analyse_design(store, log=log, on_progress=on_progress)
-    lqr = _lqr_figure(cfg)
-    if lqr:
-        store.write_arrays("lqr.npz", lqr, meta={"qdot0": cfg.lqr_figure.qdot0})
     return result
+
+
+def _certificates(
+    cfg: ExperimentConfig,
+    gains: Mapping[float, Gains],
+    helper: Helper | None,
+    on_progress: OnProgress,
+) -> CertificatesRecord:
+    """The record of :func:`certify_config`: computed here, or collected from the helper (which
+    reports no progress: the counts go from none to all)."""
+    if helper is None:
+        return certify_config(cfg, gains, on_progress=on_progress)[0]
+    counts = {
+        "certificates fitted": len(gains),
+        "certificates paper": len(cfg.certificates.paper_gains) if gains else 0,
+    }
+    for phase, n in counts.items():
+        if n:
+            on_progress(phase, 0, n)
+    certs = helper.result()
+    for phase, n in counts.items():
+        if n:
+            on_progress(phase, n, n)
+    return certs
+
+
+def _certificates_record(cfg: ExperimentConfig, gains: Mapping[float, Gains]):
+    """What ``certificates.json`` holds (:func:`certify_config`'s record), as a helper's call."""
+    return certify_config(cfg, gains)[0]
+
+
+@contextlib.contextmanager
+def _helper_for(config: ExperimentConfig) -> Iterator[Helper | None]:
+    """A helper process that imports the certificate stack while the run sweeps (when the
+    config has certificates or a closed-loop study: the dwell-time certificate), ended on exit."""
+    if config.certificates is None and config.closed_loop is None:
+        yield None
+        return
+    from experiments._helper import Helper, warm_certificates
+
+    helper = Helper(warm=warm_certificates)
+    try:
+        yield helper
+    finally:
+        helper.close()
 
 
 def run_experiment(
@@ -453,7 +530,7 @@ def run_experiment(
     receives the counts of the phases after the sweep (see :mod:`experiments.progress`).
     """
     t0 = time.perf_counter()
-    with RunStore.create(out, config, resume=resume) as store:
+    with RunStore.create(out, config, resume=resume) as store, _helper_for(config) as helper:
         for p in store.cleaned:
             log(f"removed {p} (left by an interrupted write)")
         counts = run_sweep(
@@ -473,18 +550,41 @@ def run_experiment(
         # the record of what the analysis read goes first, and is written again only once
         # every analysis file is: an interrupted analysis leaves files with no record
         store.forget_derived()
-        result = analyse(store, log=log, on_progress=on_progress)
-        store.record_derived()
-        if config.validation is not None:
-            from experiments.validation import run_validation
+        drawing: list = []
 
-            run_validation(
-                store, workers=workers, address=address, log=log, on_progress=on_progress
+        def start_figures() -> None:
+            # a forked helper draws while this process certifies and simulates
+            from experiments.figures import FigureRun
+
+            drawing.append(FigureRun(store, log=log).start())
+
+        try:
+            result = analyse(
+                store,
+                log=log,
+                on_progress=on_progress,
+                figure_data_ready=start_figures if figures else None,
+                helper=helper,
             )
-        if figures:
-            from experiments.report import build_report
+            store.record_derived()
+            if config.validation is not None:
+                from experiments.validation import run_validation
 
-            build_report(store, log=log, on_progress=on_progress)
+                run_validation(
+                    store, workers=workers, address=address, log=log, on_progress=on_progress
+                )
+            if figures:
+                from experiments.report import build_report
+
+                build_report(
+                    store,
+                    log=log,
+                    on_progress=on_progress,
+                    figures=drawing[0] if drawing else None,
+                )
+        finally:
+            for job in drawing:
+                job.cancel()
         failed = tuple(r["case_id"] for r in store.rows() if r["status"] != "optimal")
     return RunSummary(
         out=str(store.root),
