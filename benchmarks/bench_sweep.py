@@ -1,13 +1,14 @@
 """Speed of the sweep engine: the exact similarity reduction, serial against a process pool.
 
-Run: ``python benchmarks/bench_sweep.py [--deltas K] [--direct-qdot0 M] [--skip-pool]``
-(from the repository root)
+Run: ``python benchmarks/bench_sweep.py [--deltas K] [--direct-qdot0 M] [--skip-pool]
+[--pool-only]`` (from the repository root)
 
 Prints, all measured in this one process (and its workers):
 
 - the dense sweep γ × q̇0 × δ without box (25 γ = 0…1200, 40 q̇0 = ±0.05…±1, K of the 10 δ =
   0…0.9; K = 10 is 10,000 cases) with the similarity reduction, serial and on a 2-worker pool:
-  wall time, CPU time (driver plus workers), peak RSS of every process;
+  wall time, CPU time of the driver and of the workers, peak RSS of every process, and the
+  number of distinct solves the plan needs;
 - the same cases solved directly (``executor.similarity: false``) on a subset, M impacts of
   one δ (100 cases for M = 4), and the per-case ratio against the reduction;
 - the break-even of the pool: the paper's chains of 8 solves, 2, 4 and 6 of them, serial and
@@ -29,7 +30,7 @@ from pathlib import Path
 
 from experiments.config import parse_config
 from experiments.store import RunStore
-from experiments.sweep import run_sweep, worker_count
+from experiments.sweep import plan, run_sweep, worker_count
 
 GAMMAS = [50.0 * i for i in range(25)]
 QDOT0 = [s * round(0.05 * j, 2) for j in range(1, 21) for s in (1, -1)]
@@ -131,13 +132,20 @@ def timed_sweep(cfg, root: Path) -> dict:
         wall = time.perf_counter() - t0
     driver_cpu = time.process_time() - c0
     assert counts["failed"] == 0, counts
+    assert counts["solved"] == len(RunStore.open(out).completed())  # every case is stored
     return {
         "cases": counts["solved"],
+        "solves": sum(_solves(c) for c in plan(cfg)),
         "wall": wall,
         "cpu": driver_cpu + watch.children_cpu(),
+        "driver_cpu": driver_cpu,
         "driver_mb": _self_peak_mb(),
         "worker_mb": watch.worker_peaks(),
     }
+
+
+def _solves(chain) -> int:
+    return getattr(chain, "solves", None) or len(chain.gammas)
 
 
 def _row(label: str, r: dict, ref: dict | None = None) -> str:
@@ -150,7 +158,8 @@ def _row(label: str, r: dict, ref: dict | None = None) -> str:
         rc = (ref["cpu"] / ref["cases"]) / (r["cpu"] / r["cases"])
         ratio = f"  {rw:.1f}x wall, {rc:.1f}x CPU per case vs direct"
     return (
-        f"{label:<40} {r['cases']:>6} cases {r['wall']:7.1f} s wall {r['cpu']:7.1f} s CPU "
+        f"{label:<40} {r['cases']:>6} cases ({r['solves']} solves) {r['wall']:7.1f} s wall "
+        f"{r['cpu']:7.1f} s CPU, {r['driver_cpu']:.1f} of it the driver's "
         f"({per:5.1f} ms CPU/case); peak RSS driver {r['driver_mb']:.0f} MB, "
         f"children {workers} MB{ratio}"
     )
@@ -163,6 +172,9 @@ def main() -> None:
         "--direct-qdot0", type=int, default=4, help="impacts of the direct subset (one δ)"
     )
     ap.add_argument("--skip-pool", action="store_true", help="serial runs only")
+    ap.add_argument(
+        "--pool-only", action="store_true", help="only the dense grid on the 2-worker pool"
+    )
     ap.add_argument("--repeat", type=int, default=1, help="repetitions of the break-even runs")
     args = ap.parse_args()
     deltas = DELTAS[: args.deltas]
@@ -172,6 +184,12 @@ def main() -> None:
     )
     with tempfile.TemporaryDirectory(prefix="bench-sweep-") as tmp:
         root = Path(tmp)
+        if args.pool_only:
+            pool = timed_sweep(
+                _config(GAMMAS, QDOT0, deltas, similarity=True, kind="process", workers=2), root
+            )
+            print(_row("similarity, 2-worker pool (dense grid)", pool))
+            return
         sub_q = QDOT0[: args.direct_qdot0]
         direct = timed_sweep(
             _config(GAMMAS, sub_q, deltas[:1], similarity=False, kind="serial", workers=1), root

@@ -10,7 +10,8 @@ import sys
 import tempfile
 import time
 import zipfile
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -113,9 +114,7 @@ def _mkdir(path: Path) -> None:
         _fsync_dir(p.parent)
 
 
-def _atomic_write_bytes(
-    path: Path, data: bytes, before_rename: Callable[[], None] | None = None
-) -> None:
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
     _mkdir(path.parent)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -124,13 +123,32 @@ def _atomic_write_bytes(
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; a run directory is for sharing
-        if before_rename is not None:
-            before_rename()
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     _fsync_dir(path.parent)
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
+#: most files flushed at once by :func:`_fsync_all`
+_FSYNC_THREADS = 8
+
+
+def _fsync_all(fds: list[int]) -> None:
+    """``fsync`` every file, several at a time: the file system commits concurrent flushes
+    together, so a group costs about one flush rather than one per file."""
+    if len(fds) <= 1:
+        for fd in fds:
+            os.fsync(fd)
+        return
+    with ThreadPoolExecutor(min(_FSYNC_THREADS, len(fds))) as pool:
+        list(pool.map(os.fsync, fds))
 
 
 def _sha256(data: bytes) -> str:
@@ -484,19 +502,22 @@ class RunStore:
         _atomic_write_bytes(self.manifest_path, text.encode())
         self._manifest_problems = []
 
-    def _append_manifest(self, entry: dict) -> None:
-        line = (json.dumps(entry, sort_keys=True) + "\n").encode()
+    def _append_manifest(self, entries: list[dict]) -> None:
+        """Append one line per entry, durable when this returns (one write, one flush)."""
+        text = "".join(json.dumps(e, sort_keys=True) + "\n" for e in entries).encode()
         path = self.manifest_path
         new = not path.exists()
         fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
         try:
-            os.write(fd, line)
+            _write_all(fd, text)
             os.fsync(fd)
         finally:
             os.close(fd)
         if new:
             _fsync_dir(self.root)
-        self._load_manifest()[entry["case_id"]] = entry
+        manifest = self._load_manifest()
+        for e in entries:
+            manifest[e["case_id"]] = e
 
     # -- cases ---------------------------------------------------------------------------
     def case_path(self, case_id: str) -> Path:
@@ -507,18 +528,64 @@ class RunStore:
         self.commit_encoded(case_id, encode_case(row, arrays))
 
     def commit_encoded(self, case_id: str, data: bytes) -> None:
-        """Commit a case file built by :func:`encode_case` and record its checksum.
+        """Commit a case file built by :func:`encode_case` and record its checksum
+        (:meth:`commit_many` of one case)."""
+        self.commit_many([(case_id, data)])
 
-        The manifest line is durable before the file takes its name, so every case file in
-        place has its line; a kill in between leaves a line without its file, and the case
-        is computed again.
+    def commit_many(self, cases: Sequence[tuple[str, bytes]]) -> None:
+        """Commit case files built by :func:`encode_case` as one group, and record their
+        checksums.
+
+        Each file is written under a temporary name and flushed to disk, then the manifest
+        lines of all of them are appended with one flush, then every file takes its name and
+        the directory is flushed once. The manifest line of a case is durable before its file
+        takes its name, so every case file in place has its line; a kill in between leaves
+        lines without their files, and those cases are computed again. Whatever the moment of
+        a kill, each case of the group is whole or absent: a file in place holds exactly the
+        bytes whose checksum its line records.
+
+        Parameters
+        ----------
+        cases : sequence of (str, bytes)
+            ``(case_id, file bytes)``; ids must be distinct.
         """
-        path = self.case_path(case_id)
-        digest = _sha256(data)
-        entry = {"case_id": case_id, "sha256": digest, "size": len(data)}
-        _atomic_write_bytes(path, data, before_rename=lambda: self._append_manifest(entry))
-        st = path.stat()
-        self._hashes[case_id] = ((st.st_ino, st.st_size, st.st_mtime_ns), digest)
+        if not cases:
+            return
+        ids = [cid for cid, _ in cases]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"commit_many: repeated case ids {sorted(ids)[:5]}")
+        _mkdir(self.cases_dir)
+        tmps: list[str] = []
+        try:
+            fds = []
+            try:
+                for cid, data in cases:
+                    fd, tmp = tempfile.mkstemp(
+                        dir=self.cases_dir, prefix=f".{cid}.npz.", suffix=".tmp"
+                    )
+                    fds.append(fd)
+                    tmps.append(tmp)
+                    _write_all(fd, data)
+                    os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600
+                _fsync_all(fds)
+            finally:
+                for fd in fds:
+                    os.close(fd)
+            entries = [
+                {"case_id": cid, "sha256": _sha256(data), "size": len(data)} for cid, data in cases
+            ]
+            self._append_manifest(entries)
+            for tmp, cid in zip(tmps, ids, strict=True):
+                os.replace(tmp, self.case_path(cid))
+            tmps = []
+        except BaseException:
+            for tmp in tmps:
+                Path(tmp).unlink(missing_ok=True)
+            raise
+        _fsync_dir(self.cases_dir)
+        for e in entries:
+            st = self.case_path(e["case_id"]).stat()
+            self._hashes[e["case_id"]] = ((st.st_ino, st.st_size, st.st_mtime_ns), e["sha256"])
 
     def _file_sha(self, case_id: str, path: Path) -> tuple[str, bytes | None]:
         st = path.stat()

@@ -5,7 +5,8 @@ The cases of a config are the product of its axes. Cases that differ only in γ 
 is the unit of work sent to a worker. A chain is deterministic — the same chain gives the same
 numbers on any worker — so results do not depend on the executor, and a resumed run re-runs an
 incomplete chain from its start and commits only the cases that are missing. A worker sends
-each case back as soon as it is solved (through a queue), and the driver commits it at once.
+each case back as soon as it is solved (through a queue, as the bytes of its file), and the
+driver commits the cases in groups of what arrived within a fraction of a second.
 
 CasADi's MUMPS is not thread-safe, hence processes (from a ``forkserver``) and not threads.
 """
@@ -436,6 +437,12 @@ DASK_CONNECT_TIMEOUT = 10.0
 DASK_NO_WORKER_GRACE = 10.0
 #: how often the driver wakes up to notice Ctrl-C, a dead worker and to redraw the progress
 _POLL = 0.2
+#: the driver commits the solved cases in groups (one flush of the manifest and of the cases
+#: directory per group, see RunStore.commit_many): a case waits at most about this long, in
+#: seconds, before it is committed, and a group holds at most this many cases and bytes
+COMMIT_INTERVAL = 0.25
+COMMIT_MAX_CASES = 512
+COMMIT_MAX_BYTES = 32 * 2**20
 
 
 class SweepError(RuntimeError):
@@ -802,6 +809,55 @@ def _dask_iter(
         client.close()
 
 
+class _Committer:
+    """Solved cases waiting to be committed as one group (:meth:`RunStore.commit_many`).
+
+    A group is committed when it is :data:`COMMIT_INTERVAL` old, or holds
+    :data:`COMMIT_MAX_CASES` cases or :data:`COMMIT_MAX_BYTES` bytes; Ctrl-C is held while
+    it is being committed. ``after`` is called with ``(case_id, status)`` of each case once
+    its group is committed.
+    """
+
+    def __init__(
+        self,
+        store: RunStore,
+        interrupt: _DeferredInterrupt,
+        after: Callable[[str, str], None],
+    ) -> None:
+        self.store, self.interrupt, self.after = store, interrupt, after
+        self.pending: list[tuple[str, str, bytes]] = []
+        self.nbytes = 0
+        self.since = 0.0
+
+    def add(self, cid: str, status: str, data: bytes) -> None:
+        if not self.pending:
+            self.since = time.monotonic()
+        self.pending.append((cid, status, data))
+        self.nbytes += len(data)
+        if len(self.pending) >= COMMIT_MAX_CASES or self.nbytes >= COMMIT_MAX_BYTES:
+            self.flush()
+        else:
+            self.flush_if_due()
+
+    def flush_if_due(self) -> None:
+        if self.pending and time.monotonic() - self.since >= COMMIT_INTERVAL:
+            self.flush()
+
+    def flush(self) -> None:
+        """Commit the waiting cases now (a second Ctrl-C during the commit loses them)."""
+        if not self.pending:
+            return
+        group, self.pending, self.nbytes = self.pending, [], 0
+        self.interrupt.committing = True
+        try:
+            self.store.commit_many([(cid, data) for cid, _, data in group])
+        finally:
+            self.interrupt.committing = False
+        for cid, status, _ in group:
+            logger.debug("committed %s (%s)", cid, status)
+            self.after(cid, status)
+
+
 def _close(items: Iterator) -> None:
     close = getattr(items, "close", None)
     if close is not None:
@@ -880,8 +936,10 @@ def run_sweep(
 ) -> dict[str, int]:
     """Solve every case of ``config`` that ``store`` does not hold yet.
 
-    Each case is committed atomically as soon as it is solved, whichever the executor. A
-    committed case whose file does not verify is named through ``log`` and solved again.
+    The solved cases are committed atomically in groups, at most about
+    :data:`COMMIT_INTERVAL` after they were solved, whichever the executor; Ctrl-C commits
+    those solved so far. A committed case whose file does not verify is named through ``log``
+    and solved again.
 
     Parameters
     ----------
@@ -957,25 +1015,31 @@ def run_sweep(
         ) as bar,
     ):
 
+        def committed(cid: str, status: str) -> None:
+            nonlocal solved, failed
+            solved += 1
+            failed += status != "optimal"
+            if on_case is not None:
+                on_case(cid, status)
+            bar.update()
+
+        commits = _Committer(store, interrupt, committed)
+
         def poll() -> None:
             interrupt.check()
+            commits.flush_if_due()
             bar.update(0)  # redraws the elapsed time while a case is being solved
 
         items = _case_items(jobs, kind, n_workers, address, ex.address, poll)
         try:
             for cid, status, data in items:
-                interrupt.committing = True
-                store.commit_encoded(cid, data)
-                interrupt.committing = False
-                logger.debug("committed %s (%s)", cid, status)
-                solved += 1
-                failed += status != "optimal"
-                if on_case is not None:
-                    on_case(cid, status)
-                bar.update()
+                commits.add(cid, status, data)
                 interrupt.check()
+            commits.flush()
         except KeyboardInterrupt:
             _close(items)  # stops the workers now, not when the generator is collected
+            with contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C: stop at once
+                commits.flush()  # the cases solved before the interrupt
             bar.close()
             saved = len(store.completed() & planned)
             raise SweepInterrupted(saved, len(planned)) from None

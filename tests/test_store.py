@@ -599,11 +599,15 @@ def test_ctrl_c_saves_says_how_to_resume_and_resume_is_identical(tmp_path, kind)
         assert _csv(out) == _csv(ref)
 
 
-def test_sigint_in_this_process_stops_a_serial_sweep_between_commits(tmp_path):
+def test_sigint_in_this_process_stops_a_serial_sweep_between_commits(tmp_path, monkeypatch):
     """An in-process sweep interrupted from another thread: the cases committed are complete
     and verify, none is recorded for the interrupted solve, and the error says how many."""
+    import experiments.sweep as sweep
     from experiments.sweep import SweepInterrupted
 
+    # each case committed on its own, so that the interrupt comes while cases remain (grouped
+    # commits could report the third case only when the whole small sweep is done)
+    monkeypatch.setattr(sweep, "COMMIT_INTERVAL", 0.0)
     cfg = parse_config(EIGHT)
     seen: list[str] = []
 
