@@ -1,15 +1,18 @@
 from __future__ import annotations
 
 import csv
+import functools
 import hashlib
 import io
 import json
 import os
 import platform
+import struct
 import sys
 import tempfile
 import time
 import zipfile
+import zlib
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from importlib import metadata
@@ -161,6 +164,18 @@ def _dumps(obj: Any) -> str:
     return json.dumps(to_jsonable(obj), indent=2, sort_keys=True, allow_nan=False)
 
 
+def _compact_json(obj: Any) -> str:
+    """``obj`` as one line of strict JSON, in the encoding of :func:`_dumps` (NaN and ±inf as
+    strings) but by the C encoder of the json module, which an indented dump does not use."""
+    try:
+        # most rows hold only Python numbers, strings and finite floats: no copy needed
+        return json.dumps(obj, sort_keys=True, allow_nan=False, separators=(",", ":"))
+    except (TypeError, ValueError):  # numpy scalars or arrays, NaN or ±inf
+        return json.dumps(
+            to_jsonable(obj), sort_keys=True, allow_nan=False, separators=(",", ":")
+        )
+
+
 def _loads(text: str) -> Any:
     return from_jsonable(json.loads(text))
 
@@ -212,19 +227,79 @@ def _check_empty(root: Path) -> None:
         raise RunExistsError(f"{root} exists and is not an empty run directory")
 
 
+_ZIP_LOCAL = struct.Struct("<IHHHHHIIIHH")
+_ZIP_CENTRAL = struct.Struct("<IHHHHHHIIIHHHHHII")
+_ZIP_END = struct.Struct("<IHHHHIIH")
+#: DOS date of 1980-01-01 (the zip epoch): a fixed date, so equal cases give equal bytes
+_ZIP_DATE = (1 << 5) | 1
+#: the most bytes an entry or archive may have without the zip64 extensions
+_ZIP_MAX = 0xFFFFFFFF
+
+
+@functools.lru_cache(maxsize=256)
+def _npy_header(dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
+    # the arrays of a sweep's cases have a handful of shapes: the header is built once each
+    head = io.BytesIO()
+    descr = np.lib.format.dtype_to_descr(dtype)
+    np.lib.format.write_array_header_1_0(
+        head, {"descr": descr, "fortran_order": False, "shape": shape}
+    )
+    return head.getvalue()
+
+
+def _npy_bytes(a: np.ndarray) -> bytes:
+    """``a`` in the ``.npy`` format, as :func:`numpy.save` writes it."""
+    a = np.asarray(a)
+    if not a.flags.c_contiguous:
+        a = np.ascontiguousarray(a)  # (0-d arrays are contiguous: their shape is kept)
+    if a.dtype.hasobject:
+        raise TypeError("case arrays hold numbers or text, not Python objects")
+    return _npy_header(a.dtype, a.shape) + a.tobytes()
+
+
+def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """An uncompressed ``.npz`` archive of ``arrays`` (what :func:`numpy.savez` writes, read
+    by :func:`numpy.load`), built in one pass: a zip of stored (not deflated) members
+    ``<name>.npy``, each with its CRC-32, and a fixed date."""
+    parts: list[bytes] = []
+    central: list[bytes] = []
+    offset = 0
+    for key, a in arrays.items():
+        name = f"{key}.npy".encode()
+        data = _npy_bytes(a)
+        crc, n = zlib.crc32(data), len(data)
+        flags = 0 if name.isascii() else 0x800  # bit 11: the name is UTF-8
+        head = _ZIP_LOCAL.pack(0x04034B50, 20, flags, 0, 0, _ZIP_DATE, crc, n, n, len(name), 0)
+        central.append(
+            _ZIP_CENTRAL.pack(
+                0x02014B50, 20, 20, flags, 0, 0, _ZIP_DATE, crc, n, n, len(name), 0, 0, 0, 0,
+                0o644 << 16, offset,
+            )
+            + name
+        )
+        parts += (head, name, data)
+        offset += len(head) + len(name) + n
+    cd = b"".join(central)
+    if offset + len(cd) > _ZIP_MAX or len(central) > 0xFFFF:
+        buf = io.BytesIO()  # beyond the plain zip format: numpy writes the zip64 extensions
+        np.savez(buf, **arrays)
+        return buf.getvalue()
+    parts += (cd, _ZIP_END.pack(0x06054B50, 0, 0, len(central), len(central), len(cd), offset, 0))
+    return b"".join(parts)
+
+
 def encode_case(row: dict, arrays: dict[str, np.ndarray]) -> bytes:
     """The bytes of a case file: the arrays and, under ``meta``, the row as JSON.
 
     Built where the case is solved, so that only bytes cross the process boundary and the
-    checksum the driver records is that of exactly these bytes.
+    checksum the driver records is that of exactly these bytes. The same row and arrays give
+    the same bytes.
     """
-    buf = io.BytesIO()
     payload = dict(arrays)
-    payload["meta"] = np.array(_dumps(row))
+    payload["meta"] = np.array(_compact_json(row))
     # stored, not deflated: the arrays are float64 trajectories that deflate by ~15 % only,
     # at ~10x the time of writing them (the cost of a case derived by similarity)
-    np.savez(buf, **payload)
-    return buf.getvalue()
+    return _npz_bytes(payload)
 
 
 def decode_case(data: bytes) -> tuple[dict, dict[str, np.ndarray]]:

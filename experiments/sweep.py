@@ -221,9 +221,19 @@ def solver_for(model: dict, ocp: dict):
     return _SOLVERS[key]
 
 
-def _case_payload(res, cid: str, model: dict) -> tuple[str, dict, dict[str, np.ndarray]]:
+def _dense(res) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, x, u)`` of ``res`` at :data:`DENSE_SAMPLES` times over its horizon."""
+    td = np.linspace(0.0, res.horizon, DENSE_SAMPLES)
+    xd, ud = res(td)
+    return td, xd, ud
+
+
+def _case_payload(
+    res, cid: str, model: dict, dense: tuple[np.ndarray, ...] | None = None
+) -> tuple[str, dict, dict[str, np.ndarray]]:
     """The row (table columns plus, under ``result``, the whole result's JSON part) and the
-    arrays (the result's, plus a dense sampling for the figures) of one case."""
+    arrays (the result's, plus a dense sampling for the figures: ``dense``, or
+    :func:`_dense` of ``res``) of one case."""
     meta, arrays = res.to_payload()
     p, st = res.problem, res.stats
     row = {
@@ -253,8 +263,7 @@ def _case_payload(res, cid: str, model: dict) -> tuple[str, dict, dict[str, np.n
         "result": meta,
     }
     if res.t.size:
-        td = np.linspace(0.0, res.horizon, DENSE_SAMPLES)
-        xd, ud = res(td)
+        td, xd, ud = _dense(res) if dense is None else dense
         arrays.update(t_dense=td, x_dense=xd, u_dense=ud)
     return cid, row, arrays
 
@@ -365,10 +374,13 @@ def _run_similar_chain(spec: dict, skip: tuple[str, ...]) -> Iterator[tuple[str,
             prev = ref
         else:
             ref = None
+        ref_dense = None  # the reference's dense sampling, mapped onto each case of it
         for g, v in cases:
             cid = case_id(g, v, delta, model)
             if cid not in skip:
-                yield _similar_case(solver, ref, prev, (g, v, delta), cid, model)
+                if ref is not None and ref_dense is None:
+                    ref_dense = _dense(ref)
+                yield _similar_case(solver, ref, prev, (g, v, delta), cid, model, ref_dense)
 
 
 def _check_user_stop(res) -> None:
@@ -377,28 +389,44 @@ def _check_user_stop(res) -> None:
         raise KeyboardInterrupt
 
 
-def _similar_case(solver, ref, prev, case: tuple[float, float, float], cid: str, model: dict):
+def _similar_case(
+    solver,
+    ref,
+    prev,
+    case: tuple[float, float, float],
+    cid: str,
+    model: dict,
+    ref_dense: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+):
     """One case of a similarity chain: mapped from the optimal reference ``ref``, or solved
-    directly from ``prev`` without one; ``(case_id, row, arrays)``."""
+    directly from ``prev`` without one; ``(case_id, row, arrays)``.
+
+    The dense sampling of a mapped case is that of the reference (``ref_dense``, computed
+    if not given) mapped by ``x -> r x``, as every other array.
+    """
     from ocp._similarity import scale_result
 
     g, v, delta = case
+    dense = None
     try:
         if ref is None:
             with _native():
                 res = solver.solve(g, v, delta, warm_start=prev)
             _check_user_stop(res)
         elif (g, v) == (ref.problem.gamma, ref.problem.qdot0):
-            res = ref  # the reference is a case of the sweep
+            res, dense = ref, ref_dense  # the reference is a case of the sweep
         else:
             ref_id = case_id(ref.problem.gamma, ref.problem.qdot0, delta, model)
             res = scale_result(ref, solver.problem(g, v, delta), source=f"case {ref_id}")
+            td, xd, ud = _dense(ref) if ref_dense is None else ref_dense
+            r = v / ref.problem.qdot0  # the factor of scale_result
+            dense = (td, xd * r, ud * r)
     except KeyboardInterrupt:
         raise
     except Exception as exc:
         msg = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"
         return cid, _error_row(cid, g, v, delta, model, msg), {}
-    return _case_payload(res, cid, model)
+    return _case_payload(res, cid, model, dense)
 
 
 def _encoded_chain(spec: dict, skip: tuple[str, ...]) -> Iterator[tuple[str, str, bytes]]:
