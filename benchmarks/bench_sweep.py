@@ -7,8 +7,8 @@ Prints, all measured in this one process (and its workers):
 
 - the dense sweep γ × q̇0 × δ without box (25 γ = 0…1200, 40 q̇0 = ±0.05…±1, K of the 10 δ =
   0…0.9; K = 10 is 10,000 cases) with the similarity reduction, serial and on a 2-worker pool:
-  wall time, CPU time of the driver and of the workers, peak RSS of every process, and the
-  number of distinct solves the plan needs;
+  wall time, CPU time of the driver (without this script's polling of ``/proc``) and of the
+  workers, peak RSS of every process, and the number of distinct solves the plan needs;
 - the same cases solved directly (``executor.similarity: false``) on a subset, M impacts of
   one δ (100 cases for M = 4), and the per-case ratio against the reduction;
 - the break-even of the pool: the paper's chains of 8 solves, 2, 4 and 6 of them, serial and
@@ -43,10 +43,12 @@ class ProcessWatch:
     children of the forkserver, a child of this process), polled from ``/proc``.
 
     A worker's CPU is read at the last poll before it exits (up to one poll interval lost).
+    The polling thread's own CPU time is ``own_cpu`` (it runs in the driver process).
     """
 
     def __init__(self, interval: float = 0.5):
         self.interval = interval
+        self.own_cpu = 0.0
         self.seen: dict[int, tuple[str, float, float]] = {}  # pid -> (name, peak MB, cpu s)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -95,6 +97,7 @@ class ProcessWatch:
     def _run(self) -> None:
         while not self._stop.wait(self.interval):
             self._sample()
+        self.own_cpu = time.thread_time()
 
     def children_cpu(self) -> float:
         return sum(c for _, _, c in self.seen.values())
@@ -130,7 +133,7 @@ def timed_sweep(cfg, root: Path) -> dict:
         with RunStore.create(out, cfg) as store:
             counts = run_sweep(cfg, store, progress=False)
         wall = time.perf_counter() - t0
-    driver_cpu = time.process_time() - c0
+    driver_cpu = time.process_time() - c0 - watch.own_cpu
     assert counts["failed"] == 0, counts
     assert counts["solved"] == len(RunStore.open(out).completed())  # every case is stored
     return {
