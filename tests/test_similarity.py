@@ -17,6 +17,7 @@ from experiments.sweep import (
     Chain,
     SimilarChain,
     plan,
+    run_chain,
     run_sweep,
     similarity_enabled,
     worker_count,
@@ -181,6 +182,39 @@ def test_sweep_by_similarity_matches_direct_sweep(tmp_path):
         derived += "obtained by similarity" in a.message
     # the reference impact (0.6) is solved at each γ and δ, every other case derived
     assert derived == 18 - 6
+
+
+def test_derived_cases_store_their_reference_dense_samples_mapped():
+    """A derived case's dense samples are its reference's times r, and agree with its own
+    (mapped) interpolant to rounding."""
+    cfg = parse_config(
+        {
+            "name": "dense",
+            "ocp": {"intervals": 12},
+            "sweep": {"gamma": [0, 300], "qdot0": [0.9, -0.5, 0.7]},
+        }
+    )
+    (chain,) = plan(cfg)
+    got = {cid: (row, arrays) for cid, row, arrays in run_chain(chain.spec())}
+
+    def dense(cid):
+        return got[cid][1]["t_dense"], got[cid][1]["x_dense"], got[cid][1]["u_dense"]
+
+    # γ = 0 at -0.5 and 0.7 is the case γ = 0 at 0.9 (the reference itself) mapped
+    t_ref, x_ref, u_ref = dense("g0_v+0p9_d0")
+    for v, r in (("-0p5", -0.5 / 0.9), ("+0p7", 0.7 / 0.9)):
+        t, x, u = dense(f"g0_v{v}_d0")
+        np.testing.assert_array_equal(t, t_ref)
+        np.testing.assert_array_equal(x, r * x_ref)
+        np.testing.assert_array_equal(u, r * u_ref)
+    assert sum("obtained by similarity" in row["message"] for row, _ in got.values()) == 4
+    for cid, (row, arrays) in got.items():
+        res = OCPResult.from_payload(row["result"], arrays)
+        x, u = res(arrays["t_dense"])
+        # r (p(τ)) against (r p)(τ), a degree-5 polynomial in τ ∈ [0, 1]: a few roundings of
+        # terms no larger than the solution's scale
+        assert np.max(np.abs(x - arrays["x_dense"])) <= 1e-14 * np.max(np.abs(x)), cid
+        assert np.max(np.abs(u - arrays["u_dense"])) <= 1e-14 * np.max(np.abs(u)), cid
 
 
 def test_sweep_resume_derives_only_the_missing_cases(tmp_path):

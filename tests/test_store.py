@@ -119,6 +119,174 @@ def test_manifest_records_the_checksum_of_every_case(solved):
 
 
 # ---------------------------------------------------------------------------------------------
+# the case file format and group commits
+# ---------------------------------------------------------------------------------------------
+ARRAY_KINDS = {
+    "float matrix": np.arange(12.0).reshape(4, 3) / 7.0,
+    "transposed (not C-contiguous)": (np.arange(12.0).reshape(4, 3) / 7.0).T,
+    "every other (strided)": np.linspace(0.0, 1.0, 21)[::2],
+    "non-finite": np.array([np.nan, np.inf, -np.inf, -0.0, 5e-324]),
+    "empty": np.zeros((0, 2)),
+    "0-d float": np.array(2.5),
+    "int32": np.arange(5, dtype=np.int32),
+    "bool": np.array([True, False, True]),
+    "text": np.array("héllo, wörld"),
+    "big-endian": np.arange(4.0).astype(">f8"),
+}
+
+
+@pytest.mark.parametrize("kind", list(ARRAY_KINDS))
+def test_case_file_is_the_npz_numpy_writes_and_reads(kind):
+    import io
+
+    from experiments.store import encode_case
+
+    a = ARRAY_KINDS[kind]
+    row = {"case_id": "c", "cost": np.float64(0.25), "t_switch": float("nan"), "n": np.int64(3)}
+    data = encode_case(row, {"a": a, "b": np.ones(3)})
+    assert zipfile.ZipFile(io.BytesIO(data)).testzip() is None  # every member's CRC-32 checks
+    assert encode_case(row, {"a": a, "b": np.ones(3)}) == data  # the same case, the same bytes
+    ref = io.BytesIO()
+    np.savez(ref, a=a, b=np.ones(3))
+    with (
+        np.load(io.BytesIO(data), allow_pickle=False) as ours,
+        np.load(io.BytesIO(ref.getvalue())) as theirs,
+    ):
+        assert set(ours.files) == {"a", "b", "meta"}
+        for k in ("a", "b"):
+            assert ours[k].dtype == theirs[k].dtype and ours[k].shape == theirs[k].shape
+            assert ours[k].tobytes() == theirs[k].tobytes()  # bit for bit, NaN and -0.0 too
+    back, _ = decode_case(data)
+    assert back["case_id"] == "c" and back["cost"] == 0.25 and back["n"] == 3
+    assert np.isnan(back["t_switch"])  # a row with NaN or numpy scalars is still strict JSON
+
+
+def _small_cases() -> list[tuple[str, bytes]]:
+    """The four ids of SMALL as error cases with an array each, encoded."""
+    from experiments.store import encode_case
+
+    xs = (np.arange(3.0), np.ones(2), np.zeros(0), np.eye(2))
+    return [
+        (cid, encode_case({"case_id": cid, "status": "error", "message": ""}, {"x": x}))
+        for cid, x in zip(IDS, xs, strict=True)
+    ]
+
+
+def test_commit_many_records_every_case_of_the_group(tmp_path):
+    cases = _small_cases()
+    with RunStore.create(tmp_path / "r", parse_config(SMALL)) as store:
+        store.commit_many(cases)
+        assert store.completed() == set(IDS) and not store.corrupt()
+        with pytest.raises(ValueError, match="repeated case ids"):
+            store.commit_many([cases[0], cases[0]])
+    lines = [json.loads(x) for x in (tmp_path / "r" / "manifest.jsonl").read_text().splitlines()]
+    assert [e["case_id"] for e in lines] == IDS
+    for (cid, data), e in zip(cases, lines, strict=True):
+        assert (tmp_path / "r" / "cases" / f"{cid}.npz").read_bytes() == data
+        assert e["sha256"] == hashlib.sha256(data).hexdigest()
+    assert not list((tmp_path / "r" / "cases").glob(".*.tmp"))
+
+
+@pytest.mark.parametrize("stop_at", ["fsync", "manifest", "rename 0", "rename 2"])
+def test_a_group_commit_stopped_anywhere_leaves_each_case_whole_or_absent(
+    tmp_path, monkeypatch, stop_at
+):
+    import experiments.store as st
+
+    root = tmp_path / "r"
+    cases = _small_cases()
+    renames: list[str] = []
+    real_replace = os.replace
+
+    def replace(src, dst):
+        if stop_at == f"rename {len(renames)}":
+            raise KeyboardInterrupt
+        renames.append(dst)
+        real_replace(src, dst)
+
+    def stop(*args):
+        raise KeyboardInterrupt
+
+    with RunStore.create(root, parse_config(SMALL)) as store:
+        if stop_at == "fsync":
+            monkeypatch.setattr(st, "_fsync_all", stop)
+        elif stop_at == "manifest":
+            monkeypatch.setattr(store, "_append_manifest", stop)
+        else:
+            monkeypatch.setattr(st.os, "replace", replace)
+        with pytest.raises(KeyboardInterrupt):
+            store.commit_many(cases)
+        monkeypatch.undo()
+    assert not list((root / "cases").glob(".*.tmp"))  # no half-written file left behind
+    again = RunStore.open(root)
+    renamed = int(stop_at.split()[1]) if stop_at.startswith("rename") else 0
+    assert again.completed() == set(IDS[:renamed]) and not again.corrupt()
+    for cid, data in cases[:renamed]:
+        assert again.case_path(cid).read_bytes() == data
+
+
+def _sweep_with_solves_counted(monkeypatch, stop_after: int | None = None):
+    """Count the solves of a serial sweep (and raise KeyboardInterrupt in solve number
+    ``stop_after + 1``, as a Ctrl-C that reaches the solver would)."""
+    import experiments.sweep as sweep
+
+    real = sweep.solver_for
+    solves = [0]
+
+    class Counted:
+        def __init__(self, inner):
+            self.inner = inner
+
+        def __getattr__(self, name):
+            return getattr(self.inner, name)
+
+        def solve(self, *args, **kw):
+            if stop_after is not None and solves[0] == stop_after:
+                raise KeyboardInterrupt
+            solves[0] += 1
+            return self.inner.solve(*args, **kw)
+
+    monkeypatch.setattr(sweep, "solver_for", lambda model, ocp: Counted(real(model, ocp)))
+    return solves
+
+
+def test_cases_are_committed_in_groups_and_each_reported_once(tmp_path, monkeypatch):
+    import experiments.sweep as sweep
+
+    monkeypatch.setattr(sweep, "COMMIT_INTERVAL", 1e9)  # only the size closes a group
+    monkeypatch.setattr(sweep, "COMMIT_MAX_CASES", 5)
+    groups: list[int] = []
+    real = RunStore.commit_many
+    monkeypatch.setattr(
+        RunStore, "commit_many", lambda self, cases: (groups.append(len(cases)), real(self, cases))
+    )
+    cfg = parse_config(EIGHT)
+    seen: list[str] = []
+    with RunStore.create(tmp_path / "r", cfg) as store:
+        counts = run_sweep(cfg, store, progress=False, on_case=lambda cid, st: seen.append(cid))
+        assert store.completed() == set(seen)
+    assert counts["solved"] == 16 and sorted(seen) == sorted(set(seen))
+    assert groups == [5, 5, 5, 1]
+
+
+def test_an_interrupt_commits_the_cases_solved_before_it(tmp_path, monkeypatch):
+    """Solved cases wait for their group: Ctrl-C commits them before the sweep stops."""
+    import experiments.sweep as sweep
+    from experiments.sweep import SweepInterrupted
+
+    monkeypatch.setattr(sweep, "COMMIT_INTERVAL", 1e9)  # nothing committed before the end
+    solves = _sweep_with_solves_counted(monkeypatch, stop_after=4)
+    cfg = parse_config(EIGHT)
+    with RunStore.create(tmp_path / "r", cfg) as store:
+        with pytest.raises(SweepInterrupted) as exc:
+            run_sweep(cfg, store, progress=False)
+        # EIGHT by similarity: each solve at q̇0 = 0.9 answers ±0.9, so 4 solves are 8 cases
+        assert solves[0] == 4 and exc.value.saved == 8 == len(store.completed())
+        assert not store.corrupt()
+        assert all(r["status"] == "optimal" for r in store.rows())
+
+
+# ---------------------------------------------------------------------------------------------
 # corrupted case files
 # ---------------------------------------------------------------------------------------------
 def _truncate(p: Path, other: Path) -> None:
