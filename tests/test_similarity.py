@@ -184,6 +184,25 @@ def test_sweep_by_similarity_matches_direct_sweep(tmp_path):
     assert derived == 18 - 6
 
 
+def test_reference_gammas_equal_but_for_rounding_are_one_solve():
+    """10 (0.3/0.9)² and 90 (0.1/0.9)² are both 10/9, but round to neighbouring floats: one
+    solve answers both."""
+    assert reference_gamma(10.0, 0.3, 0.9) != reference_gamma(90.0, 0.1, 0.9)  # the premise
+    sweep = {"gamma": [10, 90], "qdot0": [0.9, 0.3, 0.1]}
+    cfg = parse_config({"name": "r", "ocp": {"intervals": 12}, "sweep": sweep})
+    (chain,) = plan(cfg)
+    # 10/81, 10/9 (twice), 10 (of 10 at 0.9 and 90 at 0.3), 90: to the merge's 1e-13
+    expected = [10 / 81, 10 / 9, 10.0, 90.0]
+    assert [g for g, _ in chain.targets] == pytest.approx(expected, rel=1e-13)
+    assert chain.targets[2][0] == 10.0  # the case γ = 10 at 0.9 is its own reference
+    rows = {cid: row for cid, row, _ in run_chain(chain.spec())}
+    assert len(rows) == 6 and all(r["status"] == "optimal" for r in rows.values())
+    a, b = rows["g10_v+0p3_d0"], rows["g90_v+0p1_d0"]
+    assert "similarity" in a["message"] and "similarity" in b["message"]
+    # both map the same solve: J = r² J_ref with r = 1/3 and 1/9, to a few roundings
+    assert b["cost"] == pytest.approx(a["cost"] / 9.0, rel=1e-14)
+
+
 def test_derived_cases_store_their_reference_dense_samples_mapped():
     """A derived case's dense samples are its reference's times r, and agree with its own
     (mapped) interpolant to rounding."""
