@@ -302,14 +302,22 @@ def encode_case(row: dict, arrays: dict[str, np.ndarray]) -> bytes:
     return _npz_bytes(payload)
 
 
-def decode_case(data: bytes) -> tuple[dict, dict[str, np.ndarray]]:
+def decode_case(data: bytes, *, arrays: bool = True) -> tuple[dict, dict[str, np.ndarray]]:
     """Inverse of :func:`encode_case`: ``(row, arrays)``.
+
+    Parameters
+    ----------
+    data : bytes
+        The bytes of a case file.
+    arrays : bool
+        Read the arrays too; if false, only the row is read (``arrays`` is then ``{}``).
 
     Raises
     ------
     ValueError
         If the bytes are not a case file (what is wrong is in the message).
     """
+    want_arrays = arrays
     if not data:
         raise ValueError("is empty (zero length)")
     if not zipfile.is_zipfile(io.BytesIO(data)):
@@ -319,14 +327,14 @@ def decode_case(data: bytes) -> tuple[dict, dict[str, np.ndarray]]:
             if "meta" not in z.files:
                 raise ValueError("is an npz archive but not a case file (no meta)")
             row = _loads(str(z["meta"]))
-            arrays = {k: z[k] for k in z.files if k != "meta"}
+            got = {k: z[k] for k in z.files if k != "meta"} if want_arrays else {}
     except ValueError:
         raise
     except Exception as exc:  # zlib/zip/json errors of a damaged archive
         raise ValueError(f"cannot be read ({type(exc).__name__}: {exc})") from None
     if not isinstance(row, dict) or "case_id" not in row:
         raise ValueError("is an npz archive but not a case file (its meta has no case_id)")
-    return row, arrays
+    return row, got
 
 
 class RunStore:
@@ -736,8 +744,18 @@ class RunStore:
             return 0
         return sum(1 for p in self.cases_dir.glob("*.npz") if p.stem in manifest)
 
-    def load_case(self, case_id: str) -> tuple[dict, dict[str, np.ndarray]]:
+    def load_case(
+        self, case_id: str, *, arrays: bool = True
+    ) -> tuple[dict, dict[str, np.ndarray]]:
         """``(row, arrays)`` of a committed case.
+
+        Parameters
+        ----------
+        case_id : str
+            The case.
+        arrays : bool
+            Read the arrays too; if false, only the row (a fraction of the time), with
+            ``arrays`` ``{}``. The whole file is verified either way.
 
         Raises
         ------
@@ -753,16 +771,16 @@ class RunStore:
         if problem is not None:
             raise CorruptRunError(problem)
         try:
-            row, arrays = decode_case(path.read_bytes())
+            row, got = decode_case(path.read_bytes(), arrays=arrays)
         except ValueError as exc:
             raise CorruptRunError(f"{path}: {exc}") from None
         if row["case_id"] != case_id:  # a manifest edited to match the wrong file
             raise CorruptRunError(f"{path}: holds case {row['case_id']!r}, not {case_id!r}")
-        return row, arrays
+        return row, got
 
     def rows(self) -> list[dict]:
         """Rows of every verified case, sorted by (model, delta, qdot0, gamma)."""
-        rows = [self.load_case(cid)[0] for cid in self.completed()]
+        rows = [self.load_case(cid, arrays=False)[0] for cid in self.completed()]
         rows.sort(
             key=lambda r: (
                 json.dumps(r.get("model", {}), sort_keys=True),

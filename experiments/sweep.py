@@ -935,7 +935,9 @@ def _reusable_cases(
         )
     done = store.completed()
     if retry_failed:
-        failed_before = {cid for cid in done if store.load_case(cid)[0]["status"] != "optimal"}
+        failed_before = {
+            cid for cid in done if store.load_case(cid, arrays=False)[0]["status"] != "optimal"
+        }
         if failed_before:
             log(f"retrying {len(failed_before)} failed cases")
         done -= failed_before

@@ -113,6 +113,9 @@ def test_manifest_records_the_checksum_of_every_case(solved):
         assert decode_case(data)[0]["case_id"] == e["case_id"]  # the id is inside the file too
     assert store.completed() == set(IDS)
     store.verify()
+    for cid in IDS:  # the row alone is the row of the whole file
+        row, arrays = store.load_case(cid)
+        assert store.load_case(cid, arrays=False) == (row, {}) and arrays
     derived = json.loads((solved / "derived.json").read_text())
     assert set(derived["cases"]) == set(IDS)
     assert {"results.csv", "fits.json"} <= set(derived["files"])
@@ -337,6 +340,8 @@ def test_corrupt_case_is_named_refused_by_report_and_recomputed_on_resume(
     assert problem.startswith(str(victim)) and words in problem, problem
     with pytest.raises(CorruptRunError, match="g700_v"):
         store.load_case("g700_v+0p9_d0")  # a reader never gets the wrong numbers
+    with pytest.raises(CorruptRunError, match="g700_v"):
+        store.load_case("g700_v+0p9_d0", arrays=False)  # nor the wrong row
     code, err = _report(run, capsys)
     assert code == 2 and str(victim) in err and words in err, err
     assert len(err.strip().splitlines()) == 1, err
