@@ -1,3 +1,31 @@
+"""The result store: one run directory that loses nothing.
+
+Layout of a run directory::
+
+    config.yaml         the resolved config (``extends`` applied, defaults filled in)
+    provenance.json     package and solver versions, git commit, config hash, times
+    manifest.jsonl      one line per committed case: its id, the sha256 and size of its file
+    cases/<id>.npz      one optimal-control case: arrays and, under ``meta``, its row (JSON)
+    results.csv         one row per case (rebuilt from cases/)
+    fits.json           fitted gains per fit group and gamma
+    certificates.json   stability certificates and expectation outcomes
+    closed_loop.npz     simulations under the fitted regulator (Figs. 10, 11) and metrics
+    recovery.json       largest recoverable impact per controller
+    derived.json        the checksums of the cases and analysis files the analysis read/wrote
+    figures/            PNG and PDF of every figure
+    report.md           the report
+    .lock               held by the process writing the run
+
+Cases are committed atomically, one or a group at a time (:meth:`RunStore.commit_many`):
+each file is written under a temporary name and flushed to disk, the manifest lines are
+appended and flushed, then the files take their names (``os.replace`` is atomic on POSIX) and
+the directory is flushed. A case counts only if its file has the checksum its manifest line
+records, so a run killed at any moment, SIGKILL included, leaves every case whole or absent;
+``--resume`` computes the missing ones. A case that failed is a committed answer too (its row
+holds the status and the message) and is not retried by ``--resume`` without
+``--retry-failed``.
+"""
+
 from __future__ import annotations
 
 import csv
