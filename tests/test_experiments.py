@@ -217,11 +217,10 @@ def _ankle(*args: str, **kw) -> subprocess.Popen:
 
 @pytest.mark.slow
 def test_resume_after_sigkill_gives_identical_results(tmp_path):
-    cfg = _write(
-        tmp_path,
-        "c.yaml",
-        SMALL.replace("gamma: [0, 300, 700]", "gamma: [0, 100, 200, 300, 400, 500, 600, 700]"),
-    )
+    # 36 γ (72 cases): long enough that the kill comes between two groups of commits (cases
+    # are committed in groups of about COMMIT_INTERVAL, and 16 cases are solved within one)
+    gammas = ", ".join(str(20 * i) for i in range(36))
+    cfg = _write(tmp_path, "c.yaml", SMALL.replace("gamma: [0, 300, 700]", f"gamma: [{gammas}]"))
     ref = tmp_path / "ref"
     p = _ankle("run", str(cfg), "--out", str(ref), "--no-figures", "--quiet")
     out, err = p.communicate(timeout=300)
@@ -238,11 +237,11 @@ def test_resume_after_sigkill_gives_identical_results(tmp_path):
     os.kill(p.pid, signal.SIGKILL)
     p.wait(timeout=30)
     n_before = len(list(cases.glob("*.npz")))
-    assert 5 <= n_before < 16, n_before  # killed mid-run
+    assert 5 <= n_before < 72, n_before  # killed mid-run
     p = _ankle("run", str(cfg), "--out", str(killed), "--resume", "--no-figures")
     out, err = p.communicate(timeout=300)
     assert p.returncode == 0, err
-    assert f"{16 - n_before} computed now, {n_before} from before" in out
+    assert f"{72 - n_before} computed now, {n_before} from before" in out
     assert _rows(killed) == _rows(ref)
 
 
