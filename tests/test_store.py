@@ -715,6 +715,8 @@ EIGHT = {
     "sweep": {"gamma": [100.0 * i for i in range(8)], "qdot0": [0.9, -0.9]},
     "fits": [{"name": "pm", "qdot0": [0.9, -0.9]}],
 }
+#: 36 γ, 72 cases: a sweep that lasts several groups of commits (EIGHT fits in one or two)
+LONG = {**EIGHT, "sweep": {"gamma": [20.0 * i for i in range(36)], "qdot0": [0.9, -0.9]}}
 
 
 def _ankle(*args: str) -> subprocess.Popen:
@@ -734,7 +736,7 @@ def test_ctrl_c_saves_says_how_to_resume_and_resume_is_identical(tmp_path, kind)
     cfg = tmp_path / "c.yaml"
     # pool: always, as the work is too small for the automatic choice to start one
     executor = {"kind": kind, "workers": 2, "pool": "always"}
-    cfg.write_text(json.dumps({**EIGHT, "executor": executor}))
+    cfg.write_text(json.dumps({**LONG, "executor": executor}))
     ref = tmp_path / "ref"
     p = _ankle("run", str(cfg), "--out", str(ref), "--no-figures", "--quiet")
     stdout, stderr = p.communicate(timeout=300)
@@ -742,7 +744,7 @@ def test_ctrl_c_saves_says_how_to_resume_and_resume_is_identical(tmp_path, kind)
     assert stderr == ""  # --quiet: no progress, no log lines
     assert stdout == f"{ref}\n"  # --quiet: the run directory's path, nothing else
     # interrupt before any case, after a few, and late in the sweep
-    for n_cases in (0, 3, 12):
+    for n_cases in (0, 3, 40):
         out = tmp_path / f"int{n_cases}"
         p = _ankle("run", str(cfg), "--out", str(out), "--no-figures")
         deadline = time.time() + 120
@@ -764,11 +766,11 @@ def test_ctrl_c_saves_says_how_to_resume_and_resume_is_identical(tmp_path, kind)
         assert resume.endswith("--resume --no-figures") and str(out) in resume
         assert latency < 10  # generous for a loaded 2-core machine; the target is ~1 s
         saved = RunStore.open(out).count_committed()
-        assert f"{saved} of 16 cases are saved" in last
+        assert f"{saved} of 72 cases are saved" in last
         p = _ankle(*resume.split()[1:])
         stdout, stderr = p.communicate(timeout=300)
         assert p.returncode == 0, stderr
-        assert f"{16 - saved} computed now, {saved} from before" in stdout
+        assert f"{72 - saved} computed now, {saved} from before" in stdout
         assert _csv(out) == _csv(ref)
 
 
