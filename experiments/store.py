@@ -169,6 +169,8 @@ def _write_all(fd: int, data: bytes) -> None:
 
 #: most files flushed at once by :func:`_fsync_all`
 _FSYNC_THREADS = 8
+#: most case files :meth:`RunStore.commit_many` holds open at once
+_OPEN_FILES = 64
 
 
 def _fsync_all(fds: list[int]) -> None:
@@ -668,20 +670,22 @@ class RunStore:
         _mkdir(self.cases_dir)
         tmps: list[str] = []
         try:
-            fds = []
-            try:
-                for cid, data in cases:
-                    fd, tmp = tempfile.mkstemp(
-                        dir=self.cases_dir, prefix=f".{cid}.npz.", suffix=".tmp"
-                    )
-                    fds.append(fd)
-                    tmps.append(tmp)
-                    _write_all(fd, data)
-                    os.fchmod(fd, 0o666 & ~_UMASK)  # mkstemp makes 0600
-                _fsync_all(fds)
-            finally:
-                for fd in fds:
-                    os.close(fd)
+            # written and flushed a slice at a time: a bounded number of open files
+            for start in range(0, len(cases), _OPEN_FILES):
+                fds = []
+                try:
+                    for cid, data in cases[start : start + _OPEN_FILES]:
+                        fd, tmp = tempfile.mkstemp(
+                            dir=self.cases_dir, prefix=f".{cid}.npz.", suffix=".tmp"
+                        )
+                        fds.append(fd)
+                        tmps.append(tmp)
+                        _write_all(fd, data)
+                        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600
+                    _fsync_all(fds)
+                finally:
+                    for fd in fds:
+                        os.close(fd)
             entries = [
                 {"case_id": cid, "sha256": _sha256(data), "size": len(data)} for cid, data in cases
             ]

@@ -497,7 +497,7 @@ _POLL = 0.2
 #: directory per group, see RunStore.commit_many): a case waits at most about this long, in
 #: seconds, before it is committed, and a group holds at most this many cases and bytes
 COMMIT_INTERVAL = 0.25
-COMMIT_MAX_CASES = 512
+COMMIT_MAX_CASES = 256
 COMMIT_MAX_BYTES = 32 * 2**20
 
 

@@ -175,7 +175,11 @@ def _small_cases() -> list[tuple[str, bytes]]:
     ]
 
 
-def test_commit_many_records_every_case_of_the_group(tmp_path):
+@pytest.mark.parametrize("open_files", [64, 3])  # the group in one slice, or in two
+def test_commit_many_records_every_case_of_the_group(tmp_path, monkeypatch, open_files):
+    import experiments.store as st
+
+    monkeypatch.setattr(st, "_OPEN_FILES", open_files)
     cases = _small_cases()
     with RunStore.create(tmp_path / "r", parse_config(SMALL)) as store:
         store.commit_many(cases)
