@@ -1101,6 +1101,13 @@ def run_sweep(
             bar.close()
             saved = len(store.completed() & planned)
             raise SweepInterrupted(saved, len(planned)) from None
+        except Exception:
+            # a lost worker or scheduler, or a commit that failed: the cases received before
+            # are kept (a commit that failed is not tried again)
+            _close(items)
+            with contextlib.suppress(Exception):
+                commits.flush()
+            raise
         finally:
             _close(items)
     return {"total": total, "skipped": total - todo, "solved": solved, "failed": failed}

@@ -293,6 +293,26 @@ def test_an_interrupt_commits_the_cases_solved_before_it(tmp_path, monkeypatch):
         assert all(r["status"] == "optimal" for r in store.rows())
 
 
+def test_a_lost_worker_keeps_the_cases_received_before_it(tmp_path, monkeypatch):
+    import experiments.sweep as sweep
+
+    monkeypatch.setattr(sweep, "COMMIT_INTERVAL", 1e9)  # nothing committed before the end
+    real = sweep._case_items
+
+    def lost_after_five(*args):
+        for n, item in enumerate(real(*args)):
+            if n == 5:
+                raise SweepError("a worker process failed (injected)")
+            yield item
+
+    monkeypatch.setattr(sweep, "_case_items", lost_after_five)
+    cfg = parse_config(EIGHT)
+    with RunStore.create(tmp_path / "r", cfg) as store:
+        with pytest.raises(SweepError, match="injected"):
+            run_sweep(cfg, store, progress=False)
+        assert len(store.completed()) == 5 and not store.corrupt()
+
+
 # ---------------------------------------------------------------------------------------------
 # corrupted case files
 # ---------------------------------------------------------------------------------------------
