@@ -173,15 +173,31 @@ _FSYNC_THREADS = 8
 _OPEN_FILES = 64
 
 
+def _flush_and_release(fd: int) -> None:
+    """``fsync`` a case file, then drop its pages from the page cache.
+
+    Once on disk, a case need not stay in memory, where a dense sweep's gigabyte and a half
+    of case files would only push out other data; on the 2-core VM of
+    benchmarks/bench_sweep.py, keeping them cost the writer about a millisecond of kernel
+    time per case after ~8,000 cases (reclaim). The analysis reads each case once, from disk.
+    """
+    os.fsync(fd)
+    if _RELEASE_CACHE:
+        os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+
+
+_RELEASE_CACHE = hasattr(os, "posix_fadvise") and hasattr(os, "POSIX_FADV_DONTNEED")
+
+
 def _fsync_all(fds: list[int]) -> None:
     """``fsync`` every file, several at a time: the file system commits concurrent flushes
     together, so a group costs about one flush rather than one per file."""
     if len(fds) <= 1:
         for fd in fds:
-            os.fsync(fd)
+            _flush_and_release(fd)
         return
     with ThreadPoolExecutor(min(_FSYNC_THREADS, len(fds))) as pool:
-        list(pool.map(os.fsync, fds))
+        list(pool.map(_flush_and_release, fds))
 
 
 def _sha256(data: bytes) -> str:
