@@ -1,16 +1,48 @@
+"""The result store: one run directory that loses nothing.
+
+Layout of a run directory::
+
+    config.yaml         the resolved config (``extends`` applied, defaults filled in)
+    provenance.json     package and solver versions, git commit, config hash, times
+    manifest.jsonl      one line per committed case: its id, the sha256 and size of its file
+    cases/<id>.npz      one optimal-control case: arrays and, under ``meta``, its row (JSON)
+    results.csv         one row per case (rebuilt from cases/)
+    fits.json           fitted gains per fit group and gamma
+    certificates.json   stability certificates and expectation outcomes
+    closed_loop.npz     simulations under the fitted regulator (Figs. 10, 11) and metrics
+    recovery.json       largest recoverable impact per controller
+    derived.json        the checksums of the cases and analysis files the analysis read/wrote
+    figures/            PNG and PDF of every figure
+    report.md           the report
+    .lock               held by the process writing the run
+
+Cases are committed atomically, one or a group at a time (:meth:`RunStore.commit_many`):
+each file is written under a temporary name and flushed to disk, the manifest lines are
+appended and flushed, then the files take their names (``os.replace`` is atomic on POSIX) and
+the directory is flushed. A case counts only if its file has the checksum its manifest line
+records, so a run killed at any moment, SIGKILL included, leaves every case whole or absent;
+``--resume`` computes the missing ones. A case that failed is a committed answer too (its row
+holds the status and the message) and is not retried by ``--resume`` without
+``--retry-failed``.
+"""
+
 from __future__ import annotations
 
 import csv
+import functools
 import hashlib
 import io
 import json
 import os
 import platform
+import struct
 import sys
 import tempfile
 import time
 import zipfile
-from collections.abc import Callable, Iterable
+import zlib
+from collections.abc import Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -113,9 +145,7 @@ def _mkdir(path: Path) -> None:
         _fsync_dir(p.parent)
 
 
-def _atomic_write_bytes(
-    path: Path, data: bytes, before_rename: Callable[[], None] | None = None
-) -> None:
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
     _mkdir(path.parent)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
@@ -124,13 +154,50 @@ def _atomic_write_bytes(
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; a run directory is for sharing
-        if before_rename is not None:
-            before_rename()
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     _fsync_dir(path.parent)
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view) :]
+
+
+#: most files flushed at once by :func:`_fsync_all`
+_FSYNC_THREADS = 8
+#: most case files :meth:`RunStore.commit_many` holds open at once
+_OPEN_FILES = 64
+
+
+def _flush_and_release(fd: int) -> None:
+    """``fsync`` a case file, then drop its pages from the page cache.
+
+    Once on disk, a case need not stay in memory, where a dense sweep's gigabyte and a half
+    of case files would only push out other data; on the 2-core VM of
+    benchmarks/bench_sweep.py, keeping them cost the writer about a millisecond of kernel
+    time per case after ~8,000 cases (reclaim). The analysis reads each case once, from disk.
+    """
+    os.fsync(fd)
+    if _RELEASE_CACHE:
+        os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+
+
+_RELEASE_CACHE = hasattr(os, "posix_fadvise") and hasattr(os, "POSIX_FADV_DONTNEED")
+
+
+def _fsync_all(fds: list[int]) -> None:
+    """``fsync`` every file, several at a time: the file system commits concurrent flushes
+    together, so a group costs about one flush rather than one per file."""
+    if len(fds) <= 1:
+        for fd in fds:
+            _flush_and_release(fd)
+        return
+    with ThreadPoolExecutor(min(_FSYNC_THREADS, len(fds))) as pool:
+        list(pool.map(_flush_and_release, fds))
 
 
 def _sha256(data: bytes) -> str:
@@ -141,6 +208,18 @@ def _dumps(obj: Any) -> str:
     # strict JSON: NaN/inf as the strings "nan", "inf", "-inf" (ocp.to_jsonable); _loads
     # turns them back into floats
     return json.dumps(to_jsonable(obj), indent=2, sort_keys=True, allow_nan=False)
+
+
+def _compact_json(obj: Any) -> str:
+    """``obj`` as one line of strict JSON, in the encoding of :func:`_dumps` (NaN and ±inf as
+    strings) but by the C encoder of the json module, which an indented dump does not use."""
+    try:
+        # most rows hold only Python numbers, strings and finite floats: no copy needed
+        return json.dumps(obj, sort_keys=True, allow_nan=False, separators=(",", ":"))
+    except (TypeError, ValueError):  # numpy scalars or arrays, NaN or ±inf
+        return json.dumps(
+            to_jsonable(obj), sort_keys=True, allow_nan=False, separators=(",", ":")
+        )
 
 
 def _loads(text: str) -> Any:
@@ -194,29 +273,97 @@ def _check_empty(root: Path) -> None:
         raise RunExistsError(f"{root} exists and is not an empty run directory")
 
 
+_ZIP_LOCAL = struct.Struct("<IHHHHHIIIHH")
+_ZIP_CENTRAL = struct.Struct("<IHHHHHHIIIHHHHHII")
+_ZIP_END = struct.Struct("<IHHHHIIH")
+#: DOS date of 1980-01-01 (the zip epoch): a fixed date, so equal cases give equal bytes
+_ZIP_DATE = (1 << 5) | 1
+#: the most bytes an entry or archive may have without the zip64 extensions
+_ZIP_MAX = 0xFFFFFFFF
+
+
+@functools.lru_cache(maxsize=256)
+def _npy_header(dtype: np.dtype, shape: tuple[int, ...]) -> bytes:
+    # the arrays of a sweep's cases have a handful of shapes: the header is built once each
+    head = io.BytesIO()
+    descr = np.lib.format.dtype_to_descr(dtype)
+    np.lib.format.write_array_header_1_0(
+        head, {"descr": descr, "fortran_order": False, "shape": shape}
+    )
+    return head.getvalue()
+
+
+def _npy_bytes(a: np.ndarray) -> bytes:
+    """``a`` in the ``.npy`` format, as :func:`numpy.save` writes it."""
+    a = np.asarray(a)
+    if not a.flags.c_contiguous:
+        a = np.ascontiguousarray(a)  # (0-d arrays are contiguous: their shape is kept)
+    if a.dtype.hasobject:
+        raise TypeError("case arrays hold numbers or text, not Python objects")
+    return _npy_header(a.dtype, a.shape) + a.tobytes()
+
+
+def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    """An uncompressed ``.npz`` archive of ``arrays`` (what :func:`numpy.savez` writes, read
+    by :func:`numpy.load`), built in one pass: a zip of stored (not deflated) members
+    ``<name>.npy``, each with its CRC-32, and a fixed date."""
+    parts: list[bytes] = []
+    central: list[bytes] = []
+    offset = 0
+    for key, a in arrays.items():
+        name = f"{key}.npy".encode()
+        data = _npy_bytes(a)
+        crc, n = zlib.crc32(data), len(data)
+        flags = 0 if name.isascii() else 0x800  # bit 11: the name is UTF-8
+        head = _ZIP_LOCAL.pack(0x04034B50, 20, flags, 0, 0, _ZIP_DATE, crc, n, n, len(name), 0)
+        central.append(
+            _ZIP_CENTRAL.pack(
+                0x02014B50, 20, 20, flags, 0, 0, _ZIP_DATE, crc, n, n, len(name), 0, 0, 0, 0,
+                0o644 << 16, offset,
+            )
+            + name
+        )
+        parts += (head, name, data)
+        offset += len(head) + len(name) + n
+    cd = b"".join(central)
+    if offset + len(cd) > _ZIP_MAX or len(central) > 0xFFFF:
+        buf = io.BytesIO()  # beyond the plain zip format: numpy writes the zip64 extensions
+        np.savez(buf, **arrays)
+        return buf.getvalue()
+    parts += (cd, _ZIP_END.pack(0x06054B50, 0, 0, len(central), len(central), len(cd), offset, 0))
+    return b"".join(parts)
+
+
 def encode_case(row: dict, arrays: dict[str, np.ndarray]) -> bytes:
     """The bytes of a case file: the arrays and, under ``meta``, the row as JSON.
 
     Built where the case is solved, so that only bytes cross the process boundary and the
-    checksum the driver records is that of exactly these bytes.
+    checksum the driver records is that of exactly these bytes. The same row and arrays give
+    the same bytes.
     """
-    buf = io.BytesIO()
     payload = dict(arrays)
-    payload["meta"] = np.array(_dumps(row))
+    payload["meta"] = np.array(_compact_json(row))
     # stored, not deflated: the arrays are float64 trajectories that deflate by ~15 % only,
     # at ~10x the time of writing them (the cost of a case derived by similarity)
-    np.savez(buf, **payload)
-    return buf.getvalue()
+    return _npz_bytes(payload)
 
 
-def decode_case(data: bytes) -> tuple[dict, dict[str, np.ndarray]]:
+def decode_case(data: bytes, *, arrays: bool = True) -> tuple[dict, dict[str, np.ndarray]]:
     """Inverse of :func:`encode_case`: ``(row, arrays)``.
+
+    Parameters
+    ----------
+    data : bytes
+        The bytes of a case file.
+    arrays : bool
+        Read the arrays too; if false, only the row is read (``arrays`` is then ``{}``).
 
     Raises
     ------
     ValueError
         If the bytes are not a case file (what is wrong is in the message).
     """
+    want_arrays = arrays
     if not data:
         raise ValueError("is empty (zero length)")
     if not zipfile.is_zipfile(io.BytesIO(data)):
@@ -226,14 +373,14 @@ def decode_case(data: bytes) -> tuple[dict, dict[str, np.ndarray]]:
             if "meta" not in z.files:
                 raise ValueError("is an npz archive but not a case file (no meta)")
             row = _loads(str(z["meta"]))
-            arrays = {k: z[k] for k in z.files if k != "meta"}
+            got = {k: z[k] for k in z.files if k != "meta"} if want_arrays else {}
     except ValueError:
         raise
     except Exception as exc:  # zlib/zip/json errors of a damaged archive
         raise ValueError(f"cannot be read ({type(exc).__name__}: {exc})") from None
     if not isinstance(row, dict) or "case_id" not in row:
         raise ValueError("is an npz archive but not a case file (its meta has no case_id)")
-    return row, arrays
+    return row, got
 
 
 class RunStore:
@@ -484,19 +631,22 @@ class RunStore:
         _atomic_write_bytes(self.manifest_path, text.encode())
         self._manifest_problems = []
 
-    def _append_manifest(self, entry: dict) -> None:
-        line = (json.dumps(entry, sort_keys=True) + "\n").encode()
+    def _append_manifest(self, entries: list[dict]) -> None:
+        """Append one line per entry, durable when this returns (one write, one flush)."""
+        text = "".join(json.dumps(e, sort_keys=True) + "\n" for e in entries).encode()
         path = self.manifest_path
         new = not path.exists()
         fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
         try:
-            os.write(fd, line)
+            _write_all(fd, text)
             os.fsync(fd)
         finally:
             os.close(fd)
         if new:
             _fsync_dir(self.root)
-        self._load_manifest()[entry["case_id"]] = entry
+        manifest = self._load_manifest()
+        for e in entries:
+            manifest[e["case_id"]] = e
 
     # -- cases ---------------------------------------------------------------------------
     def case_path(self, case_id: str) -> Path:
@@ -507,18 +657,66 @@ class RunStore:
         self.commit_encoded(case_id, encode_case(row, arrays))
 
     def commit_encoded(self, case_id: str, data: bytes) -> None:
-        """Commit a case file built by :func:`encode_case` and record its checksum.
+        """Commit a case file built by :func:`encode_case` and record its checksum
+        (:meth:`commit_many` of one case)."""
+        self.commit_many([(case_id, data)])
 
-        The manifest line is durable before the file takes its name, so every case file in
-        place has its line; a kill in between leaves a line without its file, and the case
-        is computed again.
+    def commit_many(self, cases: Sequence[tuple[str, bytes]]) -> None:
+        """Commit case files built by :func:`encode_case` as one group, and record their
+        checksums.
+
+        Each file is written under a temporary name and flushed to disk, then the manifest
+        lines of all of them are appended with one flush, then every file takes its name and
+        the directory is flushed once. The manifest line of a case is durable before its file
+        takes its name, so every case file in place has its line; a kill in between leaves
+        lines without their files, and those cases are computed again. Whatever the moment of
+        a kill, each case of the group is whole or absent: a file in place holds exactly the
+        bytes whose checksum its line records.
+
+        Parameters
+        ----------
+        cases : sequence of (str, bytes)
+            ``(case_id, file bytes)``; ids must be distinct.
         """
-        path = self.case_path(case_id)
-        digest = _sha256(data)
-        entry = {"case_id": case_id, "sha256": digest, "size": len(data)}
-        _atomic_write_bytes(path, data, before_rename=lambda: self._append_manifest(entry))
-        st = path.stat()
-        self._hashes[case_id] = ((st.st_ino, st.st_size, st.st_mtime_ns), digest)
+        if not cases:
+            return
+        ids = [cid for cid, _ in cases]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"commit_many: repeated case ids {sorted(ids)[:5]}")
+        _mkdir(self.cases_dir)
+        tmps: list[str] = []
+        try:
+            # written and flushed a slice at a time: a bounded number of open files
+            for start in range(0, len(cases), _OPEN_FILES):
+                fds = []
+                try:
+                    for cid, data in cases[start : start + _OPEN_FILES]:
+                        fd, tmp = tempfile.mkstemp(
+                            dir=self.cases_dir, prefix=f".{cid}.npz.", suffix=".tmp"
+                        )
+                        fds.append(fd)
+                        tmps.append(tmp)
+                        _write_all(fd, data)
+                        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600
+                    _fsync_all(fds)
+                finally:
+                    for fd in fds:
+                        os.close(fd)
+            entries = [
+                {"case_id": cid, "sha256": _sha256(data), "size": len(data)} for cid, data in cases
+            ]
+            self._append_manifest(entries)
+            for tmp, cid in zip(tmps, ids, strict=True):
+                os.replace(tmp, self.case_path(cid))
+            tmps = []
+        except BaseException:
+            for tmp in tmps:
+                Path(tmp).unlink(missing_ok=True)
+            raise
+        _fsync_dir(self.cases_dir)
+        for e in entries:
+            st = self.case_path(e["case_id"]).stat()
+            self._hashes[e["case_id"]] = ((st.st_ino, st.st_size, st.st_mtime_ns), e["sha256"])
 
     def _file_sha(self, case_id: str, path: Path) -> tuple[str, bytes | None]:
         st = path.stat()
@@ -594,8 +792,18 @@ class RunStore:
             return 0
         return sum(1 for p in self.cases_dir.glob("*.npz") if p.stem in manifest)
 
-    def load_case(self, case_id: str) -> tuple[dict, dict[str, np.ndarray]]:
+    def load_case(
+        self, case_id: str, *, arrays: bool = True
+    ) -> tuple[dict, dict[str, np.ndarray]]:
         """``(row, arrays)`` of a committed case.
+
+        Parameters
+        ----------
+        case_id : str
+            The case.
+        arrays : bool
+            Read the arrays too; if false, only the row (a fraction of the time), with
+            ``arrays`` ``{}``. The whole file is verified either way.
 
         Raises
         ------
@@ -611,16 +819,16 @@ class RunStore:
         if problem is not None:
             raise CorruptRunError(problem)
         try:
-            row, arrays = decode_case(path.read_bytes())
+            row, got = decode_case(path.read_bytes(), arrays=arrays)
         except ValueError as exc:
             raise CorruptRunError(f"{path}: {exc}") from None
         if row["case_id"] != case_id:  # a manifest edited to match the wrong file
             raise CorruptRunError(f"{path}: holds case {row['case_id']!r}, not {case_id!r}")
-        return row, arrays
+        return row, got
 
     def rows(self) -> list[dict]:
         """Rows of every verified case, sorted by (model, delta, qdot0, gamma)."""
-        rows = [self.load_case(cid)[0] for cid in self.completed()]
+        rows = [self.load_case(cid, arrays=False)[0] for cid in self.completed()]
         rows.sort(
             key=lambda r: (
                 json.dumps(r.get("model", {}), sort_keys=True),

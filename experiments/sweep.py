@@ -5,7 +5,8 @@ The cases of a config are the product of its axes. Cases that differ only in γ 
 is the unit of work sent to a worker. A chain is deterministic — the same chain gives the same
 numbers on any worker — so results do not depend on the executor, and a resumed run re-runs an
 incomplete chain from its start and commits only the cases that are missing. A worker sends
-each case back as soon as it is solved (through a queue), and the driver commits it at once.
+each case back as soon as it is solved (through a queue, as the bytes of its file), and the
+driver commits the cases in groups of what arrived within a fraction of a second.
 
 CasADi's MUMPS is not thread-safe, hence processes (from a ``forkserver``) and not threads.
 """
@@ -156,11 +157,39 @@ def _similar_chain(chains: list[Chain]) -> list[Chain | SimilarChain]:
     for c in chains:
         for g in c.gammas:
             by_ref.setdefault(reference_gamma(g, c.qdot0, qdot_ref), []).append((g, c.qdot0))
-    if len(by_ref) == sum(len(c.gammas) for c in chains):
+    targets = _merge_rounding(by_ref, qdot_ref)
+    if len(targets) == sum(len(c.gammas) for c in chains):
         return list(chains)
     c0 = chains[0]
-    targets = tuple((g, tuple(by_ref[g])) for g in sorted(by_ref))
     return [SimilarChain(c0.model, c0.delta, qdot_ref, targets, c0.ocp)]
+
+
+#: reference γ closer than this (relative) are one: ``γ r²`` of the same class computed from
+#: different ``(γ, qdot0)`` differ by a few roundings (~1e-16), and scale_result accepts 1e-12
+_MERGE_RTOL = 1e-13
+
+
+def _merge_rounding(
+    by_ref: dict[float, list[tuple[float, float]]], qdot_ref: float
+) -> tuple[tuple[float, tuple[tuple[float, float], ...]], ...]:
+    """The targets of a :class:`SimilarChain`: reference γ that differ only by rounding (e.g.
+    ``10 (0.3/0.9)²`` and ``90 (0.1/0.9)²``) merged into one solve, in increasing γ.
+
+    The γ solved for a merged group is that of its case at ``qdot_ref`` if it has one (so the
+    reference is that case itself), else the smallest of the group.
+    """
+    groups: list[list[float]] = []
+    for g in sorted(by_ref):
+        if groups and g - groups[-1][0] <= _MERGE_RTOL * abs(g):
+            groups[-1].append(g)
+        else:
+            groups.append([g])
+    targets = []
+    for keys in groups:
+        cases = tuple(c for k in keys for c in by_ref[k])
+        own = [g for g, v in cases if v == qdot_ref]
+        targets.append((own[0] if own else keys[0], cases))
+    return tuple(targets)
 
 
 def plan(config: ExperimentConfig) -> list[Chain | SimilarChain]:
@@ -220,9 +249,19 @@ def solver_for(model: dict, ocp: dict):
     return _SOLVERS[key]
 
 
-def _case_payload(res, cid: str, model: dict) -> tuple[str, dict, dict[str, np.ndarray]]:
+def _dense(res) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(t, x, u)`` of ``res`` at :data:`DENSE_SAMPLES` times over its horizon."""
+    td = np.linspace(0.0, res.horizon, DENSE_SAMPLES)
+    xd, ud = res(td)
+    return td, xd, ud
+
+
+def _case_payload(
+    res, cid: str, model: dict, dense: tuple[np.ndarray, ...] | None = None
+) -> tuple[str, dict, dict[str, np.ndarray]]:
     """The row (table columns plus, under ``result``, the whole result's JSON part) and the
-    arrays (the result's, plus a dense sampling for the figures) of one case."""
+    arrays (the result's, plus a dense sampling for the figures: ``dense``, or
+    :func:`_dense` of ``res``) of one case."""
     meta, arrays = res.to_payload()
     p, st = res.problem, res.stats
     row = {
@@ -252,8 +291,7 @@ def _case_payload(res, cid: str, model: dict) -> tuple[str, dict, dict[str, np.n
         "result": meta,
     }
     if res.t.size:
-        td = np.linspace(0.0, res.horizon, DENSE_SAMPLES)
-        xd, ud = res(td)
+        td, xd, ud = _dense(res) if dense is None else dense
         arrays.update(t_dense=td, x_dense=xd, u_dense=ud)
     return cid, row, arrays
 
@@ -364,10 +402,13 @@ def _run_similar_chain(spec: dict, skip: tuple[str, ...]) -> Iterator[tuple[str,
             prev = ref
         else:
             ref = None
+        ref_dense = None  # the reference's dense sampling, mapped onto each case of it
         for g, v in cases:
             cid = case_id(g, v, delta, model)
             if cid not in skip:
-                yield _similar_case(solver, ref, prev, (g, v, delta), cid, model)
+                if ref is not None and ref_dense is None:
+                    ref_dense = _dense(ref)
+                yield _similar_case(solver, ref, prev, (g, v, delta), cid, model, ref_dense)
 
 
 def _check_user_stop(res) -> None:
@@ -376,28 +417,44 @@ def _check_user_stop(res) -> None:
         raise KeyboardInterrupt
 
 
-def _similar_case(solver, ref, prev, case: tuple[float, float, float], cid: str, model: dict):
+def _similar_case(
+    solver,
+    ref,
+    prev,
+    case: tuple[float, float, float],
+    cid: str,
+    model: dict,
+    ref_dense: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+):
     """One case of a similarity chain: mapped from the optimal reference ``ref``, or solved
-    directly from ``prev`` without one; ``(case_id, row, arrays)``."""
+    directly from ``prev`` without one; ``(case_id, row, arrays)``.
+
+    The dense sampling of a mapped case is that of the reference (``ref_dense``, computed
+    if not given) mapped by ``x -> r x``, as every other array.
+    """
     from ocp._similarity import scale_result
 
     g, v, delta = case
+    dense = None
     try:
         if ref is None:
             with _native():
                 res = solver.solve(g, v, delta, warm_start=prev)
             _check_user_stop(res)
         elif (g, v) == (ref.problem.gamma, ref.problem.qdot0):
-            res = ref  # the reference is a case of the sweep
+            res, dense = ref, ref_dense  # the reference is a case of the sweep
         else:
             ref_id = case_id(ref.problem.gamma, ref.problem.qdot0, delta, model)
             res = scale_result(ref, solver.problem(g, v, delta), source=f"case {ref_id}")
+            td, xd, ud = _dense(ref) if ref_dense is None else ref_dense
+            r = v / ref.problem.qdot0  # the factor of scale_result
+            dense = (td, xd * r, ud * r)
     except KeyboardInterrupt:
         raise
     except Exception as exc:
         msg = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"
         return cid, _error_row(cid, g, v, delta, model, msg), {}
-    return _case_payload(res, cid, model)
+    return _case_payload(res, cid, model, dense)
 
 
 def _encoded_chain(spec: dict, skip: tuple[str, ...]) -> Iterator[tuple[str, str, bytes]]:
@@ -436,6 +493,12 @@ DASK_CONNECT_TIMEOUT = 10.0
 DASK_NO_WORKER_GRACE = 10.0
 #: how often the driver wakes up to notice Ctrl-C, a dead worker and to redraw the progress
 _POLL = 0.2
+#: the driver commits the solved cases in groups (one flush of the manifest and of the cases
+#: directory per group, see RunStore.commit_many): a case waits at most about this long, in
+#: seconds, before it is committed, and a group holds at most this many cases and bytes
+COMMIT_INTERVAL = 0.25
+COMMIT_MAX_CASES = 256
+COMMIT_MAX_BYTES = 32 * 2**20
 
 
 class SweepError(RuntimeError):
@@ -802,6 +865,55 @@ def _dask_iter(
         client.close()
 
 
+class _Committer:
+    """Solved cases waiting to be committed as one group (:meth:`RunStore.commit_many`).
+
+    A group is committed when it is :data:`COMMIT_INTERVAL` old, or holds
+    :data:`COMMIT_MAX_CASES` cases or :data:`COMMIT_MAX_BYTES` bytes; Ctrl-C is held while
+    it is being committed. ``after`` is called with ``(case_id, status)`` of each case once
+    its group is committed.
+    """
+
+    def __init__(
+        self,
+        store: RunStore,
+        interrupt: _DeferredInterrupt,
+        after: Callable[[str, str], None],
+    ) -> None:
+        self.store, self.interrupt, self.after = store, interrupt, after
+        self.pending: list[tuple[str, str, bytes]] = []
+        self.nbytes = 0
+        self.since = 0.0
+
+    def add(self, cid: str, status: str, data: bytes) -> None:
+        if not self.pending:
+            self.since = time.monotonic()
+        self.pending.append((cid, status, data))
+        self.nbytes += len(data)
+        if len(self.pending) >= COMMIT_MAX_CASES or self.nbytes >= COMMIT_MAX_BYTES:
+            self.flush()
+        else:
+            self.flush_if_due()
+
+    def flush_if_due(self) -> None:
+        if self.pending and time.monotonic() - self.since >= COMMIT_INTERVAL:
+            self.flush()
+
+    def flush(self) -> None:
+        """Commit the waiting cases now (a second Ctrl-C during the commit loses them)."""
+        if not self.pending:
+            return
+        group, self.pending, self.nbytes = self.pending, [], 0
+        self.interrupt.committing = True
+        try:
+            self.store.commit_many([(cid, data) for cid, _, data in group])
+        finally:
+            self.interrupt.committing = False
+        for cid, status, _ in group:
+            logger.debug("committed %s (%s)", cid, status)
+            self.after(cid, status)
+
+
 def _close(items: Iterator) -> None:
     close = getattr(items, "close", None)
     if close is not None:
@@ -823,7 +935,9 @@ def _reusable_cases(
         )
     done = store.completed()
     if retry_failed:
-        failed_before = {cid for cid in done if store.load_case(cid)[0]["status"] != "optimal"}
+        failed_before = {
+            cid for cid in done if store.load_case(cid, arrays=False)[0]["status"] != "optimal"
+        }
         if failed_before:
             log(f"retrying {len(failed_before)} failed cases")
         done -= failed_before
@@ -880,8 +994,10 @@ def run_sweep(
 ) -> dict[str, int]:
     """Solve every case of ``config`` that ``store`` does not hold yet.
 
-    Each case is committed atomically as soon as it is solved, whichever the executor. A
-    committed case whose file does not verify is named through ``log`` and solved again.
+    The solved cases are committed atomically in groups, at most about
+    :data:`COMMIT_INTERVAL` after they were solved, whichever the executor; Ctrl-C commits
+    those solved so far. A committed case whose file does not verify is named through ``log``
+    and solved again.
 
     Parameters
     ----------
@@ -957,28 +1073,41 @@ def run_sweep(
         ) as bar,
     ):
 
+        def committed(cid: str, status: str) -> None:
+            nonlocal solved, failed
+            solved += 1
+            failed += status != "optimal"
+            if on_case is not None:
+                on_case(cid, status)
+            bar.update()
+
+        commits = _Committer(store, interrupt, committed)
+
         def poll() -> None:
             interrupt.check()
+            commits.flush_if_due()
             bar.update(0)  # redraws the elapsed time while a case is being solved
 
         items = _case_items(jobs, kind, n_workers, address, ex.address, poll)
         try:
             for cid, status, data in items:
-                interrupt.committing = True
-                store.commit_encoded(cid, data)
-                interrupt.committing = False
-                logger.debug("committed %s (%s)", cid, status)
-                solved += 1
-                failed += status != "optimal"
-                if on_case is not None:
-                    on_case(cid, status)
-                bar.update()
+                commits.add(cid, status, data)
                 interrupt.check()
+            commits.flush()
         except KeyboardInterrupt:
             _close(items)  # stops the workers now, not when the generator is collected
+            with contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C: stop at once
+                commits.flush()  # the cases solved before the interrupt
             bar.close()
             saved = len(store.completed() & planned)
             raise SweepInterrupted(saved, len(planned)) from None
+        except Exception:
+            # a lost worker or scheduler, or a commit that failed: the cases received before
+            # are kept (a commit that failed is not tried again)
+            _close(items)
+            with contextlib.suppress(Exception):
+                commits.flush()
+            raise
         finally:
             _close(items)
     return {"total": total, "skipped": total - todo, "solved": solved, "failed": failed}
