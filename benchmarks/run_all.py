@@ -227,6 +227,7 @@ def machine() -> dict[str, str]:
 
     return {
         "nproc": str(os.cpu_count()),
+        "load": ", ".join(f"{x:.2f}" for x in os.getloadavg()),
         "cpu": cpu,
         "python": platform.python_version(),
         "casadi": casadi.__version__,
@@ -285,8 +286,9 @@ def main(argv=None) -> int:
         f"{m['casadi']}, SciPy {m['scipy']}, NumPy {m['numpy']}, cvxpy {m['cvxpy']}, "
         f"rockit {m['rockit']}.",
         "",
-        "The machine was shared with other jobs while this ran: the wall times are inflated "
-        "and noisy; CPU times (`time.process_time`) are less affected, and the tools were "
+        f"Load average (1, 5, 15 min) when this was written: {m['load']} (this run alone keeps "
+        "about one core busy; more means other jobs shared the machine and the wall times are "
+        "inflated). CPU times (`time.process_time`) are less affected, and the tools were "
         "interleaved (every tool once per repetition) so that ratios stay fair.",
         "",
     ]
