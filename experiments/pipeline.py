@@ -426,9 +426,7 @@ def analyse(
         figure_data_ready()
     # the helper (if any) computes the certificates while this process bisects the recovery
     dwell_args = dwell_inputs(store) if cfg.closed_loop is not None else None
-    cert_gains = (
-        _gains_by_gamma(fits, cfg.certificates.fit, study) if cfg.certificates else None
-    )
+    cert_gains = _gains_by_gamma(fits, cfg.certificates.fit, study) if cfg.certificates else None
     t_cert = time.perf_counter()
     if helper is not None:
         if dwell_args is not None:
@@ -456,10 +454,7 @@ def analyse(
         write_switching_study(store, certificate=dwell)
         if rec is not None:
             store.write_json("recovery.json", rec)
-        log(
-            "closed loop and recoverable impact "
-            f"({cl_seconds + time.perf_counter() - t0:.1f} s)"
-        )
+        log(f"closed loop and recoverable impact ({cl_seconds + time.perf_counter() - t0:.1f} s)")
     analyse_design(store, log=log, on_progress=on_progress)
     return result
 

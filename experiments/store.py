@@ -217,9 +217,7 @@ def _compact_json(obj: Any) -> str:
         # most rows hold only Python numbers, strings and finite floats: no copy needed
         return json.dumps(obj, sort_keys=True, allow_nan=False, separators=(",", ":"))
     except (TypeError, ValueError):  # numpy scalars or arrays, NaN or ±inf
-        return json.dumps(
-            to_jsonable(obj), sort_keys=True, allow_nan=False, separators=(",", ":")
-        )
+        return json.dumps(to_jsonable(obj), sort_keys=True, allow_nan=False, separators=(",", ":"))
 
 
 def _loads(text: str) -> Any:
@@ -318,8 +316,23 @@ def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
         head = _ZIP_LOCAL.pack(0x04034B50, 20, flags, 0, 0, _ZIP_DATE, crc, n, n, len(name), 0)
         central.append(
             _ZIP_CENTRAL.pack(
-                0x02014B50, 20, 20, flags, 0, 0, _ZIP_DATE, crc, n, n, len(name), 0, 0, 0, 0,
-                0o644 << 16, offset,
+                0x02014B50,
+                20,
+                20,
+                flags,
+                0,
+                0,
+                _ZIP_DATE,
+                crc,
+                n,
+                n,
+                len(name),
+                0,
+                0,
+                0,
+                0,
+                0o644 << 16,
+                offset,
             )
             + name
         )
@@ -792,9 +805,7 @@ class RunStore:
             return 0
         return sum(1 for p in self.cases_dir.glob("*.npz") if p.stem in manifest)
 
-    def load_case(
-        self, case_id: str, *, arrays: bool = True
-    ) -> tuple[dict, dict[str, np.ndarray]]:
+    def load_case(self, case_id: str, *, arrays: bool = True) -> tuple[dict, dict[str, np.ndarray]]:
         """``(row, arrays)`` of a committed case.
 
         Parameters

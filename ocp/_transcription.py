@@ -720,9 +720,10 @@ class KKTNewton:
             z_new[self.free] += alpha * dx[:nf]
             lam_new = lam + alpha * dx[nf:]
             point = [a.copy() for a in self._residual(z_new, p, lam_new)]
-            if res is None or max(float(point[1][0]), float(point[2][0])) <= (
-                1.0 - 1e-4 * alpha
-            ) * res:
+            if (
+                res is None
+                or max(float(point[1][0]), float(point[2][0])) <= (1.0 - 1e-4 * alpha) * res
+            ):
                 return z_new, lam_new, point, alpha
             alpha *= 0.5
         return z, lam, None, 0.0

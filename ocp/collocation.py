@@ -373,7 +373,10 @@ class DirectSolver:
                 break
             level += 1
             res = self._solve_on(
-                self._transcription(edges), res.problem, res, refinements=level,
+                self._transcription(edges),
+                res.problem,
+                res,
+                refinements=level,
                 refinement_gate=False,
             )
         return self._polish_active_set(res), level
