@@ -93,14 +93,7 @@ class FixedSetKKT:
         self.nz, self.ng, self.n = nz, ng, nz + ng
         self.structure = tr.structure
         # time-ordered permutation of the unknowns (variables, then multipliers); ts last
-        key_z = np.empty(nz)
-        key_z[: tr.nX] = np.repeat(np.arange(tr.n_nodes), 2)
-        key_z[tr.nX : tr.nX + tr.nV] = tr.col_idx.ravel()
-        key_z[-1] = np.inf
-        key_g = np.empty(ng)
-        key_g[: tr.n_col_eq] = np.repeat(tr.col_idx.ravel(), 2) + 0.5
-        if ng > tr.n_col_eq:  # Gauss-Legendre continuity, at each interval's end node
-            key_g[tr.n_col_eq :] = np.repeat(np.r_[tr.start_idx[1:], tr.n_nodes - 1], 2) - 0.25
+        key_z, key_g = tr.time_keys()
         order = np.argsort(np.r_[key_z, key_g], kind="stable")
         pos = np.empty(self.n, int)
         pos[order] = np.arange(self.n)

@@ -276,6 +276,24 @@ class Transcription:
             )
         return MeshSolver(self._solvers[warm], self)
 
+    def time_keys(self) -> tuple[np.ndarray, np.ndarray]:
+        """Sort keys that order the NLP's variables and constraints by time: each node's
+        states, the control of its collocation point, then that point's defects (continuity
+        conditions at their interval's end node); ``ts`` last (key ``inf``). In that order the
+        KKT matrix is banded, bordered by the row and column of ``ts``."""
+        key_z = np.empty(self.nX + self.nV + 1)
+        key_z[: self.nX] = np.repeat(np.arange(self.n_nodes), 2)
+        key_z[self.nX : self.nX + self.nV] = self.col_idx.ravel()
+        key_z[-1] = np.inf
+        ng = self.nlp["g"].shape[0]
+        key_g = np.empty(ng)
+        key_g[: self.n_col_eq] = np.repeat(self.col_idx.ravel(), 2) + 0.5
+        if ng > self.n_col_eq:  # Gauss-Legendre continuity, at each interval's end node
+            key_g[self.n_col_eq :] = (
+                np.repeat(np.r_[self.start_idx[1:], self.n_nodes - 1], 2) - 0.25
+            )
+        return key_z, key_g
+
     def nlp_params(self, p) -> np.ndarray:
         """The NLP's parameter vector: ``p = (γ, δ, s)`` and this mesh's normalised widths."""
         return np.r_[np.ravel(np.asarray(p, dtype=float)), self.dtau]
@@ -553,20 +571,13 @@ class KKTNewton:
         self._ldl = None  # qdldl.Solver, built at the first factorisation (symbolic analysis)
         self._ldl_ok = False  # the last factorisation succeeded
         self.fallbacks = 0  # solves that needed the banded LU
-        self._banded_setup(tr, z, rows, cols)
+        self._banded_setup(tr, rows, cols)
 
-    def _banded_setup(self, tr: Transcription, z, rows, cols) -> None:
+    def _banded_setup(self, tr: Transcription, rows, cols) -> None:
         """Index maps of the banded fallback."""
         free = self.free
         # time-ordered permutation of the unknowns (free variables, then multipliers)
-        key_z = np.empty(z.shape[0])
-        key_z[: tr.nX] = np.repeat(np.arange(tr.n_nodes), 2)
-        key_z[tr.nX : tr.nX + tr.nV] = tr.col_idx.ravel()
-        key_z[-1] = np.inf  # ts: the border
-        key_g = np.empty(self.ng)
-        key_g[: tr.n_col_eq] = np.repeat(tr.col_idx.ravel(), 2) + 0.5
-        if self.ng > tr.n_col_eq:  # Gauss-Legendre continuity, at each interval's end node
-            key_g[tr.n_col_eq :] = np.repeat(np.r_[tr.start_idx[1:], tr.n_nodes - 1], 2) - 0.25
+        key_z, key_g = tr.time_keys()
         order = np.argsort(np.r_[key_z[free], key_g], kind="stable")
         n = order.size
         pos = np.empty(n, int)

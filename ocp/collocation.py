@@ -484,16 +484,7 @@ class DirectSolver:
                 problem=problem,
                 interpolant=piecewise_solution(tr, X, V * self.model.mg, ts, lam_c),
                 t_switch=ts,
-                warm=DirectWarmStart(
-                    signature=self.signature,
-                    edges1=tr.edges1,
-                    edges2=tr.edges2,
-                    z=sol.z,
-                    lam_g=sol.lam_g,
-                    lam_x=sol.lam_x,
-                    scale=scale,
-                    defect=None,
-                ),
+                warm=self._warm_start(tr, sol.z, sol.lam_g, sol.lam_x, scale, None),
                 stats=stats,
             )
             return it, sol
@@ -1060,6 +1051,19 @@ class DirectSolver:
             strict=True,
         )
 
+    def _warm_start(self, tr: Transcription, z, lam_g, lam_x, scale, defect) -> DirectWarmStart:
+        """The primal-dual point of ``tr``'s NLP as a warm start of this solver."""
+        return DirectWarmStart(
+            signature=self.signature,
+            edges1=tr.edges1,
+            edges2=tr.edges2,
+            z=z,
+            lam_g=lam_g,
+            lam_x=lam_x,
+            scale=scale,
+            defect=defect,
+        )
+
     def _assemble(
         self, tr: Transcription, problem: J2Problem, z, lam_g, lam_x, scale, raw, stats: SolveStats
     ) -> OCPResult:
@@ -1127,16 +1131,7 @@ class DirectSolver:
         peak_power = float(max(np.max(np.abs(xd[:, 1] * ud)), np.max(np.abs(xc[:, 1] * u_col))))
 
         status, message = verdict(raw, gates)
-        warm = DirectWarmStart(
-            signature=self.signature,
-            edges1=tr.edges1,
-            edges2=tr.edges2,
-            z=z,
-            lam_g=lam_g,
-            lam_x=lam_x,
-            scale=scale,
-            defect=defect,
-        )
+        warm = self._warm_start(tr, z, lam_g, lam_x, scale, defect)
         res = OCPResult(
             problem=problem,
             status=status,
