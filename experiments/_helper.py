@@ -29,6 +29,7 @@ def warm_certificates() -> None:
 
 
 def _picklable(exc: BaseException) -> BaseException:
+    """``exc`` if it survives pickling (to cross to the parent), else a RuntimeError of it."""
     import pickle
 
     try:

@@ -30,6 +30,7 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.colors import BoundaryNorm, ListedColormap, Normalize
 from matplotlib.figure import Figure
 
+from experiments._helper import _picklable
 from experiments.config import FitGroup
 from experiments.progress import OnProgress, no_progress
 from experiments.records import (
@@ -1199,17 +1200,6 @@ class FigureRun:
         if self._conn is not None:
             self._conn.close()
             self._conn = None
-
-
-def _picklable(exc: BaseException) -> BaseException:
-    """``exc`` if it survives pickling (to cross to the parent), else a RuntimeError of it."""
-    import pickle
-
-    try:
-        pickle.loads(pickle.dumps(exc))
-        return exc
-    except Exception:
-        return RuntimeError(f"{type(exc).__name__}: {exc}")
 
 
 def make_figures(

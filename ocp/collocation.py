@@ -563,14 +563,7 @@ class DirectSolver:
             detail = f"Newton on the refined KKT system, active set held, {sol.steps} steps"
         else:
             tr2, J2, detail = self._refined_cost(problem, res, newton=False)
-            if J2 is None:
-                return Gate("refinement", math.inf, tol, f"refined solve (N={tr2.N}): {detail}")
-        return Gate(
-            "refinement",
-            abs(J2 - J) / J,
-            tol,
-            f"|J(N={tr2.N}) - J(N={tr2.N // 2})| / J ({detail})",
-        )
+        return _refinement(tr2.N, J2, J, tol, detail)
 
     def _box_mask(self, tr: Transcription) -> np.ndarray:
         """The variables with the torque limits (11): the controls."""
@@ -1163,15 +1156,7 @@ class DirectSolver:
     def _refinement_gate(self, problem: J2Problem, res_stub: OCPResult, J: float) -> Gate:
         """J on a mesh with every interval bisected, from this solution (primal, dual)."""
         tr2, J2, detail = self._refined_cost(problem, res_stub, newton=not self.box)
-        tol = self.method.gates.refinement
-        if J2 is None:
-            return Gate("refinement", math.inf, tol, f"refined solve (N={tr2.N}): {detail}")
-        return Gate(
-            "refinement",
-            abs(J2 - J) / J,
-            tol,
-            f"|J(N={tr2.N}) - J(N={tr2.N // 2})| / J ({detail})",
-        )
+        return _refinement(tr2.N, J2, J, self.method.gates.refinement, detail)
 
     def _refined_cost(
         self, problem: J2Problem, res_stub: OCPResult, *, newton: bool
@@ -1219,6 +1204,14 @@ class DirectSolver:
         if not out.converged:
             return None, out.reason
         return out.f, f"Newton on the refined KKT system, {out.steps} steps"
+
+
+def _refinement(n2: int, J2: float | None, J: float, tol: float, detail: str) -> Gate:
+    """The refinement gate: J of the NLP on ``n2`` intervals (None: its solve failed, why in
+    ``detail``) against J on ``n2 / 2``."""
+    if J2 is None:
+        return Gate("refinement", math.inf, tol, f"refined solve (N={n2}): {detail}")
+    return Gate("refinement", abs(J2 - J) / J, tol, f"|J(N={n2}) - J(N={n2 // 2})| / J ({detail})")
 
 
 def solve_j2(
