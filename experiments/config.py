@@ -105,6 +105,9 @@ class OCPConfig(_Strict):
     max_iter: int = Field(500, ge=1, le=1_000_000)
     max_refinements: int = Field(4, ge=0, le=10)
     check_refinement: bool = True
+    #: try Newton on the KKT system before IPOPT from a warm start (ocp.Collocation); it only
+    #: chooses which solver finds the point, so it is not part of the run's hash
+    newton_fast_path: bool = True
     nonlinear: bool = False
     box: bool = False
 
@@ -335,11 +338,13 @@ class ExperimentConfig(_Strict):
     def digest(self) -> str:
         """Hash of the resolved config (identifies a run).
 
-        The executor is left out: where the cases run does not change their numbers, so a
-        run started on a Dask cluster can be resumed on a local process pool and back.
+        The executor and ``ocp.newton_fast_path`` are left out: where the cases run and which
+        solver finds the KKT point do not change their numbers beyond the solver tolerance,
+        so a run started on a Dask cluster can be resumed on a local process pool and back.
         """
         blob = json.dumps(
-            self.model_dump(mode="json", exclude={"executor"}), sort_keys=True
+            self.model_dump(mode="json", exclude={"executor": True, "ocp": {"newton_fast_path"}}),
+            sort_keys=True,
         ).encode()
         return hashlib.sha256(blob).hexdigest()[:16]
 

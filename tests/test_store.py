@@ -823,3 +823,17 @@ def test_sigint_in_this_process_stops_a_serial_sweep_between_commits(tmp_path, m
         assert not store.corrupt()
         assert all(r["status"] == "optimal" for r in store.rows())
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
+
+
+def test_newton_fast_path_reaches_the_solver_and_not_the_config_hash():
+    from experiments.sweep import solver_for
+
+    cfg = parse_config(SMALL)
+    off = parse_config({**SMALL, "ocp": {**SMALL.get("ocp", {}), "newton_fast_path": False}})
+    # it only picks which solver finds the KKT point: a run resumes with it switched
+    assert off.digest() == cfg.digest()
+    assert cfg.ocp.newton_fast_path and not off.ocp.newton_fast_path
+    solver = solver_for(dict(off.model), off.ocp.model_dump())
+    assert solver.method.newton_fast_path is False
+    res = solver.solve(100.0, 0.5, warm_start=solver.solve(90.0, 0.5))
+    assert res.ok and res.stats.solver == "ipopt"
