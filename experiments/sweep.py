@@ -1094,6 +1094,9 @@ def run_sweep(
                 commits.add(cid, status, data)
                 interrupt.check()
             commits.flush()
+            # a Ctrl-C held during the last commit (or the last solve) stops the run here:
+            # past this point no check would see it, and the run would go on as if unasked
+            interrupt.check()
         except KeyboardInterrupt:
             _close(items)  # stops the workers now, not when the generator is collected
             with contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C: stop at once

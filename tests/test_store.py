@@ -837,3 +837,26 @@ def test_newton_fast_path_reaches_the_solver_and_not_the_config_hash():
     assert solver.method.newton_fast_path is False
     res = solver.solve(100.0, 0.5, warm_start=solver.solve(90.0, 0.5))
     assert res.ok and res.stats.solver == "ipopt"
+
+
+def test_sigint_during_the_last_commit_is_not_lost(tmp_path, monkeypatch):
+    """A Ctrl-C held back while the last group of cases is committed still stops the run,
+    with every case saved (it used to be dropped with the sweep's handler, and the analysis
+    went on as if no Ctrl-C had come)."""
+    from experiments.sweep import SweepInterrupted
+
+    cfg = parse_config(EIGHT)
+    real = RunStore.commit_many
+
+    def commit_then_sigint(self, cases):
+        real(self, cases)
+        if len(self.completed()) == 16:  # the last group: the manifest is complete
+            os.kill(os.getpid(), signal.SIGINT)  # delivered while the commit is in progress
+
+    monkeypatch.setattr(RunStore, "commit_many", commit_then_sigint)
+    with RunStore.create(tmp_path / "r", cfg) as store:
+        with pytest.raises(SweepInterrupted) as exc:
+            run_sweep(cfg, store, progress=False)
+        assert (exc.value.saved, exc.value.total) == (16, 16)
+        assert not store.corrupt()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # restored
