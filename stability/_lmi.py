@@ -304,8 +304,14 @@ class _LMIProblem:
 
     def _solve_problem(self) -> str:
         """Run the solver; return the raw cvxpy status (``"solver_error: ..."`` on exceptions)."""
+        # warm_start=False gives every solve a fresh Clarabel solver. cvxpy's default reuses the
+        # previous one through update(), which keeps the equilibration computed for the previous
+        # data: the optimum then moves within the solver's tolerance (about kappa * 1e-8
+        # relative in tmin) depending on what was solved before. The DPP canonicalisation is
+        # still reused; only the small solver set-up is repeated.
+        opts = {"warm_start": False, **self.solver_options}
         try:
-            self._problem.solve(solver=self.solver, **self.solver_options)
+            self._problem.solve(solver=self.solver, **opts)
         except cp.error.SolverError as exc:
             return f"solver_error: {exc}"
         return str(self._problem.status)

@@ -631,6 +631,29 @@ def test_lmis_are_built_once_and_reused(table2):
     np.testing.assert_array_equal(certifier.quadratic._A1.value, last.A1 / scale)
 
 
+@pytest.mark.parametrize("rate_bound", [0.0, 2.0, math.inf])
+def test_lmi_values_do_not_depend_on_what_was_solved_before(table2, rate_bound):
+    # A certifier that solves the rows in one order, one that solves them in the reverse order,
+    # and a fresh certifier per row must give the same numbers for every row.
+    def values(certifier, gains):
+        r = certifier.certify(gains, rate_bound)
+        return [
+            (r[name].tmin, r[name].margin)
+            for name in ("quadratic", "parameter_dependent", "piecewise_quadratic")
+        ]
+
+    forward, backward = Certifier(simulate=False), Certifier(simulate=False)
+    got_forward = {g: values(forward, gains) for g, gains in table2.items()}
+    got_backward = {g: values(backward, gains) for g, gains in reversed(table2.items())}
+    for g, gains in table2.items():
+        fresh = values(Certifier(simulate=False), gains)
+        # Identical conic data give identical solver arithmetic; 1e-12 leaves room for last-bit
+        # noise only. A solver that carried state from the previous solve moved tmin by up to ~1e-4
+        # relative (kappa times Clarabel's 1e-8 tolerances).
+        np.testing.assert_allclose(got_forward[g], fresh, rtol=1e-12, atol=0, err_msg=f"{g}")
+        np.testing.assert_allclose(got_backward[g], fresh, rtol=1e-12, atol=0, err_msg=f"{g}")
+
+
 def test_expectations(table2, certifier):
     sweep = certify_gain_sets(
         table2,
