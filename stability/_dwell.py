@@ -213,7 +213,9 @@ class DwellTimeLMI:
             for k in range(3):
                 self._C[i][k].value = _sym(E.T @ self._basis[k] @ E)
         try:
-            self._problem.solve(solver=self.solver)
+            # a fresh solver per solve: a reused one keeps the previous data's equilibration,
+            # and the answer would depend on the dwells and loops solved before
+            self._problem.solve(solver=self.solver, warm_start=False)
         except cp.error.SolverError as exc:
             return False, math.nan, {}, f"solver error: {exc}", "solver_error"
         raw = str(self._problem.status)

@@ -194,7 +194,10 @@ class QuadraticCertificate(Certificate):
     tmin : float
         Optimal ``tau`` of ``min tau s.t. I <= P <= kappa I, A_iᵀP + P A_i <= tau I``; the LMI
         certifies iff ``tmin < 0`` (and the numpy check passes). Its magnitude scales with
-        ``kappa`` when negative; only its sign is meaningful.
+        ``kappa`` when negative; only its sign is meaningful. The solver works with
+        ``I/kappa <= P <= I``, where the optimal ``tau`` is of order ``1/kappa``, so Clarabel's
+        default tolerances (1e-8) give ``tmin`` to about ``kappa * 1e-8`` relative (1e-8 to
+        1e-4 on the Table II gains); tighter ``solver_options`` give more digits.
     kappa : float
         Bound on cond(P).
     margin_tol : float

@@ -116,6 +116,18 @@ def test_without_a_cqlf_a_positive_dwell_is_needed(cert_700):
     assert cert_700.dwell > 10 * T_MIN
 
 
+def test_the_certificate_does_not_depend_on_what_was_solved_before(cert_700):
+    used = DwellTimeLMI()
+    used.certify(SPIRALS)
+    used.certify(PAPER_TABLE_II[100])
+    again = used.certify(LOOP_700)
+    fresh = DwellTimeLMI().certify(LOOP_700)
+    assert again.dwell == fresh.dwell == cert_700.dwell and again.t_refuted == fresh.t_refuted
+    # identical conic data give identical solver arithmetic (1e-12: last-bit noise only); a
+    # solver carrying the previous data's scaling moved this margin by ~1e-4 relative
+    np.testing.assert_allclose(again.margin, fresh.margin, rtol=1e-12, atol=0)
+
+
 def test_not_stabilizing_gains_are_answered_without_solving(lmi):
     cert = lmi.certify(SwitchedGains(50.0, 5.0, 110.0, 10.0))  # K1 < mgl = 55
     assert cert.status is Status.NOT_STABILIZING and not cert.certified
