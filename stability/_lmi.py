@@ -194,7 +194,10 @@ class QuadraticCertificate(Certificate):
     tmin : float
         Optimal ``tau`` of ``min tau s.t. I <= P <= kappa I, A_iᵀP + P A_i <= tau I``; the LMI
         certifies iff ``tmin < 0`` (and the numpy check passes). Its magnitude scales with
-        ``kappa`` when negative; only its sign is meaningful.
+        ``kappa`` when negative; only its sign is meaningful. The solver works with
+        ``I/kappa <= P <= I``, where the optimal ``tau`` is of order ``1/kappa``, so Clarabel's
+        default tolerances (1e-8) give ``tmin`` to about ``kappa * 1e-8`` relative (1e-8 to
+        1e-4 on the Table II gains); tighter ``solver_options`` give more digits.
     kappa : float
         Bound on cond(P).
     margin_tol : float
@@ -304,8 +307,14 @@ class _LMIProblem:
 
     def _solve_problem(self) -> str:
         """Run the solver; return the raw cvxpy status (``"solver_error: ..."`` on exceptions)."""
+        # warm_start=False gives every solve a fresh Clarabel solver. cvxpy's default reuses the
+        # previous one through update(), which keeps the equilibration computed for the previous
+        # data: the optimum then moves within the solver's tolerance (about kappa * 1e-8
+        # relative in tmin) depending on what was solved before. The DPP canonicalisation is
+        # still reused; only the small solver set-up is repeated.
+        opts = {"warm_start": False, **self.solver_options}
         try:
-            self._problem.solve(solver=self.solver, **self.solver_options)
+            self._problem.solve(solver=self.solver, **opts)
         except cp.error.SolverError as exc:
             return f"solver_error: {exc}"
         return str(self._problem.status)
