@@ -148,48 +148,15 @@ def similarity_enabled(config: ExperimentConfig) -> bool:
 
 def _similar_chain(chains: list[Chain]) -> list[Chain | SimilarChain]:
     """The chains of one model and δ as one :class:`SimilarChain`, or unchanged when that
-    would save no solve. The reference impact is the ``qdot0`` of largest magnitude (the
-    positive one of a pair), so every reference γ is at most the largest γ of the sweep."""
-    from ocp._similarity import reference_gamma
+    would save no solve (:func:`ocp._similarity.similarity_targets` plans it)."""
+    from ocp._similarity import reference_impact, similarity_targets
 
-    qdot_ref = max((c.qdot0 for c in chains), key=lambda v: (abs(v), v))
-    by_ref: dict[float, list[tuple[float, float]]] = {}
-    for c in chains:
-        for g in c.gammas:
-            by_ref.setdefault(reference_gamma(g, c.qdot0, qdot_ref), []).append((g, c.qdot0))
-    targets = _merge_rounding(by_ref, qdot_ref)
+    qdot_ref = reference_impact(c.qdot0 for c in chains)
+    targets = similarity_targets(((g, c.qdot0) for c in chains for g in c.gammas), qdot_ref)
     if len(targets) == sum(len(c.gammas) for c in chains):
         return list(chains)
     c0 = chains[0]
     return [SimilarChain(c0.model, c0.delta, qdot_ref, targets, c0.ocp)]
-
-
-#: reference γ closer than this (relative) are one: ``γ r²`` of the same class computed from
-#: different ``(γ, qdot0)`` differ by a few roundings (~1e-16), and scale_result accepts 1e-12
-_MERGE_RTOL = 1e-13
-
-
-def _merge_rounding(
-    by_ref: dict[float, list[tuple[float, float]]], qdot_ref: float
-) -> tuple[tuple[float, tuple[tuple[float, float], ...]], ...]:
-    """The targets of a :class:`SimilarChain`: reference γ that differ only by rounding (e.g.
-    ``10 (0.3/0.9)²`` and ``90 (0.1/0.9)²``) merged into one solve, in increasing γ.
-
-    The γ solved for a merged group is that of its case at ``qdot_ref`` if it has one (so the
-    reference is that case itself), else the smallest of the group.
-    """
-    groups: list[list[float]] = []
-    for g in sorted(by_ref):
-        if groups and g - groups[-1][0] <= _MERGE_RTOL * abs(g):
-            groups[-1].append(g)
-        else:
-            groups.append([g])
-    targets = []
-    for keys in groups:
-        cases = tuple(c for k in keys for c in by_ref[k])
-        own = [g for g, v in cases if v == qdot_ref]
-        targets.append((own[0] if own else keys[0], cases))
-    return tuple(targets)
 
 
 def plan(config: ExperimentConfig) -> list[Chain | SimilarChain]:

@@ -16,12 +16,19 @@ its value. With the box (11) or the ``sin q`` dynamics (1) the map does not hold
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from dataclasses import replace
 
 from ocp._interpolants import PiecewisePolynomial
 from ocp.result import CostTerms, DirectWarmStart, J2Problem, OCPResult, SolveStats
 
-__all__ = ["reference_gamma", "scale_result", "similarity_applies"]
+__all__ = [
+    "reference_gamma",
+    "reference_impact",
+    "scale_result",
+    "similarity_applies",
+    "similarity_targets",
+]
 
 #: relative mismatch allowed between ``γ r²`` and the reference's γ: a few roundings of the
 #: products that compute it
@@ -38,6 +45,44 @@ def reference_gamma(gamma: float, qdot0: float, qdot_ref: float) -> float:
     ``r = qdot0 / qdot_ref``."""
     r = qdot0 / qdot_ref
     return gamma * r * r
+
+
+def reference_impact(qdot0s: Iterable[float]) -> float:
+    """The impact a similarity chain solves at: the ``qdot0`` of largest magnitude (the
+    positive one of a pair), so that every reference γ is at most the largest γ mapped."""
+    return max(qdot0s, key=lambda v: (abs(v), v))
+
+
+#: reference γ closer than this (relative) are one: ``γ r²`` of the same class computed from
+#: different ``(γ, qdot0)`` differ by a few roundings (~1e-16), and scale_result accepts 1e-12
+_MERGE_RTOL = 1e-13
+
+
+def similarity_targets(
+    cases: Iterable[tuple[float, float]], qdot_ref: float
+) -> tuple[tuple[float, tuple[tuple[float, float], ...]], ...]:
+    """The solves of a similarity chain at ``qdot_ref``: ``(γ_ref, ((γ, qdot0), ...))`` in
+    increasing ``γ_ref``, each case ``(γ, qdot0)`` under the reference γ it maps onto.
+
+    Reference γ that differ only by rounding (e.g. ``10 (0.3/0.9)²`` and ``90 (0.1/0.9)²``)
+    are one solve; its γ is that of its case at ``qdot_ref`` if it has one (so the reference
+    is that case itself), else the smallest of the group.
+    """
+    by_ref: dict[float, list[tuple[float, float]]] = {}
+    for g, v in cases:
+        by_ref.setdefault(reference_gamma(g, v, qdot_ref), []).append((g, v))
+    groups: list[list[float]] = []
+    for g in sorted(by_ref):
+        if groups and g - groups[-1][0] <= _MERGE_RTOL * abs(g):
+            groups[-1].append(g)
+        else:
+            groups.append([g])
+    targets = []
+    for keys in groups:
+        members = tuple(c for k in keys for c in by_ref[k])
+        own = [g for g, v in members if v == qdot_ref]
+        targets.append((own[0] if own else keys[0], members))
+    return tuple(targets)
 
 
 def scale_result(ref: OCPResult, problem: J2Problem, *, source: str = "") -> OCPResult:

@@ -798,24 +798,25 @@ class DirectSolver:
         return [out[order[(v, g)]] for v in qdot0s for g in gammas]
 
     def _similar_sweep(self, gammas: list, qdot0s: list, delta: float) -> list[OCPResult]:
-        from ocp._similarity import reference_gamma, scale_result, similarity_applies
+        from ocp._similarity import (
+            reference_impact,
+            scale_result,
+            similarity_applies,
+            similarity_targets,
+        )
 
         cases = [(float(g), float(v)) for v in qdot0s for g in gammas]
         mapped = [c for c in cases if similarity_applies(self.problem(c[0], c[1], delta))]
         if not mapped:
             return [self.solve(g, v, delta) for g, v in cases]
-        # the positive impact of largest magnitude: every reference γ is at most the largest γ
-        qref = max((v for _, v in mapped), key=lambda v: (abs(v), v))
-        by_ref: dict[float, list[tuple[float, float]]] = {}
-        for g, v in mapped:
-            by_ref.setdefault(reference_gamma(g, v, qref), []).append((g, v))
+        qref = reference_impact(v for _, v in mapped)
         done: dict[tuple[float, float], OCPResult] = {}
         prev = None
-        for g_ref in sorted(by_ref):
+        for g_ref, members in similarity_targets(mapped, qref):
             ref = self.solve(g_ref, qref, delta, warm_start=prev)
             if ref.ok:
                 prev = ref
-            for g, v in by_ref[g_ref]:
+            for g, v in members:
                 if (g, v) == (g_ref, qref):
                     done[(g, v)] = ref
                 elif ref.ok:
