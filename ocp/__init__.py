@@ -18,8 +18,9 @@ to_jsonable, from_jsonable
     The project's JSON encoding of NaN and ±inf (the strings "nan", "inf", "-inf").
 """
 
-import importlib
 from typing import TYPE_CHECKING
+
+from ocp._lazy import lazy_attributes
 
 # The solvers need CasADi and most of SciPy (optimize, integrate), heavy imports: the
 # submodules load on first use, so that the plant model and the result types (what a config,
@@ -45,19 +46,6 @@ _SUBMODULE = {
         "result",
     ),
 }
-
-
-def __getattr__(name: str):
-    sub = _SUBMODULE.get(name)
-    if sub is None:
-        raise AttributeError(f"module 'ocp' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"ocp.{sub}"), name)
-    globals()[name] = value  # later look-ups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(__all__)
 
 
 if TYPE_CHECKING:  # the eager imports, for type checkers and IDEs
@@ -102,3 +90,6 @@ __all__ = [
     "solve_j2",
     "to_jsonable",
 ]
+
+# PEP 562: the names above are imported from their submodule on first use
+__getattr__, __dir__ = lazy_attributes(__name__, _SUBMODULE, __all__)

@@ -19,8 +19,9 @@ expectations. Every certificate is a frozen dataclass (:class:`Certificate`) tha
 matrices, verified margin, assumptions, solver and versions, and serialises to JSON.
 """
 
-import importlib
 from typing import TYPE_CHECKING
+
+from ocp._lazy import lazy_attributes
 
 # The LMIs need cvxpy, a heavy import; the submodules load on first use, so that the mode
 # matrices and sign conditions of ``stability._core`` are cheap to import (``fitting`` does).
@@ -90,19 +91,6 @@ _SUBMODULE = {
         "certificate",
     ),
 }
-
-
-def __getattr__(name: str):
-    sub = _SUBMODULE.get(name)
-    if sub is None:
-        raise AttributeError(f"module 'stability' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"stability.{sub}"), name)
-    globals()[name] = value  # later look-ups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(__all__)
 
 
 if TYPE_CHECKING:  # the eager imports, for type checkers and IDEs
@@ -198,3 +186,6 @@ __all__ = [
     "verify_piecewise",
     "verify_quadratic",
 ]
+
+# PEP 562: the names above are imported from their submodule on first use
+__getattr__, __dir__ = lazy_attributes(__name__, _SUBMODULE, __all__)
