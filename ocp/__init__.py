@@ -27,8 +27,9 @@ from ocp._lazy import lazy_attributes
 # the store and the report read) are cheap to import.
 _SUBMODULE = {
     **dict.fromkeys(("from_jsonable", "to_jsonable"), "_json"),
-    "PontryaginBVP": "_settings",
-    **dict.fromkeys(("Collocation", "DirectSolver", "GateTolerances", "solve_j2"), "collocation"),
+    # the settings classes from their own module: validating a config needs no solver
+    **dict.fromkeys(("Collocation", "GateTolerances", "PontryaginBVP"), "_settings"),
+    **dict.fromkeys(("DirectSolver", "solve_j2"), "collocation"),
     **dict.fromkeys(("CrossCheck", "IndirectSolver", "cross_check", "solve_indirect"), "indirect"),
     **dict.fromkeys(("LQRGains", "PendulumModel"), "model"),
     **dict.fromkeys(
@@ -50,8 +51,8 @@ _SUBMODULE = {
 
 if TYPE_CHECKING:  # the eager imports, for type checkers and IDEs
     from ocp._json import from_jsonable, to_jsonable
-    from ocp._settings import PontryaginBVP
-    from ocp.collocation import Collocation, DirectSolver, GateTolerances, solve_j2
+    from ocp._settings import Collocation, GateTolerances, PontryaginBVP
+    from ocp.collocation import DirectSolver, solve_j2
     from ocp.indirect import CrossCheck, IndirectSolver, cross_check, solve_indirect
     from ocp.model import LQRGains, PendulumModel
     from ocp.result import (
