@@ -373,28 +373,21 @@ def cross_check(
             f"unexpected keyword(s) {sorted(bad)}: cross_check takes the horizon and the seed "
             "from the direct result; allowed: ['max_nodes', 'method', 'tol']"
         )
-    nan = math.nan
+
+    def failed(ind: OCPResult, why: str) -> CrossCheck:
+        # Nothing to compare: the differences are NaN, never a number that looks like one.
+        return CrossCheck(ind, math.nan, math.nan, math.nan, False, why)
+
     if direct.t.size < 2 or direct.interpolant is None:
         ind = solve_indirect(direct.problem, **kw)
-        return CrossCheck(
+        return failed(
             ind,
-            nan,
-            nan,
-            nan,
-            False,
             f"direct result has no trajectory (status {direct.status.value}); "
             f"indirect status {ind.status.value}: {ind.message}",
         )
     ind = solve_indirect(direct.problem, horizon=direct.horizon, seed=direct, **kw)
     if ind.interpolant is None:
-        return CrossCheck(
-            ind,
-            nan,
-            nan,
-            nan,
-            False,
-            f"indirect solve did not converge ({ind.status.value}): {ind.message}",
-        )
+        return failed(ind, f"indirect solve did not converge ({ind.status.value}): {ind.message}")
     T = ind.horizon
     n_dense = (kw.get("method") or PontryaginBVP()).dense_points
     tt = np.union1d(dense_grid(ind.t, n_dense), direct.t[(direct.t >= 0.0) & (direct.t <= T)])

@@ -206,13 +206,19 @@ def run(args: argparse.Namespace) -> int:
             print(f"peak power   {res.peak_power:.4f} W")
             print(f"t_switch     {res.t_switch:.5f} s")
             print(
-                f"solver       {res.stats.iterations} IPOPT iterations, "
+                f"solver       {res.stats.iterations} {_solver_name(res.stats.solver)} "
+                "iterations, "
                 f"{1e3 * res.stats.solve_time_s:.1f} ms solve, "
                 f"{1e3 * res.stats.check_time_s:.1f} ms checks, mesh {res.stats.mesh}"
             )
         if "cross_check" in out:
             print(f"indirect     {out['cross_check']['message']}")
     return EXIT_OPTIMAL if res.status.value == "optimal" else EXIT_NOT_OPTIMAL
+
+
+def _solver_name(solver: str) -> str:
+    """How the text output names the solver that produced the point (``SolveStats.solver``)."""
+    return {"ipopt": "IPOPT", "newton": "Newton", "": "solver"}.get(solver, solver)
 
 
 def _warn_off_foot(res, model) -> None:
