@@ -498,6 +498,8 @@ class OCPResult:
             "solve_time_s": self.stats.solve_time_s,
             "check_time_s": self.stats.check_time_s,
             "solver_status": self.stats.solver_status,
+            "solver": self.stats.solver,
+            "fast_path": self.stats.fast_path,
             "mesh": self.stats.mesh,
             "horizon": self.stats.horizon,
         }

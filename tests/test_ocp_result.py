@@ -188,6 +188,23 @@ def test_warm_start_survives_the_round_trip(solver, results, tmp_path):
 
 
 @slow
+@pytest.mark.parametrize("case", CASES)
+def test_summary_names_the_solver_and_round_trips(results, case, tmp_path):
+    res = results[case]
+    s = res.summary()
+    assert s["solver"] == res.stats.solver and s["fast_path"] == res.stats.fast_path
+    for again in (_through_store_files(res, tmp_path), pickle.loads(pickle.dumps(res))):
+        assert to_jsonable(again.summary()) == to_jsonable(s)
+
+
+@slow
+def test_summary_solver_is_the_one_that_produced_the_point(results):
+    assert results["direct"].summary()["solver"] == "ipopt"  # a cold solve: IPOPT
+    assert results["direct_newton"].summary()["solver"] == "newton"
+    assert results["direct_newton"].summary()["fast_path"] == "accepted"
+
+
+@slow
 def test_indirect_warm_start_is_typed(results):
     w = results["indirect"].warm
     assert isinstance(w, IndirectWarmStart) and w.y.shape == (7, results["indirect"].t.size)
