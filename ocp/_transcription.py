@@ -20,6 +20,7 @@ import scipy.linalg as sla
 import scipy.sparse as sps
 
 from ocp._interpolants import PiecewisePolynomial
+from ocp._kkt_structured import StructuredKKT
 from ocp._mesh import CollocationTable, graded_mesh
 from ocp._settings import Collocation
 from ocp.model import PendulumModel, lqr_closed_form
@@ -431,9 +432,38 @@ _MIN_DAMPING = 1.0 / 64
 _MAX_POOR_STEPS = 2
 
 
-def _poor_steps(count: int, point, res: float) -> int:
+#: forcing term of the inexact Newton steps: each linear solve is refined until its residual
+#: is within ``min(_FORCING_MAX, _FORCING * |F|)`` of the KKT residual ``|F|`` (max norms).
+#: A forcing term O(|F|) keeps Newton's quadratic rate (Dembo, Eisenstat & Steihaug 1982);
+#: the factor keeps the linear error well below the quadratic term of these problems
+#: (~0.1 |F|^2 on the default mesh), and the converged point is tested on its exact residual
+_FORCING, _FORCING_MAX = 1e-2, 1e-4
+
+
+def _forcing(res: float) -> float:
+    return min(_FORCING_MAX, _FORCING * res)
+
+
+def _poor_steps(count: int, point: _Point, res: float) -> int:
     """Consecutive steps that cut the KKT residual by less than half, with the last one."""
-    return count + 1 if max(float(point[1][0]), float(point[2][0])) > 0.5 * res else 0
+    return count + 1 if point.res > 0.5 * res else 0
+
+
+@dataclass
+class _Point:
+    """An evaluated Newton iterate: ``f``, the max-norm residuals of ``∇L`` over the free
+    variables and of ``g``, ``∇L`` at the fixed variables (None until needed) and, when it was
+    evaluated, the KKT matrix's nonzeros and the Newton right-hand side."""
+
+    f: float
+    r_L: float
+    r_g: float
+    r_fix: np.ndarray | None
+    kkt: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def res(self) -> float:
+        return max(self.r_L, self.r_g)
 
 
 def _csc(n: int, rows: np.ndarray, cols: np.ndarray, src: np.ndarray):
@@ -498,13 +528,22 @@ class KKTNewton:
     the switching time ``ts``, and a banded LU with partial pivoting (LAPACK ``gbsv``) with
     the Schur complement of the border solves it.
 
+    The matrix and the residuals are evaluated from the NLP's closed-form structure in numpy
+    (:class:`~ocp._kkt_structured.StructuredKKT`, a few times faster than CasADi's virtual
+    machine on the derivative graph); CasADi's derivatives give the pattern, and, with
+    ``evaluator="casadi"``, the values themselves (the reference the tests compare with).
+
     Parameters
     ----------
     tr : Transcription
         The NLP.
+    evaluator : {"structured", "casadi"}
+        How the KKT matrix and the residuals are evaluated.
     """
 
-    def __init__(self, tr: Transcription):
+    def __init__(self, tr: Transcription, *, evaluator: str = "structured"):
+        if evaluator not in ("structured", "casadi"):
+            raise ValueError(f"evaluator must be 'structured' or 'casadi', got {evaluator!r}")
         z, p, f, g = (tr.nlp[k] for k in ("x", "p", "f", "g"))
         lb, ub = tr.bounds(1.0)  # which variables are fixed does not depend on qdot0
         free = np.flatnonzero(lb != ub)
@@ -522,9 +561,10 @@ class KKTNewton:
         self._kkt_parts = Buffered(
             ca.Function("kkt", [z, p, lam], [Ht.nz[:], Jf.nz[:], -ca.vertcat(r_L, g), f])
         )
+        self.evaluator = evaluator
         H = Ht + ca.triu(Ht, False).T  # triu(H, False): strictly upper
         K = ca.tril(ca.blockcat([[H, Jf.T], [Jf, ca.MX(self.ng, self.ng)]]))  # the pattern
-        self._residual = Buffered(
+        self._residual_casadi = Buffered(
             ca.Function(
                 "kkt_residual",
                 [z, p, lam],
@@ -534,6 +574,8 @@ class KKTNewton:
         n = self.n_free + self.ng
         self.n = n
         rows, cols = (np.asarray(a, int) for a in K.sparsity().get_triplet())  # rows >= cols
+        #: (rows, cols) of the lower-triangle nonzeros of K, in the order of their values
+        self.pattern = (rows, cols)
         nnz = rows.size
         hr, hc = (np.asarray(a, int) for a in Ht.sparsity().get_triplet())  # hr <= hc
         jr, jc = (np.asarray(a, int) for a in Jf.sparsity().get_triplet())
@@ -544,6 +586,12 @@ class KKTNewton:
             raise RuntimeError("the KKT matrix's parts do not have its pattern")  # a bug
         self._parts = np.empty(nnz)
         self._n_h = hr.size
+        if evaluator == "structured":
+            self._structured = StructuredKKT(tr, free, self.pattern)
+            self._residual = self._structured.residual
+        else:
+            self._structured = None
+            self._residual = self._residual_casadi
         # the full symmetric matrix (for the refinement's products) and its upper triangle with
         # every diagonal entry stored (QDLDL's input); index nnz gathers a zero
         off = np.flatnonzero(rows != cols)
@@ -605,10 +653,26 @@ class KKTNewton:
     def _kkt(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Lower-triangle nonzeros of the KKT matrix (CSC), the Newton right-hand side
         ``-(∇f + Jᵀλ, g)`` and ``f``, at ``(z, λ)``."""
+        return self._kkt_fixed(z, p, lam)[:3]
+
+    def _kkt_fixed(self, z: np.ndarray, p, lam: np.ndarray):
+        """:meth:`_kkt` and ``∇L`` at the fixed variables (None if not evaluated with it)."""
+        if self._structured is not None:
+            return self._structured.kkt(z, p, lam)
         h, j, rhs, f = self._kkt_parts(z, p, lam)
         self._parts[: self._n_h] = h
         self._parts[self._n_h :] = j
-        return self._parts[self._from_parts], rhs, f
+        return self._parts[self._from_parts], rhs.copy(), f.copy(), None
+
+    def _evaluate(self, z: np.ndarray, p, lam: np.ndarray, *, matrix: bool) -> _Point:
+        """The iterate ``(z, λ)`` evaluated, with the KKT matrix or with the residuals only."""
+        if matrix:
+            K_nz, rhs, f, r_fix = self._kkt_fixed(z, p, lam)
+            nf = self.n_free
+            r_L, r_g = float(np.max(np.abs(rhs[:nf]))), float(np.max(np.abs(rhs[nf:])))
+            return _Point(float(f[0]), r_L, r_g, r_fix, (K_nz, rhs))
+        f, r_L, r_g, r_fix = self._residual(z, p, lam)
+        return _Point(float(f[0]), float(r_L[0]), float(r_g[0]), np.array(r_fix))
 
     # -- linear algebra ----------------------------------------------------------------------
     def _factor(self, K_nz: np.ndarray) -> bool:
@@ -628,9 +692,12 @@ class KKTNewton:
         self._ldl_ok = True
         return True
 
-    def _solve_ldl(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
-        """``K x = rhs`` by the regularised LDLᵀ and iterative refinement (None if the
-        factorisation fails or the backward error does not reach round-off level)."""
+    def _solve_ldl(
+        self, K_nz: np.ndarray, rhs: np.ndarray, rtol: float = 0.0
+    ) -> np.ndarray | None:
+        """``K x = rhs`` by the regularised LDLᵀ and iterative refinement until the residual
+        is within ``rtol`` of ``|rhs|`` (max norms) or the backward error at round-off level
+        (None if the factorisation fails or neither is reached)."""
         if not self._factor(K_nz):
             return None
         A = self._full
@@ -638,12 +705,18 @@ class KKTNewton:
         x = self._ldl.solve(rhs)
         if not np.all(np.isfinite(x)):
             return None
-        # the backward error's scale | |K| |x| | + |b| (max norms), from the first solution
-        np.abs(A.data, out=self._full_abs.data)
-        scale = float(np.max(self._full_abs @ np.abs(x))) + float(np.max(np.abs(rhs)))
+        enough = rtol * float(np.max(np.abs(rhs)))
+        scale = None
         for _ in range(_REFINE_SWEEPS):
             r = rhs - A @ x
-            if float(np.max(np.abs(r))) <= _BACKWARD_TOL * scale:
+            err = float(np.max(np.abs(r)))
+            if err <= enough:
+                return x
+            if scale is None:
+                # the backward error's scale | |K| |x| | + |b| (max norms), from this solution
+                np.abs(A.data, out=self._full_abs.data)
+                scale = float(np.max(self._full_abs @ np.abs(x))) + float(np.max(np.abs(rhs)))
+            if err <= _BACKWARD_TOL * scale:
                 return x
             x = x + self._ldl.solve(r)
             if not np.all(np.isfinite(x)):
@@ -671,9 +744,11 @@ class KKTNewton:
         dx[self.order] = x
         return dx
 
-    def solve_kkt(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-        """Solve ``K x = rhs`` for the KKT matrix given by its lower-triangle nonzeros."""
-        x = self._solve_ldl(K_nz, rhs)
+    def solve_kkt(self, K_nz: np.ndarray, rhs: np.ndarray, rtol: float = 0.0) -> np.ndarray:
+        """Solve ``K x = rhs`` for the KKT matrix given by its lower-triangle nonzeros (by
+        the LDLᵀ to a residual within ``rtol`` of ``|rhs|``, or to round-off: see
+        :meth:`_solve_ldl`; else by the banded LU)."""
+        x = self._solve_ldl(K_nz, rhs, rtol)
         if x is None:
             self.fallbacks += 1
             x = self._solve_banded(K_nz, rhs)
@@ -720,21 +795,19 @@ class KKTNewton:
             return "the Newton steps did not shrink", inertia
         return None, inertia
 
-    def _line_search(self, z, lam, dx, p, res: float | None):
+    def _line_search(self, z, lam, dx, p, res: float | None, *, matrix: bool):
         """The point along the Newton step ``dx`` (full, or halved until the max-norm KKT
-        residual falls below ``res``; ``res = None``: the full step) and its residual
-        evaluation; ``point`` is None if no step fraction down to ``_MIN_DAMPING`` does."""
+        residual falls below ``res``; ``res = None``: the full step), evaluated (``matrix``:
+        with the KKT matrix, which the next step or the second-order tests need anyway);
+        ``point`` is None if no step fraction down to ``_MIN_DAMPING`` does."""
         nf = self.n_free
         alpha = 1.0
         while alpha >= _MIN_DAMPING:
             z_new = z.copy()
             z_new[self.free] += alpha * dx[:nf]
             lam_new = lam + alpha * dx[nf:]
-            point = [a.copy() for a in self._residual(z_new, p, lam_new)]
-            if (
-                res is None
-                or max(float(point[1][0]), float(point[2][0])) <= (1.0 - 1e-4 * alpha) * res
-            ):
+            point = self._evaluate(z_new, p, lam_new, matrix=matrix)
+            if res is None or point.res <= (1.0 - 1e-4 * alpha) * res:
                 return z_new, lam_new, point, alpha
             alpha *= 0.5
         return z, lam, None, 0.0
@@ -782,17 +855,16 @@ class KKTNewton:
         lam = np.array(lam, dtype=float)
         last = math.inf  # length (max norm) of the last full step
         k = poor = 0
-        # at the start the KKT matrix is needed anyway (a start is rarely converged): its
-        # right-hand side gives the residual; after a step the residual function does
-        K_nz, rhs, f_ = self._kkt(z, p, lam)
-        start, nf = (K_nz, rhs), self.n_free
-        point = (f_, [np.max(np.abs(rhs[:nf]))], [np.max(np.abs(rhs[nf:]))], None)
+        # at the start the KKT matrix is needed anyway (a start is rarely converged); in the
+        # strict iteration every later point needs it too (for its step or for the
+        # second-order tests), so it is evaluated with the matrix from the start
+        point = self._evaluate(z, p, lam, matrix=True)
         while True:
-            f_, r_L, r_g, r_fix = point
-            f, res = float(f_[0]), max(float(r_L[0]), float(r_g[0]))
+            f, res = point.f, point.res
 
-            def out(ok: bool, why: str, inertia=None, z=z, lam=lam, f=f, k=k, r_fix=r_fix):
-                if r_fix is None:  # at the start: only evaluated if the start is returned
+            def out(ok: bool, why: str, inertia=None, z=z, lam=lam, f=f, k=k, point=point):
+                r_fix = point.r_fix
+                if r_fix is None:  # only evaluated for the point that is returned
                     r_fix = self._residual(z, p, lam)[3]
                 return NewtonOutcome(ok, z, lam, f, k, why, -np.array(r_fix), inertia)
 
@@ -806,12 +878,14 @@ class KKTNewton:
                     return out(True, f"Newton, {k} steps")
             elif k == max_steps:
                 return out(False, f"Newton did not converge in {max_steps} steps")
-            K_nz, rhs = start if k == 0 else self._kkt(z, p, lam)[:2]
+            K_nz, rhs = point.kkt if point.kkt is not None else self._kkt(z, p, lam)[:2]
             if converged:
                 why, inertia = self._second_order(K_nz, rhs, last)
                 return out(why is None, why or f"Newton, {k} steps", inertia)
-            dx = self.solve_kkt(K_nz, rhs)
-            z_new, lam_new, point, alpha = self._line_search(z, lam, dx, p, res if strict else None)
+            dx = self.solve_kkt(K_nz, rhs, rtol=_forcing(res))
+            z_new, lam_new, point, alpha = self._line_search(
+                z, lam, dx, p, res if strict else None, matrix=strict
+            )
             if point is None:
                 return out(False, "the KKT residual did not decrease along the Newton step")
             last = float(np.max(np.abs(dx))) if alpha == 1.0 else math.inf
