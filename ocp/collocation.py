@@ -104,6 +104,10 @@ _KINK_TOL = 1e-9
 _NEWTON_STEPS = 4
 #: Newton steps of the fast path (a warm start from a neighbour converges in 2-4)
 _FAST_STEPS = 10
+#: bisections of the parameter step where Newton from a neighbour's solution fails, and the
+#: failures they may cure (the start outside Newton's region of fast convergence)
+_CONTINUATION_DEPTH = 2
+_CONTINUABLE = ("Newton stalled", "Newton diverged", "the KKT residual did not", "Newton did not")
 #: corrections of a predicted active set (box) before Newton gives way to IPOPT
 _ACTIVE_SET_UPDATES = 3
 
@@ -985,7 +989,7 @@ class DirectSolver:
         use_warm = bool(kw)
         z0 = np.clip(z0, lbx, ubx)
         t0 = time.perf_counter()
-        fast = self._fast_path(tr, z0, kw, p, lbx, ubx)
+        fast = self._fast_path(tr, z0, kw, p, lbx, ubx, self._continuation_start(warm, problem))
         if fast is not None and fast.converged:
             z, lam_g = fast.z, fast.lam
             lam_x = np.zeros(z.size)  # every bound of a free variable is inactive
@@ -1021,7 +1025,14 @@ class DirectSolver:
         return self._with_refinement_gate(res) if refinement_gate else res
 
     def _fast_path(
-        self, tr: Transcription, z0: np.ndarray, kw: dict, p: np.ndarray, lbx, ubx
+        self,
+        tr: Transcription,
+        z0: np.ndarray,
+        kw: dict,
+        p: np.ndarray,
+        lbx,
+        ubx,
+        p_start: np.ndarray | None = None,
     ) -> NewtonOutcome | None:
         """Newton's method on the NLP's KKT conditions from a primal-dual start (None where
         the fast path does not apply: torque limits, a fixed mesh, no multipliers, or off).
@@ -1030,20 +1041,57 @@ class DirectSolver:
         inside every bound (bound multipliers zero: a KKT point of the NLP with its
         inequalities), the steps shrink (quadratic convergence) and the KKT inertia is that
         of a strict local minimum; see :meth:`KKTNewton.solve`.
+
+        Where Newton from the start fails to converge (it stalls, diverges or runs out of
+        steps: the start is outside its region of fast convergence) and the start is the
+        solution of the parameters ``p_start`` (a neighbouring γ, δ on the same mesh), the
+        parameters are continued: the NLP at the midpoint of ``p_start`` and ``p`` is solved
+        first (the same strict tests; bisected again, down to ``_CONTINUATION_DEPTH``
+        levels), and its point starts the solve at ``p``. The point accepted is always
+        one of the NLP at ``p`` passing every test.
         """
         method = tr.method
         if self.box or not (method.newton_fast_path and method.phase_split) or "lam_g0" not in kw:
             return None
-        return tr.newton().solve(
-            z0,
-            tr.nlp_params(p),
-            kw["lam_g0"],
-            lbx,
-            ubx,
-            tol=method.tol,
-            max_steps=_FAST_STEPS,
-            strict=True,
-        )
+        kkt = tr.newton()
+
+        def newton(z, lam, p_):
+            return kkt.solve(
+                z,
+                tr.nlp_params(p_),
+                lam,
+                lbx,
+                ubx,
+                tol=method.tol,
+                max_steps=_FAST_STEPS,
+                strict=True,
+            )
+
+        def continued(z, lam, p_from, p_to, depth: int) -> tuple[NewtonOutcome, int]:
+            out = newton(z, lam, p_to)
+            if out.converged or depth == 0 or not out.reason.startswith(_CONTINUABLE):
+                return out, out.steps
+            mid = 0.5 * (p_from + p_to)
+            first, n1 = continued(z, lam, p_from, mid, depth - 1)
+            if not first.converged:
+                return out, out.steps + n1
+            second, n2 = continued(first.z, first.lam, mid, p_to, depth - 1)
+            return second, out.steps + n1 + n2
+
+        if p_start is None:
+            return newton(z0, kw["lam_g0"], p)
+        out, steps = continued(z0, kw["lam_g0"], p_start, p, _CONTINUATION_DEPTH)
+        return replace(out, steps=steps)
+
+    def _continuation_start(self, warm: OCPResult | None, problem: J2Problem) -> np.ndarray | None:
+        """The NLP parameters ``(γ, δ, s)`` at which the fast path's start is a solution (the
+        warm start's γ and δ with this problem's cost scale, to which its multipliers are
+        scaled), or None if it is none: no own warm start, another mesh or another impact."""
+        own = self._own(warm)
+        if own is None or warm.problem.qdot0 != problem.qdot0:
+            return None
+        scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
+        return np.array([warm.problem.gamma, warm.problem.delta, scale])
 
     def _warm_start(self, tr: Transcription, z, lam_g, lam_x, scale, defect) -> DirectWarmStart:
         """The primal-dual point of ``tr``'s NLP as a warm start of this solver."""

@@ -166,6 +166,35 @@ def test_fast_path_refuses_a_far_start(solver, ipopt_only, g_prev, q_prev, gamma
     assert [(g.name, g.passed) for g in a.gates] == [(g.name, g.passed) for g in b.gates]
 
 
+def test_fast_path_continues_the_parameters_where_newton_stalls(
+    solver, ipopt_only, monkeypatch
+):
+    """From γ = 300 to 400 Newton stalls (the start is outside its region of fast
+    convergence); through the midpoint γ = 350 it converges, to IPOPT's point."""
+    import ocp.collocation as C
+
+    prev = ipopt_only.solve(300.0, 0.9)
+    b = ipopt_only.solve(400.0, 0.9, warm_start=prev)
+    monkeypatch.setattr(C, "_CONTINUATION_DEPTH", 0)
+    direct = solver.solve(400.0, 0.9, warm_start=prev)
+    assert direct.stats.solver == "ipopt" and "stalled" in direct.stats.fast_path
+    monkeypatch.undo()
+    a = solver.solve(400.0, 0.9, warm_start=prev)
+    assert a.stats.solver == "newton" and a.stats.fast_path == "accepted"
+    assert a.status is b.status is SolveStatus.OPTIMAL, (a.message, b.message)
+    assert a.cost == pytest.approx(b.cost, rel=1e-10)  # as in test_fast_path_matches_ipopt
+    assert np.max(np.abs(a.x - b.x)) <= 1e-8
+    # the steps of the stalled attempt and of both halves are counted
+    assert a.stats.iterations > 2 * 2
+
+
+def test_continuation_needs_a_start_that_solves_a_neighbour(solver, ipopt_only):
+    prev = ipopt_only.solve(300.0, 0.9)
+    assert solver._continuation_start(prev, solver.problem(400.0, 0.9)) is not None
+    assert solver._continuation_start(prev, solver.problem(400.0, 0.8)) is None  # another q̇0
+    assert solver._continuation_start(None, solver.problem(400.0, 0.9)) is None
+
+
 def test_paper_sweep_is_ipopts(paper_sweep, ipopt_only):
     """The paper's sweep (q̇0 = ±0.9, continuation in γ) with the fast path is the sweep
     without it, and the fast path takes most of its points."""
