@@ -184,10 +184,18 @@ def _phi(z: np.ndarray, kmax: int) -> np.ndarray:
     ``φ_0 = exp(z)`` (stable for ``|z| > 1``).
     """
     out = np.empty((kmax + 1, *z.shape))
-    small = np.abs(z) <= 2.0
+    az = np.abs(z)
+    small = az <= 2.0
     zs = np.where(small, z, 0.0)
-    acc = np.full(z.shape, _INV_FACT[kmax + _PHI_TERMS])
-    for n in range(_PHI_TERMS - 1, -1, -1):  # Horner
+    # as few terms as the largest |z| of the series needs for the truncation error of |z| = 2
+    # with _PHI_TERMS terms (on the collocation mesh |z| = ω h is ~0.5, and half the terms do)
+    zmax = float(np.max(az, where=small, initial=0.0))
+    bound = 2.0**_PHI_TERMS * _INV_FACT[kmax + _PHI_TERMS]
+    terms = next(
+        (n for n in range(_PHI_TERMS) if zmax**n * _INV_FACT[kmax + n] <= bound), _PHI_TERMS
+    )
+    acc = np.full(z.shape, _INV_FACT[kmax + terms])
+    for n in range(terms - 1, -1, -1):  # Horner
         acc = acc * zs + _INV_FACT[n + kmax]
     out[kmax] = acc
     for k in range(kmax - 1, -1, -1):
@@ -235,12 +243,12 @@ def reintegrate_linear(
     spow = s[None, :] ** (np.arange(d)[:, None] + 1)  # (d, ns): s^{j+1}
     w0p = (omega * starts[:, 0] + starts[:, 1]) / (2 * omega)
     w0m = (omega * starts[:, 0] - starts[:, 1]) / (2 * omega)
-    w = []
-    for sign, w0 in ((1.0, w0p), (-1.0, w0m)):
-        z = sign * omega * h[:, None] * s[None, :]  # (N, ns)
-        phi = _phi(z, d)  # (d+1, N, ns)
-        forced = np.einsum("kj,j,js,jks->ks", a, fact, spow, phi[1:])
-        w.append(phi[0] * w0[:, None] - sign * h[:, None] / (2 * omega * m.I) * forced)
+    sign = np.array([1.0, -1.0])[:, None, None]
+    z = sign * (omega * h[:, None] * s[None, :])  # (2, N, ns): both eigenvalues at once
+    phi = _phi(z, d)  # (d+1, 2, N, ns)
+    forced = np.einsum("kj,jgks->gks", a, phi[1:] * (fact[:, None] * spow)[:, None, None, :])
+    w0 = np.stack([w0p, w0m])[:, :, None]
+    w = phi[0] * w0 - sign * (h[:, None] / (2 * omega * m.I)) * forced
     q = w[0] + w[1]
     qd = omega * (w[0] - w[1])
     u = np.einsum("kj,js->ks", a, s[None, :] ** np.arange(d)[:, None])

@@ -37,8 +37,13 @@ def optimal_torque(model: PendulumModel, gamma: float, qdot: Any, lam2: Any) -> 
 
 def _horner(coef: np.ndarray, k: np.ndarray, tau: np.ndarray) -> np.ndarray:
     """``sum_p coef[k, p] tau^(P-1-p)`` (power basis, highest power first) by Horner's rule,
-    without the Vandermonde matrix; ``tau`` broadcasts against ``coef[k, p]``."""
-    c = coef[k]
+    without the Vandermonde matrix. ``coef`` is ``(N, P)``, or ``(N, P, m)`` for ``m``
+    polynomials (each evaluated on its own contiguous coefficients: a quarter of the time of
+    the broadcast strided update); ``tau`` is ``(n,)`` (or ``(n, 1)``, as it broadcasts)."""
+    tau = np.ravel(tau)
+    if coef.ndim == 3:
+        return np.stack([_horner(coef[:, :, i], k, tau) for i in range(coef.shape[2])], axis=1)
+    c = np.ascontiguousarray(coef)[k]
     out = c[:, 0].copy()
     for p in range(1, c.shape[1]):
         out *= tau
@@ -121,6 +126,15 @@ class PiecewisePolynomial:
         t = np.atleast_1d(np.asarray(t, dtype=float))
         k, tau = self.locate(t)
         return _horner(self.xcoef, k, tau[:, None]), _horner(self.ucoef, k, tau)
+
+    def velocity_and_control(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``qdot`` and the admissible control at ``t`` (as :meth:`__call__`, without ``q``)."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        k, tau = self.locate(t)
+        u = _horner(self.ucoef, k, tau)
+        if self.u_limits is not None:
+            u = np.clip(u, *self.u_limits)
+        return _horner(self.xcoef[:, :, 1], k, tau), u
 
     def costate(self, t: np.ndarray) -> np.ndarray:
         """Costates at ``t``, shape ``(len(t), 2)``.

@@ -150,6 +150,16 @@ class Transcription:
         pos[self.switch_node], node_phase[self.switch_node] = 1.0, 0
         self.node_pos, self.node_phase = pos, node_phase
         self.non_collocation_nodes = np.setdiff1d(np.arange(n_nodes), self.col_idx.ravel())
+        # where a solution's interpolant evaluates those nodes (by time, the half-open
+        # intervals [t_k, t_k+1) and the last one closed): an interval's start, or the end of
+        # the last interval; the control basis there extrapolates from the collocation points
+        miss = self.non_collocation_nodes
+        at_start = np.searchsorted(self.start_idx, miss)
+        is_start = (at_start < N) & (self.start_idx[np.minimum(at_start, N - 1)] == miss)
+        self.non_collocation_interval = np.where(is_start, at_start, N - 1)
+        self.non_collocation_basis = tab.control_basis(np.where(is_start, 0.0, 1.0))  # (m, d)
+        #: quadrature weights of the collocation points per interval, tiled over the mesh
+        self.col_weights = np.tile(tab.B, N)
         #: where a solution is sampled for its peak torque and power, with the nodes [s]
         self.dense_grid = np.linspace(0, self.method.horizon, 4001)
 
@@ -218,6 +228,8 @@ class Transcription:
         nq = gq.size
         Sq = tab.state_basis(gq)  # (nq, d+1)
         Cq = tab.control_basis(gq)  # (nq, d)
+        #: the state and control bases at the quadrature points (the same for every interval)
+        self.quad_state_basis, self.quad_control_basis = Sq, Cq
         k, i, r = np.meshgrid(np.arange(N), np.arange(nq), np.arange(d + 1), indexing="ij")
         rows, cols, vals = self.start_idx[k] + r, k * nq + i, Sq[i, r]
         k, i, j = np.meshgrid(np.arange(N), np.arange(nq), np.arange(d), indexing="ij")

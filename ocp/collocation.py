@@ -499,7 +499,7 @@ class DirectSolver:
         """Costates at the collocation points from the collocation multipliers, as
         :meth:`_assemble` recovers them (λ = -ν / (s B))."""
         nu = lam_g[: tr.n_col_eq].reshape(tr.N * tr.d, 2)
-        return -nu / (scale * np.tile(tr.tab.B, tr.N))[:, None]
+        return -nu / (scale * tr.col_weights)[:, None]
 
     def _assemble_iterate(
         self, tr: Transcription, problem: J2Problem, stats: SolveStats, sol: FixedSetSolution
@@ -1115,9 +1115,7 @@ class DirectSolver:
         t_nodes = tr.node_times(ts)
         u_col = V * m.mg
         d, N = tr.d, tr.N
-        # costates at the collocation points from the collocation multipliers (λ = -ν / (s B))
-        nu = lam_g[: tr.n_col_eq].reshape(N * d, 2)
-        lam_c = -nu / (scale * np.tile(tr.tab.B, N))[:, None]
+        lam_c = self._costates(tr, lam_g, scale)
         sol = piecewise_solution(tr, X, u_col, ts, lam_c)
         col = tr.col_idx.ravel()
         xc = X[col]
@@ -1131,18 +1129,23 @@ class DirectSolver:
         u_nodes[col] = u_col  # exact values where they are defined
         lam_nodes = np.full((tr.n_nodes, 2), np.nan)
         lam_nodes[col] = lam_c
-        # extrapolate the control and the costates to the nodes that are not collocation points
+        # extrapolate the control and the costates to the nodes that are not collocation
+        # points: the interpolant's polynomials there, by the control basis at their place
         if missing.size:
-            u_nodes[missing] = sol(t_nodes[missing])[1]
-            k, tau = sol.locate(t_nodes[missing])
-            basis = tr.tab.control_basis(tau)
+            k, basis = tr.non_collocation_interval, tr.non_collocation_basis
+            u_miss = np.einsum("nj,nj->n", basis, u_col.reshape(N, d)[k])
+            u_nodes[missing] = u_miss if sol.u_limits is None else np.clip(u_miss, *sol.u_limits)
             lam_nodes[missing] = np.einsum("nj,nji->ni", basis, lam_c.reshape(N, d, 2)[k])
 
         gates: list[Gate] = []
         converged = raw in CONVERGED
         gamma, delta = problem.gamma, problem.delta
         run_c = problem.running_cost(xc[:, 0], xc[:, 1], u_col)
-        xq, uq = sol.raw(tq)  # J and the gates are those of the transcription
+        # the interpolant at the quadrature points, by the bases there (J and the gates are
+        # those of the transcription: its polynomials, not clipped)
+        Xint = X[tr.start_idx[:, None] + np.arange(d + 1)[None, :]]  # (N, d+1, 2)
+        xq = np.matmul(tr.quad_state_basis, Xint).reshape(-1, 2)
+        uq = (u_col.reshape(N, d) @ tr.quad_control_basis.T).ravel()
         J_terms = np.array(
             [
                 np.sum(wq * (uq / m.mg) ** 2),
@@ -1168,9 +1171,9 @@ class DirectSolver:
             gates.extend(more)
         # dense evaluation for peaks (the torque peak is at t = 0 or at the switch)
         td = np.r_[t_nodes, tr.dense_grid]  # repeated times do not change a maximum
-        xd, ud = sol(td)
+        qd_d, ud = sol.velocity_and_control(td)
         peak_torque = float(max(np.max(np.abs(ud)), np.max(np.abs(u_col))))
-        peak_power = float(max(np.max(np.abs(xd[:, 1] * ud)), np.max(np.abs(xc[:, 1] * u_col))))
+        peak_power = float(max(np.max(np.abs(qd_d * ud)), np.max(np.abs(xc[:, 1] * u_col))))
 
         status, message = verdict(raw, gates)
         warm = self._warm_start(tr, z, lam_g, lam_x, scale, defect)
