@@ -289,6 +289,13 @@ class StructuredKKT:
             grad[self._fixed],
         ]
 
+    def rhs(self, z: np.ndarray, p: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """``-(∇L over the unknowns, g)`` alone."""
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging iterate: inf/nan
+            _, grad, g, _ = self._evaluate(z, p, lam, False)
+        out = np.concatenate([grad[self.cols], g])
+        return np.negative(out, out=out)
+
     def kkt(self, z: np.ndarray, p: np.ndarray, lam: np.ndarray):
         """``(K_nz, rhs, [f], ∇L at the fixed variables)``: the lower-triangle nonzeros of
         the KKT matrix in the pattern's order, ``-(∇L over the unknowns, g)``, the objective

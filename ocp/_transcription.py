@@ -630,6 +630,10 @@ class KKTNewton:
         self._full_abs = self._full.copy()
         self._ldl = None  # qdldl.Solver, built at the first factorisation (symbolic analysis)
         self._ldl_ok = False  # the last factorisation succeeded
+        #: ``(z, λ, p)`` of the point whose KKT matrix the LDLᵀ (and ``_full``) holds, where
+        #: it is a point the strict iteration accepted (else None): the next solve from that
+        #: point takes its tangent predictor without a factorisation
+        self._held: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self.fallbacks = 0  # solves that needed the banded LU
         self._banded_setup(tr, rows, cols)
 
@@ -676,6 +680,54 @@ class KKTNewton:
         self._parts[self._n_h :] = j
         return self._parts[self._from_parts], rhs.copy(), f.copy(), None
 
+    def _rhs(self, z: np.ndarray, p, lam: np.ndarray) -> np.ndarray:
+        """The Newton right-hand side ``-(∇f + Jᵀλ, g)`` alone."""
+        if self._structured is not None:
+            return self._structured.rhs(z, p, lam)
+        return self._kkt_fixed(z, p, lam)[1]
+
+    def _tangent(self, z: np.ndarray, lam: np.ndarray, p_from: np.ndarray, p_to: np.ndarray):
+        """The tangent predictor from ``(z, λ)``, a KKT point of the parameters ``p_from``,
+        to ``p_to``: ``-K(z, λ; p_from)⁻¹ F(z, λ; p_to)``, the first-order change of the
+        solution with the parameters (Newton's first step with the matrix at ``p_to`` would
+        mix the new parameters into the old point's curvature and is far less accurate).
+        Returns the predicted point and the residual of the start at ``p_to``, or None if
+        the matrix has no LDLᵀ."""
+        held = self._held
+        if not (
+            held is not None
+            and np.array_equal(held[2], p_from)
+            and np.array_equal(held[0], z)
+            and np.array_equal(held[1], lam)
+        ):
+            K_nz = self._kkt(z, p_from, lam)[0]
+            if not self._factor(K_nz):
+                return None
+            np.take(K_nz, self._full_src, out=self._full.data)
+            self._held = (z.copy(), lam.copy(), np.array(p_from, dtype=float))
+        rhs = self._rhs(z, p_to, lam)
+        res = float(np.max(np.abs(rhs)))
+        if not math.isfinite(res):
+            return None
+        dx = self._refined_solve(rhs, _forcing(res))
+        if dx is None:
+            return None
+        nf = self.n_free
+        z_new = z.copy()
+        z_new[self.free] += dx[:nf]
+        return z_new, lam + dx[nf:], res
+
+    def _start(self, z, lam, p, p_start) -> tuple[np.ndarray, np.ndarray, _Point]:
+        """The iteration's first point, evaluated with the matrix: the tangent predictor
+        from ``p_start`` where it has the smaller residual, else the start itself."""
+        if p_start is not None:
+            pred = self._tangent(z, lam, np.asarray(p_start, dtype=float), np.asarray(p))
+            if pred is not None:
+                candidate = self._evaluate(pred[0], p, pred[1], matrix=True)
+                if candidate.res < pred[2]:
+                    return pred[0], pred[1], candidate
+        return z, lam, self._evaluate(z, p, lam, matrix=True)
+
     def _evaluate(self, z: np.ndarray, p, lam: np.ndarray, *, matrix: bool) -> _Point:
         """The iterate ``(z, λ)`` evaluated, with the KKT matrix or with the residuals only."""
         if matrix:
@@ -689,6 +741,7 @@ class KKTNewton:
     # -- linear algebra ----------------------------------------------------------------------
     def _factor(self, K_nz: np.ndarray) -> bool:
         """LDLᵀ of ``K_ε`` (see the class notes); False on a zero pivot."""
+        self._held = None
         A = self._up
         self._ext[:-1] = K_nz
         np.take(self._ext, self._up_src, out=A.data)
@@ -712,8 +765,12 @@ class KKTNewton:
         (None if the factorisation fails or neither is reached)."""
         if not self._factor(K_nz):
             return None
+        np.take(K_nz, self._full_src, out=self._full.data)
+        return self._refined_solve(rhs, rtol)
+
+    def _refined_solve(self, rhs: np.ndarray, rtol: float) -> np.ndarray | None:
+        """:meth:`_solve_ldl` with the factorisation held (of the matrix in ``_full``)."""
         A = self._full
-        np.take(K_nz, self._full_src, out=A.data)
         x = self._ldl.solve(rhs)
         if not np.all(np.isfinite(x)):
             return None
@@ -794,9 +851,16 @@ class KKTNewton:
         return z, lam + dx[nf:], before
 
     def _second_order(
-        self, K_nz: np.ndarray, rhs: np.ndarray, last: float
+        self, K_nz: np.ndarray, rhs: np.ndarray, last: float, at=None
     ) -> tuple[str | None, tuple[int, int, int] | None]:
-        """Why a converged point fails the strict tests (None if it passes), and the inertia."""
+        """Why a converged point fails the strict tests (None if it passes), and the inertia.
+        ``at``: the point ``(z, λ, p)``, held with its factorisation if it passes."""
+        why, inertia = self._second_order_tests(K_nz, rhs, last)
+        if why is None and at is not None:
+            self._held = tuple(np.array(a, dtype=float) for a in at)
+        return why, inertia
+
+    def _second_order_tests(self, K_nz: np.ndarray, rhs: np.ndarray, last: float):
         dx = self._solve_ldl(K_nz, rhs)
         inertia = self.inertia()
         if dx is None or inertia is None:
@@ -835,6 +899,7 @@ class KKTNewton:
         tol: float,
         max_steps: int,
         strict: bool = False,
+        p_start: np.ndarray | None = None,
     ) -> NewtonOutcome:
         """Newton's method from ``(z, λ)`` until the KKT residuals reach ``tol``.
 
@@ -861,6 +926,11 @@ class KKTNewton:
             Step limit.
         strict : bool
             Apply the second-order and convergence-rate tests.
+        p_start : numpy.ndarray, optional
+            The parameters (with the mesh widths) at which ``(z, λ)`` is a KKT point: the
+            iteration then starts from the tangent predictor (:meth:`_tangent`) where its
+            residual is below the start's (it is not counted as a step, and it changes
+            nothing in what is accepted).
         """
         free = self.free
         z = np.array(z, dtype=float)
@@ -870,7 +940,7 @@ class KKTNewton:
         # at the start the KKT matrix is needed anyway (a start is rarely converged); in the
         # strict iteration every later point needs it too (for its step or for the
         # second-order tests), so it is evaluated with the matrix from the start
-        point = self._evaluate(z, p, lam, matrix=True)
+        z, lam, point = self._start(z, lam, p, p_start)
         while True:
             f, res = point.f, point.res
 
@@ -892,7 +962,7 @@ class KKTNewton:
                 return out(False, f"Newton did not converge in {max_steps} steps")
             K_nz, rhs = point.kkt if point.kkt is not None else self._kkt(z, p, lam)[:2]
             if converged:
-                why, inertia = self._second_order(K_nz, rhs, last)
+                why, inertia = self._second_order(K_nz, rhs, last, at=(z, lam, p))
                 return out(why is None, why or f"Newton, {k} steps", inertia)
             dx = self.solve_kkt(K_nz, rhs, rtol=_forcing(res))
             z_new, lam_new, point, alpha = self._line_search(

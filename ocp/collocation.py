@@ -1055,20 +1055,21 @@ class DirectSolver:
             return None
         kkt = tr.newton()
 
-        def newton(z, lam, p_):
+        def newton(z, lam, p_from, p_to):
             return kkt.solve(
                 z,
-                tr.nlp_params(p_),
+                tr.nlp_params(p_to),
                 lam,
                 lbx,
                 ubx,
                 tol=method.tol,
                 max_steps=_FAST_STEPS,
                 strict=True,
+                p_start=None if p_from is None else tr.nlp_params(p_from),
             )
 
         def continued(z, lam, p_from, p_to, depth: int) -> tuple[NewtonOutcome, int]:
-            out = newton(z, lam, p_to)
+            out = newton(z, lam, p_from, p_to)
             if out.converged or depth == 0 or not out.reason.startswith(_CONTINUABLE):
                 return out, out.steps
             mid = 0.5 * (p_from + p_to)
@@ -1079,7 +1080,7 @@ class DirectSolver:
             return second, out.steps + n1 + n2
 
         if p_start is None:
-            return newton(z0, kw["lam_g0"], p)
+            return newton(z0, kw["lam_g0"], None, p)
         out, steps = continued(z0, kw["lam_g0"], p_start, p, _CONTINUATION_DEPTH)
         return replace(out, steps=steps)
 

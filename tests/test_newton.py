@@ -4,6 +4,8 @@ same start, its refusals, and its switch."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -166,20 +168,18 @@ def test_fast_path_refuses_a_far_start(solver, ipopt_only, g_prev, q_prev, gamma
     assert [(g.name, g.passed) for g in a.gates] == [(g.name, g.passed) for g in b.gates]
 
 
-def test_fast_path_continues_the_parameters_where_newton_stalls(
-    solver, ipopt_only, monkeypatch
-):
-    """From γ = 300 to 400 Newton stalls (the start is outside its region of fast
-    convergence); through the midpoint γ = 350 it converges, to IPOPT's point."""
+def test_fast_path_continues_the_parameters_where_newton_stalls(solver, ipopt_only, monkeypatch):
+    """From γ = 300 to 1000 Newton stalls (the start is outside its region of fast
+    convergence); through the midpoints it converges, to IPOPT's point."""
     import ocp.collocation as C
 
     prev = ipopt_only.solve(300.0, 0.9)
-    b = ipopt_only.solve(400.0, 0.9, warm_start=prev)
+    b = ipopt_only.solve(1000.0, 0.9, warm_start=prev)
     monkeypatch.setattr(C, "_CONTINUATION_DEPTH", 0)
-    direct = solver.solve(400.0, 0.9, warm_start=prev)
+    direct = solver.solve(1000.0, 0.9, warm_start=prev)
     assert direct.stats.solver == "ipopt" and "stalled" in direct.stats.fast_path
     monkeypatch.undo()
-    a = solver.solve(400.0, 0.9, warm_start=prev)
+    a = solver.solve(1000.0, 0.9, warm_start=prev)
     assert a.stats.solver == "newton" and a.stats.fast_path == "accepted"
     assert a.status is b.status is SolveStatus.OPTIMAL, (a.message, b.message)
     assert a.cost == pytest.approx(b.cost, rel=1e-10)  # as in test_fast_path_matches_ipopt
@@ -193,6 +193,43 @@ def test_continuation_needs_a_start_that_solves_a_neighbour(solver, ipopt_only):
     assert solver._continuation_start(prev, solver.problem(400.0, 0.9)) is not None
     assert solver._continuation_start(prev, solver.problem(400.0, 0.8)) is None  # another q̇0
     assert solver._continuation_start(None, solver.problem(400.0, 0.9)) is None
+
+
+def test_tangent_predictor_is_first_order_accurate(small):
+    """From a KKT point of γ the tangent predictor to γ + Δ leaves a residual O(Δ²) (the
+    start itself: O(Δ)); from the point the strict iteration accepted last it needs no new
+    factorisation."""
+    tr, res = small
+    kkt = tr.newton()
+    w = res.warm
+    lbx, ubx = tr.bounds(0.9)
+    p0 = tr.nlp_params([300.0, 0.0, w.scale])
+    ok = kkt.solve(w.z, p0, w.lam_g, lbx, ubx, tol=tr.method.tol, max_steps=4, strict=True)
+    assert ok.converged, ok.reason
+    pred, start = [], []
+    for dg in (4.0, 2.0, 1.0):
+        p = tr.nlp_params([300.0 + dg, 0.0, w.scale])
+        z, lam, r0 = kkt._tangent(ok.z, ok.lam, p0, p)
+        pred.append(max(kkt.residual(z, p, lam)[1:]))
+        start.append(r0)
+    # halving Δ: the start's residual halves, the predictor's falls four times (the O(Δ³)
+    # rest and round-off at 1e-13 keep the ratios within a few tens of percent)
+    assert all(1.8 < a / b < 2.2 for a, b in itertools.pairwise(start))
+    assert all(3.0 < a / b < 5.0 for a, b in itertools.pairwise(pred))
+    assert pred[-1] < 1e-3 * start[-1]
+    calls = []
+    factor = kkt._factor
+    kkt._factor = lambda K: calls.append(1) or factor(K)
+    try:
+        p1 = tr.nlp_params([301.0, 0.0, w.scale])
+        ok2 = kkt.solve(
+            ok.z, p1, ok.lam, lbx, ubx, tol=tr.method.tol, max_steps=4, strict=True, p_start=p0
+        )
+    finally:
+        del kkt._factor
+    assert ok2.converged, ok2.reason
+    # the predictor reused the held factorisation: one per Newton step and one for the tests
+    assert len(calls) == ok2.steps + 1
 
 
 def test_paper_sweep_is_ipopts(paper_sweep, ipopt_only):
