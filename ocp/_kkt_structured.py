@@ -172,6 +172,7 @@ class StructuredKKT:
         self._fixed = np.setdiff1d(np.arange(nz), cols)
         self._P: dict[float, np.ndarray] = {}
         self._C, self._Ct = tab.C, np.ascontiguousarray(tab.C.T)
+        self._SqT, self._CqT = np.ascontiguousarray(Sq.T), np.ascontiguousarray(Cq.T)
         self._node_idx = (2 * nodes[..., None] + np.arange(2)).ravel()
         if tr.ng > tr.n_col_eq:
             self._E = tab.E.reshape(1, -1)
@@ -189,68 +190,61 @@ class StructuredKKT:
 
     def _evaluate(self, z: np.ndarray, p: np.ndarray, lam: np.ndarray, hessian: bool):
         """``f``, ``∇L`` (every variable), ``g`` and, with ``hessian``, the values that change
-        of the Hessian and the Jacobian, in the order of ``_var_dst``."""
+        of the Hessian and the Jacobian, in the order of ``_var_dst``. Arrays per interval
+        ``(N, ·)``; the collocation points are the nodes ``1..d`` of their interval."""
         N, d, nX, nV, nce = self.N, self.d, self.nX, self.nV, self.n_col_eq
         gamma, delta, s = float(p[0]), float(p[1]), float(p[2])
         dtau = p[3 : 3 + N]
-        ts = float(z[-1])
-        h = dtau * (self._L0 + self._L1 * ts)  # (N,) interval lengths
+        hk = (dtau * (self._L0 + self._L1 * float(z[-1])))[:, None]  # (N, 1) lengths
         X = z[:nX].reshape(-1, 2)
         Xi = X[self._nodes]  # (N, d+1, 2)
-        V = z[nX : nX + nV]
-        Vk = V.reshape(N, d)
+        Vk = z[nX : nX + nV].reshape(N, d)
         Xq = np.matmul(self.Sq, Xi)  # (N, nq, 2)
-        Vq = Vk @ self.Cq.T  # (N, nq)
+        Vq = Vk @ self._CqT  # (N, nq)
         q, qd = Xq[..., 0], Xq[..., 1]
         v2, qd2 = Vq * Vq, qd * qd
         dl2 = delta * self.l2
-        run = v2 + dl2 * q * q + gamma * qd2 * v2
-        w = h[:, None] * self.gw  # (N, nq) quadrature weights
+        run = v2 + dl2 * (q * q) + gamma * (qd2 * v2)
+        sw = (s * hk) * self.gw  # (N, nq) scaled quadrature weights
         P = self._terminal(delta)
         xT = X[-1]
-        f = s * (float(np.sum(w * run)) + float(xT @ P @ xT))
+        f = float(np.vdot(sw, run)) + s * float(xT @ P @ xT)
         # ∂run/∂(q, qdot, v) at the quadrature points
         A = np.empty(Xq.shape)
-        A[..., 0] = (2.0 * dl2) * q
-        A[..., 1] = (2.0 * gamma) * qd * v2
+        np.multiply(q, 2.0 * dl2, out=A[..., 0])
+        np.multiply(qd * v2, 2.0 * gamma, out=A[..., 1])
         av = 2.0 * Vq * (1.0 + gamma * qd2)
         # the dynamics at the collocation points
-        xc = X[self._cnode]
-        q_c = xc[:, 0]
+        q_c, F0 = Xi[:, 1:, 0], Xi[:, 1:, 1]  # (N, d)
         grav = np.sin(q_c) if self.nonlinear else q_c
-        F0 = xc[:, 1]
-        F1 = self.mgl_I * grav - self.mg_I * V
-        hc = np.repeat(h, d)
+        F1 = self.mgl_I * grav - self.mg_I * Vk
+        dF1dq = self.mgl_I * np.cos(q_c) if self.nonlinear else self.mgl_I
         lam_c = lam[:nce].reshape(N, d, 2)
-        lam0, lam1 = lam[0:nce:2], lam[1:nce:2]
+        lam0, lam1 = lam_c[..., 0], lam_c[..., 1]
         # g: Σ_r C[r, j] x_{start+r} - h f
         g = np.empty(self.ng)
         gc = np.matmul(self._Ct, Xi)  # (N, d, 2)
-        gc[..., 0] -= (hc * F0).reshape(N, d)
-        gc[..., 1] -= (hc * F1).reshape(N, d)
+        gc[..., 0] -= hk * F0
+        gc[..., 1] -= hk * F1
         g[:nce] = gc.ravel()
-        # ∇L = s ∇f + Jᵀλ: per interval node, then per collocation point
-        sw = s * w
-        gn = np.matmul(self.Sq.T, sw[..., None] * A) + np.matmul(self._C, lam_c)  # (N, d+1, 2)
+        # ∇L = s ∇f + Jᵀλ, per interval node (the collocation nodes: -h λᵀ ∂f/∂x), then
+        # scattered onto the variables
+        gn = np.matmul(self._SqT, sw[..., None] * A) + np.matmul(self._C, lam_c)
+        gn[:, 1:, 1] -= hk * lam0
+        gn[:, 1:, 0] -= hk * (dF1dq * lam1)
         if self._E is not None:  # Gauss-Legendre continuity
             lam_e = lam[nce:].reshape(N, 2)
             g[nce:] = (np.matmul(self._E, Xi)[:, 0, :] - X[self._end]).ravel()
-            gn = gn + self._E.reshape(1, -1, 1) * lam_e[:, None, :]
+            gn += self._E.reshape(1, -1, 1) * lam_e[:, None, :]
         grad = np.bincount(self._node_idx, weights=gn.ravel(), minlength=self.nz)
         if self._E is not None:
             np.subtract.at(grad, self._end_idx, lam_e.ravel())
         grad[self._last : self._last + 2] += 2.0 * s * (P @ xT)
-        dF1dq = self.mgl_I * np.cos(q_c) if self.nonlinear else self.mgl_I
-        cn = self._cnode
-        grad[2 * cn + 1] -= hc * lam0
-        grad[2 * cn] -= hc * dF1dq * lam1
-        grad[nX : nX + nV] = ((sw * av) @ self.Cq).ravel() + (self.mg_I * hc) * lam1
-        dhc = None
+        grad[nX : nX + nV] = ((sw * av) @ self.Cq + (self.mg_I * hk) * lam1).ravel()
         if self.phase_split:
-            dh = dtau * self._L1  # ∂h/∂ts
-            dhc = np.repeat(dh, d)
-            dw = dh[:, None] * self.gw
-            grad[-1] = s * float(np.sum(dw * run)) - float(dhc @ (F0 * lam0 + F1 * lam1))
+            dhk = (dtau * self._L1)[:, None]  # ∂h/∂ts
+            sdw = (s * dhk) * self.gw
+            grad[-1] = float(np.vdot(sdw, run)) - float(np.sum(dhk * (F0 * lam0 + F1 * lam1)))
         if not hessian:
             return f, grad, g, None
         # Hessian blocks per interval: Σ_i coef_i basis_i basis_iᵀ
@@ -262,20 +256,25 @@ class StructuredKKT:
             (2.0 * s) * P,
         ]
         if self.nonlinear:
-            parts.append(lam1 * hc * self.mgl_I * np.sin(q_c))
-        jvar = [-hc, -hc * dF1dq if self.nonlinear else np.full(hc.size, -self.mgl_I) * hc]
-        jvar.append(self.mg_I * hc)
+            parts.append(lam1 * hk * self.mgl_I * np.sin(q_c))
+        shape = (N, d)
+        jac = [
+            np.broadcast_to(-hk, shape),
+            -hk * dF1dq if self.nonlinear else np.broadcast_to(-self.mgl_I * hk, shape),
+            np.broadcast_to(self.mg_I * hk, shape),
+        ]
         if self.phase_split:
-            # ∂²L/∂ts∂y: the cost gradient with the weights ∂w/∂ts, and -λᵀ ∂h/∂ts ∂f/∂y
-            sdw = s * dw
-            gn = np.matmul(self.Sq.T, sdw[..., None] * A)
-            row = np.bincount(self._node_idx, weights=gn.ravel(), minlength=self.nz)
-            row[2 * cn + 1] -= dhc * lam0
-            row[2 * cn] -= dhc * lam1 * dF1dq
-            row[nX : nX + nV] = ((sdw * av) @ self.Cq).ravel() + (self.mg_I * dhc) * lam1
+            # ∂²L/∂ts∂y: the cost gradient with the weights ∂w/∂ts, and -λᵀ ∂h/∂ts ∂f/∂y;
+            # the Jacobian's ts column: -∂h/∂ts f
+            gn = np.matmul(self._SqT, sdw[..., None] * A)
+            gn[:, 1:, 1] -= dhk * lam0
+            gn[:, 1:, 0] -= dhk * (dF1dq * lam1)
+            row = np.empty(self.nz)
+            row[:nX] = np.bincount(self._node_idx, weights=gn.ravel(), minlength=nX)
+            row[nX : nX + nV] = ((sdw * av) @ self.Cq + (self.mg_I * dhk) * lam1).ravel()
             parts.append(row[self._ts_row])
-            jvar += [-dhc * F0, -dhc * F1]
-        vals = np.concatenate([a.ravel() for a in parts] + jvar)
+            jac += [-dhk * F0, -dhk * F1]
+        vals = np.concatenate([a.ravel() for a in parts + jac])  # the order of _var_dst
         return f, grad, g, vals
 
     def residual(self, z: np.ndarray, p: np.ndarray, lam: np.ndarray) -> list[np.ndarray]:
