@@ -174,6 +174,8 @@ class DirectSolver:
         self._nlps: OrderedDict[tuple[int, int], Transcription] = OrderedDict()
         #: the box's fixed-active-set KKT systems, one per structure still in ``_nlps``
         self._kkts: dict[tuple[int, int], FixedSetKKT] = {}
+        #: maps from a mesh structure to its bisection (:func:`_bisection_maps`)
+        self._bisections: dict[tuple[tuple[int, int], tuple[int, int]], tuple] = {}
         e1, e2 = initial_mesh(self.method)
         self._base_structure = (e1.size + e2.size - 2, e1.size - 1)
         #: identifies this solver's transcriptions in the warm starts it writes (the fast path
@@ -1229,11 +1231,20 @@ class DirectSolver:
             tuple(split_intervals(e, np.ones(e.size - 1, bool)) for e in (warm.edges1, warm.edges2))
         )
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
-        z0, kw = self._initial_point(tr2, problem, res_stub, scale)
         lbx, ubx = tr2.bounds(problem.qdot0)
-        z0 = np.clip(z0, lbx, ubx)
         p = np.array([problem.gamma, problem.delta, scale])
-        if newton and "lam_g0" in kw:
+        # Newton from the solution interpolated onto the refined mesh: by constant maps for
+        # the solution's own problem, else (a neighbour's solution) by the interpolant
+        bisected = newton and res_stub.problem == problem
+        if bisected:
+            tr = self._transcription((warm.edges1, warm.edges2))
+            z0, lam0 = self._bisected_start(tr, tr2, warm, scale)
+            J2, how = self._newton_cost(tr2, np.clip(z0, lbx, ubx), lam0, p, lbx, ubx)
+            if J2 is not None:
+                return tr2, J2 / scale, how
+        z0, kw = self._initial_point(tr2, problem, res_stub, scale)
+        z0 = np.clip(z0, lbx, ubx)
+        if newton and not bisected and "lam_g0" in kw:
             J2, how = self._newton_cost(tr2, z0, kw["lam_g0"], p, lbx, ubx)
             if J2 is not None:
                 return tr2, J2 / scale, how
@@ -1243,6 +1254,29 @@ class DirectSolver:
         if raw != "Solve_Succeeded":
             return tr2, None, raw
         return tr2, float(r["f"]) / scale, "refined IPOPT solve"
+
+    def _bisected_start(
+        self, tr: Transcription, tr2: Transcription, warm: DirectWarmStart, scale: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The solution of ``tr`` (its states, controls and costates: Lagrange polynomials
+        per interval) at the nodes and collocation points of ``tr2``, the mesh with every
+        interval of ``tr`` bisected, and the collocation multipliers from the costates
+        (``ν = -s B λ``): the interpolated start of the refinement gate, by constant maps."""
+        key = (tr.structure, tr2.structure)
+        maps = self._bisections.get(key)
+        if maps is None:
+            maps = self._bisections[key] = _bisection_maps(tr, tr2)
+        k_node, S, k_col, Cb = maps
+        X = warm.z[: tr.nX].reshape(tr.n_nodes, 2)
+        V = warm.z[tr.nX : tr.nX + tr.nV].reshape(tr.N, tr.d)
+        nodes = tr.start_idx[:, None] + np.arange(tr.d + 1)[None, :]
+        X2 = np.einsum("nr,nri->ni", S, X[nodes[k_node]])
+        V2 = np.einsum("nj,nj->n", Cb, V[k_col])
+        lam = self._costates(tr, warm.lam_g, warm.scale).reshape(tr.N, tr.d, 2)
+        lam2 = np.einsum("nj,nji->ni", Cb, lam[k_col])
+        lam_g = np.zeros(tr2.ng)
+        lam_g[: tr2.n_col_eq] = (-(scale * tr2.col_weights)[:, None] * lam2).ravel()
+        return tr2.pack(X2, V2, float(warm.z[-1])), lam_g  # the same switching time
 
     def _newton_cost(
         self, tr: Transcription, z: np.ndarray, lam: np.ndarray, p, lbx, ubx
@@ -1257,6 +1291,23 @@ class DirectSolver:
         if not out.converged:
             return None, out.reason
         return out.f, f"Newton on the refined KKT system, {out.steps} steps"
+
+
+def _bisection_maps(tr: Transcription, tr2: Transcription):
+    """Where each node and collocation point of ``tr2`` (every interval of ``tr`` bisected)
+    lies in ``tr``: the interval of ``tr`` (``k_node``, ``k_col``) and its state and control
+    Lagrange bases there (``S`` (n_nodes2, d+1), ``Cb`` (N2 d, d)). A node on an edge of
+    ``tr`` takes the interval that starts there, the last node the last interval (as the
+    interpolant evaluates them); a collocation point is in its own interval's parent."""
+    tab, d, N2 = tr.tab, tr.d, tr2.N
+    n = np.arange(tr2.n_nodes)
+    c = np.clip(np.searchsorted(tr2.start_idx, n, side="right") - 1, 0, N2 - 1)
+    r = n - tr2.start_idx[c]
+    tau = np.where(r <= d, tab.tau[np.minimum(r, d)], 1.0)  # the end node of Gauss-Legendre
+    S = tab.state_basis((c % 2 + tau) / 2.0)
+    cc = np.repeat(np.arange(N2), d)
+    sig = (cc % 2 + np.tile(tab.tau[1:], N2)) / 2.0
+    return c // 2, S, cc // 2, tab.control_basis(sig)
 
 
 def _refinement(n2: int, J2: float | None, J: float, tol: float, detail: str) -> Gate:

@@ -330,6 +330,46 @@ def test_refinement_estimate_catches_a_coarse_mesh_like_the_resolve(
         {"scheme": "legendre", "degree": 4, "intervals": 10, "max_refinements": 0},
     ],
 )
+def test_bisected_start_is_the_interpolated_solution(model, kwargs):
+    """The refinement gate's start on the bisected mesh, by constant maps, is the solution's
+    interpolant (its power-basis polynomials) at the refined nodes and collocation points;
+    a collocation point on an edge of the coarse mesh takes its own interval's polynomial."""
+    from ocp._transcription import split_intervals
+
+    s = DirectSolver(model, Collocation(**kwargs))
+    r = s.solve(300.0, 0.9)
+    w = r.warm
+    tr = s._transcription((w.edges1, w.edges2))
+    tr2 = s._transcription(tuple(split_intervals(e, np.ones(e.size - 1, bool)) for e in tr.edges))
+    z2, lam_g2 = s._bisected_start(tr, tr2, w, w.scale)
+    X2, V2, ts2 = tr2.unpack(z2)
+    ts = float(w.z[-1])
+    assert ts2 == ts
+    sol = r.interpolant
+    x_ref, _ = sol.raw(tr2.node_times(ts))
+    # two evaluations of the same polynomials (Lagrange vs power basis): round-off of O(1)
+    assert np.max(np.abs(X2 - x_ref)) <= 1e-12
+    tc = tr2.node_times(ts)[tr2.col_idx.ravel()]
+    k = np.repeat(np.arange(tr2.N) // 2, tr2.d)  # the coarse interval of each point
+    e = sol.edges
+    tau = (tc - e[k]) / (e[k + 1] - e[k])
+    u_ref = np.array([np.polyval(sol.ucoef[i], t) for i, t in zip(k, tau, strict=True)])
+    assert np.max(np.abs(V2 * model.mg - u_ref)) <= 1e-12 * np.max(np.abs(u_ref))  # the same
+    lam_ref = np.array(
+        [[np.polyval(sol.lamcoef[i, :, j], t) for j in (0, 1)] for i, t in zip(k, tau, strict=True)]
+    )
+    lam2 = -lam_g2[: tr2.n_col_eq].reshape(-1, 2) / (w.scale * tr2.col_weights)[:, None]
+    assert np.max(np.abs(lam2 - lam_ref)) <= 1e-12 * np.max(np.abs(lam_ref))
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"degree": 3, "intervals": 12, "phase_split": False, "max_refinements": 0},
+        {"scheme": "legendre", "degree": 4, "intervals": 10, "max_refinements": 0},
+    ],
+)
 def test_closed_form_reintegration_is_solve_ivp(model, kwargs):
     """The exact per-interval solution of the linear plant and its Gauss-rule cost against
     DOP853 on the same intervals, for good and for bad (gate-failing) solutions."""
