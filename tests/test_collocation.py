@@ -354,7 +354,8 @@ def test_bisected_start_is_the_interpolated_solution(model, kwargs):
     e = sol.edges
     tau = (tc - e[k]) / (e[k + 1] - e[k])
     u_ref = np.array([np.polyval(sol.ucoef[i], t) for i, t in zip(k, tau, strict=True)])
-    assert np.max(np.abs(V2 * model.mg - u_ref)) <= 1e-12 * np.max(np.abs(u_ref))  # the same
+    # the same polynomials in two bases: round-off of their largest value
+    assert np.max(np.abs(V2 * model.mg - u_ref)) <= 1e-12 * np.max(np.abs(u_ref))
     lam_ref = np.array(
         [[np.polyval(sol.lamcoef[i, :, j], t) for j in (0, 1)] for i, t in zip(k, tau, strict=True)]
     )
