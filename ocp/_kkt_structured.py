@@ -173,6 +173,7 @@ class StructuredKKT:
         self._P: dict[float, np.ndarray] = {}
         self._C, self._Ct = tab.C, np.ascontiguousarray(tab.C.T)
         self._SqT, self._CqT = np.ascontiguousarray(Sq.T), np.ascontiguousarray(Cq.T)
+        self._ones = np.ones((N, d))
         self._node_idx = (2 * nodes[..., None] + np.arange(2)).ravel()
         if tr.ng > tr.n_col_eq:
             self._E = tab.E.reshape(1, -1)
@@ -257,12 +258,9 @@ class StructuredKKT:
         ]
         if self.nonlinear:
             parts.append(lam1 * hk * self.mgl_I * np.sin(q_c))
-        shape = (N, d)
-        jac = [
-            np.broadcast_to(-hk, shape),
-            -hk * dF1dq if self.nonlinear else np.broadcast_to(-self.mgl_I * hk, shape),
-            np.broadcast_to(self.mg_I * hk, shape),
-        ]
+        ones = self._ones  # (N, d): the interval's length at each of its points
+        jac = [-hk * ones, -hk * dF1dq if self.nonlinear else (-self.mgl_I * hk) * ones]
+        jac.append((self.mg_I * hk) * ones)
         if self.phase_split:
             # ∂²L/∂ts∂y: the cost gradient with the weights ∂w/∂ts, and -λᵀ ∂h/∂ts ∂f/∂y;
             # the Jacobian's ts column: -∂h/∂ts f

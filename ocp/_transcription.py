@@ -452,6 +452,21 @@ _MAX_POOR_STEPS = 2
 _FORCING, _FORCING_MAX = 1e-2, 1e-4
 
 
+try:  # the CSC product without scipy's dispatch (half the time of ``A @ x`` at this size)
+    from scipy.sparse._sparsetools import csc_matvec as _csc_matvec
+except ImportError:  # pragma: no cover - a scipy without it
+    _csc_matvec = None
+
+
+def _matvec(A: sps.csc_matrix, x: np.ndarray) -> np.ndarray:
+    """``A @ x`` for a square CSC matrix of floats."""
+    if _csc_matvec is None:  # pragma: no cover
+        return A @ x
+    out = np.zeros(A.shape[0])
+    _csc_matvec(A.shape[0], A.shape[1], A.indptr, A.indices, A.data, x, out)
+    return out
+
+
 def _forcing(res: float) -> float:
     return min(_FORCING_MAX, _FORCING * res)
 
@@ -777,14 +792,15 @@ class KKTNewton:
         enough = rtol * float(np.max(np.abs(rhs)))
         scale = None
         for _ in range(_REFINE_SWEEPS):
-            r = rhs - A @ x
+            r = rhs - _matvec(A, x)
             err = float(np.max(np.abs(r)))
             if err <= enough:
                 return x
             if scale is None:
                 # the backward error's scale | |K| |x| | + |b| (max norms), from this solution
                 np.abs(A.data, out=self._full_abs.data)
-                scale = float(np.max(self._full_abs @ np.abs(x))) + float(np.max(np.abs(rhs)))
+                scale = float(np.max(_matvec(self._full_abs, np.abs(x))))
+                scale += float(np.max(np.abs(rhs)))
             if err <= _BACKWARD_TOL * scale:
                 return x
             x = x + self._ldl.solve(r)

@@ -317,3 +317,18 @@ def test_failed_ldl_falls_back_to_the_banded_lu(small, monkeypatch):
     monkeypatch.undo()
     out = kkt.solve(w.z, p, w.lam_g, lbx, ubx, tol=tr.method.tol, max_steps=6, strict=True)
     assert out.converged, out.reason  # the solver state recovers after the failure
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_sparse_product_of_the_refinement(monkeypatch, fast):
+    import scipy.sparse as sps
+
+    import ocp._transcription as T
+
+    if not fast:
+        monkeypatch.setattr(T, "_csc_matvec", None)
+    rng = np.random.default_rng(5)
+    A = sps.random(60, 60, density=0.1, format="csc", random_state=rng)
+    x = rng.normal(size=60)
+    # one sum per row in either order: round-off of the row's few terms
+    np.testing.assert_allclose(T._matvec(A, x), A.toarray() @ x, rtol=0, atol=1e-14)
