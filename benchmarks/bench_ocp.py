@@ -5,8 +5,9 @@ Run: ``python benchmarks/bench_ocp.py [--repeat N] [--pool]`` (from the reposito
 Prints CPU-time medians (``time.process_time``) of
 - the build of the parametric NLP (ours: ``DirectSolver``; the Opti: ``OptiTranscription`` of
   ``bench_tools``, the same transcription written directly in ``casadi.Opti``);
-- a cold solve from the LQR guess and a warm-started solve from a neighbouring γ; ours with
-  every quality gate (re-integration, cost, Hamiltonian, refinement), the Opti without any;
+- a cold solve from the LQR guess and a warm-started solve from a neighbouring γ (Δγ = 10…100;
+  ours also Δγ = 1…2); ours with every quality gate (re-integration, cost, Hamiltonian,
+  refinement), the Opti without any;
 - the paper's 48-solve sweep (γ = 0…700 step 100, q̇0 = ±0.9, ±0.8, ±0.5), build included,
   warm-started continuation in γ, serial;
 and the ratio ours / Opti of each. The Opti's build excludes its ``nlpsol`` (CasADi creates
@@ -14,7 +15,10 @@ it at the first solve: in its cold solve and its sweep). Ours is also timed with
 path off (``Collocation(newton_fast_path=False)``: IPOPT solves every point), and the share of
 the warm solves and of the sweep's solves the fast path produced is printed. ``--scaling`` adds
 our build at N = 50…1600 (the NLP, its Hessian and the warm IPOPT instance); ``--pool`` the
-sweep through the sweep engine on two worker processes (wall time, worker start included).
+sweep through the sweep engine on two worker processes (wall time, worker start included);
+``--chain`` our CPU time per solve along one δ of the dense sweep of ``bench_sweep.py`` (the
+401 distinct γ q̇0² of its grid at q̇0 = 1, increasing, each warm-started from the previous
+one, as the sweep engine's similarity plan solves them in one process).
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ def _bench_ours(model, method, repeat: int) -> dict[str, float]:
     solver = DirectSolver(model, method)
     prev = solver.solve(300.0, 0.9)  # also builds the refinement-gate mesh
     assert prev.status is SolveStatus.OPTIMAL, prev.message
-    cold, warm, warm_solve, warm_newton = [], [], [], 0
+    cold, warm, warm_solve, warm_newton, warm_1 = [], [], [], 0, []
     for k in range(3 * repeat):
         t, r = _cpu(lambda k=k: solver.solve(300.0 + k, 0.9))
         assert r.status is SolveStatus.OPTIMAL, r.message
@@ -56,6 +60,10 @@ def _bench_ours(model, method, repeat: int) -> dict[str, float]:
         warm.append(t)
         warm_solve.append(r.stats.solve_time_s)
         warm_newton += r.stats.solver == "newton"
+    for k in range(10 * repeat):
+        t, r = _cpu(lambda k=k: solver.solve(300.0 + (k % 2 + 1), 0.9, warm_start=prev))
+        assert r.status is SolveStatus.OPTIMAL, r.message
+        warm_1.append(t)
     sweeps, sweep_newton = [], 0
     for _ in range(repeat):
         t, res = _cpu(lambda: DirectSolver(model, method).sweep(GAMMAS, QDOT0))
@@ -66,6 +74,7 @@ def _bench_ours(model, method, repeat: int) -> dict[str, float]:
         "build": med(builds),
         "cold": med(cold),
         "warm": med(warm),
+        "warm_1": med(warm_1),
         "warm_solve": med(warm_solve),
         "sweep": med(sweeps),
         "iters_warm": float(r.stats.iterations),
@@ -128,6 +137,9 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3, help="repetitions of each timing")
     ap.add_argument("--pool", action="store_true", help="also the 2-process sweep engine")
     ap.add_argument("--scaling", action="store_true", help="also our build at N = 50..1600")
+    ap.add_argument(
+        "--chain", action="store_true", help="also our warm solves along one δ of the dense sweep"
+    )
     args = ap.parse_args()
     if args.repeat < 1:
         ap.error(f"--repeat must be >= 1, got {args.repeat}")
@@ -142,11 +154,16 @@ def main() -> None:
         ("build parametric NLP [ms]", "build", 1e3),
         ("cold solve [ms]", "cold", 1e3),
         ("warm solve [ms]", "warm", 1e3),
+        ("warm solve dgamma=1 [ms]", "warm_1", 1e3),
         ("48-case sweep incl build [s]", "sweep", 1.0),
     ]
     for label, key, f in rows:
-        a, b, c = ours[key] * f, ipopt[key] * f, opti[key] * f
-        print(f"{label:28s}{a:10.2f}{b:11.2f}{c:10.2f}{a / c:10.2f}x")
+        a, b = ours[key] * f, ipopt[key] * f
+        if key in opti:
+            c = opti[key] * f
+            print(f"{label:28s}{a:10.2f}{b:11.2f}{c:10.2f}{a / c:10.2f}x")
+        else:
+            print(f"{label:28s}{a:10.2f}{b:11.2f}")
     print(
         f"  ours warm: solve {1e3 * ours['warm_solve']:.2f} ms (wall) of "
         f"{1e3 * ours['warm']:.2f} ms, {ours['iters_warm']:.0f} iterations; Newton fast path "
@@ -162,6 +179,32 @@ def main() -> None:
             print(f"build N={N:5d}: {t:7.3f} s CPU   (peak RSS of the process {rss:.0f} MB)")
     if args.pool:
         print(f"48-case sweep, sweep engine on 2 processes: {_pooled(args.repeat):.2f} s (wall)")
+    if args.chain:
+        per, n, newton = _chain(model, method)
+        print(
+            f"dense-sweep chain (delta = 0): {n} solves, {1e3 * per:.2f} ms CPU per solve, "
+            f"Newton fast path {100 * newton:.0f}%"
+        )
+
+
+def _chain(model, method) -> tuple[float, int, float]:
+    """CPU time per solve of the dense sweep's chain at δ = 0, the share by the fast path."""
+    from bench_sweep import GAMMAS as DENSE_GAMMAS
+    from bench_sweep import QDOT0 as DENSE_QDOT0
+
+    from ocp._similarity import similarity_targets
+
+    cases = [(g, v) for g in DENSE_GAMMAS for v in DENSE_QDOT0]
+    targets = [g for g, _ in similarity_targets(cases, 1.0)]
+    solver = DirectSolver(model, method)
+    prev, newton = None, 0
+    t0 = time.process_time()
+    for g in targets:
+        r = solver.solve(g, 1.0, warm_start=prev)
+        assert r.status is SolveStatus.OPTIMAL, r.message
+        newton += r.stats.solver == "newton"
+        prev = r
+    return (time.process_time() - t0) / len(targets), len(targets), newton / len(targets)
 
 
 if __name__ == "__main__":
