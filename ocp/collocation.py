@@ -1173,10 +1173,7 @@ class DirectSolver:
             )
             gates.extend(more)
         # dense evaluation for peaks (the torque peak is at t = 0 or at the switch)
-        td = np.r_[t_nodes, tr.dense_grid]  # repeated times do not change a maximum
-        qd_d, ud = sol.velocity_and_control(td)
-        peak_torque = float(max(np.max(np.abs(ud)), np.max(np.abs(u_col))))
-        peak_power = float(max(np.max(np.abs(qd_d * ud)), np.max(np.abs(xc[:, 1] * u_col))))
+        peak_torque, peak_power = _peaks(sol, t_nodes, tr.dense_grid, u_col, xc[:, 1])
 
         status, message = verdict(raw, gates)
         warm = self._warm_start(tr, z, lam_g, lam_x, scale, defect)
@@ -1291,6 +1288,33 @@ class DirectSolver:
         if not out.converged:
             return None, out.reason
         return out.f, f"Newton on the refined KKT system, {out.steps} steps"
+
+
+def _peaks(
+    sol: PiecewisePolynomial, t_nodes: np.ndarray, grid: np.ndarray, u_col, qd_col
+) -> tuple[float, float]:
+    """Peak |u| and |qdot u| over the collocation points, the nodes and the dense ``grid``
+    (increasing, over the horizon) [N·m, W].
+
+    The grid points of an interval are evaluated only where they can raise a peak: on
+    ``τ ∈ [0, 1]`` a polynomial is bounded by the sum of its power-basis coefficients'
+    magnitudes, so an interval whose bound is below the peak of the other points cannot
+    change the maximum (the result is the maximum over every point)."""
+    qd_n, u_n = sol.velocity_and_control(t_nodes)
+    torque = max(float(np.max(np.abs(u_n))), float(np.max(np.abs(u_col))))
+    power = max(float(np.max(np.abs(qd_n * u_n))), float(np.max(np.abs(qd_col * u_col))))
+    bound_u = np.abs(sol.ucoef).sum(axis=1)
+    bound_qd = np.abs(sol.xcoef[:, :, 1]).sum(axis=1)
+    need = (bound_u >= torque) | (bound_u * bound_qd >= power)
+    if need.any():
+        # the grid points of each interval [t_k, t_k+1) (the last one closed), as located
+        cut = np.searchsorted(grid, sol.edges[1:-1], side="left")
+        counts = np.diff(np.r_[0, cut, grid.size])
+        qd_g, u_g = sol.velocity_and_control(grid[np.repeat(need, counts)])
+        if u_g.size:
+            torque = max(torque, float(np.max(np.abs(u_g))))
+            power = max(power, float(np.max(np.abs(qd_g * u_g))))
+    return torque, power
 
 
 def _bisection_maps(tr: Transcription, tr2: Transcription):

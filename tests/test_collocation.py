@@ -9,6 +9,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from ocp import Collocation, DirectSolver, J2Problem, SolveStatus, solve_j2
 
@@ -320,6 +322,39 @@ def test_refinement_estimate_catches_a_coarse_mesh_like_the_resolve(
     # both are the refined NLP's optimum to IPOPT's tol 1e-10 on the J_LQR-scaled problem
     assert J_newton == pytest.approx(J_ipopt, rel=1e-9)
     assert abs(J_newton - r.cost) / r.cost > coarse.method.gates.refinement
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 12),
+    degree=st.integers(1, 6),
+    limits=st.booleans(),
+)
+def test_peaks_skip_only_intervals_that_cannot_raise_them(seed, n, degree, limits):
+    """The peaks over the nodes and the dense grid, evaluating the grid only in intervals
+    whose coefficient bound reaches the peak so far, are the peaks over every point."""
+    from ocp._interpolants import PiecewisePolynomial
+    from ocp.collocation import _peaks
+
+    rng = np.random.default_rng(seed)
+    edges = np.r_[0.0, np.cumsum(rng.uniform(0.01, 1.0, n))]
+    # coefficients of very different sizes: some intervals dominate, most are pruned
+    size = 10.0 ** rng.uniform(-3, 1, n)
+    sol = PiecewisePolynomial(
+        edges=edges,
+        xcoef=rng.normal(size=(n, degree + 1, 2)) * size[:, None, None],
+        ucoef=rng.normal(size=(n, degree)) * size[:, None],
+        u_limits=(-0.5, 0.4) if limits else None,
+    )
+    t_nodes = np.sort(rng.uniform(0, edges[-1], 7))
+    grid = np.linspace(0, edges[-1], 501)
+    u_col, qd_col = rng.normal(size=5) * 1e-3, rng.normal(size=5)
+    qd, u = sol.velocity_and_control(np.r_[t_nodes, grid])
+    full = (
+        max(float(np.max(np.abs(u))), float(np.max(np.abs(u_col)))),
+        max(float(np.max(np.abs(qd * u))), float(np.max(np.abs(qd_col * u_col)))),
+    )
+    assert _peaks(sol, t_nodes, grid, u_col, qd_col) == full  # the same maxima, exactly
 
 
 @pytest.mark.parametrize(
