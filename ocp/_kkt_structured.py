@@ -186,6 +186,8 @@ class StructuredKKT:
     def _terminal(self, delta: float) -> np.ndarray:
         P = self._P.get(delta)
         if P is None:
+            if len(self._P) >= 64:  # a δ sweep (or its continuation midpoints): stay bounded
+                self._P.clear()
             P = self._P[delta] = np.array(self.model.lqr(delta).P, dtype=float)
         return P
 

@@ -22,7 +22,11 @@ LQR's costates near γ = 0) without torque limits, Newton's method on the NLP's 
 tried first (``Collocation.newton_fast_path``; a sparse LDLᵀ whose pivots give the inertia) and
 its point is kept only if it is IPOPT's answer: KKT residuals at IPOPT's ``tol`` strictly inside
 every bound, quadratic convergence seen, and the inertia of a strict local minimum; otherwise
-IPOPT solves from the same start. ``stats.solver`` says which did.
+IPOPT solves from the same start. ``stats.solver`` says which did. From a neighbour's solution
+Newton starts at the tangent predictor (the solution's first-order change with γ and δ, by the
+factorisation the neighbour's solve left), and where it still stalls the parameters are
+continued through midpoints. The KKT matrix is evaluated from the NLP's closed-form structure
+(:mod:`ocp._kkt_structured`; CasADi's derivatives are its pattern and its reference).
 
 Quality gates
 -------------
