@@ -995,7 +995,8 @@ class DirectSolver:
         use_warm = bool(kw)
         z0 = np.clip(z0, lbx, ubx)
         t0 = time.perf_counter()
-        fast = self._fast_path(tr, z0, kw, p, lbx, ubx, self._continuation_start(warm, problem))
+        p_start = self._continuation_start(tr, warm, problem)
+        fast = self._fast_path(tr, z0, kw, p, lbx, ubx, p_start)
         if fast is not None and fast.converged:
             z, lam_g = fast.z, fast.lam
             lam_x = np.zeros(z.size)  # every bound of a free variable is inactive
@@ -1090,12 +1091,20 @@ class DirectSolver:
         out, steps = continued(z0, kw["lam_g0"], p_start, p, _CONTINUATION_DEPTH)
         return replace(out, steps=steps)
 
-    def _continuation_start(self, warm: OCPResult | None, problem: J2Problem) -> np.ndarray | None:
-        """The NLP parameters ``(γ, δ, s)`` at which the fast path's start is a solution (the
-        warm start's γ and δ with this problem's cost scale, to which its multipliers are
-        scaled), or None if it is none: no own warm start, another mesh or another impact."""
+    def _continuation_start(
+        self, tr: Transcription, warm: OCPResult | None, problem: J2Problem
+    ) -> np.ndarray | None:
+        """The NLP parameters ``(γ, δ, s)`` at which the fast path's start on ``tr`` is a
+        solution (the warm start's γ and δ with this problem's cost scale, to which its
+        multipliers are scaled), or None if there are none other than the problem's own: no
+        own warm start, one of another mesh (interpolated) or of another impact."""
         own = self._own(warm)
-        if own is None or warm.problem.qdot0 != problem.qdot0:
+        if (
+            own is None
+            or warm.problem.qdot0 != problem.qdot0
+            or mesh_key((own.edges1, own.edges2)) != tr.mesh_key
+            or (warm.problem.gamma, warm.problem.delta) == (problem.gamma, problem.delta)
+        ):
             return None
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
         return np.array([warm.problem.gamma, warm.problem.delta, scale])

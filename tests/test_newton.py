@@ -189,10 +189,19 @@ def test_fast_path_continues_the_parameters_where_newton_stalls(solver, ipopt_on
 
 
 def test_continuation_needs_a_start_that_solves_a_neighbour(solver, ipopt_only):
+    from ocp._transcription import split_intervals
+
     prev = ipopt_only.solve(300.0, 0.9)
-    assert solver._continuation_start(prev, solver.problem(400.0, 0.9)) is not None
-    assert solver._continuation_start(prev, solver.problem(400.0, 0.8)) is None  # another q̇0
-    assert solver._continuation_start(None, solver.problem(400.0, 0.9)) is None
+    tr = solver._base
+    assert solver._continuation_start(tr, prev, solver.problem(400.0, 0.9)) is not None
+    assert solver._continuation_start(tr, prev, solver.problem(400.0, 0.8)) is None  # q̇0
+    assert solver._continuation_start(tr, prev, solver.problem(300.0, 0.9)) is None  # itself
+    assert solver._continuation_start(tr, None, solver.problem(400.0, 0.9)) is None
+    finer = solver._transcription(
+        tuple(split_intervals(e, np.ones(e.size - 1, bool)) for e in tr.edges)
+    )
+    # on another mesh the start is interpolated: a solution of no parameters
+    assert solver._continuation_start(finer, prev, solver.problem(400.0, 0.9)) is None
 
 
 def test_tangent_predictor_is_first_order_accurate(small):
