@@ -649,6 +649,10 @@ class KKTNewton:
         #: it is a point the strict iteration accepted (else None): the next solve from that
         #: point takes its tangent predictor without a factorisation
         self._held: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        # the tangent predictor's own factorisation and its point (see _factor_predictor)
+        self._pred_ldl = None
+        self._pred_held: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._pred_up, self._pred_full = self._up.copy(), self._full.copy()
         self.fallbacks = 0  # solves that needed the banded LU
         self._banded_setup(tr, rows, cols)
 
@@ -706,25 +710,31 @@ class KKTNewton:
         to ``p_to``: ``-K(z, λ; p_from)⁻¹ F(z, λ; p_to)``, the first-order change of the
         solution with the parameters (Newton's first step with the matrix at ``p_to`` would
         mix the new parameters into the old point's curvature and is far less accurate).
-        Returns the predicted point and the residual of the start at ``p_to``, or None if
-        the matrix has no LDLᵀ."""
-        held = self._held
-        if not (
-            held is not None
-            and np.array_equal(held[2], p_from)
-            and np.array_equal(held[0], z)
-            and np.array_equal(held[1], lam)
-        ):
-            K_nz = self._kkt(z, p_from, lam)[0]
-            if not self._factor(K_nz):
-                return None
-            np.take(K_nz, self._full_src, out=self._full.data)
-            self._held = (z.copy(), lam.copy(), np.array(p_from, dtype=float))
+        The matrix's factorisation is the one the last accepted solve left where the start is
+        that solve's point (a chain of solves), else the predictor's own, kept for its point
+        (solves from one warm start), else it is computed there. Returns the predicted point
+        and the residual of the start at ``p_to``, or None if the matrix has no LDLᵀ."""
+        point = (z, lam, p_from)
+
+        def holds(held) -> bool:
+            return held is not None and all(
+                np.array_equal(a, b) for a, b in zip(held, point, strict=True)
+            )
+
+        if holds(self._held):  # the last accepted solve's factorisation: this start
+            ldl, A = self._ldl, self._full
+        else:
+            if not holds(self._pred_held):
+                K_nz = self._kkt(z, p_from, lam)[0]
+                if not self._factor_predictor(K_nz):
+                    return None
+                self._pred_held = tuple(np.array(a, dtype=float) for a in point)
+            ldl, A = self._pred_ldl, self._pred_full
         rhs = self._rhs(z, p_to, lam)
         res = float(np.max(np.abs(rhs)))
         if not math.isfinite(res):
             return None
-        dx = self._refined_solve(rhs, _forcing(res))
+        dx = self._refined_solve(rhs, _forcing(res), ldl, A)
         if dx is None:
             return None
         nf = self.n_free
@@ -783,10 +793,14 @@ class KKTNewton:
         np.take(K_nz, self._full_src, out=self._full.data)
         return self._refined_solve(rhs, rtol)
 
-    def _refined_solve(self, rhs: np.ndarray, rtol: float) -> np.ndarray | None:
-        """:meth:`_solve_ldl` with the factorisation held (of the matrix in ``_full``)."""
-        A = self._full
-        x = self._ldl.solve(rhs)
+    def _refined_solve(
+        self, rhs: np.ndarray, rtol: float, ldl=None, A: sps.csc_matrix | None = None
+    ) -> np.ndarray | None:
+        """:meth:`_solve_ldl` with the factorisation held (of the matrix in ``_full``; or
+        ``ldl`` of ``A``)."""
+        ldl = self._ldl if ldl is None else ldl
+        A = self._full if A is None else A
+        x = ldl.solve(rhs)
         if not np.all(np.isfinite(x)):
             return None
         enough = rtol * float(np.max(np.abs(rhs)))
@@ -803,10 +817,28 @@ class KKTNewton:
                 scale += float(np.max(np.abs(rhs)))
             if err <= _BACKWARD_TOL * scale:
                 return x
-            x = x + self._ldl.solve(r)
+            x = x + ldl.solve(r)
             if not np.all(np.isfinite(x)):
                 return None
         return None
+
+    def _factor_predictor(self, K_nz: np.ndarray) -> bool:
+        """LDLᵀ of ``K_ε`` into the predictor's own factorisation (kept apart from the
+        iteration's, so that a warm start used again keeps its factorisation)."""
+        self._ext[:-1] = K_nz
+        A = self._pred_up
+        np.take(self._ext, self._up_src, out=A.data)
+        A.data[self._up_diag] -= _LDL_EPS
+        try:
+            if self._pred_ldl is None:
+                self._pred_ldl = qdldl.Solver(A, upper=True)
+            else:
+                self._pred_ldl.update(A, upper=True)
+        except RuntimeError:
+            self._pred_ldl = self._pred_held = None
+            return False
+        np.take(K_nz, self._full_src, out=self._pred_full.data)
+        return True
 
     def _solve_banded(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         """``K x = rhs`` by the bordered banded LU with partial pivoting."""

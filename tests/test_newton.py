@@ -241,6 +241,27 @@ def test_tangent_predictor_is_first_order_accurate(small):
     assert len(calls) == ok2.steps + 1
 
 
+def test_predictor_keeps_the_factorisation_of_a_warm_start_used_again(model, monkeypatch):
+    """Solves from one warm start (a reference solution) factorise its KKT matrix once for
+    the tangent predictor; a chain reuses the matrix the previous solve accepted."""
+    # a coarse mesh whose velocity sign bounds are inactive (see ``small``); its gates fail,
+    # which does not matter here
+    solver = DirectSolver(model, Collocation(intervals=10, degree=4, max_refinements=0))
+    kkt = solver._base.newton()
+    calls = []
+    factor = kkt._factor_predictor
+    monkeypatch.setattr(kkt, "_factor_predictor", lambda K: calls.append(1) or factor(K))
+    ref = solver.solve(300.0, 0.9)  # by IPOPT: no factorisation at its point yet
+    outs = [solver.solve(300.0 + dg, 0.9, warm_start=ref) for dg in (5.0, 10.0, 15.0)]
+    assert all(r.stats.solver == "newton" for r in outs)
+    assert len(calls) == 1
+    prev = outs[-1]
+    for g in (320.0, 325.0):
+        prev = solver.solve(g, 0.9, warm_start=prev)
+        assert prev.stats.solver == "newton"
+    assert len(calls) == 1
+
+
 def test_paper_sweep_is_ipopts(paper_sweep, ipopt_only):
     """The paper's sweep (q̇0 = ±0.9, continuation in γ) with the fast path is the sweep
     without it, and the fast path takes most of its points."""
