@@ -198,7 +198,11 @@ class StructuredKKT:
         N, d, nX, nV, nce = self.N, self.d, self.nX, self.nV, self.n_col_eq
         gamma, delta, s = float(p[0]), float(p[1]), float(p[2])
         dtau = p[3 : 3 + N]
-        hk = (dtau * (self._L0 + self._L1 * float(z[-1])))[:, None]  # (N, 1) lengths
+        L = self._L0 + self._L1 * float(z[-1])
+        hk = (dtau * L)[:, None]  # (N, 1) lengths
+        # every term of L with an interval's length is proportional to it, the length linear
+        # in ts: its ts-derivative is the term times (∂h/∂ts) / h = L1 / L
+        ratio = (self._L1 / L)[:, None]
         X = z[:nX].reshape(-1, 2)
         Xi = X[self._nodes]  # (N, d+1, 2)
         Vk = z[nX : nX + nV].reshape(N, d)
@@ -232,9 +236,10 @@ class StructuredKKT:
         g[:nce] = gc.ravel()
         # ∇L = s ∇f + Jᵀλ, per interval node (the collocation nodes: -h λᵀ ∂f/∂x), then
         # scattered onto the variables
-        gn = np.matmul(self._SqT, sw[..., None] * A) + np.matmul(self._C, lam_c)
-        gn[:, 1:, 1] -= hk * lam0
-        gn[:, 1:, 0] -= hk * (dF1dq * lam1)
+        Gh = np.matmul(self._SqT, sw[..., None] * A)  # the terms with h, (N, d+1, 2)
+        Gh[:, 1:, 1] -= hk * lam0
+        Gh[:, 1:, 0] -= hk * (dF1dq * lam1)
+        gn = Gh + np.matmul(self._C, lam_c)
         if self._E is not None:  # Gauss-Legendre continuity
             lam_e = lam[nce:].reshape(N, 2)
             g[nce:] = (np.matmul(self._E, Xi)[:, 0, :] - X[self._end]).ravel()
@@ -243,11 +248,11 @@ class StructuredKKT:
         if self._E is not None:
             np.subtract.at(grad, self._end_idx, lam_e.ravel())
         grad[self._last : self._last + 2] += 2.0 * s * (P @ xT)
-        grad[nX : nX + nV] = ((sw * av) @ self.Cq + (self.mg_I * hk) * lam1).ravel()
+        Vh = (sw * av) @ self.Cq + (self.mg_I * hk) * lam1  # (N, d), all with h
+        grad[nX : nX + nV] = Vh.ravel()
         if self.phase_split:
-            dhk = (dtau * self._L1)[:, None]  # ∂h/∂ts
-            sdw = (s * dhk) * self.gw
-            grad[-1] = float(np.vdot(sdw, run)) - float(np.sum(dhk * (F0 * lam0 + F1 * lam1)))
+            hterms = np.sum(sw * run, axis=1) - hk[:, 0] * np.sum(F0 * lam0 + F1 * lam1, axis=1)
+            grad[-1] = float(ratio[:, 0] @ hterms)
         if not hessian:
             return f, grad, g, None
         # Hessian blocks per interval: Σ_i coef_i basis_i basis_iᵀ
@@ -264,22 +269,22 @@ class StructuredKKT:
         jac = [-hk * ones, -hk * dF1dq if self.nonlinear else (-self.mgl_I * hk) * ones]
         jac.append((self.mg_I * hk) * ones)
         if self.phase_split:
-            # ∂²L/∂ts∂y: the cost gradient with the weights ∂w/∂ts, and -λᵀ ∂h/∂ts ∂f/∂y;
-            # the Jacobian's ts column: -∂h/∂ts f
-            gn = np.matmul(self._SqT, sdw[..., None] * A)
-            gn[:, 1:, 1] -= dhk * lam0
-            gn[:, 1:, 0] -= dhk * (dF1dq * lam1)
+            # ∂²L/∂ts∂y: the ts-derivative of the gradient's terms with h; the Jacobian's ts
+            # column: -∂h/∂ts f
             row = np.empty(self.nz)
-            row[:nX] = np.bincount(self._node_idx, weights=gn.ravel(), minlength=nX)
-            row[nX : nX + nV] = ((sdw * av) @ self.Cq + (self.mg_I * dhk) * lam1).ravel()
+            row[:nX] = np.bincount(
+                self._node_idx, weights=(ratio[:, :, None] * Gh).ravel(), minlength=nX
+            )
+            row[nX : nX + nV] = (ratio * Vh).ravel()
             parts.append(row[self._ts_row])
+            dhk = ratio * hk  # ∂h/∂ts
             jac += [-dhk * F0, -dhk * F1]
         vals = np.concatenate([a.ravel() for a in parts + jac])  # the order of _var_dst
         return f, grad, g, vals
 
     def residual(self, z: np.ndarray, p: np.ndarray, lam: np.ndarray) -> list[np.ndarray]:
         """``[f], [max |∇L| over the unknowns], [max |g|], ∇L at the fixed variables``."""
-        with np.errstate(over="ignore", invalid="ignore"):  # a diverging iterate: inf/nan
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # diverging: inf/nan
             f, grad, g, _ = self._evaluate(z, p, lam, False)
         return [
             np.array([f]),
@@ -290,7 +295,7 @@ class StructuredKKT:
 
     def rhs(self, z: np.ndarray, p: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """``-(∇L over the unknowns, g)`` alone."""
-        with np.errstate(over="ignore", invalid="ignore"):  # a diverging iterate: inf/nan
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # diverging: inf/nan
             _, grad, g, _ = self._evaluate(z, p, lam, False)
         out = np.concatenate([grad[self.cols], g])
         return np.negative(out, out=out)
@@ -299,7 +304,7 @@ class StructuredKKT:
         """``(K_nz, rhs, [f], ∇L at the fixed variables)``: the lower-triangle nonzeros of
         the KKT matrix in the pattern's order, ``-(∇L over the unknowns, g)``, the objective
         and the gradient the unknowns leave out."""
-        with np.errstate(over="ignore", invalid="ignore"):  # a diverging iterate: inf/nan
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # diverging: inf/nan
             f, grad, g, vals = self._evaluate(z, p, lam, True)
         K = np.bincount(self._var_dst, weights=vals, minlength=self.nnz + 1)[: self.nnz]
         K += self._K_const
