@@ -782,9 +782,7 @@ class KKTNewton:
         self._ldl_ok = True
         return True
 
-    def _solve_ldl(
-        self, K_nz: np.ndarray, rhs: np.ndarray, rtol: float = 0.0
-    ) -> np.ndarray | None:
+    def _solve_ldl(self, K_nz: np.ndarray, rhs: np.ndarray, rtol: float = 0.0) -> np.ndarray | None:
         """``K x = rhs`` by the regularised LDLᵀ and iterative refinement until the residual
         is within ``rtol`` of ``|rhs|`` (max norms) or the backward error at round-off level
         (None if the factorisation fails or neither is reached)."""
