@@ -20,6 +20,7 @@ import scipy.linalg as sla
 import scipy.sparse as sps
 
 from ocp._interpolants import PiecewisePolynomial
+from ocp._kkt_structured import StructuredKKT
 from ocp._mesh import CollocationTable, graded_mesh
 from ocp._settings import Collocation
 from ocp.model import PendulumModel, lqr_closed_form
@@ -149,6 +150,16 @@ class Transcription:
         pos[self.switch_node], node_phase[self.switch_node] = 1.0, 0
         self.node_pos, self.node_phase = pos, node_phase
         self.non_collocation_nodes = np.setdiff1d(np.arange(n_nodes), self.col_idx.ravel())
+        # where a solution's interpolant evaluates those nodes (by time, the half-open
+        # intervals [t_k, t_k+1) and the last one closed): an interval's start, or the end of
+        # the last interval; the control basis there extrapolates from the collocation points
+        miss = self.non_collocation_nodes
+        at_start = np.searchsorted(self.start_idx, miss)
+        is_start = (at_start < N) & (self.start_idx[np.minimum(at_start, N - 1)] == miss)
+        self.non_collocation_interval = np.where(is_start, at_start, N - 1)
+        self.non_collocation_basis = tab.control_basis(np.where(is_start, 0.0, 1.0))  # (m, d)
+        #: quadrature weights of the collocation points per interval, tiled over the mesh
+        self.col_weights = np.tile(tab.B, N)
         #: where a solution is sampled for its peak torque and power, with the nodes [s]
         self.dense_grid = np.linspace(0, self.method.horizon, 4001)
 
@@ -217,6 +228,8 @@ class Transcription:
         nq = gq.size
         Sq = tab.state_basis(gq)  # (nq, d+1)
         Cq = tab.control_basis(gq)  # (nq, d)
+        #: the state and control bases at the quadrature points (the same for every interval)
+        self.quad_state_basis, self.quad_control_basis = Sq, Cq
         k, i, r = np.meshgrid(np.arange(N), np.arange(nq), np.arange(d + 1), indexing="ij")
         rows, cols, vals = self.start_idx[k] + r, k * nq + i, Sq[i, r]
         k, i, j = np.meshgrid(np.arange(N), np.arange(nq), np.arange(d), indexing="ij")
@@ -431,9 +444,53 @@ _MIN_DAMPING = 1.0 / 64
 _MAX_POOR_STEPS = 2
 
 
-def _poor_steps(count: int, point, res: float) -> int:
+#: forcing term of the inexact Newton steps: each linear solve is refined until its residual
+#: is within ``min(_FORCING_MAX, _FORCING * |F|)`` of the KKT residual ``|F|`` (max norms).
+#: A forcing term O(|F|) keeps Newton's quadratic rate (Dembo, Eisenstat & Steihaug 1982);
+#: the factor keeps the linear error well below the quadratic term of these problems
+#: (~0.1 |F|^2 on the default mesh), and the converged point is tested on its exact residual
+_FORCING, _FORCING_MAX = 1e-2, 1e-4
+
+
+try:  # the CSC product without scipy's dispatch (half the time of ``A @ x`` at this size)
+    from scipy.sparse._sparsetools import csc_matvec as _csc_matvec
+except ImportError:  # pragma: no cover - a scipy without it
+    _csc_matvec = None
+
+
+def _matvec(A: sps.csc_matrix, x: np.ndarray) -> np.ndarray:
+    """``A @ x`` for a square CSC matrix of floats."""
+    if _csc_matvec is None:  # pragma: no cover
+        return A @ x
+    out = np.zeros(A.shape[0])
+    _csc_matvec(A.shape[0], A.shape[1], A.indptr, A.indices, A.data, x, out)
+    return out
+
+
+def _forcing(res: float) -> float:
+    return min(_FORCING_MAX, _FORCING * res)
+
+
+def _poor_steps(count: int, point: _Point, res: float) -> int:
     """Consecutive steps that cut the KKT residual by less than half, with the last one."""
-    return count + 1 if max(float(point[1][0]), float(point[2][0])) > 0.5 * res else 0
+    return count + 1 if point.res > 0.5 * res else 0
+
+
+@dataclass
+class _Point:
+    """An evaluated Newton iterate: ``f``, the max-norm residuals of ``∇L`` over the free
+    variables and of ``g``, ``∇L`` at the fixed variables (None until needed) and, when it was
+    evaluated, the KKT matrix's nonzeros and the Newton right-hand side."""
+
+    f: float
+    r_L: float
+    r_g: float
+    r_fix: np.ndarray | None
+    kkt: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def res(self) -> float:
+        return max(self.r_L, self.r_g)
 
 
 def _csc(n: int, rows: np.ndarray, cols: np.ndarray, src: np.ndarray):
@@ -498,13 +555,22 @@ class KKTNewton:
     the switching time ``ts``, and a banded LU with partial pivoting (LAPACK ``gbsv``) with
     the Schur complement of the border solves it.
 
+    The matrix and the residuals are evaluated from the NLP's closed-form structure in numpy
+    (:class:`~ocp._kkt_structured.StructuredKKT`, a few times faster than CasADi's virtual
+    machine on the derivative graph); CasADi's derivatives give the pattern, and, with
+    ``evaluator="casadi"``, the values themselves (the reference the tests compare with).
+
     Parameters
     ----------
     tr : Transcription
         The NLP.
+    evaluator : {"structured", "casadi"}
+        How the KKT matrix and the residuals are evaluated.
     """
 
-    def __init__(self, tr: Transcription):
+    def __init__(self, tr: Transcription, *, evaluator: str = "structured"):
+        if evaluator not in ("structured", "casadi"):
+            raise ValueError(f"evaluator must be 'structured' or 'casadi', got {evaluator!r}")
         z, p, f, g = (tr.nlp[k] for k in ("x", "p", "f", "g"))
         lb, ub = tr.bounds(1.0)  # which variables are fixed does not depend on qdot0
         free = np.flatnonzero(lb != ub)
@@ -522,9 +588,10 @@ class KKTNewton:
         self._kkt_parts = Buffered(
             ca.Function("kkt", [z, p, lam], [Ht.nz[:], Jf.nz[:], -ca.vertcat(r_L, g), f])
         )
+        self.evaluator = evaluator
         H = Ht + ca.triu(Ht, False).T  # triu(H, False): strictly upper
         K = ca.tril(ca.blockcat([[H, Jf.T], [Jf, ca.MX(self.ng, self.ng)]]))  # the pattern
-        self._residual = Buffered(
+        self._residual_casadi = Buffered(
             ca.Function(
                 "kkt_residual",
                 [z, p, lam],
@@ -534,6 +601,8 @@ class KKTNewton:
         n = self.n_free + self.ng
         self.n = n
         rows, cols = (np.asarray(a, int) for a in K.sparsity().get_triplet())  # rows >= cols
+        #: (rows, cols) of the lower-triangle nonzeros of K, in the order of their values
+        self.pattern = (rows, cols)
         nnz = rows.size
         hr, hc = (np.asarray(a, int) for a in Ht.sparsity().get_triplet())  # hr <= hc
         jr, jc = (np.asarray(a, int) for a in Jf.sparsity().get_triplet())
@@ -544,6 +613,12 @@ class KKTNewton:
             raise RuntimeError("the KKT matrix's parts do not have its pattern")  # a bug
         self._parts = np.empty(nnz)
         self._n_h = hr.size
+        if evaluator == "structured":
+            self._structured = StructuredKKT(tr, free, self.pattern)
+            self._residual = self._structured.residual
+        else:
+            self._structured = None
+            self._residual = self._residual_casadi
         # the full symmetric matrix (for the refinement's products) and its upper triangle with
         # every diagonal entry stored (QDLDL's input); index nnz gathers a zero
         off = np.flatnonzero(rows != cols)
@@ -570,6 +645,14 @@ class KKTNewton:
         self._full_abs = self._full.copy()
         self._ldl = None  # qdldl.Solver, built at the first factorisation (symbolic analysis)
         self._ldl_ok = False  # the last factorisation succeeded
+        #: ``(z, λ, p)`` of the point whose KKT matrix the LDLᵀ (and ``_full``) holds, where
+        #: it is a point the strict iteration accepted (else None): the next solve from that
+        #: point takes its tangent predictor without a factorisation
+        self._held: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        # the tangent predictor's own factorisation and its point (see _factor_predictor)
+        self._pred_ldl = None
+        self._pred_held: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._pred_up, self._pred_full = self._up.copy(), self._full.copy()
         self.fallbacks = 0  # solves that needed the banded LU
         self._banded_setup(tr, rows, cols)
 
@@ -605,14 +688,85 @@ class KKTNewton:
     def _kkt(self, z: np.ndarray, p, lam: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Lower-triangle nonzeros of the KKT matrix (CSC), the Newton right-hand side
         ``-(∇f + Jᵀλ, g)`` and ``f``, at ``(z, λ)``."""
+        return self._kkt_fixed(z, p, lam)[:3]
+
+    def _kkt_fixed(self, z: np.ndarray, p, lam: np.ndarray):
+        """:meth:`_kkt` and ``∇L`` at the fixed variables (None if not evaluated with it)."""
+        if self._structured is not None:
+            return self._structured.kkt(z, p, lam)
         h, j, rhs, f = self._kkt_parts(z, p, lam)
         self._parts[: self._n_h] = h
         self._parts[self._n_h :] = j
-        return self._parts[self._from_parts], rhs, f
+        return self._parts[self._from_parts], rhs.copy(), f.copy(), None
+
+    def _rhs(self, z: np.ndarray, p, lam: np.ndarray) -> np.ndarray:
+        """The Newton right-hand side ``-(∇f + Jᵀλ, g)`` alone."""
+        if self._structured is not None:
+            return self._structured.rhs(z, p, lam)
+        return self._kkt_fixed(z, p, lam)[1]
+
+    def _tangent(self, z: np.ndarray, lam: np.ndarray, p_from: np.ndarray, p_to: np.ndarray):
+        """The tangent predictor from ``(z, λ)``, a KKT point of the parameters ``p_from``,
+        to ``p_to``: ``-K(z, λ; p_from)⁻¹ F(z, λ; p_to)``, the first-order change of the
+        solution with the parameters (Newton's first step with the matrix at ``p_to`` would
+        mix the new parameters into the old point's curvature and is far less accurate).
+        The matrix's factorisation is the one the last accepted solve left where the start is
+        that solve's point (a chain of solves), else the predictor's own, kept for its point
+        (solves from one warm start), else it is computed there. Returns the predicted point
+        and the residual of the start at ``p_to``, or None if the matrix has no LDLᵀ."""
+        point = (z, lam, p_from)
+
+        def holds(held) -> bool:
+            return held is not None and all(
+                np.array_equal(a, b) for a, b in zip(held, point, strict=True)
+            )
+
+        if holds(self._held):  # the last accepted solve's factorisation: this start
+            ldl, A = self._ldl, self._full
+        else:
+            if not holds(self._pred_held):
+                K_nz = self._kkt(z, p_from, lam)[0]
+                if not self._factor_predictor(K_nz):
+                    return None
+                self._pred_held = tuple(np.array(a, dtype=float) for a in point)
+            ldl, A = self._pred_ldl, self._pred_full
+        rhs = self._rhs(z, p_to, lam)
+        res = float(np.max(np.abs(rhs)))
+        if not math.isfinite(res):
+            return None
+        dx = self._refined_solve(rhs, _forcing(res), ldl, A)
+        if dx is None:
+            return None
+        nf = self.n_free
+        z_new = z.copy()
+        z_new[self.free] += dx[:nf]
+        return z_new, lam + dx[nf:], res
+
+    def _start(self, z, lam, p, p_start) -> tuple[np.ndarray, np.ndarray, _Point]:
+        """The iteration's first point, evaluated with the matrix: the tangent predictor
+        from ``p_start`` where it has the smaller residual, else the start itself."""
+        if p_start is not None:
+            pred = self._tangent(z, lam, np.asarray(p_start, dtype=float), np.asarray(p))
+            if pred is not None:
+                candidate = self._evaluate(pred[0], p, pred[1], matrix=True)
+                if candidate.res < pred[2]:
+                    return pred[0], pred[1], candidate
+        return z, lam, self._evaluate(z, p, lam, matrix=True)
+
+    def _evaluate(self, z: np.ndarray, p, lam: np.ndarray, *, matrix: bool) -> _Point:
+        """The iterate ``(z, λ)`` evaluated, with the KKT matrix or with the residuals only."""
+        if matrix:
+            K_nz, rhs, f, r_fix = self._kkt_fixed(z, p, lam)
+            nf = self.n_free
+            r_L, r_g = float(np.max(np.abs(rhs[:nf]))), float(np.max(np.abs(rhs[nf:])))
+            return _Point(float(f[0]), r_L, r_g, r_fix, (K_nz, rhs))
+        f, r_L, r_g, r_fix = self._residual(z, p, lam)
+        return _Point(float(f[0]), float(r_L[0]), float(r_g[0]), np.array(r_fix))
 
     # -- linear algebra ----------------------------------------------------------------------
     def _factor(self, K_nz: np.ndarray) -> bool:
         """LDLᵀ of ``K_ε`` (see the class notes); False on a zero pivot."""
+        self._held = None
         A = self._up
         self._ext[:-1] = K_nz
         np.take(self._ext, self._up_src, out=A.data)
@@ -628,27 +782,61 @@ class KKTNewton:
         self._ldl_ok = True
         return True
 
-    def _solve_ldl(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
-        """``K x = rhs`` by the regularised LDLᵀ and iterative refinement (None if the
-        factorisation fails or the backward error does not reach round-off level)."""
+    def _solve_ldl(self, K_nz: np.ndarray, rhs: np.ndarray, rtol: float = 0.0) -> np.ndarray | None:
+        """``K x = rhs`` by the regularised LDLᵀ and iterative refinement until the residual
+        is within ``rtol`` of ``|rhs|`` (max norms) or the backward error at round-off level
+        (None if the factorisation fails or neither is reached)."""
         if not self._factor(K_nz):
             return None
-        A = self._full
-        np.take(K_nz, self._full_src, out=A.data)
-        x = self._ldl.solve(rhs)
+        np.take(K_nz, self._full_src, out=self._full.data)
+        return self._refined_solve(rhs, rtol)
+
+    def _refined_solve(
+        self, rhs: np.ndarray, rtol: float, ldl=None, A: sps.csc_matrix | None = None
+    ) -> np.ndarray | None:
+        """:meth:`_solve_ldl` with the factorisation held (of the matrix in ``_full``; or
+        ``ldl`` of ``A``)."""
+        ldl = self._ldl if ldl is None else ldl
+        A = self._full if A is None else A
+        x = ldl.solve(rhs)
         if not np.all(np.isfinite(x)):
             return None
-        # the backward error's scale | |K| |x| | + |b| (max norms), from the first solution
-        np.abs(A.data, out=self._full_abs.data)
-        scale = float(np.max(self._full_abs @ np.abs(x))) + float(np.max(np.abs(rhs)))
+        enough = rtol * float(np.max(np.abs(rhs)))
+        scale = None
         for _ in range(_REFINE_SWEEPS):
-            r = rhs - A @ x
-            if float(np.max(np.abs(r))) <= _BACKWARD_TOL * scale:
+            r = rhs - _matvec(A, x)
+            err = float(np.max(np.abs(r)))
+            if err <= enough:
                 return x
-            x = x + self._ldl.solve(r)
+            if scale is None:
+                # the backward error's scale | |K| |x| | + |b| (max norms), from this solution
+                np.abs(A.data, out=self._full_abs.data)
+                scale = float(np.max(_matvec(self._full_abs, np.abs(x))))
+                scale += float(np.max(np.abs(rhs)))
+            if err <= _BACKWARD_TOL * scale:
+                return x
+            x = x + ldl.solve(r)
             if not np.all(np.isfinite(x)):
                 return None
         return None
+
+    def _factor_predictor(self, K_nz: np.ndarray) -> bool:
+        """LDLᵀ of ``K_ε`` into the predictor's own factorisation (kept apart from the
+        iteration's, so that a warm start used again keeps its factorisation)."""
+        self._ext[:-1] = K_nz
+        A = self._pred_up
+        np.take(self._ext, self._up_src, out=A.data)
+        A.data[self._up_diag] -= _LDL_EPS
+        try:
+            if self._pred_ldl is None:
+                self._pred_ldl = qdldl.Solver(A, upper=True)
+            else:
+                self._pred_ldl.update(A, upper=True)
+        except RuntimeError:
+            self._pred_ldl = self._pred_held = None
+            return False
+        np.take(K_nz, self._full_src, out=self._pred_full.data)
+        return True
 
     def _solve_banded(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         """``K x = rhs`` by the bordered banded LU with partial pivoting."""
@@ -671,9 +859,11 @@ class KKTNewton:
         dx[self.order] = x
         return dx
 
-    def solve_kkt(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-        """Solve ``K x = rhs`` for the KKT matrix given by its lower-triangle nonzeros."""
-        x = self._solve_ldl(K_nz, rhs)
+    def solve_kkt(self, K_nz: np.ndarray, rhs: np.ndarray, rtol: float = 0.0) -> np.ndarray:
+        """Solve ``K x = rhs`` for the KKT matrix given by its lower-triangle nonzeros (by
+        the LDLᵀ to a residual within ``rtol`` of ``|rhs|``, or to round-off: see
+        :meth:`_solve_ldl`; else by the banded LU)."""
+        x = self._solve_ldl(K_nz, rhs, rtol)
         if x is None:
             self.fallbacks += 1
             x = self._solve_banded(K_nz, rhs)
@@ -707,9 +897,16 @@ class KKTNewton:
         return z, lam + dx[nf:], before
 
     def _second_order(
-        self, K_nz: np.ndarray, rhs: np.ndarray, last: float
+        self, K_nz: np.ndarray, rhs: np.ndarray, last: float, at=None
     ) -> tuple[str | None, tuple[int, int, int] | None]:
-        """Why a converged point fails the strict tests (None if it passes), and the inertia."""
+        """Why a converged point fails the strict tests (None if it passes), and the inertia.
+        ``at``: the point ``(z, λ, p)``, held with its factorisation if it passes."""
+        why, inertia = self._second_order_tests(K_nz, rhs, last)
+        if why is None and at is not None:
+            self._held = tuple(np.array(a, dtype=float) for a in at)
+        return why, inertia
+
+    def _second_order_tests(self, K_nz: np.ndarray, rhs: np.ndarray, last: float):
         dx = self._solve_ldl(K_nz, rhs)
         inertia = self.inertia()
         if dx is None or inertia is None:
@@ -720,21 +917,19 @@ class KKTNewton:
             return "the Newton steps did not shrink", inertia
         return None, inertia
 
-    def _line_search(self, z, lam, dx, p, res: float | None):
+    def _line_search(self, z, lam, dx, p, res: float | None, *, matrix: bool):
         """The point along the Newton step ``dx`` (full, or halved until the max-norm KKT
-        residual falls below ``res``; ``res = None``: the full step) and its residual
-        evaluation; ``point`` is None if no step fraction down to ``_MIN_DAMPING`` does."""
+        residual falls below ``res``; ``res = None``: the full step), evaluated (``matrix``:
+        with the KKT matrix, which the next step or the second-order tests need anyway);
+        ``point`` is None if no step fraction down to ``_MIN_DAMPING`` does."""
         nf = self.n_free
         alpha = 1.0
         while alpha >= _MIN_DAMPING:
             z_new = z.copy()
             z_new[self.free] += alpha * dx[:nf]
             lam_new = lam + alpha * dx[nf:]
-            point = [a.copy() for a in self._residual(z_new, p, lam_new)]
-            if (
-                res is None
-                or max(float(point[1][0]), float(point[2][0])) <= (1.0 - 1e-4 * alpha) * res
-            ):
+            point = self._evaluate(z_new, p, lam_new, matrix=matrix)
+            if res is None or point.res <= (1.0 - 1e-4 * alpha) * res:
                 return z_new, lam_new, point, alpha
             alpha *= 0.5
         return z, lam, None, 0.0
@@ -750,6 +945,7 @@ class KKTNewton:
         tol: float,
         max_steps: int,
         strict: bool = False,
+        p_start: np.ndarray | None = None,
     ) -> NewtonOutcome:
         """Newton's method from ``(z, λ)`` until the KKT residuals reach ``tol``.
 
@@ -776,23 +972,27 @@ class KKTNewton:
             Step limit.
         strict : bool
             Apply the second-order and convergence-rate tests.
+        p_start : numpy.ndarray, optional
+            The parameters (with the mesh widths) at which ``(z, λ)`` is a KKT point: the
+            iteration then starts from the tangent predictor (:meth:`_tangent`) where its
+            residual is below the start's (it is not counted as a step, and it changes
+            nothing in what is accepted).
         """
         free = self.free
         z = np.array(z, dtype=float)
         lam = np.array(lam, dtype=float)
         last = math.inf  # length (max norm) of the last full step
         k = poor = 0
-        # at the start the KKT matrix is needed anyway (a start is rarely converged): its
-        # right-hand side gives the residual; after a step the residual function does
-        K_nz, rhs, f_ = self._kkt(z, p, lam)
-        start, nf = (K_nz, rhs), self.n_free
-        point = (f_, [np.max(np.abs(rhs[:nf]))], [np.max(np.abs(rhs[nf:]))], None)
+        # at the start the KKT matrix is needed anyway (a start is rarely converged); in the
+        # strict iteration every later point needs it too (for its step or for the
+        # second-order tests), so it is evaluated with the matrix from the start
+        z, lam, point = self._start(z, lam, p, p_start)
         while True:
-            f_, r_L, r_g, r_fix = point
-            f, res = float(f_[0]), max(float(r_L[0]), float(r_g[0]))
+            f, res = point.f, point.res
 
-            def out(ok: bool, why: str, inertia=None, z=z, lam=lam, f=f, k=k, r_fix=r_fix):
-                if r_fix is None:  # at the start: only evaluated if the start is returned
+            def out(ok: bool, why: str, inertia=None, z=z, lam=lam, f=f, k=k, point=point):
+                r_fix = point.r_fix
+                if r_fix is None:  # only evaluated for the point that is returned
                     r_fix = self._residual(z, p, lam)[3]
                 return NewtonOutcome(ok, z, lam, f, k, why, -np.array(r_fix), inertia)
 
@@ -806,12 +1006,14 @@ class KKTNewton:
                     return out(True, f"Newton, {k} steps")
             elif k == max_steps:
                 return out(False, f"Newton did not converge in {max_steps} steps")
-            K_nz, rhs = start if k == 0 else self._kkt(z, p, lam)[:2]
+            K_nz, rhs = point.kkt if point.kkt is not None else self._kkt(z, p, lam)[:2]
             if converged:
-                why, inertia = self._second_order(K_nz, rhs, last)
+                why, inertia = self._second_order(K_nz, rhs, last, at=(z, lam, p))
                 return out(why is None, why or f"Newton, {k} steps", inertia)
-            dx = self.solve_kkt(K_nz, rhs)
-            z_new, lam_new, point, alpha = self._line_search(z, lam, dx, p, res if strict else None)
+            dx = self.solve_kkt(K_nz, rhs, rtol=_forcing(res))
+            z_new, lam_new, point, alpha = self._line_search(
+                z, lam, dx, p, res if strict else None, matrix=strict
+            )
             if point is None:
                 return out(False, "the KKT residual did not decrease along the Newton step")
             last = float(np.max(np.abs(dx))) if alpha == 1.0 else math.inf

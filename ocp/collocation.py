@@ -22,7 +22,11 @@ LQR's costates near γ = 0) without torque limits, Newton's method on the NLP's 
 tried first (``Collocation.newton_fast_path``; a sparse LDLᵀ whose pivots give the inertia) and
 its point is kept only if it is IPOPT's answer: KKT residuals at IPOPT's ``tol`` strictly inside
 every bound, quadratic convergence seen, and the inertia of a strict local minimum; otherwise
-IPOPT solves from the same start. ``stats.solver`` says which did.
+IPOPT solves from the same start. ``stats.solver`` says which did. From a neighbour's solution
+Newton starts at the tangent predictor (the solution's first-order change with γ and δ, by the
+factorisation the neighbour's solve left), and where it still stalls the parameters are
+continued through midpoints. The KKT matrix is evaluated from the NLP's closed-form structure
+(:mod:`ocp._kkt_structured`; CasADi's derivatives are its pattern and its reference).
 
 Quality gates
 -------------
@@ -104,6 +108,10 @@ _KINK_TOL = 1e-9
 _NEWTON_STEPS = 4
 #: Newton steps of the fast path (a warm start from a neighbour converges in 2-4)
 _FAST_STEPS = 10
+#: bisections of the parameter step where Newton from a neighbour's solution fails, and the
+#: failures they may cure (the start outside Newton's region of fast convergence)
+_CONTINUATION_DEPTH = 2
+_CONTINUABLE = ("Newton stalled", "Newton diverged", "the KKT residual did not", "Newton did not")
 #: corrections of a predicted active set (box) before Newton gives way to IPOPT
 _ACTIVE_SET_UPDATES = 3
 
@@ -170,6 +178,8 @@ class DirectSolver:
         self._nlps: OrderedDict[tuple[int, int], Transcription] = OrderedDict()
         #: the box's fixed-active-set KKT systems, one per structure still in ``_nlps``
         self._kkts: dict[tuple[int, int], FixedSetKKT] = {}
+        #: maps from a mesh structure to its bisection (:func:`_bisection_maps`)
+        self._bisections: dict[tuple[tuple[int, int], tuple[int, int]], tuple] = {}
         e1, e2 = initial_mesh(self.method)
         self._base_structure = (e1.size + e2.size - 2, e1.size - 1)
         #: identifies this solver's transcriptions in the warm starts it writes (the fast path
@@ -495,7 +505,7 @@ class DirectSolver:
         """Costates at the collocation points from the collocation multipliers, as
         :meth:`_assemble` recovers them (λ = -ν / (s B))."""
         nu = lam_g[: tr.n_col_eq].reshape(tr.N * tr.d, 2)
-        return -nu / (scale * np.tile(tr.tab.B, tr.N))[:, None]
+        return -nu / (scale * tr.col_weights)[:, None]
 
     def _assemble_iterate(
         self, tr: Transcription, problem: J2Problem, stats: SolveStats, sol: FixedSetSolution
@@ -985,7 +995,8 @@ class DirectSolver:
         use_warm = bool(kw)
         z0 = np.clip(z0, lbx, ubx)
         t0 = time.perf_counter()
-        fast = self._fast_path(tr, z0, kw, p, lbx, ubx)
+        p_start = self._continuation_start(tr, warm, problem)
+        fast = self._fast_path(tr, z0, kw, p, lbx, ubx, p_start)
         if fast is not None and fast.converged:
             z, lam_g = fast.z, fast.lam
             lam_x = np.zeros(z.size)  # every bound of a free variable is inactive
@@ -1021,7 +1032,14 @@ class DirectSolver:
         return self._with_refinement_gate(res) if refinement_gate else res
 
     def _fast_path(
-        self, tr: Transcription, z0: np.ndarray, kw: dict, p: np.ndarray, lbx, ubx
+        self,
+        tr: Transcription,
+        z0: np.ndarray,
+        kw: dict,
+        p: np.ndarray,
+        lbx,
+        ubx,
+        p_start: np.ndarray | None = None,
     ) -> NewtonOutcome | None:
         """Newton's method on the NLP's KKT conditions from a primal-dual start (None where
         the fast path does not apply: torque limits, a fixed mesh, no multipliers, or off).
@@ -1030,20 +1048,66 @@ class DirectSolver:
         inside every bound (bound multipliers zero: a KKT point of the NLP with its
         inequalities), the steps shrink (quadratic convergence) and the KKT inertia is that
         of a strict local minimum; see :meth:`KKTNewton.solve`.
+
+        Where Newton from the start fails to converge (it stalls, diverges or runs out of
+        steps: the start is outside its region of fast convergence) and the start is the
+        solution of the parameters ``p_start`` (a neighbouring γ, δ on the same mesh), the
+        parameters are continued: the NLP at the midpoint of ``p_start`` and ``p`` is solved
+        first (the same strict tests; bisected again, down to ``_CONTINUATION_DEPTH``
+        levels), and its point starts the solve at ``p``. The point accepted is always
+        one of the NLP at ``p`` passing every test.
         """
         method = tr.method
         if self.box or not (method.newton_fast_path and method.phase_split) or "lam_g0" not in kw:
             return None
-        return tr.newton().solve(
-            z0,
-            tr.nlp_params(p),
-            kw["lam_g0"],
-            lbx,
-            ubx,
-            tol=method.tol,
-            max_steps=_FAST_STEPS,
-            strict=True,
-        )
+        kkt = tr.newton()
+
+        def newton(z, lam, p_from, p_to):
+            return kkt.solve(
+                z,
+                tr.nlp_params(p_to),
+                lam,
+                lbx,
+                ubx,
+                tol=method.tol,
+                max_steps=_FAST_STEPS,
+                strict=True,
+                p_start=None if p_from is None else tr.nlp_params(p_from),
+            )
+
+        def continued(z, lam, p_from, p_to, depth: int) -> tuple[NewtonOutcome, int]:
+            out = newton(z, lam, p_from, p_to)
+            if out.converged or depth == 0 or not out.reason.startswith(_CONTINUABLE):
+                return out, out.steps
+            mid = 0.5 * (p_from + p_to)
+            first, n1 = continued(z, lam, p_from, mid, depth - 1)
+            if not first.converged:
+                return out, out.steps + n1
+            second, n2 = continued(first.z, first.lam, mid, p_to, depth - 1)
+            return second, out.steps + n1 + n2
+
+        if p_start is None:
+            return newton(z0, kw["lam_g0"], None, p)
+        out, steps = continued(z0, kw["lam_g0"], p_start, p, _CONTINUATION_DEPTH)
+        return replace(out, steps=steps)
+
+    def _continuation_start(
+        self, tr: Transcription, warm: OCPResult | None, problem: J2Problem
+    ) -> np.ndarray | None:
+        """The NLP parameters ``(γ, δ, s)`` at which the fast path's start on ``tr`` is a
+        solution (the warm start's γ and δ with this problem's cost scale, to which its
+        multipliers are scaled), or None if there are none other than the problem's own: no
+        own warm start, one of another mesh (interpolated) or of another impact."""
+        own = self._own(warm)
+        if (
+            own is None
+            or warm.problem.qdot0 != problem.qdot0
+            or mesh_key((own.edges1, own.edges2)) != tr.mesh_key
+            or (warm.problem.gamma, warm.problem.delta) == (problem.gamma, problem.delta)
+        ):
+            return None
+        scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
+        return np.array([warm.problem.gamma, warm.problem.delta, scale])
 
     def _warm_start(self, tr: Transcription, z, lam_g, lam_x, scale, defect) -> DirectWarmStart:
         """The primal-dual point of ``tr``'s NLP as a warm start of this solver."""
@@ -1067,9 +1131,7 @@ class DirectSolver:
         t_nodes = tr.node_times(ts)
         u_col = V * m.mg
         d, N = tr.d, tr.N
-        # costates at the collocation points from the collocation multipliers (λ = -ν / (s B))
-        nu = lam_g[: tr.n_col_eq].reshape(N * d, 2)
-        lam_c = -nu / (scale * np.tile(tr.tab.B, N))[:, None]
+        lam_c = self._costates(tr, lam_g, scale)
         sol = piecewise_solution(tr, X, u_col, ts, lam_c)
         col = tr.col_idx.ravel()
         xc = X[col]
@@ -1083,18 +1145,23 @@ class DirectSolver:
         u_nodes[col] = u_col  # exact values where they are defined
         lam_nodes = np.full((tr.n_nodes, 2), np.nan)
         lam_nodes[col] = lam_c
-        # extrapolate the control and the costates to the nodes that are not collocation points
+        # extrapolate the control and the costates to the nodes that are not collocation
+        # points: the interpolant's polynomials there, by the control basis at their place
         if missing.size:
-            u_nodes[missing] = sol(t_nodes[missing])[1]
-            k, tau = sol.locate(t_nodes[missing])
-            basis = tr.tab.control_basis(tau)
+            k, basis = tr.non_collocation_interval, tr.non_collocation_basis
+            u_miss = np.einsum("nj,nj->n", basis, u_col.reshape(N, d)[k])
+            u_nodes[missing] = u_miss if sol.u_limits is None else np.clip(u_miss, *sol.u_limits)
             lam_nodes[missing] = np.einsum("nj,nji->ni", basis, lam_c.reshape(N, d, 2)[k])
 
         gates: list[Gate] = []
         converged = raw in CONVERGED
         gamma, delta = problem.gamma, problem.delta
         run_c = problem.running_cost(xc[:, 0], xc[:, 1], u_col)
-        xq, uq = sol.raw(tq)  # J and the gates are those of the transcription
+        # the interpolant at the quadrature points, by the bases there (J and the gates are
+        # those of the transcription: its polynomials, not clipped)
+        Xint = X[tr.start_idx[:, None] + np.arange(d + 1)[None, :]]  # (N, d+1, 2)
+        xq = np.matmul(tr.quad_state_basis, Xint).reshape(-1, 2)
+        uq = (u_col.reshape(N, d) @ tr.quad_control_basis.T).ravel()
         J_terms = np.array(
             [
                 np.sum(wq * (uq / m.mg) ** 2),
@@ -1119,10 +1186,7 @@ class DirectSolver:
             )
             gates.extend(more)
         # dense evaluation for peaks (the torque peak is at t = 0 or at the switch)
-        td = np.r_[t_nodes, tr.dense_grid]  # repeated times do not change a maximum
-        xd, ud = sol(td)
-        peak_torque = float(max(np.max(np.abs(ud)), np.max(np.abs(u_col))))
-        peak_power = float(max(np.max(np.abs(xd[:, 1] * ud)), np.max(np.abs(xc[:, 1] * u_col))))
+        peak_torque, peak_power = _peaks(sol, t_nodes, tr.dense_grid, u_col, xc[:, 1])
 
         status, message = verdict(raw, gates)
         warm = self._warm_start(tr, z, lam_g, lam_x, scale, defect)
@@ -1177,11 +1241,20 @@ class DirectSolver:
             tuple(split_intervals(e, np.ones(e.size - 1, bool)) for e in (warm.edges1, warm.edges2))
         )
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
-        z0, kw = self._initial_point(tr2, problem, res_stub, scale)
         lbx, ubx = tr2.bounds(problem.qdot0)
-        z0 = np.clip(z0, lbx, ubx)
         p = np.array([problem.gamma, problem.delta, scale])
-        if newton and "lam_g0" in kw:
+        # Newton from the solution interpolated onto the refined mesh: by constant maps for
+        # the solution's own problem, else (a neighbour's solution) by the interpolant
+        bisected = newton and res_stub.problem == problem
+        if bisected:
+            tr = self._transcription((warm.edges1, warm.edges2))
+            z0, lam0 = self._bisected_start(tr, tr2, warm, scale)
+            J2, how = self._newton_cost(tr2, np.clip(z0, lbx, ubx), lam0, p, lbx, ubx)
+            if J2 is not None:
+                return tr2, J2 / scale, how
+        z0, kw = self._initial_point(tr2, problem, res_stub, scale)
+        z0 = np.clip(z0, lbx, ubx)
+        if newton and not bisected and "lam_g0" in kw:
             J2, how = self._newton_cost(tr2, z0, kw["lam_g0"], p, lbx, ubx)
             if J2 is not None:
                 return tr2, J2 / scale, how
@@ -1191,6 +1264,29 @@ class DirectSolver:
         if raw != "Solve_Succeeded":
             return tr2, None, raw
         return tr2, float(r["f"]) / scale, "refined IPOPT solve"
+
+    def _bisected_start(
+        self, tr: Transcription, tr2: Transcription, warm: DirectWarmStart, scale: float
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The solution of ``tr`` (its states, controls and costates: Lagrange polynomials
+        per interval) at the nodes and collocation points of ``tr2``, the mesh with every
+        interval of ``tr`` bisected, and the collocation multipliers from the costates
+        (``ν = -s B λ``): the interpolated start of the refinement gate, by constant maps."""
+        key = (tr.structure, tr2.structure)
+        maps = self._bisections.get(key)
+        if maps is None:
+            maps = self._bisections[key] = _bisection_maps(tr, tr2)
+        k_node, S, k_col, Cb = maps
+        X = warm.z[: tr.nX].reshape(tr.n_nodes, 2)
+        V = warm.z[tr.nX : tr.nX + tr.nV].reshape(tr.N, tr.d)
+        nodes = tr.start_idx[:, None] + np.arange(tr.d + 1)[None, :]
+        X2 = np.einsum("nr,nri->ni", S, X[nodes[k_node]])
+        V2 = np.einsum("nj,nj->n", Cb, V[k_col])
+        lam = self._costates(tr, warm.lam_g, warm.scale).reshape(tr.N, tr.d, 2)
+        lam2 = np.einsum("nj,nji->ni", Cb, lam[k_col])
+        lam_g = np.zeros(tr2.ng)
+        lam_g[: tr2.n_col_eq] = (-(scale * tr2.col_weights)[:, None] * lam2).ravel()
+        return tr2.pack(X2, V2, float(warm.z[-1])), lam_g  # the same switching time
 
     def _newton_cost(
         self, tr: Transcription, z: np.ndarray, lam: np.ndarray, p, lbx, ubx
@@ -1205,6 +1301,50 @@ class DirectSolver:
         if not out.converged:
             return None, out.reason
         return out.f, f"Newton on the refined KKT system, {out.steps} steps"
+
+
+def _peaks(
+    sol: PiecewisePolynomial, t_nodes: np.ndarray, grid: np.ndarray, u_col, qd_col
+) -> tuple[float, float]:
+    """Peak |u| and |qdot u| over the collocation points, the nodes and the dense ``grid``
+    (increasing, over the horizon) [N·m, W].
+
+    The grid points of an interval are evaluated only where they can raise a peak: on
+    ``τ ∈ [0, 1]`` a polynomial is bounded by the sum of its power-basis coefficients'
+    magnitudes, so an interval whose bound is below the peak of the other points cannot
+    change the maximum (the result is the maximum over every point)."""
+    qd_n, u_n = sol.velocity_and_control(t_nodes)
+    torque = max(float(np.max(np.abs(u_n))), float(np.max(np.abs(u_col))))
+    power = max(float(np.max(np.abs(qd_n * u_n))), float(np.max(np.abs(qd_col * u_col))))
+    bound_u = np.abs(sol.ucoef).sum(axis=1)
+    bound_qd = np.abs(sol.xcoef[:, :, 1]).sum(axis=1)
+    need = (bound_u >= torque) | (bound_u * bound_qd >= power)
+    if need.any():
+        # the grid points of each interval [t_k, t_k+1) (the last one closed), as located
+        cut = np.searchsorted(grid, sol.edges[1:-1], side="left")
+        counts = np.diff(np.r_[0, cut, grid.size])
+        qd_g, u_g = sol.velocity_and_control(grid[np.repeat(need, counts)])
+        if u_g.size:
+            torque = max(torque, float(np.max(np.abs(u_g))))
+            power = max(power, float(np.max(np.abs(qd_g * u_g))))
+    return torque, power
+
+
+def _bisection_maps(tr: Transcription, tr2: Transcription):
+    """Where each node and collocation point of ``tr2`` (every interval of ``tr`` bisected)
+    lies in ``tr``: the interval of ``tr`` (``k_node``, ``k_col``) and its state and control
+    Lagrange bases there (``S`` (n_nodes2, d+1), ``Cb`` (N2 d, d)). A node on an edge of
+    ``tr`` takes the interval that starts there, the last node the last interval (as the
+    interpolant evaluates them); a collocation point is in its own interval's parent."""
+    tab, d, N2 = tr.tab, tr.d, tr2.N
+    n = np.arange(tr2.n_nodes)
+    c = np.clip(np.searchsorted(tr2.start_idx, n, side="right") - 1, 0, N2 - 1)
+    r = n - tr2.start_idx[c]
+    tau = np.where(r <= d, tab.tau[np.minimum(r, d)], 1.0)  # the end node of Gauss-Legendre
+    S = tab.state_basis((c % 2 + tau) / 2.0)
+    cc = np.repeat(np.arange(N2), d)
+    sig = (cc % 2 + np.tile(tab.tau[1:], N2)) / 2.0
+    return c // 2, S, cc // 2, tab.control_basis(sig)
 
 
 def _refinement(n2: int, J2: float | None, J: float, tol: float, detail: str) -> Gate:

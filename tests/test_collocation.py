@@ -9,6 +9,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from ocp import Collocation, DirectSolver, J2Problem, SolveStatus, solve_j2
 
@@ -320,6 +322,80 @@ def test_refinement_estimate_catches_a_coarse_mesh_like_the_resolve(
     # both are the refined NLP's optimum to IPOPT's tol 1e-10 on the J_LQR-scaled problem
     assert J_newton == pytest.approx(J_ipopt, rel=1e-9)
     assert abs(J_newton - r.cost) / r.cost > coarse.method.gates.refinement
+
+
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    n=st.integers(1, 12),
+    degree=st.integers(1, 6),
+    limits=st.booleans(),
+)
+def test_peaks_skip_only_intervals_that_cannot_raise_them(seed, n, degree, limits):
+    """The peaks over the nodes and the dense grid, evaluating the grid only in intervals
+    whose coefficient bound reaches the peak so far, are the peaks over every point."""
+    from ocp._interpolants import PiecewisePolynomial
+    from ocp.collocation import _peaks
+
+    rng = np.random.default_rng(seed)
+    edges = np.r_[0.0, np.cumsum(rng.uniform(0.01, 1.0, n))]
+    # coefficients of very different sizes: some intervals dominate, most are pruned
+    size = 10.0 ** rng.uniform(-3, 1, n)
+    sol = PiecewisePolynomial(
+        edges=edges,
+        xcoef=rng.normal(size=(n, degree + 1, 2)) * size[:, None, None],
+        ucoef=rng.normal(size=(n, degree)) * size[:, None],
+        u_limits=(-0.5, 0.4) if limits else None,
+    )
+    t_nodes = np.sort(rng.uniform(0, edges[-1], 7))
+    grid = np.linspace(0, edges[-1], 501)
+    u_col, qd_col = rng.normal(size=5) * 1e-3, rng.normal(size=5)
+    qd, u = sol.velocity_and_control(np.r_[t_nodes, grid])
+    full = (
+        max(float(np.max(np.abs(u))), float(np.max(np.abs(u_col)))),
+        max(float(np.max(np.abs(qd * u))), float(np.max(np.abs(qd_col * u_col)))),
+    )
+    assert _peaks(sol, t_nodes, grid, u_col, qd_col) == full  # the same maxima, exactly
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"degree": 3, "intervals": 12, "phase_split": False, "max_refinements": 0},
+        {"scheme": "legendre", "degree": 4, "intervals": 10, "max_refinements": 0},
+    ],
+)
+def test_bisected_start_is_the_interpolated_solution(model, kwargs):
+    """The refinement gate's start on the bisected mesh, by constant maps, is the solution's
+    interpolant (its power-basis polynomials) at the refined nodes and collocation points;
+    a collocation point on an edge of the coarse mesh takes its own interval's polynomial."""
+    from ocp._transcription import split_intervals
+
+    s = DirectSolver(model, Collocation(**kwargs))
+    r = s.solve(300.0, 0.9)
+    w = r.warm
+    tr = s._transcription((w.edges1, w.edges2))
+    tr2 = s._transcription(tuple(split_intervals(e, np.ones(e.size - 1, bool)) for e in tr.edges))
+    z2, lam_g2 = s._bisected_start(tr, tr2, w, w.scale)
+    X2, V2, ts2 = tr2.unpack(z2)
+    ts = float(w.z[-1])
+    assert ts2 == ts
+    sol = r.interpolant
+    x_ref, _ = sol.raw(tr2.node_times(ts))
+    # two evaluations of the same polynomials (Lagrange vs power basis): round-off of O(1)
+    assert np.max(np.abs(X2 - x_ref)) <= 1e-12
+    tc = tr2.node_times(ts)[tr2.col_idx.ravel()]
+    k = np.repeat(np.arange(tr2.N) // 2, tr2.d)  # the coarse interval of each point
+    e = sol.edges
+    tau = (tc - e[k]) / (e[k + 1] - e[k])
+    u_ref = np.array([np.polyval(sol.ucoef[i], t) for i, t in zip(k, tau, strict=True)])
+    # the same polynomials in two bases: round-off of their largest value
+    assert np.max(np.abs(V2 * model.mg - u_ref)) <= 1e-12 * np.max(np.abs(u_ref))
+    lam_ref = np.array(
+        [[np.polyval(sol.lamcoef[i, :, j], t) for j in (0, 1)] for i, t in zip(k, tau, strict=True)]
+    )
+    lam2 = -lam_g2[: tr2.n_col_eq].reshape(-1, 2) / (w.scale * tr2.col_weights)[:, None]
+    assert np.max(np.abs(lam2 - lam_ref)) <= 1e-12 * np.max(np.abs(lam_ref))
 
 
 @pytest.mark.parametrize(

@@ -4,6 +4,8 @@ same start, its refusals, and its switch."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -166,6 +168,100 @@ def test_fast_path_refuses_a_far_start(solver, ipopt_only, g_prev, q_prev, gamma
     assert [(g.name, g.passed) for g in a.gates] == [(g.name, g.passed) for g in b.gates]
 
 
+def test_fast_path_continues_the_parameters_where_newton_stalls(solver, ipopt_only, monkeypatch):
+    """From γ = 300 to 1000 Newton stalls (the start is outside its region of fast
+    convergence); through the midpoints it converges, to IPOPT's point."""
+    import ocp.collocation as C
+
+    prev = ipopt_only.solve(300.0, 0.9)
+    b = ipopt_only.solve(1000.0, 0.9, warm_start=prev)
+    monkeypatch.setattr(C, "_CONTINUATION_DEPTH", 0)
+    direct = solver.solve(1000.0, 0.9, warm_start=prev)
+    assert direct.stats.solver == "ipopt" and "stalled" in direct.stats.fast_path
+    monkeypatch.undo()
+    a = solver.solve(1000.0, 0.9, warm_start=prev)
+    assert a.stats.solver == "newton" and a.stats.fast_path == "accepted"
+    assert a.status is b.status is SolveStatus.OPTIMAL, (a.message, b.message)
+    assert a.cost == pytest.approx(b.cost, rel=1e-10)  # as in test_fast_path_matches_ipopt
+    assert np.max(np.abs(a.x - b.x)) <= 1e-8
+    # the steps of the stalled attempt and of both halves are counted
+    assert a.stats.iterations > 2 * 2
+
+
+def test_continuation_needs_a_start_that_solves_a_neighbour(solver, ipopt_only):
+    from ocp._transcription import split_intervals
+
+    prev = ipopt_only.solve(300.0, 0.9)
+    tr = solver._base
+    assert solver._continuation_start(tr, prev, solver.problem(400.0, 0.9)) is not None
+    assert solver._continuation_start(tr, prev, solver.problem(400.0, 0.8)) is None  # q̇0
+    assert solver._continuation_start(tr, prev, solver.problem(300.0, 0.9)) is None  # itself
+    assert solver._continuation_start(tr, None, solver.problem(400.0, 0.9)) is None
+    finer = solver._transcription(
+        tuple(split_intervals(e, np.ones(e.size - 1, bool)) for e in tr.edges)
+    )
+    # on another mesh the start is interpolated: a solution of no parameters
+    assert solver._continuation_start(finer, prev, solver.problem(400.0, 0.9)) is None
+
+
+def test_tangent_predictor_is_first_order_accurate(small):
+    """From a KKT point of γ the tangent predictor to γ + Δ leaves a residual O(Δ²) (the
+    start itself: O(Δ)); from the point the strict iteration accepted last it needs no new
+    factorisation."""
+    tr, res = small
+    kkt = tr.newton()
+    w = res.warm
+    lbx, ubx = tr.bounds(0.9)
+    p0 = tr.nlp_params([300.0, 0.0, w.scale])
+    ok = kkt.solve(w.z, p0, w.lam_g, lbx, ubx, tol=tr.method.tol, max_steps=4, strict=True)
+    assert ok.converged, ok.reason
+    pred, start = [], []
+    for dg in (4.0, 2.0, 1.0):
+        p = tr.nlp_params([300.0 + dg, 0.0, w.scale])
+        z, lam, r0 = kkt._tangent(ok.z, ok.lam, p0, p)
+        pred.append(max(kkt.residual(z, p, lam)[1:]))
+        start.append(r0)
+    # halving Δ: the start's residual halves, the predictor's falls four times (the O(Δ³)
+    # rest and round-off at 1e-13 keep the ratios within a few tens of percent)
+    assert all(1.8 < a / b < 2.2 for a, b in itertools.pairwise(start))
+    assert all(3.0 < a / b < 5.0 for a, b in itertools.pairwise(pred))
+    assert pred[-1] < 1e-3 * start[-1]
+    calls = []
+    factor = kkt._factor
+    kkt._factor = lambda K: calls.append(1) or factor(K)
+    try:
+        p1 = tr.nlp_params([301.0, 0.0, w.scale])
+        ok2 = kkt.solve(
+            ok.z, p1, ok.lam, lbx, ubx, tol=tr.method.tol, max_steps=4, strict=True, p_start=p0
+        )
+    finally:
+        del kkt._factor
+    assert ok2.converged, ok2.reason
+    # the predictor reused the held factorisation: one per Newton step and one for the tests
+    assert len(calls) == ok2.steps + 1
+
+
+def test_predictor_keeps_the_factorisation_of_a_warm_start_used_again(model, monkeypatch):
+    """Solves from one warm start (a reference solution) factorise its KKT matrix once for
+    the tangent predictor; a chain reuses the matrix the previous solve accepted."""
+    # a coarse mesh whose velocity sign bounds are inactive (see ``small``); its gates fail,
+    # which does not matter here
+    solver = DirectSolver(model, Collocation(intervals=10, degree=4, max_refinements=0))
+    kkt = solver._base.newton()
+    calls = []
+    factor = kkt._factor_predictor
+    monkeypatch.setattr(kkt, "_factor_predictor", lambda K: calls.append(1) or factor(K))
+    ref = solver.solve(300.0, 0.9)  # by IPOPT: no factorisation at its point yet
+    outs = [solver.solve(300.0 + dg, 0.9, warm_start=ref) for dg in (5.0, 10.0, 15.0)]
+    assert all(r.stats.solver == "newton" for r in outs)
+    assert len(calls) == 1
+    prev = outs[-1]
+    for g in (320.0, 325.0):
+        prev = solver.solve(g, 0.9, warm_start=prev)
+        assert prev.stats.solver == "newton"
+    assert len(calls) == 1
+
+
 def test_paper_sweep_is_ipopts(paper_sweep, ipopt_only):
     """The paper's sweep (q̇0 = ±0.9, continuation in γ) with the fast path is the sweep
     without it, and the fast path takes most of its points."""
@@ -251,3 +347,18 @@ def test_failed_ldl_falls_back_to_the_banded_lu(small, monkeypatch):
     monkeypatch.undo()
     out = kkt.solve(w.z, p, w.lam_g, lbx, ubx, tol=tr.method.tol, max_steps=6, strict=True)
     assert out.converged, out.reason  # the solver state recovers after the failure
+
+
+@pytest.mark.parametrize("fast", [True, False])
+def test_sparse_product_of_the_refinement(monkeypatch, fast):
+    import scipy.sparse as sps
+
+    import ocp._transcription as T
+
+    if not fast:
+        monkeypatch.setattr(T, "_csc_matvec", None)
+    rng = np.random.default_rng(5)
+    A = sps.random(60, 60, density=0.1, format="csc", random_state=rng)
+    x = rng.normal(size=60)
+    # one sum per row in either order: round-off of the row's few terms
+    np.testing.assert_allclose(T._matvec(A, x), A.toarray() @ x, rtol=0, atol=1e-14)
