@@ -4,10 +4,14 @@ With the torque limits (11) the collocation NLP has inequality bounds on the con
 Once it is known which controls sit on a limit (the active set), the optimum is the solution of
 the equality-constrained NLP in which those controls are held on their limit: its KKT system
 is square and Newton's method converges quadratically from a good start (the interpolated
-solution of a neighbouring mesh, or the interior-point solution of the same mesh). A point
-found this way is a KKT point of the box NLP only if every bound that is not held is satisfied
-strictly and the multiplier of every held control pushes outward (``∂L/∂v < 0`` on the upper
-limit, ``> 0`` on the lower); :func:`solve_fixed` checks both.
+solution of a neighbouring mesh, or the interior-point solution of the same mesh). The steps
+are those of the transcription's :class:`~ocp._transcription.KKTNewton` (sparse LDLᵀ, its
+pivots the inertia) with the held controls' rows and columns replaced by the identity
+(:meth:`~ocp._transcription.KKTNewton.hold`). A point found this way is a KKT point of the box
+NLP only if every bound that is not held is satisfied strictly and the multiplier of every held
+control pushes outward (``∂L/∂v < 0`` on the upper limit, ``> 0`` on the lower); it is a strict
+local minimum of the NLP with the active set held if the KKT matrix there has the inertia of
+one. :func:`solve_fixed` checks all three.
 """
 
 from __future__ import annotations
@@ -15,22 +19,20 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-import casadi as ca
 import numpy as np
-import scipy.linalg as sla
 
 from ocp._interpolants import PiecewisePolynomial, optimal_torque
-from ocp._transcription import Buffered, Transcription
+from ocp._transcription import KKTNewton
 from ocp.result import DirectWarmStart, J2Problem, OCPResult, SolveStats
 
 __all__ = [
     "BoxIterate",
-    "FixedSetKKT",
     "FixedSetSolution",
     "box_free_torque",
     "corrected_active_set",
     "solve_active_set",
     "solve_fixed",
+    "strict_minimum",
 ]
 
 
@@ -59,113 +61,6 @@ def box_free_torque(res: OCPResult | BoxIterate, t: np.ndarray) -> np.ndarray:
     x, _ = res.interpolant.raw(t)
     lam2 = res.interpolant.costate(t)[:, 1]
     return optimal_torque(res.problem.model, res.problem.gamma, x[:, 1], lam2)
-
-
-class FixedSetKKT:
-    """Newton steps on the KKT system of a :class:`Transcription`'s NLP with any set of
-    variables held fixed (given per step) and the other bounds left out.
-
-    The KKT matrix of all the variables is evaluated once per step; a held variable's row and
-    column are replaced by the identity (its step is zero). Ordered by time (each node's
-    variables, then the defects of its collocation point) the matrix is banded, bordered by the
-    dense row and column of the switching time ``ts``; it is solved by a banded LU with partial
-    pivoting and the Schur complement of the border, in time linear in N. One instance serves
-    every mesh of the transcription's structure (the interval widths are parameters).
-
-    Parameters
-    ----------
-    tr : Transcription
-        The NLP.
-    """
-
-    def __init__(self, tr: Transcription):
-        z, p, f, g = (tr.nlp[k] for k in ("x", "p", "f", "g"))
-        nz, ng = z.shape[0], g.shape[0]
-        lam = ca.MX.sym("lam_g", ng)
-        Jg = ca.jacobian(g, z)
-        grad_L = ca.gradient(f, z) + ca.mtimes(Jg.T, lam)
-        Ht = tr.hess_lag()(z, p, 1.0, lam)
-        H = Ht + ca.triu(Ht, False).T  # triu(H, False): strictly upper
-        K = ca.tril(ca.blockcat([[H, Jg.T], [Jg, ca.MX(ng, ng)]]))  # symmetric: lower half
-        self._kkt = Buffered(ca.Function("kkt_fixed", [z, p, lam], [K.nz[:], grad_L, g, f]))
-        # the residual alone costs a seventh of the matrix: convergence is tested with it
-        self._residual = Buffered(ca.Function("kkt_fixed_residual", [z, p, lam], [grad_L, g, f]))
-        self.nz, self.ng, self.n = nz, ng, nz + ng
-        self.structure = tr.structure
-        # time-ordered permutation of the unknowns (variables, then multipliers); ts last
-        key_z, key_g = tr.time_keys()
-        order = np.argsort(np.r_[key_z, key_g], kind="stable")
-        pos = np.empty(self.n, int)
-        pos[order] = np.arange(self.n)
-        #: (rows, cols) of the lower-triangle nonzeros that :meth:`evaluate` returns
-        self.pattern = tuple(np.asarray(a, int) for a in K.sparsity().get_triplet())
-        rows, cols = (pos[a] for a in self.pattern)
-        sym = rows != cols
-        # every entry of the permuted matrix, as an index into the lower-triangle nonzeros
-        self._src = np.r_[np.arange(rows.size), np.flatnonzero(sym)]
-        rows, cols = np.r_[rows, cols[sym]], np.r_[cols, rows[sym]]
-        self._rows, self._cols = rows, cols
-        self.order, self.pos = order, pos
-        nm = self.n - 1  # ts is the border (the last unknown in the time order)
-        band = (rows < nm) & (cols < nm)
-        self.l = self.u = int(np.max(np.abs(rows[band] - cols[band])))
-        self._band = np.flatnonzero(band)
-        self._band_dst = (self.u + rows[band] - cols[band]) * nm + cols[band]
-        self._border = np.flatnonzero((cols == nm) & (rows < nm))
-        self._border_dst = rows[self._border]
-        self._corner = np.flatnonzero((rows == nm) & (cols == nm))
-        self.nm = nm
-        # The velocity at the switch, held at zero, is what determines ts. Held by an identity
-        # row, the banded block (ts left out) would be singular whenever every control of
-        # phase 1 is on a limit (phase 1 is then fixed by x(0) alone); so it is held by a
-        # constraint in the border instead, with its multiplier as one more unknown.
-        self._switch_vel = 2 * tr.switch_node + 1 if tr.method.phase_split else None
-
-    def evaluate(self, z: np.ndarray, p: np.ndarray, lam: np.ndarray):
-        """``(K_nz, ∇L, g, f)`` at ``(z, λ)`` (arrays reused by the next call: copy to keep)."""
-        return self._kkt(z, p, lam)
-
-    def residual(self, z: np.ndarray, p: np.ndarray, lam: np.ndarray):
-        """``(∇L, g, f)`` at ``(z, λ)`` (arrays reused by the next call: copy to keep)."""
-        return self._residual(z, p, lam)
-
-    def solve(self, K_nz: np.ndarray, rhs: np.ndarray, fixed: np.ndarray) -> np.ndarray:
-        """The solution of ``K Δ = rhs`` with the ``fixed`` variables held (zero step), in
-        the original order; ``rhs`` must be zero on the fixed variables."""
-        nm = self.nm
-        held = np.zeros(self.n, bool)
-        held[self.pos[np.flatnonzero(fixed)]] = True
-        border_held = []
-        sv = self._switch_vel
-        if sv is not None and fixed[sv] and not fixed[-1]:
-            held[self.pos[sv]] = False  # its row stays; the border holds it
-            border_held.append(int(self.pos[sv]))
-        vals = K_nz[self._src]
-        vals[held[self._rows] | held[self._cols]] = 0.0
-        ab = np.zeros((self.l + self.u + 1, nm))
-        ab.reshape(-1)[self._band_dst] = vals[self._band]  # a view: 10x faster than ab.flat
-        ab[self.u, held[:nm]] = 1.0  # ab[u, j] is the diagonal entry K[j, j]
-        b = rhs[self.order]
-        # bordered: [[B, k, E], [kᵀ, κ, 0], [Eᵀ, 0, 0]] (symmetric), B banded, E unit columns
-        nb = 1 + len(border_held)
-        cols = np.zeros((nm, nb))
-        cols[self._border_dst, 0] = vals[self._border]
-        for j, i in enumerate(border_held, start=1):
-            cols[i, j] = 1.0
-        corner = np.zeros((nb, nb))
-        corner[0, 0] = 1.0 if held[nm] else float(vals[self._corner].sum())
-        Y = sla.solve_banded(
-            (self.l, self.u), ab, np.c_[b[:-1], cols], overwrite_ab=True, check_finite=False
-        )
-        rhs_b = np.zeros(nb)
-        rhs_b[0] = b[-1]
-        w = np.linalg.solve(corner - cols.T @ Y[:, 1:], rhs_b - cols.T @ Y[:, 0])
-        x = np.r_[Y[:, 0] - Y[:, 1:] @ w, w[0]]
-        out = np.empty(self.n)
-        out[self.order] = x
-        if border_held:
-            out[self._switch_vel] = 0.0  # held: the constraint makes it zero up to round-off
-        return out
 
 
 @dataclass(frozen=True)
@@ -206,7 +101,7 @@ class FixedSetSolution:
 
 
 def solve_fixed(
-    kkt: FixedSetKKT,
+    newton: KKTNewton,
     z: np.ndarray,
     lam: np.ndarray,
     p: np.ndarray,
@@ -218,12 +113,13 @@ def solve_fixed(
     tol: float,
     max_steps: int,
     sign_tol: float = 0.0,
+    inertia: bool = True,
 ) -> FixedSetSolution:
     """Newton's method on the KKT system with the active set held on its bounds.
 
     Parameters
     ----------
-    kkt : FixedSetKKT
+    newton : KKTNewton
         The KKT system of the transcription's structure.
     z, lam : numpy.ndarray
         Start (``z`` is projected on the bounds, the active variables put on theirs).
@@ -234,20 +130,30 @@ def solve_fixed(
     on_lower, on_upper : numpy.ndarray
         Boolean masks of the variables held on their lower / upper bound (the active set).
     tol : float
-        Convergence: ``max |∂L/∂z|`` over the free variables and ``max |g|`` both ``<= tol``
-        (IPOPT's ``tol``; IPOPT tests the same residuals, unscaled with this NLP's options).
+        Convergence: ``max |∂L/∂z|`` over the variables that are not held and ``max |g|``
+        both ``<= tol`` (IPOPT's ``tol``; IPOPT tests the same residuals, unscaled with this
+        NLP's options).
     max_steps : int
         Newton steps allowed.
     sign_tol : float
         A multiplier of an active variable may have the wrong sign by at most this much (a
         multiplier that small is zero to the accuracy of the solve).
+    inertia : bool
+        Also require the inertia of a strict local minimum (:func:`strict_minimum`); without
+        it a point that passes the first-order tests is ``ok`` (for a point that is not
+        returned as a solution, or is tested by the caller once it is).
 
     Returns
     -------
     FixedSetSolution
         ``ok`` only if it converged, every free variable is strictly inside its bounds and
-        the multiplier of every active variable pushes outward; the message says which test
-        failed otherwise.
+        the multiplier of every active variable pushes outward (and, with ``inertia``, the
+        point passes :func:`strict_minimum`); the message says which test failed otherwise.
+
+    Raises
+    ------
+    ValueError
+        If a variable is held on both of its bounds.
     """
     on_lower, on_upper = np.asarray(on_lower, bool), np.asarray(on_upper, bool)
     if np.any(on_lower & on_upper):
@@ -256,24 +162,26 @@ def solve_fixed(
     z[on_lower], z[on_upper] = lbx[on_lower], ubx[on_upper]
     lam = np.array(lam, dtype=float)
     held = (lbx == ubx) | on_lower | on_upper
-    free = ~held
+    moving = ~held
+    nf = newton.n_free
+    held_f = held[newton.free]  # over the KKT system's variables (the fixed ones are not in it)
     nz = z.size
 
     def out(ok, converged, why, lam_x, f, k):
         return FixedSetSolution(ok, converged, why, z, lam, lam_x, on_lower, on_upper, f, k)
 
     for k in range(max_steps + 1):
-        grad, g, f = kkt.residual(z, p, lam)
+        # the residual alone costs a sixth of the matrix: convergence is tested with it
+        grad, g, f = newton.gradient(z, p, lam)
         f = float(f[0])
-        r_L = float(np.max(np.abs(grad[free]))) if free.any() else 0.0
-        r_g = float(np.max(np.abs(g))) if g.size else 0.0
+        r_L = float(np.max(np.abs(grad[moving]), initial=0.0))
+        r_g = float(np.max(np.abs(g), initial=0.0))
         if not (math.isfinite(f) and math.isfinite(r_L) and math.isfinite(r_g)):
             return out(False, False, "Newton diverged", np.zeros(nz), f, k)
         if max(r_L, r_g) <= tol:
             lam_x = np.zeros(nz)
             lam_x[held] = -grad[held]  # ∇f + Jᵀλ + λ_x = 0
-            inside = (z > lbx) & (z < ubx)
-            if not np.all(inside[free]):
+            if not np.all((z[moving] > lbx[moving]) & (z[moving] < ubx[moving])):
                 return out(False, True, "a bound outside the active set is active", lam_x, f, k)
             wrong = max(
                 float(np.max(lam_x[on_lower], initial=-np.inf)),
@@ -282,24 +190,56 @@ def solve_fixed(
             if wrong > sign_tol:
                 why = f"an active bound's multiplier pulls inward ({wrong:.3g})"
                 return out(False, True, why, lam_x, f, k)
-            return out(True, True, f"{k} Newton steps", lam_x, f, k)
+            sol = out(True, True, f"{k} Newton steps", lam_x, f, k)
+            return strict_minimum(newton, sol, p, lbx, ubx) if inertia else sol
         if k == max_steps:
             break
-        rhs = -np.r_[grad, g]
-        rhs[:nz][held] = 0.0
-        K_nz = kkt.evaluate(z, p, lam)[0]
+        K_nz, rhs, _ = newton.matrix(z, p, lam)
+        rhs = np.array(rhs)  # -(∇L, g): zero on the held variables, which do not move
+        rhs[:nf][held_f] = 0.0
         try:
-            step = kkt.solve(K_nz, rhs, held)
+            step = newton.solve_kkt(newton.hold(K_nz, held), rhs)
         except (np.linalg.LinAlgError, ValueError):  # singular: no Newton step (LICQ fails)
             return out(False, False, "singular KKT matrix", np.zeros(nz), f, k)
-        z = z + step[:nz]
-        lam = lam + step[nz:]
+        z[newton.free[~held_f]] += step[:nf][~held_f]
+        lam = lam + step[nf:]
     why = f"Newton did not converge in {max_steps} steps"
     return out(False, False, why, np.zeros(nz), math.nan, max_steps)
 
 
+def strict_minimum(
+    newton: KKTNewton, sol: FixedSetSolution, p: np.ndarray, lbx: np.ndarray, ubx: np.ndarray
+) -> FixedSetSolution:
+    """``sol`` if the KKT matrix at its point, with its active set held, has the inertia
+    ``(n, m, 0)`` of a strict local minimum of the NLP with that set held (second-order
+    sufficiency on the null space of the constraints and the held bounds; see
+    :class:`~ocp._transcription.KKTNewton`), else ``sol`` rejected with the inertia found
+    (``ok`` and ``converged`` False: no correction of the active set mends it).
+
+    Parameters
+    ----------
+    newton : KKTNewton
+        The KKT system ``sol`` was solved on.
+    sol : FixedSetSolution
+        A point that passed the first-order tests of :func:`solve_fixed`.
+    p, lbx, ubx : numpy.ndarray
+        The NLP's full parameter vector and its bounds, as given to :func:`solve_fixed`.
+    """
+    held = (lbx == ubx) | sol.on_lower | sol.on_upper
+    K_nz = newton.matrix(sol.z, p, sol.lam_g)[0]
+    try:  # a solve factorises the matrix: its pivots are the inertia
+        newton.solve_kkt(newton.hold(K_nz, held), np.zeros(newton.n))
+    except (np.linalg.LinAlgError, ValueError):
+        pass  # the banded fallback failed as well: no LDLᵀ, no inertia (None)
+    found, want = newton.inertia(), (newton.n_free, newton.ng, 0)
+    if found == want:
+        return sol
+    why = f"KKT inertia {found} with the active set held, not {want}"
+    return replace(sol, ok=False, converged=False, message=why)
+
+
 def solve_active_set(
-    kkt: FixedSetKKT,
+    newton: KKTNewton,
     z: np.ndarray,
     lam: np.ndarray,
     p: np.ndarray,
@@ -313,6 +253,7 @@ def solve_active_set(
     max_steps: int,
     sign_tol: float = 0.0,
     max_updates: int = 3,
+    inertia: bool = True,
 ) -> FixedSetSolution:
     """:func:`solve_fixed` from a predicted active set, corrected until it is exact.
 
@@ -332,7 +273,18 @@ def solve_active_set(
     steps = 0
     for n_upd in range(max_updates + 1):
         sol = solve_fixed(
-            kkt, z, lam, p, lbx, ubx, lo, hi, tol=tol, max_steps=max_steps, sign_tol=sign_tol
+            newton,
+            z,
+            lam,
+            p,
+            lbx,
+            ubx,
+            lo,
+            hi,
+            tol=tol,
+            max_steps=max_steps,
+            sign_tol=sign_tol,
+            inertia=inertia,
         )
         steps += sol.steps
         if sol.ok:

@@ -571,6 +571,13 @@ class KKTNewton:
         self._ldl = None  # qdldl.Solver, built at the first factorisation (symbolic analysis)
         self._ldl_ok = False  # the last factorisation succeeded
         self.fallbacks = 0  # solves that needed the banded LU
+        self._nlp, self._gradient = tr.nlp, None
+        #: (rows, cols) of the lower-triangle nonzeros, over the free variables then the
+        #: multipliers: the entries of :meth:`matrix`'s ``K_nz``
+        self.pattern = (rows, cols)
+        diag = rows[rows == cols]
+        self._diag_nz = np.full(n, -1)  # each unknown's diagonal nonzero (-1: not stored)
+        self._diag_nz[diag] = np.flatnonzero(rows == cols)
         self._banded_setup(tr, rows, cols)
 
     def _banded_setup(self, tr: Transcription, rows, cols) -> None:
@@ -670,6 +677,59 @@ class KKTNewton:
         dx = np.empty(self.n)
         dx[self.order] = x
         return dx
+
+    def matrix(
+        self, z: np.ndarray, p, lam: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(K_nz, rhs, f)`` at ``(z, λ)``: the lower-triangle nonzeros of the KKT matrix
+        (a new array), the Newton right-hand side ``-(∇f + Jᵀλ, g)`` over the free variables
+        and the constraints, and ``f`` (both reused by the next call: copy to keep)."""
+        return self._kkt(z, p, lam)
+
+    def gradient(
+        self, z: np.ndarray, p, lam: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(∇f + Jᵀλ, g, f)`` at ``(z, λ)``, the gradient over all of the NLP's variables
+        (fixed ones too: minus their bound multipliers); reused by the next call: copy to
+        keep. About a sixth of :meth:`matrix`'s cost; compiled on first use."""
+        if self._gradient is None:
+            z_, p_, f, g = (self._nlp[k] for k in ("x", "p", "f", "g"))
+            lam_ = ca.MX.sym("lam_g", self.ng)
+            grad = ca.gradient(f + ca.dot(lam_, g), z_)
+            self._gradient = Buffered(ca.Function("kkt_gradient", [z_, p_, lam_], [grad, g, f]))
+        return self._gradient(z, p, lam)
+
+    def hold(self, K_nz: np.ndarray, held: np.ndarray) -> np.ndarray:
+        """The KKT matrix with the ``held`` variables fixed as well: their rows and columns
+        replaced by those of the identity (a new array of nonzeros, same pattern).
+
+        Solved with a right-hand side that is zero on them, the step leaves them where they
+        are and is the Newton step of the NLP with those variables fixed; each adds one
+        positive pivot to the inertia, which is therefore ``(n_free, m, 0)`` exactly when
+        that of the NLP with them fixed is ``(n_free - held, m, 0)``.
+
+        Parameters
+        ----------
+        K_nz : numpy.ndarray
+            Lower-triangle nonzeros (:meth:`matrix`).
+        held : numpy.ndarray
+            Boolean mask over the NLP's variables (fixed ones are out of ``K`` already).
+
+        Raises
+        ------
+        ValueError
+            If a held variable has no diagonal entry in the pattern.
+        """
+        h = np.zeros(self.n, bool)
+        h[: self.n_free] = np.asarray(held, bool)[self.free]
+        rows, cols = self.pattern
+        out = np.array(K_nz, dtype=float)
+        out[h[rows] | h[cols]] = 0.0
+        d = self._diag_nz[h]
+        if np.any(d < 0):
+            raise ValueError("a held variable has no diagonal entry in the KKT pattern")
+        out[d] = 1.0
+        return out
 
     def solve_kkt(self, K_nz: np.ndarray, rhs: np.ndarray) -> np.ndarray:
         """Solve ``K x = rhs`` for the KKT matrix given by its lower-triangle nonzeros."""

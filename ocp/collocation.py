@@ -63,16 +63,17 @@ from scipy.optimize import brentq
 
 from ocp._box import (
     BoxIterate,
-    FixedSetKKT,
     FixedSetSolution,
     box_free_torque,
     corrected_active_set,
     solve_active_set,
+    strict_minimum,
 )
 from ocp._direct_gates import CONVERGED, NEWTON_STATUS, first_crossing, local_gates, verdict
 from ocp._interpolants import PiecewisePolynomial, ZeroSolution
 from ocp._settings import Collocation, GateTolerances
 from ocp._transcription import (
+    KKTNewton,
     NewtonOutcome,
     Transcription,
     initial_mesh,
@@ -168,8 +169,9 @@ class DirectSolver:
         #: a transcription per mesh structure (N, N1), whose NLP and compiled solvers the
         #: meshes of that structure share
         self._nlps: OrderedDict[tuple[int, int], Transcription] = OrderedDict()
-        #: the box's fixed-active-set KKT systems, one per structure still in ``_nlps``
-        self._kkts: dict[tuple[int, int], FixedSetKKT] = {}
+        #: the box's KKT systems (Newton with an active set held), one per structure still
+        #: in ``_nlps``
+        self._kkts: dict[tuple[int, int], KKTNewton] = {}
         e1, e2 = initial_mesh(self.method)
         self._base_structure = (e1.size + e2.size - 2, e1.size - 1)
         #: identifies this solver's transcriptions in the warm starts it writes (the fast path
@@ -347,7 +349,14 @@ class DirectSolver:
             (cur, last), level = out, level + 1
         if last is not None:
             if last.ok:
-                return self._assemble_iterate(tr, cur.problem, cur.stats, last), level
+                # the intermediate meshes skip the second-order test: the point kept takes it
+                problem = cur.problem
+                scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
+                p = tr.nlp_params([problem.gamma, problem.delta, scale])
+                last = strict_minimum(self._box_kkt(tr), last, p, *tr.bounds(problem.qdot0))
+                if not last.ok:
+                    return self._on_kinks_by_ipopt(res)
+                return self._assemble_iterate(tr, problem, cur.stats, last), level
             new = corrected_active_set(
                 last, *tr.bounds(res.problem.qdot0), self._box_mask(tr), sign_tol=self.method.tol
             )
@@ -385,12 +394,12 @@ class DirectSolver:
         warm = self._own(res)
         return warm.edges1, warm.edges2
 
-    def _box_kkt(self, tr: Transcription) -> FixedSetKKT:
-        """The fixed-active-set KKT system of ``tr``'s structure, built on first use; kept
-        while the structure's compiled NLP is."""
+    def _box_kkt(self, tr: Transcription) -> KKTNewton:
+        """The KKT system of ``tr``'s structure (Newton with an active set held), built on
+        first use; kept while the structure's compiled NLP is."""
         kkt = self._kkts.get(tr.structure)
         if kkt is None:
-            kkt = FixedSetKKT(tr)
+            kkt = KKTNewton(tr)
             if tr.structure in self._nlps:  # else its structure was evicted meanwhile
                 self._kkts[tr.structure] = kkt
         return kkt
@@ -465,7 +474,9 @@ class DirectSolver:
             return None
         lo, hi = held if held is not None else self._active_predicted(tr, prev)
         t0 = time.perf_counter()
-        sol = self._newton_box(tr, problem, z0, kw["lam_g0"], scale, lo, hi, exact=exact)
+        sol = self._newton_box(
+            tr, problem, z0, kw["lam_g0"], scale, lo, hi, exact=exact, inertia=exact
+        )
         if not (sol.ok or (sol.converged and not exact)):
             return None
         stats = replace(
@@ -553,8 +564,10 @@ class DirectSolver:
         lo, hi = (self._bisected_active_set(tr, tr2, res, b) for b in (-m.d2, m.d1))
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
         z0, kw = self._initial_point(tr2, problem, res, scale)
+        # J is all the gate takes from the refined NLP: its first-order KKT point (the test
+        # of IPOPT's answer, which the gate falls back to) without the second-order one
         sol = (
-            self._newton_box(tr2, problem, z0, kw["lam_g0"], scale, lo, hi)
+            self._newton_box(tr2, problem, z0, kw["lam_g0"], scale, lo, hi, inertia=False)
             if "lam_g0" in kw
             else None
         )
@@ -582,9 +595,11 @@ class DirectSolver:
         hi: np.ndarray,
         *,
         exact: bool = True,
+        inertia: bool = True,
     ) -> FixedSetSolution:
         """:func:`ocp._box.solve_active_set` on ``tr``'s NLP from a start and an active set
-        (without ``exact``, no correction of the active set)."""
+        (without ``exact``, no correction of the active set; without ``inertia``, no
+        second-order test)."""
         lbx, ubx = tr.bounds(problem.qdot0)
         return solve_active_set(
             self._box_kkt(tr),
@@ -602,6 +617,7 @@ class DirectSolver:
             # other KKT condition is held to (a control on the switch itself has one ~0)
             sign_tol=self.method.tol,
             max_updates=_ACTIVE_SET_UPDATES if exact else 0,
+            inertia=inertia,
         )
 
     @staticmethod

@@ -8,7 +8,8 @@ import pytest
 
 import ocp.collocation as collocation
 from ocp import Collocation, DirectSolver, SolveStatus
-from ocp._box import FixedSetKKT, FixedSetSolution, solve_active_set, solve_fixed
+from ocp._box import FixedSetSolution, solve_active_set, solve_fixed
+from ocp._transcription import _LDL_EPS, KKTNewton
 
 
 def _held_controls(solver: DirectSolver, res):
@@ -39,43 +40,61 @@ def toe(box_solver):
     return r
 
 
-class TestFixedSetKKT:
+class TestHeldKKT:
     @pytest.mark.parametrize("which", ["equalities", "phase 1", "random"])
-    def test_step_solves_the_reduced_kkt_system(self, box_solver, heel, which):
-        """The banded, bordered solve equals the KKT system with the held rows and columns
-        taken out, solved densely. 'phase 1' holds every control before the switch: the
-        banded block alone is then singular (phase 1 is fixed by x(0)), which the border
-        holding the switch velocity must handle."""
+    def test_held_step_solves_the_reduced_kkt_system(self, box_solver, heel, which):
+        """The sparse LDLᵀ solve of the KKT matrix with held variables (their rows and
+        columns the identity's) equals the KKT system with those rows and columns taken
+        out, solved densely, and its pivots are the inertia of that reduced K - εI plus one
+        positive pivot per held variable. 'phase 1' holds every control before the switch
+        (phase 1 is then fixed by x(0) and ts alone)."""
         tr, warm, _, _ = _held_controls(box_solver, heel)
-        kkt = FixedSetKKT(tr)
+        newton = box_solver._box_kkt(tr)
         rng = np.random.default_rng(3)
-        lbx, ubx = tr.bounds(heel.problem.qdot0)
-        held = lbx == ubx
+        held = np.zeros(warm.z.size, bool)
         ctrl = np.arange(tr.nX, tr.nX + tr.nV)
         if which == "phase 1":
             held[ctrl[: tr.N1 * tr.d]] = True
         elif which == "random":
             held[rng.choice(ctrl, size=tr.nV // 3, replace=False)] = True
+        nf, hf = newton.n_free, held[newton.free]
         p = tr.nlp_params([0.0, 0.5, warm.scale])
-        K_nz = kkt.evaluate(warm.z, p, warm.lam_g)
-        K_nz = np.array(K_nz[0])
-        rhs = rng.standard_normal(kkt.n)
-        rhs[: kkt.nz][held] = 0.0
-        x = kkt.solve(K_nz, rhs, held)
+        K_nz = np.array(newton.matrix(warm.z, p, warm.lam_g)[0])
+        rhs = rng.standard_normal(newton.n)
+        rhs[:nf][hf] = 0.0
+        before = newton.fallbacks
+        x = newton.solve_kkt(newton.hold(K_nz, held), rhs)
+        assert newton.fallbacks == before  # the LDLᵀ path, not the banded fallback
+        inertia = newton.inertia()
         # dense reference: both triangles from the lower-triangle nonzeros
-        rows, cols = kkt.pattern
-        K = np.zeros((kkt.n, kkt.n))
+        rows, cols = newton.pattern
+        K = np.zeros((newton.n, newton.n))
         K[rows, cols] = K_nz
         K[cols, rows] = K_nz
-        keep = np.r_[~held, np.ones(kkt.ng, bool)]
+        keep = np.r_[~hf, np.ones(newton.ng, bool)]
         A = K[np.ix_(keep, keep)]
         ref = np.linalg.solve(A, rhs[keep])
-        assert np.all(x[: kkt.nz][held] == 0.0)
+        assert np.all(x[:nf][hf] == 0.0)
         # both are backward-stable solves of the same system: compare residuals, relative to
         # |A| |x| (n ~ 1e3 unknowns and u ~ 1e-16 give ~1e-13; 1e-10 leaves pivot growth)
         scale = np.linalg.norm(A, np.inf) * np.linalg.norm(ref, np.inf)
         assert np.linalg.norm(A @ x[keep] - rhs[keep], np.inf) <= 1e-10 * scale
         assert np.linalg.norm(x[keep] - ref, np.inf) <= 1e-6 * np.linalg.norm(ref, np.inf)
+        ev = np.linalg.eigvalsh(A - _LDL_EPS * np.eye(A.shape[0]))  # Sylvester: the pivots
+        assert inertia == (int(np.sum(ev > 0)) + int(hf.sum()), int(np.sum(ev < 0)), 0)
+
+    def test_a_held_variable_needs_a_diagonal_entry(self, box_solver, heel):
+        tr, warm, _, _ = _held_controls(box_solver, heel)
+        newton = box_solver._box_kkt(tr)
+        rows, cols = newton.pattern
+        K_nz = np.zeros(rows.size)
+        lacking = np.setdiff1d(np.arange(newton.n_free), rows[rows == cols])
+        if lacking.size == 0:
+            pytest.skip("every variable of this NLP has a diagonal entry")
+        held = np.zeros(warm.z.size, bool)
+        held[newton.free[lacking[0]]] = True
+        with pytest.raises(ValueError, match="no diagonal entry"):
+            newton.hold(K_nz, held)
 
 
 class TestActiveSet:
@@ -117,7 +136,7 @@ class TestActiveSet:
         tr, warm, lo, hi = _held_controls(box_solver, res)
         prob = res.problem
         args = (
-            FixedSetKKT(tr),
+            box_solver._box_kkt(tr),
             warm.z,
             warm.lam_g,
             tr.nlp_params([prob.gamma, prob.delta, warm.scale]),
@@ -167,6 +186,23 @@ class TestActiveSet:
         sol = solve_active_set(*args, lo, wrong_hi, box, tol=1e-10, max_steps=4, max_updates=0)
         assert not sol.ok and "pulls inward" in sol.message
 
+    def test_a_maximum_with_the_active_set_held_is_refused(self, box_solver, toe):
+        """The same point with the cost negated (scale < 0, multipliers negated) is a KKT
+        point of -J with the active set held, but a maximum: with the sign test switched off
+        (the held multipliers flip sign) only the inertia tells, and it does."""
+        tr, warm, lo, hi, args = self._setup(box_solver, toe)
+        newton, z, lam, p, lbx, ubx = args
+        ok = solve_fixed(*args, lo, hi, tol=1e-10, max_steps=4, sign_tol=1e-10)
+        assert ok.ok, ok.message
+        prob = toe.problem
+        p_neg = tr.nlp_params([prob.gamma, prob.delta, -warm.scale])
+        kw = dict(tol=1e-10, max_steps=4, sign_tol=np.inf)
+        bad = solve_fixed(newton, z, -lam, p_neg, lbx, ubx, lo, hi, **kw)
+        assert not bad.ok and not bad.converged and "inertia" in bad.message, bad.message
+        # first order alone cannot tell: without the second-order test it is accepted
+        loose = solve_fixed(newton, z, -lam, p_neg, lbx, ubx, lo, hi, inertia=False, **kw)
+        assert loose.ok, loose.message
+
     def test_held_on_both_bounds_is_an_error(self, box_solver, toe):
         *_, hi, args = self._setup(box_solver, toe)
         with pytest.raises(ValueError, match="both of its bounds"):
@@ -203,15 +239,15 @@ class TestBoxSolve:
         assert np.any(fast.u[1:] == model.u_max) or np.any(fast.u[1:] == model.u_min)
 
     def test_kkt_systems_are_bounded_with_the_compiled_nlps(self, model, monkeypatch):
-        """One fixed-active-set KKT system per mesh structure, evicted with its NLP."""
+        """One KKT system per mesh structure, evicted with its NLP."""
         built = []
 
-        class Counted(FixedSetKKT):
+        class Counted(KKTNewton):
             def __init__(self, tr):
                 super().__init__(tr)
                 built.append(tr.structure)
 
-        monkeypatch.setattr(collocation, "FixedSetKKT", Counted)
+        monkeypatch.setattr(collocation, "KKTNewton", Counted)
         # a coarse mesh: switch edges and gate-driven refinements give many structures
         method = Collocation(intervals=12, degree=3, max_refinements=2)
         s = DirectSolver(model, method, box=True)
