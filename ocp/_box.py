@@ -16,7 +16,9 @@ one. :func:`solve_fixed` checks all three.
 
 from __future__ import annotations
 
+import bisect
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -29,6 +31,7 @@ __all__ = [
     "BoxIterate",
     "FixedSetSolution",
     "box_free_torque",
+    "box_free_torque_scalar",
     "corrected_active_set",
     "solve_active_set",
     "solve_fixed",
@@ -61,6 +64,32 @@ def box_free_torque(res: OCPResult | BoxIterate, t: np.ndarray) -> np.ndarray:
     x, _ = res.interpolant.raw(t)
     lam2 = res.interpolant.costate(t)[:, 1]
     return optimal_torque(res.problem.model, res.problem.gamma, x[:, 1], lam2)
+
+
+def box_free_torque_scalar(res: OCPResult | BoxIterate) -> Callable[[float], float]:
+    """:func:`box_free_torque` at one time, for a scalar root finder: the same floating-point
+    operations in the same order on Python floats (bit for bit the same values), without
+    the cost of a numpy call per evaluation."""
+    ip = res.interpolant
+    edges = ip.edges.tolist()
+    qd, lam2 = ip.xcoef[:, :, 1].tolist(), ip.lamcoef[:, :, 1].tolist()
+    last = len(qd) - 1
+    c = res.problem.model.mg**2 / (2.0 * res.problem.model.I)
+    gamma = res.problem.gamma
+
+    def horner(coef: list[float], tau: float) -> float:
+        out = coef[0]
+        for a in coef[1:]:
+            out = out * tau + a
+        return out
+
+    def u_free(t: float) -> float:
+        k = min(max(bisect.bisect_right(edges, t) - 1, 0), last)
+        tau = (t - edges[k]) / (edges[k + 1] - edges[k])
+        v = horner(qd[k], tau)
+        return c * horner(lam2[k], tau) / (1.0 + gamma * v**2)
+
+    return u_free
 
 
 @dataclass(frozen=True)

@@ -65,6 +65,7 @@ from ocp._box import (
     BoxIterate,
     FixedSetSolution,
     box_free_torque,
+    box_free_torque_scalar,
     corrected_active_set,
     solve_active_set,
     strict_minimum,
@@ -725,6 +726,7 @@ class DirectSolver:
         def gap(t, limit):
             return box_free_torque(res, t) - limit
 
+        u_free = box_free_torque_scalar(res)  # the same values, for brentq's scalar calls
         kinks = []
         for i in np.flatnonzero(side[1:] != side[:-1]):
             limit = m.u_max if (side[i] or side[i + 1]) > 0 else m.u_min
@@ -738,7 +740,7 @@ class DirectSolver:
                 mid = 0.5 * (tc[i] + tc[i + 1])
                 j = roots[np.argmin(np.abs(ts_[roots] - mid))]
                 kinks.append(
-                    brentq(lambda t, lim=limit: gap(t, lim)[0], ts_[j], ts_[j + 1], xtol=1e-13)
+                    brentq(lambda t, lim=limit: u_free(t) - lim, ts_[j], ts_[j + 1], xtol=1e-13)
                 )
         if not kinks:
             return None

@@ -8,7 +8,13 @@ import pytest
 
 import ocp.collocation as collocation
 from ocp import Collocation, DirectSolver, SolveStatus
-from ocp._box import FixedSetSolution, solve_active_set, solve_fixed
+from ocp._box import (
+    FixedSetSolution,
+    box_free_torque,
+    box_free_torque_scalar,
+    solve_active_set,
+    solve_fixed,
+)
 from ocp._transcription import _LDL_EPS, KKTNewton
 
 
@@ -191,7 +197,7 @@ class TestActiveSet:
         point of -J with the active set held, but a maximum: with the sign test switched off
         (the held multipliers flip sign) only the inertia tells, and it does."""
         tr, warm, lo, hi, args = self._setup(box_solver, toe)
-        newton, z, lam, p, lbx, ubx = args
+        newton, z, lam, _, lbx, ubx = args
         ok = solve_fixed(*args, lo, hi, tol=1e-10, max_steps=4, sign_tol=1e-10)
         assert ok.ok, ok.message
         prob = toe.problem
@@ -207,6 +213,20 @@ class TestActiveSet:
         *_, hi, args = self._setup(box_solver, toe)
         with pytest.raises(ValueError, match="both of its bounds"):
             solve_fixed(*args, hi, hi, tol=1e-10, max_steps=1)
+
+
+@pytest.mark.parametrize("case", ["heel", "toe"])
+def test_scalar_free_torque_is_the_vectorised_one(case, request):
+    """The switch times are found by brentq on the scalar form of eq. 12: it must give the
+    values of the array form (the same operations; a few units of round-off allowed), at
+    random times, at the interval edges and at the horizon's ends."""
+    res = request.getfixturevalue(case)
+    rng = np.random.default_rng(11)
+    T = res.interpolant.edges[-1]
+    t = np.r_[rng.uniform(0.0, T, 200), res.interpolant.edges, 0.0, T]
+    u_free = box_free_torque_scalar(res)
+    scalar = np.array([u_free(float(ti)) for ti in t])
+    np.testing.assert_allclose(scalar, box_free_torque(res, t), rtol=1e-15, atol=0.0)
 
 
 def _failing_active_set(*args, **kwargs) -> FixedSetSolution:
