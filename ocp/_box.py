@@ -143,6 +143,7 @@ def solve_fixed(
     max_steps: int,
     sign_tol: float = 0.0,
     inertia: bool = True,
+    stall: int | None = None,
 ) -> FixedSetSolution:
     """Newton's method on the KKT system with the active set held on its bounds.
 
@@ -171,6 +172,9 @@ def solve_fixed(
         Also require the inertia of a strict local minimum (:func:`strict_minimum`); without
         it a point that passes the first-order tests is ``ok`` (for a point that is not
         returned as a solution, or is tested by the caller once it is).
+    stall : int, optional
+        Give up after this many consecutive steps that each cut the residual by less than
+        half (outside Newton's region of fast convergence; from a far start).
 
     Returns
     -------
@@ -199,15 +203,20 @@ def solve_fixed(
     def out(ok, converged, why, lam_x, f, k):
         return FixedSetSolution(ok, converged, why, z, lam, lam_x, on_lower, on_upper, f, k)
 
+    res, poor = math.inf, 0
     for k in range(max_steps + 1):
         # the residual alone costs a sixth of the matrix: convergence is tested with it
         grad, g, f = newton.gradient(z, p, lam)
         f = float(f[0])
-        r_L = float(np.max(np.abs(grad[moving]), initial=0.0))
-        r_g = float(np.max(np.abs(g), initial=0.0))
-        if not (math.isfinite(f) and math.isfinite(r_L) and math.isfinite(r_g)):
+        before = res
+        res = max(
+            float(np.max(np.abs(grad[moving]), initial=0.0)),
+            float(np.max(np.abs(g), initial=0.0)),
+        )
+        if not (math.isfinite(f) and math.isfinite(res)):
             return out(False, False, "Newton diverged", np.zeros(nz), f, k)
-        if max(r_L, r_g) <= tol:
+        poor = poor + 1 if res > 0.5 * before else 0
+        if res <= tol:
             lam_x = np.zeros(nz)
             lam_x[held] = -grad[held]  # ∇f + Jᵀλ + λ_x = 0
             if not np.all((z[moving] > lbx[moving]) & (z[moving] < ubx[moving])):
@@ -223,6 +232,9 @@ def solve_fixed(
             return strict_minimum(newton, sol, p, lbx, ubx) if inertia else sol
         if k == max_steps:
             break
+        if stall is not None and poor >= stall:
+            why = f"Newton stalled ({poor} steps each cut the residual < 2x)"
+            return out(False, False, why, np.zeros(nz), f, k)
         K_nz, rhs, _ = newton.matrix(z, p, lam)
         rhs = np.array(rhs)  # -(∇L, g): zero on the held variables, which do not move
         rhs[:nf][held_f] = 0.0
@@ -283,6 +295,7 @@ def solve_active_set(
     sign_tol: float = 0.0,
     max_updates: int = 3,
     inertia: bool = True,
+    stall: int | None = None,
 ) -> FixedSetSolution:
     """:func:`solve_fixed` from a predicted active set, corrected until it is exact.
 
@@ -314,6 +327,7 @@ def solve_active_set(
             max_steps=max_steps,
             sign_tol=sign_tol,
             inertia=inertia,
+            stall=stall,
         )
         steps += sol.steps
         if sol.ok:

@@ -85,7 +85,10 @@ class Collocation:
         (a neighbouring solution, or the LQR's near γ = 0) by Newton's method on the NLP's
         KKT conditions, accepted only if it converges quadratically to IPOPT's ``tol`` strictly
         inside every bound with the KKT inertia of a strict local minimum; otherwise IPOPT
-        solves from the same start.
+        solves from the same start. With torque limits, from a neighbouring solution of the
+        same solver: Newton with the active set predicted from it held and corrected, the
+        point kept only if it is a KKT point of the box NLP (outward multipliers on the
+        held controls) with that inertia; otherwise IPOPT solves.
     """
 
     scheme: Literal["radau", "legendre"] = "radau"

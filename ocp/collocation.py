@@ -47,7 +47,11 @@ method on its KKT system with the active set held on the limits (:mod:`ocp._box`
 set predicted from the previous solution and corrected by a primal-dual active-set update. A
 Newton point is accepted only if it meets IPOPT's tolerance, every bound that is not held is
 satisfied strictly and every held control's multiplier pushes outward: then it is a KKT point
-of the box NLP with its exact active set. Where it is not, warm IPOPT re-solves do the same.
+of the box NLP with its exact active set (and the point kept also has the KKT inertia of a strict
+local minimum with that set held). Where it is not, warm IPOPT re-solves do the same. From a
+neighbouring solution of the same solver (a sweep) Newton also takes IPOPT's place on the first
+mesh, the neighbour's, with the active set predicted from it and corrected (with
+``Collocation.newton_fast_path``; ``stats.solver`` says which did).
 """
 
 from __future__ import annotations
@@ -102,12 +106,18 @@ _LQR_DUALS_GAMMA = 100.0
 #: re-solves that move a mesh edge onto a saturation switch, and how close is on it [s]
 _KINK_ROUNDS = 3
 _KINK_TOL = 1e-9
+#: how far [s] a switch of a box solution found from a neighbour may be from a mesh edge (the
+#: kink rounds leave < 1e-6; an arc whose end is an interval off is 1e-4..1e-2 away)
+_NEIGHBOUR_SWITCH_TOL = 1e-6
 #: Newton steps on the refined KKT system before the refinement gate falls back to IPOPT
 _NEWTON_STEPS = 4
 #: Newton steps of the fast path (a warm start from a neighbour converges in 2-4)
 _FAST_STEPS = 10
 #: corrections of a predicted active set (box) before Newton gives way to IPOPT
 _ACTIVE_SET_UPDATES = 3
+#: consecutive steps that each cut the residual by less than half before the box Newton from
+#: a neighbour gives way to IPOPT
+_MAX_POOR_STEPS = 2
 
 #: compiled NLPs a solver keeps, one per mesh structure (N, N1): a boxed sweep meets ~10
 #: (switch edges in either phase and their bisections); each is a few tens of MB
@@ -309,17 +319,33 @@ class DirectSolver:
         # the switch edges of the solve then go into the first mesh, see _mesh_at_kinks)
         own = self._own(warm_start)
         tr = self._base if own is None else self._transcription((own.edges1, own.edges2))
-        res = self._solve_on(tr, problem, warm_start, refinements=0, refinement_gate=not self.box)
-        level = 0
         if self.box:
-            res, level = self._on_kinks(res)
-            res = self._with_refinement_gate(res)
+            res, level = self._solve_box(tr, problem, warm_start, neighbour=own is not None)
+        else:
+            res, level = self._solve_on(tr, problem, warm_start, refinements=0), 0
         while res.status is SolveStatus.INACCURATE and level < self.method.max_refinements:
             # refine where the local defect is large, keep the rest of the mesh
             level += 1
             tr = self._transcription(self._refine_where_needed(res))
             res = self._resolve(tr, problem, res, level)
         return res
+
+    def _solve_box(
+        self, tr: Transcription, problem: J2Problem, warm: OCPResult | None, *, neighbour: bool
+    ) -> tuple[OCPResult, int]:
+        """The box solution with its switches on mesh edges and every gate, and the meshes it
+        took after the first: from a ``neighbour`` solution of this solver by Newton
+        (:meth:`_box_from_neighbour`), else IPOPT on ``tr`` and :meth:`_on_kinks`."""
+        res, level = None, 0
+        if neighbour:
+            res, level = self._box_from_neighbour(tr, problem, warm)
+        if res is None:
+            res = self._solve_on(tr, problem, warm, refinements=0, refinement_gate=False)
+            res, level = self._on_kinks(res)
+            if neighbour and self.method.newton_fast_path and self.method.phase_split:
+                why = "refused (box: Newton with the active set held not accepted)"
+                res = replace(res, stats=replace(res.stats, fast_path=why))
+        return self._with_refinement_gate(res), level
 
     def _on_kinks(self, res: OCPResult) -> tuple[OCPResult, int]:
         """The box solution on a mesh with an edge at every saturation switch, its active set
@@ -335,7 +361,28 @@ class DirectSolver:
         """
         if res.status is SolveStatus.NOT_CONVERGED:
             return res, 0
-        cur, level, last = res, 0, None
+        rounds = self._kink_rounds(res, None)
+        if rounds is None:
+            return self._on_kinks_by_ipopt(res)
+        cur, last, level, tr = rounds
+        if last is None:
+            # the first mesh already had its edges on the switches: polish its active set
+            held = self._active_from_ipopt(res)
+            if held is None:
+                return res, 0
+            out = self._newton_on(self._transcription(self._edges_of(res)), res, 0, held=held)
+            return (self._polish_active_set(res) if out is None else out[0]), 0
+        out = self._exact_point(tr, cur, last, level)
+        return self._on_kinks_by_ipopt(res) if out is None else (out, level)
+
+    def _kink_rounds(
+        self, cur: OCPResult | BoxIterate, last: FixedSetSolution | None
+    ) -> tuple[OCPResult | BoxIterate, FixedSetSolution | None, int, Transcription] | None:
+        """The rounds of :meth:`_on_kinks` from ``cur`` (``last``: Newton's outcome behind it,
+        if any): the point on the last mesh, Newton's outcome there (None if no round was
+        needed and none was given), the rounds and that mesh; None where a Newton point is
+        not accepted."""
+        tr, level = self._transcription(self._edges_of(cur)), 0
         for _ in range(_KINK_ROUNDS):
             edges = self._mesh_at_kinks(cur)
             if edges is None:
@@ -346,31 +393,90 @@ class DirectSolver:
             tr = self._transcription(edges)
             out = self._newton_on(tr, cur, level + 1, exact=False, last=last, gates=False)
             if out is None:
-                return self._on_kinks_by_ipopt(res)
+                return None
             (cur, last), level = out, level + 1
-        if last is not None:
-            if last.ok:
-                # the intermediate meshes skip the second-order test: the point kept takes it
-                problem = cur.problem
-                scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
-                p = tr.nlp_params([problem.gamma, problem.delta, scale])
-                last = strict_minimum(self._box_kkt(tr), last, p, *tr.bounds(problem.qdot0))
-                if not last.ok:
-                    return self._on_kinks_by_ipopt(res)
-                return self._assemble_iterate(tr, problem, cur.stats, last), level
-            new = corrected_active_set(
-                last, *tr.bounds(res.problem.qdot0), self._box_mask(tr), sign_tol=self.method.tol
-            )
-            out = None if new is None else self._newton_on(tr, cur, level, held=new)
-            if out is None:
-                return self._on_kinks_by_ipopt(res)
-            return out[0], level
-        # the first mesh already had its edges on the switches: polish its active set
-        held = self._active_from_ipopt(res)
-        if held is None:
-            return res, 0
-        out = self._newton_on(self._transcription(self._edges_of(res)), res, 0, held=held)
-        return (self._polish_active_set(res) if out is None else out[0]), 0
+        return cur, last, level, tr
+
+    def _exact_point(
+        self, tr: Transcription, cur: OCPResult | BoxIterate, last: FixedSetSolution, level: int
+    ) -> OCPResult | None:
+        """The result on ``tr`` from Newton's outcome ``last`` there (behind ``cur``): as it is
+        if it is a strict local minimum with its exact active set, else with the active set
+        corrected; None if Newton's point is not accepted."""
+        problem = cur.problem
+        if last.ok:
+            # the intermediate meshes skip the second-order test: the point kept takes it
+            scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
+            p = tr.nlp_params([problem.gamma, problem.delta, scale])
+            last = strict_minimum(self._box_kkt(tr), last, p, *tr.bounds(problem.qdot0))
+            if not last.ok:
+                return None
+            return self._assemble_iterate(tr, problem, cur.stats, last)
+        if not last.converged:
+            return None
+        new = corrected_active_set(
+            last, *tr.bounds(problem.qdot0), self._box_mask(tr), sign_tol=self.method.tol
+        )
+        out = None if new is None else self._newton_on(tr, cur, level, held=new)
+        return None if out is None else out[0]
+
+    def _box_from_neighbour(
+        self, tr: Transcription, problem: J2Problem, warm: OCPResult
+    ) -> tuple[OCPResult | None, int]:
+        """The box solution from a neighbouring solution of this solver by Newton alone, and
+        the meshes it took after the first; ``(None, 0)`` where a Newton point is not
+        accepted (then IPOPT solves, as from a cold start) or Newton is off.
+
+        The neighbour's mesh has an edge at each of its saturation switches: Newton with the
+        active set predicted from its solution held (corrected by the primal-dual update)
+        on that mesh, from its point scaled to the new impact, takes the place of IPOPT on
+        the first mesh; the kink rounds and the final point are those of :meth:`_on_kinks`
+        and pass the same tests (IPOPT's tolerance, strict inequality on the free bounds,
+        outward multipliers on the held ones, the inertia of a strict local minimum).
+        """
+        method = self.method
+        if not (method.newton_fast_path and method.phase_split):
+            return None, 0
+        stats = SolveStats(
+            solver_status=NEWTON_STATUS,
+            degree=tr.d,
+            scheme=method.scheme,
+            horizon=method.horizon,
+            warm_started=True,
+            solver="newton",
+            fast_path="accepted",
+        )
+        # the active set corrected on this mesh (its switches are placed from that solution),
+        # the second-order test left to the point kept
+        out = self._newton_on(
+            tr,
+            warm,
+            0,
+            problem=problem,
+            stats=stats,
+            inertia=False,
+            gates=False,
+            max_steps=_FAST_STEPS,  # from a neighbour, as the fast path without the box
+        )
+        if out is None:
+            return None, 0
+        # The switches move from the neighbour's edges by far more than within the rounds of
+        # one problem, and with them the controls on a limit: the first round predicts its
+        # active set from this solution's eq. 12 (as from IPOPT's) instead of holding the same
+        # controls as on the neighbour's edges.
+        rounds = self._kink_rounds(out[0], None)
+        if rounds is None:
+            return None, 0
+        cur, last, level, tr = rounds
+        if last is None:  # the neighbour's edges are on this problem's switches
+            (cur, last), tr = out, self._transcription(self._edges_of(out[0]))
+        res = self._exact_point(tr, cur, last, level)
+        # Rounds that end on the edges but not on the switches (a fixed point of the
+        # rounds with a stale active set) would still give a KKT point of that mesh's NLP,
+        # and J off by the kink's first-order error: the switches must be on the edges.
+        if res is None or self._switch_offset(res) > _NEIGHBOUR_SWITCH_TOL:
+            return None, 0
+        return res, level
 
     def _on_kinks_by_ipopt(self, res: OCPResult) -> tuple[OCPResult, int]:
         """:meth:`_on_kinks` by warm IPOPT re-solves, the active set polished after them."""
@@ -450,6 +556,10 @@ class DirectSolver:
         exact: bool = True,
         last: FixedSetSolution | None = None,
         gates: bool = True,
+        problem: J2Problem | None = None,
+        stats: SolveStats | None = None,
+        inertia: bool | None = None,
+        max_steps: int | None = None,
     ) -> tuple[OCPResult | BoxIterate, FixedSetSolution] | None:
         """The box NLP on ``tr`` by Newton with an active set held, from ``prev`` (a solution
         of this or another mesh; the same mesh: its own point), the active set ``held`` or
@@ -460,8 +570,13 @@ class DirectSolver:
         With ``exact`` the active set is corrected until the point is a KKT point of the box
         NLP; otherwise a converged point is taken as it is. Returns the result (without
         ``gates``, a :class:`~ocp._box.BoxIterate` for the next mesh) and Newton's outcome, or
-        None if Newton's point is not accepted."""
-        problem = prev.problem
+        None if Newton's point is not accepted. ``problem`` and ``stats``: the problem solved
+        and the stats the result's add to, where they are not those of ``prev`` (a
+        neighbouring problem's solution). ``inertia``: require the inertia of a strict
+        minimum (default: with ``exact``); ``max_steps``: Newton steps per active set
+        (default ``_NEWTON_STEPS``)."""
+        problem = prev.problem if problem is None else problem
+        base = prev.stats if stats is None else stats
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
         same = last is not None and last.z.size == tr.nX + tr.nV + 1
         if same and self._transcription(self._edges_of(prev)).structure == tr.structure:
@@ -475,16 +590,26 @@ class DirectSolver:
             return None
         lo, hi = held if held is not None else self._active_predicted(tr, prev)
         t0 = time.perf_counter()
+        inertia = exact if inertia is None else inertia
         sol = self._newton_box(
-            tr, problem, z0, kw["lam_g0"], scale, lo, hi, exact=exact, inertia=exact
+            tr,
+            problem,
+            z0,
+            kw["lam_g0"],
+            scale,
+            lo,
+            hi,
+            exact=exact,
+            inertia=inertia,
+            max_steps=_NEWTON_STEPS if max_steps is None else max_steps,
         )
         if not (sol.ok or (sol.converged and not exact)):
             return None
         stats = replace(
-            prev.stats,
-            iterations=prev.stats.iterations + sol.steps,
-            solve_time_s=prev.stats.solve_time_s + time.perf_counter() - t0,
-            build_time_s=prev.stats.build_time_s + tr.build_time,
+            base,
+            iterations=base.iterations + sol.steps,
+            solve_time_s=base.solve_time_s + time.perf_counter() - t0,
+            build_time_s=base.build_time_s + tr.build_time,
             mesh=tr.describe(),
             n_intervals=tr.N,
             refinements=level,
@@ -597,6 +722,7 @@ class DirectSolver:
         *,
         exact: bool = True,
         inertia: bool = True,
+        max_steps: int = _NEWTON_STEPS,
     ) -> FixedSetSolution:
         """:func:`ocp._box.solve_active_set` on ``tr``'s NLP from a start and an active set
         (without ``exact``, no correction of the active set; without ``inertia``, no
@@ -613,12 +739,14 @@ class DirectSolver:
             hi,
             self._box_mask(tr),
             tol=self.method.tol,
-            max_steps=_NEWTON_STEPS,
+            max_steps=max_steps,
             # a multiplier within IPOPT's tolerance of zero is zero at the accuracy every
             # other KKT condition is held to (a control on the switch itself has one ~0)
             sign_tol=self.method.tol,
             max_updates=_ACTIVE_SET_UPDATES if exact else 0,
             inertia=inertia,
+            # from a far start (more steps allowed): cut the loss, IPOPT takes over
+            stall=_MAX_POOR_STEPS if max_steps > _NEWTON_STEPS else None,
         )
 
     @staticmethod
@@ -706,14 +834,11 @@ class DirectSolver:
         lam_g = np.asarray(sol["lam_g"]).ravel()
         return self._assemble(tr, problem, z, lam_g, lam_x, warm.scale, raw, stats)
 
-    def _mesh_at_kinks(self, res: OCPResult) -> tuple[np.ndarray, np.ndarray] | None:
-        """The solver's first mesh with an edge at every saturation switch of ``res``, or None
-        if the mesh of ``res`` has one at each.
-
-        The switch times are the roots of ``u_free(t) - limit``, with the unconstrained
-        minimiser ``u_free = λ2 (mg)² / (2 I (1 + γ qdot²))`` of H (eq. 12), which is smooth
-        across the switch (the costates are), evaluated on the solution's interpolants.
-        """
+    def _switches(self, res: OCPResult | BoxIterate) -> tuple[Transcription, list[float]]:
+        """The mesh of ``res`` and its saturation switches [s]: the roots of
+        ``u_free(t) - limit``, with the unconstrained minimiser
+        ``u_free = λ2 (mg)² / (2 I (1 + γ qdot²))`` of H (eq. 12), which is smooth across the
+        switch (the costates are), evaluated on the solution's interpolants."""
         warm = self._own(res)
         tr = self._transcription((warm.edges1, warm.edges2))
         m = self.model
@@ -742,20 +867,28 @@ class DirectSolver:
                 kinks.append(
                     brentq(lambda t, lim=limit: u_free(t) - lim, ts_[j], ts_[j + 1], xtol=1e-13)
                 )
-        if not kinks:
+        return tr, kinks
+
+    def _switch_offset(self, res: OCPResult | BoxIterate) -> float:
+        """How far [s] the saturation switch of ``res`` farthest from an edge of its mesh is
+        from the nearest one (0 without switches)."""
+        tr, kinks = self._switches(res)
+        return max((_edge_distance(tr, res.t_switch, tk) for tk in kinks), default=0.0)
+
+    def _mesh_at_kinks(self, res: OCPResult | BoxIterate) -> tuple[np.ndarray, np.ndarray] | None:
+        """The solver's first mesh with an edge at every saturation switch of ``res``
+        (:meth:`_switches`), or None if the mesh of ``res`` has one at each (to
+        ``_KINK_TOL``)."""
+        tr, kinks = self._switches(res)
+        ts = res.t_switch
+        if all(_edge_distance(tr, ts, tk) < _KINK_TOL for tk in kinks):
             return None
-        T, ts = tr.method.horizon, res.t_switch
+        T = tr.method.horizon
 
         def place(tk, e1, e2):
             """The phase's edges, the normalised position of ``tk`` in it, and its time scale."""
             return (e1, tk / ts, ts) if tk < ts else (e2, (tk - ts) / (T - ts), T - ts)
 
-        def on_edge(tk) -> bool:
-            e, pos, L = place(tk, tr.edges1, tr.edges2)
-            return bool(np.min(np.abs(e - pos)) * L < _KINK_TOL)
-
-        if all(on_edge(tk) for tk in kinks):
-            return None
         # The edges are put into the solver's first mesh, not into this one: a warm start
         # from a neighbouring problem brings that problem's switch edges, which would pile up
         # over a sweep (a new mesh structure, and compiled NLP, at every step).
@@ -1223,6 +1356,14 @@ class DirectSolver:
         if not out.converged:
             return None, out.reason
         return out.f, f"Newton on the refined KKT system, {out.steps} steps"
+
+
+def _edge_distance(tr: Transcription, ts: float, tk: float) -> float:
+    """The distance [s] from the time ``tk`` to the nearest edge of ``tr``'s mesh with the
+    switching time ``ts``."""
+    T = tr.method.horizon
+    e, pos, L = (tr.edges1, tk / ts, ts) if tk < ts else (tr.edges2, (tk - ts) / (T - ts), T - ts)
+    return float(np.min(np.abs(e - pos)) * L)
 
 
 def _refinement(n2: int, J2: float | None, J: float, tol: float, detail: str) -> Gate:

@@ -15,6 +15,7 @@ from ocp._box import (
     solve_active_set,
     solve_fixed,
 )
+from ocp._direct_gates import NEWTON_STATUS
 from ocp._transcription import _LDL_EPS, KKTNewton
 
 
@@ -296,3 +297,59 @@ def test_a_warm_started_sweep_does_not_pile_up_switch_edges(box_solver, model):
         # the same switches on the same first mesh, both converged to 1e-10 (J stationary)
         assert r.cost == pytest.approx(cold.cost, rel=1e-9)
         prev = r
+
+
+@pytest.fixture(scope="module")
+def box_ipopt(model):
+    """The box solver with Newton off on the first mesh: IPOPT solves it, warm or cold."""
+    return DirectSolver(model, Collocation(newton_fast_path=False), box=True)
+
+
+class TestFromNeighbour:
+    @pytest.mark.parametrize(
+        "prev, case",
+        [
+            ((0.0, -0.5), (100.0, -0.5)),  # the heel arc from t = 0, one switch
+            ((300.0, -0.5), (400.0, -0.5)),  # two switches
+            ((300.0, 1.0), (400.0, 1.0)),  # an arc on the toe limit between two switches
+            ((700.0, -0.5), (700.0, -0.48)),  # another impact: the start scaled to it
+        ],
+    )
+    def test_newton_from_a_neighbour_is_ipopts_solution(self, box_solver, box_ipopt, prev, case):
+        """Newton from the neighbour's solution in IPOPT's place on the first mesh ends on
+        the optimum the IPOPT path finds from the same neighbour, with the same active set."""
+        fast = box_solver.solve(*case, 0.5, warm_start=box_solver.solve(*prev, 0.5))
+        slow = box_ipopt.solve(*case, 0.5, warm_start=box_ipopt.solve(*prev, 0.5))
+        assert fast.status is SolveStatus.OPTIMAL, fast.message
+        assert slow.status is SolveStatus.OPTIMAL, slow.message
+        assert (fast.stats.solver, fast.stats.fast_path) == ("newton", "accepted")
+        assert fast.stats.solver_status == NEWTON_STATUS
+        assert slow.stats.solver == "ipopt"
+        # the same switches (placed from the two solutions, to ~1e-9 s) on the same first
+        # mesh, both converged to 1e-10: J is stationary in the edge positions
+        assert fast.cost == pytest.approx(slow.cost, rel=1e-9)
+        assert fast.stats.n_intervals == slow.stats.n_intervals
+        for limit in (fast.problem.model.u_max, fast.problem.model.u_min):
+            assert np.sum(fast.u == limit) == np.sum(slow.u == limit)
+
+    def test_a_neighbour_on_the_other_side_is_solved_by_ipopt(self, box_solver, heel):
+        """A neighbour with the other sign of q̇0 gives no start (the other phase order): IPOPT
+        solves, and the stats say why Newton did not."""
+        r = box_solver.solve(0.0, 0.9, 0.5, warm_start=heel)
+        assert r.ok, r.message
+        assert r.stats.solver == "ipopt" and r.stats.fast_path.startswith("refused")
+
+    @pytest.mark.parametrize("refusal", ["Newton fails", "switch off an edge"])
+    def test_when_newton_is_not_accepted_ipopt_solves(self, box_solver, heel, monkeypatch, refusal):
+        """Where Newton's point is not accepted, or its switches are not on its mesh's edges
+        (here: any distance refused), the IPOPT path solves from the same neighbour."""
+        ref = box_solver.solve(100.0, -0.5, 0.5)
+        if refusal == "Newton fails":
+            monkeypatch.setattr(collocation, "solve_active_set", _failing_active_set)
+        else:
+            monkeypatch.setattr(collocation, "_NEIGHBOUR_SWITCH_TOL", -1.0)
+        r = box_solver.solve(100.0, -0.5, 0.5, warm_start=heel)
+        assert r.status is SolveStatus.OPTIMAL, r.message
+        assert r.stats.solver == "ipopt" and r.stats.fast_path.startswith("refused")
+        # the IPOPT re-solves on the same switch meshes (to ~1e-9 s), converged to 1e-10
+        assert r.cost == pytest.approx(ref.cost, rel=1e-9)
