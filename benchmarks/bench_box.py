@@ -9,7 +9,8 @@ times. Prints per pass the median and largest CPU time of one solve, the median 
 peak RSS. The first pass compiles one NLP per mesh structure it meets; later passes only set
 numbers (a moved edge is a new width parameter). Then spot checks: γ = 0, 300, 700 at
 q̇0 = 0.9 and -0.5, each solved cold on the same solver, and a warm-started sweep over
-γ = 0…700 step 100 at q̇0 = -0.5 (CPU per solve).
+γ = 0…700 step 100 at q̇0 = -0.5 (CPU per solve, and how many of its warm-started solves
+Newton took from the neighbour instead of IPOPT on the first mesh).
 """
 
 from __future__ import annotations
@@ -54,15 +55,17 @@ def main() -> None:
             spots.append(f"γ={gamma:g} q̇0={qdot0:+g}: {(time.process_time() - t0) * 1e3:.0f} ms")
             assert r.ok, r.message
     print("spot checks (cold): " + ", ".join(spots))
-    prev, cpu = None, []
+    prev, cpu, by_newton = None, [], 0
     for gamma in range(0, 701, 100):
         t0 = time.process_time()
         prev = solver.solve(float(gamma), -0.5, DELTA, warm_start=prev)
         cpu.append(time.process_time() - t0)
         assert prev.ok, prev.message
+        by_newton += prev.stats.solver == "newton"
     print(
         f"warm-started sweep γ = 0…700 at q̇0 = -0.5: median {statistics.median(cpu) * 1e3:.0f} ms, "
-        f"max {max(cpu) * 1e3:.0f} ms; peak RSS "
+        f"max {max(cpu) * 1e3:.0f} ms; first mesh by Newton from the neighbour "
+        f"{by_newton}/{len(cpu) - 1}; peak RSS "
         f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB"
     )
 

@@ -115,9 +115,10 @@ _NEWTON_STEPS = 4
 _FAST_STEPS = 10
 #: corrections of a predicted active set (box) before Newton gives way to IPOPT
 _ACTIVE_SET_UPDATES = 3
-#: consecutive steps that each cut the residual by less than half before the box Newton from
-#: a neighbour gives way to IPOPT
-_MAX_POOR_STEPS = 2
+#: Newton from a neighbouring problem's solution (box) gives way to IPOPT after this many
+#: consecutive steps that each cut the KKT residual by less than half (over a boxed sweep, a
+#: second such step rescues fewer starts than the steps it costs on the others)
+_FAR_STALL = 1
 
 #: compiled NLPs a solver keeps, one per mesh structure (N, N1): a boxed sweep meets ~10
 #: (switch edges in either phase and their bisections); each is a few tens of MB
@@ -456,7 +457,7 @@ class DirectSolver:
             stats=stats,
             inertia=False,
             gates=False,
-            max_steps=_FAST_STEPS,  # from a neighbour, as the fast path without the box
+            far=True,
         )
         if out is None:
             return None, 0
@@ -559,7 +560,7 @@ class DirectSolver:
         problem: J2Problem | None = None,
         stats: SolveStats | None = None,
         inertia: bool | None = None,
-        max_steps: int | None = None,
+        far: bool = False,
     ) -> tuple[OCPResult | BoxIterate, FixedSetSolution] | None:
         """The box NLP on ``tr`` by Newton with an active set held, from ``prev`` (a solution
         of this or another mesh; the same mesh: its own point), the active set ``held`` or
@@ -573,8 +574,8 @@ class DirectSolver:
         None if Newton's point is not accepted. ``problem`` and ``stats``: the problem solved
         and the stats the result's add to, where they are not those of ``prev`` (a
         neighbouring problem's solution). ``inertia``: require the inertia of a strict
-        minimum (default: with ``exact``); ``max_steps``: Newton steps per active set
-        (default ``_NEWTON_STEPS``)."""
+        minimum (default: with ``exact``); ``far``: from a neighbouring problem's solution
+        (see :meth:`_newton_box`)."""
         problem = prev.problem if problem is None else problem
         base = prev.stats if stats is None else stats
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
@@ -601,7 +602,7 @@ class DirectSolver:
             hi,
             exact=exact,
             inertia=inertia,
-            max_steps=_NEWTON_STEPS if max_steps is None else max_steps,
+            far=far,
         )
         if not (sol.ok or (sol.converged and not exact)):
             return None
@@ -722,11 +723,14 @@ class DirectSolver:
         *,
         exact: bool = True,
         inertia: bool = True,
-        max_steps: int = _NEWTON_STEPS,
+        far: bool = False,
     ) -> FixedSetSolution:
         """:func:`ocp._box.solve_active_set` on ``tr``'s NLP from a start and an active set
         (without ``exact``, no correction of the active set; without ``inertia``, no
-        second-order test)."""
+        second-order test). ``far``: the start is a neighbouring problem's solution, not one
+        of this problem on another mesh: the fast path's step budget, and Newton gives way
+        to IPOPT at the first step that does not halve the residual (from a good start
+        none; from a poor one each further step costs a share of IPOPT's solve)."""
         lbx, ubx = tr.bounds(problem.qdot0)
         return solve_active_set(
             self._box_kkt(tr),
@@ -739,14 +743,13 @@ class DirectSolver:
             hi,
             self._box_mask(tr),
             tol=self.method.tol,
-            max_steps=max_steps,
+            max_steps=_FAST_STEPS if far else _NEWTON_STEPS,
             # a multiplier within IPOPT's tolerance of zero is zero at the accuracy every
             # other KKT condition is held to (a control on the switch itself has one ~0)
             sign_tol=self.method.tol,
             max_updates=_ACTIVE_SET_UPDATES if exact else 0,
             inertia=inertia,
-            # from a far start (more steps allowed): cut the loss, IPOPT takes over
-            stall=_MAX_POOR_STEPS if max_steps > _NEWTON_STEPS else None,
+            stall=_FAR_STALL if far else None,
         )
 
     @staticmethod

@@ -353,3 +353,17 @@ class TestFromNeighbour:
         assert r.stats.solver == "ipopt" and r.stats.fast_path.startswith("refused")
         # the IPOPT re-solves on the same switch meshes (to ~1e-9 s), converged to 1e-10
         assert r.cost == pytest.approx(ref.cost, rel=1e-9)
+
+
+def test_a_boxed_sweep_is_the_ipopt_paths_case_by_case(box_solver, box_ipopt):
+    """Over a grid (continuation in γ for each q̇0, as the sweep engine orders it) the solves
+    Newton takes from the neighbour and those it gives to IPOPT both end where the IPOPT
+    path ends: the same status and J."""
+    gammas, qdot0s = [0.0, 100.0, 300.0, 700.0], [-0.5, -0.3, 0.9, 1.1]
+    fast = box_solver.sweep(gammas, qdot0s, 0.5)
+    slow = box_ipopt.sweep(gammas, qdot0s, 0.5)
+    assert sum(r.stats.solver == "newton" for r in fast) >= len(fast) // 4  # the path is taken
+    for a, b in zip(fast, slow, strict=True):
+        assert a.status is b.status is SolveStatus.OPTIMAL, (a.message, b.message)
+        # the same switches on the same first mesh (to ~1e-9 s), converged to 1e-10
+        assert a.cost == pytest.approx(b.cost, rel=1e-9)
