@@ -472,9 +472,10 @@ class DirectSolver:
         if last is None:  # the neighbour's edges are on this problem's switches
             (cur, last), tr = out, self._transcription(self._edges_of(out[0]))
         res = self._exact_point(tr, cur, last, level)
-        # Rounds that end on the edges but not on the switches (a fixed point of the
-        # rounds with a stale active set) would still give a KKT point of that mesh's NLP,
-        # and J off by the kink's first-order error: the switches must be on the edges.
+        # Rounds that end with the edges off the switches (a fixed point of the rounds with a
+        # stale active set) still give a KKT point of that mesh's NLP, but an arc end an
+        # interval off moves J by ~1e-8, below what the gates resolve: the switches must be
+        # on the edges.
         if res is None or self._switch_offset(res) > _NEIGHBOUR_SWITCH_TOL:
             return None, 0
         return res, level
