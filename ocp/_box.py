@@ -4,7 +4,8 @@ With the torque limits (11) the collocation NLP has inequality bounds on the con
 Once it is known which controls sit on a limit (the active set), the optimum is the solution of
 the equality-constrained NLP in which those controls are held on their limit: its KKT system
 is square and Newton's method converges quadratically from a good start (the interpolated
-solution of a neighbouring mesh, or the interior-point solution of the same mesh). The steps
+solution of a neighbouring mesh, the interior-point solution of the same mesh, or a
+neighbouring problem's solution, its active set then corrected by a primal-dual update). The steps
 are those of the transcription's :class:`~ocp._transcription.KKTNewton` (sparse LDLᵀ, its
 pivots the inertia) with the held controls' rows and columns replaced by the identity
 (:meth:`~ocp._transcription.KKTNewton.hold`). A point found this way is a KKT point of the box
