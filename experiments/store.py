@@ -28,6 +28,7 @@ holds the status and the message) and is not retried by ``--resume`` without
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import functools
 import hashlib
@@ -35,6 +36,7 @@ import io
 import json
 import os
 import platform
+import secrets
 import struct
 import sys
 import tempfile
@@ -45,7 +47,7 @@ from collections.abc import Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import yaml
@@ -60,9 +62,11 @@ __all__ = [
     "RunExistsError",
     "RunLockedError",
     "RunStore",
+    "StagedCase",
     "decode_case",
     "encode_case",
     "provenance",
+    "stage_case",
 ]
 
 #: columns of results.csv, in order (model parameters that are swept are appended)
@@ -202,6 +206,82 @@ def _fsync_all(fds: list[int]) -> None:
 
 def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
+
+
+#: how a case file is created under its temporary name: exclusively, never through a link
+_CREATE = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0)
+_CREATE |= getattr(os, "O_NOFOLLOW", 0)
+
+
+def _create_temporary(directory: str, case_id: str) -> tuple[str, int]:
+    """A new, empty temporary file for the case file of ``case_id`` in ``directory``:
+    ``(path, fd)``.
+
+    The name ``.<id>.npz.<random>.tmp`` is one that :meth:`RunStore.clean_temporary` removes.
+    Created with mode 0666 less the umask, as every file of a run directory (``mkstemp``
+    would make it 0600 and cost a ``chmod``).
+    """
+    while True:
+        path = os.path.join(directory, f".{case_id}.npz.{secrets.token_hex(6)}.tmp")
+        try:
+            return path, os.open(path, _CREATE, 0o666)
+        except FileExistsError:  # pragma: no cover - 48 random bits
+            continue
+
+
+class StagedCase(NamedTuple):
+    """A case file written under a temporary name in the cases directory of a run
+    (:func:`stage_case`), for :meth:`RunStore.commit_many` to flush, record and name.
+
+    Until it is committed it is no case: a kill leaves it as a temporary file, which
+    :meth:`RunStore.clean_temporary` removes.
+    """
+
+    #: the temporary file
+    path: str
+    #: sha256 (hex) of its bytes
+    sha256: str
+    #: its size in bytes
+    size: int
+
+
+def _open_staged(cases_dir: str, case_id: str, staged: StagedCase) -> int:
+    """A writable descriptor of a staged case file (to flush it), once it is found in
+    ``cases_dir`` and of its recorded size."""
+    if os.path.dirname(staged.path) != cases_dir:
+        raise ValueError(
+            f"commit_many: the staged file {staged.path} of case {case_id!r} is not in "
+            f"{cases_dir}"
+        )
+    fd = os.open(staged.path, os.O_WRONLY | getattr(os, "O_CLOEXEC", 0))
+    size = os.fstat(fd).st_size
+    if size != staged.size:
+        os.close(fd)
+        raise ValueError(
+            f"commit_many: the staged file {staged.path} of case {case_id!r} has {size} "
+            f"bytes, not the {staged.size} it was written with"
+        )
+    return fd
+
+
+def stage_case(cases_dir: str | os.PathLike[str], case_id: str, data: bytes) -> StagedCase:
+    """Write the case file ``data`` (:func:`encode_case`) under a temporary name in
+    ``cases_dir`` (a run's :attr:`RunStore.cases_dir`), not flushed; returns what
+    :meth:`RunStore.commit_many` needs to commit it.
+
+    Where the case is solved, next to the run directory (a process-pool worker), the case's
+    bytes are written once, where they are, instead of being sent to the process that
+    commits them: the file system is the channel, and the commit flushes the file.
+    """
+    path, fd = _create_temporary(os.fspath(cases_dir), case_id)
+    try:
+        _write_all(fd, data)
+    except BaseException:
+        os.close(fd)
+        Path(path).unlink(missing_ok=True)
+        raise
+    os.close(fd)
+    return StagedCase(path, _sha256(data), len(data))
 
 
 def _dumps(obj: Any) -> str:
@@ -674,22 +754,30 @@ class RunStore:
         (:meth:`commit_many` of one case)."""
         self.commit_many([(case_id, data)])
 
-    def commit_many(self, cases: Sequence[tuple[str, bytes]]) -> None:
+    def commit_many(self, cases: Sequence[tuple[str, bytes | StagedCase]]) -> None:
         """Commit case files built by :func:`encode_case` as one group, and record their
         checksums.
 
-        Each file is written under a temporary name and flushed to disk, then the manifest
-        lines of all of them are appended with one flush, then every file takes its name and
-        the directory is flushed once. The manifest line of a case is durable before its file
-        takes its name, so every case file in place has its line; a kill in between leaves
-        lines without their files, and those cases are computed again. Whatever the moment of
-        a kill, each case of the group is whole or absent: a file in place holds exactly the
-        bytes whose checksum its line records.
+        Each file is written under a temporary name (or was, by :func:`stage_case`) and
+        flushed to disk, then the manifest lines of all of them are appended with one flush,
+        then every file takes its name and the directory is flushed once. The manifest line of
+        a case is durable before its file takes its name, so every case file in place has its
+        line; a kill in between leaves lines without their files, and those cases are computed
+        again. Whatever the moment of a kill, each case of the group is whole or absent: a file
+        in place holds exactly the bytes whose checksum its line records. If the commit fails,
+        the temporary files of the group, staged ones included, are removed.
 
         Parameters
         ----------
-        cases : sequence of (str, bytes)
-            ``(case_id, file bytes)``; ids must be distinct.
+        cases : sequence of (str, bytes or StagedCase)
+            ``(case_id, file bytes)``, or ``(case_id, staged file)`` of :func:`stage_case`
+            in this run's cases directory; ids must be distinct.
+
+        Raises
+        ------
+        ValueError
+            If an id repeats, or a staged file is not in the cases directory or not of its
+            recorded size (nothing of the group is committed then).
         """
         if not cases:
             return
@@ -697,39 +785,54 @@ class RunStore:
         if len(set(ids)) != len(ids):
             raise ValueError(f"commit_many: repeated case ids {sorted(ids)[:5]}")
         _mkdir(self.cases_dir)
-        tmps: list[str] = []
+        cases_dir = str(self.cases_dir)
+        # the staged files are the group's too: a failed commit removes them as its own
+        # (those in the cases directory: a file elsewhere was never the store's)
+        tmps: list[str] = [
+            d.path
+            for _, d in cases
+            if isinstance(d, StagedCase) and os.path.dirname(d.path) == cases_dir
+        ]
+        tmps_of: list[str] = []
+        entries: list[dict] = []
+        keys: list[tuple[int, int, int]] = []
         try:
-            # written and flushed a slice at a time: a bounded number of open files
+            # written (or opened) and flushed a slice at a time: a bounded number of open files
             for start in range(0, len(cases), _OPEN_FILES):
-                fds = []
+                fds: list[int] = []
                 try:
                     for cid, data in cases[start : start + _OPEN_FILES]:
-                        fd, tmp = tempfile.mkstemp(
-                            dir=self.cases_dir, prefix=f".{cid}.npz.", suffix=".tmp"
-                        )
-                        fds.append(fd)
-                        tmps.append(tmp)
-                        _write_all(fd, data)
-                        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600
+                        if isinstance(data, StagedCase):
+                            fds.append(_open_staged(cases_dir, cid, data))
+                            tmp, digest, size = data
+                        else:
+                            tmp, fd = _create_temporary(cases_dir, cid)
+                            tmps.append(tmp)
+                            fds.append(fd)
+                            _write_all(fd, data)
+                            digest, size = _sha256(data), len(data)
+                        tmps_of.append(tmp)
+                        entries.append({"case_id": cid, "sha256": digest, "size": size})
                     _fsync_all(fds)
+                    # the key of the checksum cache: a rename changes neither inode nor mtime
+                    for fd in fds:
+                        st = os.fstat(fd)
+                        keys.append((st.st_ino, st.st_size, st.st_mtime_ns))
                 finally:
                     for fd in fds:
                         os.close(fd)
-            entries = [
-                {"case_id": cid, "sha256": _sha256(data), "size": len(data)} for cid, data in cases
-            ]
             self._append_manifest(entries)
-            for tmp, cid in zip(tmps, ids, strict=True):
+            for tmp, cid in zip(tmps_of, ids, strict=True):
                 os.replace(tmp, self.case_path(cid))
             tmps = []
         except BaseException:
             for tmp in tmps:
-                Path(tmp).unlink(missing_ok=True)
+                with contextlib.suppress(OSError):
+                    os.unlink(tmp)
             raise
         _fsync_dir(self.cases_dir)
-        for e in entries:
-            st = self.case_path(e["case_id"]).stat()
-            self._hashes[e["case_id"]] = ((st.st_ino, st.st_size, st.st_mtime_ns), e["sha256"])
+        for e, key in zip(entries, keys, strict=True):
+            self._hashes[e["case_id"]] = (key, e["sha256"])
 
     def _file_sha(self, case_id: str, path: Path) -> tuple[str, bytes | None]:
         st = path.stat()

@@ -36,7 +36,7 @@ import numpy as np
 from tqdm import tqdm
 
 from experiments.config import ExperimentConfig
-from experiments.store import RunStore, encode_case
+from experiments.store import RunStore, StagedCase, encode_case, stage_case
 
 __all__ = [
     "MAX_CASES",
@@ -605,21 +605,28 @@ def _mp_context():
 
 
 _QUEUE: Any = None
+#: the cases directory a pool worker stages its case files in (None: it sends their bytes)
+_STAGE_DIR: str | None = None
 
 
-def _worker_init(q: Any) -> None:
+def _worker_init(q: Any, stage_dir: str | None = None) -> None:
     # Ctrl-C is the driver's to handle: a worker interrupted inside IPOPT would only print
     # a traceback and a CasADi warning, and its case would be lost anyway
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    global _QUEUE
-    _QUEUE = q
+    global _QUEUE, _STAGE_DIR
+    _QUEUE, _STAGE_DIR = q, stage_dir
 
 
 def _chain_to_queue(spec: dict, skip: tuple[str, ...]) -> int:
-    """Process-pool task: send each case to the driver as soon as it is solved."""
+    """Process-pool task: send each case to the driver as soon as it is solved.
+
+    With a stage directory, the case file is written there (:func:`stage_case`) and only
+    its name and checksum cross the queue: the bytes are written once, and a worker's queue
+    never holds more than a few hundred bytes a case.
+    """
     n = 0
-    for item in _encoded_chain(spec, skip):
-        _QUEUE.put(item)
+    for cid, status, data in _encoded_chain(spec, skip):
+        _QUEUE.put((cid, status, data if _STAGE_DIR is None else stage_case(_STAGE_DIR, cid, data)))
         n += 1
     return n
 
@@ -637,6 +644,8 @@ def _chain_to_dask_queue(spec: dict, skip: tuple[str, ...], name: str) -> int:
 
 
 Job = tuple[dict, tuple[str, ...], int]  # chain spec, committed ids, number of cases to solve
+#: a solved case as the driver receives it: id, status, and its file (bytes, or staged)
+Item = tuple[str, str, "bytes | StagedCase"]
 
 
 def _serial_iter(jobs: list[Job], poll: Callable[[], None]) -> Iterator[tuple[str, str, bytes]]:
@@ -647,12 +656,14 @@ def _serial_iter(jobs: list[Job], poll: Callable[[], None]) -> Iterator[tuple[st
 
 
 def _process_iter(
-    jobs: list[Job], n: int, poll: Callable[[], None]
-) -> Iterator[tuple[str, str, bytes]]:
+    jobs: list[Job], n: int, poll: Callable[[], None], stage_dir: str | None = None
+) -> Iterator[Item]:
+    """The cases of ``jobs`` solved on a pool of ``n`` worker processes; with
+    ``stage_dir``, the workers stage their case files there (:func:`stage_case`)."""
     ctx = _mp_context()
     q = ctx.Queue()
     pool = ProcessPoolExecutor(
-        max_workers=n, mp_context=ctx, initializer=_worker_init, initargs=(q,)
+        max_workers=n, mp_context=ctx, initializer=_worker_init, initargs=(q, stage_dir)
     )
     expected = sum(j[2] for j in jobs)
     received = 0
@@ -848,15 +859,15 @@ class _Committer:
         after: Callable[[str, str], None],
     ) -> None:
         self.store, self.interrupt, self.after = store, interrupt, after
-        self.pending: list[tuple[str, str, bytes]] = []
+        self.pending: list[Item] = []
         self.nbytes = 0
         self.since = 0.0
 
-    def add(self, cid: str, status: str, data: bytes) -> None:
+    def add(self, cid: str, status: str, data: bytes | StagedCase) -> None:
         if not self.pending:
             self.since = time.monotonic()
         self.pending.append((cid, status, data))
-        self.nbytes += len(data)
+        self.nbytes += data.size if isinstance(data, StagedCase) else len(data)
         if len(self.pending) >= COMMIT_MAX_CASES or self.nbytes >= COMMIT_MAX_BYTES:
             self.flush()
         else:
@@ -879,6 +890,14 @@ class _Committer:
         for cid, status, _ in group:
             logger.debug("committed %s (%s)", cid, status)
             self.after(cid, status)
+
+
+def _discard_staged(store: RunStore, kind: str) -> None:
+    """Remove the case files that stopped workers staged and never sent (after the last
+    commit: every staged file left is then no case; a resume would remove them too)."""
+    if kind == "process" and store.cases_dir.is_dir():
+        for p in store.cases_dir.glob(".*.tmp"):
+            p.unlink(missing_ok=True)
 
 
 def _close(items: Iterator) -> None:
@@ -931,8 +950,10 @@ def _case_items(
     address: str | None,
     config_address: str | None,
     poll: Callable[[], None],
-) -> Iterator[tuple[str, str, bytes]]:
-    """The ``(case_id, status, encoded)`` stream of the executor ``kind`` over ``jobs``.
+    stage_dir: str | None = None,
+) -> Iterator[Item]:
+    """The ``(case_id, status, file)`` stream of the executor ``kind`` over ``jobs``: the
+    file as bytes, or staged in ``stage_dir`` by a process-pool worker.
 
     Generators: nothing starts before the caller iterates.
     """
@@ -941,7 +962,7 @@ def _case_items(
     if kind == "serial":
         return _serial_iter(jobs, poll)
     if kind == "process":
-        return _process_iter(jobs, min(n_workers, len(jobs)), poll)
+        return _process_iter(jobs, min(n_workers, len(jobs)), poll, stage_dir)
     return _dask_iter(
         jobs, address or config_address or "", "--address" if address else "executor.address", poll
     )
@@ -1055,7 +1076,10 @@ def run_sweep(
             commits.flush_if_due()
             bar.update(0)  # redraws the elapsed time while a case is being solved
 
-        items = _case_items(jobs, kind, n_workers, address, ex.address, poll)
+        # pool workers on this machine write their case files into the store themselves
+        items = _case_items(
+            jobs, kind, n_workers, address, ex.address, poll, str(store.cases_dir)
+        )
         try:
             for cid, status, data in items:
                 commits.add(cid, status, data)
@@ -1068,6 +1092,8 @@ def run_sweep(
             _close(items)  # stops the workers now, not when the generator is collected
             with contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C: stop at once
                 commits.flush()  # the cases solved before the interrupt
+            with contextlib.suppress(KeyboardInterrupt, OSError):
+                _discard_staged(store, kind)
             bar.close()
             saved = len(store.completed() & planned)
             raise SweepInterrupted(saved, len(planned)) from None
@@ -1077,6 +1103,8 @@ def run_sweep(
             _close(items)
             with contextlib.suppress(Exception):
                 commits.flush()
+            with contextlib.suppress(Exception):
+                _discard_staged(store, kind)
             raise
         finally:
             _close(items)

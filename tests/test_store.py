@@ -194,6 +194,58 @@ def test_commit_many_records_every_case_of_the_group(tmp_path, monkeypatch, open
     assert not list((tmp_path / "r" / "cases").glob(".*.tmp"))
 
 
+def test_staged_cases_are_committed_as_the_same_files(tmp_path):
+    """A case file staged where it was solved (a pool worker) and one sent as bytes end up
+    as the same file: same bytes, checksum, mode, and nothing temporary left."""
+    from experiments.store import stage_case
+
+    cases = _small_cases()
+    with (
+        RunStore.create(tmp_path / "sent", parse_config(SMALL)) as sent,
+        RunStore.create(tmp_path / "staged", parse_config(SMALL)) as staged,
+    ):
+        sent.commit_many(cases)
+        group = [(cid, stage_case(staged.cases_dir, cid, data)) for cid, data in cases]
+        assert all(d.size == len(data) for (_, data), (_, d) in zip(cases, group, strict=True))
+        staged.commit_many(group)
+        assert staged.completed() == set(IDS) and not staged.corrupt()
+    a, b = (tmp_path / "sent" / "cases"), (tmp_path / "staged" / "cases")
+    for cid, data in cases:
+        assert (b / f"{cid}.npz").read_bytes() == data
+        assert (b / f"{cid}.npz").stat().st_mode == (a / f"{cid}.npz").stat().st_mode
+    assert (tmp_path / "staged" / "manifest.jsonl").read_text() == (
+        tmp_path / "sent" / "manifest.jsonl"
+    ).read_text()
+    assert not list(b.glob(".*.tmp"))
+
+
+@pytest.mark.parametrize("damage", ["truncated", "elsewhere"])
+def test_a_staged_file_not_as_written_fails_the_whole_group(tmp_path, damage):
+    """A staged file cut short after it was written, or not in the cases directory: the group
+    is refused, naming the file, and nothing of it is committed; its temporary files in the
+    cases directory are removed, a file elsewhere is not touched."""
+    from experiments.store import stage_case
+
+    cases = _small_cases()
+    other = tmp_path / "other"
+    other.mkdir()
+    with RunStore.create(tmp_path / "r", parse_config(SMALL)) as store:
+        group = [(cid, stage_case(store.cases_dir, cid, data)) for cid, data in cases[:2]]
+        group.append(cases[2])  # sent as bytes: written by the commit itself
+        cid, data = cases[3]
+        bad = stage_case(other if damage == "elsewhere" else store.cases_dir, cid, data)
+        if damage == "truncated":
+            os.truncate(bad.path, bad.size // 2)
+        group.append((cid, bad))
+        words = "is not in" if damage == "elsewhere" else f"has {bad.size // 2} bytes, not the"
+        with pytest.raises(ValueError, match=f"staged file .*{Path(bad.path).name} .*{words}"):
+            store.commit_many(group)
+        assert not store.completed() and not (tmp_path / "r" / "manifest.jsonl").exists()
+    assert not list((tmp_path / "r" / "cases").iterdir())
+    left = [Path(bad.path).name] if damage == "elsewhere" else []
+    assert [p.name for p in other.iterdir()] == left
+
+
 @pytest.mark.parametrize("stop_at", ["fsync", "manifest", "rename 0", "rename 2"])
 def test_a_group_commit_stopped_anywhere_leaves_each_case_whole_or_absent(
     tmp_path, monkeypatch, stop_at
@@ -311,6 +363,60 @@ def test_a_lost_worker_keeps_the_cases_received_before_it(tmp_path, monkeypatch)
         with pytest.raises(SweepError, match="injected"):
             run_sweep(cfg, store, progress=False)
         assert len(store.completed()) == 5 and not store.corrupt()
+
+
+def _untimed(row: dict) -> dict:
+    """A case's row without what depends on the machine's speed (its times)."""
+    out = {k: v for k, v in row.items() if k not in TIMING}
+    stats = {k: v for k, v in row["result"]["stats"].items() if not k.endswith("_time_s")}
+    out["result"] = {**row["result"], "stats": stats}
+    return out
+
+
+@pytest.mark.slow
+def test_pool_workers_stage_the_files_of_a_serial_run_and_leave_nothing_behind(
+    tmp_path, monkeypatch
+):
+    """The pool's workers write their case files into the store: the cases are those of a
+    serial run, bit for bit; a sweep that stops after five cases keeps those five, and the
+    files the workers had staged beyond them are removed."""
+    import experiments.sweep as sweep
+
+    pool = {"kind": "process", "workers": 2, "pool": "always"}
+    serial, pooled = parse_config(EIGHT), parse_config({**EIGHT, "executor": pool})
+    with (
+        RunStore.create(tmp_path / "s", serial) as s,
+        RunStore.create(tmp_path / "p", pooled) as p,
+    ):
+        run_sweep(serial, s, progress=False)
+        run_sweep(pooled, p, progress=False)
+        assert p.completed() == s.completed() and len(p.completed()) == 16
+        for cid in s.completed():
+            (rs, xs), (rp, xp) = s.load_case(cid), p.load_case(cid)
+            assert _untimed(rs) == _untimed(rp)
+            assert xs.keys() == xp.keys()
+            assert all(xs[k].tobytes() == xp[k].tobytes() for k in xs)  # bit for bit
+    assert not list((tmp_path / "p" / "cases").glob(".*.tmp"))
+
+    real = sweep._case_items
+    staged_beyond: list[int] = []
+
+    def lost_after_five(*args):
+        for n, item in enumerate(real(*args)):
+            if n == 5:
+                # let the workers stage the rest of their chains, as a stalled driver would
+                time.sleep(3.0)
+                staged_beyond.append(len(list((tmp_path / "q" / "cases").glob(".*.tmp"))))
+                raise SweepError("a worker process failed (injected)")
+            yield item
+
+    monkeypatch.setattr(sweep, "_case_items", lost_after_five)
+    with RunStore.create(tmp_path / "q", pooled) as q:
+        with pytest.raises(SweepError, match="injected"):
+            run_sweep(pooled, q, progress=False)
+        assert len(q.completed()) == 5 and not q.corrupt()
+    assert staged_beyond[0] > 0  # the test saw files to remove
+    assert not list((tmp_path / "q" / "cases").glob(".*.tmp"))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -791,6 +897,7 @@ def test_ctrl_c_saves_says_how_to_resume_and_resume_is_identical(tmp_path, kind)
         assert latency < 10  # generous for a loaded 2-core machine; the target is ~1 s
         saved = RunStore.open(out).count_committed()
         assert f"{saved} of 72 cases are saved" in last
+        assert not list((out / "cases").glob(".*.tmp"))  # nothing staged is left behind
         p = _ankle(*resume.split()[1:])
         stdout, stderr = p.communicate(timeout=300)
         assert p.returncode == 0, stderr
