@@ -193,15 +193,22 @@ def _flush_and_release(fd: int) -> None:
 _RELEASE_CACHE = hasattr(os, "posix_fadvise") and hasattr(os, "POSIX_FADV_DONTNEED")
 
 
+def _flush_each(fds: list[int]) -> None:
+    for fd in fds:
+        _flush_and_release(fd)
+
+
 def _fsync_all(fds: list[int]) -> None:
     """``fsync`` every file, several at a time: the file system commits concurrent flushes
-    together, so a group costs about one flush rather than one per file."""
+    together, so a group costs about one flush rather than one per file. Each of at most
+    :data:`_FSYNC_THREADS` threads flushes its share in turn (one task per thread, not per
+    file: the same flushes in flight, a fraction of the hand-overs between threads)."""
     if len(fds) <= 1:
-        for fd in fds:
-            _flush_and_release(fd)
+        _flush_each(fds)
         return
-    with ThreadPoolExecutor(min(_FSYNC_THREADS, len(fds))) as pool:
-        list(pool.map(_flush_and_release, fds))
+    k = min(_FSYNC_THREADS, len(fds))
+    with ThreadPoolExecutor(k) as pool:
+        list(pool.map(_flush_each, [fds[i::k] for i in range(k)]))
 
 
 def _sha256(data: bytes) -> str:

@@ -604,6 +604,9 @@ def _mp_context():
     return ctx
 
 
+#: a solved case as the driver receives it: id, status, and its file (bytes, or staged)
+Item = tuple[str, str, "bytes | StagedCase"]
+
 _QUEUE: Any = None
 #: the cases directory a pool worker stages its case files in (None: it sends their bytes)
 _STAGE_DIR: str | None = None
@@ -617,17 +620,36 @@ def _worker_init(q: Any, stage_dir: str | None = None) -> None:
     _QUEUE, _STAGE_DIR = q, stage_dir
 
 
+#: a pool worker sends its solved cases in batches: what was solved within this many seconds
+#: of the batch's first case, at most this many cases (fewer messages for the queue's feeder
+#: thread and for the driver; a case waits at most this long plus one solve)
+SEND_INTERVAL = 0.02
+SEND_MAX_CASES = 32
+
+
 def _chain_to_queue(spec: dict, skip: tuple[str, ...]) -> int:
-    """Process-pool task: send each case to the driver as soon as it is solved.
+    """Process-pool task: send the cases to the driver as they are solved, in batches
+    (:data:`SEND_INTERVAL`); returns how many were sent.
 
     With a stage directory, the case file is written there (:func:`stage_case`) and only
     its name and checksum cross the queue: the bytes are written once, and a worker's queue
     never holds more than a few hundred bytes a case.
     """
     n = 0
+    batch: list[Item] = []
+    since = 0.0
     for cid, status, data in _encoded_chain(spec, skip):
-        _QUEUE.put((cid, status, data if _STAGE_DIR is None else stage_case(_STAGE_DIR, cid, data)))
-        n += 1
+        if _STAGE_DIR is not None:
+            data = stage_case(_STAGE_DIR, cid, data)
+        if not batch:
+            since = time.monotonic()
+        batch.append((cid, status, data))
+        if len(batch) >= SEND_MAX_CASES or time.monotonic() - since >= SEND_INTERVAL:
+            _QUEUE.put(batch)
+            n, batch = n + len(batch), []
+    if batch:
+        _QUEUE.put(batch)
+        n += len(batch)
     return n
 
 
@@ -644,8 +666,6 @@ def _chain_to_dask_queue(spec: dict, skip: tuple[str, ...], name: str) -> int:
 
 
 Job = tuple[dict, tuple[str, ...], int]  # chain spec, committed ids, number of cases to solve
-#: a solved case as the driver receives it: id, status, and its file (bytes, or staged)
-Item = tuple[str, str, "bytes | StagedCase"]
 
 
 def _serial_iter(jobs: list[Job], poll: Callable[[], None]) -> Iterator[tuple[str, str, bytes]]:
@@ -672,7 +692,7 @@ def _process_iter(
         while received < expected:
             poll()
             try:
-                item = q.get(timeout=_POLL)
+                batch = q.get(timeout=_POLL)
             except queue.Empty:
                 for f in futs:
                     if f.done() and f.exception() is not None:
@@ -684,8 +704,8 @@ def _process_iter(
                 if all(f.done() for f in futs) and received >= sum(f.result() for f in futs):
                     break
                 continue
-            received += 1
-            yield item
+            received += len(batch)
+            yield from batch
     finally:
         if received >= expected:
             pool.shutdown(wait=True)

@@ -1,0 +1,64 @@
+"""How a pool worker hands its solved cases to the driver: staged in the store, in batches
+bounded in size and in waiting time, every case once and in order."""
+
+from __future__ import annotations
+
+import hashlib
+
+import pytest
+
+import experiments.sweep as sweep
+from experiments.store import StagedCase
+
+
+class _Queue:
+    def __init__(self) -> None:
+        self.batches: list[list] = []
+
+    def put(self, batch: list) -> None:
+        self.batches.append(list(batch))
+
+
+def _fake_chain(n: int, slow: set[int], clock: list[float]):
+    """``n`` cases, as ``_encoded_chain`` yields them; case ``i`` in ``slow`` took a second."""
+
+    def chain(spec, skip):
+        for i in range(n):
+            clock[0] += 1.0 if i in slow else 1e-4
+            yield f"c{i}", "optimal", f"bytes of case {i}".encode()
+
+    return chain
+
+
+@pytest.mark.parametrize("staged", [False, True])
+@pytest.mark.parametrize(("n", "slow"), [(0, set()), (5, set()), (70, set()), (10, {4, 5, 9})])
+def test_worker_sends_every_case_once_in_bounded_batches(tmp_path, monkeypatch, n, slow, staged):
+    clock = [0.0]
+    monkeypatch.setattr(sweep, "_encoded_chain", _fake_chain(n, slow, clock))
+    monkeypatch.setattr(sweep.time, "monotonic", lambda: clock[0])
+    q = _Queue()
+    monkeypatch.setattr(sweep, "_QUEUE", q)
+    monkeypatch.setattr(sweep, "_STAGE_DIR", str(tmp_path) if staged else None)
+
+    assert sweep._chain_to_queue({}, ()) == n
+    sent = [item for b in q.batches for item in b]
+    assert [cid for cid, _, _ in sent] == [f"c{i}" for i in range(n)]
+    assert all(0 < len(b) <= sweep.SEND_MAX_CASES for b in q.batches)
+    for i, (_, status, data) in enumerate(sent):
+        assert status == "optimal"
+        raw = f"bytes of case {i}".encode()
+        if staged:
+            assert isinstance(data, StagedCase) and data.size == len(raw)
+            assert data.sha256 == hashlib.sha256(raw).hexdigest()
+            with open(data.path, "rb") as fh:
+                assert fh.read() == raw
+        else:
+            assert data == raw
+    # a case is sent no later than with the first case solved SEND_INTERVAL after it: a slow
+    # solve closes the batch that waited for it (cases 4, 5 and 9 took a second each)
+    for b in q.batches:
+        if len(b) < sweep.SEND_MAX_CASES and b is not q.batches[-1]:
+            last = int(b[-1][0][1:])
+            assert last in slow
+    sizes = {0: [], 5: [5], 70: [32, 32, 6]}.get(n, [5, 5])  # (10 cases: the slow 4 and 9)
+    assert [len(b) for b in q.batches] == sizes
