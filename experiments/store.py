@@ -388,16 +388,30 @@ def _npy_bytes(a: np.ndarray) -> bytes:
     return _npy_header(a.dtype, a.shape) + a.tobytes()
 
 
-def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+def _npy_text(text: str) -> bytes:
+    """``numpy.array(text)`` in the ``.npy`` format (:func:`_npy_bytes` of it), without the
+    array: a 0-d ``<U`` array holds the text's code points as UTF-32-LE, which ``str.encode``
+    writes several times faster than numpy converts the text."""
+    if not text or text.endswith("\x00"):  # numpy sizes these differently: let it
+        return _npy_bytes(np.array(text))
+    try:
+        body = text.encode("utf-32-le")
+    except UnicodeEncodeError:  # a lone surrogate: numpy's business
+        return _npy_bytes(np.array(text))
+    return _npy_header(np.dtype(f"<U{len(text)}"), ()) + body
+
+
+def _npz_bytes(arrays: dict[str, np.ndarray | bytes]) -> bytes:
     """An uncompressed ``.npz`` archive of ``arrays`` (what :func:`numpy.savez` writes, read
     by :func:`numpy.load`), built in one pass: a zip of stored (not deflated) members
-    ``<name>.npy``, each with its CRC-32, and a fixed date."""
+    ``<name>.npy``, each with its CRC-32, and a fixed date. A value that is ``bytes`` is a
+    member already in the ``.npy`` format."""
     parts: list[bytes] = []
     central: list[bytes] = []
     offset = 0
     for key, a in arrays.items():
         name = f"{key}.npy".encode()
-        data = _npy_bytes(a)
+        data = a if isinstance(a, bytes) else _npy_bytes(a)
         crc, n = zlib.crc32(data), len(data)
         flags = 0 if name.isascii() else 0x800  # bit 11: the name is UTF-8
         head = _ZIP_LOCAL.pack(0x04034B50, 20, flags, 0, 0, _ZIP_DATE, crc, n, n, len(name), 0)
@@ -428,7 +442,13 @@ def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
     cd = b"".join(central)
     if offset + len(cd) > _ZIP_MAX or len(central) > 0xFFFF:
         buf = io.BytesIO()  # beyond the plain zip format: numpy writes the zip64 extensions
-        np.savez(buf, **arrays)
+        np.savez(
+            buf,
+            **{
+                k: np.lib.format.read_array(io.BytesIO(a)) if isinstance(a, bytes) else a
+                for k, a in arrays.items()
+            },
+        )
         return buf.getvalue()
     parts += (cd, _ZIP_END.pack(0x06054B50, 0, 0, len(central), len(central), len(cd), offset, 0))
     return b"".join(parts)
@@ -441,8 +461,8 @@ def encode_case(row: dict, arrays: dict[str, np.ndarray]) -> bytes:
     checksum the driver records is that of exactly these bytes. The same row and arrays give
     the same bytes.
     """
-    payload = dict(arrays)
-    payload["meta"] = np.array(_compact_json(row))
+    payload: dict[str, np.ndarray | bytes] = dict(arrays)
+    payload["meta"] = _npy_text(_compact_json(row))
     # stored, not deflated: the arrays are float64 trajectories that deflate by ~15 % only,
     # at ~10x the time of writing them (the cost of a case derived by similarity)
     return _npz_bytes(payload)

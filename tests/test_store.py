@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as hs
 
 from experiments.cli import main
 from experiments.config import ConfigError, load_config, parse_config
@@ -162,6 +164,33 @@ def test_case_file_is_the_npz_numpy_writes_and_reads(kind):
     back, _ = decode_case(data)
     assert back["case_id"] == "c" and back["cost"] == 0.25 and back["n"] == 3
     assert np.isnan(back["t_switch"])  # a row with NaN or numpy scalars is still strict JSON
+
+
+@given(
+    hs.text(
+        hs.characters(codec="utf-8") | hs.sampled_from(["\x00", "\ud800", "\U0001f600"]),
+        max_size=40,
+    )
+)
+def test_text_member_is_the_npy_numpy_writes(text):
+    """The row's text member is written without numpy: the same bytes as numpy's array of
+    it, whatever the text (empty, NUL at the end, astral, a lone surrogate)."""
+    from experiments.store import _npy_bytes, _npy_text
+
+    assert _npy_text(text) == _npy_bytes(np.array(text))
+
+
+def test_case_beyond_the_plain_zip_format_is_still_a_case(monkeypatch):
+    """Past the plain zip format's limits, numpy writes the case (zip64): the row and the
+    arrays come back the same."""
+    import experiments.store as store
+
+    row = {"case_id": "c", "message": "héllo", "cost": 0.5}
+    arrays = {"x": np.arange(6.0).reshape(3, 2)}
+    monkeypatch.setattr(store, "_ZIP_MAX", 10)  # every archive "too large" for the plain format
+    back, got = decode_case(store.encode_case(row, arrays))
+    assert back == row and got.keys() == arrays.keys()
+    assert got["x"].tobytes() == arrays["x"].tobytes()
 
 
 def _small_cases() -> list[tuple[str, bytes]]:
