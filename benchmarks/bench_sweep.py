@@ -22,6 +22,9 @@ from __future__ import annotations
 
 import argparse
 import os
+
+# as the ankle CLI does (experiments.cli.main), before numpy is loaded: the workers inherit it
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import statistics
 import tempfile
 import threading
@@ -178,6 +181,9 @@ def main() -> None:
     ap.add_argument(
         "--pool-only", action="store_true", help="only the dense grid on the 2-worker pool"
     )
+    ap.add_argument(
+        "--break-even-only", action="store_true", help="only the serial-vs-pool comparison"
+    )
     ap.add_argument("--repeat", type=int, default=1, help="repetitions of the break-even runs")
     args = ap.parse_args()
     deltas = DELTAS[: args.deltas]
@@ -192,6 +198,9 @@ def main() -> None:
                 _config(GAMMAS, QDOT0, deltas, similarity=True, kind="process", workers=2), root
             )
             print(_row("similarity, 2-worker pool (dense grid)", pool))
+            return
+        if args.break_even_only:
+            break_even(root, args.repeat)
             return
         sub_q = QDOT0[: args.direct_qdot0]
         direct = timed_sweep(
@@ -220,33 +229,49 @@ def main() -> None:
             f"{direct_c:.0f} s CPU serial (per-case times of the subset)"
         )
 
-        print("\nbreak-even of the pool (paper chains: 8 γ = 0…700, direct, N = 50)")
-        paper_g = [100.0 * i for i in range(8)]
-        paper_q = [0.9, -0.9, 0.8, -0.8, 0.5, -0.5]
-        for k in (2, 4, 6):
-            walls = {}
-            for kind, workers in (("serial", 1), ("process", 2)):
-                cfg = _config(
-                    paper_g, paper_q[:k], [0.0], similarity=False, kind=kind, workers=workers
-                )
-                if kind == "process":
-                    # force the pool, whatever worker_count would choose
-                    import experiments.sweep as sweep
+        break_even(root, args.repeat)
 
-                    old, sweep.POOL_BREAK_EVEN_SOLVES = sweep.POOL_BREAK_EVEN_SOLVES, -(10**9)
-                try:
-                    walls[kind] = statistics.median(
-                        timed_sweep(cfg, root)["wall"] for _ in range(args.repeat)
-                    )
-                finally:
-                    if kind == "process":
-                        sweep.POOL_BREAK_EVEN_SOLVES = old
-            chosen = worker_count([8] * k, 2)
-            print(
-                f"  {k} chains ({8 * k} solves): serial {walls['serial']:.2f} s, pool "
-                f"{walls['process']:.2f} s, pool/serial {walls['process'] / walls['serial']:.2f};"
-                f" worker_count chooses {chosen}"
-            )
+
+def _walls(cfgs: dict[str, object], root: Path, repeat: int) -> dict[str, float]:
+    """Median wall time of ``timed_sweep`` of each config, the pool forced where asked."""
+    import experiments.sweep as sweep
+
+    walls = {}
+    for kind, cfg in cfgs.items():
+        old = sweep.POOL_BREAK_EVEN_SOLVES
+        if kind == "process":
+            sweep.POOL_BREAK_EVEN_SOLVES = -(10**9)  # the pool, whatever worker_count chooses
+        try:
+            walls[kind] = statistics.median(timed_sweep(cfg, root)["wall"] for _ in range(repeat))
+        finally:
+            sweep.POOL_BREAK_EVEN_SOLVES = old
+    return walls
+
+
+def break_even(root: Path, repeat: int) -> None:
+    """Serial against a 2-worker pool: the paper's short direct chains (2, 4, 6 chains of 8
+    solves) and the dense grid's long similarity chains (2 and 4 δ, a chain of 401 solves
+    each), and what ``worker_count`` chooses for each."""
+    print("\nbreak-even of the pool (paper chains: 8 γ = 0…700, direct, N = 50)")
+    paper_g = [100.0 * i for i in range(8)]
+    paper_q = [0.9, -0.9, 0.8, -0.8, 0.5, -0.5]
+    runs = [
+        (f"{k} paper chains", [8] * k, paper_g, paper_q[:k], [0.0], False) for k in (2, 4, 6)
+    ] + [
+        (f"{k} dense chains", [401] * k, GAMMAS, QDOT0, DELTAS[:k], True) for k in (2, 4)
+    ]
+    for label, solves, gs, qs, ds, similarity in runs:
+        cfgs = {
+            kind: _config(gs, qs, ds, similarity=similarity, kind=kind, workers=workers)
+            for kind, workers in (("serial", 1), ("process", 2))
+        }
+        walls = _walls(cfgs, root, repeat)
+        print(
+            f"  {label} ({sum(solves)} solves): serial {walls['serial']:.2f} s, pool "
+            f"{walls['process']:.2f} s, pool/serial {walls['process'] / walls['serial']:.2f};"
+            f" worker_count chooses {worker_count(solves, 2)}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -4,9 +4,12 @@ The cases of a config are the product of its axes. Cases that differ only in γ 
 (same model, δ and q̇0), solved in increasing γ, each warm-started from the previous one: a chain
 is the unit of work sent to a worker. A chain is deterministic — the same chain gives the same
 numbers on any worker — so results do not depend on the executor, and a resumed run re-runs an
-incomplete chain from its start and commits only the cases that are missing. A worker sends
-each case back as soon as it is solved (through a queue, as the bytes of its file), and the
-driver commits the cases in groups of what arrived within a fraction of a second.
+incomplete chain from its start and commits only the cases that are missing. A worker of the
+process pool writes each case file into the run's cases directory under a temporary name as
+soon as it is solved and sends its name and checksum to the driver (a Dask worker, maybe on
+another machine, sends the file's bytes), in batches of what it solved within a few tens of
+milliseconds; the driver commits the cases in groups of what arrived within a fraction of a
+second (:meth:`RunStore.commit_many`: flushed, recorded, then named).
 
 CasADi's MUMPS is not thread-safe, hence processes (from a ``forkserver``) and not threads.
 """
@@ -52,6 +55,7 @@ __all__ = [
     "run_chain",
     "run_sweep",
     "similarity_enabled",
+    "usable_cpus",
     "worker_count",
 ]
 
@@ -497,11 +501,21 @@ def estimate_seconds(config: ExperimentConfig, cases: int, workers: int) -> floa
 
 #: a process pool pays for itself only when it takes more than this many solves off the
 #: longest worker's share: starting the forkserver and the workers, importing the solver
-#: modules there and building a solver in each cost as much as about 60 solves (50 intervals
-#: of degree 5) on the shared 2-core machine of benchmarks/bench_sweep.py, where the paper's
-#: six chains of 8 direct solves took 1.8x longer on 2 workers than serially and the dense
-#: sweep's ten chains of 401 solves 0.47x (see benchmarks/RESULTS.md)
+#: modules there and building a solver in each cost about a second on the shared 2-core
+#: machine of benchmarks/bench_sweep.py (``--break-even-only``), 40 to 90 solves of 50
+#: intervals of degree 5 (direct or warm-started along a similarity chain). There the paper's
+#: six chains of 8 direct solves take 1.3-2x longer on 2 workers than serially and the dense
+#: grid's chains of 401 solves 0.5-0.6x (at load ~1 from other jobs; at load 4-5 the pool
+#: gains little: 2 workers get the cores no more than 1)
 POOL_BREAK_EVEN_SOLVES = 60
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - macOS, Windows
+        return max(1, os.cpu_count() or 1)
 
 
 def _job_solves(spec: dict) -> int:
@@ -509,13 +523,14 @@ def _job_solves(spec: dict) -> int:
     return len(spec["targets"]) if spec.get("kind") == "similarity" else len(spec["gammas"])
 
 
-def worker_count(solves: list[int], workers: int) -> int:
+def worker_count(solves: list[int], workers: int, cpus: int | None = None) -> int:
     """How many worker processes a sweep of chains with these solve counts should use.
 
     A chain runs on one worker, so more workers than chains do nothing, and the sweep takes at
-    least as long as its longest chain. The pool is used only where it is expected to win:
-    each extra worker must take more than :data:`POOL_BREAK_EVEN_SOLVES` solves off the
-    longest worker's share, else the sweep runs in this process.
+    least as long as its longest chain; the solves are CPU-bound, so more workers than CPUs
+    only add start-up and memory. The pool is used only where it is expected to win: each
+    extra worker must take more than :data:`POOL_BREAK_EVEN_SOLVES` solves off the longest
+    worker's share, else the sweep runs in this process.
 
     Parameters
     ----------
@@ -523,18 +538,21 @@ def worker_count(solves: list[int], workers: int) -> int:
         Solves of each chain.
     workers : int
         The most workers allowed (``executor.workers``).
+    cpus : int, optional
+        CPUs to count on; by default :func:`usable_cpus`.
 
     Returns
     -------
     int
-        1 (run in this process) up to ``min(workers, len(solves))``.
+        1 (run in this process) up to ``min(workers, len(solves), cpus)``.
     """
     total = sum(solves)
     if total == 0:
         return 1
     longest = max(solves)
     best, best_time = 1, float(total)
-    for n in range(2, min(workers, len(solves)) + 1):
+    most = min(workers, len(solves), usable_cpus() if cpus is None else max(1, cpus))
+    for n in range(2, most + 1):
         # a longest-first greedy assignment finishes after about max(longest, total / n)
         span = max(longest, total / n) + POOL_BREAK_EVEN_SOLVES
         if span < best_time:

@@ -263,7 +263,13 @@ def test_sweep_resume_derives_only_the_missing_cases(tmp_path):
     ],
 )
 def test_worker_count(solves, workers, expected):
-    assert worker_count(solves, workers) == expected
+    assert worker_count(solves, workers, cpus=8) == expected
+
+
+@pytest.mark.parametrize("cpus, expected", [(1, 1), (2, 2), (3, 3), (16, 8)])
+def test_worker_count_never_exceeds_the_cpus(cpus, expected):
+    # 10 chains of 300 solves: each worker up to 8 takes far more than the break-even off
+    assert worker_count([300] * 10, 8, cpus=cpus) == expected
 
 
 def test_a_failed_reference_falls_back_to_direct_solves(monkeypatch):
