@@ -1,18 +1,20 @@
 """Speed of the sweep engine: the exact similarity reduction, serial against a process pool.
 
 Run: ``python benchmarks/bench_sweep.py [--deltas K] [--direct-qdot0 M] [--skip-pool]
-[--pool-only]`` (from the repository root)
+[--pool-only] [--break-even-only]`` (from the repository root)
 
 Prints, all measured in this one process (and its workers):
 
 - the dense sweep γ × q̇0 × δ without box (25 γ = 0…1200, 40 q̇0 = ±0.05…±1, K of the 10 δ =
   0…0.9; K = 10 is 10,000 cases) with the similarity reduction, serial and on a 2-worker pool:
-  wall time, CPU time of the driver (without this script's polling of ``/proc``) and of the
-  workers, peak RSS of every process, and the number of distinct solves the plan needs;
+  wall time, CPU time of the driver (without this script's polling of ``/proc``) and of each
+  child (the workers, then the forkserver), peak RSS of every process, and the number of
+  distinct solves the plan needs;
 - the same cases solved directly (``executor.similarity: false``) on a subset, M impacts of
   one δ (100 cases for M = 4), and the per-case ratio against the reduction;
-- the break-even of the pool: the paper's chains of 8 solves, 2, 4 and 6 of them, serial and
-  on 2 workers (the default ``worker_count`` chooses between them from these numbers).
+- the break-even of the pool: the paper's chains of 8 solves, 2, 4 and 6 of them, and the
+  dense grid's chains of 401 solves, 2 and 4 of them, serial and on 2 workers (the default
+  ``worker_count`` chooses between them from these numbers).
 
 Each sweep is a full ``run_sweep`` into a fresh run store in a temporary directory (cases
 encoded, checksummed and committed), as ``ankle run`` does it.
@@ -108,6 +110,10 @@ class ProcessWatch:
     def worker_peaks(self) -> list[float]:
         return sorted((mb for _, mb, _ in self.seen.values()), reverse=True)
 
+    def cpu_by_process(self) -> list[float]:
+        """CPU seconds of each descendant, largest first (the workers, then the forkserver)."""
+        return sorted((c for _, _, c in self.seen.values()), reverse=True)
+
 
 def _self_peak_mb() -> float:
     for ln in Path("/proc/self/status").read_text().splitlines():
@@ -147,6 +153,7 @@ def timed_sweep(cfg, root: Path) -> dict:
         "driver_cpu": driver_cpu,
         "driver_mb": _self_peak_mb(),
         "worker_mb": watch.worker_peaks(),
+        "children_cpu": watch.cpu_by_process(),
     }
 
 
@@ -158,6 +165,7 @@ def _row(label: str, r: dict, ref: dict | None = None) -> str:
     """One line; the ratios are per case against ``ref`` (wall, CPU)."""
     per = 1e3 * r["cpu"] / r["cases"]
     workers = ", ".join(f"{mb:.0f}" for mb in r["worker_mb"][:3]) or "-"
+    cpus = ", ".join(f"{c:.1f}" for c in r["children_cpu"][:3]) or "-"
     ratio = ""
     if ref:
         rw = (ref["wall"] / ref["cases"]) / (r["wall"] / r["cases"])
@@ -167,7 +175,7 @@ def _row(label: str, r: dict, ref: dict | None = None) -> str:
         f"{label:<40} {r['cases']:>6} cases ({r['solves']} solves) {r['wall']:7.1f} s wall "
         f"{r['cpu']:7.1f} s CPU, {r['driver_cpu']:.1f} of it the driver's "
         f"({per:5.1f} ms CPU/case); peak RSS driver {r['driver_mb']:.0f} MB, "
-        f"children {workers} MB{ratio}"
+        f"children {workers} MB, children CPU {cpus} s{ratio}"
     )
 
 
