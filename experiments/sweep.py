@@ -21,6 +21,7 @@ import hashlib
 import itertools
 import json
 import logging
+import multiprocessing
 import os
 import queue
 import signal
@@ -636,6 +637,24 @@ def _worker_init(q: Any, stage_dir: str | None = None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     global _QUEUE, _STAGE_DIR
     _QUEUE, _STAGE_DIR = q, stage_dir
+    _exit_with_the_driver()
+
+
+def _exit_with_the_driver() -> None:
+    """End this worker as soon as the driver that started it is gone (killed, SIGKILL
+    included): nobody would commit its cases, it would go on writing files into the run
+    directory, and it, the forkserver and their memory would outlive the run (an idle worker
+    waits for its next chain forever). A file it was writing is left under its temporary
+    name, which the next resume removes."""
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        return
+
+    def watch() -> None:
+        parent.join()  # returns when the driver's end of the pipe closes: it has exited
+        os._exit(1)
+
+    threading.Thread(target=watch, name="ankle-driver-watch", daemon=True).start()
 
 
 #: a pool worker sends its solved cases in batches: what was solved within this many seconds

@@ -62,3 +62,67 @@ def test_worker_sends_every_case_once_in_bounded_batches(tmp_path, monkeypatch, 
             assert last in slow
     sizes = {0: [], 5: [5], 70: [32, 32, 6]}.get(n, [5, 5])  # (10 cases: the slow 4 and 9)
     assert [len(b) for b in q.batches] == sizes
+
+
+def _tmp_files(cases) -> int:
+    return len(list(cases.glob(".*.tmp"))) if cases.is_dir() else 0
+
+
+@pytest.mark.slow
+def test_workers_of_a_killed_driver_exit_with_it(tmp_path):
+    """SIGKILL of the driver alone: its pool workers (and so the forkserver) exit with it
+    instead of solving on and writing into the run, or waiting forever for their next chain;
+    the resumed run removes what they had staged and completes."""
+    import json
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from experiments.store import RunStore
+
+    gammas = [4.0 * i for i in range(200)]  # two direct chains of 200 solves: seconds each
+    executor = {"kind": "process", "workers": 2, "pool": "always", "similarity": False}
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(
+        json.dumps(
+            {
+                "name": "killed-driver",
+                "ocp": {"intervals": 30},
+                "sweep": {"gamma": gammas, "qdot0": [0.9, -0.9]},
+                "executor": executor,
+            }
+        )
+    )
+    out = tmp_path / "run"
+
+    def ankle(*args: str) -> subprocess.Popen:
+        return subprocess.Popen(
+            [sys.executable, "-m", "experiments.cli", *args],
+            env=dict(os.environ, CI="1"),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+
+    p = ankle("run", str(cfg), "--out", str(out), "--no-figures", "--quiet")
+    manifest = out / "manifest.jsonl"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if manifest.is_file() and len(manifest.read_text().splitlines()) >= 5:
+            break
+        time.sleep(0.01)
+    os.kill(p.pid, signal.SIGKILL)
+    # the run's output pipes close once every process that holds them has exited: the
+    # driver, the forkserver, the workers (before, the workers and the forkserver stayed)
+    p.communicate(timeout=30)
+    committed = len(manifest.read_text().splitlines())
+    assert committed < 400  # killed mid-run
+    left = _tmp_files(out / "cases")
+    time.sleep(1.0)
+    assert _tmp_files(out / "cases") == left  # nobody writes into the run any more
+    p = ankle("run", str(cfg), "--out", str(out), "--resume", "--no-figures", "--quiet")
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 0, err
+    assert len(RunStore.open(out).completed()) == 400 and _tmp_files(out / "cases") == 0
