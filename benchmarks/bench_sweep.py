@@ -1,18 +1,20 @@
 """Speed of the sweep engine: the exact similarity reduction, serial against a process pool.
 
 Run: ``python benchmarks/bench_sweep.py [--deltas K] [--direct-qdot0 M] [--skip-pool]
-[--pool-only]`` (from the repository root)
+[--pool-only] [--break-even-only]`` (from the repository root)
 
 Prints, all measured in this one process (and its workers):
 
 - the dense sweep γ × q̇0 × δ without box (25 γ = 0…1200, 40 q̇0 = ±0.05…±1, K of the 10 δ =
   0…0.9; K = 10 is 10,000 cases) with the similarity reduction, serial and on a 2-worker pool:
-  wall time, CPU time of the driver (without this script's polling of ``/proc``) and of the
-  workers, peak RSS of every process, and the number of distinct solves the plan needs;
+  wall time, CPU time of the driver (without this script's polling of ``/proc``) and of each
+  child (the workers, then the forkserver), peak RSS of every process, and the number of
+  distinct solves the plan needs;
 - the same cases solved directly (``executor.similarity: false``) on a subset, M impacts of
   one δ (100 cases for M = 4), and the per-case ratio against the reduction;
-- the break-even of the pool: the paper's chains of 8 solves, 2, 4 and 6 of them, serial and
-  on 2 workers (the default ``worker_count`` chooses between them from these numbers).
+- the break-even of the pool: the paper's chains of 8 solves, 2, 4 and 6 of them, and the
+  dense grid's chains of 401 solves, 2 and 4 of them, serial and on 2 workers (the default
+  ``worker_count`` chooses between them from these numbers).
 
 Each sweep is a full ``run_sweep`` into a fresh run store in a temporary directory (cases
 encoded, checksummed and committed), as ``ankle run`` does it.
@@ -22,6 +24,9 @@ from __future__ import annotations
 
 import argparse
 import os
+
+# as the ankle CLI does (experiments.cli.main), before numpy is loaded: the workers inherit it
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import statistics
 import tempfile
 import threading
@@ -105,6 +110,10 @@ class ProcessWatch:
     def worker_peaks(self) -> list[float]:
         return sorted((mb for _, mb, _ in self.seen.values()), reverse=True)
 
+    def cpu_by_process(self) -> list[float]:
+        """CPU seconds of each descendant, largest first (the workers, then the forkserver)."""
+        return sorted((c for _, _, c in self.seen.values()), reverse=True)
+
 
 def _self_peak_mb() -> float:
     for ln in Path("/proc/self/status").read_text().splitlines():
@@ -144,6 +153,7 @@ def timed_sweep(cfg, root: Path) -> dict:
         "driver_cpu": driver_cpu,
         "driver_mb": _self_peak_mb(),
         "worker_mb": watch.worker_peaks(),
+        "children_cpu": watch.cpu_by_process(),
     }
 
 
@@ -155,6 +165,7 @@ def _row(label: str, r: dict, ref: dict | None = None) -> str:
     """One line; the ratios are per case against ``ref`` (wall, CPU)."""
     per = 1e3 * r["cpu"] / r["cases"]
     workers = ", ".join(f"{mb:.0f}" for mb in r["worker_mb"][:3]) or "-"
+    cpus = ", ".join(f"{c:.1f}" for c in r["children_cpu"][:3]) or "-"
     ratio = ""
     if ref:
         rw = (ref["wall"] / ref["cases"]) / (r["wall"] / r["cases"])
@@ -164,7 +175,7 @@ def _row(label: str, r: dict, ref: dict | None = None) -> str:
         f"{label:<40} {r['cases']:>6} cases ({r['solves']} solves) {r['wall']:7.1f} s wall "
         f"{r['cpu']:7.1f} s CPU, {r['driver_cpu']:.1f} of it the driver's "
         f"({per:5.1f} ms CPU/case); peak RSS driver {r['driver_mb']:.0f} MB, "
-        f"children {workers} MB{ratio}"
+        f"children {workers} MB, children CPU {cpus} s{ratio}"
     )
 
 
@@ -177,6 +188,9 @@ def main() -> None:
     ap.add_argument("--skip-pool", action="store_true", help="serial runs only")
     ap.add_argument(
         "--pool-only", action="store_true", help="only the dense grid on the 2-worker pool"
+    )
+    ap.add_argument(
+        "--break-even-only", action="store_true", help="only the serial-vs-pool comparison"
     )
     ap.add_argument("--repeat", type=int, default=1, help="repetitions of the break-even runs")
     args = ap.parse_args()
@@ -192,6 +206,9 @@ def main() -> None:
                 _config(GAMMAS, QDOT0, deltas, similarity=True, kind="process", workers=2), root
             )
             print(_row("similarity, 2-worker pool (dense grid)", pool))
+            return
+        if args.break_even_only:
+            break_even(root, args.repeat)
             return
         sub_q = QDOT0[: args.direct_qdot0]
         direct = timed_sweep(
@@ -220,33 +237,49 @@ def main() -> None:
             f"{direct_c:.0f} s CPU serial (per-case times of the subset)"
         )
 
-        print("\nbreak-even of the pool (paper chains: 8 γ = 0…700, direct, N = 50)")
-        paper_g = [100.0 * i for i in range(8)]
-        paper_q = [0.9, -0.9, 0.8, -0.8, 0.5, -0.5]
-        for k in (2, 4, 6):
-            walls = {}
-            for kind, workers in (("serial", 1), ("process", 2)):
-                cfg = _config(
-                    paper_g, paper_q[:k], [0.0], similarity=False, kind=kind, workers=workers
-                )
-                if kind == "process":
-                    # force the pool, whatever worker_count would choose
-                    import experiments.sweep as sweep
+        break_even(root, args.repeat)
 
-                    old, sweep.POOL_BREAK_EVEN_SOLVES = sweep.POOL_BREAK_EVEN_SOLVES, -(10**9)
-                try:
-                    walls[kind] = statistics.median(
-                        timed_sweep(cfg, root)["wall"] for _ in range(args.repeat)
-                    )
-                finally:
-                    if kind == "process":
-                        sweep.POOL_BREAK_EVEN_SOLVES = old
-            chosen = worker_count([8] * k, 2)
-            print(
-                f"  {k} chains ({8 * k} solves): serial {walls['serial']:.2f} s, pool "
-                f"{walls['process']:.2f} s, pool/serial {walls['process'] / walls['serial']:.2f};"
-                f" worker_count chooses {chosen}"
-            )
+
+def _walls(cfgs: dict[str, object], root: Path, repeat: int) -> dict[str, float]:
+    """Median wall time of ``timed_sweep`` of each config, the pool forced where asked."""
+    import experiments.sweep as sweep
+
+    walls = {}
+    for kind, cfg in cfgs.items():
+        old = sweep.POOL_BREAK_EVEN_SOLVES
+        if kind == "process":
+            sweep.POOL_BREAK_EVEN_SOLVES = -(10**9)  # the pool, whatever worker_count chooses
+        try:
+            walls[kind] = statistics.median(timed_sweep(cfg, root)["wall"] for _ in range(repeat))
+        finally:
+            sweep.POOL_BREAK_EVEN_SOLVES = old
+    return walls
+
+
+def break_even(root: Path, repeat: int) -> None:
+    """Serial against a 2-worker pool: the paper's short direct chains (2, 4, 6 chains of 8
+    solves) and the dense grid's long similarity chains (2 and 4 δ, a chain of 401 solves
+    each), and what ``worker_count`` chooses for each."""
+    print("\nbreak-even of the pool (paper chains: 8 γ = 0…700, direct, N = 50)")
+    paper_g = [100.0 * i for i in range(8)]
+    paper_q = [0.9, -0.9, 0.8, -0.8, 0.5, -0.5]
+    runs = [
+        (f"{k} paper chains", [8] * k, paper_g, paper_q[:k], [0.0], False) for k in (2, 4, 6)
+    ] + [
+        (f"{k} dense chains", [401] * k, GAMMAS, QDOT0, DELTAS[:k], True) for k in (2, 4)
+    ]
+    for label, solves, gs, qs, ds, similarity in runs:
+        cfgs = {
+            kind: _config(gs, qs, ds, similarity=similarity, kind=kind, workers=workers)
+            for kind, workers in (("serial", 1), ("process", 2))
+        }
+        walls = _walls(cfgs, root, repeat)
+        print(
+            f"  {label} ({sum(solves)} solves): serial {walls['serial']:.2f} s, pool "
+            f"{walls['process']:.2f} s, pool/serial {walls['process'] / walls['serial']:.2f};"
+            f" worker_count chooses {worker_count(solves, 2)}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

@@ -4,9 +4,12 @@ The cases of a config are the product of its axes. Cases that differ only in γ 
 (same model, δ and q̇0), solved in increasing γ, each warm-started from the previous one: a chain
 is the unit of work sent to a worker. A chain is deterministic — the same chain gives the same
 numbers on any worker — so results do not depend on the executor, and a resumed run re-runs an
-incomplete chain from its start and commits only the cases that are missing. A worker sends
-each case back as soon as it is solved (through a queue, as the bytes of its file), and the
-driver commits the cases in groups of what arrived within a fraction of a second.
+incomplete chain from its start and commits only the cases that are missing. A worker of the
+process pool writes each case file into the run's cases directory under a temporary name as
+soon as it is solved and sends its name and checksum to the driver (a Dask worker, maybe on
+another machine, sends the file's bytes), in batches of what it solved within a few tens of
+milliseconds; the driver commits the cases in groups of what arrived within a fraction of a
+second (:meth:`RunStore.commit_many`: flushed, recorded, then named).
 
 CasADi's MUMPS is not thread-safe, hence processes (from a ``forkserver``) and not threads.
 """
@@ -18,6 +21,7 @@ import hashlib
 import itertools
 import json
 import logging
+import multiprocessing
 import os
 import queue
 import signal
@@ -36,7 +40,7 @@ import numpy as np
 from tqdm import tqdm
 
 from experiments.config import ExperimentConfig
-from experiments.store import RunStore, encode_case
+from experiments.store import RunStore, StagedCase, encode_case, stage_case
 
 __all__ = [
     "MAX_CASES",
@@ -52,6 +56,7 @@ __all__ = [
     "run_chain",
     "run_sweep",
     "similarity_enabled",
+    "usable_cpus",
     "worker_count",
 ]
 
@@ -497,11 +502,21 @@ def estimate_seconds(config: ExperimentConfig, cases: int, workers: int) -> floa
 
 #: a process pool pays for itself only when it takes more than this many solves off the
 #: longest worker's share: starting the forkserver and the workers, importing the solver
-#: modules there and building a solver in each cost as much as about 60 solves (50 intervals
-#: of degree 5) on the shared 2-core machine of benchmarks/bench_sweep.py, where the paper's
-#: six chains of 8 direct solves took 1.8x longer on 2 workers than serially and the dense
-#: sweep's ten chains of 401 solves 0.47x (see benchmarks/RESULTS.md)
+#: modules there and building a solver in each cost about a second on the shared 2-core
+#: machine of benchmarks/bench_sweep.py (``--break-even-only``), 40 to 90 solves of 50
+#: intervals of degree 5 (direct or warm-started along a similarity chain). There the paper's
+#: six chains of 8 direct solves take 1.3-2x longer on 2 workers than serially and the dense
+#: grid's chains of 401 solves 0.5-0.6x (at load ~1 from other jobs; at load 4-5 the pool
+#: gains little: 2 workers get the cores no more than 1)
 POOL_BREAK_EVEN_SOLVES = 60
+
+
+def usable_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - macOS, Windows
+        return max(1, os.cpu_count() or 1)
 
 
 def _job_solves(spec: dict) -> int:
@@ -509,13 +524,14 @@ def _job_solves(spec: dict) -> int:
     return len(spec["targets"]) if spec.get("kind") == "similarity" else len(spec["gammas"])
 
 
-def worker_count(solves: list[int], workers: int) -> int:
+def worker_count(solves: list[int], workers: int, cpus: int | None = None) -> int:
     """How many worker processes a sweep of chains with these solve counts should use.
 
     A chain runs on one worker, so more workers than chains do nothing, and the sweep takes at
-    least as long as its longest chain. The pool is used only where it is expected to win:
-    each extra worker must take more than :data:`POOL_BREAK_EVEN_SOLVES` solves off the
-    longest worker's share, else the sweep runs in this process.
+    least as long as its longest chain; the solves are CPU-bound, so more workers than CPUs
+    only add start-up and memory. The pool is used only where it is expected to win: each
+    extra worker must take more than :data:`POOL_BREAK_EVEN_SOLVES` solves off the longest
+    worker's share, else the sweep runs in this process.
 
     Parameters
     ----------
@@ -523,18 +539,21 @@ def worker_count(solves: list[int], workers: int) -> int:
         Solves of each chain.
     workers : int
         The most workers allowed (``executor.workers``).
+    cpus : int, optional
+        CPUs to count on; by default :func:`usable_cpus`.
 
     Returns
     -------
     int
-        1 (run in this process) up to ``min(workers, len(solves))``.
+        1 (run in this process) up to ``min(workers, len(solves), cpus)``.
     """
     total = sum(solves)
     if total == 0:
         return 1
     longest = max(solves)
     best, best_time = 1, float(total)
-    for n in range(2, min(workers, len(solves)) + 1):
+    most = min(workers, len(solves), usable_cpus() if cpus is None else max(1, cpus))
+    for n in range(2, most + 1):
         # a longest-first greedy assignment finishes after about max(longest, total / n)
         span = max(longest, total / n) + POOL_BREAK_EVEN_SOLVES
         if span < best_time:
@@ -604,23 +623,70 @@ def _mp_context():
     return ctx
 
 
+#: a solved case as the driver receives it: id, status, and its file (bytes, or staged)
+Item = tuple[str, str, "bytes | StagedCase"]
+
 _QUEUE: Any = None
+#: the cases directory a pool worker stages its case files in (None: it sends their bytes)
+_STAGE_DIR: str | None = None
 
 
-def _worker_init(q: Any) -> None:
+def _worker_init(q: Any, stage_dir: str | None = None) -> None:
     # Ctrl-C is the driver's to handle: a worker interrupted inside IPOPT would only print
     # a traceback and a CasADi warning, and its case would be lost anyway
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    global _QUEUE
-    _QUEUE = q
+    global _QUEUE, _STAGE_DIR
+    _QUEUE, _STAGE_DIR = q, stage_dir
+    _exit_with_the_driver()
+
+
+def _exit_with_the_driver() -> None:
+    """End this worker as soon as the driver that started it is gone (killed, SIGKILL
+    included): nobody would commit its cases, it would go on writing files into the run
+    directory, and it, the forkserver and their memory would outlive the run (an idle worker
+    waits for its next chain forever). A file it was writing is left under its temporary
+    name, which the next resume removes."""
+    parent = multiprocessing.parent_process()
+    if parent is None:
+        return
+
+    def watch() -> None:
+        parent.join()  # returns when the driver's end of the pipe closes: it has exited
+        os._exit(1)
+
+    threading.Thread(target=watch, name="ankle-driver-watch", daemon=True).start()
+
+
+#: a pool worker sends its solved cases in batches: what was solved within this many seconds
+#: of the batch's first case, at most this many cases (fewer messages for the queue's feeder
+#: thread and for the driver; a case waits at most this long plus one solve)
+SEND_INTERVAL = 0.02
+SEND_MAX_CASES = 32
 
 
 def _chain_to_queue(spec: dict, skip: tuple[str, ...]) -> int:
-    """Process-pool task: send each case to the driver as soon as it is solved."""
+    """Process-pool task: send the cases to the driver as they are solved, in batches
+    (:data:`SEND_INTERVAL`); returns how many were sent.
+
+    With a stage directory, the case file is written there (:func:`stage_case`) and only
+    its name and checksum cross the queue: the bytes are written once, and a worker's queue
+    never holds more than a few hundred bytes a case.
+    """
     n = 0
-    for item in _encoded_chain(spec, skip):
-        _QUEUE.put(item)
-        n += 1
+    batch: list[Item] = []
+    since = 0.0
+    for cid, status, data in _encoded_chain(spec, skip):
+        if _STAGE_DIR is not None:
+            data = stage_case(_STAGE_DIR, cid, data)
+        if not batch:
+            since = time.monotonic()
+        batch.append((cid, status, data))
+        if len(batch) >= SEND_MAX_CASES or time.monotonic() - since >= SEND_INTERVAL:
+            _QUEUE.put(batch)
+            n, batch = n + len(batch), []
+    if batch:
+        _QUEUE.put(batch)
+        n += len(batch)
     return n
 
 
@@ -647,12 +713,14 @@ def _serial_iter(jobs: list[Job], poll: Callable[[], None]) -> Iterator[tuple[st
 
 
 def _process_iter(
-    jobs: list[Job], n: int, poll: Callable[[], None]
-) -> Iterator[tuple[str, str, bytes]]:
+    jobs: list[Job], n: int, poll: Callable[[], None], stage_dir: str | None = None
+) -> Iterator[Item]:
+    """The cases of ``jobs`` solved on a pool of ``n`` worker processes; with
+    ``stage_dir``, the workers stage their case files there (:func:`stage_case`)."""
     ctx = _mp_context()
     q = ctx.Queue()
     pool = ProcessPoolExecutor(
-        max_workers=n, mp_context=ctx, initializer=_worker_init, initargs=(q,)
+        max_workers=n, mp_context=ctx, initializer=_worker_init, initargs=(q, stage_dir)
     )
     expected = sum(j[2] for j in jobs)
     received = 0
@@ -661,7 +729,7 @@ def _process_iter(
         while received < expected:
             poll()
             try:
-                item = q.get(timeout=_POLL)
+                batch = q.get(timeout=_POLL)
             except queue.Empty:
                 for f in futs:
                     if f.done() and f.exception() is not None:
@@ -673,8 +741,8 @@ def _process_iter(
                 if all(f.done() for f in futs) and received >= sum(f.result() for f in futs):
                     break
                 continue
-            received += 1
-            yield item
+            received += len(batch)
+            yield from batch
     finally:
         if received >= expected:
             pool.shutdown(wait=True)
@@ -848,15 +916,15 @@ class _Committer:
         after: Callable[[str, str], None],
     ) -> None:
         self.store, self.interrupt, self.after = store, interrupt, after
-        self.pending: list[tuple[str, str, bytes]] = []
+        self.pending: list[Item] = []
         self.nbytes = 0
         self.since = 0.0
 
-    def add(self, cid: str, status: str, data: bytes) -> None:
+    def add(self, cid: str, status: str, data: bytes | StagedCase) -> None:
         if not self.pending:
             self.since = time.monotonic()
         self.pending.append((cid, status, data))
-        self.nbytes += len(data)
+        self.nbytes += data.size if isinstance(data, StagedCase) else len(data)
         if len(self.pending) >= COMMIT_MAX_CASES or self.nbytes >= COMMIT_MAX_BYTES:
             self.flush()
         else:
@@ -879,6 +947,14 @@ class _Committer:
         for cid, status, _ in group:
             logger.debug("committed %s (%s)", cid, status)
             self.after(cid, status)
+
+
+def _discard_staged(store: RunStore, kind: str) -> None:
+    """Remove the case files that stopped workers staged and never sent (after the last
+    commit: every staged file left is then no case; a resume would remove them too)."""
+    if kind == "process" and store.cases_dir.is_dir():
+        for p in store.cases_dir.glob(".*.tmp"):
+            p.unlink(missing_ok=True)
 
 
 def _close(items: Iterator) -> None:
@@ -931,8 +1007,10 @@ def _case_items(
     address: str | None,
     config_address: str | None,
     poll: Callable[[], None],
-) -> Iterator[tuple[str, str, bytes]]:
-    """The ``(case_id, status, encoded)`` stream of the executor ``kind`` over ``jobs``.
+    stage_dir: str | None = None,
+) -> Iterator[Item]:
+    """The ``(case_id, status, file)`` stream of the executor ``kind`` over ``jobs``: the
+    file as bytes, or staged in ``stage_dir`` by a process-pool worker.
 
     Generators: nothing starts before the caller iterates.
     """
@@ -941,7 +1019,7 @@ def _case_items(
     if kind == "serial":
         return _serial_iter(jobs, poll)
     if kind == "process":
-        return _process_iter(jobs, min(n_workers, len(jobs)), poll)
+        return _process_iter(jobs, min(n_workers, len(jobs)), poll, stage_dir)
     return _dask_iter(
         jobs, address or config_address or "", "--address" if address else "executor.address", poll
     )
@@ -1055,7 +1133,10 @@ def run_sweep(
             commits.flush_if_due()
             bar.update(0)  # redraws the elapsed time while a case is being solved
 
-        items = _case_items(jobs, kind, n_workers, address, ex.address, poll)
+        # pool workers on this machine write their case files into the store themselves
+        items = _case_items(
+            jobs, kind, n_workers, address, ex.address, poll, str(store.cases_dir)
+        )
         try:
             for cid, status, data in items:
                 commits.add(cid, status, data)
@@ -1068,6 +1149,8 @@ def run_sweep(
             _close(items)  # stops the workers now, not when the generator is collected
             with contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C: stop at once
                 commits.flush()  # the cases solved before the interrupt
+            with contextlib.suppress(KeyboardInterrupt, OSError):
+                _discard_staged(store, kind)
             bar.close()
             saved = len(store.completed() & planned)
             raise SweepInterrupted(saved, len(planned)) from None
@@ -1077,6 +1160,8 @@ def run_sweep(
             _close(items)
             with contextlib.suppress(Exception):
                 commits.flush()
+            with contextlib.suppress(Exception):
+                _discard_staged(store, kind)
             raise
         finally:
             _close(items)
