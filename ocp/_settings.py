@@ -86,6 +86,11 @@ class Collocation:
         KKT conditions, accepted only if it converges quadratically to IPOPT's ``tol`` strictly
         inside every bound with the KKT inertia of a strict local minimum; otherwise IPOPT
         solves from the same start.
+    cold_interior_point : bool
+        Without torque limits, on the two-phase mesh: solve from a start without multipliers
+        (the LQR guess) by the primal-dual interior point of :mod:`ocp._ipm` on the KKT system
+        of the Newton fast path, finished by the fast path's strict Newton solve and accepted
+        under the same tests; otherwise IPOPT solves from the same start.
     """
 
     scheme: Literal["radau", "legendre"] = "radau"
@@ -102,6 +107,7 @@ class Collocation:
     cost_quadrature: Literal["exact", "collocation"] = "exact"
     gates: GateTolerances = field(default_factory=GateTolerances)
     newton_fast_path: bool = True
+    cold_interior_point: bool = True
 
     def __post_init__(self) -> None:
         if self.cost_quadrature not in ("exact", "collocation"):
@@ -133,7 +139,7 @@ class Collocation:
             raise ValueError(f"tol must be > 0, got {t}")
         if not isinstance(self.gates, GateTolerances):
             raise ValueError("gates must be a GateTolerances")
-        for name in ("newton_fast_path",):
+        for name in ("newton_fast_path", "cold_interior_point"):
             if not isinstance(getattr(self, name), bool | np.bool_):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
 

@@ -71,6 +71,7 @@ from ocp._box import (
 )
 from ocp._direct_gates import CONVERGED, NEWTON_STATUS, first_crossing, local_gates, verdict
 from ocp._interpolants import PiecewisePolynomial, ZeroSolution
+from ocp._ipm import InteriorPoint, IPMOutcome
 from ocp._settings import Collocation, GateTolerances
 from ocp._transcription import (
     NewtonOutcome,
@@ -170,11 +171,14 @@ class DirectSolver:
         self._nlps: OrderedDict[tuple[int, int], Transcription] = OrderedDict()
         #: the box's fixed-active-set KKT systems, one per structure still in ``_nlps``
         self._kkts: dict[tuple[int, int], FixedSetKKT] = {}
+        #: the cold solve's interior points, one per structure still in ``_nlps``
+        self._ipms: dict[tuple[int, int], InteriorPoint] = {}
         e1, e2 = initial_mesh(self.method)
         self._base_structure = (e1.size + e2.size - 2, e1.size - 1)
         #: identifies this solver's transcriptions in the warm starts it writes (the fast path
-        #: does not change the NLP: solvers with and without it share warm starts)
-        transcribed = replace(self.method, newton_fast_path=True)
+        #: and the cold interior point do not change the NLP: solvers with and without them
+        #: share warm starts)
+        transcribed = replace(self.method, newton_fast_path=True, cold_interior_point=True)
         self.signature = repr((self.model, transcribed, self.box, self.nonlinear))
         self._base = self._transcription(initial_mesh(self.method), eager=True)
         self.build_time = self._base.build_time
@@ -216,6 +220,7 @@ class DirectSolver:
             old = next(k for k in self._nlps if k != self._base_structure)
             del self._nlps[old]
             self._kkts.pop(old, None)
+            self._ipms.pop(old, None)
             # its meshes hold its compiled solvers: they go with it, or memory would not be bounded
             for k in [k for k, t in self._tr.items() if t.structure == old and k != self._base_key]:
                 del self._tr[k]
@@ -986,11 +991,15 @@ class DirectSolver:
         z0 = np.clip(z0, lbx, ubx)
         t0 = time.perf_counter()
         fast = self._fast_path(tr, z0, kw, p, lbx, ubx)
+        if fast is None and not use_warm:
+            fast, used = self._cold_path(tr, z0, p, lbx, ubx, qdot0), "ipm"
+        else:
+            used = "newton"
         if fast is not None and fast.converged:
             z, lam_g = fast.z, fast.lam
             lam_x = np.zeros(z.size)  # every bound of a free variable is inactive
             lam_x[tr.newton().fixed] = fast.lam_fixed
-            raw, iters, used = NEWTON_STATUS, fast.steps, "newton"
+            raw, iters = NEWTON_STATUS, fast.steps
         else:
             solver = tr._solver(warm=use_warm)
             sol = solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=tr.lbg, ubg=tr.ubg, **kw)
@@ -1002,6 +1011,8 @@ class DirectSolver:
             lam_x = np.asarray(sol["lam_x"]).ravel()
             used = "ipopt"
         solve_time = time.perf_counter() - t0
+        if fast is not None:
+            fast_path = "accepted" if fast.converged else fast.reason
         stats = SolveStats(
             iterations=iters,
             build_time_s=tr.build_time,
@@ -1015,7 +1026,7 @@ class DirectSolver:
             warm_started=use_warm,
             refinements=refinements,
             solver=used,
-            fast_path="" if fast is None else ("accepted" if fast.converged else fast.reason),
+            fast_path="" if fast is None else fast_path,
         )
         res = self._assemble(tr, problem, z, lam_g, lam_x, scale, raw, stats)
         return self._with_refinement_gate(res) if refinement_gate else res
@@ -1044,6 +1055,20 @@ class DirectSolver:
             max_steps=_FAST_STEPS,
             strict=True,
         )
+
+    def _cold_path(
+        self, tr: Transcription, z0: np.ndarray, p: np.ndarray, lbx, ubx, qdot0: float
+    ) -> IPMOutcome | None:
+        """The interior point of :mod:`ocp._ipm` from a start without multipliers, finished by
+        the fast path's strict Newton solve (None where it does not apply: torque limits, a
+        fixed mesh, or off)."""
+        method = tr.method
+        if self.box or not (method.cold_interior_point and method.phase_split):
+            return None
+        ipm = self._ipms.get(tr.structure)
+        if ipm is None:
+            ipm = self._ipms[tr.structure] = InteriorPoint(tr)
+        return ipm.solve(z0, tr.nlp_params(p), lbx, ubx, tol=method.tol, qdot0=qdot0)
 
     def _warm_start(self, tr: Transcription, z, lam_g, lam_x, scale, defect) -> DirectWarmStart:
         """The primal-dual point of ``tr``'s NLP as a warm start of this solver."""
