@@ -90,7 +90,8 @@ class Collocation:
         Without torque limits, on the two-phase mesh: solve from a start without multipliers
         (the LQR guess) by the primal-dual interior point of :mod:`ocp._ipm` on the KKT system
         of the Newton fast path, finished by the fast path's strict Newton solve and accepted
-        under the same tests; otherwise IPOPT solves from the same start.
+        under the same tests; otherwise IPOPT solves from the same start. Only with
+        ``newton_fast_path`` (without it IPOPT solves every point).
     """
 
     scheme: Literal["radau", "legendre"] = "radau"

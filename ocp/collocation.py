@@ -1061,9 +1061,10 @@ class DirectSolver:
     ) -> IPMOutcome | None:
         """The interior point of :mod:`ocp._ipm` from a start without multipliers, finished by
         the fast path's strict Newton solve (None where it does not apply: torque limits, a
-        fixed mesh, or off)."""
+        fixed mesh, or either switched off)."""
         method = tr.method
-        if self.box or not (method.cold_interior_point and method.phase_split):
+        on = method.cold_interior_point and method.newton_fast_path and method.phase_split
+        if self.box or not on:
             return None
         ipm = self._ipms.get(tr.structure)
         if ipm is None:

@@ -184,11 +184,14 @@ class SolveStats:
     continuation_steps : int
         Converged steps of a continuation in γ behind the result (indirect; 0 for direct).
     solver : str
-        Which solver produced the point: ``"ipopt"`` or ``"newton"`` (direct; then
-        ``iterations`` counts Newton steps), ``""`` where not recorded.
+        Which solver produced the point: ``"ipopt"``, ``"newton"`` (direct; then
+        ``iterations`` counts Newton steps) or ``"ipm"`` (direct, a cold start: the interior
+        point of :mod:`ocp._ipm` finished by the strict Newton solve; ``iterations`` counts
+        both), ``""`` where not recorded.
     fast_path : str
-        The direct solver's Newton fast path: ``""`` not tried, ``"accepted"``, or why it
-        refused the point (IPOPT then solved from the same start).
+        The direct solver's Newton fast path (on a cold start: the interior point): ``""`` not
+        tried, ``"accepted"``, or why it refused the point (IPOPT then solved from the same
+        start).
     """
 
     iterations: int = 0

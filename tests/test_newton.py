@@ -182,8 +182,9 @@ def test_paper_sweep_is_ipopts(paper_sweep, ipopt_only):
     assert newton >= len(ref) // 2
 
 
-def test_fast_path_not_tried_where_it_does_not_apply(solver, ipopt_only, box_solver):
-    cold = solver.solve(300.0, 0.9)  # γ > 100 from the LQR: no multipliers to start from
+def test_fast_path_not_tried_where_it_does_not_apply(model, ipopt_only, box_solver):
+    # γ > 100 from the LQR: no multipliers to start from (the cold interior point is off)
+    cold = DirectSolver(model, Collocation(cold_interior_point=False)).solve(300.0, 0.9)
     assert cold.stats.fast_path == "" and cold.stats.solver == "ipopt"
     off = ipopt_only.solve(300.0, 0.9, warm_start=cold)
     assert off.stats.fast_path == "" and off.stats.solver == "ipopt"
