@@ -28,15 +28,23 @@ Anything else is reported as not converged and the caller solves with IPOPT.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
 import qdldl
 
-from ocp._transcription import _LDL_EPS, Buffered, KKTNewton, Transcription
+from ocp._transcription import (
+    _LDL_EPS,
+    Buffered,
+    KKTNewton,
+    Transcription,
+    initial_mesh,
+    piecewise_solution,
+)
 
-__all__ = ["IPMOutcome", "InteriorPoint"]
+__all__ = ["ColdSolve", "IPMOutcome", "InteriorPoint"]
 
 #: barrier parameter at the start and its floor; it follows the KKT error,
 #: ``μ = min(μ, _MU_FRAC * error, error^1.5)``
@@ -68,10 +76,18 @@ _GAMMA_PHI = 1e-8
 _S_PHI, _S_THETA = 2.3, 1.1
 #: halvings of a step before the line search gives up
 _BACKTRACKS = 12
+#: iterative-refinement sweeps of each step
+_REFINE = 0
 #: Newton steps of the strict finish
 _NEWTON_STEPS = 6
 #: interior-point iterations before giving up
 _MAX_ITER = 40
+#: intervals of the coarse mesh of a cold start (same degree, grading and phase shares), and
+#: the fewest intervals of a fine mesh for which the coarse solve is worth it
+_COARSE_INTERVALS = 14
+_COARSE_MIN_FINE = 2 * _COARSE_INTERVALS
+#: Newton steps on the fine mesh from the interpolated coarse solution
+_FINE_NEWTON_STEPS = 8
 
 
 @dataclass(frozen=True)
@@ -127,14 +143,17 @@ class InteriorPoint:
         self.kkt: KKTNewton = tr.newton()
         z, p, f, g = (tr.nlp[k] for k in ("x", "p", "f", "g"))
         # the line search's two numbers at a trial point, no derivatives
-        self._fg = Buffered(ca.Function("ipm_fg", [z, p], [f, ca.norm_1(g)]))
+        self._fg = Buffered(ca.Function("ipm_fg", [z, p], [f, g]))
         kk = self.kkt
         self._A = kk._up.copy()  # own values on the KKT pattern (upper triangle, every diagonal)
         self._ext = np.zeros(kk._ext.size)
+        self._full = kk._full.copy()  # the exact matrix, for the refinement of the solves
         self._diag = np.zeros(kk.n)
         self._ldl: qdldl.Solver | None = None
         vel = 2 * np.arange(1, tr.switch_node) + 1  # the phase-1 velocities (sign bounds)
         self._velocity = np.flatnonzero(np.isin(kk.free, vel))
+        #: a list to record ``(iteration, KKT error, μ, δ, step, largest step, f)`` in, or None
+        self.trace: list | None = None
 
     # -- linear algebra --------------------------------------------------------------------
     def _factor(self, K_nz: np.ndarray, sigma: np.ndarray, delta: float) -> bool:
@@ -154,6 +173,17 @@ class InteriorPoint:
             return False
         D = self._ldl.factors()[1]
         return int(np.sum(D > 0)) == kk.n_free and int(np.sum(D < 0)) == kk.ng
+
+    def _solve(self, K_nz: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``(K + diag(Σ + δ, 0)) x = b`` from the last factorisation, refined against the
+        matrix without ``ε`` (the KKT matrix is ill-conditioned: unrefined, the steps are
+        inexact enough to make the convergence linear)."""
+        A = self._full
+        np.take(K_nz, self.kkt._full_src, out=A.data)
+        x = self._ldl.solve(b)
+        for _ in range(_REFINE):
+            x += self._ldl.solve(b - A @ x - self._diag * x)
+        return x
 
     def _least_squares_multipliers(self, rhs: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """``λ`` minimising ``|∇f + Jᵀλ|`` (IPOPT's start), from ``[[I, Jᵀ], [J, 0]]`` at the
@@ -178,6 +208,7 @@ class InteriorPoint:
         tol: float,
         qdot0: float,
         max_iter: int = _MAX_ITER,
+        finish: bool = True,
     ) -> IPMOutcome:
         """Solve the NLP from the primal start ``z0`` (multipliers by least squares).
 
@@ -236,6 +267,9 @@ class InteriorPoint:
             if not math.isfinite(err):
                 return self._fail(z, lam, f_, k, "the interior point diverged")
             mu = max(_MU_MIN, min(mu, _MU_FRAC * err, err**1.5))
+            if err <= handoff and mu <= _HANDOFF_MU and not finish:
+                why = f"interior point, {k} iterations (KKT error {err:.1e})"
+                return IPMOutcome(True, z, lam, np.zeros(kk.fixed.size), float(f_[0]), k, why)
             if err <= handoff and mu <= _HANDOFF_MU:
                 out = kk.solve(z, p, lam, lbx, ubx, tol=tol, max_steps=_NEWTON_STEPS, strict=True)
                 newton_tries += out.steps
@@ -263,7 +297,7 @@ class InteriorPoint:
                 if delta > _DELTA_MAX:
                     return self._fail(z, lam, f_, k, "the inertia correction failed")
             delta_last = delta
-            step = self._ldl.solve(b)
+            step = self._solve(K_nz, b)
             dx, dlam = step[:nf], step[nf:]
             dvL = mu / sL - vL - vL / sL * dx[iL]
             dvU = mu / sU - vU + vU / sU * dx[iU]
@@ -281,52 +315,57 @@ class InteriorPoint:
             if mu != mu_filter:
                 filt, mu_filter = [], mu
             found = self._filter_search(
-                z, dx, p, mu, a_max, iL, iU, lo, hi, theta, phi, slope, theta0, filt
+                z, step, p, mu, a_max, iL, iU, lo, hi, theta, phi, slope, theta0, filt
             )
             if found is None:
                 return self._fail(z, lam, f_, k, "the filter line search failed")
-            z, alpha = found
+            z, alpha, dlam = found
+            if self.trace is not None:
+                self.trace.append((k, err, mu, delta, alpha, a_max, float(f_[0])))
             lam = lam + alpha * dlam
             vL = vL + a_du * dvL
             vU = vU + a_du * dvU
         return self._fail(z, lam, f_, k, f"no convergence in {max_iter} interior-point iterations")
 
     def _filter_search(
-        self, z, dx, p, mu, alpha, iL, iU, lo, hi, theta, phi, slope, theta0, filt
-    ) -> tuple[np.ndarray, float] | None:
-        """Backtracking filter line search (Wächter & Biegler 2006): the trial point and its
-        step length, or None."""
-        free = self.kkt.free
+        self, z, step, p, mu, alpha, iL, iU, lo, hi, theta, phi, slope, theta0, filt
+    ) -> tuple[np.ndarray, float, np.ndarray] | None:
+        """Backtracking filter line search (Wächter & Biegler 2006): the trial point, its step
+        length and the multipliers' step, or None."""
+        free, nf = self.kkt.free, self.kkt.n_free
         theta_max = 1e4 * max(1.0, theta0)
         f_type_ok = slope < 0 and theta <= 1e-4 * max(1.0, theta0)
-        for _ in range(_BACKTRACKS):
+
+        def trial(dx: np.ndarray, a: float):
             zt = z.copy()
-            zt[free] += alpha * dx
+            zt[free] += a * dx
             xt = zt[free]
-            ft, g1t = self._fg(zt, p)
-            th_t = float(g1t[0])
+            ft, gt = self._fg(zt, p)
             with np.errstate(invalid="ignore", divide="ignore"):
                 barrier = np.sum(np.log(xt[iL] - lo)) + np.sum(np.log(hi - xt[iU]))
-            ph_t = float(ft[0]) - mu * barrier
-            acceptable = (
-                math.isfinite(ph_t)
-                and th_t <= theta_max
-                and all(
-                    th_t <= (1 - _GAMMA_THETA) * tj or ph_t <= pj - _GAMMA_PHI * tj
-                    for tj, pj in filt
-                )
-            )
-            if acceptable:
-                switching = slope < 0 and alpha * (-slope) ** _S_PHI > theta**_S_THETA
-                armijo = ph_t <= phi + _ARMIJO * alpha * slope
-                if switching and f_type_ok:
-                    if armijo:
-                        return zt, alpha
-                elif th_t <= (1 - _GAMMA_THETA) * theta or ph_t <= phi - _GAMMA_PHI * theta:
-                    filt.append(((1 - _GAMMA_THETA) * theta, phi - _GAMMA_PHI * theta))
-                    return zt, alpha
-                elif switching and armijo:
-                    return zt, alpha
+            return zt, float(np.sum(np.abs(gt))), float(ft[0]) - mu * barrier
+
+        def accepted(th_t: float, ph_t: float, a: float) -> bool:
+            if not (math.isfinite(ph_t) and th_t <= theta_max):
+                return False
+            if not all(
+                th_t <= (1 - _GAMMA_THETA) * tj or ph_t <= pj - _GAMMA_PHI * tj for tj, pj in filt
+            ):
+                return False
+            switching = slope < 0 and a * (-slope) ** _S_PHI > theta**_S_THETA
+            armijo = ph_t <= phi + _ARMIJO * a * slope
+            if switching and f_type_ok:
+                return armijo
+            if th_t <= (1 - _GAMMA_THETA) * theta or ph_t <= phi - _GAMMA_PHI * theta:
+                filt.append(((1 - _GAMMA_THETA) * theta, phi - _GAMMA_PHI * theta))
+                return True
+            return switching and armijo
+
+        dx, dlam = step[:nf], step[nf:]
+        for _ in range(_BACKTRACKS):
+            zt, th_t, ph_t = trial(dx, alpha)
+            if accepted(th_t, ph_t, alpha):
+                return zt, alpha, dlam
             alpha *= 0.5
         return None
 
@@ -341,3 +380,117 @@ def _max_step(s: np.ndarray, ds: np.ndarray, tau: float) -> float:
     if not np.any(neg):
         return 1.0
     return float(min(1.0, np.min(-tau * s[neg] / ds[neg])))
+
+
+class ColdSolve:
+    """A cold solve of the unboxed NLP of one mesh structure from the LQR guess.
+
+    First the interior point on a coarse mesh (``_COARSE_INTERVALS`` intervals, the method's
+    degree, grading and phase shares) from the LQR guess, to a moderate KKT error; its
+    states, controls and costates interpolated onto the fine mesh (the multipliers rebuilt
+    from the costates, ``ν = -s B λ``) start the strict Newton solve of :meth:`KKTNewton.solve`
+    there. Where that is not accepted (or the fine mesh is too small for a coarser one to
+    pay), the interior point on the fine mesh itself from the LQR guess, finished by the same
+    strict Newton solve.
+
+    Parameters
+    ----------
+    tr : Transcription
+        A fine mesh of the structure (without torque limits, with the phase split).
+    """
+
+    def __init__(self, tr: Transcription):
+        self.fine = InteriorPoint(tr)
+        self.coarse: Transcription | None = None
+        self._coarse_ipm: InteriorPoint | None = None
+        if tr.N >= _COARSE_MIN_FINE:
+            method = replace(tr.method, intervals=_COARSE_INTERVALS)
+            self.coarse = Transcription(
+                tr.model,
+                method,
+                box=False,
+                nonlinear=tr.nonlinear,
+                edges=initial_mesh(method),
+                eager=False,
+            )
+            self._coarse_ipm = InteriorPoint(self.coarse)
+
+    def solve(
+        self,
+        tr: Transcription,
+        guess: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+        z0: np.ndarray,
+        p: np.ndarray,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+        *,
+        tol: float,
+        qdot0: float,
+    ) -> IPMOutcome:
+        """Solve ``tr``'s NLP.
+
+        Parameters
+        ----------
+        tr : Transcription
+            The fine mesh (of this instance's structure).
+        guess : callable
+            The LQR closed loop, ``t -> (x (n, 2), u (n,))``.
+        z0 : numpy.ndarray
+            ``guess`` on ``tr`` (primal; its last entry the switching time).
+        p : numpy.ndarray
+            ``(γ, δ, s)``.
+        lbx, ubx : numpy.ndarray
+            ``tr``'s bounds.
+        tol : float
+            IPOPT's ``tol``.
+        qdot0 : float
+            Initial velocity [rad/s] (nonzero).
+        """
+        steps, notes = 0, []
+        if self.coarse is not None:
+            c = self.coarse
+            zc = np.clip(c.guess_from(guess, float(z0[-1])), *c.bounds(qdot0))
+            out = self._coarse_ipm.solve(
+                zc, c.nlp_params(p), *c.bounds(qdot0), tol=tol, qdot0=qdot0, finish=False
+            )
+            steps += out.steps
+            if out.converged:
+                z1, lam1 = _interpolated(c, out, tr, float(p[2]))
+                fin = tr.newton().solve(
+                    np.clip(z1, lbx, ubx),
+                    tr.nlp_params(p),
+                    lam1,
+                    lbx,
+                    ubx,
+                    tol=tol,
+                    max_steps=_FINE_NEWTON_STEPS,
+                    strict=True,
+                )
+                steps += fin.steps
+                why = f"coarse interior point (N={c.N}, {out.steps} iterations), then {fin.reason}"
+                if fin.converged:
+                    return IPMOutcome(True, fin.z, fin.lam, fin.lam_fixed, fin.f, steps, why)
+                notes.append(why)
+            else:
+                notes.append(f"coarse (N={c.N}): {out.reason}")
+        out = self.fine.solve(z0, tr.nlp_params(p), lbx, ubx, tol=tol, qdot0=qdot0)
+        why = "; ".join([*notes, out.reason])
+        return replace(out, steps=steps + out.steps, reason=why)
+
+
+def _interpolated(
+    coarse: Transcription, out: IPMOutcome, tr: Transcription, scale: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The primal-dual point of ``tr`` interpolated from a solution of ``coarse``: states and
+    controls from its polynomials, the collocation multipliers from its costates
+    (``λ = -ν / (s B)`` there, ``ν = -s B λ`` here)."""
+    X, V, ts = coarse.unpack(out.z)
+    nu = out.lam[: coarse.n_col_eq].reshape(coarse.N * coarse.d, 2)
+    lam_c = -nu / (scale * np.tile(coarse.tab.B, coarse.N))[:, None]
+    sol = piecewise_solution(coarse, X, V * tr.model.mg, ts, lam_c)
+    z = tr.guess_from(sol, ts)
+    tc = tr.node_times(ts)[tr.col_idx.ravel()]
+    lam = np.zeros(tr.ng)
+    nu = -(scale * np.tile(tr.tab.B, tr.N))[:, None] * sol.costate(tc)
+    lam[: tr.n_col_eq] = nu.ravel()
+    return z, lam

@@ -71,7 +71,7 @@ from ocp._box import (
 )
 from ocp._direct_gates import CONVERGED, NEWTON_STATUS, first_crossing, local_gates, verdict
 from ocp._interpolants import PiecewisePolynomial, ZeroSolution
-from ocp._ipm import InteriorPoint, IPMOutcome
+from ocp._ipm import ColdSolve, IPMOutcome
 from ocp._settings import Collocation, GateTolerances
 from ocp._transcription import (
     NewtonOutcome,
@@ -171,8 +171,8 @@ class DirectSolver:
         self._nlps: OrderedDict[tuple[int, int], Transcription] = OrderedDict()
         #: the box's fixed-active-set KKT systems, one per structure still in ``_nlps``
         self._kkts: dict[tuple[int, int], FixedSetKKT] = {}
-        #: the cold solve's interior points, one per structure still in ``_nlps``
-        self._ipms: dict[tuple[int, int], InteriorPoint] = {}
+        #: the cold solves (interior points), one per structure still in ``_nlps``
+        self._colds: dict[tuple[int, int], ColdSolve] = {}
         e1, e2 = initial_mesh(self.method)
         self._base_structure = (e1.size + e2.size - 2, e1.size - 1)
         #: identifies this solver's transcriptions in the warm starts it writes (the fast path
@@ -220,7 +220,7 @@ class DirectSolver:
             old = next(k for k in self._nlps if k != self._base_structure)
             del self._nlps[old]
             self._kkts.pop(old, None)
-            self._ipms.pop(old, None)
+            self._colds.pop(old, None)
             # its meshes hold its compiled solvers: they go with it, or memory would not be bounded
             for k in [k for k, t in self._tr.items() if t.structure == old and k != self._base_key]:
                 del self._tr[k]
@@ -992,7 +992,7 @@ class DirectSolver:
         t0 = time.perf_counter()
         fast = self._fast_path(tr, z0, kw, p, lbx, ubx)
         if fast is None and not use_warm:
-            fast, used = self._cold_path(tr, z0, p, lbx, ubx, qdot0), "ipm"
+            fast, used = self._cold_path(tr, problem, z0, p, lbx, ubx), "ipm"
         else:
             used = "newton"
         if fast is not None and fast.converged:
@@ -1057,19 +1057,24 @@ class DirectSolver:
         )
 
     def _cold_path(
-        self, tr: Transcription, z0: np.ndarray, p: np.ndarray, lbx, ubx, qdot0: float
+        self, tr: Transcription, problem: J2Problem, z0: np.ndarray, p: np.ndarray, lbx, ubx
     ) -> IPMOutcome | None:
-        """The interior point of :mod:`ocp._ipm` from a start without multipliers, finished by
-        the fast path's strict Newton solve (None where it does not apply: torque limits, a
-        fixed mesh, or either switched off)."""
+        """The cold solve of :class:`ocp._ipm.ColdSolve` from the LQR guess ``z0``, accepted
+        under the fast path's strict Newton tests (None where it does not apply: torque limits,
+        a fixed mesh, or either switched off)."""
         method = tr.method
         on = method.cold_interior_point and method.newton_fast_path and method.phase_split
         if self.box or not on:
             return None
-        ipm = self._ipms.get(tr.structure)
-        if ipm is None:
-            ipm = self._ipms[tr.structure] = InteriorPoint(tr)
-        return ipm.solve(z0, tr.nlp_params(p), lbx, ubx, tol=method.tol, qdot0=qdot0)
+        cold = self._colds.get(tr.structure)
+        if cold is None:
+            cold = self._colds[tr.structure] = ColdSolve(tr)
+        lqr, qdot0 = self.model.lqr(problem.delta), problem.qdot0
+
+        def guess(t):
+            return lqr.trajectory(t, qdot0)
+
+        return cold.solve(tr, guess, z0, p, lbx, ubx, tol=method.tol, qdot0=qdot0)
 
     def _warm_start(self, tr: Transcription, z, lam_g, lam_x, scale, defect) -> DirectWarmStart:
         """The primal-dual point of ``tr``'s NLP as a warm start of this solver."""
