@@ -174,6 +174,39 @@ class InteriorPoint:
         D = self._ldl.factors()[1]
         return int(np.sum(D > 0)) == kk.n_free and int(np.sum(D < 0)) == kk.ng
 
+    def _barrier_step(self, K_nz, rhs, mu, delta_last, iL, iU, sL, sU, vL, vU):
+        """The primal-dual Newton step of the barrier problem with the bound multipliers
+        eliminated (``Σ = V / S`` on the diagonal), regularised from ``δ_last / 10`` up: the
+        step, its ``δ`` and the bound multipliers' steps; None if no ``δ`` gives the inertia."""
+        nf = self.kkt.n_free
+        sigma = np.zeros(nf)
+        sigma[iL] += vL / sL
+        sigma[iU] += vU / sU
+        b = rhs.copy()
+        b[iL] += mu / sL
+        b[iU] -= mu / sU
+        delta = delta_last * _DELTA_SHRINK
+        found = self._regularised_step(K_nz, sigma, 0.0 if delta < _DELTA_FIRST else delta, b)
+        if found is None:
+            return None
+        step, delta = found
+        dx = step[:nf]
+        dvL = mu / sL - vL - vL / sL * dx[iL]
+        dvU = mu / sU - vU + vU / sU * dx[iU]
+        return step, delta, dvL, dvU
+
+    def _regularised_step(
+        self, K_nz: np.ndarray, sigma: np.ndarray, delta: float, b: np.ndarray
+    ) -> tuple[np.ndarray, float] | None:
+        """The step of ``K + diag(Σ + δ, 0)`` with the smallest ``δ`` tried (from ``delta``
+        up) at which the matrix has the inertia ``(n_free, m, 0)``: a descent direction of the
+        barrier problem's Lagrangian on the linearised constraints."""
+        while delta <= _DELTA_MAX:
+            if self._factor(K_nz, sigma, delta):
+                return self._solve(K_nz, b), delta
+            delta = _DELTA_FIRST if delta == 0.0 else delta * _DELTA_GROW
+        return None
+
     def _solve(self, K_nz: np.ndarray, b: np.ndarray) -> np.ndarray:
         """``(K + diag(Σ + δ, 0)) x = b`` from the last factorisation, refined against the
         matrix without ``ε`` (the KKT matrix is ill-conditioned: unrefined, the steps are
@@ -244,7 +277,6 @@ class InteriorPoint:
         K_nz, rhs, f_ = kk._kkt(z, p, np.zeros(kk.ng))
         lam = self._least_squares_multipliers(rhs, np.zeros(kk.ng))
         delta_last, handoff = 0.0, _HANDOFF_TOL
-        sigma = np.zeros(nf)
         filt: list[tuple[float, float]] = []
         mu_filter = mu
         theta0 = None
@@ -282,25 +314,11 @@ class InteriorPoint:
                 continue
             if k == max_iter:
                 break
-            # the barrier Newton step, bound multipliers eliminated (primal-dual Σ)
-            sigma[:] = 0.0
-            sigma[iL] += vL / sL
-            sigma[iU] += vU / sU
-            b = rhs.copy()
-            b[iL] += mu / sL
-            b[iU] -= mu / sU
-            delta = delta_last * _DELTA_SHRINK
-            if delta < _DELTA_FIRST:
-                delta = 0.0
-            while not self._factor(K_nz, sigma, delta):
-                delta = _DELTA_FIRST if delta == 0.0 else delta * _DELTA_GROW
-                if delta > _DELTA_MAX:
-                    return self._fail(z, lam, f_, k, "the inertia correction failed")
-            delta_last = delta
-            step = self._solve(K_nz, b)
-            dx, dlam = step[:nf], step[nf:]
-            dvL = mu / sL - vL - vL / sL * dx[iL]
-            dvU = mu / sU - vU + vU / sU * dx[iU]
+            found = self._barrier_step(K_nz, rhs, mu, delta_last, iL, iU, sL, sU, vL, vU)
+            if found is None:
+                return self._fail(z, lam, f_, k, "the inertia correction failed")
+            step, delta_last, dvL, dvU = found
+            dx = step[:nf]
             tau = max(_TAU_MIN, 1.0 - mu)
             a_max = min(_max_step(sL, dx[iL], tau), _max_step(sU, -dx[iU], tau))
             a_du = min(_max_step(vL, dvL, tau), _max_step(vU, dvU, tau))
@@ -321,7 +339,7 @@ class InteriorPoint:
                 return self._fail(z, lam, f_, k, "the filter line search failed")
             z, alpha, dlam = found
             if self.trace is not None:
-                self.trace.append((k, err, mu, delta, alpha, a_max, float(f_[0])))
+                self.trace.append((k, err, mu, delta_last, alpha, a_max, float(f_[0])))
             lam = lam + alpha * dlam
             vL = vL + a_du * dvL
             vU = vU + a_du * dvU

@@ -990,11 +990,12 @@ class DirectSolver:
         use_warm = bool(kw)
         z0 = np.clip(z0, lbx, ubx)
         t0 = time.perf_counter()
-        fast = self._fast_path(tr, z0, kw, p, lbx, ubx)
-        if fast is None and not use_warm:
-            fast, used = self._cold_path(tr, problem, z0, p, lbx, ubx), "ipm"
-        else:
-            used = "newton"
+        fast, used = self._fast_path(tr, z0, kw, p, lbx, ubx), "newton"
+        if (fast is None or not fast.converged) and (warm is None or not use_warm):
+            # a start from the LQR guess (with or without its duals) that Newton did not finish
+            cold = self._cold_path(tr, problem, z0, p, lbx, ubx)
+            if cold is not None:
+                fast, used = cold, "ipm"
         if fast is not None and fast.converged:
             z, lam_g = fast.z, fast.lam
             lam_x = np.zeros(z.size)  # every bound of a free variable is inactive
