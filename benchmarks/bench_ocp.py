@@ -5,14 +5,17 @@ Run: ``python benchmarks/bench_ocp.py [--repeat N] [--pool]`` (from the reposito
 Prints CPU-time medians (``time.process_time``) of
 - the build of the parametric NLP (ours: ``DirectSolver``; the Opti: ``OptiTranscription`` of
   ``bench_tools``, the same transcription written directly in ``casadi.Opti``);
-- a cold solve from the LQR guess and a warm-started solve from a neighbouring γ; ours with
-  every quality gate (re-integration, cost, Hamiltonian, refinement), the Opti without any;
+- a cold solve from the LQR guess (γ = 300; ours also the median over γ = 100…700) and a
+  warm-started solve from a neighbouring γ; ours with every quality gate (re-integration,
+  cost, Hamiltonian, refinement), the Opti without any;
 - the paper's 48-solve sweep (γ = 0…700 step 100, q̇0 = ±0.9, ±0.8, ±0.5), build included,
   warm-started continuation in γ, serial;
 and the ratio ours / Opti of each. The Opti's build excludes its ``nlpsol`` (CasADi creates
 it at the first solve: in its cold solve and its sweep). Ours is also timed with its Newton fast
 path off (``Collocation(newton_fast_path=False)``: IPOPT solves every point), and the share of
-the warm solves and of the sweep's solves the fast path produced is printed. ``--scaling`` adds
+the warm solves and of the sweep's solves the fast path produced is printed; for the cold
+solves, which solver answered (``ipm``: the interior point of ``ocp._ipm``) and its iterations
+(interior-point iterations plus Newton steps). ``--scaling`` adds
 our build at N = 50…1600 (the NLP, its Hessian and the warm IPOPT instance); ``--pool`` the
 sweep through the sweep engine on two worker processes (wall time, worker start included).
 """
@@ -32,6 +35,9 @@ from bench_tools import GAMMAS, QDOT0, OptiTranscription
 
 from ocp import Collocation, DirectSolver, PendulumModel, SolveStatus
 
+#: γ of the cold-solve row over the paper's range (q̇0 = 0.9, from the LQR guess)
+COLD_GAMMAS = (100.0, 200.0, 300.0, 400.0, 500.0, 600.0, 700.0)
+
 
 def _cpu(fn) -> tuple[float, object]:
     t0 = time.process_time()
@@ -39,7 +45,7 @@ def _cpu(fn) -> tuple[float, object]:
     return time.process_time() - t0, out
 
 
-def _bench_ours(model, method, repeat: int) -> dict[str, float]:
+def _bench_ours(model, method, repeat: int) -> dict[str, float | str]:
     med = statistics.median
     builds = [_cpu(lambda: DirectSolver(model, method))[0] for _ in range(repeat)]
     solver = DirectSolver(model, method)
@@ -50,6 +56,18 @@ def _bench_ours(model, method, repeat: int) -> dict[str, float]:
         t, r = _cpu(lambda k=k: solver.solve(300.0 + k, 0.9))
         assert r.status is SolveStatus.OPTIMAL, r.message
         cold.append(t)
+    cold_iters, cold_solver = r.stats.iterations, r.stats.solver
+    # the cold solve over the paper's range of γ: the median over γ of each γ's median
+    cold_range, range_iters, range_solvers = [], [], set()
+    for g in COLD_GAMMAS:
+        times = []
+        for k in range(repeat):
+            t, r = _cpu(lambda g=g, k=k: solver.solve(g + 0.1 * k, 0.9))
+            assert r.status is SolveStatus.OPTIMAL, r.message
+            times.append(t)
+        cold_range.append(med(times))
+        range_iters.append(r.stats.iterations)
+        range_solvers.add(r.stats.solver)
     for k in range(10 * repeat):
         t, r = _cpu(lambda k=k: solver.solve(300.0 + 10.0 * (k % 10 + 1), 0.9, warm_start=prev))
         assert r.status is SolveStatus.OPTIMAL, r.message
@@ -65,6 +83,11 @@ def _bench_ours(model, method, repeat: int) -> dict[str, float]:
     return {
         "build": med(builds),
         "cold": med(cold),
+        "cold_range": med(cold_range),
+        "iters_cold": float(cold_iters),
+        "cold_solver": cold_solver,
+        "range_iters": f"{min(range_iters)}-{max(range_iters)}",
+        "range_solvers": "/".join(sorted(range_solvers)),
         "warm": med(warm),
         "warm_solve": med(warm_solve),
         "sweep": med(sweeps),
@@ -141,12 +164,22 @@ def main() -> None:
     rows = [
         ("build parametric NLP [ms]", "build", 1e3),
         ("cold solve [ms]", "cold", 1e3),
+        ("cold, median γ=100..700 [ms]", "cold_range", 1e3),
         ("warm solve [ms]", "warm", 1e3),
         ("48-case sweep incl build [s]", "sweep", 1.0),
     ]
     for label, key, f in rows:
-        a, b, c = ours[key] * f, ipopt[key] * f, opti[key] * f
-        print(f"{label:28s}{a:10.2f}{b:11.2f}{c:10.2f}{a / c:10.2f}x")
+        a, b = ours[key] * f, ipopt[key] * f
+        if key in opti:
+            c = opti[key] * f
+            print(f"{label:28s}{a:10.2f}{b:11.2f}{c:10.2f}{a / c:10.2f}x")
+        else:
+            print(f"{label:28s}{a:10.2f}{b:11.2f}{'-':>10s}{'-':>11s}")
+    for name, res in (("ours", ours), ("IPOPT only", ipopt)):
+        print(
+            f"  {name} cold: γ=300 by {res['cold_solver']}, {res['iters_cold']:.0f} iterations; "
+            f"γ=100..700 by {res['range_solvers']}, {res['range_iters']} iterations"
+        )
     print(
         f"  ours warm: solve {1e3 * ours['warm_solve']:.2f} ms (wall) of "
         f"{1e3 * ours['warm']:.2f} ms, {ours['iters_warm']:.0f} iterations; Newton fast path "
