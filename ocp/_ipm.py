@@ -74,6 +74,8 @@ _ARMIJO = 1e-4
 _GAMMA_THETA = 1e-5
 _GAMMA_PHI = 1e-8
 _S_PHI, _S_THETA = 2.3, 1.1
+#: forget the filter where it blocks every step (rather than give up)
+_FILTER_RESET = True
 #: halvings of a step before the line search gives up
 _BACKTRACKS = 12
 #: iterative-refinement sweeps of each step
@@ -332,7 +334,7 @@ class InteriorPoint:
             slope -= mu * (float(np.sum(dx[iL] / sL)) - float(np.sum(dx[iU] / sU)))
             if mu != mu_filter:
                 filt, mu_filter = [], mu
-            found = self._filter_search(
+            found = self._line_search(
                 z, step, p, mu, a_max, iL, iU, lo, hi, theta, phi, slope, theta0, filt
             )
             if found is None:
@@ -344,6 +346,16 @@ class InteriorPoint:
             vL = vL + a_du * dvL
             vU = vU + a_du * dvU
         return self._fail(z, lam, f_, k, f"no convergence in {max_iter} interior-point iterations")
+
+    def _line_search(self, *args):
+        """:meth:`_filter_search`; where the filter blocks every trial point, once more with
+        the filter forgotten (it may hold on to an early, poor point)."""
+        found = self._filter_search(*args)
+        filt = args[-1]
+        if found is None and filt and _FILTER_RESET:
+            filt.clear()
+            found = self._filter_search(*args)
+        return found
 
     def _filter_search(
         self, z, step, p, mu, alpha, iL, iU, lo, hi, theta, phi, slope, theta0, filt
