@@ -23,6 +23,12 @@ iterate with the exact bounds: the point is accepted only under the Newton fast 
 (IPOPT's ``tol`` on the unscaled residuals strictly inside every bound, so that the bound
 multipliers are zero; quadratic convergence seen; the KKT inertia of a strict local minimum).
 Anything else is reported as not converged and the caller solves with IPOPT.
+
+:class:`ColdSolve` runs the interior point first on a coarse mesh (14 intervals: its
+iterations are a quarter of the price) only to that KKT error, interpolates the solution and
+its costates onto the fine mesh and finishes there by the strict Newton solve alone; the
+interior point on the fine mesh is its fallback. Measured with ``benchmarks/bench_ocp.py``
+(N = 50): the cold solve with every gate about half of IPOPT's.
 """
 
 from __future__ import annotations
@@ -78,8 +84,6 @@ _S_PHI, _S_THETA = 2.3, 1.1
 _FILTER_RESET = True
 #: halvings of a step before the line search gives up
 _BACKTRACKS = 12
-#: iterative-refinement sweeps of each step
-_REFINE = 0
 #: Newton steps of the strict finish
 _NEWTON_STEPS = 6
 #: interior-point iterations before giving up
@@ -99,7 +103,8 @@ class IPMOutcome:
     Attributes
     ----------
     converged : bool
-        The strict Newton finish accepted the point (see :meth:`KKTNewton.solve`).
+        The strict Newton finish accepted the point (see :meth:`KKTNewton.solve`); without
+        the finish (``finish=False``), the KKT error reached the hand-over level.
     z, lam : numpy.ndarray
         The last point and its constraint multipliers (CasADi's sign convention).
     lam_fixed : numpy.ndarray
@@ -149,7 +154,6 @@ class InteriorPoint:
         kk = self.kkt
         self._A = kk._up.copy()  # own values on the KKT pattern (upper triangle, every diagonal)
         self._ext = np.zeros(kk._ext.size)
-        self._full = kk._full.copy()  # the exact matrix, for the refinement of the solves
         self._diag = np.zeros(kk.n)
         self._ldl: qdldl.Solver | None = None
         vel = 2 * np.arange(1, tr.switch_node) + 1  # the phase-1 velocities (sign bounds)
@@ -205,20 +209,14 @@ class InteriorPoint:
         barrier problem's Lagrangian on the linearised constraints."""
         while delta <= _DELTA_MAX:
             if self._factor(K_nz, sigma, delta):
-                return self._solve(K_nz, b), delta
+                return self._solve(b), delta
             delta = _DELTA_FIRST if delta == 0.0 else delta * _DELTA_GROW
         return None
 
-    def _solve(self, K_nz: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """``(K + diag(Σ + δ, 0)) x = b`` from the last factorisation, refined against the
-        matrix without ``ε`` (the KKT matrix is ill-conditioned: unrefined, the steps are
-        inexact enough to make the convergence linear)."""
-        A = self._full
-        np.take(K_nz, self.kkt._full_src, out=A.data)
-        x = self._ldl.solve(b)
-        for _ in range(_REFINE):
-            x += self._ldl.solve(b - A @ x - self._diag * x)
-        return x
+    def _solve(self, b: np.ndarray) -> np.ndarray:
+        """A step from the last factorisation (not refined: refinement against the matrix
+        without ``ε`` did not change the iterations, and the strict Newton finish refines)."""
+        return self._ldl.solve(b)
 
     def _least_squares_multipliers(self, rhs: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """``λ`` minimising ``|∇f + Jᵀλ|`` (IPOPT's start), from ``[[I, Jᵀ], [J, 0]]`` at the
@@ -261,6 +259,9 @@ class InteriorPoint:
             Initial velocity [rad/s], nonzero: the scale of the velocity bounds' relaxation.
         max_iter : int
             Interior-point iterations before giving up.
+        finish : bool
+            Finish by the strict Newton solve; without, return the iterate once the KKT
+            error is at the hand-over level (a start for another mesh).
         """
         kk = self.kkt
         free, nf = kk.free, kk.n_free

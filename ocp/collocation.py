@@ -17,7 +17,11 @@ parameters, and reused: every solve only sets numbers.
 
 Solvers
 -------
-IPOPT solves from the LQR guess. From a start with multipliers (a neighbouring solution, the
+From the LQR guess without multipliers (γ > 100, or where Newton from the LQR's duals is
+refused), the interior point of :mod:`ocp._ipm` on the fast path's KKT system solves
+(``Collocation.cold_interior_point``): on a coarse mesh, interpolated onto this one and
+finished by the fast path's strict Newton solve, kept only under its tests; otherwise IPOPT
+solves from the LQR guess. From a start with multipliers (a neighbouring solution, the
 LQR's costates near γ = 0) without torque limits, Newton's method on the NLP's KKT system is
 tried first (``Collocation.newton_fast_path``; a sparse LDLᵀ whose pivots give the inertia) and
 its point is kept only if it is IPOPT's answer: KKT residuals at IPOPT's ``tol`` strictly inside
