@@ -58,7 +58,7 @@ _MU_INIT = 1e-4
 _MU_MIN = 1e-12
 _MU_FRAC = 0.1
 #: relaxation of the phase-1 velocity bounds while iterating, times ``|q̇0|``
-_RELAX = 0.2
+_RELAX = 0.5
 #: a start on or outside a bound is moved this far inside (absolute; velocities [rad/s], the
 #: switching time [s])
 _BOUND_PUSH = 1e-6
