@@ -69,10 +69,12 @@ _HANDOFF_TOL = 1e-3
 _HANDOFF_MU = 1e-4
 _RETRY_FACTOR = 1e-3
 #: inertia correction: first try, growth on a wrong inertia, largest, shrink per iteration
+#: (and after an iteration whose first try was too small)
 _DELTA_FIRST = 1e-4
 _DELTA_GROW = 8.0
 _DELTA_MAX = 1e10
 _DELTA_SHRINK = 0.1
+_DELTA_SHRINK_AFTER_FAIL = 0.5
 #: fraction-to-the-boundary floor; Armijo constant; filter margins and switching exponents
 #: (IPOPT's defaults)
 _TAU_MIN = 0.99
@@ -182,7 +184,7 @@ class InteriorPoint:
 
     def _barrier_step(self, K_nz, rhs, mu, delta_last, iL, iU, sL, sU, vL, vU):
         """The primal-dual Newton step of the barrier problem with the bound multipliers
-        eliminated (``Σ = V / S`` on the diagonal), regularised from ``δ_last / 10`` up: the
+        eliminated (``Σ = V / S`` on the diagonal), regularised from a share of ``δ_last`` up: the
         step, its ``δ`` and the bound multipliers' steps; None if no ``δ`` gives the inertia."""
         nf = self.kkt.n_free
         sigma = np.zeros(nf)
@@ -191,11 +193,15 @@ class InteriorPoint:
         b = rhs.copy()
         b[iL] += mu / sL
         b[iU] -= mu / sU
-        delta = delta_last * _DELTA_SHRINK
-        found = self._regularised_step(K_nz, sigma, 0.0 if delta < _DELTA_FIRST else delta, b)
+        delta = delta_last * self._shrink
+        delta = 0.0 if delta < _DELTA_FIRST else delta
+        found = self._regularised_step(K_nz, sigma, delta, b)
         if found is None:
             return None
-        step, delta = found
+        step, tried = found
+        # a first try that was too small: shrink less from this δ next time
+        self._shrink = _DELTA_SHRINK if tried == delta else _DELTA_SHRINK_AFTER_FAIL
+        delta = tried
         dx = step[:nf]
         dvL = mu / sL - vL - vL / sL * dx[iL]
         dvU = mu / sU - vU + vU / sU * dx[iU]
@@ -280,6 +286,7 @@ class InteriorPoint:
         K_nz, rhs, f_ = kk._kkt(z, p, np.zeros(kk.ng))
         lam = self._least_squares_multipliers(rhs, np.zeros(kk.ng))
         delta_last, handoff = 0.0, _HANDOFF_TOL
+        self._shrink = _DELTA_SHRINK
         filt: list[tuple[float, float]] = []
         mu_filter = mu
         theta0 = None
