@@ -8,6 +8,8 @@ import itertools
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import ocp._ipm as ipm_mod
 from ocp import Collocation, DirectSolver, OCPResult, SolveStatus
@@ -68,6 +70,21 @@ def test_cold_solve_is_ipopts_optimum(pairs, gamma, qdot0, delta, nonlinear):
 def test_cold_solve_is_ipopts_optimum_on_other_meshes(pairs, N, gamma, qdot0):
     new, ref = pairs(N)
     _same(new.solve(gamma, qdot0), ref.solve(gamma, qdot0))
+
+
+@settings(max_examples=8, deadline=None)
+@given(
+    gamma=st.floats(100.0, 3000.0),
+    qdot0=st.floats(0.05, 1.2) | st.floats(-1.2, -0.05),
+    delta=st.floats(0.0, 1.0),
+)
+def test_cold_solve_is_ipopts_optimum_everywhere(pairs, gamma, qdot0, delta):
+    """A family of cold starts (no LQR duals above γ = 100): whichever solver answers, the
+    optimum is IPOPT's."""
+    new, ref = pairs(50)
+    a = new._solve_on(new._base, new.problem(gamma, qdot0, delta), None, refinements=0)
+    b = ref._solve_on(ref._base, ref.problem(gamma, qdot0, delta), None, refinements=0)
+    _same(a, b)
 
 
 def test_zero_impact_is_trivial_either_way(pairs):
