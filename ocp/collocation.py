@@ -1016,8 +1016,6 @@ class DirectSolver:
             lam_x = np.asarray(sol["lam_x"]).ravel()
             used = "ipopt"
         solve_time = time.perf_counter() - t0
-        if fast is not None:
-            fast_path = "accepted" if fast.converged else fast.reason
         stats = SolveStats(
             iterations=iters,
             build_time_s=tr.build_time,
@@ -1031,7 +1029,7 @@ class DirectSolver:
             warm_started=use_warm,
             refinements=refinements,
             solver=used,
-            fast_path="" if fast is None else fast_path,
+            fast_path="" if fast is None else ("accepted" if fast.converged else fast.reason),
         )
         res = self._assemble(tr, problem, z, lam_g, lam_x, scale, raw, stats)
         return self._with_refinement_gate(res) if refinement_gate else res
