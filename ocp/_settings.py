@@ -89,6 +89,12 @@ class Collocation:
         same solver: Newton with the active set predicted from it held and corrected, the
         point kept only if it is a KKT point of the box NLP (outward multipliers on the
         held controls) with that inertia; otherwise IPOPT solves.
+    cold_interior_point : bool
+        Without torque limits, on the two-phase mesh: solve from a start without multipliers
+        (the LQR guess) by the primal-dual interior point of :mod:`ocp._ipm` on the KKT system
+        of the Newton fast path, finished by the fast path's strict Newton solve and accepted
+        under the same tests; otherwise IPOPT solves from the same start. Only with
+        ``newton_fast_path`` (without it IPOPT solves every point).
     """
 
     scheme: Literal["radau", "legendre"] = "radau"
@@ -105,6 +111,7 @@ class Collocation:
     cost_quadrature: Literal["exact", "collocation"] = "exact"
     gates: GateTolerances = field(default_factory=GateTolerances)
     newton_fast_path: bool = True
+    cold_interior_point: bool = True
 
     def __post_init__(self) -> None:
         if self.cost_quadrature not in ("exact", "collocation"):
@@ -136,7 +143,7 @@ class Collocation:
             raise ValueError(f"tol must be > 0, got {t}")
         if not isinstance(self.gates, GateTolerances):
             raise ValueError("gates must be a GateTolerances")
-        for name in ("newton_fast_path",):
+        for name in ("newton_fast_path", "cold_interior_point"):
             if not isinstance(getattr(self, name), bool | np.bool_):
                 raise ValueError(f"{name} must be True or False, got {getattr(self, name)!r}")
 

@@ -17,7 +17,11 @@ parameters, and reused: every solve only sets numbers.
 
 Solvers
 -------
-IPOPT solves from the LQR guess. From a start with multipliers (a neighbouring solution, the
+From the LQR guess without multipliers (γ > 100, or where Newton from the LQR's duals is
+refused), the interior point of :mod:`ocp._ipm` on the fast path's KKT system solves
+(``Collocation.cold_interior_point``): on a coarse mesh, interpolated onto this one and
+finished by the fast path's strict Newton solve, kept only under its tests; otherwise IPOPT
+solves from the LQR guess. From a start with multipliers (a neighbouring solution, the
 LQR's costates near γ = 0) without torque limits, Newton's method on the NLP's KKT system is
 tried first (``Collocation.newton_fast_path``; a sparse LDLᵀ whose pivots give the inertia) and
 its point is kept only if it is IPOPT's answer: KKT residuals at IPOPT's ``tol`` strictly inside
@@ -80,6 +84,7 @@ from ocp._box import (
 )
 from ocp._direct_gates import CONVERGED, NEWTON_STATUS, first_crossing, local_gates, verdict
 from ocp._interpolants import PiecewisePolynomial, ZeroSolution
+from ocp._ipm import ColdSolve, IPMOutcome
 from ocp._settings import Collocation, GateTolerances
 from ocp._transcription import (
     KKTNewton,
@@ -194,11 +199,14 @@ class DirectSolver:
         self._kkts: dict[tuple[int, int], KKTNewton] = {}
         #: maps from a mesh structure to its bisection (:func:`_bisection_maps`)
         self._bisections: dict[tuple[tuple[int, int], tuple[int, int]], tuple] = {}
+        #: the cold solves (interior points), one per structure still in ``_nlps``
+        self._colds: dict[tuple[int, int], ColdSolve] = {}
         e1, e2 = initial_mesh(self.method)
         self._base_structure = (e1.size + e2.size - 2, e1.size - 1)
         #: identifies this solver's transcriptions in the warm starts it writes (the fast path
-        #: does not change the NLP: solvers with and without it share warm starts)
-        transcribed = replace(self.method, newton_fast_path=True)
+        #: and the cold interior point do not change the NLP: solvers with and without them
+        #: share warm starts)
+        transcribed = replace(self.method, newton_fast_path=True, cold_interior_point=True)
         self.signature = repr((self.model, transcribed, self.box, self.nonlinear))
         self._base = self._transcription(initial_mesh(self.method), eager=True)
         self.build_time = self._base.build_time
@@ -242,6 +250,7 @@ class DirectSolver:
             self._kkts.pop(old, None)
             for k in [k for k in self._bisections if old in k]:
                 del self._bisections[k]
+            self._colds.pop(old, None)
             # its meshes hold its compiled solvers: they go with it, or memory would not be bounded
             for k in [k for k, t in self._tr.items() if t.structure == old and k != self._base_key]:
                 del self._tr[k]
@@ -1153,12 +1162,17 @@ class DirectSolver:
         z0 = np.clip(z0, lbx, ubx)
         t0 = time.perf_counter()
         p_start = self._continuation_start(tr, warm, problem)
-        fast = self._fast_path(tr, z0, kw, p, lbx, ubx, p_start)
+        fast, used = self._fast_path(tr, z0, kw, p, lbx, ubx, p_start), "newton"
+        if (fast is None or not fast.converged) and (warm is None or not use_warm):
+            # a start from the LQR guess (with or without its duals) that Newton did not finish
+            cold = self._cold_path(tr, problem, z0, p, lbx, ubx)
+            if cold is not None:
+                fast, used = cold, "ipm"
         if fast is not None and fast.converged:
             z, lam_g = fast.z, fast.lam
             lam_x = np.zeros(z.size)  # every bound of a free variable is inactive
             lam_x[tr.newton().fixed] = fast.lam_fixed
-            raw, iters, used = NEWTON_STATUS, fast.steps, "newton"
+            raw, iters = NEWTON_STATUS, fast.steps
         else:
             solver = tr._solver(warm=use_warm)
             sol = solver(x0=z0, p=p, lbx=lbx, ubx=ubx, lbg=tr.lbg, ubg=tr.ubg, **kw)
@@ -1265,6 +1279,26 @@ class DirectSolver:
             return None
         scale = 1.0 / self.model.lqr(problem.delta).cost(problem.qdot0)
         return np.array([warm.problem.gamma, warm.problem.delta, scale])
+
+    def _cold_path(
+        self, tr: Transcription, problem: J2Problem, z0: np.ndarray, p: np.ndarray, lbx, ubx
+    ) -> IPMOutcome | None:
+        """The cold solve of :class:`ocp._ipm.ColdSolve` from the LQR guess ``z0``, accepted
+        under the fast path's strict Newton tests (None where it does not apply: torque limits,
+        a fixed mesh, or either switched off)."""
+        method = tr.method
+        on = method.cold_interior_point and method.newton_fast_path and method.phase_split
+        if self.box or not on:
+            return None
+        cold = self._colds.get(tr.structure)
+        if cold is None:
+            cold = self._colds[tr.structure] = ColdSolve(tr)
+        lqr, qdot0 = self.model.lqr(problem.delta), problem.qdot0
+
+        def guess(t):
+            return lqr.trajectory(t, qdot0)
+
+        return cold.solve(tr, guess, z0, p, lbx, ubx, tol=method.tol, qdot0=qdot0)
 
     def _warm_start(self, tr: Transcription, z, lam_g, lam_x, scale, defect) -> DirectWarmStart:
         """The primal-dual point of ``tr``'s NLP as a warm start of this solver."""
