@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib import colormaps
+from matplotlib import colormaps, rc_context
 from matplotlib.axes import Axes
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import BoundaryNorm, ListedColormap, Normalize
@@ -996,6 +996,36 @@ class FigureOutcome:
         return self.skipped is None
 
 
+def _lay_out(fig: Figure, dpi: float) -> None:
+    """Run the figure's layout engine once, as ``savefig`` of a PNG at ``dpi`` does, then drop it.
+
+    With a layout engine, every ``savefig`` draws the whole figure once without output (to lay
+    it out: ticks, text extents) before the draw that renders; with the engine removed it
+    draws once. The layout is computed here with the renderer of the PNG (Agg at ``dpi``),
+    as the PNG's ``savefig`` would, and both formats keep it, so PNG and PDF have the same
+    layout and each is drawn once.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    engine = fig.get_layout_engine()
+    if engine is None or not fig.axes:
+        return
+    canvas, dpi0 = fig.canvas, fig.dpi
+    FigureCanvasAgg(fig)  # the layout engine measures text with the canvas' renderer
+    fig.dpi = dpi
+    try:
+        engine.execute(fig)
+    except ValueError:  # what Figure.draw does with a layout that cannot be satisfied
+        pass
+    finally:
+        fig.dpi = dpi0
+        fig.set_canvas(canvas)
+    # None, not "none": "none" leaves a placeholder engine, and savefig still lays out (draws)
+    # for any engine that is not None; None means "the rcParams' default", kept off here
+    with rc_context({"figure.autolayout": False, "figure.constrained_layout.use": False}):
+        fig.set_layout_engine(None)
+
+
 def _draw(store: RunStore, name: str, log: Log) -> FigureOutcome:
     """Draw one figure and write its PNG and PDF (a :class:`FigureDataError` skips it)."""
     try:
@@ -1005,14 +1035,12 @@ def _draw(store: RunStore, name: str, log: Log) -> FigureOutcome:
         return FigureOutcome(name, skipped=str(exc))
     out_dir = store.root / "figures"
     out_dir.mkdir(parents=True, exist_ok=True)
+    _lay_out(fig, _DPI)
     paths = []
     for ext in ("png", "pdf"):
         path = out_dir / f"{name}.{ext}"
         fig.savefig(path, dpi=_DPI, metadata={"Title": f"{store.config.name}: {name}"})
         paths.append(path)
-        # the layout of the first format is the figure's: the second keeps it instead of
-        # running the constrained layout again (a third of the second draw's time)
-        fig.set_layout_engine("none")
     # a pyplot-free Figure holds no global reference: dropping it releases its artists (no
     # fig.clear(), which rebuilds every axis only to throw it away)
     del fig
