@@ -1203,6 +1203,22 @@ class FigureRun:
         """
         total = len(self.names)
         try:
+            self.draw(on_progress)
+            self._receive(block=True)
+            on_progress("figures", len(self._outcomes), total)
+        finally:
+            self.cancel()
+        return {n: self._outcomes[n] for n in self.names}
+
+    def draw(self, on_progress: OnProgress = no_progress) -> None:
+        """Draw figures in this process until none is left to take, without waiting for the
+        helper (which may still be drawing its last one); :meth:`finish` collects them all.
+
+        ``on_progress("figures", done, total)`` as in :meth:`finish`. An exception raised
+        while drawing ends the helper too.
+        """
+        total = len(self.names)
+        try:
             on_progress("figures", len(self._outcomes), total)
             while (name := self._take()) is not None:
                 try:
@@ -1212,11 +1228,9 @@ class FigureRun:
                     raise
                 self._receive(block=False)
                 on_progress("figures", len(self._outcomes), total)
-            self._receive(block=True)
-            on_progress("figures", len(self._outcomes), total)
-        finally:
+        except BaseException:
             self.cancel()
-        return {n: self._outcomes[n] for n in self.names}
+            raise
 
     def cancel(self) -> None:
         """End the helper process (if running) and release its pipe."""

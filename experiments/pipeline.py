@@ -33,7 +33,7 @@ from experiments.records import (
 )
 from experiments.store import RunStore
 from experiments.sweep import case_id, run_sweep
-from experiments.switching import dwell_certificate, dwell_inputs, write_switching_study
+from experiments.switching import run_switching_study, switching_inputs, write_study
 
 if TYPE_CHECKING:
     from experiments._helper import Helper
@@ -389,6 +389,7 @@ def analyse(
     on_progress: OnProgress = no_progress,
     figure_data_ready: Callable[[], None] | None = None,
     helper: Helper | None = None,
+    while_waiting: Callable[[], None] | None = None,
 ) -> dict:
     """Fits, certificates, closed loop, recovery and Fig. 3 data, written into the store.
 
@@ -396,8 +397,10 @@ def analyse(
     the phases (see :mod:`experiments.progress`). ``figure_data_ready()`` is called as soon
     as everything the figures read is in the store (fits, closed loop, Fig. 3 data), before
     the certificates, the switching study and the recovery table. With a ``helper``
-    (:class:`experiments._helper.Helper`), the certificates are computed there while this
-    process simulates; the numbers are the same.
+    (:class:`experiments._helper.Helper`), the switching study and the certificates are
+    computed there while this process bisects the recovery, and ``while_waiting()`` is
+    called before their results are collected (``ankle run`` draws figures then); the
+    numbers are the same.
 
     Returns
     -------
@@ -424,22 +427,27 @@ def analyse(
         store.write_arrays("lqr.npz", lqr, meta={"qdot0": cfg.lqr_figure.qdot0})
     if figure_data_ready is not None:
         figure_data_ready()
-    # the helper (if any) computes the certificates while this process bisects the recovery
-    dwell_args = dwell_inputs(store) if cfg.closed_loop is not None else None
+    # the helper (if any) runs the switching study (with its dwell-time certificate) and the
+    # certificates while this process bisects the recovery
+    switching = switching_inputs(store) if cfg.closed_loop is not None else None
     cert_gains = _gains_by_gamma(fits, cfg.certificates.fit, study) if cfg.certificates else None
-    t_cert = time.perf_counter()
     if helper is not None:
-        if dwell_args is not None:
-            helper.submit(dwell_certificate, *dwell_args)
+        if switching is not None:
+            helper.submit(run_switching_study, switching)
         if cert_gains is not None:
             helper.submit(_certificates_record, cfg, cert_gains)
-    t0 = time.perf_counter()
+    t0 = t_cert = time.perf_counter()
     rec = _recovery(cfg, fits, study, on_progress) if cfg.closed_loop is not None else None
     cl_seconds += time.perf_counter() - t0
-    dwell = helper.result() if helper is not None and dwell_args is not None else None
+    if helper is not None and while_waiting is not None:
+        while_waiting()
+    t0 = time.perf_counter()
+    if switching is not None:
+        got = helper.result() if helper is not None else run_switching_study(switching)
+        write_study(store, got)
+    cl_seconds += time.perf_counter() - t0
+    t_cert = t_cert if helper is not None else time.perf_counter()
     if cfg.certificates is not None:
-        if helper is None:
-            t_cert = time.perf_counter()
         certs = _certificates(cfg, cert_gains, helper, on_progress)
         write_certificates(store, certs)
         result["expectations_passed"] = passed = certs.expectations_passed
@@ -449,12 +457,10 @@ def analyse(
             else f"expectations {'passed' if passed else 'FAILED'}"
         )
         log(f"certificates: {verdict} ({time.perf_counter() - t_cert:.1f} s)")
+    if rec is not None:
+        store.write_json("recovery.json", rec)
     if cfg.closed_loop is not None:
-        t0 = time.perf_counter()
-        write_switching_study(store, certificate=dwell)
-        if rec is not None:
-            store.write_json("recovery.json", rec)
-        log(f"closed loop and recoverable impact ({cl_seconds + time.perf_counter() - t0:.1f} s)")
+        log(f"closed loop and recoverable impact ({cl_seconds:.1f} s)")
     analyse_design(store, log=log, on_progress=on_progress)
     return result
 
@@ -560,6 +566,8 @@ def run_experiment(
                 on_progress=on_progress,
                 figure_data_ready=start_figures if figures else None,
                 helper=helper,
+                # while the helper finishes the certificates, this process draws figures
+                while_waiting=lambda: drawing[0].draw(on_progress) if drawing else None,
             )
             store.record_derived()
             if config.validation is not None:

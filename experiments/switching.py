@@ -1,9 +1,11 @@
 """Switching under velocity noise: the closed loop of a run with hysteresis and dwell.
 
-:func:`write_switching_study` (called by the analysis) simulates the run's closed-loop study
-(the fitted gains at the largest γ, the closed-loop impact) with a noisy velocity measurement,
-under the paper's sign rule, two hysteresis bands and the certified dwell time, and writes
-``switching.json``; :func:`switching_section` turns it into the report's section without
+:func:`switching_study` simulates the run's closed-loop study (the fitted gains at the
+largest γ, the closed-loop impact) with a noisy velocity measurement, under the paper's sign
+rule, two hysteresis bands and the certified dwell time; :func:`write_switching_study` writes it
+as ``switching.json``. The analysis runs it as :func:`run_switching_study` of
+:func:`switching_inputs` (plain data, so that a helper process can run it) and writes it with
+:func:`write_study`. :func:`switching_section` turns it into the report's section without
 simulating anything.
 """
 
@@ -18,11 +20,15 @@ if TYPE_CHECKING:
     from experiments.store import RunStore
 
 __all__ = [
+    "SwitchingInputs",
     "SwitchingRow",
     "SwitchingStudy",
     "read_switching",
+    "run_switching_study",
+    "switching_inputs",
     "switching_section",
     "switching_study",
+    "write_study",
     "write_switching_study",
 ]
 
@@ -139,6 +145,38 @@ def dwell_certificate(gains: tuple[float, ...], model: Any) -> CertifiedDwell:
     return CertifiedDwell(certified=bool(cert.certified), dwell=float(cert.dwell))
 
 
+@dataclass(frozen=True)
+class SwitchingInputs:
+    """What :func:`run_switching_study` reads of a run (plain data: it crosses to a helper
+    process, which then needs no run directory)."""
+
+    #: the stored closed-loop simulation the study starts from (the largest γ)
+    record: Any
+    #: the plant of the study (:meth:`StudySelection.plant`)
+    model: Any
+    #: simulated time [s]: :data:`HORIZON`, at most the closed-loop horizon
+    horizon: float
+    #: δ of J2 (eq. 8), of the run's studies
+    delta: float
+
+
+def switching_inputs(store: RunStore) -> SwitchingInputs | None:
+    """The inputs of the run's switching study (``None`` without a closed-loop study)."""
+    from experiments.records import StudySelection
+
+    cl = store.config.closed_loop
+    got = _study_run(store)
+    if cl is None or got is None:
+        return None
+    rec, model = got
+    return SwitchingInputs(
+        record=rec,
+        model=model,
+        horizon=min(HORIZON, cl.horizon),
+        delta=StudySelection.of(store.config).delta,
+    )
+
+
 def switching_study(
     store: RunStore, *, certificate: CertifiedDwell | None = None
 ) -> SwitchingStudy | None:
@@ -150,17 +188,20 @@ def switching_study(
     band with that dwell (the rule a robot can run with a stability certificate).
     ``certificate`` is that certificate if computed beforehand (:func:`dwell_inputs`).
     """
-    from experiments.records import StudySelection
+    inputs = switching_inputs(store)
+    return None if inputs is None else run_switching_study(inputs, certificate=certificate)
+
+
+def run_switching_study(
+    inputs: SwitchingInputs, *, certificate: CertifiedDwell | None = None
+) -> SwitchingStudy:
+    """:func:`switching_study` of :func:`switching_inputs` (the dwell-time certificate is
+    computed here unless given)."""
     from fitting import SwitchedGains, simulate
 
-    cl = store.config.closed_loop
-    got = _study_run(store)
-    if cl is None or got is None:
-        return None
-    rec, model = got
+    rec, model, horizon = inputs.record, inputs.model, inputs.horizon
     gains = SwitchedGains(*rec.gains.as_list())
     cert = dwell_certificate(gains.as_tuple(), model) if certificate is None else certificate
-    horizon = min(HORIZON, cl.horizon)
     rules = [(b * NOISE, 0.0) for b in BANDS]
     if cert.certified:
         rules += [(0.0, cert.dwell), (BANDS[-1] * NOISE, cert.dwell)]
@@ -174,7 +215,7 @@ def switching_study(
             saturate=rec.saturated,
             horizon=horizon,
             gamma=rec.gamma,
-            delta=StudySelection.of(store.config).delta,
+            delta=inputs.delta,
             noise=NOISE,
             noise_rate=NOISE_RATE,
             seed=SEED,
@@ -211,9 +252,14 @@ def write_switching_study(
 ) -> SwitchingStudy | None:
     """:func:`switching_study`, written to ``switching.json`` (nothing if there is none)."""
     study = switching_study(store, certificate=certificate)
+    write_study(store, study)
+    return study
+
+
+def write_study(store: RunStore, study: SwitchingStudy | None) -> None:
+    """Write ``switching.json`` (nothing if ``study`` is ``None``)."""
     if study is not None:
         store.write_json("switching.json", study.to_json())  # the store encodes NaN/inf
-    return study
 
 
 def read_switching(store: RunStore) -> SwitchingStudy | None:
