@@ -186,7 +186,7 @@ def certify_config(
     ValueError
         If the config has no ``certificates`` section.
     """
-    from stability import certify_gain_sets
+    from stability import Certifier, certify_gain_sets
 
     c = cfg.certificates
     if c is None:
@@ -199,12 +199,14 @@ def certify_config(
             passed=False,
             message=f"no successful fit in group {c.fit!r}: nothing to certify (see fits.json)",
         ), {}
-    model = StudySelection.of(cfg).plant()
+    # one certifier: its LMIs are built (canonicalised) once for both sweeps; every solve
+    # starts cold (warm_start=False), so no certificate depends on what was solved before
+    certifier = Certifier(model=StudySelection.of(cfg).plant())
     reports = {
         "fitted": certify_gain_sets(
             {g: v.as_list() for g, v in gains.items()},
             rate_bound=c.rate_bound,
-            model=model,
+            certifier=certifier,
             expectations=[e.model_dump(exclude_none=True) for e in c.expectations],
             on_progress=partial(on_progress, "certificates fitted"),
         )
@@ -213,7 +215,7 @@ def certify_config(
         reports["paper"] = certify_gain_sets(
             {float(k.split()[-1]): v for k, v in c.paper_gains.items()},
             rate_bound=c.rate_bound,
-            model=model,
+            certifier=certifier,
             expectations=[e.model_dump(exclude_none=True) for e in c.paper_expectations],
             on_progress=partial(on_progress, "certificates paper"),
         )
