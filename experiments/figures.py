@@ -1010,8 +1010,10 @@ def _lay_out(fig: Figure, dpi: float) -> None:
     engine = fig.get_layout_engine()
     if engine is None or not fig.axes:
         return
-    canvas, dpi0 = fig.canvas, fig.dpi
-    FigureCanvasAgg(fig)  # the layout engine measures text with the canvas' renderer
+    dpi0 = fig.dpi
+    # the layout engine measures text with the canvas' renderer; the canvas stays, so that
+    # the PNG is drawn by the same renderer and finds its text extents in matplotlib's cache
+    FigureCanvasAgg(fig)
     fig.dpi = dpi
     try:
         engine.execute(fig)
@@ -1019,7 +1021,6 @@ def _lay_out(fig: Figure, dpi: float) -> None:
         pass
     finally:
         fig.dpi = dpi0
-        fig.set_canvas(canvas)
     # None, not "none": "none" leaves a placeholder engine, and savefig still lays out (draws)
     # for any engine that is not None; None means "the rcParams' default", kept off here
     with rc_context({"figure.autolayout": False, "figure.constrained_layout.use": False}):
