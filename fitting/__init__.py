@@ -27,49 +27,127 @@ PAPER_TABLE_II, TABLE_II_TOLERANCE
     The published rows of Table II and the tolerance of the reproduction against them.
 """
 
-from fitting._bands import (
-    BandVariant,
-    FiniteHorizonFit,
-    GainBand,
-    SensitivityBands,
-    finite_horizon_fit,
-    sensitivity_bands,
-)
-from fitting._design import (
-    DesignConstraints,
-    DesignMethod,
-    DesignResult,
-    DesignStatus,
-    ImpactDesign,
-    check_impacts,
-    design_from_optima,
-    design_gains,
-)
-from fitting._fit import FitStatus, PhaseFit, RegulatorFit, fit_regulator, fit_trajectory
-from fitting._gains import LinearResponse, SwitchedGains, switched_linear_response
-from fitting._paper import PAPER_TABLE_II, TABLE_II_TOLERANCE
-from fitting._recovery import (
-    RecoveryRow,
-    RecoveryTable,
-    largest_recoverable_impact,
-    recoverable_impact_table,
-)
-from fitting._regulator import (
-    EXPORT_FORMAT,
-    CertificateVerdict,
-    DesignPoint,
-    Regulator,
-    SwitchingRule,
-)
-from fitting._schedule import GainSchedule, MonotoneRun, ScheduleFit, fit_schedule
-from fitting._simulate import (
-    ClosedLoop,
-    ClosedLoopResult,
-    Pulse,
-    SimStatus,
-    SimulationMetrics,
-    simulate,
-)
+from typing import TYPE_CHECKING
+
+from ocp._lazy import lazy_attributes
+
+# Each name loads its submodule on first use: a run that only fits and simulates does not
+# import the design and sensitivity-band modules, and the published Table II
+# (``PAPER_TABLE_II``, what a figure marks) costs no SciPy import.
+_SUBMODULE = {
+    **dict.fromkeys(
+        (
+            "BandVariant",
+            "FiniteHorizonFit",
+            "GainBand",
+            "SensitivityBands",
+            "finite_horizon_fit",
+            "sensitivity_bands",
+        ),
+        "_bands",
+    ),
+    **dict.fromkeys(
+        (
+            "DesignConstraints",
+            "DesignMethod",
+            "DesignResult",
+            "DesignStatus",
+            "ImpactDesign",
+            "check_impacts",
+            "design_from_optima",
+            "design_gains",
+        ),
+        "_design",
+    ),
+    **dict.fromkeys(
+        (
+            "FitStatus",
+            "PhaseFit",
+            "RegulatorFit",
+            "fit_regulator",
+            "fit_trajectory",
+        ),
+        "_fit",
+    ),
+    **dict.fromkeys(("LinearResponse", "SwitchedGains", "switched_linear_response"), "_gains"),
+    **dict.fromkeys(("PAPER_TABLE_II", "TABLE_II_TOLERANCE"), "_paper"),
+    **dict.fromkeys(
+        (
+            "RecoveryRow",
+            "RecoveryTable",
+            "largest_recoverable_impact",
+            "recoverable_impact_table",
+        ),
+        "_recovery",
+    ),
+    **dict.fromkeys(
+        (
+            "CertificateVerdict",
+            "DesignPoint",
+            "EXPORT_FORMAT",
+            "Regulator",
+            "SwitchingRule",
+        ),
+        "_regulator",
+    ),
+    **dict.fromkeys(("GainSchedule", "MonotoneRun", "ScheduleFit", "fit_schedule"), "_schedule"),
+    **dict.fromkeys(
+        (
+            "ClosedLoop",
+            "ClosedLoopResult",
+            "Pulse",
+            "SimStatus",
+            "SimulationMetrics",
+            "simulate",
+        ),
+        "_simulate",
+    ),
+}
+
+if TYPE_CHECKING:  # the eager imports, for type checkers and IDEs
+    from fitting._bands import (
+        BandVariant,
+        FiniteHorizonFit,
+        GainBand,
+        SensitivityBands,
+        finite_horizon_fit,
+        sensitivity_bands,
+    )
+    from fitting._design import (
+        DesignConstraints,
+        DesignMethod,
+        DesignResult,
+        DesignStatus,
+        ImpactDesign,
+        check_impacts,
+        design_from_optima,
+        design_gains,
+    )
+    from fitting._fit import FitStatus, PhaseFit, RegulatorFit, fit_regulator, fit_trajectory
+    from fitting._gains import LinearResponse, SwitchedGains, switched_linear_response
+    from fitting._paper import PAPER_TABLE_II, TABLE_II_TOLERANCE
+    from fitting._recovery import (
+        RecoveryRow,
+        RecoveryTable,
+        largest_recoverable_impact,
+        recoverable_impact_table,
+    )
+    from fitting._regulator import (
+        EXPORT_FORMAT,
+        CertificateVerdict,
+        DesignPoint,
+        Regulator,
+        SwitchingRule,
+    )
+    from fitting._schedule import GainSchedule, MonotoneRun, ScheduleFit, fit_schedule
+    from fitting._simulate import (
+        ClosedLoop,
+        ClosedLoopResult,
+        Pulse,
+        SimStatus,
+        SimulationMetrics,
+        simulate,
+    )
 
 __all__ = [
     "EXPORT_FORMAT",
@@ -116,3 +194,6 @@ __all__ = [
     "simulate",
     "switched_linear_response",
 ]
+
+# PEP 562: the names above are imported from their submodule on first use
+__getattr__, __dir__ = lazy_attributes(__name__, _SUBMODULE, __all__)
