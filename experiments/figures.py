@@ -20,7 +20,6 @@ import logging
 import math
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,7 +29,7 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.colors import BoundaryNorm, ListedColormap, Normalize
 from matplotlib.figure import Figure
 
-from experiments._helper import _picklable
+from experiments._figure_run import FigureOutcome, FigureRun
 from experiments.config import FitGroup
 from experiments.progress import OnProgress, no_progress
 from experiments.records import (
@@ -46,6 +45,7 @@ __all__ = [
     "FIGURE_FUNCTIONS",
     "FigureDataError",
     "FigureOutcome",
+    "FigureRun",
     "fig3",
     "fig4",
     "fig5",
@@ -973,29 +973,6 @@ FIGURE_FUNCTIONS: dict[str, Callable[..., Figure]] = {
 }
 
 
-@dataclass(frozen=True)
-class FigureOutcome:
-    """What :func:`make_figures` did with one figure.
-
-    Attributes
-    ----------
-    name : str
-        ``"fig3"`` … ``"fig11"``.
-    paths : tuple of Path
-        The PNG and the PDF written (empty if skipped).
-    skipped : str or None
-        Why the figure was not drawn (``None`` if it was).
-    """
-
-    name: str
-    paths: tuple[Path, ...] = ()
-    skipped: str | None = None
-
-    @property
-    def written(self) -> bool:
-        return self.skipped is None
-
-
 def _lay_out(fig: Figure, dpi: float) -> None:
     """Run the figure's layout engine once, as ``savefig`` of a PNG at ``dpi`` does, then drop it.
 
@@ -1046,203 +1023,6 @@ def _draw(store: RunStore, name: str, log: Log) -> FigureOutcome:
     # fig.clear(), which rebuilds every axis only to throw it away)
     del fig
     return FigureOutcome(name, tuple(paths))
-
-
-def _check_names(store: RunStore, names: Iterable[str] | None) -> list[str]:
-    names = list(store.config.figures if names is None else names)
-    unknown = [n for n in names if n not in FIGURE_FUNCTIONS]
-    if unknown:
-        raise ValueError(f"unknown figure name(s) {unknown}; allowed: {list(FIGURE_FUNCTIONS)}")
-    return names
-
-
-def _can_fork() -> bool:
-    import multiprocessing
-
-    return "fork" in multiprocessing.get_all_start_methods()
-
-
-class FigureRun:
-    """Figures drawn by this process together with one forked helper process.
-
-    :meth:`start` forks the helper, which starts drawing at once (while this process does
-    other work, e.g. the rest of the analysis); :meth:`finish` joins in and returns the
-    outcomes. Each process takes the next figure not yet taken, so the two share the work
-    whatever each figure costs. The helper sends each outcome, its notes and its warnings
-    back as it finishes; an exception raised while drawing is raised again here, with the
-    figure's name in a note. Without ``fork`` (or with ``parallel=False``, or one figure)
-    everything is drawn by :meth:`finish` in this process.
-
-    Parameters
-    ----------
-    store : RunStore
-        The run directory; everything the figures read must be in it before :meth:`start`.
-    names : iterable of str, optional
-        Figures to draw; default ``store.config.figures``.
-    log : callable, optional
-        Receives one line per skipped figure or missing curve (default: this module's logger).
-    parallel : bool
-        Fork the helper process.
-
-    Raises
-    ------
-    ValueError
-        If a name is not one of ``fig3`` … ``fig11``.
-    """
-
-    def __init__(
-        self,
-        store: RunStore,
-        names: Iterable[str] | None = None,
-        *,
-        log: Log | None = None,
-        parallel: bool = True,
-    ) -> None:
-        import multiprocessing
-
-        self.store = store
-        self.names = _check_names(store, names)
-        self.log = log or _LOG.warning
-        self._parallel = parallel and len(self.names) > 1 and _can_fork()
-        ctx = multiprocessing.get_context("fork" if self._parallel else None)
-        self._next = ctx.Value("i", 0)
-        self._ctx = ctx
-        self._proc = None
-        self._conn = None
-        self._outcomes: dict[str, FigureOutcome] = {}
-        self._helper_done = False
-        self._helper_name: str | None = None
-
-    def _take(self) -> str | None:
-        with self._next.get_lock():
-            i = self._next.value
-            if i >= len(self.names):
-                return None
-            self._next.value = i + 1
-        return self.names[i]
-
-    def start(self) -> FigureRun:
-        """Fork the helper process (nothing happens without ``fork``); returns ``self``."""
-        if self._parallel and self._proc is None:
-            recv, send = self._ctx.Pipe(duplex=False)
-            self._proc = self._ctx.Process(
-                target=self._helper, args=(send,), name="ankle-figures", daemon=True
-            )
-            self._proc.start()
-            send.close()
-            self._conn = recv
-        return self
-
-    def _helper(self, conn) -> None:
-        """The helper process: draw figures until none is left, sending each outcome."""
-        import signal
-        import traceback
-        import warnings
-
-        # Ctrl-C is the parent's to handle: it ends this process when it stops the run
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        try:
-            while (name := self._take()) is not None:
-                conn.send(("drawing", name))
-                notes: list[str] = []
-                with warnings.catch_warnings(record=True) as caught:
-                    try:
-                        outcome = _draw(self.store, name, notes.append)
-                    except BaseException as exc:  # sent to the parent, which raises it
-                        conn.send(("error", name, _picklable(exc), traceback.format_exc(), notes))
-                        return
-                found = [(str(w.message), w.category) for w in caught]
-                conn.send(("ok", name, outcome, notes, found))
-            conn.send(("done",))
-        finally:
-            conn.close()
-
-    def _receive(self, block: bool) -> None:
-        """Handle the helper's messages (all that are waiting; with ``block``, to its end)."""
-        import warnings
-
-        while self._conn is not None and not self._helper_done:
-            if not block and not self._conn.poll():
-                return
-            try:
-                msg = self._conn.recv()
-            except EOFError:
-                code = self._proc.exitcode if self._proc is not None else None
-                self._helper_done = True
-                raise RuntimeError(
-                    f"the figure helper process ended (exit code {code}) while drawing "
-                    f"{self._helper_name}"
-                ) from None
-            if msg[0] == "drawing":
-                self._helper_name = msg[1]
-            elif msg[0] == "done":
-                self._helper_done = True
-            elif msg[0] == "ok":
-                _, name, outcome, notes, found = msg
-                for line in notes:
-                    self.log(line)
-                for text, category in found:
-                    warnings.warn(text, category, stacklevel=3)
-                self._outcomes[name] = outcome
-            else:
-                _, name, exc, tb, notes = msg
-                for line in notes:
-                    self.log(line)
-                self._helper_done = True
-                exc.add_note(f"while drawing {name} (in the figure helper process):\n{tb}")
-                raise exc
-
-    def finish(self, on_progress: OnProgress = no_progress) -> dict[str, FigureOutcome]:
-        """Draw the figures left, wait for the helper, and return the outcomes.
-
-        ``on_progress("figures", done, total)`` counts the figures written by either process.
-
-        Returns
-        -------
-        dict
-            Name -> :class:`FigureOutcome`, for every requested figure, in the requested order.
-        """
-        total = len(self.names)
-        try:
-            self.draw(on_progress)
-            self._receive(block=True)
-            on_progress("figures", len(self._outcomes), total)
-        finally:
-            self.cancel()
-        return {n: self._outcomes[n] for n in self.names}
-
-    def draw(self, on_progress: OnProgress = no_progress) -> None:
-        """Draw figures in this process until none is left to take, without waiting for the
-        helper (which may still be drawing its last one); :meth:`finish` collects them all.
-
-        ``on_progress("figures", done, total)`` as in :meth:`finish`. An exception raised
-        while drawing ends the helper too.
-        """
-        total = len(self.names)
-        try:
-            on_progress("figures", len(self._outcomes), total)
-            while (name := self._take()) is not None:
-                try:
-                    self._outcomes[name] = _draw(self.store, name, self.log)
-                except Exception as exc:
-                    exc.add_note(f"while drawing {name}")
-                    raise
-                self._receive(block=False)
-                on_progress("figures", len(self._outcomes), total)
-        except BaseException:
-            self.cancel()
-            raise
-
-    def cancel(self) -> None:
-        """End the helper process (if running) and release its pipe."""
-        if self._proc is not None:
-            if self._proc.is_alive() and not self._helper_done:
-                self._proc.terminate()
-            self._proc.join()
-            self._proc = None
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
 
 
 def make_figures(

@@ -497,6 +497,23 @@ def _certificates_record(cfg: ExperimentConfig, gains: Mapping[float, Gains]):
 
 
 @contextlib.contextmanager
+def _figures_for(store: RunStore, figures: bool, log: Callable[[str], None]) -> Iterator[Any]:
+    """The run's :class:`experiments._figure_run.FigureRun` (``None`` without figures), its
+    helper forked now: it imports matplotlib while the run sweeps, draws the sweep's figures
+    while the analysis runs, then the rest. Ended on exit."""
+    if not figures:
+        yield None
+        return
+    from experiments._figure_run import FigureRun
+
+    run = FigureRun(store, log=log).fork()
+    try:
+        yield run
+    finally:
+        run.cancel()
+
+
+@contextlib.contextmanager
 def _helper_for(config: ExperimentConfig) -> Iterator[Helper | None]:
     """A helper process that imports the certificate stack while the run sweeps (when the
     config has certificates or a closed-loop study: the dwell-time certificate), ended on exit."""
@@ -533,7 +550,13 @@ def run_experiment(
     receives the counts of the phases after the sweep (see :mod:`experiments.progress`).
     """
     t0 = time.perf_counter()
-    with RunStore.create(out, config, resume=resume) as store, _helper_for(config) as helper:
+    with (
+        RunStore.create(out, config, resume=resume) as store,
+        # the figure helper first: the certificate helper, forked next, then holds no end of
+        # its pipe (a figure helper that dies is seen at once)
+        _figures_for(store, figures, log) as drawing,
+        _helper_for(config) as helper,
+    ):
         for p in store.cleaned:
             log(f"removed {p} (left by an interrupted write)")
         counts = run_sweep(
@@ -553,43 +576,28 @@ def run_experiment(
         # the record of what the analysis read goes first, and is written again only once
         # every analysis file is: an interrupted analysis leaves files with no record
         store.forget_derived()
-        drawing: list = []
+        if drawing is not None:
+            drawing.cases_ready()  # the helper draws the sweep's figures while this analyses
+        result = analyse(
+            store,
+            log=log,
+            on_progress=on_progress,
+            figure_data_ready=drawing.start if drawing is not None else None,
+            helper=helper,
+            # while the helper finishes the certificates, this process draws figures
+            while_waiting=(lambda: drawing.draw(on_progress)) if drawing is not None else None,
+        )
+        store.record_derived()
+        if config.validation is not None:
+            from experiments.validation import run_validation
 
-        def start_figures() -> None:
-            # a forked helper draws while this process certifies and simulates
-            from experiments.figures import FigureRun
-
-            drawing.append(FigureRun(store, log=log).start())
-
-        try:
-            result = analyse(
-                store,
-                log=log,
-                on_progress=on_progress,
-                figure_data_ready=start_figures if figures else None,
-                helper=helper,
-                # while the helper finishes the certificates, this process draws figures
-                while_waiting=lambda: drawing[0].draw(on_progress) if drawing else None,
+            run_validation(
+                store, workers=workers, address=address, log=log, on_progress=on_progress
             )
-            store.record_derived()
-            if config.validation is not None:
-                from experiments.validation import run_validation
+        if figures:
+            from experiments.report import build_report
 
-                run_validation(
-                    store, workers=workers, address=address, log=log, on_progress=on_progress
-                )
-            if figures:
-                from experiments.report import build_report
-
-                build_report(
-                    store,
-                    log=log,
-                    on_progress=on_progress,
-                    figures=drawing[0] if drawing else None,
-                )
-        finally:
-            for job in drawing:
-                job.cancel()
+            build_report(store, log=log, on_progress=on_progress, figures=drawing)
         failed = tuple(r["case_id"] for r in store.rows() if r["status"] != "optimal")
     return RunSummary(
         out=str(store.root),
