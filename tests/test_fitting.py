@@ -384,3 +384,28 @@ def test_the_config_names_the_fit_methods_as_the_library_does():
     assert {fit_regulator(res).method, fit_trajectory(res).method} == set(allowed)
     with pytest.raises(ValueError, match="'torque' or 'trajectory'"):
         FitGroup(name="table2", qdot0=[0.9], method="time")
+
+
+def test_every_public_name_of_fitting_resolves():
+    import fitting
+
+    missing = [n for n in fitting.__all__ if getattr(fitting, n, None) is None]
+    assert not missing
+    assert sorted(fitting.__all__) == dir(fitting)
+
+
+def test_importing_fitting_loads_no_integrator(tmp_path):
+    """The package loads its submodules on first use: Table II needs no SciPy integrate."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, fitting\n"
+        "from fitting import PAPER_TABLE_II\n"
+        "assert PAPER_TABLE_II[700].K1 == 108.76\n"
+        "print(sorted(m for m in ('scipy.integrate', 'fitting._design', 'fitting._bands')"
+        " if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=tmp_path, check=True)  # fmt: skip
+    assert out.stdout.strip() == "[]"

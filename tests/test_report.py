@@ -390,3 +390,69 @@ def test_the_analysis_with_a_helper_writes_the_same_files(run):
     finally:
         helper.close()
     assert {n: (run.root / n).read_bytes() for n in names} == before
+
+
+# -- drawing once per format, the early figure helper -----------------------------------------
+def test_figure_names_are_the_figure_functions():
+    import experiments.figures as F
+    from experiments._figure_run import CASES_ONLY, FIGURE_NAMES
+
+    assert tuple(F.FIGURE_FUNCTIONS) == FIGURE_NAMES
+    assert CASES_ONLY < set(FIGURE_NAMES)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["fig4", "fig8", "fig10"])
+def test_a_figure_laid_out_once_is_the_figure_savefig_lays_out(run, tmp_path, name):
+    """_lay_out + savefig writes the PNG that savefig writes with the constrained layout."""
+    import experiments.figures as F
+
+    fig = F.FIGURE_FUNCTIONS[name](run, log=lambda s: None)
+    assert fig.get_layout_engine() is not None
+    fig.savefig(tmp_path / "matplotlib.png", dpi=F._DPI)  # lays out itself (a hidden draw)
+    fig = F.FIGURE_FUNCTIONS[name](run, log=lambda s: None)
+    F._lay_out(fig, F._DPI)
+    assert fig.get_layout_engine() is None  # nothing left for savefig to lay out
+    fig.savefig(tmp_path / "once.png", dpi=F._DPI)
+    assert (tmp_path / "once.png").read_bytes() == (tmp_path / "matplotlib.png").read_bytes()
+
+
+@pytest.mark.slow
+def test_the_sweep_figures_need_nothing_but_the_cases(run, tmp_path):
+    """What the early helper draws before the analysis: CASES_ONLY from a store of cases."""
+    from experiments._figure_run import CASES_ONLY
+    from experiments.figures import _draw
+
+    bare = tmp_path / "bare"
+    shutil.copytree(run.root, bare)
+    for p in bare.iterdir():
+        if p.name not in ("config.yaml", "cases", "manifest.jsonl"):
+            shutil.rmtree(p) if p.is_dir() else p.unlink()
+    full, cases = run, RunStore.open(bare)
+    for name in sorted(CASES_ONLY):
+        a, b = _draw(full, name, lambda s: None), _draw(cases, name, lambda s: None)
+        assert a.written and b.written, (name, b.skipped)
+        assert a.paths[0].read_bytes() == b.paths[0].read_bytes(), name
+
+
+@pytest.mark.slow
+def test_an_early_helper_draws_the_figures_drawn_alone(run, tmp_path):
+    """fork() before the data, cases_ready(), start(): the same figures as drawn serially."""
+    from experiments._figure_run import FigureRun
+
+    alone = tmp_path / "alone"
+    shutil.copytree(run.root, alone)
+    serial = make_figures(RunStore.open(alone), log=lambda s: None)
+    job = FigureRun(run, log=lambda s: None).fork()
+    try:
+        job.cases_ready()
+        job.start()
+        shared = job.finish()
+    finally:
+        job.cancel()
+    assert list(shared) == list(serial) == list(run.config.figures)
+    assert all(o.written for o in shared.values())
+    for name in run.config.figures:
+        png = f"figures/{name}.png"
+        assert (run.root / png).read_bytes() == (alone / png).read_bytes(), name
+        assert _is_pdf(run.root / f"figures/{name}.pdf")
