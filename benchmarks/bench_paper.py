@@ -10,7 +10,8 @@ Prints:
   ``os.wait4``), min and median. With ``--baseline DIR`` (a checkout of another commit, e.g.
   ``git worktree add /tmp/base main``) the same runs of that checkout, interleaved with ours
   so that both see the same load on a shared machine, and whether the two ``report.md`` agree
-  (the lines that name the run directory, the commit and the time are left out);
+  (the lines that name the run directory, the commit and the time are left out) and the two
+  ``certificates.json``, ``recovery.json``, ``fits.json`` and ``switching.json`` are identical;
 - the certificates of the paper's sweep (the 8 fitted gain sets of Table II and the 4 printed
   ones, every certificate of :meth:`stability.Certifier.certify`), with one
   :class:`stability.Certifier` whose parametrised LMIs are built once and re-solved, against a
@@ -32,6 +33,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+#: the analysis files of a run, which two runs of the same numbers write byte for byte
+NUMBER_FILES = ("certificates.json", "recovery.json", "fits.json", "switching.json")
 #: report lines that differ between two runs of the same numbers
 _VOLATILE = ("Run directory:", "| created |", "| git commit |", "| platform |")
 
@@ -77,6 +80,10 @@ def bench_runs(repeat: int, baseline: Path | None) -> None:
         if baseline:
             same = report_lines(Path(tmp) / "this-0") == report_lines(Path(tmp) / "baseline-0")
             print(f"report.md of both: {'identical' if same else 'DIFFERENT'}")
+            for name in NUMBER_FILES:
+                a, b = (Path(tmp) / f"{k}-0" / name for k in ("this", "baseline"))
+                same = a.is_file() and b.is_file() and a.read_bytes() == b.read_bytes()
+                print(f"{name} of both: {'identical' if same else 'DIFFERENT'}")
 
 
 def bench_lmi(repeat: int) -> None:
