@@ -5,8 +5,10 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
+import numpy as np
+
 from fitting._gains import SwitchedGains
-from fitting._simulate import ClosedLoop
+from fitting._simulate import _COP_TOL, ClosedLoop
 from ocp.model import PendulumModel, check_finite
 
 __all__ = [
@@ -86,13 +88,57 @@ def largest_recoverable_impact(
             lo, hi = hi, 1.5 * hi
         else:  # pragma: no cover - would need an absurd plant
             return lo
+    scaled = _scaled_verdict(loop, direction, hi) if _homogeneous(loop) else None
+    if scaled is not None:
+        a, b = _bisect(scaled, lo, hi, tol)
+        # the bracket is checked by simulation: it stands if its ends simulate as predicted
+        if (a == lo or ok(a)) and (b == hi or not ok(b)):
+            return a
+    return _bisect(ok, lo, hi, tol)[0]
+
+
+def _bisect(ok: Callable[[float], bool], lo: float, hi: float, tol: float) -> tuple[float, float]:
+    """The bracket ``(lo, hi)`` of the verdict ``ok``'s change, ``hi - lo <= tol``."""
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
         if ok(mid):
             lo = mid
         else:
             hi = mid
-    return lo
+    return lo, hi
+
+
+def _homogeneous(loop: ClosedLoop) -> bool:
+    """Is the run from ``qdot0 = v`` the run from ``qdot0 = 1`` scaled by ``v``?
+
+    The linearised plant under (14) without saturation, noise or delay is a linear switched
+    system whose switching surface ``qdot = 0`` is a cone: ``x(t; v) = v x(t; 1)``, and so
+    are the torque and ``x_cop``. Every limit of the verdict (the foot, ``q_fall``) is then a
+    threshold on ``v``.
+    """
+    return not (loop.nonlinear or loop.saturate or loop.noise > 0 or loop.delay > 0)
+
+
+def _scaled_verdict(
+    loop: ClosedLoop, direction: int, v0: float
+) -> Callable[[float], bool] | None:
+    """``metrics.recovered`` of the impact ``v`` from one run at ``v0``, scaled (see
+    :func:`_homogeneous`); ``None`` if that run cannot be scaled (it fell: its peaks are cut)."""
+    run = loop.simulate(direction * v0)
+    m = run.metrics
+    if m.fell:
+        return None
+    model = loop.model
+    x_cop = run.u / model.mg
+    # the limits of SimulationMetrics.cop_left_support and of the fall, relative to v0's peaks
+    share = max(
+        float(x_cop.max()) / (model.d1 * (1 + _COP_TOL)),
+        float(-x_cop.min()) / (model.d2 * (1 + _COP_TOL)),
+        float(np.abs(run.x[:, 0]).max()) / loop.q_fall,
+    )
+    # settling (relative to the run's own peak) and the switching do not depend on the scale
+    settles = m.settled
+    return lambda v: settles and (v / v0) * share <= 1.0
 
 
 @dataclass(frozen=True)

@@ -323,6 +323,57 @@ def test_lqr_recovery_matches_the_closed_form():
     assert v == pytest.approx(LQR.max_qdot0, abs=1e-4)
 
 
+#: gain sets of (14): the LQR, the paper's γ = 700 row, and a poorly damped phase 2
+_RECOVERY_GAINS = [LQR_GAINS, G700, SwitchedGains(115.0, 10.0, 60.0, 1.0)]
+
+
+@pytest.mark.parametrize("gains", _RECOVERY_GAINS, ids=["lqr", "paper700", "light"])
+@pytest.mark.parametrize("direction", [1, -1])
+def test_the_scaled_verdict_is_the_simulated_one(gains, direction):
+    """The homogeneous loop's verdict from one run, against a simulation at each impact."""
+    from fitting._recovery import _homogeneous, _scaled_verdict
+
+    loop = ClosedLoop(MODEL, gains, method="exact")
+    assert _homogeneous(loop)
+    v0 = 1.0
+    scaled = _scaled_verdict(loop, direction, v0)
+    assert scaled is not None
+    # the threshold of the scaled verdict, found by bisection on it to 1e-9 rad/s
+    lo, hi = 0.0, 4.0
+    while hi - lo > 1e-9:
+        lo, hi = ((lo + hi) / 2, hi) if scaled((lo + hi) / 2) else (lo, (lo + hi) / 2)
+    # on both sides of it, away by more than the rounding of the simulated peaks (~1e-12)
+    for f in (0.3, 0.9, 0.999, 1.001, 1.1, 3.0):
+        v = f * lo
+        assert scaled(v) == loop.simulate(direction * v).metrics.recovered, (f, v)
+
+
+@pytest.mark.parametrize("gains", _RECOVERY_GAINS, ids=["lqr", "paper700", "light"])
+def test_recovery_is_the_bisection_of_simulated_runs(monkeypatch, gains):
+    """With or without the scaled verdict, the bisection ends on the same bracket."""
+    import fitting._recovery as R
+
+    homogeneous = R._homogeneous
+    assert homogeneous(ClosedLoop(MODEL, gains))
+    assert not homogeneous(ClosedLoop(MODEL, gains, saturate=True))
+    assert not homogeneous(ClosedLoop(MODEL, gains, noise=0.01))
+    fast = [R.largest_recoverable_impact(MODEL, gains, direction=d, method="exact")
+            for d in (1, -1)]  # fmt: skip
+    monkeypatch.setattr(R, "_homogeneous", lambda loop: False)
+    plain = [R.largest_recoverable_impact(MODEL, gains, direction=d, method="exact")
+             for d in (1, -1)]  # fmt: skip
+    assert fast == plain
+
+
+def test_a_wrong_scaled_verdict_is_caught_by_the_simulated_bracket(monkeypatch):
+    import fitting._recovery as R
+
+    plain = R.largest_recoverable_impact(MODEL, G700, method="exact")
+    for wrong in (lambda v: True, lambda v: False, lambda v: v < 0.3):
+        monkeypatch.setattr(R, "_scaled_verdict", lambda loop, d, v0, w=wrong: w)
+        assert R.largest_recoverable_impact(MODEL, G700, method="exact") == plain
+
+
 def test_recovery_scales_linearly_without_saturation():
     unit = simulate(MODEL, G700, qdot0=1.0).metrics
     expected = 1.0 / (unit.max_x_cop / MODEL.d1)
