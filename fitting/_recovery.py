@@ -67,6 +67,11 @@ def largest_recoverable_impact(
     :meth:`PendulumModel.capture_bounds`: no torque within the foot recovers more, so that is
     the open-loop optimum's answer and the upper end of the initial bracket. The ``sin q`` plant
     has weaker gravity and may recover somewhat more; the bracket is widened until it fails.
+
+    Without saturation, noise or delay the linearised loop is homogeneous in ``qdot0``: the
+    verdict at any impact follows from one run (its peaks against the limits), the bisection
+    runs on that, and the two ends of the bracket it finds are simulated; if either disagrees,
+    the bisection of simulated runs decides.
     """
     if direction not in (1, -1):
         raise ValueError(f"direction must be 1 (forward) or -1 (backward), got {direction!r}")
