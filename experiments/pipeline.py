@@ -499,11 +499,14 @@ def _certificates_record(cfg: ExperimentConfig, gains: Mapping[float, Gains]):
 @contextlib.contextmanager
 def _figures_for(store: RunStore, figures: bool, log: Callable[[str], None]) -> Iterator[Any]:
     """The run's :class:`experiments._figure_run.FigureRun` (``None`` without figures), its
-    helper forked now: it imports matplotlib while the run sweeps, draws the sweep's figures
+    helper forked now: it warms matplotlib while the run sweeps, draws the sweep's figures
     while the analysis runs, then the rest. Ended on exit."""
     if not figures:
         yield None
         return
+    # imported before the fork, once for the helper and this process (which draws its share
+    # at the end of the analysis); the certificate helper is forked before, while it loads
+    import experiments.figures  # noqa: F401
     from experiments._figure_run import FigureRun
 
     run = FigureRun(store, log=log).fork()
@@ -552,10 +555,8 @@ def run_experiment(
     t0 = time.perf_counter()
     with (
         RunStore.create(out, config, resume=resume) as store,
-        # the figure helper first: the certificate helper, forked next, then holds no end of
-        # its pipe (a figure helper that dies is seen at once)
-        _figures_for(store, figures, log) as drawing,
         _helper_for(config) as helper,
+        _figures_for(store, figures, log) as drawing,
     ):
         for p in store.cleaned:
             log(f"removed {p} (left by an interrupted write)")
