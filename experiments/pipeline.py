@@ -33,7 +33,7 @@ from experiments.records import (
 )
 from experiments.store import RunStore
 from experiments.sweep import case_id, run_sweep
-from experiments.switching import dwell_certificate, dwell_inputs, write_switching_study
+from experiments.switching import run_switching_study, switching_inputs, write_study
 
 if TYPE_CHECKING:
     from experiments._helper import Helper
@@ -186,7 +186,7 @@ def certify_config(
     ValueError
         If the config has no ``certificates`` section.
     """
-    from stability import certify_gain_sets
+    from stability import Certifier, certify_gain_sets
 
     c = cfg.certificates
     if c is None:
@@ -199,12 +199,14 @@ def certify_config(
             passed=False,
             message=f"no successful fit in group {c.fit!r}: nothing to certify (see fits.json)",
         ), {}
-    model = StudySelection.of(cfg).plant()
+    # one certifier: its LMIs are built (canonicalised) once for both sweeps; every solve
+    # starts cold (warm_start=False), so no certificate depends on what was solved before
+    certifier = Certifier(model=StudySelection.of(cfg).plant())
     reports = {
         "fitted": certify_gain_sets(
             {g: v.as_list() for g, v in gains.items()},
             rate_bound=c.rate_bound,
-            model=model,
+            certifier=certifier,
             expectations=[e.model_dump(exclude_none=True) for e in c.expectations],
             on_progress=partial(on_progress, "certificates fitted"),
         )
@@ -213,7 +215,7 @@ def certify_config(
         reports["paper"] = certify_gain_sets(
             {float(k.split()[-1]): v for k, v in c.paper_gains.items()},
             rate_bound=c.rate_bound,
-            model=model,
+            certifier=certifier,
             expectations=[e.model_dump(exclude_none=True) for e in c.paper_expectations],
             on_progress=partial(on_progress, "certificates paper"),
         )
@@ -389,6 +391,7 @@ def analyse(
     on_progress: OnProgress = no_progress,
     figure_data_ready: Callable[[], None] | None = None,
     helper: Helper | None = None,
+    while_waiting: Callable[[], None] | None = None,
 ) -> dict:
     """Fits, certificates, closed loop, recovery and Fig. 3 data, written into the store.
 
@@ -396,8 +399,10 @@ def analyse(
     the phases (see :mod:`experiments.progress`). ``figure_data_ready()`` is called as soon
     as everything the figures read is in the store (fits, closed loop, Fig. 3 data), before
     the certificates, the switching study and the recovery table. With a ``helper``
-    (:class:`experiments._helper.Helper`), the certificates are computed there while this
-    process simulates; the numbers are the same.
+    (:class:`experiments._helper.Helper`), the switching study and the certificates are
+    computed there while this process bisects the recovery, and ``while_waiting()`` is
+    called before their results are collected (``ankle run`` draws figures then); the
+    numbers are the same.
 
     Returns
     -------
@@ -424,22 +429,27 @@ def analyse(
         store.write_arrays("lqr.npz", lqr, meta={"qdot0": cfg.lqr_figure.qdot0})
     if figure_data_ready is not None:
         figure_data_ready()
-    # the helper (if any) computes the certificates while this process bisects the recovery
-    dwell_args = dwell_inputs(store) if cfg.closed_loop is not None else None
+    # the helper (if any) runs the switching study (with its dwell-time certificate) and the
+    # certificates while this process bisects the recovery
+    switching = switching_inputs(store) if cfg.closed_loop is not None else None
     cert_gains = _gains_by_gamma(fits, cfg.certificates.fit, study) if cfg.certificates else None
-    t_cert = time.perf_counter()
     if helper is not None:
-        if dwell_args is not None:
-            helper.submit(dwell_certificate, *dwell_args)
+        if switching is not None:
+            helper.submit(run_switching_study, switching)
         if cert_gains is not None:
             helper.submit(_certificates_record, cfg, cert_gains)
-    t0 = time.perf_counter()
+    t0 = t_cert = time.perf_counter()
     rec = _recovery(cfg, fits, study, on_progress) if cfg.closed_loop is not None else None
     cl_seconds += time.perf_counter() - t0
-    dwell = helper.result() if helper is not None and dwell_args is not None else None
+    if helper is not None and while_waiting is not None:
+        while_waiting()
+    t0 = time.perf_counter()
+    if switching is not None:
+        got = helper.result() if helper is not None else run_switching_study(switching)
+        write_study(store, got)
+    cl_seconds += time.perf_counter() - t0
+    t_cert = t_cert if helper is not None else time.perf_counter()
     if cfg.certificates is not None:
-        if helper is None:
-            t_cert = time.perf_counter()
         certs = _certificates(cfg, cert_gains, helper, on_progress)
         write_certificates(store, certs)
         result["expectations_passed"] = passed = certs.expectations_passed
@@ -449,12 +459,10 @@ def analyse(
             else f"expectations {'passed' if passed else 'FAILED'}"
         )
         log(f"certificates: {verdict} ({time.perf_counter() - t_cert:.1f} s)")
+    if rec is not None:
+        store.write_json("recovery.json", rec)
     if cfg.closed_loop is not None:
-        t0 = time.perf_counter()
-        write_switching_study(store, certificate=dwell)
-        if rec is not None:
-            store.write_json("recovery.json", rec)
-        log(f"closed loop and recoverable impact ({cl_seconds + time.perf_counter() - t0:.1f} s)")
+        log(f"closed loop and recoverable impact ({cl_seconds:.1f} s)")
     analyse_design(store, log=log, on_progress=on_progress)
     return result
 
@@ -486,6 +494,26 @@ def _certificates(
 def _certificates_record(cfg: ExperimentConfig, gains: Mapping[float, Gains]):
     """What ``certificates.json`` holds (:func:`certify_config`'s record), as a helper's call."""
     return certify_config(cfg, gains)[0]
+
+
+@contextlib.contextmanager
+def _figures_for(store: RunStore, figures: bool, log: Callable[[str], None]) -> Iterator[Any]:
+    """The run's :class:`experiments._figure_run.FigureRun` (``None`` without figures), its
+    helper forked now: it warms matplotlib while the run sweeps, draws the sweep's figures
+    while the analysis runs, then the rest. Ended on exit."""
+    if not figures:
+        yield None
+        return
+    # imported before the fork, once for the helper and this process (which draws its share
+    # at the end of the analysis); the certificate helper is forked before, while it loads
+    import experiments.figures  # noqa: F401
+    from experiments._figure_run import FigureRun
+
+    run = FigureRun(store, log=log).fork()
+    try:
+        yield run
+    finally:
+        run.cancel()
 
 
 @contextlib.contextmanager
@@ -525,7 +553,11 @@ def run_experiment(
     receives the counts of the phases after the sweep (see :mod:`experiments.progress`).
     """
     t0 = time.perf_counter()
-    with RunStore.create(out, config, resume=resume) as store, _helper_for(config) as helper:
+    with (
+        RunStore.create(out, config, resume=resume) as store,
+        _helper_for(config) as helper,
+        _figures_for(store, figures, log) as drawing,
+    ):
         for p in store.cleaned:
             log(f"removed {p} (left by an interrupted write)")
         counts = run_sweep(
@@ -545,41 +577,28 @@ def run_experiment(
         # the record of what the analysis read goes first, and is written again only once
         # every analysis file is: an interrupted analysis leaves files with no record
         store.forget_derived()
-        drawing: list = []
+        if drawing is not None:
+            drawing.cases_ready()  # the helper draws the sweep's figures while this analyses
+        result = analyse(
+            store,
+            log=log,
+            on_progress=on_progress,
+            figure_data_ready=drawing.start if drawing is not None else None,
+            helper=helper,
+            # while the helper finishes the certificates, this process draws figures
+            while_waiting=(lambda: drawing.draw(on_progress)) if drawing is not None else None,
+        )
+        store.record_derived()
+        if config.validation is not None:
+            from experiments.validation import run_validation
 
-        def start_figures() -> None:
-            # a forked helper draws while this process certifies and simulates
-            from experiments.figures import FigureRun
-
-            drawing.append(FigureRun(store, log=log).start())
-
-        try:
-            result = analyse(
-                store,
-                log=log,
-                on_progress=on_progress,
-                figure_data_ready=start_figures if figures else None,
-                helper=helper,
+            run_validation(
+                store, workers=workers, address=address, log=log, on_progress=on_progress
             )
-            store.record_derived()
-            if config.validation is not None:
-                from experiments.validation import run_validation
+        if figures:
+            from experiments.report import build_report
 
-                run_validation(
-                    store, workers=workers, address=address, log=log, on_progress=on_progress
-                )
-            if figures:
-                from experiments.report import build_report
-
-                build_report(
-                    store,
-                    log=log,
-                    on_progress=on_progress,
-                    figures=drawing[0] if drawing else None,
-                )
-        finally:
-            for job in drawing:
-                job.cancel()
+            build_report(store, log=log, on_progress=on_progress, figures=drawing)
         failed = tuple(r["case_id"] for r in store.rows() if r["status"] != "optimal")
     return RunSummary(
         out=str(store.root),
