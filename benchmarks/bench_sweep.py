@@ -265,9 +265,7 @@ def break_even(root: Path, repeat: int) -> None:
     paper_q = [0.9, -0.9, 0.8, -0.8, 0.5, -0.5]
     runs = [
         (f"{k} paper chains", [8] * k, paper_g, paper_q[:k], [0.0], False) for k in (2, 4, 6)
-    ] + [
-        (f"{k} dense chains", [401] * k, GAMMAS, QDOT0, DELTAS[:k], True) for k in (2, 4)
-    ]
+    ] + [(f"{k} dense chains", [401] * k, GAMMAS, QDOT0, DELTAS[:k], True) for k in (2, 4)]
     for label, solves, gs, qs, ds, similarity in runs:
         cfgs = {
             kind: _config(gs, qs, ds, similarity=similarity, kind=kind, workers=workers)

@@ -257,8 +257,7 @@ def _open_staged(cases_dir: str, case_id: str, staged: StagedCase) -> int:
     ``cases_dir`` and of its recorded size."""
     if os.path.dirname(staged.path) != cases_dir:
         raise ValueError(
-            f"commit_many: the staged file {staged.path} of case {case_id!r} is not in "
-            f"{cases_dir}"
+            f"commit_many: the staged file {staged.path} of case {case_id!r} is not in {cases_dir}"
         )
     fd = os.open(staged.path, os.O_WRONLY | getattr(os, "O_CLOEXEC", 0))
     size = os.fstat(fd).st_size

@@ -1134,9 +1134,7 @@ def run_sweep(
             bar.update(0)  # redraws the elapsed time while a case is being solved
 
         # pool workers on this machine write their case files into the store themselves
-        items = _case_items(
-            jobs, kind, n_workers, address, ex.address, poll, str(store.cases_dir)
-        )
+        items = _case_items(jobs, kind, n_workers, address, ex.address, poll, str(store.cases_dir))
         try:
             for cid, status, data in items:
                 commits.add(cid, status, data)

@@ -124,9 +124,7 @@ def _homogeneous(loop: ClosedLoop) -> bool:
     return not (loop.nonlinear or loop.saturate or loop.noise > 0 or loop.delay > 0)
 
 
-def _scaled_verdict(
-    loop: ClosedLoop, direction: int, v0: float
-) -> Callable[[float], bool] | None:
+def _scaled_verdict(loop: ClosedLoop, direction: int, v0: float) -> Callable[[float], bool] | None:
     """``metrics.recovered`` of the impact ``v`` from one run at ``v0``, scaled (see
     :func:`_homogeneous`); ``None`` if that run cannot be scaled (it fell: its peaks are cut)."""
     run = loop.simulate(direction * v0)
