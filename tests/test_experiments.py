@@ -217,10 +217,14 @@ def _ankle(*args: str, **kw) -> subprocess.Popen:
 
 @pytest.mark.slow
 def test_resume_after_sigkill_gives_identical_results(tmp_path):
-    # 36 γ (72 cases): long enough that the kill comes between two groups of commits (cases
-    # are committed in groups of about COMMIT_INTERVAL, and 16 cases are solved within one)
-    gammas = ", ".join(str(20 * i) for i in range(36))
-    cfg = _write(tmp_path, "c.yaml", SMALL.replace("gamma: [0, 300, 700]", f"gamma: [{gammas}]"))
+    # 120 γ (240 cases), each solved (no similarity): ~1.5 s of solves, so that the kill comes
+    # between two groups of commits (cases are committed in groups of about COMMIT_INTERVAL,
+    # 0.25 s, which holds some 40 warm solves)
+    gammas = ", ".join(str(5 * i) for i in range(120))
+    text = SMALL.replace("gamma: [0, 300, 700]", f"gamma: [{gammas}]")
+    cfg = _write(
+        tmp_path, "c.yaml", text.replace("{kind: serial}", "{kind: serial, similarity: false}")
+    )
     ref = tmp_path / "ref"
     p = _ankle("run", str(cfg), "--out", str(ref), "--no-figures", "--quiet")
     out, err = p.communicate(timeout=300)
@@ -237,11 +241,11 @@ def test_resume_after_sigkill_gives_identical_results(tmp_path):
     os.kill(p.pid, signal.SIGKILL)
     p.wait(timeout=30)
     n_before = len(list(cases.glob("*.npz")))
-    assert 5 <= n_before < 72, n_before  # killed mid-run
+    assert 5 <= n_before < 240, n_before  # killed mid-run
     p = _ankle("run", str(cfg), "--out", str(killed), "--resume", "--no-figures")
     out, err = p.communicate(timeout=300)
     assert p.returncode == 0, err
-    assert f"{72 - n_before} computed now, {n_before} from before" in out
+    assert f"{240 - n_before} computed now, {n_before} from before" in out
     assert _rows(killed) == _rows(ref)
 
 

@@ -447,9 +447,9 @@ def _interrupt(
 
 @pytest.mark.slow
 def test_ctrl_c_during_a_solve(tmp_path):
-    # a cold solve on 1000 intervals, its gates and the cross-check: several CasADi calls of a
-    # second or so each, well over the few seconds waited, and each ends soon enough for the
-    # interrupt to be raised
+    # a cold solve on 2000 intervals, its gates and the cross-check: ~8 s on an idle 2-core
+    # machine, well over the few seconds waited; CasADi calls within it end soon enough for
+    # the interrupt to be raised
     p = _interrupt(
         _ankle(
             "solve",
@@ -458,7 +458,7 @@ def test_ctrl_c_during_a_solve(tmp_path):
             "--qdot0",
             "0.9",
             "--intervals",
-            "1000",
+            "2000",
             "--cross-check",
             "--out",
             "traj.npz",

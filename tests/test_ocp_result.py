@@ -199,7 +199,8 @@ def test_summary_names_the_solver_and_round_trips(results, case, tmp_path):
 
 @slow
 def test_summary_solver_is_the_one_that_produced_the_point(results):
-    assert results["direct"].summary()["solver"] == "ipopt"  # a cold solve: IPOPT
+    # a cold solve: the interior point of ocp._ipm (IPOPT only where it is refused)
+    assert results["direct"].summary()["solver"] == "ipm"
     assert results["direct_newton"].summary()["solver"] == "newton"
     assert results["direct_newton"].summary()["fast_path"] == "accepted"
 
