@@ -224,13 +224,17 @@ class InteriorPoint:
         without ``ε`` did not change the iterations, and the strict Newton finish refines)."""
         return self._ldl.solve(b)
 
-    def _least_squares_multipliers(self, rhs: np.ndarray, lam: np.ndarray) -> np.ndarray:
+    def _least_squares_multipliers(
+        self, K_nz: np.ndarray, rhs: np.ndarray, lam: np.ndarray
+    ) -> np.ndarray:
         """``λ`` minimising ``|∇f + Jᵀλ|`` (IPOPT's start), from ``[[I, Jᵀ], [J, 0]]`` at the
-        point of the last KKT evaluation, whose right-hand side is ``-(∇f + Jᵀλ, g)``."""
+        point of the KKT matrix ``K_nz`` (lower-triangle nonzeros, :attr:`KKTNewton.pattern`),
+        whose right-hand side is ``rhs = -(∇f + Jᵀλ, g)``."""
         kk = self.kkt
-        parts = kk._parts.copy()  # the last evaluation's H and J nonzeros
-        parts[: kk._n_h] = 0.0
-        if not self._factor(parts[kk._from_parts], np.ones(kk.n_free), 0.0):
+        rows, _ = kk.pattern
+        M = np.array(K_nz, dtype=float)
+        M[rows < kk.n_free] = 0.0  # the Hessian block out; _factor adds the identity there
+        if not self._factor(M, np.ones(kk.n_free), 0.0):
             return lam
         b = np.zeros(kk.n)
         b[: kk.n_free] = rhs[: kk.n_free]
@@ -284,7 +288,7 @@ class InteriorPoint:
         mu = _MU_INIT
         vL, vU = mu / (x[iL] - lo), mu / (hi - x[iU])  # centred: v s = μ
         K_nz, rhs, f_ = kk._kkt(z, p, np.zeros(kk.ng))
-        lam = self._least_squares_multipliers(rhs, np.zeros(kk.ng))
+        lam = self._least_squares_multipliers(K_nz, rhs, np.zeros(kk.ng))
         delta_last, handoff = 0.0, _HANDOFF_TOL
         self._shrink = _DELTA_SHRINK
         filt: list[tuple[float, float]] = []

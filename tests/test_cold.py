@@ -217,3 +217,33 @@ def test_cold_solves_over_the_paper_range_are_the_interior_points(solver):
     but slow)."""
     used = [solver.solve(g, 0.9).stats.solver for g in range(100, 701, 100)]
     assert used == ["ipm"] * len(used)
+
+
+def test_least_squares_multipliers_minimise_the_dual_residual(model, solver):
+    """The interior point's starting ``λ`` (IPOPT's least-squares start) minimises
+    ``|∇f + Jᵀλ|`` at the LQR guess, against a dense least-squares solve of the same J."""
+    tr = solver._base
+    ip = InteriorPoint(tr)
+    kk = ip.kkt
+    lqr = model.lqr(0.0)
+    z0, _ = solver._initial_point(tr, solver.problem(300.0, 0.9), None, 1.0)
+    lbx, ubx = tr.bounds(0.9)
+    z0 = np.clip(z0, lbx, ubx)
+    P = tr.nlp_params([300.0, 0.0, 1.0 / lqr.cost(0.9)])
+    zero = np.zeros(kk.ng)
+    K_nz, rhs, _ = kk._kkt(z0, P, zero)
+    lam = ip._least_squares_multipliers(K_nz, rhs, zero)
+    rows, cols = kk.pattern
+    nf = kk.n_free
+    J = np.zeros((kk.ng, nf))
+    cons = rows >= nf
+    J[rows[cons] - nf, cols[cons]] = K_nz[cons]
+    grad = -rhs[:nf]
+    ref = np.linalg.lstsq(J.T, -grad, rcond=None)[0]
+    best = np.linalg.norm(grad + J.T @ ref)
+    # the guess is not optimal at γ = 300, so a residual remains, but well below |∇f| (all of
+    # which a λ of zero leaves: observed 80 against 654) ...
+    assert best < 0.5 * np.linalg.norm(grad)
+    # ... and the LDLᵀ solve of the augmented system reaches the minimum up to rounding
+    # (relative 1e-9 of the residual's scale |∇f|: the system's condition is ~1e3)
+    assert np.linalg.norm(grad + J.T @ lam) <= best + 1e-9 * np.linalg.norm(grad)
