@@ -657,9 +657,11 @@ def _exit_with_the_driver() -> None:
     threading.Thread(target=watch, name="ankle-driver-watch", daemon=True).start()
 
 
-#: a pool worker sends its solved cases in batches: what was solved within this many seconds
-#: of the batch's first case, at most this many cases (fewer messages for the queue's feeder
-#: thread and for the driver; a case waits at most this long plus one solve)
+#: a pool worker sends its solved cases in batches: a case solved this many seconds or more
+#: after the worker's last send goes at once with those held before it, at most this many
+#: cases a batch (fewer messages for the queue's feeder thread and for the driver). A case
+#: is held only when cases come faster than this, and then for one solve at most: a Ctrl-C,
+#: which discards what a worker still holds, costs at most the cases of one interval.
 SEND_INTERVAL = 0.02
 SEND_MAX_CASES = 32
 
@@ -674,16 +676,17 @@ def _chain_to_queue(spec: dict, skip: tuple[str, ...]) -> int:
     """
     n = 0
     batch: list[Item] = []
-    since = 0.0
+    # from the last send, not from the batch's first case: a slow solve's case is sent as
+    # soon as it is solved, instead of waiting for the next solve
+    sent = time.monotonic()
     for cid, status, data in _encoded_chain(spec, skip):
         if _STAGE_DIR is not None:
             data = stage_case(_STAGE_DIR, cid, data)
-        if not batch:
-            since = time.monotonic()
         batch.append((cid, status, data))
-        if len(batch) >= SEND_MAX_CASES or time.monotonic() - since >= SEND_INTERVAL:
+        now = time.monotonic()
+        if len(batch) >= SEND_MAX_CASES or now - sent >= SEND_INTERVAL:
             _QUEUE.put(batch)
-            n, batch = n + len(batch), []
+            n, batch, sent = n + len(batch), [], now
     if batch:
         _QUEUE.put(batch)
         n += len(batch)

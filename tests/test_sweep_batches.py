@@ -54,13 +54,15 @@ def test_worker_sends_every_case_once_in_bounded_batches(tmp_path, monkeypatch, 
                 assert fh.read() == raw
         else:
             assert data == raw
-    # a case is sent no later than with the first case solved SEND_INTERVAL after it: a slow
-    # solve closes the batch that waited for it (cases 4, 5 and 9 took a second each)
+    # a batch closes with a case solved SEND_INTERVAL or more after the last send: a slow
+    # solve's case is sent as soon as it is solved, with the fast ones held before it (cases
+    # 4, 5 and 9 took a second each), never held for the next solve
     for b in q.batches:
         if len(b) < sweep.SEND_MAX_CASES and b is not q.batches[-1]:
-            last = int(b[-1][0][1:])
-            assert last in slow
-    sizes = {0: [], 5: [5], 70: [32, 32, 6]}.get(n, [5, 5])  # (10 cases: the slow 4 and 9)
+            assert int(b[-1][0][1:]) in slow
+    ends = {int(b[-1][0][1:]) for b in q.batches}
+    assert slow <= ends
+    sizes = {0: [], 5: [5], 70: [32, 32, 6]}.get(n, [5, 1, 4])  # (10 cases: 0-4, 5, 6-9)
     assert [len(b) for b in q.batches] == sizes
 
 
