@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from experiments._helper import _picklable
+from experiments._helper import _picklable, exit_with_parent
 from experiments.progress import OnProgress, no_progress
 
 if TYPE_CHECKING:
@@ -201,6 +201,7 @@ class FigureRun:
 
         # Ctrl-C is the parent's to handle: it ends this process when it stops the run
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        exit_with_parent()
         try:
             if self._early:
                 _warm()

@@ -12,7 +12,10 @@ from __future__ import annotations
 
 import logging
 import multiprocessing
+import os
 import signal
+import threading
+import time
 import traceback
 from collections.abc import Callable
 from typing import Any
@@ -39,10 +42,32 @@ def _picklable(exc: BaseException) -> BaseException:
         return RuntimeError(f"{type(exc).__name__}: {exc}")
 
 
+def exit_with_parent(period: float = 0.2) -> None:
+    """In a forked helper: end this process once the process that forked it is gone (killed,
+    SIGKILL included), checked every ``period`` s.
+
+    A helper blocked on its pipe or on an event would otherwise live on for good, with its
+    imports' memory: the end of the pipe that should close with the parent may be held open
+    by its sibling helper, which was forked after it and inherited it. The parent's pid is
+    what does not depend on who holds which descriptor (an orphan is adopted by another).
+    """
+    # the pid recorded at the fork: the parent may already be gone when this runs
+    started_by = multiprocessing.parent_process()
+    parent = os.getppid() if started_by is None else started_by.pid
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(period)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="ankle-parent-watch", daemon=True).start()
+
+
 def _serve(conn, warm: Callable[[], None] | None) -> None:
     """The helper's loop: run each call received, send back its result or exception."""
     # Ctrl-C is the parent's to handle: it ends this process when it stops the run
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with_parent()
     try:
         if warm is not None:
             warm()

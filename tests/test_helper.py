@@ -74,3 +74,56 @@ def test_the_helper_ignores_ctrl_c_and_ends_with_close():
     assert helper.result() == (pid, 3.0)
     helper.close()
     assert proc.exitcode is not None and not helper.alive
+
+
+_TWO_HELPERS = """\
+import time
+from experiments._helper import Helper
+
+a, b = Helper(), Helper()  # b inherits this process's end of a's pipe
+print(a._proc.pid, b._proc.pid, flush=True)
+time.sleep(120)
+"""
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` is a live process (an exited one not yet reaped is a zombie, 'Z')."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="reads /proc")
+def test_helpers_end_when_their_parent_is_killed(tmp_path):
+    """SIGKILL of the run: both helpers end, though each is blocked reading its pipe and the
+    second holds the first's other end open (what it inherited when it was forked)."""
+    import subprocess
+    import sys
+    import time
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    p = subprocess.Popen(
+        [sys.executable, "-c", _TWO_HELPERS],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+    )
+    pids: list[int] = []
+    try:
+        pids = [int(w) for w in p.stdout.readline().split()]
+        assert len(pids) == 2 and all(_running(q) for q in pids)
+        p.kill()
+        p.wait(timeout=10)
+        deadline = time.monotonic() + 10.0  # the watchers look every 0.2 s
+        while time.monotonic() < deadline and any(_running(q) for q in pids):
+            time.sleep(0.05)
+        assert not any(_running(q) for q in pids), pids
+    finally:
+        p.kill()
+        p.wait(timeout=10)
+        for q in pids:  # a helper that outlived the test is not left running
+            if _running(q):
+                os.kill(q, signal.SIGKILL)
