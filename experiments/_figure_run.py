@@ -204,16 +204,19 @@ class FigureRun:
         exit_with_parent()
         try:
             if self._early:
-                _warm()
+                try:
+                    _warm()
+                except Exception:  # only a head start: a real fault shows in the first figure
+                    _LOG.debug("warming the figure helper failed", exc_info=True)
             store = None
             while (name := self._take()) is not None:
                 self._ready[0 if name in CASES_ONLY else 1].wait()
-                if store is None:
-                    store = self._own_store() if self._early else self.store
                 conn.send(("drawing", name))
                 notes: list[str] = []
                 with warnings.catch_warnings(record=True) as caught:
                     try:
+                        if store is None:  # its errors are this figure's, with its name
+                            store = self._own_store() if self._early else self.store
                         outcome = _draw(store, name, notes.append)
                     except BaseException as exc:  # sent to the parent, which raises it
                         conn.send(("error", name, _picklable(exc), traceback.format_exc(), notes))

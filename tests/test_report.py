@@ -456,3 +456,24 @@ def test_an_early_helper_draws_the_figures_drawn_alone(run, tmp_path):
         png = f"figures/{name}.png"
         assert (run.root / png).read_bytes() == (alone / png).read_bytes(), name
         assert _is_pdf(run.root / f"figures/{name}.pdf")
+
+
+@pytest.mark.slow
+def test_an_early_helper_that_cannot_open_the_store_names_the_figure(run, monkeypatch):
+    """A failure of the helper before its first figure (opening its own store) comes back
+    as that figure's error, with the figure's name, not as an unnamed dead helper."""
+    from experiments._figure_run import FigureRun
+
+    def broken(self):
+        raise OSError("the run directory went away")
+
+    monkeypatch.setattr(FigureRun, "_own_store", broken)  # forked into the helper
+    job = FigureRun(run, log=lambda s: None).fork()
+    try:
+        job.cases_ready()
+        job.start()
+        with pytest.raises(OSError, match="went away") as info:
+            job.finish()
+    finally:
+        job.cancel()
+    assert any("fig" in note for note in getattr(info.value, "__notes__", [])), info.value
