@@ -116,12 +116,16 @@ def _bisect(ok: Callable[[float], bool], lo: float, hi: float, tol: float) -> tu
 def _homogeneous(loop: ClosedLoop) -> bool:
     """Is the run from ``qdot0 = v`` the run from ``qdot0 = 1`` scaled by ``v``?
 
-    The linearised plant under (14) without saturation, noise or delay is a linear switched
-    system whose switching surface ``qdot = 0`` is a cone: ``x(t; v) = v x(t; 1)``, and so
-    are the torque and ``x_cop``. Every limit of the verdict (the foot, ``q_fall``) is then a
-    threshold on ``v``.
+    The linearised plant under (14) without saturation, noise, delay or a hysteresis band
+    (an absolute velocity; a minimum dwell is a time and scales) is a linear switched system
+    whose switching surface ``qdot = 0`` is a cone: ``x(t; v) = v x(t; 1)``, and so are the
+    torque and ``x_cop``. Every limit of the verdict (the foot, ``q_fall``) is then a
+    threshold on ``v``; the settling floor of the integrator's ``atol`` is not, which is one
+    reason the caller simulates both ends of the bracket it finds.
     """
-    return not (loop.nonlinear or loop.saturate or loop.noise > 0 or loop.delay > 0)
+    return not (
+        loop.nonlinear or loop.saturate or loop.noise > 0 or loop.delay > 0 or loop.hysteresis > 0
+    )
 
 
 def _scaled_verdict(loop: ClosedLoop, direction: int, v0: float) -> Callable[[float], bool] | None:

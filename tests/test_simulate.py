@@ -357,6 +357,8 @@ def test_recovery_is_the_bisection_of_simulated_runs(monkeypatch, gains):
     assert homogeneous(ClosedLoop(MODEL, gains))
     assert not homogeneous(ClosedLoop(MODEL, gains, saturate=True))
     assert not homogeneous(ClosedLoop(MODEL, gains, noise=0.01))
+    assert not homogeneous(ClosedLoop(MODEL, gains, hysteresis=0.05))  # a band in rad/s
+    assert homogeneous(ClosedLoop(MODEL, gains, dwell=0.05))  # a time: it scales
     fast = [R.largest_recoverable_impact(MODEL, gains, direction=d, method="exact")
             for d in (1, -1)]  # fmt: skip
     monkeypatch.setattr(R, "_homogeneous", lambda loop: False)
