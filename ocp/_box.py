@@ -271,9 +271,12 @@ def strict_minimum(
     K_nz = newton.matrix(sol.z, p, sol.lam_g)[0]
     try:  # a solve factorises the matrix: its pivots are the inertia
         newton.solve_kkt(newton.hold(K_nz, held), np.zeros(newton.n))
-    except (np.linalg.LinAlgError, ValueError):
-        pass  # the banded fallback failed as well: no LDLᵀ, no inertia (None)
-    found, want = newton.inertia(), (newton.n_free, newton.ng, 0)
+        found = newton.inertia()
+    except np.linalg.LinAlgError:
+        found = None  # the banded fallback failed as well: no LDLᵀ, no inertia
+    # (a ValueError of hold(), a held variable off the pattern, is a bug: it is raised, never
+    # answered by the inertia of an earlier matrix)
+    want = (newton.n_free, newton.ng, 0)
     if found == want:
         return sol
     why = f"KKT inertia {found} with the active set held, not {want}"
