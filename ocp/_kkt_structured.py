@@ -293,6 +293,14 @@ class StructuredKKT:
             grad[self._fixed],
         ]
 
+    def gradient(
+        self, z: np.ndarray, p: np.ndarray, lam: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(∇L over every variable, g, [f])``: the gradient the fixed variables included."""
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # diverging: inf/nan
+            f, grad, g, _ = self._evaluate(z, p, lam, False)
+        return grad, g, np.array([f])
+
     def rhs(self, z: np.ndarray, p: np.ndarray, lam: np.ndarray) -> np.ndarray:
         """``-(∇L over the unknowns, g)`` alone."""
         with np.errstate(over="ignore", invalid="ignore", divide="ignore"):  # diverging: inf/nan

@@ -877,7 +877,10 @@ class KKTNewton:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(∇f + Jᵀλ, g, f)`` at ``(z, λ)``, the gradient over all of the NLP's variables
         (fixed ones too: minus their bound multipliers); reused by the next call: copy to
-        keep. About a sixth of :meth:`matrix`'s cost; compiled on first use."""
+        keep. About a sixth of :meth:`matrix`'s cost (with the CasADi evaluator, compiled on
+        first use)."""
+        if self._structured is not None:
+            return self._structured.gradient(z, p, lam)
         if self._gradient is None:
             z_, p_, f, g = (self._nlp[k] for k in ("x", "p", "f", "g"))
             lam_ = ca.MX.sym("lam_g", self.ng)

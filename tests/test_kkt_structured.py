@@ -56,6 +56,11 @@ def test_matrix_and_residuals_match_casadi(pair):
         res_ref = [np.array(a) for a in ref._residual(z, p, lam)]
         for a, b in zip(res, res_ref, strict=True):
             assert a.shape == b.shape and _rel(a, b) < RTOL
+        # the gradient over every variable (the box Newton's convergence test)
+        for a, b in zip(ours.gradient(z, p, lam), ref.gradient(z, p, lam), strict=True):
+            a, b = np.asarray(a).ravel(), np.asarray(b).ravel()
+            assert a.shape == b.shape
+            np.testing.assert_allclose(a, b, rtol=0, atol=RTOL * max(1.0, np.max(np.abs(b))))
         # the fixed variables' gradient comes with the matrix too
         np.testing.assert_allclose(
             ours._kkt_fixed(z, p, lam)[3],
